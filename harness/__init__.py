@@ -1,0 +1,1 @@
+"""raybench harness: renderer contract, registry, shading pipeline, runner, results, reports."""

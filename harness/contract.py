@@ -1,0 +1,313 @@
+"""The renderer contract: the one small interface every raybench renderer implements.
+
+    build(scene) -> BuildInfo        make the acceleration structure (timed by the caller)
+    intersect(rays) -> Hits          closest hit in [tmin, tmax]   (pbrt-v4 ``Intersect``)
+    occluded(rays) -> (N,) bool      any hit in [tmin, tmax]       (pbrt-v4 ``IntersectP``)
+
+plus the class attributes ``name``, ``capabilities``, ``PARAMS`` and ``EXPECTED_FAILURES``.
+
+Rules every renderer keeps (each is checked by ``tests/conformance``):
+- ``build`` twice gives the same hits; ``rays`` are never mutated.
+- A miss is ``t = inf``, ``prim = -1``, ``u = v = 0``.
+- Results do not depend on batch size or ray order (rays are independent).
+- ``occluded(r)`` is True exactly when ``intersect(r)`` finds a hit with tmin <= t <= tmax.
+- No NaN in any output, whatever the input rays (zero direction components included).
+
+Renderers never shade, never time themselves and never write files: the harness does that once
+for all of them. This module imports only numpy and ``scenes``.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import numpy as np
+
+from harness.errors import UserError
+from scenes.model import Scene
+
+# --------------------------------------------------------------------------- rays and hits
+
+
+def _check(owner: str, name: str, arr: np.ndarray, shape: tuple, dtypes: tuple) -> None:
+    ok_shape = arr.ndim == len(shape) and all(s is None or s == a for s, a in zip(shape, arr.shape))
+    if not ok_shape or arr.dtype not in dtypes or not arr.flags.c_contiguous:
+        want = "(" + ", ".join("N" if s is None else str(s) for s in shape) + ")"
+        raise ValueError(
+            f"{owner}.{name}: expected {want} {'/'.join(str(np.dtype(d)) for d in dtypes)} "
+            f"C-contiguous, got {arr.shape} {arr.dtype}"
+            f"{'' if arr.flags.c_contiguous else ' non-contiguous'}"
+        )
+
+
+@dataclass(frozen=True)
+class RayBatch:
+    """Structure-of-arrays ray batch.
+
+    origins : (N, 3) float32, world units
+    directions : (N, 3) float32, need not be normalised; t is measured in units of |direction|
+    tmin, tmax : (N,) float32, the valid parametric interval [tmin, tmax]
+    """
+
+    origins: np.ndarray
+    directions: np.ndarray
+    tmin: np.ndarray
+    tmax: np.ndarray
+
+    def __post_init__(self):
+        n = self.origins.shape[0] if self.origins.ndim == 2 else None
+        _check("RayBatch", "origins", self.origins, (None, 3), (np.float32,))
+        _check("RayBatch", "directions", self.directions, (n, 3), (np.float32,))
+        _check("RayBatch", "tmin", self.tmin, (n,), (np.float32,))
+        _check("RayBatch", "tmax", self.tmax, (n,), (np.float32,))
+
+    @classmethod
+    def make(cls, origins, directions, tmin=0.0, tmax=np.inf) -> "RayBatch":
+        """Convenience constructor: converts to float32 C-contiguous and broadcasts tmin/tmax."""
+        o = np.ascontiguousarray(np.asarray(origins, dtype=np.float32).reshape(-1, 3))
+        d = np.ascontiguousarray(np.asarray(directions, dtype=np.float32).reshape(-1, 3))
+        if len(o) == 1 and len(d) > 1:
+            o = np.ascontiguousarray(np.broadcast_to(o, d.shape))
+        n = len(o)
+        lo = np.ascontiguousarray(np.broadcast_to(np.asarray(tmin, np.float32), (n,)))
+        hi = np.ascontiguousarray(np.broadcast_to(np.asarray(tmax, np.float32), (n,)))
+        return cls(o, d, lo, hi)
+
+    def __len__(self) -> int:
+        return int(self.origins.shape[0])
+
+    def subset(self, index) -> "RayBatch":
+        """Rays at ``index`` (slice, int array or bool mask), copied C-contiguous."""
+        pick = lambda a: np.ascontiguousarray(a[index])  # noqa: E731
+        return RayBatch(pick(self.origins), pick(self.directions), pick(self.tmin), pick(self.tmax))
+
+    def copy(self) -> "RayBatch":
+        return RayBatch(self.origins.copy(), self.directions.copy(), self.tmin.copy(), self.tmax.copy())
+
+
+@dataclass(frozen=True)
+class Hits:
+    """Closest-hit results, one entry per ray.
+
+    t : (N,) float32 (float64 for float64 renderers), inf on miss
+    prim : (N,) int32 triangle index, -1 on miss
+    u, v : (N,) float32 barycentrics of the hit (point = (1-u-v) p0 + u p1 + v p2), 0 on miss
+    nodes, tris : (N,) int32 or None, optional per-ray counters (nodes visited, triangles tested)
+    """
+
+    t: np.ndarray
+    prim: np.ndarray
+    u: np.ndarray
+    v: np.ndarray
+    nodes: np.ndarray | None = None
+    tris: np.ndarray | None = None
+
+    def __post_init__(self):
+        n = self.t.shape[0] if self.t.ndim == 1 else None
+        _check("Hits", "t", self.t, (None,), (np.float32, np.float64))
+        _check("Hits", "prim", self.prim, (n,), (np.int32,))
+        _check("Hits", "u", self.u, (n,), (np.float32, np.float64))
+        _check("Hits", "v", self.v, (n,), (np.float32, np.float64))
+        for name in ("nodes", "tris"):
+            arr = getattr(self, name)
+            if arr is not None:
+                _check("Hits", name, arr, (n,), (np.int32,))
+
+    @classmethod
+    def misses(cls, n: int, dtype=np.float32) -> "Hits":
+        return cls(np.full(n, np.inf, dtype), np.full(n, -1, np.int32), np.zeros(n, dtype), np.zeros(n, dtype))
+
+    def __len__(self) -> int:
+        return int(self.t.shape[0])
+
+    @property
+    def hit(self) -> np.ndarray:
+        """(N,) bool: the ray hit something."""
+        return self.prim >= 0
+
+    @staticmethod
+    def concat(parts: list["Hits"]) -> "Hits":
+        cat = lambda name: (  # noqa: E731
+            None if any(getattr(p, name) is None for p in parts)
+            else np.ascontiguousarray(np.concatenate([getattr(p, name) for p in parts]))
+        )
+        return Hits(cat("t"), cat("prim"), cat("u"), cat("v"), cat("nodes"), cat("tris"))
+
+
+# --------------------------------------------------------------------------- build info
+
+
+@dataclass(frozen=True)
+class BuildInfo:
+    """What ``build`` made. Fields that do not apply stay None.
+
+    build_s : wall seconds of the build as measured by the renderer (the harness also times it)
+    accel_bytes : bytes of the acceleration structure (nodes + index arrays), 0 for brute force
+    compile_s : one-off JIT/kernel compilation seconds spent inside build, if known
+    extra : renderer-specific facts (device name, driver, robust mode ...), JSON-serialisable
+    """
+
+    build_s: float = 0.0
+    accel_bytes: int = 0
+    nodes: int | None = None
+    leaves: int | None = None
+    empty_leaves: int | None = None
+    max_depth: int | None = None
+    mean_leaf_tris: float | None = None
+    tri_refs: int | None = None
+    compile_s: float | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def as_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+@dataclass(frozen=True)
+class Capabilities:
+    """What a renderer declares about itself; decides which conformance checks run.
+
+    robust_watertight : no leaks through shared edges/vertices of closed meshes
+    counters : ``intersect(rays, counters=True)`` fills Hits.nodes / Hits.tris
+    device : "cpu" or "gpu" (or "opencl" when the device is chosen at run time)
+    float64 : intersection computed in float64
+    exact_tmin : honours tmin exactly (False where it is emulated by offsetting origins)
+    """
+
+    robust_watertight: bool = False
+    counters: bool = False
+    device: str = "cpu"
+    float64: bool = False
+    exact_tmin: bool = True
+
+
+@dataclass(frozen=True)
+class Availability:
+    """Whether a renderer can run here. ``reason`` and ``fix`` are one short phrase each."""
+
+    available: bool
+    reason: str = ""
+    fix: str = ""
+    detail: str = ""  # e.g. the device that would be used
+
+    def describe(self) -> str:
+        if self.available:
+            return "available" + (f" ({self.detail})" if self.detail else "")
+        return f"unavailable: {self.reason} — {self.fix}" if self.fix else f"unavailable: {self.reason}"
+
+
+# --------------------------------------------------------------------------- parameters
+
+
+@dataclass(frozen=True)
+class Param:
+    """One renderer parameter: type, default, documentation, and its valid range or choices."""
+
+    type: type
+    default: Any
+    doc: str
+    choices: tuple | None = None
+    minimum: float | None = None
+    maximum: float | None = None
+    nullable: bool = False
+
+    def describe_expected(self) -> str:
+        if self.choices is not None:
+            return "one of " + ", ".join(repr(c) for c in self.choices)
+        name = {int: "int", float: "number", bool: "bool", str: "string"}.get(self.type, self.type.__name__)
+        rng = ""
+        if self.minimum is not None and self.maximum is not None:
+            rng = f" in [{self.minimum:g}, {self.maximum:g}]"
+        elif self.minimum is not None:
+            rng = f" ≥ {self.minimum:g}"
+        elif self.maximum is not None:
+            rng = f" ≤ {self.maximum:g}"
+        return f"{name}{rng}" + (" or null" if self.nullable else "")
+
+    def validate(self, value: Any) -> Any:
+        """Return the value converted to the parameter's type, or raise ValueError(expected...)."""
+        bad = ValueError(f"expected {self.describe_expected()}, got {value!r}")
+        if value is None:
+            if self.nullable:
+                return None
+            raise bad
+        if self.type is bool:
+            if not isinstance(value, bool):
+                raise bad
+            return value
+        if self.type is int:
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+                raise bad
+            value = int(value)
+        elif self.type is float:
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+                raise bad
+            value = float(value)
+        elif self.type is str:
+            if not isinstance(value, str):
+                raise bad
+        if self.choices is not None and value not in self.choices:
+            raise bad
+        if self.minimum is not None and value < self.minimum:
+            raise bad
+        if self.maximum is not None and value > self.maximum:
+            raise bad
+        return value
+
+
+def validate_params(renderer: str, spec: dict[str, Param], params: dict[str, Any]) -> dict[str, Any]:
+    """Fill defaults and validate ``params`` against ``spec``; UserError names the bad key."""
+    unknown = sorted(set(params) - set(spec))
+    if unknown:
+        known = ", ".join(sorted(spec)) or "none"
+        raise UserError(f"{renderer}: unknown parameter {unknown[0]!r} (known: {known}).")
+    out = {}
+    for key, p in spec.items():
+        try:
+            out[key] = p.validate(params[key]) if key in params else p.default
+        except ValueError as exc:
+            raise UserError(f"{renderer}: parameter {key}: {exc}") from None
+    return out
+
+
+# --------------------------------------------------------------------------- the renderer
+
+
+class Renderer:
+    """Base class of every renderer plugin.
+
+    Subclasses set ``name``, ``capabilities`` and ``PARAMS`` and implement ``build``,
+    ``intersect`` and ``occluded``. ``self.params`` holds the validated parameters.
+    ``probe`` may import heavy backends: the registry calls it in a subprocess, because some
+    backends (LLVM, OpenCL drivers) abort the whole process when they fail.
+    """
+
+    name: ClassVar[str] = ""
+    capabilities: ClassVar[Capabilities] = Capabilities()
+    PARAMS: ClassVar[dict[str, Param]] = {}
+    # {"check_<name>": "reason, issue #n"}: known gaps, run as strict xfails by the conformance suite.
+    EXPECTED_FAILURES: ClassVar[dict[str, str]] = {}
+
+    def __init__(self, **params: Any):
+        self.params = validate_params(self.name or type(self).__name__, self.PARAMS, params)
+
+    @classmethod
+    def probe(cls) -> Availability:
+        """Can this renderer run here? Default: yes."""
+        return Availability(True)
+
+    def build(self, scene: Scene) -> BuildInfo:
+        raise NotImplementedError
+
+    def intersect(self, rays: RayBatch, counters: bool = False) -> Hits:
+        raise NotImplementedError
+
+    def occluded(self, rays: RayBatch) -> np.ndarray:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        """Release backend resources (devices, contexts). Optional."""
+
+    def __repr__(self) -> str:
+        ps = ", ".join(f"{k}={v!r}" for k, v in self.params.items())
+        return f"{self.name}({ps})"

@@ -1,0 +1,66 @@
+"""Shared numba ray/triangle kernels (float32 Möller–Trumbore), used by ``naive`` and ``kd-cpu``.
+
+Triangles are pre-packed as ``(m, 9) float32`` rows ``[p0, e1 = p1 - p0, e2 = p2 - p0]``: one
+cache line per triangle and no per-test subtraction (the paper recomputes edges every test).
+
+Every rejection test is written as ``not (lo <= x <= hi)`` rather than ``x < lo or x > hi`` so
+that a NaN (from a determinant that underflows to a subnormal) rejects the hit instead of
+slipping through both comparisons.
+"""
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+
+
+def pack_triangles(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(m, 9) float32 rows [p0, p1 - p0, p2 - p0] of the scene's triangles."""
+    tri = vertices[faces].astype(np.float32)
+    out = np.empty((len(faces), 9), np.float32)
+    out[:, 0:3] = tri[:, 0]
+    out[:, 3:6] = tri[:, 1] - tri[:, 0]
+    out[:, 6:9] = tri[:, 2] - tri[:, 0]
+    return out
+
+
+@nb.njit(inline="always", fastmath=False, cache=True)
+def moller_trumbore(ox, oy, oz, dx, dy, dz, tmin, tmax, tri, i):
+    """Intersect one ray with packed triangle ``i``.
+
+    Returns (hit, t, u, v) as (bool, float32, float32, float32); a hit requires
+    tmin <= t <= tmax. Parallel rays (det == 0) miss.
+    """
+    p0x = tri[i, 0]
+    p0y = tri[i, 1]
+    p0z = tri[i, 2]
+    e1x = tri[i, 3]
+    e1y = tri[i, 4]
+    e1z = tri[i, 5]
+    e2x = tri[i, 6]
+    e2y = tri[i, 7]
+    e2z = tri[i, 8]
+    # pvec = d x e2
+    px = dy * e2z - dz * e2y
+    py = dz * e2x - dx * e2z
+    pz = dx * e2y - dy * e2x
+    det = e1x * px + e1y * py + e1z * pz
+    if det == np.float32(0.0):
+        return False, np.float32(np.inf), np.float32(0.0), np.float32(0.0)
+    inv = np.float32(1.0) / det
+    tx = ox - p0x
+    ty = oy - p0y
+    tz = oz - p0z
+    u = (tx * px + ty * py + tz * pz) * inv
+    if not (u >= np.float32(0.0) and u <= np.float32(1.0)):
+        return False, np.float32(np.inf), np.float32(0.0), np.float32(0.0)
+    # qvec = tvec x e1
+    qx = ty * e1z - tz * e1y
+    qy = tz * e1x - tx * e1z
+    qz = tx * e1y - ty * e1x
+    v = (dx * qx + dy * qy + dz * qz) * inv
+    if not (v >= np.float32(0.0) and u + v <= np.float32(1.0)):
+        return False, np.float32(np.inf), np.float32(0.0), np.float32(0.0)
+    t = (e2x * qx + e2y * qy + e2z * qz) * inv
+    if not (t >= tmin and t <= tmax):
+        return False, np.float32(np.inf), np.float32(0.0), np.float32(0.0)
+    return True, t, u, v

@@ -1,0 +1,150 @@
+"""The scene model: only what a ray-tracing benchmark needs.
+
+A scene is one triangle soup (float32 vertices, int32 faces), one diffuse albedo per triangle,
+a pinhole camera, point lights and an ambient term. Nothing else: no textures, no BSDFs, no
+instancing. Several meshes are concatenated into the one soup (per-triangle albedo keeps their
+colours), because every acceleration structure under test indexes triangles globally anyway.
+
+Shading (owned by ``harness.pipeline``, never by a renderer) is Lambert + ambient + hard shadows,
+so two renderers can differ only in intersection.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+def _vec3(name: str, value) -> np.ndarray:
+    arr = np.asarray(value, dtype=np.float64).reshape(-1)
+    if arr.shape != (3,) or not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name}: expected 3 finite numbers, got {value!r}")
+    arr.setflags(write=False)
+    return arr
+
+
+@dataclass(frozen=True)
+class Camera:
+    """Pinhole camera.
+
+    eye, look_at, up : (3,) float64, world units
+    fov_deg : vertical field of view in degrees
+    width, height : image size in pixels
+    """
+
+    eye: np.ndarray
+    look_at: np.ndarray
+    up: np.ndarray = field(default_factory=lambda: np.array([0.0, 1.0, 0.0]))
+    fov_deg: float = 45.0
+    width: int = 512
+    height: int = 512
+
+    def __post_init__(self):
+        for name in ("eye", "look_at", "up"):
+            object.__setattr__(self, name, _vec3(f"Camera.{name}", getattr(self, name)))
+        if not (0.0 < float(self.fov_deg) < 180.0):
+            raise ValueError(f"Camera.fov_deg: expected 0 < fov < 180, got {self.fov_deg}")
+        if int(self.width) < 1 or int(self.height) < 1:
+            raise ValueError(f"Camera: expected width, height >= 1, got {self.width}x{self.height}")
+        object.__setattr__(self, "width", int(self.width))
+        object.__setattr__(self, "height", int(self.height))
+        object.__setattr__(self, "fov_deg", float(self.fov_deg))
+        fwd = self.look_at - self.eye
+        if np.linalg.norm(fwd) == 0 or np.linalg.norm(np.cross(fwd, self.up)) == 0:
+            raise ValueError("Camera: eye, look_at and up must not be collinear")
+
+    def with_resolution(self, width: int, height: int) -> "Camera":
+        return dataclasses.replace(self, width=width, height=height)
+
+    def basis(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Orthonormal (right, true_up, forward), float64."""
+        fwd = self.look_at - self.eye
+        fwd = fwd / np.linalg.norm(fwd)
+        right = np.cross(fwd, self.up)
+        right /= np.linalg.norm(right)
+        true_up = np.cross(right, fwd)
+        return right, true_up, fwd
+
+
+@dataclass(frozen=True)
+class PointLight:
+    """Isotropic point light. Irradiance at distance r is intensity / r**2 (per RGB channel)."""
+
+    position: np.ndarray
+    intensity: np.ndarray
+
+    def __post_init__(self):
+        object.__setattr__(self, "position", _vec3("PointLight.position", self.position))
+        inten = np.broadcast_to(np.asarray(self.intensity, dtype=np.float64), (3,)).copy()
+        if not np.all(np.isfinite(inten)) or np.any(inten < 0):
+            raise ValueError(f"PointLight.intensity: expected finite >= 0, got {self.intensity!r}")
+        inten.setflags(write=False)
+        object.__setattr__(self, "intensity", inten)
+
+
+@dataclass(frozen=True)
+class Scene:
+    """Triangles + albedo + camera + lights + ambient.
+
+    vertices : (n, 3) float32, world units
+    faces : (m, 3) int32, indices into vertices
+    albedo : (m, 3) float32 in [0, 1], diffuse reflectance per triangle
+    lights : tuple of PointLight
+    ambient : (3,) float32, ambient radiance factor (pixel += albedo * ambient)
+    """
+
+    name: str
+    vertices: np.ndarray
+    faces: np.ndarray
+    albedo: np.ndarray
+    camera: Camera
+    lights: tuple[PointLight, ...] = ()
+    ambient: np.ndarray = field(default_factory=lambda: np.full(3, 0.05, np.float32))
+
+    def __post_init__(self):
+        v = np.ascontiguousarray(self.vertices, dtype=np.float32)
+        f = np.ascontiguousarray(self.faces, dtype=np.int32)
+        if v.ndim != 2 or v.shape[1] != 3:
+            raise ValueError(f"Scene.vertices: expected (n, 3), got {v.shape}")
+        if f.ndim != 2 or f.shape[1] != 3:
+            raise ValueError(f"Scene.faces: expected (m, 3), got {f.shape}")
+        alb = np.asarray(self.albedo, dtype=np.float32)
+        if alb.shape == (3,):
+            alb = np.broadcast_to(alb, (len(f), 3))
+        alb = np.ascontiguousarray(alb, dtype=np.float32)
+        if alb.shape != (len(f), 3):
+            raise ValueError(f"Scene.albedo: expected (3,) or ({len(f)}, 3), got {alb.shape}")
+        amb = np.ascontiguousarray(np.broadcast_to(np.asarray(self.ambient, np.float32), (3,)))
+        for arr in (v, f, alb, amb):
+            arr.setflags(write=False)
+        object.__setattr__(self, "vertices", v)
+        object.__setattr__(self, "faces", f)
+        object.__setattr__(self, "albedo", alb)
+        object.__setattr__(self, "ambient", amb)
+        object.__setattr__(self, "lights", tuple(self.lights))
+
+    @property
+    def n_triangles(self) -> int:
+        return int(self.faces.shape[0])
+
+    def triangles(self) -> np.ndarray:
+        """(m, 3, 3) float32 corner positions, triangle-major."""
+        return self.vertices[self.faces]
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lo, hi) float64 of the referenced vertices."""
+        if self.n_triangles == 0:
+            z = np.zeros(3)
+            return z, z
+        used = self.vertices[self.faces.reshape(-1)].astype(np.float64)
+        return used.min(axis=0), used.max(axis=0)
+
+    def degenerate_count(self) -> int:
+        """Number of zero-area triangles (kept: they are a hard case, not an error)."""
+        tri = self.triangles().astype(np.float64)
+        n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        return int(np.count_nonzero(np.einsum("ij,ij->i", n, n) == 0.0))
+
+    def replace(self, **changes) -> "Scene":
+        return dataclasses.replace(self, **changes)

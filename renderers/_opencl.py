@@ -1,0 +1,432 @@
+"""Shared OpenCL plumbing for ``opencl`` and ``opencl-kd``: ICD set-up, device selection,
+one context and queue per device, a program cache, and the common renderer base class.
+
+Choices and reasons:
+
+- NVIDIA ICD. The GPU machines have the NVIDIA driver's ``libnvidia-opencl.so.1`` but no ICD
+  file in ``/etc/OpenCL/vendors``, so the ICD loader sees no NVIDIA platform. At import, before
+  pyopencl is imported (the loader reads its vendor folder once per process, on the first
+  platform query), this module looks for that library and, when no registered ICD names it,
+  writes ``nvidia.icd`` naming it into a raybench cache folder and points ``OCL_ICD_VENDORS``
+  there. The folder also gets links to the ``.icd`` files of the folder the loader would have
+  read otherwise, so nothing registered disappears. PoCL does not need a link: the pyopencl
+  wheel bundles ocl-icd patched to read ``$PYOPENCL_HOME/.libs/pocl.icd`` *in addition to*
+  ``OCL_ICD_VENDORS`` (seen with ``OCL_ICD_DEBUG=7``); ``pocl-binary-distribution`` itself is an
+  empty marker package. Linking that ``pocl.icd`` too would list PoCL twice. The fix-up says
+  what it did on stderr (one line) and in ``BuildInfo.extra["icd"]``; set
+  ``RAYBENCH_OPENCL_ICD_FIXUP=0`` to turn it off.
+- Device selection (``device`` parameter): ``auto`` = the first GPU of any platform, else the
+  first CPU device (PoCL); ``gpu``/``cpu`` = the first device of that type; anything else is a
+  case-insensitive substring of the device or platform name. No match is a UserError that lists
+  every device found; never a silent fallback.
+- One context and one in-order, profiling-enabled queue per device, shared by every renderer
+  instance in the process; programs are cached per (context, source hash, build options), so a
+  second build of the same kernel costs nothing (``compile_s`` is 0 and ``program_cached`` True).
+- No ``-cl-fast-relaxed-math`` and ``FP_CONTRACT OFF`` in the kernels: the NaN-rejecting
+  comparisons and the agreement with the float32 numba renderers rely on IEEE semantics.
+- Work-group size: the ``work_group_size`` parameter; 0 (default) picks 64 on GPUs (two warps,
+  small enough for good occupancy with a private traversal stack) and lets the driver choose on
+  CPUs (PoCL packs work-items into vector lanes itself). The global size is padded to a multiple
+  of 64 and the kernels guard ``gid < n``.
+"""
+from __future__ import annotations
+
+import functools
+import glob
+import hashlib
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from harness.contract import Availability, BuildInfo, Capabilities, Hits, Param, RayBatch, Renderer
+from harness.errors import UserError
+
+# --------------------------------------------------------------------------- NVIDIA ICD fix-up
+
+NVIDIA_LIB = "libnvidia-opencl.so.1"
+# Where NVIDIA's container toolkit and distributions put the driver's user-space libraries.
+NVIDIA_LIB_DIRS = (
+    "/usr/lib/x86_64-linux-gnu", "/usr/local/nvidia/lib64", "/usr/local/nvidia/lib",
+    "/usr/lib64", "/usr/lib", "/usr/local/cuda/compat", "/usr/lib/wsl/lib",
+)
+DEFAULT_VENDORS_DIR = "/etc/OpenCL/vendors"
+
+
+def find_nvidia_opencl_lib(search_dirs=NVIDIA_LIB_DIRS, ldconfig_output: str | None = None) -> str | None:
+    """Absolute path of ``libnvidia-opencl.so.1``, or None.
+
+    Looks in ``ldconfig -p`` first (``ldconfig_output`` replaces running it, for tests), then in
+    ``search_dirs``.
+    """
+    if ldconfig_output is None:
+        try:
+            ldconfig_output = subprocess.run(["ldconfig", "-p"], capture_output=True, text=True,
+                                             timeout=10).stdout
+        except (OSError, subprocess.SubprocessError):
+            ldconfig_output = ""
+        if not ldconfig_output:
+            try:
+                ldconfig_output = subprocess.run(["/sbin/ldconfig", "-p"], capture_output=True,
+                                                 text=True, timeout=10).stdout
+            except (OSError, subprocess.SubprocessError):
+                ldconfig_output = ""
+    for line in ldconfig_output.splitlines():
+        line = line.strip()
+        if line.startswith(NVIDIA_LIB) and "=>" in line:
+            path = line.split("=>", 1)[1].strip()
+            if os.path.exists(path):
+                return path
+    for d in search_dirs:
+        path = os.path.join(d, NVIDIA_LIB)
+        if os.path.exists(path):
+            return path
+    return None
+
+
+def vendors_dirs(env=None) -> list[str]:
+    """The folders the ICD loader would read: ``OCL_ICD_VENDORS`` (a folder or one .icd file,
+    ``:``-separated) if set, else ``/etc/OpenCL/vendors``."""
+    env = os.environ if env is None else env
+    value = env.get("OCL_ICD_VENDORS", "")
+    return [p for p in value.split(":") if p] if value else [DEFAULT_VENDORS_DIR]
+
+
+def registered_icds(dirs: list[str]) -> dict[str, str]:
+    """{icd file path: library it names} for every ``.icd`` file in ``dirs``."""
+    out = {}
+    for d in dirs:
+        files = [d] if d.endswith(".icd") and os.path.isfile(d) else sorted(glob.glob(os.path.join(d, "*.icd")))
+        for f in files:
+            try:
+                out[f] = Path(f).read_text().strip()
+            except OSError:
+                pass
+    return out
+
+
+def icd_cache_dir() -> Path:
+    """``$XDG_CACHE_HOME/raybench/opencl-vendors`` (``~/.cache`` if unset)."""
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "raybench" / "opencl-vendors"
+
+
+def write_icd_folder(lib_path: str, folder: Path, keep: dict[str, str]) -> Path:
+    """Write ``folder/nvidia.icd`` naming ``lib_path`` and link every file in ``keep`` beside it.
+
+    Returns the path of the written ICD file. Stale links from an earlier run are replaced.
+    """
+    folder.mkdir(parents=True, exist_ok=True)
+    for old in folder.glob("*.icd"):
+        old.unlink()
+    icd = folder / "nvidia.icd"
+    icd.write_text(lib_path + "\n")
+    for i, src in enumerate(sorted(keep)):
+        dst = folder / f"kept{i}-{os.path.basename(src)}"
+        try:
+            dst.symlink_to(os.path.abspath(src))
+        except OSError:
+            shutil.copyfile(src, dst)
+    return icd
+
+
+def setup_nvidia_icd(env=None, lib_path: str | None = None, folder: Path | None = None,
+                     search: bool = True) -> str | None:
+    """Register the NVIDIA OpenCL library with the ICD loader when nothing else does.
+
+    Must run before the first OpenCL platform query of the process. ``env`` (default
+    ``os.environ``) gets ``OCL_ICD_VENDORS``; ``lib_path``/``folder`` replace the search and the
+    cache folder (tests). Returns a one-line note of what was done, or None when nothing was
+    needed (no NVIDIA library, one already registered, or the fix-up is turned off).
+    """
+    env = os.environ if env is None else env
+    if env.get("RAYBENCH_OPENCL_ICD_FIXUP", "1") == "0":
+        return None
+    if lib_path is None and search:
+        lib_path = find_nvidia_opencl_lib()
+    if lib_path is None:
+        return None
+    existing = registered_icds(vendors_dirs(env))
+    if any("nvidia" in name.lower() for name in existing.values()):
+        return None
+    folder = icd_cache_dir() if folder is None else Path(folder)
+    try:
+        icd = write_icd_folder(lib_path, folder, existing)
+    except OSError:
+        # A read-only home (offline GPU boxes): a private temp folder works as well.
+        folder = Path(tempfile.mkdtemp(prefix="raybench-opencl-vendors-"))
+        icd = write_icd_folder(lib_path, folder, existing)
+    env["OCL_ICD_VENDORS"] = str(folder)
+    return f"wrote {icd} naming {lib_path}"
+
+
+# Runs even if pyopencl is already imported: the loader reads OCL_ICD_VENDORS on the first
+# platform query, not at import.
+ICD_NOTE = setup_nvidia_icd()
+if ICD_NOTE:
+    print(f"raybench opencl: {ICD_NOTE} (OCL_ICD_VENDORS={os.environ['OCL_ICD_VENDORS']})",
+          file=sys.stderr)
+
+import pyopencl as cl  # noqa: E402  (after the ICD fix-up, on purpose)
+
+# --------------------------------------------------------------------------- devices
+
+DEVICE_DOC = ("OpenCL device: 'auto' (first GPU, else the CPU through PoCL), 'gpu', 'cpu', or a "
+              "case-insensitive substring of the device or platform name")
+WORK_GROUP_DOC = "work-group size; 0 = 64 on GPUs, the driver's choice on CPUs"
+_PAD = 64
+NO_PLATFORM_REASON = "no OpenCL platform found"
+NO_PLATFORM_FIX = "pip install pocl-binary-distribution, or install your GPU's OpenCL driver"
+
+
+def all_devices() -> list[tuple[cl.Platform, cl.Device]]:
+    """Every (platform, device) pair the ICD loader reports, in platform order."""
+    try:
+        platforms = cl.get_platforms()
+    except cl.Error:  # CL_PLATFORM_NOT_FOUND_KHR when no ICD is registered at all
+        return []
+    out = []
+    for p in platforms:
+        try:
+            out.extend((p, d) for d in p.get_devices())
+        except cl.Error:  # a platform without devices raises CL_DEVICE_NOT_FOUND
+            pass
+    return out
+
+
+def _is(d: cl.Device, kind) -> bool:
+    return bool(d.type & kind)
+
+
+def device_label(p: cl.Platform, d: cl.Device) -> str:
+    """'NVIDIA H100 80GB HBM3 (OpenCL 3.0 CUDA 12.4.89)' or 'pthread-... (OpenCL 3.0 PoCL 3.0-rc2)'."""
+    version = " ".join(p.version.split()[:4])
+    return f"{d.name.strip()} ({version})"
+
+
+def select_device(spec: str, renderer: str) -> tuple[cl.Platform, cl.Device]:
+    """The (platform, device) ``spec`` names; UserError listing the devices found otherwise."""
+    devs = all_devices()
+    if not devs:
+        raise UserError(f"{renderer}: unavailable: {NO_PLATFORM_REASON} — {NO_PLATFORM_FIX}.")
+    key = spec.strip().lower()
+    if key == "auto":
+        pick = ([pd for pd in devs if _is(pd[1], cl.device_type.GPU)]
+                or [pd for pd in devs if _is(pd[1], cl.device_type.CPU)] or devs)
+    elif key == "gpu":
+        pick = [pd for pd in devs if _is(pd[1], cl.device_type.GPU)]
+    elif key == "cpu":
+        pick = [pd for pd in devs if _is(pd[1], cl.device_type.CPU)]
+    else:
+        pick = [pd for pd in devs if key and (key in pd[1].name.lower() or key in pd[0].name.lower())]
+    if not pick:
+        found = "; ".join(f"{device_label(p, d)} [{cl.device_type.to_string(d.type)}]" for p, d in devs)
+        raise UserError(f"{renderer}: parameter device: no OpenCL device matches {spec!r} "
+                        f"(found: {found}). Use 'auto', 'gpu', 'cpu' or part of a name above.")
+    return pick[0]
+
+
+def device_info(p: cl.Platform, d: cl.Device) -> dict:
+    """JSON-serialisable facts about the device, for ``BuildInfo.extra``."""
+    return {
+        "device": d.name.strip(),
+        "device_type": cl.device_type.to_string(d.type),
+        "platform": p.name.strip(),
+        "platform_version": p.version.strip(),
+        "opencl_version": d.version.strip(),
+        "driver_version": d.driver_version.strip(),
+        "compute_units": int(d.max_compute_units),
+        "max_work_group_size": int(d.max_work_group_size),
+        "global_mem_bytes": int(d.global_mem_size),
+    }
+
+
+def probe_device(spec: str = "auto") -> Availability:
+    """Availability naming the device ``spec`` would pick (``Renderer.probe`` of both plugins)."""
+    if not all_devices():
+        return Availability(False, NO_PLATFORM_REASON, NO_PLATFORM_FIX)
+    try:
+        p, d = select_device(spec, "opencl")
+    except UserError as exc:
+        return Availability(False, str(exc), "pick another device")
+    return Availability(True, detail=device_label(p, d) + (f"; ICD: {ICD_NOTE}" if ICD_NOTE else ""))
+
+
+# --------------------------------------------------------------------------- contexts, programs
+
+_CONTEXTS: dict[int, tuple[cl.Context, cl.CommandQueue]] = {}
+_PROGRAMS: dict[tuple, cl.Program] = {}
+
+
+def context_for(d: cl.Device) -> tuple[cl.Context, cl.CommandQueue]:
+    """The process-wide (context, profiling queue) of device ``d``."""
+    key = d.int_ptr
+    if key not in _CONTEXTS:
+        ctx = cl.Context([d])
+        queue = cl.CommandQueue(ctx, properties=cl.command_queue_properties.PROFILING_ENABLE)
+        _CONTEXTS[key] = (ctx, queue)
+    return _CONTEXTS[key]
+
+
+@functools.lru_cache(maxsize=None)
+def kernel_source(filename: str) -> str:
+    """Text of ``renderers/<filename>`` (package data, so it ships in the wheel)."""
+    return resources.files("renderers").joinpath(filename).read_text()
+
+
+def build_options(defines: dict) -> tuple[str, ...]:
+    return tuple(f"-D{k}={v}" for k, v in sorted(defines.items())) + ("-cl-std=CL1.2",)
+
+
+def get_program(ctx: cl.Context, source: str, defines: dict) -> tuple[cl.Program, float, bool]:
+    """(program, compile seconds, was cached) for ``source`` built with ``defines``.
+
+    Cached per (context, source hash, options) for the life of the process.
+    """
+    options = build_options(defines)
+    key = (ctx.int_ptr, hashlib.sha256(source.encode()).hexdigest(), options)
+    if key in _PROGRAMS:
+        return _PROGRAMS[key], 0.0, True
+    t0 = time.perf_counter()
+    prog = cl.Program(ctx, source).build(options=list(options))
+    compile_s = time.perf_counter() - t0
+    _PROGRAMS[key] = prog
+    return prog, compile_s, False
+
+
+def program_cache_size() -> int:
+    return len(_PROGRAMS)
+
+
+# --------------------------------------------------------------------------- renderer base
+
+
+class OpenCLRenderer(Renderer):
+    """Common device handling, buffers and launch/timing code of the OpenCL renderers.
+
+    Subclasses implement ``build`` (calling ``_open_device`` and ``_program``) and supply
+    ``_launch(kernel_name, n, extra_args, counters)``-compatible kernels whose first arguments
+    are (n, origins, directions, tmin, tmax) and whose outputs follow the scene arguments.
+    """
+
+    capabilities = Capabilities(robust_watertight=False, counters=True, device="opencl",
+                                float64=False, exact_tmin=True)
+    COMMON_PARAMS = {
+        "device": Param(str, "auto", DEVICE_DOC),
+        "work_group_size": Param(int, 0, WORK_GROUP_DOC, minimum=0, maximum=1024),
+    }
+
+    def __init__(self, **params):
+        super().__init__(**params)
+        self._dev = None
+        self._built = False
+        self.last_timing: dict[str, float] = {}
+        self._ray_bufs: dict[str, tuple[int, cl.Buffer]] = {}
+
+    @classmethod
+    def probe(cls) -> Availability:
+        return probe_device("auto")
+
+    # ---- helpers for subclasses
+    def _open_device(self) -> dict:
+        p, d = select_device(self.params["device"], self.name)
+        self._platform, self._dev = p, d
+        self._ctx, self._queue = context_for(d)
+        self._is_gpu = _is(d, cl.device_type.GPU)
+        wg = self.params["work_group_size"]
+        if wg and wg > d.max_work_group_size:
+            raise UserError(f"{self.name}: parameter work_group_size: {wg} exceeds the device's "
+                            f"maximum {d.max_work_group_size} ({d.name.strip()}). Use a smaller value or 0.")
+        self._local = (wg or 64) if (wg or self._is_gpu) else None
+        info = device_info(p, d)
+        if ICD_NOTE:
+            info["icd"] = ICD_NOTE
+        info["work_group_size"] = self._local or "driver"
+        return info
+
+    def _program(self, filename: str, defines: dict) -> tuple[cl.Program, float, bool]:
+        return get_program(self._ctx, kernel_source(filename), defines)
+
+    def _upload(self, arr: np.ndarray) -> cl.Buffer:
+        """A read-only device copy of ``arr`` (at least 4 bytes: OpenCL forbids empty buffers)."""
+        arr = np.ascontiguousarray(arr)
+        if arr.nbytes == 0:
+            arr = np.zeros(1, np.float32)
+        mf = cl.mem_flags
+        return cl.Buffer(self._ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=arr)
+
+    def _buffer(self, key: str, nbytes: int) -> cl.Buffer:
+        """A reusable per-renderer device buffer of at least ``nbytes`` bytes."""
+        have = self._ray_bufs.get(key)
+        if have is None or have[0] < nbytes:
+            have = (max(nbytes, 4), cl.Buffer(self._ctx, cl.mem_flags.READ_WRITE, size=max(nbytes, 4)))
+            self._ray_bufs[key] = have
+        return have[1]
+
+    def _require_built(self):
+        if not self._built:
+            raise RuntimeError(f"{self.name}: intersect/occluded called before build()")
+
+    def _global_size(self, n: int) -> int:
+        return -(-n // _PAD) * _PAD
+
+    def _run(self, kernel: cl.Kernel, rays: RayBatch, scene_args: list, outputs: list[tuple[str, np.dtype]]):
+        """Upload ``rays``, run ``kernel`` over them, download ``outputs``; fill ``last_timing``.
+
+        Kernel arguments: (uint n, origins, directions, tmin, tmax, *scene_args, *outputs).
+        Returns the downloaded output arrays in ``outputs`` order.
+        """
+        n = len(rays)
+        q = self._queue
+        t0 = time.perf_counter()
+        bufs = []
+        evs = []
+        for key, arr in (("o", rays.origins), ("d", rays.directions), ("tmin", rays.tmin), ("tmax", rays.tmax)):
+            b = self._buffer(key, arr.nbytes)
+            evs.append(cl.enqueue_copy(q, b, arr, is_blocking=False))
+            bufs.append(b)
+        out_bufs = [self._buffer("out_" + name, n * np.dtype(dt).itemsize) for name, dt in outputs]
+        cl.wait_for_events(evs)
+        t1 = time.perf_counter()
+        kernel.set_args(np.uint32(n), *bufs, *scene_args, *out_bufs)
+        ev = cl.enqueue_nd_range_kernel(q, kernel, (self._global_size(n),),
+                                        None if self._local is None else (self._local,))
+        ev.wait()
+        t2 = time.perf_counter()
+        results = []
+        for (name, dt), b in zip(outputs, out_bufs):
+            host = np.empty(n, dt)
+            cl.enqueue_copy(q, host, b, is_blocking=True)
+            results.append(host)
+        t3 = time.perf_counter()
+        try:
+            kernel_event_s = (ev.profile.end - ev.profile.start) * 1e-9
+        except cl.Error:
+            kernel_event_s = t2 - t1
+        self.last_timing = {"rays": n, "upload_s": t1 - t0, "kernel_s": kernel_event_s,
+                            "kernel_wall_s": t2 - t1, "download_s": t3 - t2, "total_s": t3 - t0}
+        return results
+
+    def _hits(self, t, prim, u, v, nodes=None, tris=None) -> Hits:
+        miss = prim < 0
+        t[miss] = np.inf
+        u[miss] = 0.0
+        v[miss] = 0.0
+        return Hits(t, prim, u, v, nodes, tris)
+
+    def close(self) -> None:
+        self._ray_bufs.clear()
+        self._built = False
+
+
+__all__ = [
+    "BuildInfo", "OpenCLRenderer", "all_devices", "context_for", "device_info", "device_label",
+    "find_nvidia_opencl_lib", "get_program", "kernel_source", "probe_device", "registered_icds", "select_device",
+    "setup_nvidia_icd", "write_icd_folder", "ICD_NOTE", "cl",
+]

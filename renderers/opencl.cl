@@ -1,0 +1,119 @@
+// raybench `opencl`: brute-force ray casting, one work-item per ray (the paper's "GPU" row).
+//
+// The triangle test is also used by `opencl-kd`, which prepends this file with
+// -DRAYBENCH_TRIANGLE_ONLY so that only the shared part below is compiled there.
+//
+// Triangles: three float4 per triangle, [p0, e1 = p1 - p0, e2 = p2 - p0] (w unused), so each
+// triangle is three aligned 16-byte loads and no per-test subtraction.
+// Rays: structure of arrays, origins/directions as packed float triples (vload3).
+//
+// IEEE semantics on purpose: no fast-math, no FMA contraction, so that the NaN-rejecting
+// comparisons hold and results match the float32 numba renderers (renderers/_numba_tri.py)
+// operation for operation.
+#pragma OPENCL FP_CONTRACT OFF
+
+#ifdef COUNTERS
+#define COUNT(x) ((x)++)
+#else
+#define COUNT(x)
+#endif
+
+// Möller–Trumbore, float32. Returns 1 and writes t, u, v on a hit with tmin <= t <= tmax.
+// Every rejection is written `!(lo <= x && x <= hi)`, so a NaN (a determinant that underflows
+// to a subnormal makes 1/det infinite, and 0 * inf is NaN) rejects instead of slipping through.
+inline int tri_hit(float ox, float oy, float oz, float dx, float dy, float dz, float tmin,
+                   float tmax, __global const float4 *tri, uint i, float *t_out, float *u_out,
+                   float *v_out) {
+    const float4 p0 = tri[3 * i];
+    const float4 e1 = tri[3 * i + 1];
+    const float4 e2 = tri[3 * i + 2];
+    // pvec = d x e2, written out so the operation order matches _numba_tri.py
+    const float px = dy * e2.z - dz * e2.y;
+    const float py = dz * e2.x - dx * e2.z;
+    const float pz = dx * e2.y - dy * e2.x;
+    const float det = e1.x * px + e1.y * py + e1.z * pz;
+    if (det == 0.0f) return 0;
+    const float inv = 1.0f / det;
+    const float tx = ox - p0.x;
+    const float ty = oy - p0.y;
+    const float tz = oz - p0.z;
+    const float u = (tx * px + ty * py + tz * pz) * inv;
+    if (!(u >= 0.0f && u <= 1.0f)) return 0;
+    // qvec = tvec x e1
+    const float qx = ty * e1.z - tz * e1.y;
+    const float qy = tz * e1.x - tx * e1.z;
+    const float qz = tx * e1.y - ty * e1.x;
+    const float v = (dx * qx + dy * qy + dz * qz) * inv;
+    if (!(v >= 0.0f && u + v <= 1.0f)) return 0;
+    const float t = (e2.x * qx + e2.y * qy + e2.z * qz) * inv;
+    if (!(t >= tmin && t <= tmax)) return 0;
+    *t_out = t;
+    *u_out = u;
+    *v_out = v;
+    return 1;
+}
+
+#ifndef RAYBENCH_TRIANGLE_ONLY
+
+// Closest hit over all m triangles. Ties in t keep the lowest triangle index (first found).
+__kernel void intersect_brute(const uint n, __global const float *org, __global const float *dir,
+                              __global const float *tmin_a, __global const float *tmax_a,
+                              __global const float4 *tris, const uint m,
+                              __global float *t_out, __global int *prim_out,
+                              __global float *u_out, __global float *v_out
+#ifdef COUNTERS
+                              , __global int *nodes_out, __global int *tris_out
+#endif
+) {
+    const uint gid = get_global_id(0);
+    if (gid >= n) return;
+    const float3 o = vload3(gid, org);
+    const float3 d = vload3(gid, dir);
+    const float tmin = tmin_a[gid];
+    float best = tmax_a[gid];
+    int prim = -1;
+    float bu = 0.0f, bv = 0.0f;
+    int ntris = 0;
+    for (uint i = 0; i < m; ++i) {
+        float t, u, v;
+        COUNT(ntris);
+        if (tri_hit(o.x, o.y, o.z, d.x, d.y, d.z, tmin, best, tris, i, &t, &u, &v)
+            && (prim < 0 || t < best)) {
+            best = t;
+            prim = (int)i;
+            bu = u;
+            bv = v;
+        }
+    }
+    t_out[gid] = prim >= 0 ? best : INFINITY;
+    prim_out[gid] = prim;
+    u_out[gid] = bu;
+    v_out[gid] = bv;
+#ifdef COUNTERS
+    nodes_out[gid] = 0;
+    tris_out[gid] = ntris;
+#endif
+}
+
+// Any hit with tmin <= t <= tmax: stops at the first.
+__kernel void occluded_brute(const uint n, __global const float *org, __global const float *dir,
+                             __global const float *tmin_a, __global const float *tmax_a,
+                             __global const float4 *tris, const uint m, __global uchar *occ_out) {
+    const uint gid = get_global_id(0);
+    if (gid >= n) return;
+    const float3 o = vload3(gid, org);
+    const float3 d = vload3(gid, dir);
+    const float tmin = tmin_a[gid];
+    const float tmax = tmax_a[gid];
+    uchar occ = 0;
+    for (uint i = 0; i < m; ++i) {
+        float t, u, v;
+        if (tri_hit(o.x, o.y, o.z, d.x, d.y, d.z, tmin, tmax, tris, i, &t, &u, &v)) {
+            occ = 1;
+            break;
+        }
+    }
+    occ_out[gid] = occ;
+}
+
+#endif  // RAYBENCH_TRIANGLE_ONLY

@@ -1,0 +1,91 @@
+"""``opencl``: brute-force ray casting in OpenCL, one work-item per ray (the paper's "GPU" row).
+
+Every ray tests every triangle (float32 Möller–Trumbore, the same NaN-safe rejections as
+``renderers/_numba_tri.py``), so the cost is O(rays × triangles): the baseline that shows what
+the KD-tree buys on the same device. Kernels: ``renderers/opencl.cl`` (``intersect_brute``,
+``occluded_brute``), built once per device and cached for the process (``renderers/_opencl.py``).
+
+Choices and reasons:
+- Triangles are uploaded once in ``build`` as three float4 per triangle [p0, e1, e2]: aligned
+  16-byte loads, no per-test subtraction.
+- Closest-hit ties in t keep the lowest triangle index; the any-hit kernel stops at the first hit.
+- Counters (``Hits.tris`` = triangles tested, ``Hits.nodes`` = 0) come from a second program
+  compiled with ``-D COUNTERS``, only when ``intersect(rays, counters=True)`` asks for them.
+- Timing: ``BuildInfo.extra["upload_s"]`` is the triangle upload; ``BuildInfo.compile_s`` the
+  kernel compile (0 when the program came from the cache); ``self.last_timing`` holds the last
+  call's ray upload, kernel (profiling event) and download seconds.
+
+Parameters:
+    device : str, default "auto" — "auto" (first GPU, else the CPU through PoCL), "gpu", "cpu",
+        or a case-insensitive substring of the device or platform name.
+    work_group_size : int, default 0 — 0 = 64 on GPUs and the driver's choice on CPUs.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from harness.contract import BuildInfo, Hits, RayBatch
+from renderers._opencl import OpenCLRenderer
+
+KERNEL_FILE = "opencl.cl"
+
+
+def pack_triangles_float4(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(m, 12) float32 rows [p0, 0, e1, 0, e2, 0] (three float4 per triangle)."""
+    tri = vertices[faces].astype(np.float32)
+    out = np.zeros((len(faces), 12), np.float32)
+    out[:, 0:3] = tri[:, 0]
+    out[:, 4:7] = tri[:, 1] - tri[:, 0]
+    out[:, 8:11] = tri[:, 2] - tri[:, 0]
+    return out
+
+
+class OpenCL(OpenCLRenderer):
+    name = "opencl"
+    PARAMS = dict(OpenCLRenderer.COMMON_PARAMS)
+
+    def build(self, scene) -> BuildInfo:
+        t0 = time.perf_counter()
+        info = self._open_device()
+        prog, compile_s, cached = self._program(KERNEL_FILE, {})
+        self._m = int(scene.n_triangles)
+        t_up = time.perf_counter()
+        packed = pack_triangles_float4(np.asarray(scene.vertices, np.float32),
+                                       np.asarray(scene.faces, np.int32))
+        self._tris = self._upload(packed)
+        self._queue.finish()
+        upload_s = time.perf_counter() - t_up
+        self._built = True
+        info.update(upload_s=upload_s, program_cached=cached)
+        return BuildInfo(build_s=time.perf_counter() - t0, accel_bytes=0, compile_s=compile_s,
+                         extra=info)
+
+    def _kernel(self, name: str, counters: bool):
+        prog, _, _ = self._program(KERNEL_FILE, {"COUNTERS": 1} if counters else {})
+        return getattr(prog, name)
+
+    def intersect(self, rays: RayBatch, counters: bool = False) -> Hits:
+        self._require_built()
+        n = len(rays)
+        if n == 0 or self._m == 0:
+            hits = Hits.misses(n)
+            if counters:
+                hits = Hits(hits.t, hits.prim, hits.u, hits.v, np.zeros(n, np.int32), np.zeros(n, np.int32))
+            return hits
+        outs = [("t", np.float32), ("prim", np.int32), ("u", np.float32), ("v", np.float32)]
+        if counters:
+            outs += [("nodes", np.int32), ("tris", np.int32)]
+        res = self._run(self._kernel("intersect_brute", counters), rays,
+                        [self._tris, np.uint32(self._m)], outs)
+        return self._hits(*res)
+
+    def occluded(self, rays: RayBatch) -> np.ndarray:
+        self._require_built()
+        n = len(rays)
+        if n == 0 or self._m == 0:
+            return np.zeros(n, bool)
+        (occ,) = self._run(self._kernel("occluded_brute", False), rays,
+                           [self._tris, np.uint32(self._m)], [("occ", np.uint8)])
+        return occ.astype(bool)

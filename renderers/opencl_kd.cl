@@ -1,0 +1,184 @@
+// raybench `opencl-kd`: iterative traversal of the flattened KD-tree (renderers/_kdtree.py
+// layout, uploaded as-is), one work-item per ray (the paper's "GPU + KD-tree" row).
+//
+// Compiled after opencl.cl (built with -DRAYBENCH_TRIANGLE_ONLY), which supplies tri_hit().
+// Build-time defines:
+//   STACK_SIZE  entries of the private traversal stack = tree max_depth + 1, set per tree by
+//               the host, which refuses trees deeper than its hard cap before any launch.
+//   COUNTERS    (optional) count nodes visited and triangles tested per ray.
+//
+// Node layout (8 bytes, depth-first, root = 0):
+//   interior: x = float bits of the split, y = axis | (above_child << 2), below child = i + 1
+//   leaf    : y = 3 | (n_prims << 2), x = first entry of the leaf's range
+// Triangles are uploaded in leaf order (tris[j] is triangle tri_index[j]), so a leaf's tests
+// read one contiguous run with no indirection; tri_index is read once, for the final hit.
+//
+// Traversal is pbrt's KdTreeAccel::Intersect made iterative, with two changes:
+//   - early exit only when the closest hit so far lies within the current node's interval
+//     (a hit in a leaf beyond the leaf's far plane can still be beaten by a nearer leaf);
+//     the paper's Algorithm 1 returns the first leaf's hit, which can be a non-closest one.
+//   - the near child is picked by the direction's sign (below if d > 0, above if d < 0); for
+//     t >= 0 this is pbrt's belowFirst rule (o < split || (o == split && d <= 0)). A plane hit
+//     exactly at an end of the interval visits both children, and a ray lying in the split
+//     plane (d == 0, o == split) visits both with its whole interval (the builder may put a
+//     triangle touching the plane in either child), and the early exit waits for both.
+// Divisions by zero direction components give +-inf; every comparison on values that can be
+// NaN (0 * inf at a slab boundary) is written so that NaN keeps the wider interval.
+
+#ifndef STACK_SIZE
+#error "STACK_SIZE must be defined (tree max_depth + 1)"
+#endif
+
+#define KD_LEAF 3u
+// pbrt's gamma(3) = 3 eps / (1 - 3 eps): the slab test's far distance is widened by 1 + 2 gamma(3)
+// so a ray grazing the root box at a face or edge is not lost to rounding.
+#define KD_FAR_WIDEN 1.0000007152557373f
+
+#define SEL(a, v) ((a) == 0u ? (v).x : ((a) == 1u ? (v).y : (v).z))
+
+// Returns the reference index (position in leaf order) of the closest hit, -1 for none, or -2
+// if the stack would overflow (cannot happen for a tree of depth < STACK_SIZE; reported, never
+// ignored). any_hit: stop at the first hit.
+inline int kd_traverse(const float3 o, const float3 d, const float tmin, const float tmax,
+                       __global const uint2 *nodes, __global const float4 *tris,
+                       const float3 lo, const float3 hi, const int any_hit,
+                       float *t_best, float *u_best, float *v_best, int *n_nodes, int *n_tris) {
+    const float3 inv = 1.0f / d;
+    // Clip [tmin, tmax] to the root box.
+    float t0 = tmin, tfar = INFINITY;
+    {
+        const float3 a = (lo - o) * inv;
+        const float3 b = (hi - o) * inv;
+        for (uint ax = 0; ax < 3; ++ax) {
+            float n = SEL(ax, a), f = SEL(ax, b);
+            if (n > f) { const float s = n; n = f; f = s; }
+            if (n > t0) t0 = n;        // NaN: keep
+            if (f < tfar) tfar = f;    // NaN: keep
+        }
+    }
+    float t1 = tfar * KD_FAR_WIDEN;
+    if (!(t1 <= tmax)) t1 = tmax;
+    if (!(t0 <= t1)) return -1;
+
+    uint st_node[STACK_SIZE];
+    float st_t0[STACK_SIZE];
+    float st_t1[STACK_SIZE];
+    int sp = 0;
+    uint n_plane = 0;   // in-plane entries on the stack
+    uint node = 0;
+    float best = tmax;
+    int best_ref = -1;
+    float bu = 0.0f, bv = 0.0f;
+    while (1) {
+        // Nodes are visited in order of t: one that starts beyond the closest hit cannot hold a
+        // closer one (pbrt: `if (ray.tMax < tMin) break`).
+        if (best_ref >= 0 && best < t0) break;
+        const uint2 nd = nodes[node];
+        const uint kind = nd.y & 3u;
+        COUNT(*n_nodes);
+        if (kind != KD_LEAF) {
+            const float split = as_float(nd.x);
+            const uint below = node + 1u;
+            const uint above = nd.y >> 2;
+            const float oa = SEL(kind, o);
+            const float da = SEL(kind, d);
+            uint near, far;
+            float tp;
+            if (da == 0.0f) {
+                if (oa < split) { node = below; continue; }
+                if (oa > split) { node = above; continue; }
+                near = below; far = above; tp = t0;    // in the plane: both, whole interval
+            } else {
+                tp = (split - oa) * SEL(kind, inv);
+                near = da > 0.0f ? below : above;
+                far = da > 0.0f ? above : below;
+                if (tp > t1) { node = near; continue; }
+                if (tp < t0) { node = far; continue; }
+            }
+            if (sp >= STACK_SIZE) return -2;
+            // An in-plane ray gives both children the same interval, so while such an entry
+            // is pending a hit in the near child does not rule out a closer one in the far
+            // child: the early exit below waits until it is popped (flag in bit 31).
+            const uint in_plane = da == 0.0f;
+            st_node[sp] = far | (in_plane << 31);
+            st_t0[sp] = tp;
+            st_t1[sp] = t1;
+            ++sp;
+            n_plane += in_plane;
+            node = near;
+            if (!in_plane) t1 = tp;
+            continue;
+        }
+        const uint first = nd.x;
+        const uint count = nd.y >> 2;
+        for (uint j = first; j < first + count; ++j) {
+            float t, u, v;
+            COUNT(*n_tris);
+            if (tri_hit(o.x, o.y, o.z, d.x, d.y, d.z, tmin, best, tris, j, &t, &u, &v)
+                && (best_ref < 0 || t < best)) {
+                best = t;
+                best_ref = (int)j;
+                bu = u;
+                bv = v;
+                if (any_hit) {
+                    *t_best = best;
+                    return best_ref;
+                }
+            }
+        }
+        // The closest hit so far lies within this node: every node still on the stack starts
+        // at or beyond this node's far end.
+        if (best_ref >= 0 && best <= t1 && n_plane == 0) break;
+        if (sp == 0) break;
+        --sp;
+        node = st_node[sp] & 0x7fffffffu;
+        n_plane -= st_node[sp] >> 31;
+        t0 = st_t0[sp];
+        t1 = st_t1[sp];
+    }
+    *t_best = best;
+    *u_best = bu;
+    *v_best = bv;
+    return best_ref;
+}
+
+__kernel void intersect_kd(const uint n, __global const float *org, __global const float *dir,
+                           __global const float *tmin_a, __global const float *tmax_a,
+                           __global const uint2 *nodes, __global const float4 *tris,
+                           __global const int *tri_index, const float4 lo, const float4 hi,
+                           __global float *t_out, __global int *prim_out,
+                           __global float *u_out, __global float *v_out
+#ifdef COUNTERS
+                           , __global int *nodes_out, __global int *tris_out
+#endif
+) {
+    const uint gid = get_global_id(0);
+    if (gid >= n) return;
+    float t = INFINITY, u = 0.0f, v = 0.0f;
+    int n_nodes = 0, n_tris = 0;
+    const int ref = kd_traverse(vload3(gid, org), vload3(gid, dir), tmin_a[gid], tmax_a[gid],
+                                nodes, tris, lo.xyz, hi.xyz, 0, &t, &u, &v, &n_nodes, &n_tris);
+    t_out[gid] = ref >= 0 ? t : INFINITY;
+    prim_out[gid] = ref >= 0 ? tri_index[ref] : ref;   // -2 flags a stack overflow to the host
+    u_out[gid] = ref >= 0 ? u : 0.0f;
+    v_out[gid] = ref >= 0 ? v : 0.0f;
+#ifdef COUNTERS
+    nodes_out[gid] = n_nodes;
+    tris_out[gid] = n_tris;
+#endif
+}
+
+// occ_out: 1 = a hit with tmin <= t <= tmax, 0 = none, 2 = stack overflow (host raises).
+__kernel void occluded_kd(const uint n, __global const float *org, __global const float *dir,
+                          __global const float *tmin_a, __global const float *tmax_a,
+                          __global const uint2 *nodes, __global const float4 *tris,
+                          __global const int *tri_index, const float4 lo, const float4 hi,
+                          __global uchar *occ_out) {
+    const uint gid = get_global_id(0);
+    if (gid >= n) return;
+    float t = INFINITY, u = 0.0f, v = 0.0f;
+    int n_nodes = 0, n_tris = 0;
+    const int ref = kd_traverse(vload3(gid, org), vload3(gid, dir), tmin_a[gid], tmax_a[gid],
+                                nodes, tris, lo.xyz, hi.xyz, 1, &t, &u, &v, &n_nodes, &n_tris);
+    occ_out[gid] = ref >= 0 ? 1 : (ref == -2 ? 2 : 0);
+}

@@ -1,0 +1,169 @@
+"""``opencl-kd``: OpenCL traversal of the flattened KD-tree (the paper's "GPU + KD-tree" row).
+
+The tree is the one ``kd-cpu`` uses: ``renderers._kdtree.build_kdtree`` builds it on the host
+(same parameters as ``kd-cpu``) and its flat arrays are uploaded as they are; there is no
+second builder. Kernels: ``renderers/opencl_kd.cl`` (``intersect_kd``, ``occluded_kd``) on top
+of the triangle test in ``renderers/opencl.cl``.
+
+Choices and reasons:
+- Iterative traversal, near child first, the interval clipped at each split plane, with a
+  fixed-size stack in private memory whose size is a compile-time define, ``STACK_SIZE =
+  tree.max_depth + 1`` (one pending far child per level, plus one spare). One program per stack
+  size, cached. A tree deeper than ``MAX_STACK - 1`` is a UserError in ``build``, before any
+  launch; the kernel also checks every push and the host raises if it ever reports an overflow,
+  so a wrong depth can never overflow silently. The cap keeps the per-ray stack (12 bytes an
+  entry) at most 768 bytes, beyond which GPU occupancy collapses.
+- Closest hit: early exit only once the closest hit so far lies within the current node's
+  interval, which keeps the result the true closest hit (the paper's Algorithm 1 stops at the
+  first leaf with a hit, which can be a farther triangle that straddles into a nearer leaf).
+  Any hit (``occluded``): stops at the first hit in [tmin, tmax].
+- Split-plane ties follow pbrt: the near child is the one the ray enters first (for t >= 0 the
+  same as pbrt's belowFirst rule); a plane hit exactly at an end of the interval visits both
+  children; a ray lying in a split plane visits both with its whole interval.
+- Triangles are uploaded in leaf order (``tris[j]`` is triangle ``tri_index[j]``, three float4
+  [p0, e1, e2] each), so a leaf's tests read one contiguous run without an indirection;
+  ``tri_index`` is read once per ray, for the final hit. Costs ``tri_refs × 48`` bytes of
+  device memory (``BuildInfo.extra["device_bytes"]``).
+- Counters (``Hits.nodes``: nodes visited, ``Hits.tris``: triangle tests) exist only in a
+  program compiled with ``-D COUNTERS``, used only for ``intersect(rays, counters=True)``.
+- Timing: ``BuildInfo.extra`` has ``tree_build_s`` (host build) and ``upload_s`` (nodes, index,
+  triangles); ``BuildInfo.compile_s`` the kernel compile (0 if cached); ``self.last_timing`` the
+  last call's ray upload, kernel (profiling event) and download seconds.
+
+Parameters:
+    device : str, default "auto" — "auto" (first GPU, else the CPU through PoCL), "gpu", "cpu",
+        or a case-insensitive substring of the device or platform name.
+    work_group_size : int, default 0 — 0 = 64 on GPUs and the driver's choice on CPUs.
+    split : str, default "sah" — "sah" or "median" (the paper's spatial median), as kd-cpu.
+    max_depth : int or null, default null — deepest leaf; null = the builder's default
+        (round(8 + 1.3 log2 N) for SAH, 8 for median). Trees deeper than 63 are refused.
+    leaf_size : int, default 1 — a node with this many triangles or fewer becomes a leaf.
+    traversal_cost, intersection_cost, empty_bonus : float, defaults 1.0, 1.5, 0.5 — SAH cost
+        model (ignored by "median").
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from harness.contract import BuildInfo, Hits, Param, RayBatch
+from harness.errors import UserError
+from renderers._kdtree import build_kdtree
+from renderers._opencl import OpenCLRenderer, cl, get_program, kernel_source
+from renderers.opencl import KERNEL_FILE as TRI_KERNEL_FILE
+from renderers.opencl import pack_triangles_float4
+
+KERNEL_FILE = "opencl_kd.cl"
+# Hard cap on the private traversal stack (entries); see the module docstring.
+MAX_STACK = 64
+
+
+def stack_size_for(max_depth: int, renderer: str = "opencl-kd") -> int:
+    """STACK_SIZE define for a tree whose deepest leaf is at ``max_depth`` (root = 0).
+
+    Raises UserError before any launch when the tree is deeper than the kernel can hold.
+    """
+    size = int(max_depth) + 1
+    if size > MAX_STACK:
+        raise UserError(
+            f"{renderer}: the KD-tree is {max_depth} levels deep but the kernel's traversal stack "
+            f"holds at most {MAX_STACK} entries (depth <= {MAX_STACK - 1}). Lower max_depth to "
+            f"{MAX_STACK - 1} or less.")
+    return size
+
+
+class OpenCLKd(OpenCLRenderer):
+    name = "opencl-kd"
+    PARAMS = dict(
+        OpenCLRenderer.COMMON_PARAMS,
+        split=Param(str, "sah", "split rule: 'sah' or 'median' (the paper's spatial median)",
+                    choices=("sah", "median")),
+        max_depth=Param(int, None, "deepest leaf (root = 0); null = the builder's default",
+                        minimum=0, nullable=True),
+        leaf_size=Param(int, 1, "a node with this many triangles or fewer becomes a leaf", minimum=1),
+        traversal_cost=Param(float, 1.0, "SAH cost of one traversal step", minimum=0.0),
+        intersection_cost=Param(float, 1.5, "SAH cost of one triangle test", minimum=0.0),
+        empty_bonus=Param(float, 0.5, "SAH bonus for an empty child, in [0, 1)", minimum=0.0, maximum=1.0),
+    )
+
+    def build(self, scene) -> BuildInfo:
+        t0 = time.perf_counter()
+        p = self.params
+        tree = build_kdtree(np.asarray(scene.vertices, np.float32), np.asarray(scene.faces, np.int32),
+                            split=p["split"], max_depth=p["max_depth"], leaf_size=p["leaf_size"],
+                            traversal_cost=p["traversal_cost"], intersection_cost=p["intersection_cost"],
+                            empty_bonus=p["empty_bonus"])
+        tree_s = time.perf_counter() - t0
+        return self._build_from_tree(scene, tree, t0, tree_s)
+
+    def _build_from_tree(self, scene, tree, t0: float | None = None, tree_s: float = 0.0) -> BuildInfo:
+        """Upload ``tree`` (any object with the FlatKdTree fields) for ``scene``; tests call it
+        with hand-built trees."""
+        t0 = time.perf_counter() if t0 is None else t0
+        stack = stack_size_for(tree.max_depth, self.name)
+        info = self._open_device()
+        self._stack = stack
+        prog, compile_s, cached = self._program_for(counters=False)
+        t_up = time.perf_counter()
+        nodes = np.ascontiguousarray(tree.nodes, np.uint32).reshape(-1, 2)
+        tri_index = np.ascontiguousarray(tree.tri_index, np.int32)
+        packed = pack_triangles_float4(np.asarray(scene.vertices, np.float32),
+                                       np.asarray(scene.faces, np.int32))
+        leaf_tris = np.ascontiguousarray(packed[tri_index]) if len(tri_index) else packed[:0]
+        self._nodes = self._upload(nodes)
+        self._index = self._upload(tri_index)
+        self._tris = self._upload(leaf_tris)
+        self._lo = cl.cltypes.make_float4(*[float(x) for x in tree.lo], 0.0)
+        self._hi = cl.cltypes.make_float4(*[float(x) for x in tree.hi], 0.0)
+        self._queue.finish()
+        upload_s = time.perf_counter() - t_up
+        self._empty = len(tri_index) == 0
+        self._built = True
+        info.update(upload_s=upload_s, tree_build_s=tree_s, program_cached=cached, stack_size=stack,
+                    device_bytes=int(nodes.nbytes + tri_index.nbytes + leaf_tris.nbytes))
+        return BuildInfo(
+            build_s=time.perf_counter() - t0, accel_bytes=int(nodes.nbytes + tri_index.nbytes),
+            nodes=int(len(nodes)), leaves=int(tree.n_leaves), empty_leaves=int(tree.n_empty_leaves),
+            max_depth=int(tree.max_depth), mean_leaf_tris=float(tree.mean_leaf_tris),
+            tri_refs=int(tree.tri_refs), compile_s=compile_s, extra=info)
+
+    def _program_for(self, counters: bool):
+        defines = {"RAYBENCH_TRIANGLE_ONLY": 1, "STACK_SIZE": self._stack}
+        if counters:
+            defines["COUNTERS"] = 1
+        source = kernel_source(TRI_KERNEL_FILE) + "\n" + kernel_source(KERNEL_FILE)
+        return get_program(self._ctx, source, defines)
+
+    def _scene_args(self) -> list:
+        return [self._nodes, self._tris, self._index, self._lo, self._hi]
+
+    def intersect(self, rays: RayBatch, counters: bool = False) -> Hits:
+        self._require_built()
+        n = len(rays)
+        if n == 0 or self._empty:
+            hits = Hits.misses(n)
+            if counters:
+                hits = Hits(hits.t, hits.prim, hits.u, hits.v, np.zeros(n, np.int32), np.zeros(n, np.int32))
+            return hits
+        outs = [("t", np.float32), ("prim", np.int32), ("u", np.float32), ("v", np.float32)]
+        if counters:
+            outs += [("nodes", np.int32), ("tris", np.int32)]
+        prog, _, _ = self._program_for(counters)
+        res = self._run(prog.intersect_kd, rays, self._scene_args(), outs)
+        if np.any(res[1] == -2):
+            raise RuntimeError(f"{self.name}: traversal stack overflow (STACK_SIZE={self._stack}) "
+                               f"on {int(np.sum(res[1] == -2))} rays: the tree is deeper than its max_depth")
+        return self._hits(*res)
+
+    def occluded(self, rays: RayBatch) -> np.ndarray:
+        self._require_built()
+        n = len(rays)
+        if n == 0 or self._empty:
+            return np.zeros(n, bool)
+        prog, _, _ = self._program_for(False)
+        (occ,) = self._run(prog.occluded_kd, rays, self._scene_args(), [("occ", np.uint8)])
+        if np.any(occ == 2):
+            raise RuntimeError(f"{self.name}: traversal stack overflow (STACK_SIZE={self._stack}) "
+                               f"on {int(np.sum(occ == 2))} rays: the tree is deeper than its max_depth")
+        return occ == 1

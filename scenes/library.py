@@ -1,0 +1,146 @@
+"""One front door to every scene: generators by name, mesh/NFF files by path, decimation.
+
+- `GENERATORS`: name -> function(**params) -> Scene (see `scenes.generators`).
+- `build_scene(...)`: what a suite config describes (exactly one of ``generator`` or ``file``,
+  plus ``triangles``, ``seed``, ``decimate``, resolution and generator parameters). Unknown
+  names and parameters are one-line `UserError`s that list the valid ones; nothing falls back.
+- `from_spec("cornell" | "blob:100000" | "path/to/mesh.ply")`: what the CLI's ``--scene`` takes.
+  A spec names a generator when it is one of `GENERATORS` (optionally ``name:N`` with N the
+  triangle count, or ``name:key=value,key=value``), otherwise a file path.
+- `decimate(scene, target)`: quadric decimation (fast-simplification), so a user's own dragon
+  gives the paper's tiny/small/medium/large variants.
+"""
+from __future__ import annotations
+
+import inspect
+from pathlib import Path
+
+from harness.errors import UserError
+from scenes import generators, loaders
+from scenes.decimate import decimate as _decimate
+from scenes.model import Scene
+
+GENERATORS = {
+    "cornell": generators.cornell,
+    "blob": generators.blob,
+    "tetra": generators.tetra,
+    "mount": generators.mount,
+    "soup": generators.soup,
+    "sphere": generators.sphere,
+}
+
+decimate = _decimate  # public name: library.decimate(scene, target)
+
+__all__ = ["GENERATORS", "build_scene", "from_spec", "decimate", "generator_params"]
+
+
+def generator_params(name: str) -> list[str]:
+    """Keyword parameters accepted by generator ``name``."""
+    return list(inspect.signature(GENERATORS[name]).parameters)
+
+
+def _call_generator(name: str, params: dict) -> Scene:
+    if name not in GENERATORS:
+        raise UserError(f"scene generator '{name}' is unknown (known: {', '.join(GENERATORS)}). "
+                        f"Check the name, or give a mesh file instead.")
+    accepted = generator_params(name)
+    unknown = sorted(set(params) - set(accepted))
+    if unknown:
+        shown = ", ".join(p for p in accepted if p not in ("width", "height"))
+        raise UserError(f"scene generator '{name}': unknown parameter(s) {', '.join(unknown)} "
+                        f"(accepted: {shown}). Check the spelling.")
+    return GENERATORS[name](**params)
+
+
+def build_scene(name: str | None = None, generator: str | None = None, file: str | Path | None = None,
+                triangles: int | None = None, seed: int = 0, base_dir: str | Path | None = None,
+                decimate: int | None = None, width: int | None = None, height: int | None = None,
+                **params) -> Scene:
+    """Build one scene.
+
+    name : scene name in results (default: the generator's or file's own name).
+    generator : a key of `GENERATORS`; file : mesh/NFF path (exactly one of the two).
+    triangles : requested triangle count (generators; for a file it means ``decimate=triangles``).
+    seed : random seed for the generators that use one.
+    base_dir : directory relative ``file`` paths are resolved from (a config's folder; default cwd).
+    decimate : target triangle count for quadric decimation of the result.
+    width, height : image size override (NFF files keep their view; only the resolution changes).
+    params : further generator parameters (e.g. ``amplitude`` for blob, ``sf`` for tetra).
+    """
+    if (generator is None) == (file is None):
+        raise UserError(f"scene{f' {name!r}' if name else ''}: give exactly one of 'generator' or "
+                        f"'file' (got generator={generator!r}, file={file!r}).")
+    if generator is not None:
+        kw = dict(params)
+        kw["seed"] = seed
+        if triangles is not None:
+            kw["triangles"] = triangles
+        if width is not None:
+            kw["width"] = width
+        if height is not None:
+            kw["height"] = height
+        if (triangles is not None and generator in GENERATORS
+                and "triangles" not in generator_params(generator)):
+            raise UserError(f"scene generator '{generator}' has a fixed size and takes no "
+                            f"'triangles' (got {triangles}). Remove it, or use 'decimate'.")
+        scene = _call_generator(generator, kw)
+    else:
+        if params:
+            raise UserError(f"scene file {file}: unknown parameter(s) {', '.join(sorted(params))} "
+                            f"(a file scene accepts name, triangles/decimate, width, height). Check the spelling.")
+        if triangles is not None:
+            # For a file, a triangle count can only be reached by decimation: same meaning.
+            if decimate is not None and decimate != triangles:
+                raise UserError(f"scene file {file}: triangles={triangles} and decimate={decimate} "
+                                f"disagree. Give one of them.")
+            decimate = triangles
+        path = Path(file).expanduser()
+        if not path.is_absolute():
+            root = Path(base_dir) if base_dir is not None else Path.cwd()
+            resolved = (root / path).resolve()
+            if not resolved.exists():
+                raise UserError(f"{resolved}: mesh file not found (given as '{file}'; relative paths "
+                                f"are resolved from base_dir {root}). Check the path.")
+            path = resolved
+        scene = loaders.load_mesh(path, width=width, height=height)
+    if decimate is not None:
+        scene = _decimate(scene, decimate)
+    if name:
+        scene = scene.replace(name=str(name))
+    return scene
+
+
+def _parse_value(text: str):
+    for conv in (int, float):
+        try:
+            return conv(text)
+        except ValueError:
+            pass
+    return text
+
+
+def from_spec(spec: str, width: int | None = None, height: int | None = None) -> Scene:
+    """Scene from a CLI spec: ``cornell``, ``blob:100000``, ``tetra:sf=5`` or a file path."""
+    spec = str(spec)
+    head, sep, tail = spec.partition(":")
+    if head in GENERATORS and not Path(spec).exists():
+        params: dict = {}
+        if sep:
+            for item in tail.split(","):
+                key, eq, val = item.partition("=")
+                if eq:
+                    params[key.strip()] = _parse_value(val.strip())
+                else:
+                    try:
+                        params["triangles"] = int(item)
+                    except ValueError:
+                        raise UserError(f"--scene {spec}: expected '{head}:N' (triangle count) or "
+                                        f"'{head}:key=value,...', got {item!r}.") from None
+        triangles = params.pop("triangles", None)
+        seed = params.pop("seed", 0)
+        return build_scene(generator=head, triangles=triangles, seed=seed, width=width,
+                           height=height, **params)
+    if not loaders.is_mesh_path(spec) and not Path(spec).exists():
+        raise UserError(f"--scene {spec}: neither a scene generator (known: {', '.join(GENERATORS)}) "
+                        f"nor a mesh file ({', '.join(loaders.SUPPORTED_EXTENSIONS)}).")
+    return loaders.load_mesh(spec, width=width, height=height)

@@ -1,0 +1,321 @@
+"""Mesh files in, a complete `Scene` out: OBJ, PLY, STL, OFF, GLB/GLTF and NFF, optionally gzipped.
+
+Choices and reasons:
+
+- OBJ is read by our own small parser (`read_obj`), not trimesh: trimesh 5.x resolves negative
+  (relative) face indices against the file's final vertex list instead of the vertices read so
+  far (trimesh issue #2364), which wrecks ``cornell_box.obj``. The parser follows the OBJ spec:
+  ``v`` (an optional ``w`` is ignored), ``f`` with positive or negative indices in the ``i``,
+  ``i/t``, ``i//n`` and ``i/t/n`` forms, polygons fan-triangulated, ``usemtl`` + ``mtllib`` diffuse
+  ``Kd`` as per-triangle albedo when the .mtl file exists beside the OBJ (otherwise, or for a
+  material the .mtl lacks, the default 0.8 grey). Everything else (``vt``, ``vn``, ``o``, ``g``,
+  ``s``, ``l``, ...) is ignored: the scene model has no use for it.
+- PLY, STL, OFF, GLB/GLTF go through trimesh with ``process=False`` so that vertices are neither
+  merged nor dropped (a benchmark must see the file's triangles, degenerate ones included). A
+  multi-geometry file (trimesh ``Scene``) is concatenated into one soup with each node's world
+  transform applied; a glTF PBR ``baseColorFactor`` becomes that geometry's albedo.
+- NFF (Standard Procedural Databases) is read by `scenes.nff` and keeps its own view and lights.
+- ``.gz`` on any of these is decompressed in memory first (``bunny.ply.gz``, ``mesh.obj.gz``).
+- Every other file gets the default camera framing the mesh and the default exposed key light
+  (`scenes.defaults`), ambient 0.05, so a bare mesh file is a complete scene.
+- Validation raises a one-line `UserError` naming the file, the problem and the fix: missing file,
+  unknown format, unreadable/corrupt file, no triangles, NaN or infinite coordinates, face index
+  out of range. Degenerate (zero-area) triangles are kept and only counted
+  (`Scene.degenerate_count`): they are a hard case for renderers, not a user mistake.
+"""
+from __future__ import annotations
+
+import gzip
+import io
+import zlib
+from pathlib import Path
+
+import numpy as np
+
+from harness.errors import UserError
+from scenes import defaults
+from scenes.model import Scene
+
+TRIMESH_FORMATS = ("ply", "stl", "off", "glb", "gltf")
+FORMATS = ("obj",) + TRIMESH_FORMATS + ("nff",)
+SUPPORTED_EXTENSIONS = tuple(f".{f}" for f in FORMATS) + tuple(f".{f}.gz" for f in FORMATS)
+
+
+def mesh_format(path: str | Path) -> tuple[str, bool]:
+    """(format, gzipped) from the file name, e.g. ``bunny.ply.gz`` -> ("ply", True).
+
+    Raises UserError for an extension that is not supported, listing the supported ones.
+    """
+    p = Path(path)
+    suffixes = [s.lower() for s in p.suffixes]
+    gz = bool(suffixes) and suffixes[-1] == ".gz"
+    if gz:
+        suffixes = suffixes[:-1]
+    fmt = suffixes[-1][1:] if suffixes else ""
+    if fmt not in FORMATS:
+        shown = "".join(p.suffixes) or "(none)"
+        raise UserError(f"{p}: unknown mesh format '{shown}' (supported: "
+                        f"{', '.join(SUPPORTED_EXTENSIONS)}). Convert the file or rename it "
+                        f"with the right extension.")
+    return fmt, gz
+
+
+def is_mesh_path(spec: str) -> bool:
+    """True when ``spec`` names a file with a supported mesh extension (it need not exist)."""
+    try:
+        mesh_format(spec)
+    except UserError:
+        return False
+    return True
+
+
+def _read_bytes(path: Path, gz: bool) -> bytes:
+    if not path.exists():
+        raise UserError(f"{path}: mesh file not found. Check the path.")
+    if path.is_dir():
+        raise UserError(f"{path}: is a directory, not a mesh file. Name the file itself.")
+    data = path.read_bytes()
+    if gz:
+        try:
+            data = gzip.decompress(data)
+        except (OSError, EOFError, zlib.error) as exc:
+            raise UserError(f"{path}: not a valid gzip file ({exc}). Re-download or re-compress "
+                            f"it, or drop the .gz extension if it is not compressed.") from None
+    return data
+
+
+def validate_mesh(label: str, vertices: np.ndarray, faces: np.ndarray) -> None:
+    """Raise UserError for an empty mesh, NaN/Inf coordinates or out-of-range face indices.
+
+    vertices : (n, 3) float, faces : (m, 3) integer (0-based). Degenerate triangles pass.
+    """
+    n = len(vertices)
+    if len(faces) == 0:
+        raise UserError(f"{label}: the mesh has no triangles ({n} vertices, 0 faces). Check that "
+                        f"the file is a surface mesh, not a point cloud or an empty export.")
+    nan = np.isnan(vertices).any(axis=1)
+    inf = np.isinf(vertices).any(axis=1) & ~nan
+    if nan.any() or inf.any():
+        parts = []
+        if nan.any():
+            parts.append(f"{int(nan.sum())} vertices are NaN (first: vertex {int(np.argmax(nan))})")
+        if inf.any():
+            parts.append(f"{int(inf.sum())} vertices are infinite (first: vertex {int(np.argmax(inf))})")
+        raise UserError(f"{label}: {'; '.join(parts)}. Repair the mesh or remove it from the suite.")
+    faces = np.asarray(faces)
+    bad = ((faces < 0) | (faces >= n)).any(axis=1)
+    if bad.any():
+        first = int(np.argmax(bad))
+        raise UserError(f"{label}: {int(bad.sum())} faces index a vertex out of range (first: face "
+                        f"{first} -> vertices {faces[first].tolist()}, 0-based; the mesh has {n} "
+                        f"vertices). Repair the mesh or remove it from the suite.")
+
+
+# --------------------------------------------------------------------------------------- OBJ
+def _read_mtl(path: Path) -> dict[str, np.ndarray]:
+    """Material name -> Kd (3,) from an .mtl file; {} when it does not exist."""
+    if not path.is_file():
+        return {}
+    out: dict[str, np.ndarray] = {}
+    current = None
+    for line in path.read_text(errors="replace").splitlines():
+        tok = line.split()
+        if not tok:
+            continue
+        if tok[0] == "newmtl" and len(tok) > 1:
+            current = " ".join(tok[1:])
+        elif tok[0] == "Kd" and current is not None and len(tok) >= 4:
+            try:
+                out[current] = np.clip([float(t) for t in tok[1:4]], 0.0, 1.0)
+            except ValueError:
+                raise UserError(f"{path}: bad Kd line {line.strip()!r} in material {current!r}. "
+                                f"Expected three numbers.") from None
+    return out
+
+
+def read_obj(text: str, label: str = "<obj>", base_dir: Path | None = None):
+    """Parse OBJ text.
+
+    Returns (vertices (n, 3) float64, faces (m, 3) int64 0-based, albedo (m, 3) float64 or None).
+    Negative indices are relative to the vertices read so far (OBJ spec), which is what trimesh
+    gets wrong. ``base_dir`` is where ``mtllib`` files are looked up.
+    """
+    verts: list[list[float]] = []
+    tris: list[tuple[int, int, int]] = []
+    tri_mtl: list[int] = []
+    mtl_names: list[str] = []
+    mtl_index: dict[str, int] = {}
+    materials: dict[str, np.ndarray] = {}
+    current = -1  # index into mtl_names, -1 = default albedo
+    for lineno, line in enumerate(text.splitlines(), 1):
+        tok = line.split()
+        if not tok or tok[0].startswith("#"):
+            continue
+        key = tok[0]
+        if key == "v":
+            try:
+                verts.append([float(tok[1]), float(tok[2]), float(tok[3])])
+            except (ValueError, IndexError):
+                raise UserError(f"{label}:{lineno}: bad vertex line {line.strip()[:60]!r}. Expected "
+                                f"'v x y z'.") from None
+        elif key == "f":
+            nv = len(verts)
+            idx = []
+            for t in tok[1:]:
+                head = t.split("/", 1)[0]
+                try:
+                    i = int(head)
+                except ValueError:
+                    raise UserError(f"{label}:{lineno}: bad face index {t!r}. Expected an integer "
+                                    f"vertex index (v, v/t, v//n or v/t/n).") from None
+                if i == 0:
+                    raise UserError(f"{label}:{lineno}: face index 0 is invalid (OBJ indices start "
+                                    f"at 1; negative ones count back from the last vertex).")
+                # OBJ: positive is 1-based absolute, negative is relative to the vertices so far.
+                idx.append(i - 1 if i > 0 else nv + i)
+            if len(idx) < 3:
+                raise UserError(f"{label}:{lineno}: face with {len(idx)} vertices. A face needs at "
+                                f"least 3.")
+            for k in range(1, len(idx) - 1):
+                tris.append((idx[0], idx[k], idx[k + 1]))
+                tri_mtl.append(current)
+        elif key == "usemtl":
+            name = " ".join(tok[1:])
+            if name not in mtl_index:
+                mtl_index[name] = len(mtl_names)
+                mtl_names.append(name)
+            current = mtl_index[name]
+        elif key == "mtllib" and base_dir is not None:
+            # File names may contain spaces; try the whole rest of the line first.
+            rest = line.strip()[len("mtllib"):].strip()
+            for cand in [rest] + tok[1:]:
+                got = _read_mtl(base_dir / cand)
+                if got:
+                    materials.update(got)
+                    break
+    vertices = np.array(verts, dtype=np.float64).reshape(-1, 3)
+    faces = np.array(tris, dtype=np.int64).reshape(-1, 3)
+    albedo = None
+    if materials and any(name in materials for name in mtl_names):
+        table = np.array([materials.get(n, defaults.DEFAULT_ALBEDO) for n in mtl_names]
+                         + [defaults.DEFAULT_ALBEDO], dtype=np.float64)
+        albedo = table[np.asarray(tri_mtl, dtype=np.int64)]  # -1 picks the default (last) row
+    return vertices, faces, albedo
+
+
+# ----------------------------------------------------------------------------------- trimesh
+def _trimesh_geometry(data: bytes, fmt: str, path: Path):
+    """(vertices, faces, albedo or None) for the trimesh formats, world transforms applied."""
+    import trimesh
+
+    resolver = trimesh.resolvers.FilePathResolver(str(path.parent))
+    try:
+        loaded = trimesh.load(io.BytesIO(data), file_type=fmt, process=False, resolver=resolver)
+    except Exception as exc:  # trimesh parsers raise anything (IndexError, ValueError, KeyError...)
+        msg = " ".join(str(exc).split())[:120]
+        raise UserError(f"{path}: cannot read as {fmt.upper()} ({type(exc).__name__}: {msg}). The "
+                        f"file is corrupt or truncated; re-export or re-download it.") from None
+    parts = []
+    if isinstance(loaded, trimesh.Trimesh):
+        parts.append((loaded, np.eye(4)))
+    elif isinstance(loaded, trimesh.Scene):
+        for node in loaded.graph.nodes_geometry:
+            transform, geom_name = loaded.graph[node]
+            geom = loaded.geometry[geom_name]
+            if isinstance(geom, trimesh.Trimesh):
+                parts.append((geom, np.asarray(transform, dtype=np.float64)))
+    if not parts:
+        got = type(loaded).__name__
+        raise UserError(f"{path}: the file holds no triangle mesh (trimesh read a {got}). Check "
+                        f"that the file is a surface mesh, not a point cloud or an empty export.")
+    vs, fs, cols = [], [], []
+    offset = 0
+    any_colour = False
+    for mesh, transform in parts:
+        v = np.asarray(mesh.vertices, dtype=np.float64).reshape(-1, 3)
+        v = v @ transform[:3, :3].T + transform[:3, 3]
+        f = np.asarray(mesh.faces, dtype=np.int64).reshape(-1, 3)
+        colour = _base_colour(mesh)
+        any_colour |= colour is not None
+        cols.append(np.broadcast_to(colour if colour is not None else defaults.DEFAULT_ALBEDO,
+                                    (len(f), 3)))
+        vs.append(v)
+        fs.append(f + offset)
+        offset += len(v)
+    albedo = np.concatenate(cols) if any_colour else None
+    return np.concatenate(vs), np.concatenate(fs), albedo
+
+
+def _base_colour(mesh) -> np.ndarray | None:
+    """A glTF PBR material's baseColorFactor RGB in [0, 1], or None."""
+    material = getattr(getattr(mesh, "visual", None), "material", None)
+    factor = getattr(material, "baseColorFactor", None)
+    if factor is None:
+        return None
+    rgb = np.asarray(factor, dtype=np.float64).reshape(-1)[:3]
+    if rgb.max() > 1.0:  # trimesh stores 8-bit colours
+        rgb = rgb / 255.0
+    return np.clip(rgb, 0.0, 1.0)
+
+
+# ---------------------------------------------------------------------------------- public
+def scene_name(path: str | Path) -> str:
+    """``/x/dragon_res2.ply.gz`` -> ``dragon_res2``."""
+    name = Path(path).name
+    for suffix in reversed(Path(name).suffixes):
+        if suffix.lower() in (".gz",) + tuple(f".{f}" for f in FORMATS):
+            name = name[: -len(suffix)]
+        else:
+            break
+    return name or Path(path).name
+
+
+def load_mesh(path: str | Path, width: int | None = None, height: int | None = None,
+              name: str | None = None) -> Scene:
+    """Load a mesh or NFF file as a complete Scene.
+
+    path : OBJ/PLY/STL/OFF/GLB/GLTF/NFF file, optionally ``.gz``.
+    width, height : image size; default 512x512 (NFF: the file's ``resolution``).
+    name : scene name; default the file name without extensions.
+    Meshes get the default camera and key light (`scenes.defaults`); NFF keeps its own.
+    """
+    path = Path(path)
+    fmt, gz = mesh_format(path)
+    data = _read_bytes(path, gz)
+    label = str(path)
+    name = name or scene_name(path)
+    if fmt == "nff":
+        from scenes import nff
+
+        scene = nff.parse_nff(data.decode("utf-8", errors="replace"), label=label, name=name)
+        if width is not None or height is not None:
+            scene = scene.replace(camera=scene.camera.with_resolution(
+                width or scene.camera.width, height or scene.camera.height))
+        return scene
+    if fmt == "obj":
+        if b"\x00" in data[:4096]:
+            raise UserError(f"{path}: binary data in an OBJ file (OBJ is text). The file is corrupt "
+                            f"or not an OBJ; re-export it.")
+        vertices, faces, albedo = read_obj(data.decode("utf-8", errors="replace"), label=label,
+                                           base_dir=path.parent)
+    else:
+        vertices, faces, albedo = _trimesh_geometry(data, fmt, path)
+    # Validate what the renderers will see: a finite float64 beyond 3.4e38 is inf in float32.
+    with np.errstate(over="ignore", invalid="ignore"):
+        vertices = np.asarray(vertices, dtype=np.float64).astype(np.float32)
+    validate_mesh(label, vertices, faces)
+    return mesh_scene(name, vertices, faces, albedo, width=width, height=height)
+
+
+def mesh_scene(name: str, vertices, faces, albedo=None, width: int | None = None,
+               height: int | None = None) -> Scene:
+    """Wrap a validated triangle soup with the default camera, light, albedo and ambient."""
+    vertices = np.asarray(vertices)
+    faces = np.asarray(faces)
+    used = vertices[np.unique(faces.reshape(-1))]  # frame what is drawn, not stray vertices
+    camera = defaults.default_camera(used, width or defaults.DEFAULT_WIDTH,
+                                     height or defaults.DEFAULT_HEIGHT)
+    return Scene(name=name, vertices=vertices.astype(np.float32), faces=faces.astype(np.int32),
+                 albedo=albedo if albedo is not None else np.array(defaults.DEFAULT_ALBEDO),
+                 camera=camera, lights=defaults.default_lights(used, camera),
+                 ambient=np.array(defaults.DEFAULT_AMBIENT))

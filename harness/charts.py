@@ -1,0 +1,323 @@
+"""Charts for ``raybench report``: matplotlib (Agg), each saved as PNG (for HTML and GitHub) and
+SVG (for papers and zooming).
+
+Choices and reasons:
+- Every chart function takes a tidy DataFrame of *ok* cells (one row per cell, the store's
+  columns plus ``variant``, ``machine_label`` and ``time_ms``) and an output folder, and returns
+  a :class:`Chart` or, when its data are absent, a :class:`Chart` with ``files`` empty and a
+  ``note`` saying what is missing. A report never silently loses a chart.
+- Time against triangle count is per ray (trace_s / (rays + shadow_rays)), so scenes rendered at
+  different ray counts are comparable, and is fitted by least squares on log10 both axes; the
+  slope is printed in the legend ("naive slope 1.02"): about 1 means linear in N (the naive
+  loop), well below 1 means sub-linear (trees).
+- The Pareto front of speed against error is computed per scene (Mrays/s differ between scenes
+  by orders of magnitude, so a front across scenes would only pick the easiest scene).
+- Colours come from a fixed cycle keyed by variant so a renderer keeps its colour across charts.
+- Agg is selected explicitly: reports run on headless machines and in CI.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+
+from harness import paper_data  # noqa: E402
+
+_PALETTE = ["#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2",
+            "#17becf", "#bcbd22", "#7f7f7f", "#393b79", "#637939"]
+_MARKERS = ["o", "s", "^", "D", "v", "P", "X", "*", "<", ">"]
+
+plt.rcParams.update({"font.size": 11, "axes.titlesize": 13, "axes.labelsize": 12,
+                     "legend.fontsize": 9, "figure.dpi": 100, "svg.fonttype": "none",
+                     "axes.grid": True, "grid.alpha": 0.3})
+
+
+@dataclass
+class Chart:
+    """One chart: ``files`` maps "png"/"svg" to paths relative to the report folder."""
+
+    name: str
+    title: str
+    caption: str = ""
+    files: dict[str, str] = field(default_factory=dict)
+    note: str = ""
+
+    @property
+    def ok(self) -> bool:
+        return bool(self.files)
+
+
+@dataclass(frozen=True)
+class Fit:
+    """log10(y) = slope * log10(N) + intercept, fitted by least squares."""
+
+    slope: float
+    intercept: float
+    n_points: int
+    n_min: float
+    n_max: float
+
+
+def fit_loglog(n, y) -> Fit | None:
+    """Least-squares fit of log10(y) against log10(n); None with fewer than 2 distinct n.
+
+    n, y : array-likes of positive numbers (non-positive or non-finite pairs are dropped)
+    """
+    n = np.asarray(n, dtype=float)
+    y = np.asarray(y, dtype=float)
+    keep = np.isfinite(n) & np.isfinite(y) & (n > 0) & (y > 0)
+    n, y = n[keep], y[keep]
+    if len(np.unique(n)) < 2:
+        return None
+    slope, intercept = np.polyfit(np.log10(n), np.log10(y), 1)
+    return Fit(float(slope), float(intercept), int(len(n)), float(n.min()), float(n.max()))
+
+
+def pareto_front(speed, error) -> np.ndarray:
+    """Boolean mask of the points no other point beats (faster or equal AND lower or equal error,
+    strictly better in one). speed : higher is better; error : lower is better."""
+    s = np.asarray(speed, dtype=float)
+    e = np.asarray(error, dtype=float)
+    mask = np.zeros(len(s), dtype=bool)
+    for i in range(len(s)):
+        if not (np.isfinite(s[i]) and np.isfinite(e[i])):
+            continue
+        dominated = (s >= s[i]) & (e <= e[i]) & ((s > s[i]) | (e < e[i]))
+        mask[i] = not dominated.any()
+    return mask
+
+
+class _Styles:
+    """Stable colour per variant, marker per machine/scene."""
+
+    def __init__(self, variants):
+        self.colour = {v: _PALETTE[i % len(_PALETTE)] for i, v in enumerate(variants)}
+
+    @staticmethod
+    def marker(i: int) -> str:
+        return _MARKERS[i % len(_MARKERS)]
+
+
+def _save(fig, out_dir: Path, name: str) -> dict[str, str]:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    files = {}
+    for ext in ("png", "svg"):
+        path = out_dir / f"{name}.{ext}"
+        fig.savefig(path, bbox_inches="tight", dpi=110 if ext == "png" else None)
+        files[ext] = f"{out_dir.name}/{path.name}"
+    plt.close(fig)
+    return files
+
+
+def _machines(df: pd.DataFrame) -> list[str]:
+    return list(dict.fromkeys(df["machine_label"]))
+
+
+def _tag(variant: str, machine: str, several: bool) -> str:
+    return f"{variant} @ {machine}" if several else variant
+
+
+def depth_sweep(df: pd.DataFrame, out_dir: Path, variants_order: list[str]) -> Chart:
+    """The paper's Figure 1: render time (ms) against KD-tree max depth, one line per scene
+    (and renderer, machine), with the paper's Table 1 dashed in grey."""
+    chart = Chart("depth_sweep", "Render time against KD-tree max depth (the paper's Figure 1)",
+                  "Solid: ours (render_s). Dashed grey: the paper's Table 1, measured on "
+                  + paper_data.MACHINE + ".")
+    sweep = df[df["sweep"].astype(bool) & df["max_depth_param"].notna() & df["time_ms"].notna()]
+    if sweep.empty:
+        chart.note = "Skipped: no renderer was run with a max_depth sweep (≥ 3 depths) in these stores."
+        return chart
+    fig, ax = plt.subplots(figsize=(9, 5.5))
+    machines = _machines(sweep)
+    several = len(machines) > 1
+    styles = _Styles(variants_order)
+    scenes = list(dict.fromkeys(sweep.sort_values("triangles")["scene"]))
+    for (base, machine), grp in sweep.groupby(["sweep_base", "machine_label"], sort=False):
+        for si, scene in enumerate(scenes):
+            pts = grp[grp["scene"] == scene].sort_values("max_depth_param")
+            if pts.empty:
+                continue
+            ax.plot(pts["max_depth_param"], pts["time_ms"], marker=styles.marker(si),
+                    color=styles.colour.get(base, _PALETTE[si % len(_PALETTE)]) if len(scenes) == 1
+                    else _PALETTE[si % len(_PALETTE)],
+                    linestyle="-" if machines.index(machine) == 0 else ":",
+                    label=f"{scene} — {_tag(base, machine, several)}")
+    greys = ["#555555", "#888888", "#aaaaaa"]
+    for gi, pscene in enumerate(paper_data.TABLE1_SCENES):
+        depths = sorted(paper_data.TABLE1_MS)
+        ax.plot(depths, [paper_data.TABLE1_MS[d][pscene] for d in depths], color=greys[gi],
+                linestyle="--", marker=_MARKERS[gi], markersize=4, label=f"paper: {pscene}")
+    ax.set_yscale("log")
+    ax.set_xlabel("KD-tree max depth (root = 0)")
+    ax.set_ylabel("render time (ms, log scale)")
+    ax.set_title(chart.title)
+    ax.legend(loc="center left", bbox_to_anchor=(1.01, 0.5))
+    chart.files = _save(fig, out_dir, chart.name)
+    return chart
+
+
+def time_vs_triangles(df: pd.DataFrame, out_dir: Path, variants_order: list[str]) -> tuple[Chart, list[dict]]:
+    """Trace time per ray against triangle count, log-log, with a fitted slope per renderer.
+    Returns the chart and the fits (renderer, machine, slope, n_points, N range)."""
+    chart = Chart("time_vs_triangles", "Trace time per ray against triangle count",
+                  "Least-squares fit of log10(time per ray) on log10(triangles) per renderer; "
+                  "slope ≈ 1 is linear in N (naive), well below 1 is sub-linear (trees).")
+    data = df[df["us_per_ray"].notna() & (df["us_per_ray"] > 0) & (df["triangles"] > 0)]
+    fits: list[dict] = []
+    if data.empty or data["triangles"].nunique() < 2:
+        chart.note = ("Skipped: needs ok cells with trace times at two or more triangle counts "
+                      f"(found {data['triangles'].nunique() if not data.empty else 0}).")
+        return chart, fits
+    fig, ax = plt.subplots(figsize=(9, 5.5))
+    machines = _machines(data)
+    several = len(machines) > 1
+    styles = _Styles(variants_order)
+    for (variant, machine), grp in data.groupby(["variant", "machine_label"], sort=False):
+        colour = styles.colour.get(variant, "#333333")
+        marker = styles.marker(machines.index(machine))
+        fit = fit_loglog(grp["triangles"], grp["us_per_ray"])
+        label = _tag(variant, machine, several)
+        if fit is not None:
+            fits.append({"renderer": variant, "machine": machine, "slope": fit.slope,
+                         "points": fit.n_points, "n_min": fit.n_min, "n_max": fit.n_max})
+            label += f" slope {fit.slope:.2f}"
+            xs = np.logspace(math.log10(fit.n_min), math.log10(fit.n_max), 20)
+            ax.plot(xs, 10 ** (fit.slope * np.log10(xs) + fit.intercept), color=colour,
+                    linestyle="-" if machines.index(machine) == 0 else ":", linewidth=1.2)
+        ax.scatter(grp["triangles"], grp["us_per_ray"], color=colour, marker=marker, label=label, s=30)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("triangles (log scale)")
+    ax.set_ylabel("trace time per ray (µs, log scale)")
+    ax.set_title(chart.title)
+    ax.legend(loc="center left", bbox_to_anchor=(1.01, 0.5))
+    chart.files = _save(fig, out_dir, chart.name)
+    return chart, fits
+
+
+_ERROR_LABELS = {"hit_mismatch": "hit mismatch (fraction of rays)",
+                 "flip_mean": "mean FLIP error against the reference"}
+
+
+def speed_vs_error(df: pd.DataFrame, out_dir: Path, variants_order: list[str], error: str) -> Chart:
+    """Mrays/s against an error column, one panel per scene, Pareto front highlighted."""
+    chart = Chart(f"speed_vs_{error}", f"Speed against error ({error})",
+                  "Each panel is one scene; ringed points joined by the line are its Pareto front "
+                  "(no other renderer is both faster and more accurate).")
+    if error not in df.columns:
+        chart.note = f"Skipped: the store has no {error} column."
+        return chart
+    data = df[df["mrays_per_s"].notna() & df[error].notna()]
+    if data.empty:
+        chart.note = f"Skipped: no ok cell has both mrays_per_s and {error}."
+        return chart
+    scenes = list(dict.fromkeys(data.sort_values("triangles")["scene"]))
+    ncols = min(3, len(scenes))
+    nrows = math.ceil(len(scenes) / ncols)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(5.2 * ncols, 4.2 * nrows), squeeze=False)
+    styles = _Styles(variants_order)
+    machines = _machines(data)
+    several = len(machines) > 1
+    seen: dict[str, object] = {}
+    for ax, scene in zip(axes.flat, scenes):
+        pts = data[data["scene"] == scene]
+        front = pareto_front(pts["mrays_per_s"], pts[error])
+        for (_, row), on_front in zip(pts.iterrows(), front):
+            tag = _tag(row["variant"], row["machine_label"], several)
+            h = ax.scatter(row[error], row["mrays_per_s"], color=styles.colour.get(row["variant"], "#333"),
+                           marker=styles.marker(machines.index(row["machine_label"])), s=45, zorder=3,
+                           edgecolors="black" if on_front else "none", linewidths=1.5)
+            seen.setdefault(tag, h)
+        fp = pts[front].sort_values(error)
+        ax.plot(fp[error], fp["mrays_per_s"], color="black", linewidth=1, alpha=0.6, zorder=2)
+        ax.set_yscale("log")
+        ax.set_title(f"{scene} ({int(pts['triangles'].iloc[0]):,} triangles)", fontsize=11)
+        ax.set_xlabel(_ERROR_LABELS.get(error, error))
+        ax.set_ylabel("Mrays/s (log scale)")
+        ax.ticklabel_format(axis="x", style="sci", scilimits=(-3, 3))
+    for ax in list(axes.flat)[len(scenes):]:
+        ax.set_visible(False)
+    fig.suptitle(chart.title, fontsize=13)
+    fig.legend(list(seen.values()), list(seen.keys()), loc="lower center",
+               ncol=min(4, len(seen)), bbox_to_anchor=(0.5, -0.02 - 0.03 * math.ceil(len(seen) / 4)))
+    fig.tight_layout()
+    chart.files = _save(fig, out_dir, chart.name)
+    return chart
+
+
+def throughput_bars(df: pd.DataFrame, out_dir: Path, variants_order: list[str]) -> Chart:
+    """Grouped bars: Mrays/s per scene, one bar per renderer (and machine)."""
+    chart = Chart("throughput", "Throughput per scene", "Higher is better; log scale.")
+    data = df[df["mrays_per_s"].notna() & (df["mrays_per_s"] > 0)]
+    if data.empty:
+        chart.note = "Skipped: no ok cell has mrays_per_s."
+        return chart
+    scenes = list(dict.fromkeys(data.sort_values("triangles")["scene"]))
+    machines = _machines(data)
+    several = len(machines) > 1
+    series = [(v, m) for m in machines for v in variants_order
+              if ((data["variant"] == v) & (data["machine_label"] == m)).any()]
+    styles = _Styles(variants_order)
+    width = 0.8 / max(1, len(series))
+    fig, ax = plt.subplots(figsize=(max(8, 1.2 * len(scenes) * max(1, len(series)) * 0.35 + 3), 5.5))
+    hatches = ["", "//", "..", "xx"]
+    for k, (variant, machine) in enumerate(series):
+        grp = data[(data["variant"] == variant) & (data["machine_label"] == machine)]
+        vals = [grp.loc[grp["scene"] == s, "mrays_per_s"].max() if (grp["scene"] == s).any() else np.nan
+                for s in scenes]
+        xs = np.arange(len(scenes)) - 0.4 + width * (k + 0.5)
+        ax.bar(xs, vals, width=width, color=styles.colour.get(variant, "#333"),
+               hatch=hatches[machines.index(machine) % len(hatches)], edgecolor="white",
+               label=_tag(variant, machine, several))
+    ax.set_xticks(np.arange(len(scenes)))
+    ax.set_xticklabels(scenes, rotation=20, ha="right")
+    ax.set_yscale("log")
+    ax.set_ylabel("Mrays/s (log scale)")
+    ax.set_xlabel("scene (by triangle count)")
+    ax.set_title(chart.title)
+    ax.legend(loc="center left", bbox_to_anchor=(1.01, 0.5))
+    chart.files = _save(fig, out_dir, chart.name)
+    return chart
+
+
+def build_vs_triangles(df: pd.DataFrame, out_dir: Path, variants_order: list[str]) -> tuple[Chart, list[dict]]:
+    """Build time against triangle count, log-log, with a fitted slope per renderer."""
+    chart = Chart("build_vs_triangles", "Build time against triangle count",
+                  "Least-squares slope on log10 axes: ≈ 1 is O(N), ≈ 1.1 is O(N log N) at these sizes.")
+    data = df[df["build_s"].notna() & (df["build_s"] > 0) & (df["triangles"] > 0)]
+    fits: list[dict] = []
+    if data.empty or data["triangles"].nunique() < 2:
+        chart.note = "Skipped: needs ok cells with build times at two or more triangle counts."
+        return chart, fits
+    fig, ax = plt.subplots(figsize=(9, 5.5))
+    machines = _machines(data)
+    several = len(machines) > 1
+    styles = _Styles(variants_order)
+    for (variant, machine), grp in data.groupby(["variant", "machine_label"], sort=False):
+        colour = styles.colour.get(variant, "#333")
+        fit = fit_loglog(grp["triangles"], grp["build_s"] * 1000)
+        label = _tag(variant, machine, several)
+        if fit is not None:
+            fits.append({"renderer": variant, "machine": machine, "slope": fit.slope,
+                         "points": fit.n_points, "n_min": fit.n_min, "n_max": fit.n_max})
+            label += f" slope {fit.slope:.2f}"
+            xs = np.logspace(math.log10(fit.n_min), math.log10(fit.n_max), 20)
+            ax.plot(xs, 10 ** (fit.slope * np.log10(xs) + fit.intercept), color=colour, linewidth=1.2,
+                    linestyle="-" if machines.index(machine) == 0 else ":")
+        ax.scatter(grp["triangles"], grp["build_s"] * 1000, color=colour,
+                   marker=styles.marker(machines.index(machine)), label=label, s=30)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("triangles (log scale)")
+    ax.set_ylabel("build time (ms, log scale)")
+    ax.set_title(chart.title)
+    ax.legend(loc="center left", bbox_to_anchor=(1.01, 0.5))
+    chart.files = _save(fig, out_dir, chart.name)
+    return chart, fits

@@ -1,0 +1,25 @@
+"""``raybench report RESULTS... -o reports/<name>``: the report subcommand (see harness.report)."""
+from __future__ import annotations
+
+from pathlib import Path
+
+
+def cmd_report(args) -> int:
+    from harness import report
+
+    out = args.output or Path("reports") / Path(args.results[0]).name
+    index = report.build_report(args.results, out, title=args.title)
+    print(f"report: {index} and {index.parent / 'README.md'}")
+    return 0
+
+
+def register(subparsers) -> None:
+    s = subparsers.add_parser(
+        "report", help="Markdown + HTML report (paper tables, charts, images) from result stores")
+    s.add_argument("results", nargs="+", metavar="RESULTS",
+                   help="result store folder(s) (each holds cells.parquet); several machines merge "
+                        "into one column group each")
+    s.add_argument("-o", "--output", type=Path,
+                   help="output folder (default: reports/<name of the first store>)")
+    s.add_argument("--title", help="report title (default: from the suite names)")
+    s.set_defaults(func=cmd_report)

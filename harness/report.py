@@ -1,0 +1,735 @@
+"""``raybench report``: Markdown and self-contained HTML reports from one or several result stores.
+
+    build_report(["results/quick", "results/gpu"], "reports/quick") -> Path of index.html
+
+Output folder: ``index.html`` (Jinja2, autoescaped), ``README.md`` (GitHub Markdown),
+``charts/*.png|svg`` and ``images/*.png``, all referenced by relative paths so the folder works
+from the file system, on GitHub and when copied elsewhere.
+
+Choices and reasons:
+- The report reads stores through ``harness.results`` (``load``, ``load_runs``) and never imports
+  the runner: stages meet through stored data (asv's ``publish`` reads ``results``, not ``runner``).
+- One row per cell and machine: several runs of the same cell on the same machine keep the most
+  recent row (``results.latest`` order); the number of older rows dropped is printed in the notes.
+- Several machines are column groups side by side (one group per ``machine`` label, named by
+  CPU model and any non-CPU OpenCL device from ``runs/*.json``), so a reader compares machines
+  along a row.
+- Cells that are not ``ok`` stay in every table as their status (hover or footnote: the error),
+  and all of them are listed again in "Cells that did not run", with error and stderr tail.
+- Times in the paper's tables are ``render_s`` (one full pass of the shared pipeline: primary
+  rays, shadow rays, shading), in ms, because the paper times whole renders. Build time is not
+  included (the paper does not say whether its numbers include it; it is its own column).
+- A renderer run over ``max_depth`` with ≥ 3 values is a depth sweep: it feeds Table 1 and the
+  depth chart; elsewhere (Table 2, charts, image grid) it is represented per scene by its fastest
+  depth, marked ``@d<depth>``, which is how the paper's Table 2 reads against its Table 1.
+- Images are copied beside the HTML rather than embedded as base64: a suite has dozens of
+  512x512 images and the README needs files anyway.
+"""
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import math
+import re
+import shutil
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable
+
+import numpy as np
+import pandas as pd
+
+from harness import charts, paper_data
+from harness import results as store_io
+from harness.errors import UserError
+
+OK = "ok"
+NOT_OK_ORDER = ("failed", "crashed", "timeout", "unavailable", "skipped")
+SWEEP_PARAM = "max_depth"
+MIN_SWEEP_POINTS = 3
+# Renderers in the paper's order, then the others alphabetically.
+RENDERER_ORDER = ("oracle", "naive", "kd-cpu", "opencl", "opencl-kd", "bvh-cpu", "opencl-bvh", "embree",
+                  "mitsuba")
+
+
+# --------------------------------------------------------------------------- loading
+
+
+def load_store(path: str | Path) -> tuple[pd.DataFrame, dict[str, dict]]:
+    """Rows and run descriptions of one store; a missing or empty store is a UserError."""
+    root = Path(path)
+    cells = store_io.cells_path(root)
+    if not cells.exists():
+        raise UserError(f"{path}: no cells.parquet found; run raybench run <suite> first.")
+    df = store_io.load(cells)
+    if df.empty:
+        raise UserError(f"{path}: cells.parquet has no cells; run raybench run <suite> first.")
+    runs = {rid: _flat_run(r) for rid, r in store_io.load_runs(cells.parent).items()}
+    df = df.copy()
+    df["store"] = str(root)
+    df["store_dir"] = str(cells.parent.resolve())
+    return df, runs
+
+
+def _params(value: Any) -> dict:
+    if isinstance(value, dict):
+        return value
+    if value is None or (isinstance(value, float) and math.isnan(value)) or value == "":
+        return {}
+    try:
+        out = json.loads(value)
+    except (TypeError, ValueError):
+        return {"params": str(value)}
+    return out if isinstance(out, dict) else {"params": out}
+
+
+def _kv(params: dict, keys: Iterable[str]) -> str:
+    return ",".join(f"{k}={params[k]}" for k in keys if k in params)
+
+
+def _renderer_rank(name: str) -> tuple:
+    return (RENDERER_ORDER.index(name) if name in RENDERER_ORDER else len(RENDERER_ORDER), name)
+
+
+def _natural(text: str) -> tuple:
+    """'kd-cpu[max_depth=9]' sorts before 'kd-cpu[max_depth=10]'."""
+    return tuple(int(part) if part.isdigit() else part for part in re.split(r"(\d+)", str(text)))
+
+
+def _flat_run(run: dict) -> dict:
+    """runs/<id>.json nests the machine description under "machine" (harness.machine.FIELDS);
+    lift it beside the run's own keys (suite, suite_hash, started_at, ...)."""
+    inner = run.get("machine")
+    if isinstance(inner, dict):
+        return {**inner, **{k: v for k, v in run.items() if k != "machine"}}
+    return dict(run)
+
+
+def _accelerators(run: dict) -> list[str]:
+    """OpenCL devices that are not pocl's CPU device (i.e. GPUs worth naming in a label)."""
+    out = []
+    for dev in run.get("opencl_devices") or []:
+        dev = str(dev)
+        if "portable computing language" in dev.lower() or dev.lower().startswith("pocl"):
+            continue
+        out.append(dev.split(": ", 1)[-1])
+    for key in ("gpu", "gpus"):
+        val = run.get(key)
+        if isinstance(val, str) and val:
+            out.append(val)
+        elif isinstance(val, list):
+            out.extend(str(v) for v in val)
+    return list(dict.fromkeys(out))
+
+
+@dataclass
+class Machine:
+    """One column group: a ``machine`` label and what its runs say about it."""
+
+    key: str
+    label: str
+    cpu: str = "unknown"
+    cores: str = ""
+    accelerators: list[str] = field(default_factory=list)
+    os: str = ""
+    runs: list[dict] = field(default_factory=list)
+
+
+def prepare(frames: list[pd.DataFrame], runs: dict[str, dict]) -> tuple[pd.DataFrame, dict[str, Machine], list[str]]:
+    """Merge stores and add the derived columns the tables and charts use.
+
+    Returns (cells, machines by key, notes).
+    """
+    notes: list[str] = []
+    df = pd.concat(frames, ignore_index=True)
+    for col in ("scene", "renderer", "status"):
+        if df[col].isna().any():
+            raise UserError(f"{df.loc[df[col].isna(), 'store'].iloc[0]}: {int(df[col].isna().sum())} cells "
+                            f"have no {col}; the store is damaged, re-run the suite.")
+    df["status"] = df["status"].astype(str)
+    run_machine = {rid: str(r.get("label") or "") for rid, r in runs.items()}
+    machine = df["machine"].astype(object)
+    missing = machine.isna() | (machine.astype(str) == "")
+    machine[missing] = df.loc[missing, "run_id"].map(run_machine).fillna("unknown machine")
+    df["machine_key"] = machine.astype(str)
+
+    machines: dict[str, Machine] = {}
+    for key, grp in df.groupby("machine_key", sort=False):
+        m_runs = [dict(runs[r], run_id=r) for r in dict.fromkeys(grp["run_id"].dropna()) if r in runs]
+        cpu = next((r["cpu_model"] for r in m_runs if r.get("cpu_model")), "unknown")
+        cores = next((str(r["cores"]) for r in m_runs if r.get("cores")), "")
+        accel = list(dict.fromkeys(a for r in m_runs for a in _accelerators(r)))
+        label = key + (" + " + " + ".join(accel) if accel else "")
+        machines[key] = Machine(key, label, cpu, cores, accel, next((r.get("os", "") for r in m_runs), ""), m_runs)
+    df["machine_label"] = df["machine_key"].map(lambda k: machines[k].label)
+
+    # Several runs of one cell on one machine: keep the latest row (stores are in run order).
+    df["params_dict"] = df["params"].map(_params)
+    df["params_key"] = df["params_dict"].map(lambda p: json.dumps(p, sort_keys=True, default=str))
+    key = ["machine_key", "suite", "scene", "renderer", "params_key", "width", "height"]
+    before = len(df)
+    df = df.drop_duplicates(subset=key, keep="last").reset_index(drop=True)
+    if len(df) < before:
+        notes.append(f"{before - len(df)} older rows of cells re-run on the same machine were left out "
+                     "(the latest row of each cell is shown).")
+
+    # Variant labels: renderer plus the parameters that vary among its cells.
+    df["variant"] = df["renderer"].astype(str)
+    df["sweep_base"] = df["variant"]
+    df["max_depth_param"] = df["params_dict"].map(lambda p: p.get(SWEEP_PARAM))
+    df["max_depth_param"] = pd.to_numeric(df["max_depth_param"], errors="coerce")
+    for renderer, grp in df.groupby("renderer"):
+        keys = sorted({k for p in grp["params_dict"] for k in p})
+        varying = [k for k in keys if grp["params_dict"].map(lambda p: json.dumps(p.get(k), default=str)).nunique() > 1]
+        base_keys = [k for k in varying if k != SWEEP_PARAM]
+        df.loc[grp.index, "variant"] = grp["params_dict"].map(
+            lambda p: f"{renderer}[{_kv(p, varying)}]" if varying else renderer)
+        df.loc[grp.index, "sweep_base"] = grp["params_dict"].map(
+            lambda p: f"{renderer}[{_kv(p, base_keys)}]" if base_keys else renderer)
+    if "label" in df:
+        user = df["label"].notna() & (df["label"].astype(str) != "")
+        # A YAML label names the variant; the runner's own '<renderer>[...]' labels match ours.
+        df.loc[user, "variant"] = df.loc[user, "label"].astype(str)
+    depth_counts = df.groupby("sweep_base")["max_depth_param"].nunique()
+    sweeps = set(depth_counts[depth_counts >= MIN_SWEEP_POINTS].index)
+    df["sweep"] = df["sweep_base"].isin(sweeps) & df["max_depth_param"].notna()
+
+    ok = df["status"] == OK
+    num = lambda c: pd.to_numeric(df[c], errors="coerce") if c in df else pd.Series(np.nan, index=df.index)
+    df["time_ms"] = (num("render_s") * 1000).where(ok)
+    total_rays = num("rays").fillna(0) + num("shadow_rays").fillna(0)
+    df["us_per_ray"] = (num("trace_s") / total_rays.replace(0, np.nan) * 1e6).where(ok)
+    df["bytes_per_tri"] = (num("accel_bytes") / num("triangles").replace(0, np.nan)).where(ok)
+    df["paper_scene"] = [paper_data.paper_scene(s, t) for s, t in zip(df["scene"], num("triangles"))]
+    df["triangles"] = num("triangles")
+    return df, machines, notes
+
+
+# --------------------------------------------------------------------------- tables
+
+
+@dataclass
+class TCell:
+    text: str = ""
+    cls: str = ""
+    title: str = ""
+    footnote: int | None = None
+
+
+@dataclass
+class Table:
+    """A table both templates can render: ``columns`` are (group, label); consecutive equal
+    groups share one header cell; row header columns use group ""."""
+
+    id: str
+    title: str
+    columns: list[tuple[str, str]]
+    rows: list[list[TCell]]
+    caption: str = ""
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def groups(self) -> list[tuple[str, int]]:
+        out: list[list] = []
+        for group, _ in self.columns:
+            if out and out[-1][0] == group:
+                out[-1][1] += 1
+            else:
+                out.append([group, 1])
+        return [(g, n) for g, n in out]
+
+    @property
+    def has_groups(self) -> bool:
+        return any(g for g, _ in self.columns)
+
+
+def fmt(x: Any, digits: int = 3) -> str:
+    """Numbers for tables: thousands separators for big values, 3 significant digits otherwise."""
+    if x is None or (isinstance(x, (float, np.floating)) and not np.isfinite(x)) or x is pd.NA:
+        return "–"
+    if isinstance(x, str):
+        return x
+    x = float(x)
+    if x == 0:
+        return "0"
+    ax = abs(x)
+    if ax >= 1000:
+        return f"{x:,.0f}"
+    if ax >= 100:
+        return f"{x:.0f}"
+    if ax >= 0.001:
+        return f"{x:.{digits}g}"
+    return f"{x:.2e}"
+
+
+class _Footnotes:
+    """Errors of non-ok cells, numbered once per report."""
+
+    def __init__(self):
+        self.items: list[str] = []
+        self._index: dict[str, int] = {}
+
+    def add(self, text: str) -> int:
+        if text not in self._index:
+            self.items.append(text)
+            self._index[text] = len(self.items)
+        return self._index[text]
+
+
+def _status_cell(row: pd.Series, notes: _Footnotes) -> TCell:
+    err = str(row.get("error") or "").strip()
+    text = f"{row['status']}: {err}" if err and not err.startswith(str(row["status"])) else (err or str(row["status"]))
+    where = f"{row['renderer']} on {row['scene']} ({row['machine_key']})"
+    return TCell(str(row["status"]), f"status status-{row['status']}", text, notes.add(f"{where}: {text}"))
+
+
+def _value_cell(row: pd.Series | None, col: str, notes: _Footnotes, suffix: str = "") -> TCell:
+    if row is None:
+        return TCell("not run", "missing")
+    if row["status"] != OK:
+        return _status_cell(row, notes)
+    return TCell(fmt(row.get(col)) + suffix, "num")
+
+
+def _order_scenes(df: pd.DataFrame) -> list[str]:
+    first = df.drop_duplicates("scene").sort_values(["triangles", "scene"], na_position="last")
+    return list(first["scene"])
+
+
+def _order_variants(df: pd.DataFrame) -> list[str]:
+    first = df.drop_duplicates("variant")
+    pairs = sorted(zip(first["renderer"].astype(str), first["variant"].astype(str)),
+                   key=lambda rv: (_renderer_rank(rv[0]), _natural(rv[1])))
+    return [v for _, v in pairs]
+
+
+def _scene_title(scene: str, df: pd.DataFrame) -> str:
+    tri = df.loc[df["scene"] == scene, "triangles"].dropna()
+    return f"{scene} ({int(tri.iloc[0]):,} tris)" if len(tri) else scene
+
+
+def table1(df: pd.DataFrame, machines: dict[str, Machine], notes: _Footnotes) -> list[Table]:
+    """The paper's Table 1: render ms by max depth and scene, one table per depth sweep."""
+    out = []
+    sweep = df[df["sweep"]]
+    if sweep.empty:
+        sweep_bases: list[str] = []
+    else:
+        sweep_bases = sorted(sweep["sweep_base"].unique(), key=lambda b: _renderer_rank(b.split("[")[0]))
+    for base in sweep_bases or [None]:
+        rows_df = sweep[sweep["sweep_base"] == base] if base else sweep
+        scenes = _order_scenes(rows_df) if base else []
+        matched = {paper_data.paper_scene(s, rows_df.loc[rows_df["scene"] == s, "triangles"].iloc[0])
+                   for s in scenes}
+        mkeys = [m for m in machines if (rows_df["machine_key"] == m).any()]
+        columns: list[tuple[str, str]] = [("", "max depth")]
+        getters = []
+        for scene in scenes:
+            ps = paper_data.paper_scene(scene, rows_df.loc[rows_df["scene"] == scene, "triangles"].iloc[0])
+            group = _scene_title(scene, df) + (f" ≙ {ps}" if ps else "")
+            if ps in paper_data.TABLE1_SCENES:
+                columns.append((group, "paper ms"))
+                getters.append(("paper", ps))
+            for m in mkeys:
+                columns.append((group, f"{machines[m].label} ms" if len(mkeys) > 1 else "ours ms"))
+                getters.append(("ours", (scene, m)))
+        for ps in paper_data.TABLE1_SCENES:
+            if ps not in matched:
+                columns.append((f"{ps} (paper only)", "paper ms"))
+                getters.append(("paper", ps))
+        depths = sorted(set(paper_data.TABLE1_MS) | set(int(d) for d in rows_df["max_depth_param"].dropna()))
+        rows = []
+        for d in depths:
+            row = [TCell(str(d), "rowhead")]
+            for kind, what in getters:
+                if kind == "paper":
+                    row.append(TCell(fmt(paper_data.TABLE1_MS.get(d, {}).get(what)), "num paper"))
+                else:
+                    scene, m = what
+                    hit = rows_df[(rows_df["scene"] == scene) & (rows_df["machine_key"] == m)
+                                  & (rows_df["max_depth_param"] == d)]
+                    row.append(_value_cell(hit.iloc[-1] if len(hit) else None, "time_ms", notes))
+            rows.append(row)
+        title = (f"Table 1: render time by KD-tree max depth — {base}" if base
+                 else "Table 1: render time by KD-tree max depth — the paper only")
+        caption = ("Ours: render_s of one full pipeline pass (primary + shadow rays + shading) in ms, "
+                   "build excluded. Paper: its Table 1 ("
+                   + paper_data.MACHINE + "). The paper does not name Table 1's renderer; its numbers "
+                   "match its GPU + KD-tree row of Table 2.")
+        t = Table(f"table1-{_slug(base or 'paper')}", title, columns, rows, caption)
+        if not base:
+            t.notes.append("No renderer was run with a max_depth sweep (≥ 3 depths) in these stores; "
+                           "run the paper suite to fill this table.")
+        out.append(t)
+    return out
+
+
+def _table2_rows(df: pd.DataFrame) -> pd.DataFrame:
+    """One row per (variant, scene, machine): non-sweep cells as they are, each sweep reduced to
+    its fastest ok depth per scene (or its first row when none is ok, so failures stay visible)."""
+    plain = df[~df["sweep"]]
+    picked = []
+    for _, grp in df[df["sweep"]].groupby(["sweep_base", "scene", "machine_key"], sort=False):
+        good = grp[(grp["status"] == OK) & grp["time_ms"].notna()]
+        row = (good.loc[good["time_ms"].idxmin()] if len(good) else grp.iloc[0]).copy()
+        row["variant"] = f"{row['sweep_base']} best max_depth"
+        row["best_depth"] = row["max_depth_param"]
+        picked.append(row)
+    if picked:
+        return pd.concat([plain, pd.DataFrame(picked)], ignore_index=True)
+    return plain.copy()
+
+
+def table2(df: pd.DataFrame, machines: dict[str, Machine], notes: _Footnotes) -> Table:
+    """The paper's Table 2: render ms by renderer and scene, the paper's rows beside ours."""
+    t2 = _table2_rows(df)
+    scenes = _order_scenes(t2)
+    mkeys = list(machines)
+    columns: list[tuple[str, str]] = [("", "renderer"), ("", "paper's row")]
+    getters = []
+    matched = set()
+    for scene in scenes:
+        ps = paper_data.paper_scene(scene, t2.loc[t2["scene"] == scene, "triangles"].iloc[0])
+        matched.add(ps)
+        group = _scene_title(scene, df) + (f" ≙ {ps}" if ps else "")
+        if ps:
+            columns.append((group, "paper ms"))
+            getters.append(("paper", ps))
+        for m in mkeys:
+            if (t2["machine_key"] == m).any():
+                columns.append((group, f"{machines[m].label} ms" if len(mkeys) > 1 else "ours ms"))
+                getters.append(("ours", (scene, m)))
+    for ps in paper_data.SCENES:
+        if ps not in matched:
+            columns.append((f"{ps} (paper only)", "paper ms"))
+            getters.append(("paper", ps))
+    variants = _order_variants(t2)
+    rows = []
+    for v in variants:
+        vrows = t2[t2["variant"] == v]
+        paper_row = paper_data.RENDERER_ROWS.get(str(vrows["renderer"].iloc[0]))
+        row = [TCell(v, "rowhead"), TCell(paper_row or "—", "paperrow")]
+        for kind, what in getters:
+            if kind == "paper":
+                val = paper_data.TABLE2_MS[paper_row].get(what) if paper_row else None
+                row.append(TCell(fmt(val) if paper_row else "", "num paper"))
+            else:
+                scene, m = what
+                hit = vrows[(vrows["scene"] == scene) & (vrows["machine_key"] == m)]
+                cell = _value_cell(hit.iloc[-1] if len(hit) else None, "time_ms", notes)
+                if len(hit) and hit.iloc[-1]["status"] == OK and pd.notna(hit.iloc[-1].get("best_depth", np.nan)):
+                    cell.text += f" @d{int(hit.iloc[-1]['best_depth'])}"
+                row.append(cell)
+        rows.append(row)
+    present = set(t2["renderer"])
+    for ours, paper_row in paper_data.RENDERER_ROWS.items():
+        if ours in present:
+            continue
+        row = [TCell(f"{ours} (not in these stores)", "rowhead missing"), TCell(paper_row, "paperrow")]
+        for kind, what in getters:
+            row.append(TCell(fmt(paper_data.TABLE2_MS[paper_row].get(what)), "num paper") if kind == "paper"
+                       else TCell("not run", "missing"))
+        rows.append(row)
+    caption = ("Ours: render_s (one full pipeline pass, build excluded) in ms; a depth sweep shows its "
+               "fastest depth per scene (@d<depth>). Paper: its Table 2 (" + paper_data.MACHINE + "); "
+               "'—' where the paper did not run the naive renderer.")
+    return Table("table2", "Table 2: render time by renderer and scene", columns, rows, caption)
+
+
+MAIN_COLUMNS = [("mrays_per_s", "Mrays/s"), ("build_ms", "build ms"), ("trace_ms", "trace ms"),
+                ("bytes_per_tri", "B/tri"), ("nodes_per_ray", "nodes/ray"), ("tris_per_ray", "tris/ray")]
+AGREE_COLUMNS = [("hit_mismatch", "hit mismatch"), ("t_rel_p99", "t rel p99"), ("occ_mismatch", "occ mismatch"),
+                 ("psnr", "PSNR dB"), ("flip_mean", "FLIP mean")]
+
+
+def _per_cell_table(df: pd.DataFrame, machines: dict[str, Machine], notes: _Footnotes, spec, tid: str,
+                    title: str, caption: str) -> Table:
+    scenes = _order_scenes(df)
+    mkeys = list(machines)
+    columns = [("", "scene"), ("", "triangles"), ("", "renderer")]
+    for m in mkeys:
+        group = machines[m].label if len(mkeys) > 1 else ""
+        columns += [(group, label) for _, label in spec]
+    rows = []
+    for scene in scenes:
+        sdf = df[df["scene"] == scene]
+        for v in _order_variants(sdf):
+            vdf = sdf[sdf["variant"] == v]
+            tri = vdf["triangles"].dropna()
+            row = [TCell(scene, "rowhead"), TCell(fmt(tri.iloc[0]) if len(tri) else "–", "num"),
+                   TCell(v, "rowhead")]
+            for m in mkeys:
+                hit = vdf[vdf["machine_key"] == m]
+                r = hit.iloc[-1] if len(hit) else None
+                for i, (col, _) in enumerate(spec):
+                    if r is not None and r["status"] != OK:
+                        row.append(_status_cell(r, notes) if i == 0 else TCell("", "status-blank"))
+                    else:
+                        row.append(_value_cell(r, col, notes) if r is not None
+                                   else TCell("not run" if i == 0 else "", "missing"))
+            rows.append(row)
+    return Table(tid, title, columns, rows, caption)
+
+
+def main_table(df, machines, notes) -> Table:
+    d = df.copy()
+    d["build_ms"] = pd.to_numeric(d["build_s"], errors="coerce") * 1000
+    d["trace_ms"] = pd.to_numeric(d["trace_s"], errors="coerce") * 1000
+    return _per_cell_table(
+        d, machines, notes, MAIN_COLUMNS, "main", "Speed, memory and work per ray",
+        "Mrays/s = (primary + shadow rays) / trace_s (median of repeats). build ms: the harness's wall "
+        "time of build(). B/tri: acceleration-structure bytes per triangle. nodes/ray, tris/ray: "
+        "traversal counters on primary rays (renderers that count).")
+
+
+def agreement_table(df, machines, notes) -> Table:
+    return _per_cell_table(
+        df, machines, notes, AGREE_COLUMNS, "agreement", "Agreement with the reference",
+        "hit mismatch / occ mismatch: fraction of primary / shadow rays whose hit or occlusion differs "
+        "from the reference renderer's; t rel p99: 99th percentile relative hit-distance error; PSNR and "
+        "FLIP mean: the image against the reference image.")
+
+
+def problems_table(df: pd.DataFrame) -> Table:
+    bad = df[df["status"] != OK].copy()
+    bad["_rank"] = bad["status"].map(lambda s: NOT_OK_ORDER.index(s) if s in NOT_OK_ORDER else -1)
+    rows = []
+    for _, r in bad.sort_values(["_rank", "scene", "renderer"]).iterrows():
+        err = str(r.get("error") or "").strip() or "(no error text recorded)"
+        tail = str(r.get("stderr_tail") or "").strip()
+        rows.append([TCell(str(r["machine_key"]), "rowhead"), TCell(str(r["scene"])), TCell(str(r["variant"])),
+                     TCell(str(r["status"]), f"status status-{r['status']}"), TCell(err, "error", tail)])
+    return Table("problems", f"Cells that did not run ok ({len(rows)})",
+                 [("", "machine"), ("", "scene"), ("", "renderer"), ("", "status"), ("", "error")], rows,
+                 "Every cell whose status is not ok, with its one-line error (the HTML shows the "
+                 "stderr tail on hover).")
+
+
+def slopes_table(fits: list[dict], tid: str, title: str, caption: str) -> Table:
+    rows = [[TCell(f["renderer"], "rowhead"), TCell(f["machine"]), TCell(f"{f['slope']:.2f}", "num"),
+             TCell(str(f["points"]), "num"), TCell(f"{fmt(f['n_min'])} – {fmt(f['n_max'])}", "num")]
+            for f in fits]
+    return Table(tid, title, [("", "renderer"), ("", "machine"), ("", "slope"), ("", "points"),
+                              ("", "triangles")], rows, caption)
+
+
+# --------------------------------------------------------------------------- images
+
+
+_SLUG = re.compile(r"[^A-Za-z0-9._-]+")
+
+
+def _slug(text: str) -> str:
+    return _SLUG.sub("-", str(text)).strip("-")[:80] or "x"
+
+
+def image_grids(df: pd.DataFrame, machines: dict[str, Machine], out_dir: Path) -> list[dict]:
+    """Per scene: one tile per (variant, machine) with its image and FLIP map, copied to images/."""
+    t2 = _table2_rows(df)
+    img_dir = out_dir / "images"
+    grids = []
+    several = len(machines) > 1
+    for scene in _order_scenes(t2):
+        sdf = t2[t2["scene"] == scene]
+        sdf = sdf.assign(_ref=(sdf.get("role", pd.Series("", index=sdf.index)) != "reference"))
+        tiles = []
+        for v in _order_variants(sdf.sort_values("_ref")):
+            for m in machines:
+                hit = sdf[(sdf["variant"] == v) & (sdf["machine_key"] == m)]
+                if hit.empty:
+                    continue
+                r = hit.iloc[-1]
+                tile = {"label": v + (f" @ {m}" if several else ""), "status": r["status"],
+                        "error": str(r.get("error") or ""), "image": None, "flip": None, "missing": [],
+                        "reference": r.get("role") == "reference",
+                        "stats": (f"PSNR {fmt(r.get('psnr'))} dB · FLIP {fmt(r.get('flip_mean'))}"
+                                  if r["status"] == OK else "")}
+                for key, col in (("image", "image"), ("flip", "flip_map")):
+                    rel = r.get(col)
+                    if rel is None or (isinstance(rel, float) and math.isnan(rel)) or not str(rel):
+                        continue
+                    src = Path(r["store_dir"]) / str(rel)
+                    if not src.is_file():
+                        tile["missing"].append(f"{col} {rel} not found in {r['store']}")
+                        continue
+                    img_dir.mkdir(parents=True, exist_ok=True)
+                    name = _slug(f"{m}_{scene}_{v}_{key}") + src.suffix
+                    shutil.copyfile(src, img_dir / name)
+                    tile[key] = f"images/{name}"
+                tiles.append(tile)
+        grids.append({"scene": scene, "title": _scene_title(scene, df), "tiles": tiles})
+    return grids
+
+
+# --------------------------------------------------------------------------- markdown
+
+
+def _md_escape(text: str) -> str:
+    return str(text).replace("|", "\\|").replace("\n", " ")
+
+
+def md_table(t: Table) -> str:
+    heads = [(f"{g} · {label}" if g else label) for g, label in t.columns]
+    lines = ["| " + " | ".join(_md_escape(h) for h in heads) + " |",
+             "|" + "|".join("---:" if i and any("num" in r[i].cls for r in t.rows) else "---"
+                            for i in range(len(heads))) + "|"]
+    for row in t.rows:
+        cells = []
+        for c in row:
+            text = c.text + (f" [{c.footnote}]" if c.footnote else "")
+            cells.append(_md_escape(text))
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def render_markdown(ctx: dict) -> str:
+    out = [f"# {ctx['title']}", "", ctx["summary"], "", "## Machines, versions and suites", ""]
+    out.append(md_table(ctx["machines_table"]))
+    out += ["", md_table(ctx["versions_table"]), ""]
+    for note in ctx["notes"]:
+        out += [f"- {note}"]
+    out.append("")
+    for section in ctx["sections"]:
+        out += [f"## {section['title']}", ""]
+        if section.get("text"):
+            out += [section["text"], ""]
+        for t in section.get("tables", []):
+            out += [f"### {t.title}", "", t.caption, "", md_table(t), ""]
+            out += [f"- {n}" for n in t.notes] + ([""] if t.notes else [])
+        for c in section.get("charts", []):
+            if c.ok:
+                out += [f"### {c.title}", "", f"![{c.title}]({c.files['png']})", "", c.caption,
+                        f"([SVG]({c.files['svg']}))", ""]
+            else:
+                out += [f"### {c.title}", "", f"*{c.note}*", ""]
+    out += ["## Images", ""]
+    for grid in ctx["grids"]:
+        out += [f"### {grid['title']}", ""]
+        heads, imgs, flips = [], [], []
+        for tile in grid["tiles"]:
+            heads.append(_md_escape(tile["label"] + (" (reference)" if tile["reference"] else "")))
+            imgs.append(f"![{_md_escape(tile['label'])}]({tile['image']})" if tile["image"]
+                        else _md_escape(f"{tile['status']}: {tile['error']}" if tile["status"] != OK else "no image"))
+            flips.append(f"![FLIP {_md_escape(tile['label'])}]({tile['flip']}) {tile['stats']}" if tile["flip"]
+                         else _md_escape(tile["stats"] or "–"))
+        if heads:
+            out += ["| " + " | ".join(heads) + " |", "|" + "---|" * len(heads), "| " + " | ".join(imgs) + " |",
+                    "| " + " | ".join(flips) + " |", ""]
+    if ctx["footnotes"]:
+        out += ["## Errors of cells that are not ok", ""]
+        out += [f"{i}. {_md_escape(text)}" for i, text in enumerate(ctx["footnotes"], 1)]
+        out.append("")
+    out += [f"*Generated by `raybench report` at {ctx['generated']}.*", ""]
+    return "\n".join(out)
+
+
+# --------------------------------------------------------------------------- the report
+
+
+def _machines_tables(machines: dict[str, Machine], df: pd.DataFrame) -> tuple[Table, Table]:
+    rows, pkgs = [], {}
+    for m in machines.values():
+        mruns = m.runs or [{}]
+        for r in mruns:
+            suite = r.get("suite") or ", ".join(sorted(set(df.loc[df["machine_key"] == m.key, "suite"].dropna())))
+            if isinstance(suite, dict):
+                suite = suite.get("name", json.dumps(suite))
+            rows.append([TCell(m.label, "rowhead"), TCell(m.cpu), TCell(m.cores, "num"),
+                         TCell(", ".join(r.get("opencl_devices") or []) or "none"),
+                         TCell(str(r.get("os", m.os) or "")), TCell(str(suite)),
+                         TCell(str(r.get("suite_hash", ""))[:12]), TCell(str(r.get("git_commit", ""))[:19]),
+                         TCell(str(r.get("run_id", ""))),
+                         TCell(str(r.get("started_at") or r.get("started") or ""))])
+            for name, ver in (r.get("packages") or {}).items():
+                pkgs.setdefault(name, {})[m.label] = str(ver)
+    mt = Table("machines", "Machines and runs",
+               [("", "machine"), ("", "CPU"), ("", "cores"), ("", "OpenCL devices"), ("", "OS"), ("", "suite"),
+                ("", "suite hash"), ("", "git commit"), ("", "run"), ("", "started")], rows)
+    labels = [m.label for m in machines.values()]
+    vrows = [[TCell(name, "rowhead")] + [TCell(vers.get(lb, "–")) for lb in labels]
+             for name, vers in sorted(pkgs.items())]
+    vt = Table("versions", "Package versions", [("", "package")] + [("", lb) for lb in labels], vrows)
+    return mt, vt
+
+
+def build_report(paths: list[str | Path], out_dir: str | Path, title: str | None = None) -> Path:
+    """Write index.html, README.md, charts/ and images/ into ``out_dir``; returns index.html."""
+    import jinja2
+
+    if not paths:
+        raise UserError("raybench report: no results given; pass one or more store folders, "
+                        "e.g. raybench report results/quick -o reports/quick.")
+    frames, runs = [], {}
+    for p in paths:
+        df, r = load_store(p)
+        frames.append(df)
+        runs.update(r)
+    df, machines, notes = prepare(frames, runs)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    for sub in ("charts", "images"):
+        # Stale files from an earlier report of other stores would be linked by nothing but
+        # would mislead anyone browsing the folder.
+        if (out / sub).is_dir():
+            shutil.rmtree(out / sub)
+    footnotes = _Footnotes()
+    counts = df["status"].value_counts()
+    status_text = ", ".join(f"{int(counts[s])} {s}" for s in (OK, *NOT_OK_ORDER) if s in counts)
+    suites = sorted(set(df["suite"].dropna().astype(str)))
+    title = title or f"raybench report: {', '.join(suites) or 'results'}"
+
+    ok = df[df["status"] == OK]
+    t2rows_ok = _table2_rows(df)
+    t2rows_ok = t2rows_ok[t2rows_ok["status"] == OK]
+    order = _order_variants(pd.concat([df, _table2_rows(df)], ignore_index=True))
+    chart_dir = out / "charts"
+    c_depth = charts.depth_sweep(ok, chart_dir, order)
+    c_time, time_fits = charts.time_vs_triangles(t2rows_ok, chart_dir, order)
+    c_build, build_fits = charts.build_vs_triangles(t2rows_ok, chart_dir, order)
+    c_err = [charts.speed_vs_error(t2rows_ok, chart_dir, order, e) for e in ("hit_mismatch", "flip_mean")]
+    c_bars = charts.throughput_bars(t2rows_ok, chart_dir, order)
+
+    tables_paper = table1(df, machines, footnotes) + [table2(df, machines, footnotes)]
+    sections = [
+        {"id": "paper", "title": "The paper's tables, reproduced",
+         "text": f"Paper: {paper_data.SOURCE}. {paper_data.mapping_text()}",
+         "tables": tables_paper, "charts": [c_depth]},
+        {"id": "speed", "title": "Speed, memory and work", "tables": [main_table(df, machines, footnotes)],
+         "charts": [c_bars]},
+        {"id": "scaling", "title": "Scaling with triangle count",
+         "tables": [t for t in (
+             slopes_table(time_fits, "slopes-trace", "Fitted slopes: trace time per ray against N",
+                          "log10(µs per ray) = slope · log10(triangles) + c, least squares per renderer.")
+             if time_fits else None,
+             slopes_table(build_fits, "slopes-build", "Fitted slopes: build time against N",
+                          "log10(build ms) = slope · log10(triangles) + c, least squares per renderer.")
+             if build_fits else None) if t is not None],
+         "charts": [c_time, c_build]},
+        {"id": "accuracy", "title": "Accuracy", "tables": [agreement_table(df, machines, footnotes)],
+         "charts": c_err},
+    ]
+    problems = problems_table(df)
+    if problems.rows:
+        sections.append({"id": "problems", "title": "Cells that did not run ok", "tables": [problems]})
+    sections = [{"text": "", "tables": [], "charts": [], **s} for s in sections]
+    grids = image_grids(df, machines, out)
+    mt, vt = _machines_tables(machines, df)
+    ctx = {
+        "title": title,
+        "summary": (f"{len(df)} cells ({status_text}) from {len(paths)} store(s): "
+                    f"{', '.join(str(p) for p in paths)}; suite(s): {', '.join(suites) or 'unknown'}; "
+                    f"machine(s): {'; '.join(m.label for m in machines.values())}."),
+        "machines_table": mt, "versions_table": vt, "notes": notes, "sections": sections, "grids": grids,
+        "footnotes": footnotes.items,
+        "generated": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+    }
+    env = jinja2.Environment(loader=jinja2.PackageLoader("harness", "templates"),
+                             autoescape=True, undefined=jinja2.StrictUndefined,
+                             trim_blocks=True, lstrip_blocks=True)
+    index = out / "index.html"
+    index.write_text(env.get_template("report.html.j2").render(**ctx), encoding="utf-8")
+    (out / "README.md").write_text(render_markdown(ctx), encoding="utf-8")
+    return index
+
+
+__all__ = ["build_report", "load_store", "prepare", "fmt", "Table", "TCell"]

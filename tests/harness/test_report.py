@@ -1,0 +1,238 @@
+"""Tests of harness/report.py, harness/charts.py, harness/paper_data.py and the report CLI, on
+small synthetic stores written through harness.results (the runner's own writer)."""
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from harness import charts, paper_data, report, results
+from harness.cli import main as cli_main
+from harness.errors import UserError
+
+PIXELS = 64 * 64
+
+
+def _png(path: Path, seed: int) -> None:
+    import matplotlib.image
+
+    rng = np.random.default_rng(seed)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    matplotlib.image.imsave(path, rng.random((8, 8, 3)))
+
+
+def _row(run_id, machine, scene, triangles, renderer, params, status="ok", **values):
+    row = {"suite": "synthetic", "scene": scene, "triangles": triangles, "renderer": renderer,
+           "params": json.dumps(params, sort_keys=True), "status": status, "run_id": run_id,
+           "machine": machine, "device": "cpu", "role": values.pop("role", "cell"),
+           "cell_id": f"{scene}|{renderer}|{json.dumps(params, sort_keys=True)}", "width": 64, "height": 64,
+           "rays": PIXELS, "shadow_rays": PIXELS // 2, "error": values.pop("error", "")}
+    row.update(values)
+    return row
+
+
+def _ok(run_id, machine, scene, n, renderer, params, trace_s, store, seed, **extra):
+    img, flip = f"images/{seed}.png", f"images/{seed}_flip.png"
+    _png(store / img, seed)
+    _png(store / flip, seed + 1000)
+    values = dict(build_s=1e-6 * n, trace_s=trace_s, render_s=trace_s * 1.5,
+                  mrays_per_s=(PIXELS * 1.5) / trace_s / 1e6, accel_bytes=40 * n, nodes_per_ray=10.0,
+                  tris_per_ray=3.0, hit_mismatch=0, t_rel_p99=1e-7, occ_mismatch=0, psnr=60.0,
+                  flip_mean=0.001, image=img, flip_map=flip)
+    values.update(extra)
+    return _row(run_id, machine, scene, n, renderer, params, **values)
+
+
+def make_store(root: Path, machine: str = "Test CPU x2", run_id: str = "run1", speed: float = 1.0,
+               cpu_model: str = "Test CPU 9000") -> Path:
+    """A store with every status, a kd-cpu max_depth sweep and a naive renderer whose trace time
+    is exactly proportional to N (so its fitted slope is 1)."""
+    scenes = [("cornell", 36), ("dragon_res4", 11_102), ("blob-100000", 100_000)]
+    rows, seed = [], abs(hash((machine, run_id))) % 10_000 * 100
+    for scene, n in scenes:
+        seed += 10
+        rows.append(_ok(run_id, machine, scene, n, "oracle", {}, 2e-7 * n * speed, root, seed, role="reference"))
+        rows.append(_ok(run_id, machine, scene, n, "naive", {}, 1e-7 * n * speed, root, seed + 1))
+        rows.append(_ok(run_id, machine, scene, n, "embree", {}, 1e-4 * np.log2(n + 1) * speed, root, seed + 2,
+                        hit_mismatch=2, flip_mean=0.002))
+        for depth in range(1, 16):
+            t = 1e-3 * (1 + (depth - 8) ** 2 / 10) * speed * np.log10(n + 10)
+            rows.append(_ok(run_id, machine, scene, n, "kd-cpu", {"split": "median", "max_depth": depth},
+                            t, root, seed + 3 if depth == 8 else seed + 3, hit_mismatch=depth % 3))
+        rows.append(_row(run_id, machine, scene, n, "opencl", {}, status="unavailable",
+                         error="opencl: unavailable: no OpenCL platform found; install pocl-opencl-icd."))
+    rows.append(_row(run_id, machine, "cornell", 36, "opencl-kd", {}, status="failed",
+                     error="ValueError: kernel build failed (CL_BUILD_PROGRAM_FAILURE)",
+                     stderr_tail="Traceback ...\nValueError: kernel build failed"))
+    rows.append(_row(run_id, machine, "dragon_res4", 11_102, "opencl-kd", {}, status="timeout",
+                     error="timed out after 600 s"))
+    rows.append(_row(run_id, machine, "blob-100000", 100_000, "mitsuba", {}, status="skipped",
+                     error="skipped: mitsuba not installed"))
+    results.append(root, rows)
+    results.write_run(root, run_id, {"label": machine, "cpu_model": cpu_model, "cores": 2,
+                                     "os": "Linux-test", "packages": {"numpy": np.__version__},
+                                     "git_commit": "abc123", "opencl_devices": [],
+                                     "suite": "synthetic", "suite_hash": "deadbeef"})
+    return root
+
+
+@pytest.fixture(scope="module")
+def one_report(tmp_path_factory):
+    base = tmp_path_factory.mktemp("report")
+    store = make_store(base / "results" / "synthetic")
+    index = report.build_report([store], base / "out")
+    return index, index.read_text(encoding="utf-8"), (index.parent / "README.md").read_text(encoding="utf-8")
+
+
+def test_report_writes_html_markdown_charts_and_images(one_report):
+    index, html, md = one_report
+    out = index.parent
+    for name in ("depth_sweep", "time_vs_triangles", "build_vs_triangles", "throughput",
+                 "speed_vs_hit_mismatch", "speed_vs_flip_mean"):
+        assert (out / "charts" / f"{name}.png").stat().st_size > 1000, name
+        assert (out / "charts" / f"{name}.svg").exists(), name
+        assert f"charts/{name}.png" in html and f"charts/{name}.png" in md
+    assert list((out / "images").glob("*.png"))
+
+
+def test_report_shows_every_status_with_its_error(one_report):
+    _, html, md = one_report
+    for text in ("unavailable", "failed", "timeout", "skipped",
+                 "kernel build failed (CL_BUILD_PROGRAM_FAILURE)", "timed out after 600 s",
+                 "no OpenCL platform found"):
+        assert text in html, text
+        assert text in md, text
+    assert "Cells that did not run ok (6)" in md  # 3 unavailable + failed + timeout + skipped
+
+
+def test_report_puts_paper_numbers_beside_ours(one_report):
+    _, html, md = one_report
+    # Table 1 (Tiny Dragon, depth 7 = 143 ms) and Table 2 (Naive on Small Dragon: 2,832,750 ms).
+    assert "143" in md and "2,832,750" in md and "1,115,250" in md
+    assert "dragon_res4 (11,102 tris) ≙ Tiny Dragon" in md
+    assert "Medium Dragon (paper only)" in md
+    assert "Table 1: render time by KD-tree max depth — kd-cpu" in md
+    table1 = md.split("### Table 1")[1].split("### ")[0]
+    # our depth-7 row on cornell: render_s * 1000 of the synthetic value
+    t7 = 1e-3 * (1 + 1 / 10) * np.log10(36 + 10) * 1.5 * 1000
+    assert re.search(r"^\| 7 \| 62 \| " + re.escape(report.fmt(t7)) + r" \|", table1, re.M), table1
+    table2 = md.split("### Table 2")[1].split("### ")[0]
+    assert "kd-cpu best max_depth" in table2 and "@d8" in table2
+
+
+def test_report_lists_machine_versions_and_suite(one_report):
+    _, html, md = one_report
+    for text in ("Test CPU 9000", "synthetic", "deadbeef", "abc123", np.__version__):
+        assert text in html and text in md, text
+
+
+def test_slope_fit_is_exact_on_linear_data():
+    n = np.array([10, 100, 1000, 10_000, 100_000])
+    fit = charts.fit_loglog(n, 3.5e-6 * n)
+    assert fit.slope == pytest.approx(1.0, abs=1e-9)
+    assert charts.fit_loglog(n, 2.0 * np.sqrt(n)).slope == pytest.approx(0.5, abs=1e-9)
+    assert charts.fit_loglog([5, 5], [1, 2]) is None
+
+
+def test_report_labels_naive_slope_one(one_report):
+    _, _, md = one_report
+    slopes = md.split("### Fitted slopes: trace time per ray against N")[1].split("###")[0]
+    assert re.search(r"^\| naive \| Test CPU x2 \| 1\.00 \| 3 \|", slopes, re.M), slopes
+
+
+def test_pareto_front_marks_undominated_points():
+    speed = [10, 5, 8, 1]
+    error = [0.1, 0.0, 0.1, 0.5]
+    assert charts.pareto_front(speed, error).tolist() == [True, True, False, False]
+
+
+def test_merged_stores_from_two_machines_get_one_column_group_each(tmp_path):
+    a = make_store(tmp_path / "a", machine="Alpha CPU x2", run_id="ra", cpu_model="Alpha CPU")
+    b = make_store(tmp_path / "b", machine="Beta CPU x64", run_id="rb", speed=0.1, cpu_model="Beta CPU")
+    index = report.build_report([a, b], tmp_path / "out")
+    html = index.read_text(encoding="utf-8")
+    md = (tmp_path / "out" / "README.md").read_text(encoding="utf-8")
+    main = md.split("### Speed, memory and work per ray")[1].split("###")[0]
+    header = main.splitlines()[4]
+    assert header.count("Alpha CPU x2 · Mrays/s") == 1 and header.count("Beta CPU x64 · Mrays/s") == 1
+    assert re.search(r'<th colspan="6" class="group">Alpha CPU x2</th>', html)
+    assert re.search(r'<th colspan="6" class="group">Beta CPU x64</th>', html)
+    assert "Alpha CPU" in md and "Beta CPU" in md
+
+
+def test_missing_store_is_a_one_line_user_error(tmp_path):
+    with pytest.raises(UserError, match=r"no cells\.parquet found; run raybench run <suite> first"):
+        report.build_report([tmp_path / "nothing"], tmp_path / "out")
+
+
+def test_empty_store_is_a_user_error(tmp_path):
+    store = make_store(tmp_path / "s")
+    df = results.load(store).iloc[0:0]
+    df.to_parquet(store / "cells.parquet")
+    with pytest.raises(UserError, match="has no cells"):
+        report.build_report([store], tmp_path / "out")
+
+
+def test_cli_report_missing_store_exits_2_with_one_line(tmp_path, capsys):
+    assert cli_main(["report", str(tmp_path / "x"), "-o", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "no cells.parquet found" in err
+
+
+def test_cli_report_writes_the_folder(tmp_path, capsys):
+    store = make_store(tmp_path / "results" / "syn")
+    assert cli_main(["report", str(store), "-o", str(tmp_path / "reports" / "syn")]) == 0
+    assert (tmp_path / "reports" / "syn" / "index.html").exists()
+    assert (tmp_path / "reports" / "syn" / "README.md").exists()
+
+
+def test_html_is_self_contained(one_report):
+    index, html, md = one_report
+    refs = re.findall(r"""(?:src|href)\s*=\s*["']([^"'#]+)["']""", html)
+    assert refs
+    for ref in refs:
+        assert not re.match(r"[a-z]+:", ref) and not ref.startswith("/"), ref
+        assert (index.parent / ref).is_file(), ref
+    assert "http://" not in html and "https://" not in html
+    for ref in re.findall(r"\]\(([^)]+)\)", md):
+        assert (index.parent / ref).is_file(), ref
+
+
+def test_html_escapes_cell_text(tmp_path):
+    store = tmp_path / "s"
+    results.append(store, [_row("r", "M x1", "cornell", 36, "naive", {}, status="failed",
+                                error="<script>alert(1)</script>")])
+    html = report.build_report([store], tmp_path / "out").read_text(encoding="utf-8")
+    assert "<script>alert(1)</script>" not in html and "&lt;script&gt;alert(1)&lt;/script&gt;" in html
+
+
+def test_store_without_sweep_or_sizes_skips_charts_with_a_note(tmp_path):
+    store = tmp_path / "s"
+    results.append(store, [_ok("r", "M x1", "cornell", 36, "naive", {}, 1e-3, store, 1)])
+    html = report.build_report([store], tmp_path / "out").read_text(encoding="utf-8")
+    assert "Skipped: no renderer was run with a max_depth sweep" in html
+    assert "Skipped: needs ok cells with trace times at two or more triangle counts" in html
+    assert "run the paper suite to fill this table" in html
+
+
+@pytest.mark.parametrize("scene,triangles,expected", [
+    ("cornell", 36, "Cornell Box"), ("cornell_box", 36, "Cornell Box"),
+    ("dragon_res4", 11_102, "Tiny Dragon"), ("dragon_res3", None, "Small Dragon"),
+    ("dragon_res2", 202_520, "Medium Dragon"), ("dragon-11k", 11_000, "Tiny Dragon"),
+    ("dragon-50000", 50_000, "Small Dragon"), ("dragon_large", None, "Large Dragon"),
+    ("dragon-3000", 3_000, None), ("bunny", 69_451, None), ("blob-100000", 100_000, None),
+])
+def test_paper_scene_mapping(scene, triangles, expected):
+    assert paper_data.paper_scene(scene, triangles) == expected
+
+
+def test_paper_tables_are_transcribed_completely():
+    assert sorted(paper_data.TABLE1_MS) == list(range(1, 16))
+    assert all(set(row) == set(paper_data.TABLE1_SCENES) for row in paper_data.TABLE1_MS.values())
+    assert paper_data.TABLE1_MS[8]["Medium Dragon"] == 2208.0
+    assert set(paper_data.TABLE2_MS) == set(paper_data.RENDERER_ROWS.values())
+    assert paper_data.TABLE2_MS["Naive"]["Medium Dragon"] is None
+    assert paper_data.TABLE2_MS["GPU + KD-tree"]["Large Dragon"] == 10234.0

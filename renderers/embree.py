@@ -1,0 +1,198 @@
+"""``embree``: Intel Embree 4 through ``embreex``, the production CPU reference.
+
+Parameters
+----------
+threads : int, default 0
+    Worker threads tracing ray chunks; 0 = ``os.cpu_count()``. embreex calls ``rtcIntersect1`` /
+    ``rtcOccluded1`` once per ray in a serial loop, but releases the GIL while it does, so a
+    thread pool over ray chunks gives a fair all-core Embree figure. ``threads=1`` traces in the
+    calling thread and gives the single-thread figure.
+robust : bool, default True
+    Build the scene with ``RTC_SCENE_FLAG_ROBUST`` (embreex 4's own default). Robust mode avoids
+    optimisations that lose accuracy, but Embree's maintainers say rays through exact shared
+    vertices can still miss, so ``Capabilities.robust_watertight`` stays False: the conformance
+    suite and the benchmark measure the edge/vertex miss rate instead of assuming zero.
+    ``BuildInfo.extra["robust"]`` records the mode used.
+
+Choices and reasons
+- tmin is emulated: embreex fixes ``tnear = 0``. A ray with tmin > 0 is traced from
+  ``o + tmin * d`` (computed in float64, rounded to float32) with ``tfar = tmax - tmin``, and
+  ``tmin`` is added back to the returned t; the result is clamped into [tmin, tmax] so rounding of
+  the shifted origin cannot report a t outside the ray's interval. The rounding of the shifted
+  origin means hits within about one float32 ULP of tmin may be kept or lost, hence
+  ``exact_tmin=False``. Rays with tmin == 0 are traced unchanged.
+- Embree's (u, v) are the barycentric weights of vertices 1 and 2, which is already the contract's
+  convention (point = (1-u-v) p0 + u p1 + v p2): no remapping.
+- embreex overwrites the ``dists`` array it is given with the hit distances, so every call gets a
+  fresh tfar array: the caller's rays are never mutated.
+- Rays that cannot hit anything (NaN/inf components, empty interval tmin > tmax) never reach
+  Embree; they are misses. Outputs are sanitised so a miss is exactly t=inf, prim=-1, u=v=0.
+- embreex does not report the BVH's size, so ``accel_bytes`` is 0 and
+  ``extra["accel_bytes_known"]`` is False; no counters (``counters=False``).
+"""
+from __future__ import annotations
+
+import os
+import time
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+
+from harness.contract import BuildInfo, Capabilities, Hits, Param, RayBatch, Renderer
+from scenes.model import Scene
+
+# Rays per task: large enough that the per-call Python overhead of embreex (array allocation,
+# buffer checks) is negligible, small enough that two threads stay balanced on 512x512 images.
+CHUNK_RAYS = 16384
+
+
+def _embreex():
+    from embreex import mesh_construction, rtcore_scene
+
+    return rtcore_scene, mesh_construction
+
+
+class Embree(Renderer):
+    name = "embree"
+    capabilities = Capabilities(robust_watertight=False, counters=False, device="cpu",
+                                float64=False, exact_tmin=False)
+    PARAMS = {
+        "threads": Param(int, 0, "worker threads over ray chunks; 0 = os.cpu_count()", minimum=0),
+        "robust": Param(bool, True, "RTC_SCENE_FLAG_ROBUST (embreex 4 default)"),
+    }
+
+    def __init__(self, **params):
+        super().__init__(**params)
+        self._scene = None
+        self._empty = True
+        self._pool: ThreadPoolExecutor | None = None
+        self._threads = self.params["threads"] or (os.cpu_count() or 1)
+
+    @classmethod
+    def probe(cls):
+        from harness.contract import Availability
+
+        try:
+            import embreex  # noqa: F401
+
+            _embreex()
+        except Exception as exc:  # noqa: BLE001 - report any import failure as unavailability
+            return Availability(False, f"embreex does not import ({type(exc).__name__}: {exc})",
+                                "pip install embreex")
+        from importlib.metadata import version
+
+        return Availability(True, detail=f"embreex {version('embreex')}")
+
+    # ------------------------------------------------------------------ build
+
+    def build(self, scene: Scene) -> BuildInfo:
+        rtcore_scene, mesh_construction = _embreex()
+        t0 = time.perf_counter()
+        self._empty = scene.n_triangles == 0
+        self._scene = None
+        if not self._empty:
+            emb = rtcore_scene.EmbreeScene(robust=self.params["robust"])
+            mesh_construction.TriangleMesh(emb, np.ascontiguousarray(scene.vertices, np.float32),
+                                           np.ascontiguousarray(scene.faces, np.int32))
+            # embreex commits the scene lazily on the first run(); do it here, once, so the
+            # commit (the BVH build) is timed as build and threads never race to commit.
+            one = np.zeros((1, 3), np.float32)
+            emb.run(one, np.array([[0.0, 0.0, 1.0]], np.float32), dists=np.zeros(1, np.float32))
+            self._scene = emb
+        build_s = time.perf_counter() - t0
+        if self._threads > 1 and self._pool is None:
+            self._pool = ThreadPoolExecutor(self._threads, thread_name_prefix="raybench-embree")
+        from importlib.metadata import version
+
+        return BuildInfo(build_s=build_s, accel_bytes=0, compile_s=0.0, extra={
+            "robust": bool(self.params["robust"]), "threads": self._threads,
+            "embreex": version("embreex"), "accel_bytes_known": False,
+            "tmin": "emulated (origin offset)"})
+
+    # ------------------------------------------------------------------ tracing
+
+    def _prepare(self, rays: RayBatch):
+        """Shifted origins, tfar and the mask of rays worth tracing (see module docstring)."""
+        o, d = rays.origins, rays.directions
+        tmin = rays.tmin.astype(np.float64)
+        tmax = rays.tmax.astype(np.float64)
+        with np.errstate(invalid="ignore", over="ignore"):
+            valid = (np.isfinite(o).all(axis=1) & np.isfinite(d).all(axis=1) & np.isfinite(tmin)
+                     & ~np.isnan(tmax) & (tmin <= tmax))
+            shift = valid & (tmin != 0.0)
+            org = o.copy()
+            if shift.any():
+                org[shift] = (o[shift].astype(np.float64)
+                              + tmin[shift, None] * d[shift].astype(np.float64)).astype(np.float32)
+            tfar = np.where(valid, tmax - np.where(shift, tmin, 0.0), 0.0).astype(np.float32)
+            # A shifted origin can overflow to inf for absurd tmin: such a ray cannot hit.
+            valid &= np.isfinite(org).all(axis=1)
+        return org, tfar, valid, shift
+
+    def _map(self, fn, n: int):
+        spans = [(i, min(i + CHUNK_RAYS, n)) for i in range(0, n, CHUNK_RAYS)]
+        if self._pool is None or len(spans) == 1:
+            return [fn(a, b) for a, b in spans]
+        return list(self._pool.map(lambda s: fn(*s), spans))
+
+    def intersect(self, rays: RayBatch, counters: bool = False) -> Hits:
+        n = len(rays)
+        if self._empty or n == 0:
+            return Hits.misses(n)
+        org, tfar, valid, shift = self._prepare(rays)
+        idx = np.flatnonzero(valid)
+        o_v = np.ascontiguousarray(org[idx])
+        d_v = np.ascontiguousarray(rays.directions[idx])
+        f_v = np.ascontiguousarray(tfar[idx])
+        scene = self._scene
+
+        def trace(a, b):
+            # run() writes the hit distances into its dists argument: give it a private copy.
+            r = scene.run(o_v[a:b], d_v[a:b], dists=f_v[a:b].copy(), query="INTERSECT", output=True)
+            return r["tfar"], r["primID"], r["u"], r["v"]
+
+        parts = self._map(trace, len(idx))
+        out = Hits.misses(n)
+        if not parts:
+            return out
+        t_p, prim_p, u_p, v_p = (np.concatenate([p[k] for p in parts]) for k in range(4))
+        hit = prim_p >= 0
+        hi = idx[hit]
+        t = t_p[hit].astype(np.float64) + np.where(shift[hi], rays.tmin[hi].astype(np.float64), 0.0)
+        t = np.clip(t, rays.tmin[hi], rays.tmax[hi]).astype(np.float32)
+        # Embree reports the hit distance in units of |d|; a NaN here would be an Embree bug on a
+        # degenerate ray: keep the contract (no NaN) by dropping such hits.
+        ok = np.isfinite(t) & np.isfinite(u_p[hit]) & np.isfinite(v_p[hit])
+        hi = hi[ok]
+        out.t[hi] = t[ok]
+        out.prim[hi] = prim_p[hit][ok]
+        out.u[hi] = u_p[hit][ok]
+        out.v[hi] = v_p[hit][ok]
+        return out
+
+    def occluded(self, rays: RayBatch) -> np.ndarray:
+        n = len(rays)
+        out = np.zeros(n, bool)
+        if self._empty or n == 0:
+            return out
+        org, tfar, valid, _ = self._prepare(rays)
+        idx = np.flatnonzero(valid)
+        o_v = np.ascontiguousarray(org[idx])
+        d_v = np.ascontiguousarray(rays.directions[idx])
+        f_v = np.ascontiguousarray(tfar[idx])
+        scene = self._scene
+
+        def trace(a, b):
+            # OCCLUDED returns the geometry id of a blocker, or -1 (RTC_INVALID_GEOMETRY_ID).
+            return scene.run(o_v[a:b], d_v[a:b], dists=f_v[a:b].copy(), query="OCCLUDED") != -1
+
+        parts = self._map(trace, len(idx))
+        if parts:
+            out[idx] = np.concatenate(parts)
+        return out
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
+        self._scene = None

@@ -208,6 +208,7 @@ def _trimesh_geometry(data: bytes, fmt: str, path: Path):
     """(vertices, faces, albedo or None) for the trimesh formats, world transforms applied."""
     import trimesh
 
+    _sniff(data, fmt, path)
     resolver = trimesh.resolvers.FilePathResolver(str(path.parent))
     try:
         loaded = trimesh.load(io.BytesIO(data), file_type=fmt, process=False, resolver=resolver)
@@ -226,7 +227,7 @@ def _trimesh_geometry(data: bytes, fmt: str, path: Path):
                 parts.append((geom, np.asarray(transform, dtype=np.float64)))
     if not parts:
         got = type(loaded).__name__
-        raise UserError(f"{path}: the file holds no triangle mesh (trimesh read a {got}). Check "
+        raise UserError(f"{path}: the mesh has no triangles (trimesh read a {got}). Check "
                         f"that the file is a surface mesh, not a point cloud or an empty export.")
     vs, fs, cols = [], [], []
     offset = 0
@@ -244,6 +245,23 @@ def _trimesh_geometry(data: bytes, fmt: str, path: Path):
         offset += len(v)
     albedo = np.concatenate(cols) if any_colour else None
     return np.concatenate(vs), np.concatenate(fs), albedo
+
+
+def _sniff(data: bytes, fmt: str, path: Path) -> None:
+    """Reject obviously wrong STL/OFF content before trimesh (which, on binary junk, fails with
+    confusing errors such as a missing text-encoding module)."""
+    problem = None
+    if fmt == "off":
+        head = data.lstrip()[:8].split(maxsplit=1)
+        if not head or not head[0].endswith(b"OFF"):
+            problem = "no 'OFF' header line"
+    elif fmt == "stl" and not data.lstrip()[:5].lower() == b"solid":
+        n = int.from_bytes(data[80:84], "little") if len(data) >= 84 else -1
+        if len(data) != 84 + 50 * n:
+            problem = "neither ASCII ('solid ...') nor a binary STL of consistent size"
+    if problem:
+        raise UserError(f"{path}: cannot read as {fmt.upper()} ({problem}). The file is corrupt or "
+                        f"not {fmt.upper()}; re-export or re-download it.")
 
 
 def _base_colour(mesh) -> np.ndarray | None:

@@ -1,0 +1,380 @@
+"""Loaders: every format, gzip, validation errors, OBJ negative indices, NFF parsing."""
+from __future__ import annotations
+
+import gzip
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from harness.errors import UserError
+from scenes import defaults, loaders, nff
+
+MESHES = Path("/work/shared/meshes")
+SPD = Path("/work/shared/spd")
+
+
+def _box() -> trimesh.Trimesh:
+    return trimesh.creation.box(extents=(2.0, 1.0, 0.5))
+
+
+def _same_triangles(scene, mesh: trimesh.Trimesh) -> bool:
+    """Same set of triangles (as sorted corner tuples), whatever the vertex order."""
+    def key(tris):
+        return sorted(tuple(sorted(map(tuple, np.round(t, 5).tolist()))) for t in tris)
+    return key(scene.triangles().astype(np.float64)) == key(mesh.vertices[mesh.faces])
+
+
+def _write(path: Path, data) -> Path:
+    path.write_bytes(data.encode() if isinstance(data, str) else data)
+    return path
+
+
+@pytest.mark.parametrize("ext", ["ply", "stl", "off", "glb", "obj"])
+def test_load_mesh_reads_each_format(tmp_path, ext):
+    mesh = _box()
+    path = _write(tmp_path / f"box.{ext}", mesh.export(file_type=ext))
+    scene = loaders.load_mesh(path)
+    assert scene.n_triangles == 12
+    assert scene.name == "box"
+    assert _same_triangles(scene, mesh)
+    lo, hi = scene.bounds()
+    np.testing.assert_allclose(lo, [-1.0, -0.5, -0.25], atol=1e-6)
+    np.testing.assert_allclose(hi, [1.0, 0.5, 0.25], atol=1e-6)
+
+
+@pytest.mark.parametrize("ext", ["ply", "obj", "stl"])
+def test_load_mesh_reads_gzipped_files(tmp_path, ext):
+    mesh = _box()
+    data = mesh.export(file_type=ext)
+    path = _write(tmp_path / f"box.{ext}.gz", gzip.compress(data.encode() if isinstance(data, str) else data))
+    scene = loaders.load_mesh(path)
+    assert scene.name == "box"
+    assert _same_triangles(scene, mesh)
+
+
+def test_load_gltf_scene_concatenates_geometries_with_world_transforms(tmp_path):
+    sc = trimesh.Scene()
+    sc.add_geometry(_box(), node_name="a")
+    sc.add_geometry(_box(), node_name="b", transform=trimesh.transformations.translation_matrix([10, 0, 0]))
+    path = _write(tmp_path / "two.glb", sc.export(file_type="glb"))
+    scene = loaders.load_mesh(path)
+    assert scene.n_triangles == 24
+    lo, hi = scene.bounds()
+    np.testing.assert_allclose(lo, [-1.0, -0.5, -0.25], atol=1e-6)
+    np.testing.assert_allclose(hi, [11.0, 0.5, 0.25], atol=1e-6)
+
+
+def test_loaded_mesh_gets_default_camera_light_albedo_and_ambient(tmp_path):
+    path = _write(tmp_path / "box.ply", _box().export(file_type="ply"))
+    scene = loaders.load_mesh(path, width=320, height=200)
+    cam = scene.camera
+    assert (cam.width, cam.height, cam.fov_deg) == (320, 200, 45.0)
+    np.testing.assert_allclose(cam.look_at, [0, 0, 0], atol=1e-9)
+    np.testing.assert_allclose(scene.albedo, 0.8)
+    np.testing.assert_allclose(scene.ambient, 0.05)
+    (light,) = scene.lights
+    # Exposure rule: irradiance pi at the mesh centre, so a white surface renders 1.0 * albedo.
+    r2 = np.sum(light.position ** 2)
+    np.testing.assert_allclose(light.intensity / r2, math.pi, rtol=1e-9)
+
+
+def test_default_camera_frames_the_bounding_sphere():
+    rng = np.random.default_rng(12345)
+    v = rng.normal(size=(500, 3)) * [3.0, 1.0, 0.5] + [10.0, -4.0, 2.0]
+    for w, h in ((512, 512), (800, 200), (200, 800)):
+        cam = defaults.default_camera(v, w, h)
+        centre, radius = defaults.bounding_sphere(v)
+        right, up, fwd = cam.basis()
+        rel = v - cam.eye
+        z = rel @ fwd
+        assert np.all(z > 0), "every vertex in front of the camera"
+        tan_v = math.tan(math.radians(cam.fov_deg) / 2)
+        tan_h = tan_v * w / h
+        assert np.all(np.abs(rel @ up) / z < tan_v), "inside the vertical field of view"
+        assert np.all(np.abs(rel @ right) / z < tan_h), "inside the horizontal field of view"
+
+
+def test_obj_negative_indices_resolve_against_vertices_read_so_far(tmp_path):
+    text = """
+v 0 0 0
+v 1 0 0
+v 0 1 0
+f -3 -2 -1
+v 5 5 5
+v 6 5 5
+v 5 6 5
+v 5 5 6
+f -4/1/1 -3/2/2 -2/3/3 -1/4/4
+f 1//1 2//1 7//1
+"""
+    path = _write(tmp_path / "neg.obj", text)
+    scene = loaders.load_mesh(path)
+    tris = scene.triangles().astype(np.float64)
+    np.testing.assert_array_equal(tris[0], [[0, 0, 0], [1, 0, 0], [0, 1, 0]])
+    # the quad is fan-triangulated: (a, b, c), (a, c, d)
+    np.testing.assert_array_equal(tris[1], [[5, 5, 5], [6, 5, 5], [5, 6, 5]])
+    np.testing.assert_array_equal(tris[2], [[5, 5, 5], [5, 6, 5], [5, 5, 6]])
+    np.testing.assert_array_equal(tris[3], [[0, 0, 0], [1, 0, 0], [5, 5, 6]])
+
+
+def test_obj_mtl_kd_becomes_per_triangle_albedo(tmp_path):
+    _write(tmp_path / "m.mtl", "newmtl red\nKd 1 0 0\nnewmtl blue\nKd 0 0 2\n")
+    _write(tmp_path / "m.obj", "mtllib m.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n"
+                               "usemtl red\nf 1 2 3\nusemtl blue\nf 1 2 3\nusemtl nosuch\nf 1 2 3\n")
+    scene = loaders.load_mesh(tmp_path / "m.obj")
+    np.testing.assert_allclose(scene.albedo, [[0.8, 0.8, 0.8], [1, 0, 0], [0, 0, 1], [0.8, 0.8, 0.8]])
+
+
+@pytest.mark.skipif(not (MESHES / "cornell_box.obj").exists(), reason="/work/shared/meshes absent")
+def test_cornell_box_obj_loads_with_its_true_bounds():
+    # trimesh resolves the file's negative indices wrongly (issue #2364) and gets y <= 330.
+    scene = loaders.load_mesh(MESHES / "cornell_box.obj")
+    assert scene.n_triangles == 36
+    lo, hi = scene.bounds()
+    np.testing.assert_allclose(lo, [0, 0, 0])
+    np.testing.assert_allclose(hi, [556.0, 548.8, 559.2], rtol=1e-6)
+    colours = {tuple(c) for c in scene.albedo.tolist()}
+    assert {(1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (1.0, 1.0, 1.0)} <= colours
+
+
+# ----------------------------------------------------------------------------- validation
+PLY_HEADER = """ply
+format ascii 1.0
+element vertex {nv}
+property float x
+property float y
+property float z
+element face {nf}
+property list uchar int vertex_indices
+end_header
+"""
+
+
+def _ply(vertices: str, faces: str) -> str:
+    nv = len(vertices.strip().splitlines()) if vertices.strip() else 0
+    nf = len(faces.strip().splitlines()) if faces.strip() else 0
+    return PLY_HEADER.format(nv=nv, nf=nf) + vertices + faces
+
+
+def test_missing_file_names_the_path(tmp_path):
+    path = tmp_path / "nope.ply"
+    with pytest.raises(UserError, match=r"nope\.ply: mesh file not found"):
+        loaders.load_mesh(path)
+
+
+def test_unknown_format_lists_supported_extensions(tmp_path):
+    path = _write(tmp_path / "mesh.xyz", "1 2 3\n")
+    with pytest.raises(UserError, match=r"unknown mesh format '\.xyz' \(supported: \.obj, \.ply, .*\.ply\.gz"):
+        loaders.load_mesh(path)
+
+
+def test_empty_mesh_is_rejected(tmp_path):
+    path = _write(tmp_path / "empty.ply", _ply("0 0 0\n1 0 0\n", ""))
+    with pytest.raises(UserError, match=r"empty\.ply: the mesh has no triangles \(trimesh read a PointCloud"):
+        loaders.load_mesh(path)
+    with pytest.raises(UserError, match=r"empty\.obj: the mesh has no triangles \(1 vertices, 0 faces\)"):
+        loaders.load_mesh(_write(tmp_path / "empty.obj", "# nothing\nv 0 0 0\n"))
+
+
+def test_nan_vertex_is_counted_with_its_first_index(tmp_path):
+    path = _write(tmp_path / "nan.ply", _ply("0 0 0\n1 0 0\nnan 1 0\n0 1 nan\n", "3 0 1 2\n3 0 2 3\n"))
+    with pytest.raises(UserError, match=r"nan\.ply: 2 vertices are NaN \(first: vertex 2\)\. Repair"):
+        loaders.load_mesh(path)
+
+
+def test_inf_vertex_is_counted_with_its_first_index(tmp_path):
+    path = _write(tmp_path / "inf.obj", "v 0 0 0\nv inf 0 0\nv 0 1 0\nf 1 2 3\n")
+    with pytest.raises(UserError, match=r"inf\.obj: 1 vertices are infinite \(first: vertex 1\)"):
+        loaders.load_mesh(path)
+    # finite in float64 but not in float32: the renderers would see inf
+    path = _write(tmp_path / "big.obj", "v 0 0 0\nv 1e39 0 0\nv 0 1 0\nf 1 2 3\n")
+    with pytest.raises(UserError, match="infinite"):
+        loaders.load_mesh(path)
+
+
+def test_face_index_out_of_range_names_the_first_face(tmp_path):
+    path = _write(tmp_path / "oor.ply", _ply("0 0 0\n1 0 0\n0 1 0\n", "3 0 1 2\n3 0 1 7\n"))
+    with pytest.raises(UserError, match=r"oor\.ply: 1 faces index a vertex out of range \(first: face 1 "
+                                        r"-> vertices \[0, 1, 7\].*has 3 vertices"):
+        loaders.load_mesh(path)
+    path = _write(tmp_path / "oor.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\nf 1 2 -4\n")
+    with pytest.raises(UserError, match=r"out of range \(first: face 1 -> vertices \[0, 1, -1\]"):
+        loaders.load_mesh(path)
+
+
+def test_degenerate_triangles_are_kept_and_counted(tmp_path):
+    path = _write(tmp_path / "deg.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 2 0 0\n"
+                                        "f 1 2 3\nf 1 2 4\nf 1 1 3\n")
+    scene = loaders.load_mesh(path)
+    assert scene.n_triangles == 3
+    assert scene.degenerate_count() == 2
+
+
+@pytest.mark.parametrize("ext", ["ply", "off", "glb", "obj", "stl"])
+def test_corrupt_file_is_a_user_error(tmp_path, ext):
+    path = _write(tmp_path / f"junk.{ext}", b"\x00\x01garbage\xff bytes " * 20)
+    with pytest.raises(UserError, match=rf"junk\.{ext}: (cannot read as {ext.upper()}|binary data in an OBJ)"):
+        loaders.load_mesh(path)
+
+
+def test_truncated_ply_is_a_user_error(tmp_path):
+    data = trimesh.creation.icosphere(2).export(file_type="ply")
+    for cut in (40, len(data) // 2, len(data) - 7):
+        path = _write(tmp_path / "cut.ply", data[:cut])
+        with pytest.raises(UserError, match=r"cut\.ply: (cannot read as PLY|the mesh has no)"):
+            loaders.load_mesh(path)
+
+
+def test_bad_gzip_is_a_user_error(tmp_path):
+    path = _write(tmp_path / "bad.ply.gz", b"not gzip at all")
+    with pytest.raises(UserError, match=r"bad\.ply\.gz: not a valid gzip file"):
+        loaders.load_mesh(path)
+
+
+def test_bad_obj_lines_name_the_line(tmp_path):
+    path = _write(tmp_path / "b.obj", "v 0 0 0\nv 1 0 x\n")
+    with pytest.raises(UserError, match=r"b\.obj:2: bad vertex line"):
+        loaders.load_mesh(path)
+    path = _write(tmp_path / "z.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 0 1 2\n")
+    with pytest.raises(UserError, match=r"z\.obj:4: face index 0 is invalid"):
+        loaders.load_mesh(path)
+
+
+# ------------------------------------------------------------------------------------ NFF
+SMALL_NFF = """# a hand-written NFF scene
+b 0.1 0.2 0.3
+v
+from 0 -10 2
+at 0 0 1
+up 0 0 1
+angle 30
+hither 1
+resolution 320 240
+l 0 -5 10
+l 4 0 0 0.5 0.5 0.5
+f 1 0.5 0.25 0.8 0 1 0 1
+p 4
+-1 -1 0
+1 -1 0
+1 1 0
+-1 1 0
+f 2 2 2 1 0 1 0 1
+pp 3
+0 0 1 0 0 1
+1 0 1 0 0 1
+0 1 1 0 0 1
+s 0 0 3 0.5
+"""
+
+
+def test_nff_small_scene_parses_exactly(tmp_path):
+    path = _write(tmp_path / "small.nff", SMALL_NFF)
+    scene = loaders.load_mesh(path)
+    cam = scene.camera
+    np.testing.assert_array_equal(cam.eye, [0, -10, 2])
+    np.testing.assert_array_equal(cam.look_at, [0, 0, 1])
+    np.testing.assert_array_equal(cam.up, [0, 0, 1])
+    assert (cam.fov_deg, cam.width, cam.height) == (30.0, 320, 240)
+    sphere_tris = 2 * nff.SPHERE_LON * (nff.SPHERE_LAT - 1)
+    assert scene.n_triangles == 2 + 1 + sphere_tris
+    tris = scene.triangles().astype(np.float64)
+    np.testing.assert_array_equal(tris[0], [[-1, -1, 0], [1, -1, 0], [1, 1, 0]])
+    np.testing.assert_array_equal(tris[1], [[-1, -1, 0], [1, 1, 0], [-1, 1, 0]])
+    np.testing.assert_array_equal(tris[2], [[0, 0, 1], [1, 0, 1], [0, 1, 1]])  # pp normals dropped
+    sph = tris[3:].reshape(-1, 3)
+    np.testing.assert_allclose(np.linalg.norm(sph - [0, 0, 3], axis=1), 0.5, rtol=1e-6)
+    # albedo = clamp(rgb * Kd)
+    np.testing.assert_allclose(scene.albedo[:2], [[0.8, 0.4, 0.2]] * 2, rtol=1e-6)
+    np.testing.assert_allclose(scene.albedo[2:], 1.0)
+    # lights: positions kept; intensity = colour * pi * r^2 / n, r to the bbox centre (0, 0, 1.75)
+    centre = np.array([0.0, 0.0, 1.75])
+    assert len(scene.lights) == 2
+    for light, pos, colour in zip(scene.lights, ([0, -5, 10], [4, 0, 0]), (1.0, 0.5)):
+        np.testing.assert_array_equal(light.position, pos)
+        r2 = np.sum((np.array(pos) - centre) ** 2)
+        np.testing.assert_allclose(light.intensity, colour * math.pi * r2 / 2, rtol=1e-6)
+
+
+def test_nff_resolution_override_keeps_the_view(tmp_path):
+    path = _write(tmp_path / "small.nff.gz", gzip.compress(SMALL_NFF.encode()))
+    scene = loaders.load_mesh(path, width=64, height=48)
+    assert (scene.camera.width, scene.camera.height, scene.camera.fov_deg) == (64, 48, 30.0)
+    np.testing.assert_array_equal(scene.camera.eye, [0, -10, 2])
+
+
+def test_nff_concave_polygon_is_triangulated_without_spilling():
+    # An L-shaped hexagon: a fan from vertex 0 would cover area outside the polygon.
+    poly = np.array([[0, 0, 0], [2, 0, 0], [2, 1, 0], [1, 1, 0], [1, 2, 0], [0, 2, 0]], float)
+    text = "p 6\n" + "\n".join(" ".join(map(str, p)) for p in np.roll(poly, -2, axis=0)) + "\n"
+    scene = nff.parse_nff(text)
+    tris = scene.triangles().astype(np.float64)
+    cross = np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
+    assert np.all(cross[:, 2] * np.sign(cross[0, 2]) > 0), "all triangles wind like the polygon"
+    np.testing.assert_allclose(np.abs(cross[:, 2]).sum() / 2, 3.0)  # the L's area, no overlap
+    centroids = tris.mean(axis=1)
+    assert not np.any((centroids[:, 0] > 1) & (centroids[:, 1] > 1)), "nothing in the notch"
+
+
+def test_nff_star_polygon_uses_a_centroid_fan():
+    ang = np.arange(10) * 2 * np.pi / 10
+    rad = np.where(np.arange(10) % 2 == 0, 2.0, 1.0)
+    poly = np.stack([rad * np.cos(ang), rad * np.sin(ang), np.zeros(10)], axis=1)
+    scene = nff.parse_nff("p 10\n" + "\n".join(" ".join(map(str, p)) for p in poly) + "\n")
+    assert scene.n_triangles == 10
+    tris = scene.triangles().astype(np.float64)
+    area = np.abs(np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])[:, 2]).sum() / 2
+    expected = 10 * 0.5 * 2.0 * 1.0 * np.sin(2 * np.pi / 10)
+    np.testing.assert_allclose(area, expected, rtol=1e-6)
+
+
+def test_nff_cone_is_tessellated_as_an_open_frustum():
+    scene = nff.parse_nff("c\n0 0 0 1\n0 0 2 0.5\n")
+    assert scene.n_triangles == 2 * nff.CONE_SEGMENTS
+    v = scene.vertices.astype(np.float64)
+    r = np.hypot(v[:, 0], v[:, 1])
+    np.testing.assert_allclose(r[v[:, 2] == 0], 1.0, rtol=1e-6)
+    np.testing.assert_allclose(r[v[:, 2] == 2], 0.5, rtol=1e-6)
+
+
+@pytest.mark.parametrize("text, match", [
+    ("p 3\n0 0 0\n1 0 0\n", r"t\.nff: file ends inside polygon 'p'"),
+    ("p 3\n0 0 0\n1 0 0\n0 x 0\n", r"t\.nff: a polygon vertex is not a number"),
+    ("q 1 2 3\n", r"unknown NFF keyword 'q' .*supported: v, b, l, f, p, pp, s, c"),
+    ("p 2\n0 0 0\n1 0 0\n", r"vertex count >= 3"),
+    ("v\nfrom 0 0 0\nat 0 0 1\nup 0 0 1\nangle 45\nhither 1\nresolution 8 8\np 3\n0 0 0\n1 0 0\n0 1 0\n",
+     r"invalid view block"),
+])
+def test_nff_errors_are_one_line_user_errors(tmp_path, text, match):
+    path = _write(tmp_path / "t.nff", text)
+    with pytest.raises(UserError, match=match):
+        loaders.load_mesh(path)
+
+
+@pytest.mark.skipif(not (SPD / "tetra6.nff.gz").exists(), reason="/work/shared/spd absent")
+def test_nff_spd_tetra6_loads_with_its_view():
+    scene = loaders.load_mesh(SPD / "tetra6.nff.gz")
+    assert scene.n_triangles == 4096
+    np.testing.assert_allclose(scene.camera.eye, [1.02285, -3.17715, -2.17451])
+    assert scene.camera.fov_deg == 45.0 and scene.camera.width == 512
+    np.testing.assert_allclose(scene.albedo, [[1.0, 0.2, 0.2]] * 4096, rtol=1e-6)
+    lo, hi = scene.bounds()
+    np.testing.assert_allclose(lo, -1.0)
+    np.testing.assert_allclose(hi, 1.0)
+
+
+@pytest.mark.skipif(not (SPD / "gears4.nff.gz").exists(), reason="/work/shared/spd absent")
+def test_nff_spd_gears_concave_faces_keep_their_area():
+    # The 144-vertex gear faces are concave: a vertex fan would overlap itself and spill out.
+    import re
+    text = gzip.decompress((SPD / "gears4.nff.gz").read_bytes()).decode()
+    block = re.search(r"p 144\n((?:.*\n){144})", text).group(1)
+    poly = np.array([list(map(float, ln.split())) for ln in block.strip().splitlines()])
+    scene = nff.parse_nff("p 144\n" + block)
+    tris = scene.triangles().astype(np.float64)
+    cross = np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
+    x, y = poly[:, 0], poly[:, 1]
+    shoelace = 0.5 * abs(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
+    np.testing.assert_allclose(np.linalg.norm(cross, axis=1).sum() / 2, shoelace, rtol=1e-5)

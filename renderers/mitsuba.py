@@ -1,0 +1,276 @@
+"""``mitsuba``: Mitsuba 3 (Dr.Jit) scene ray queries, the second production reference.
+
+Parameters
+----------
+variant : str, default "auto"
+    ``llvm_ad_rgb`` (CPU: Dr.Jit's LLVM backend calling Mitsuba's bundled Embree 3),
+    ``cuda_ad_rgb`` (GPU: OptiX) or ``auto`` (cuda when a CUDA device and OptiX load, else llvm).
+    The resolution is the same function in ``probe`` and in ``__init__``; the variant used is
+    ``BuildInfo.extra["variant"]``.
+robust : bool, default False
+    The scene's ``embree_use_robust_intersections`` (Mitsuba's own default is False). Only the
+    llvm variant uses Embree; OptiX ignores it (recorded in ``extra``).
+
+Choices and reasons
+- The mesh is one ``mi.Mesh(name, vertex_count, face_count)`` filled through ``mi.traverse``
+  from the scene's arrays (no files), inside ``mi.load_dict({"type": "scene", ...})``.
+- Rays go in as whole arrays (``mi.Point3f(x, y, z)`` from numpy columns), results come out with
+  ``.numpy()``; nothing is converted per element.
+- Mitsuba 3 rays have ``maxt`` but no ``mint``: tmin is emulated as in ``embree`` (trace from
+  ``o + tmin * d`` rounded to float32 with ``maxt = tmax - tmin``, add tmin back, clamp into
+  [tmin, tmax]); hence ``exact_tmin=False``. An infinite tmax becomes the largest float32.
+- ``intersect``/``occluded`` force evaluation (``dr.eval`` + ``dr.sync_thread``) before
+  returning, so the harness times the trace, not a lazy graph.
+- JIT compilation: ``build`` traces a warm-up batch (intersect and occlusion, three times) and
+  reports that time as ``BuildInfo.compile_s``. Dr.Jit passes array sizes to its kernels as
+  launch parameters, so kernels do not depend on the batch size, but measured with
+  ``dr.kernel_history()`` the same query's IR comes out in a few equivalent variants between
+  calls (hashes cycle among about three per query, 10-70 ms of LLVM codegen each the first
+  time). Each variant compiles once and is then reused from memory or disk; the three warm-up
+  rounds catch most of them, and a remaining first-call compile lands in the first timing
+  repeat, which the harness's median over repeats discards. Kernels are cached on disk in
+  ``$RAYBENCH_CACHE/drjit`` (default ``~/.cache/raybench/drjit``) through ``DRJIT_CACHE_DIR``,
+  set before drjit is imported, so Dr.Jit never writes into an unexpected folder of the user's
+  home; a warm disk cache makes ``compile_s`` small on later runs.
+- libLLVM: found by ``renderers._llvm`` (>= 18 only) and passed in ``DRJIT_LIBLLVM_PATH`` before
+  drjit is imported; the system's LLVM 15 would abort the process ("Cannot select fminimum").
+- Mitsuba's (u, v) = ``prim_uv`` are the barycentrics of vertices 1 and 2, the contract's
+  convention. ``accel_bytes`` is not exposed by Mitsuba: 0, ``extra["accel_bytes_known"]=False``.
+- ``Capabilities.device`` is "cpu" (a class attribute, while the variant is chosen per instance);
+  the device actually used is in ``extra["device"]``.
+"""
+from __future__ import annotations
+
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from harness.contract import Availability, BuildInfo, Capabilities, Hits, Param, RayBatch, Renderer
+from harness.errors import UserError
+from renderers import _llvm
+from scenes.model import Scene
+
+VARIANTS = ("auto", "llvm_ad_rgb", "cuda_ad_rgb")
+WARMUP_RAYS = 1024
+F32_MAX = float(np.finfo(np.float32).max)
+
+
+def cache_dir() -> Path:
+    """Dr.Jit's kernel cache folder: ``$RAYBENCH_CACHE/drjit`` or ``~/.cache/raybench/drjit``."""
+    base = os.environ.get("RAYBENCH_CACHE") or os.path.join(os.path.expanduser("~"), ".cache", "raybench")
+    return Path(base) / "drjit"
+
+
+def resolve_variant(requested: str) -> tuple[str | None, str, str]:
+    """(variant, reason, fix): the Mitsuba variant to use, or None with why not and the fix."""
+    if requested not in VARIANTS:
+        raise ValueError(f"variant: expected one of {VARIANTS}, got {requested!r}")
+    if requested in ("cuda_ad_rgb", "auto"):
+        ok, reason, fix = _llvm.cuda_optix_status()
+        if ok:
+            return "cuda_ad_rgb", "", ""
+        if requested == "cuda_ad_rgb":
+            return None, f"cuda_ad_rgb: {reason}", fix
+    look = _llvm.find_libllvm()
+    if look.path is None:
+        return None, look.reason, look.fix
+    return "llvm_ad_rgb", "", ""
+
+
+def _import_mitsuba(variant: str):
+    """Import drjit + mitsuba with the environment they read at import, and select ``variant``."""
+    if "drjit" not in sys.modules:
+        if variant.startswith("llvm"):
+            look = _llvm.find_libllvm()
+            if look.path is None:
+                raise UserError(f"mitsuba: unavailable: {look.reason} — {look.fix}")
+            os.environ[_llvm.ENV] = look.path
+        cdir = cache_dir()
+        cdir.mkdir(parents=True, exist_ok=True)
+        os.environ.setdefault("DRJIT_CACHE_DIR", str(cdir))
+    import drjit as dr
+    import mitsuba as mi
+
+    if mi.variant() != variant:
+        mi.set_variant(variant)
+    mi.set_log_level(mi.LogLevel.Warn)
+    return dr, mi
+
+
+class Mitsuba(Renderer):
+    name = "mitsuba"
+    capabilities = Capabilities(robust_watertight=False, counters=False, device="cpu",
+                                float64=False, exact_tmin=False)
+    PARAMS = {
+        "variant": Param(str, "auto", "llvm_ad_rgb | cuda_ad_rgb | auto (cuda if usable, else llvm)",
+                         choices=VARIANTS),
+        "robust": Param(bool, False, "scene flag embree_use_robust_intersections (llvm only)"),
+    }
+
+    def __init__(self, **params):
+        super().__init__(**params)
+        variant, reason, fix = resolve_variant(self.params["variant"])
+        if variant is None:
+            raise UserError(f"mitsuba: unavailable: {reason} — {fix}")
+        self.variant = variant
+        self._scene = None
+        self._empty = True
+
+    @classmethod
+    def probe(cls) -> Availability:
+        variant, reason, fix = resolve_variant(cls.PARAMS["variant"].default)
+        if variant is None:
+            return Availability(False, reason, fix)
+        # Runs in the registry's subprocess: a backend abort kills only the probe.
+        try:
+            dr, mi = _import_mitsuba(variant)
+        except ImportError as exc:
+            first = str(exc).splitlines()[0][:160]
+            if variant.startswith("llvm"):
+                lib = os.environ.get(_llvm.ENV, "")
+                return Availability(False, f"Dr.Jit could not load libLLVM {lib} ({first})",
+                                    f"point {_llvm.ENV} at a working libLLVM >= {_llvm.MIN_LLVM} "
+                                    "(e.g. apt-get install libllvm19)")
+            return Availability(False, f"{variant} does not initialise ({first})",
+                                "check the NVIDIA driver, or use variant llvm_ad_rgb")
+        m = Mitsuba(variant=variant)
+        tri = Scene("probe", np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], np.float32),
+                    np.array([[0, 1, 2]], np.int32), np.full(3, 0.5, np.float32),
+                    _probe_camera())
+        m.build(tri)
+        hits = m.intersect(RayBatch.make([[0.25, 0.25, 1.0]], [[0.0, 0.0, -1.0]]))
+        if hits.prim[0] != 0 or abs(float(hits.t[0]) - 1.0) > 1e-5:
+            return Availability(False, f"{variant} traced a test ray wrongly (t={hits.t[0]})",
+                                "reinstall mitsuba and drjit")
+        return Availability(True, detail=f"{variant}, mitsuba {mi.__version__}, drjit {dr.__version__}")
+
+    # ------------------------------------------------------------------ build
+
+    def build(self, scene: Scene) -> BuildInfo:
+        dr, mi = _import_mitsuba(self.variant)
+        t0 = time.perf_counter()
+        self._empty = scene.n_triangles == 0
+        self._scene = None
+        if not self._empty:
+            v = np.ascontiguousarray(scene.vertices, np.float32)
+            f = np.ascontiguousarray(scene.faces, np.uint32)
+            mesh = mi.Mesh("raybench", len(v), len(f))
+            params = mi.traverse(mesh)
+            params["vertex_positions"] = mi.Float(v.reshape(-1))
+            params["faces"] = mi.UInt32(f.reshape(-1))
+            params.update()
+            self._scene = mi.load_dict({"type": "scene", "mesh": mesh,
+                                        "embree_use_robust_intersections": self.params["robust"]})
+        build_s = time.perf_counter() - t0
+        compile_s = 0.0
+        if not self._empty:
+            # Warm-up: compiles (or loads from the disk cache) the trace kernels once, here,
+            # so intersect()/occluded() timings are warm. See the module docstring.
+            lo, hi = scene.bounds()
+            centre = (lo + hi) / 2
+            rng = np.random.default_rng(0)
+            dirs = rng.normal(size=(WARMUP_RAYS, 3))
+            warm = RayBatch.make(np.broadcast_to(centre, (WARMUP_RAYS, 3)), dirs,
+                                 tmin=np.where(np.arange(WARMUP_RAYS) % 2 == 0, 0.0, 1e-3))
+            t1 = time.perf_counter()
+            for _ in range(3):
+                self.intersect(warm)
+                self.occluded(warm)
+            compile_s = time.perf_counter() - t1
+        return BuildInfo(build_s=build_s, accel_bytes=0, compile_s=compile_s, extra={
+            "variant": self.variant, "device": "gpu" if self.variant.startswith("cuda") else "cpu",
+            "robust": bool(self.params["robust"]) if self.variant.startswith("llvm") else None,
+            "mitsuba": mi.__version__, "drjit": dr.__version__,
+            "libllvm": os.environ.get(_llvm.ENV) if self.variant.startswith("llvm") else None,
+            "kernel_cache": os.environ.get("DRJIT_CACHE_DIR"), "accel_bytes_known": False,
+            "tmin": "emulated (origin offset)",
+            "threads": int(dr.thread_count()) if hasattr(dr, "thread_count") else None})
+
+    # ------------------------------------------------------------------ tracing
+
+    @staticmethod
+    def _prepare(rays: RayBatch):
+        """Shifted origins, maxt and the mask of rays worth tracing (see module docstring)."""
+        o, d = rays.origins, rays.directions
+        tmin = rays.tmin.astype(np.float64)
+        tmax = rays.tmax.astype(np.float64)
+        with np.errstate(invalid="ignore", over="ignore"):
+            valid = (np.isfinite(o).all(axis=1) & np.isfinite(d).all(axis=1) & np.isfinite(tmin)
+                     & ~np.isnan(tmax) & (tmin <= tmax) & (np.abs(d).max(axis=1) > 0))
+            shift = valid & (tmin != 0.0)
+            org = o.copy()
+            if shift.any():
+                org[shift] = (o[shift].astype(np.float64)
+                              + tmin[shift, None] * d[shift].astype(np.float64)).astype(np.float32)
+            maxt = np.minimum(np.where(valid, tmax - np.where(shift, tmin, 0.0), 0.0), F32_MAX)
+            valid &= np.isfinite(org).all(axis=1)
+        return org, maxt.astype(np.float32), valid, shift
+
+    def _rays(self, org, d, maxt):
+        dr, mi = _import_mitsuba(self.variant)
+        oc = np.ascontiguousarray(org.T)
+        dc = np.ascontiguousarray(d.T)
+        ray = mi.Ray3f(mi.Point3f(oc[0], oc[1], oc[2]), mi.Vector3f(dc[0], dc[1], dc[2]))
+        ray.maxt = mi.Float(maxt)
+        # Evaluate the inputs first: a trace kernel that reads only evaluated buffers has the
+        # same IR for every batch, so it is compiled once (warm-up) and then reused.
+        dr.make_opaque(ray)
+        return dr, mi, ray
+
+    def intersect(self, rays: RayBatch, counters: bool = False) -> Hits:
+        n = len(rays)
+        out = Hits.misses(n)
+        if self._empty or n == 0:
+            return out
+        org, maxt, valid, shift = self._prepare(rays)
+        idx = np.flatnonzero(valid)
+        if len(idx) == 0:
+            return out
+        dr, mi, ray = self._rays(org[idx], rays.directions[idx], maxt[idx])
+        pi = self._scene.ray_intersect_preliminary(ray)
+        ok = pi.is_valid()
+        dr.eval(pi.t, pi.prim_index, pi.prim_uv, ok)
+        dr.sync_thread()
+        hit = ok.numpy().astype(bool)
+        t_p = pi.t.numpy()
+        prim_p = pi.prim_index.numpy()
+        uv = pi.prim_uv.numpy()  # (2, K)
+        hi = idx[hit]
+        t = t_p[hit].astype(np.float64) + np.where(shift[hi], rays.tmin[hi].astype(np.float64), 0.0)
+        t = np.clip(t, rays.tmin[hi], rays.tmax[hi]).astype(np.float32)
+        u, v = uv[0][hit], uv[1][hit]
+        good = np.isfinite(t) & np.isfinite(u) & np.isfinite(v)
+        hi = hi[good]
+        out.t[hi] = t[good]
+        out.prim[hi] = prim_p[hit][good].astype(np.int32)
+        out.u[hi] = u[good]
+        out.v[hi] = v[good]
+        return out
+
+    def occluded(self, rays: RayBatch) -> np.ndarray:
+        n = len(rays)
+        out = np.zeros(n, bool)
+        if self._empty or n == 0:
+            return out
+        org, maxt, valid, _ = self._prepare(rays)
+        idx = np.flatnonzero(valid)
+        if len(idx) == 0:
+            return out
+        dr, mi, ray = self._rays(org[idx], rays.directions[idx], maxt[idx])
+        occ = self._scene.ray_test(ray)
+        dr.eval(occ)
+        dr.sync_thread()
+        out[idx] = occ.numpy().astype(bool)
+        return out
+
+    def close(self) -> None:
+        self._scene = None
+
+
+def _probe_camera():
+    from scenes.model import Camera
+
+    return Camera(eye=[0.25, 0.25, 2.0], look_at=[0.25, 0.25, 0.0], width=4, height=4)

@@ -1,0 +1,27 @@
+"""Every conformance check (``checks.all_checks()``) on every available registered renderer.
+
+Test ids read ``<renderer>-<check id>``, e.g. ``kd-cpu-check_hits_invariant_to_batch_split(batch=1)``,
+so ``pytest -k occluded`` selects one family and ``pytest -k naive`` one renderer. A check whose
+``requires`` names a capability the renderer does not declare is skipped with that reason; an
+entry of the renderer's ``EXPECTED_FAILURES`` (keyed by the check's name, or by its full id for
+one variant) makes that check a strict xfail, so a fixed gap shows up as XPASS -> failure.
+"""
+from __future__ import annotations
+
+import pytest
+
+from tests.conformance import checks
+
+CHECKS = checks.all_checks()
+
+
+@pytest.mark.parametrize("check", CHECKS, ids=[checks.check_id(c) for c in CHECKS])
+def test_conformance(renderer, check, request):
+    for cap in checks.requirements(check):
+        if not getattr(renderer.capabilities, cap):
+            pytest.skip(f"{renderer.name}: capabilities.{cap} is False")
+    expected = renderer.EXPECTED_FAILURES
+    reason = expected.get(checks.check_id(check), expected.get(checks.check_base_name(check)))
+    if reason is not None:
+        request.applymarker(pytest.mark.xfail(strict=True, raises=AssertionError, reason=reason))
+    check(renderer)

@@ -300,6 +300,17 @@ def get_program(ctx: cl.Context, source: str, defines: dict) -> tuple[cl.Program
     return prog, compile_s, False
 
 
+_KERNELS: dict[tuple[int, str], cl.Kernel] = {}
+
+
+def get_kernel(prog: cl.Program, name: str) -> cl.Kernel:
+    """Kernel ``name`` of ``prog``, created once (each ``prog.name`` lookup makes a new one)."""
+    key = (prog.int_ptr, name)
+    if key not in _KERNELS:
+        _KERNELS[key] = cl.Kernel(prog, name)
+    return _KERNELS[key]
+
+
 def program_cache_size() -> int:
     return len(_PROGRAMS)
 
@@ -426,7 +437,7 @@ class OpenCLRenderer(Renderer):
 
 
 __all__ = [
-    "BuildInfo", "OpenCLRenderer", "all_devices", "context_for", "device_info", "device_label",
-    "find_nvidia_opencl_lib", "get_program", "kernel_source", "probe_device", "registered_icds", "select_device",
-    "setup_nvidia_icd", "write_icd_folder", "ICD_NOTE", "cl",
+    "BuildInfo", "ICD_NOTE", "OpenCLRenderer", "all_devices", "cl", "context_for", "device_info",
+    "device_label", "find_nvidia_opencl_lib", "get_kernel", "get_program", "kernel_source",
+    "probe_device", "registered_icds", "select_device", "setup_nvidia_icd", "write_icd_folder",
 ]

@@ -27,7 +27,7 @@ import time
 import numpy as np
 
 from harness.contract import BuildInfo, Hits, RayBatch
-from renderers._opencl import OpenCLRenderer
+from renderers._opencl import OpenCLRenderer, get_kernel
 
 KERNEL_FILE = "opencl.cl"
 
@@ -64,7 +64,7 @@ class OpenCL(OpenCLRenderer):
 
     def _kernel(self, name: str, counters: bool):
         prog, _, _ = self._program(KERNEL_FILE, {"COUNTERS": 1} if counters else {})
-        return getattr(prog, name)
+        return get_kernel(prog, name)
 
     def intersect(self, rays: RayBatch, counters: bool = False) -> Hits:
         self._require_built()

@@ -11,7 +11,8 @@
 //   interior: x = float bits of the split, y = axis | (above_child << 2), below child = i + 1
 //   leaf    : y = 3 | (n_prims << 2), x = first entry of the leaf's range
 // Triangles are uploaded in leaf order (tris[j] is triangle tri_index[j]), so a leaf's tests
-// read one contiguous run with no indirection; tri_index is read once, for the final hit.
+// read one contiguous run with no indirection; tri_index is read for the final hit and on
+// exact ties in t (the lowest triangle id wins, as in the brute-force oracle).
 //
 // Traversal is pbrt's KdTreeAccel::Intersect made iterative, with two changes:
 //   - early exit only when the closest hit so far lies within the current node's interval
@@ -41,6 +42,7 @@
 // ignored). any_hit: stop at the first hit.
 inline int kd_traverse(const float3 o, const float3 d, const float tmin, const float tmax,
                        __global const uint2 *nodes, __global const float4 *tris,
+                       __global const int *tri_index,
                        const float3 lo, const float3 hi, const int any_hit,
                        float *t_best, float *u_best, float *v_best, int *n_nodes, int *n_tris) {
     const float3 inv = 1.0f / d;
@@ -70,9 +72,17 @@ inline int kd_traverse(const float3 o, const float3 d, const float tmin, const f
     int best_ref = -1;
     float bu = 0.0f, bv = 0.0f;
     while (1) {
-        // Nodes are visited in order of t: one that starts beyond the closest hit cannot hold a
-        // closer one (pbrt: `if (ray.tMax < tMin) break`).
-        if (best_ref >= 0 && best < t0) break;
+        // A node that starts beyond the closest hit cannot hold a closer one (pbrt: `if
+        // (ray.tMax < tMin) break`). Not a break: an in-plane entry below may start earlier.
+        if (best_ref >= 0 && best < t0) {
+            if (sp == 0) break;
+            --sp;
+            node = st_node[sp] & 0x7fffffffu;
+            n_plane -= st_node[sp] >> 31;
+            t0 = st_t0[sp];
+            t1 = st_t1[sp];
+            continue;
+        }
         const uint2 nd = nodes[node];
         const uint kind = nd.y & 3u;
         COUNT(*n_nodes);
@@ -114,8 +124,9 @@ inline int kd_traverse(const float3 o, const float3 d, const float tmin, const f
         for (uint j = first; j < first + count; ++j) {
             float t, u, v;
             COUNT(*n_tris);
+            // Equal t keeps the lowest triangle id, like the brute-force oracle.
             if (tri_hit(o.x, o.y, o.z, d.x, d.y, d.z, tmin, best, tris, j, &t, &u, &v)
-                && (best_ref < 0 || t < best)) {
+                && (best_ref < 0 || t < best || tri_index[j] < tri_index[best_ref])) {
                 best = t;
                 best_ref = (int)j;
                 bu = u;
@@ -127,8 +138,9 @@ inline int kd_traverse(const float3 o, const float3 d, const float tmin, const f
             }
         }
         // The closest hit so far lies within this node: every node still on the stack starts
-        // at or beyond this node's far end.
-        if (best_ref >= 0 && best <= t1 && n_plane == 0) break;
+        // at or beyond this node's far end, so none can hold a closer hit. Strictly before the
+        // far end, so that a hit exactly on the next node's plane still meets its ties there.
+        if (best_ref >= 0 && best < t1 && n_plane == 0) break;
         if (sp == 0) break;
         --sp;
         node = st_node[sp] & 0x7fffffffu;
@@ -157,7 +169,7 @@ __kernel void intersect_kd(const uint n, __global const float *org, __global con
     float t = INFINITY, u = 0.0f, v = 0.0f;
     int n_nodes = 0, n_tris = 0;
     const int ref = kd_traverse(vload3(gid, org), vload3(gid, dir), tmin_a[gid], tmax_a[gid],
-                                nodes, tris, lo.xyz, hi.xyz, 0, &t, &u, &v, &n_nodes, &n_tris);
+                                nodes, tris, tri_index, lo.xyz, hi.xyz, 0, &t, &u, &v, &n_nodes, &n_tris);
     t_out[gid] = ref >= 0 ? t : INFINITY;
     prim_out[gid] = ref >= 0 ? tri_index[ref] : ref;   // -2 flags a stack overflow to the host
     u_out[gid] = ref >= 0 ? u : 0.0f;
@@ -179,6 +191,6 @@ __kernel void occluded_kd(const uint n, __global const float *org, __global cons
     float t = INFINITY, u = 0.0f, v = 0.0f;
     int n_nodes = 0, n_tris = 0;
     const int ref = kd_traverse(vload3(gid, org), vload3(gid, dir), tmin_a[gid], tmax_a[gid],
-                                nodes, tris, lo.xyz, hi.xyz, 1, &t, &u, &v, &n_nodes, &n_tris);
+                                nodes, tris, tri_index, lo.xyz, hi.xyz, 1, &t, &u, &v, &n_nodes, &n_tris);
     occ_out[gid] = ref >= 0 ? 1 : (ref == -2 ? 2 : 0);
 }

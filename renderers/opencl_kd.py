@@ -38,8 +38,8 @@ Parameters:
     max_depth : int or null, default null — deepest leaf; null = the builder's default
         (round(8 + 1.3 log2 N) for SAH, 8 for median). Trees deeper than 63 are refused.
     leaf_size : int, default 1 — a node with this many triangles or fewer becomes a leaf.
-    traversal_cost, intersection_cost, empty_bonus : float, defaults 1.0, 1.5, 0.5 — SAH cost
-        model (ignored by "median").
+    traversal_cost, intersection_cost, empty_bonus : float, defaults 1.0, 2.0, 0.5 — SAH cost
+        model (ignored by "median"); see renderers/kd_cpu.py.
 """
 from __future__ import annotations
 
@@ -50,7 +50,7 @@ import numpy as np
 from harness.contract import BuildInfo, Hits, Param, RayBatch
 from harness.errors import UserError
 from renderers._kdtree import build_kdtree
-from renderers._opencl import OpenCLRenderer, cl, get_program, kernel_source
+from renderers._opencl import OpenCLRenderer, cl, get_kernel, get_program, kernel_source
 from renderers.opencl import KERNEL_FILE as TRI_KERNEL_FILE
 from renderers.opencl import pack_triangles_float4
 
@@ -77,19 +77,21 @@ class OpenCLKd(OpenCLRenderer):
     name = "opencl-kd"
     PARAMS = dict(
         OpenCLRenderer.COMMON_PARAMS,
-        split=Param(str, "sah", "split rule: 'sah' or 'median' (the paper's spatial median)",
-                    choices=("sah", "median")),
-        max_depth=Param(int, None, "deepest leaf (root = 0); null = the builder's default",
-                        minimum=0, nullable=True),
-        leaf_size=Param(int, 1, "a node with this many triangles or fewer becomes a leaf", minimum=1),
-        traversal_cost=Param(float, 1.0, "SAH cost of one traversal step", minimum=0.0),
-        intersection_cost=Param(float, 1.5, "SAH cost of one triangle test", minimum=0.0),
-        empty_bonus=Param(float, 0.5, "SAH bonus for an empty child, in [0, 1)", minimum=0.0, maximum=1.0),
+        # The same parameters, ranges and defaults as kd-cpu: both use one builder.
+        split=Param(str, "sah", "median (the paper's spatial median) or sah", choices=("median", "sah")),
+        max_depth=Param(int, None, "deepest leaf; null: round(8+1.3 log2 N) for sah, 8 for median",
+                        minimum=0, maximum=200, nullable=True),
+        leaf_size=Param(int, 1, "a node with <= this many triangles becomes a leaf", minimum=0),
+        traversal_cost=Param(float, 1.0, "SAH cost of a node step", minimum=0.0),
+        intersection_cost=Param(float, 2.0, "SAH cost of a triangle test", minimum=1e-9),
+        empty_bonus=Param(float, 0.5, "SAH discount for a split with an empty side",
+                          minimum=0.0, maximum=1.0),
     )
 
     def build(self, scene) -> BuildInfo:
         t0 = time.perf_counter()
         p = self.params
+        self._open_device()  # a bad device is reported before the (slower) tree build
         tree = build_kdtree(np.asarray(scene.vertices, np.float32), np.asarray(scene.faces, np.int32),
                             split=p["split"], max_depth=p["max_depth"], leaf_size=p["leaf_size"],
                             traversal_cost=p["traversal_cost"], intersection_cost=p["intersection_cost"],
@@ -150,7 +152,7 @@ class OpenCLKd(OpenCLRenderer):
         if counters:
             outs += [("nodes", np.int32), ("tris", np.int32)]
         prog, _, _ = self._program_for(counters)
-        res = self._run(prog.intersect_kd, rays, self._scene_args(), outs)
+        res = self._run(get_kernel(prog, "intersect_kd"), rays, self._scene_args(), outs)
         if np.any(res[1] == -2):
             raise RuntimeError(f"{self.name}: traversal stack overflow (STACK_SIZE={self._stack}) "
                                f"on {int(np.sum(res[1] == -2))} rays: the tree is deeper than its max_depth")
@@ -162,7 +164,7 @@ class OpenCLKd(OpenCLRenderer):
         if n == 0 or self._empty:
             return np.zeros(n, bool)
         prog, _, _ = self._program_for(False)
-        (occ,) = self._run(prog.occluded_kd, rays, self._scene_args(), [("occ", np.uint8)])
+        (occ,) = self._run(get_kernel(prog, "occluded_kd"), rays, self._scene_args(), [("occ", np.uint8)])
         if np.any(occ == 2):
             raise RuntimeError(f"{self.name}: traversal stack overflow (STACK_SIZE={self._stack}) "
                                f"on {int(np.sum(occ == 2))} rays: the tree is deeper than its max_depth")

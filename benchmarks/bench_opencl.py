@@ -1,0 +1,236 @@
+"""Throughput of ``opencl`` and ``opencl-kd`` (and, side by side on the same rays, ``kd-cpu`` and
+Mitsuba) on one mesh, primary rays from the default camera, at several square resolutions.
+
+    python benchmarks/bench_opencl.py --mesh ../shared/meshes/dragon_res2.ply.gz \
+        --sizes 512 --renderers opencl-kd,kd-cpu,opencl --device cpu
+
+Imports the renderer classes directly (no registry, no entry points), so it runs from a plain
+checkout with ``PYTHONPATH=<repo root>`` (the offline GPU machine, see benchmarks/gpu_run.sh).
+
+Choices and reasons:
+- Rays: ``harness.pipeline.primary_rays`` of the mesh's default camera (bounding sphere, 45°
+  fov) at each size; every renderer traces the same RayBatch.
+- Timing: one warm-up call (kernels compiled, buffers allocated), then ``--repeats`` calls of
+  ``intersect``; the median wall time gives Mrays/s. For the OpenCL renderers the kernel-only
+  time (profiling event) is reported too, so launch/transfer overhead is visible.
+- ``opencl`` (brute force) is O(rays × triangles); ``--brute-rays`` caps it to an evenly strided
+  subset of the rays, reported as such (``rays`` in its row), and its Mrays/s is over that subset.
+- Agreement: at the smallest size, ``opencl-kd`` against ``kd-cpu`` (hit mismatch, prim
+  mismatch, max relative t difference on common hits), when both ran.
+- ``--json PATH`` writes every row plus the device facts.
+"""
+from __future__ import annotations
+
+import argparse
+import gzip
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+import traceback
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from harness.contract import RayBatch  # noqa: E402
+from harness.pipeline import primary_rays  # noqa: E402
+
+MESH_CANDIDATES = (ROOT / ".gpu" / "dragon_res2.ply.gz", ROOT.parent / "shared" / "meshes" / "dragon_res2.ply.gz",
+                   Path("/work/shared/meshes/dragon_res2.ply.gz"))
+
+
+def _read_ascii_ply(path: Path):
+    """(vertices (n,3) float32, faces (m,3) int32) of an ASCII triangle PLY (optionally .gz).
+
+    A fallback for machines without trimesh: only the PLY flavour of the Stanford meshes."""
+    opener = gzip.open if path.suffix == ".gz" else open
+    with opener(path, "rt") as fh:
+        n_v = n_f = None
+        n_props = 0
+        in_vertex = False
+        for line in fh:
+            words = line.split()
+            if not words:
+                continue
+            if words[0] == "format" and words[1] != "ascii":
+                raise ValueError(f"{path}: only ASCII PLY is handled without trimesh")
+            if words[0] == "element":
+                in_vertex = words[1] == "vertex"
+                if in_vertex:
+                    n_v = int(words[2])
+                elif words[1] == "face":
+                    n_f = int(words[2])
+            elif words[0] == "property" and in_vertex:
+                n_props += 1
+            elif words[0] == "end_header":
+                break
+        v = np.loadtxt(fh, max_rows=n_v, dtype=np.float64, ndmin=2)[:, :3]
+        f = np.loadtxt(fh, max_rows=n_f, dtype=np.int64, ndmin=2)
+    if not np.all(f[:, 0] == 3):
+        raise ValueError(f"{path}: non-triangle faces")
+    return v.astype(np.float32), np.ascontiguousarray(f[:, 1:4], np.int32)
+
+
+def load_scene(path: Path, width: int = 512, height: int = 512):
+    """The mesh as a Scene with the default camera; scenes.loaders if it can, else our PLY reader."""
+    try:
+        from scenes.loaders import load_mesh
+        return load_mesh(path, width=width, height=height)
+    except ImportError:  # no trimesh on this machine
+        from scenes.loaders import mesh_scene
+        v, f = _read_ascii_ply(path)
+        return mesh_scene(path.name.split(".")[0], v, f, width=width, height=height)
+
+
+def make_renderer(name: str, device: str):
+    if name == "opencl":
+        from renderers.opencl import OpenCL
+        return OpenCL(device=device)
+    if name == "opencl-kd":
+        from renderers.opencl_kd import OpenCLKd
+        return OpenCLKd(device=device)
+    if name == "opencl-kd-median":
+        from renderers.opencl_kd import OpenCLKd
+        return OpenCLKd(device=device, split="median")
+    if name == "kd-cpu":
+        from renderers.kd_cpu import KdCpu
+        return KdCpu()
+    if name == "mitsuba":
+        from renderers.mitsuba import Mitsuba
+        return Mitsuba(variant="cuda_ad_rgb" if device in ("gpu", "auto") else "llvm_ad_rgb")
+    if name == "embree":
+        from renderers.embree import Embree
+        return Embree()
+    raise SystemExit(f"unknown renderer {name!r}")
+
+
+def time_intersect(r, rays: RayBatch, repeats: int) -> dict:
+    r.intersect(rays)  # warm-up: lazy compiles, buffer allocation
+    walls, kernels = [], []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        hits = r.intersect(rays)
+        walls.append(time.perf_counter() - t0)
+        lt = getattr(r, "last_timing", None)
+        if lt:
+            kernels.append(lt["kernel_s"])
+    wall = statistics.median(walls)
+    row = {"rays": len(rays), "intersect_s": wall, "intersect_min_s": min(walls),
+           "mrays_per_s": len(rays) / wall / 1e6, "hit_fraction": float(hits.hit.mean())}
+    if kernels:
+        k = statistics.median(kernels)
+        row.update(kernel_s=k, kernel_mrays_per_s=len(rays) / k / 1e6, last_timing=dict(r.last_timing))
+    return row, hits
+
+
+def agreement(ref, hits) -> dict:
+    both = ref.hit & hits.hit
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rel = np.abs(hits.t[both].astype(np.float64) - ref.t[both]) / np.maximum(np.abs(ref.t[both]), 1e-30)
+    return {"rays": int(len(ref)), "hit_mismatch": int(np.sum(ref.hit != hits.hit)),
+            "prim_mismatch": int(np.sum(both & (ref.prim != hits.prim))),
+            "t_rel_max": float(rel.max()) if rel.size else 0.0,
+            "nan_count": int(np.isnan(hits.t).sum() + np.isnan(hits.u).sum() + np.isnan(hits.v).sum())}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--mesh", default=None, help="mesh file (default: the dragon, res2)")
+    ap.add_argument("--sizes", default="512", help="comma-separated square resolutions")
+    ap.add_argument("--renderers", default="opencl-kd,kd-cpu,opencl")
+    ap.add_argument("--cpu-sizes", default=None,
+                    help="sizes for kd-cpu/embree (default: all); kd-cpu is the agreement reference")
+    ap.add_argument("--device", default="auto", help="OpenCL device (auto | gpu | cpu | name)")
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--brute-rays", type=int, default=4096, help="ray cap for opencl (brute force)")
+    ap.add_argument("--json", default=None, help="write results here")
+    args = ap.parse_args(argv)
+
+    mesh = Path(args.mesh) if args.mesh else next((p for p in MESH_CANDIDATES if p.exists()), None)
+    if mesh is None or not mesh.exists():
+        print(f"bench_opencl: mesh not found ({args.mesh or ', '.join(map(str, MESH_CANDIDATES))}); "
+              "pass --mesh PATH", file=sys.stderr)
+        return 2
+    sizes = [int(s) for s in args.sizes.split(",") if s]
+    cpu_sizes = [int(s) for s in args.cpu_sizes.split(",")] if args.cpu_sizes else sizes
+    names = [n for n in args.renderers.split(",") if n]
+    t0 = time.perf_counter()
+    scene = load_scene(mesh)
+    print(f"mesh {mesh} : {scene.n_triangles} triangles, loaded in {time.perf_counter() - t0:.1f} s", flush=True)
+    out = {"mesh": str(mesh), "triangles": int(scene.n_triangles), "host": platform.node(),
+           "python": sys.version.split()[0], "builds": {}, "rows": [], "agreement": {}, "errors": {}}
+
+    import renderers._opencl as ocl
+    out["opencl_devices"] = [ocl.device_label(p, d) for p, d in ocl.all_devices()]
+    out["icd"] = ocl.ICD_NOTE
+    print("OpenCL devices:", "; ".join(out["opencl_devices"]) or "none", flush=True)
+
+    rays_by_size = {s: primary_rays(scene.camera.with_resolution(s, s)) for s in sizes}
+    hits_512 = {}
+    for name in names:
+        try:
+            t0 = time.perf_counter()
+            r = make_renderer(name, args.device)
+            info = r.build(scene)
+            build_wall = time.perf_counter() - t0
+        except Exception as exc:  # report and go on: one missing backend must not stop the run
+            out["errors"][name] = f"{type(exc).__name__}: {exc}"
+            print(f"{name}: build failed: {out['errors'][name]}", flush=True)
+            traceback.print_exc(limit=3)
+            continue
+        b = info.as_dict()
+        b["build_wall_s"] = build_wall
+        out["builds"][name] = b
+        ex = b.get("extra", {})
+        print(f"{name}: build {build_wall:.2f} s (compile {b.get('compile_s')}, upload {ex.get('upload_s')}, "
+              f"depth {b.get('max_depth')}, nodes {b.get('nodes')}) on {ex.get('device', ex.get('variant', 'cpu'))}",
+              flush=True)
+        for s in (cpu_sizes if name in ("kd-cpu", "embree") else sizes):
+            rays = rays_by_size[s]
+            subset = False
+            if name == "opencl" and len(rays) > args.brute_rays:
+                rays = rays.subset(np.linspace(0, len(rays) - 1, args.brute_rays).astype(np.int64))
+                subset = True
+            try:
+                row, hits = time_intersect(r, rays, args.repeats if name != "opencl" else 1)
+            except Exception as exc:
+                out["errors"][f"{name}@{s}"] = f"{type(exc).__name__}: {exc}"
+                print(f"{name} @ {s}²: failed: {exc}", flush=True)
+                break
+            row.update(renderer=name, size=s, subset=subset)
+            out["rows"].append(row)
+            kern = f", kernel-only {row['kernel_mrays_per_s']:.4f}" if "kernel_mrays_per_s" in row else ""
+            print(f"{name:>10} @ {s}²: {row['mrays_per_s']:10.4f} Mrays/s ({row['rays']} rays"
+                  f"{' (subset)' if subset else ''}, {row['intersect_s'] * 1e3:.1f} ms{kern})", flush=True)
+            if s == min(sizes) and not subset:
+                hits_512[name] = hits
+        r.close()
+    if "kd-cpu" in hits_512:
+        for name in ("opencl-kd", "opencl-kd-median", "mitsuba"):
+            if name in hits_512:
+                out["agreement"][f"{name} vs kd-cpu"] = a = agreement(hits_512["kd-cpu"], hits_512[name])
+                print(f"agreement {name} vs kd-cpu @ {min(sizes)}²: {a}", flush=True)
+    by = {(r["renderer"], r["size"]): r["mrays_per_s"] for r in out["rows"]}
+    ratios = {}
+    for s in sizes:
+        for a, b in (("opencl-kd", "kd-cpu"), ("opencl-kd", "mitsuba"), ("opencl-kd", "opencl")):
+            if (a, s) in by and (b, s) in by:
+                ratios[f"{a}/{b}@{s}"] = by[(a, s)] / by[(b, s)]
+    out["ratios"] = ratios
+    for k, v in ratios.items():
+        print(f"ratio {k}: {v:.2f}x", flush=True)
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(out, indent=1, default=str))
+        print(f"wrote {args.json}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

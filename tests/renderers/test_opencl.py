@@ -1,0 +1,300 @@
+"""What is specific to ``opencl`` and ``opencl-kd``: device selection, the NVIDIA ICD fix-up,
+the traversal stack guard, counters compiled only on request, the program cache, and agreement
+with a numpy brute force (the contract rules themselves live in tests/conformance)."""
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+
+cl = pytest.importorskip("pyopencl")
+
+import renderers._opencl as ocl  # noqa: E402
+from harness.contract import RayBatch  # noqa: E402
+from harness.errors import UserError  # noqa: E402
+from renderers._kdtree import build_kdtree  # noqa: E402
+from renderers.opencl import OpenCL  # noqa: E402
+from renderers.opencl_kd import MAX_STACK, OpenCLKd, stack_size_for  # noqa: E402
+from scenes.model import Camera, Scene  # noqa: E402
+
+pytestmark = pytest.mark.skipif(not ocl.all_devices(), reason="no OpenCL platform (pip install pocl-binary-distribution)")
+
+
+def make_scene(vertices, faces) -> Scene:
+    return Scene("t", np.asarray(vertices, np.float32), np.asarray(faces, np.int32),
+                 np.full(3, 0.8, np.float32), Camera(np.array([0.0, 0.0, 5.0]), np.zeros(3)))
+
+
+def soup(m: int, seed: int = 12345) -> Scene:
+    rng = np.random.default_rng(seed)
+    centres = rng.uniform(-1, 1, (m, 1, 3))
+    v = (centres + rng.normal(0, 0.2, (m, 3, 3))).reshape(-1, 3)
+    return make_scene(v, np.arange(3 * m).reshape(m, 3))
+
+
+def numpy_closest(scene: Scene, rays: RayBatch):
+    """Float32 Möller–Trumbore over all (ray, triangle) pairs, same operation order as the kernels;
+    returns (t, prim) with the lowest index winning ties."""
+    tri = scene.vertices[scene.faces].astype(np.float32)
+    p0, e1, e2 = tri[:, 0], tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+    o = rays.origins[:, None, :]
+    d = rays.directions[:, None, :]
+    with np.errstate(all="ignore"):
+        px = d[..., 1] * e2[:, 2] - d[..., 2] * e2[:, 1]
+        py = d[..., 2] * e2[:, 0] - d[..., 0] * e2[:, 2]
+        pz = d[..., 0] * e2[:, 1] - d[..., 1] * e2[:, 0]
+        det = e1[:, 0] * px + e1[:, 1] * py + e1[:, 2] * pz
+        inv = np.float32(1.0) / det
+        tx, ty, tz = o[..., 0] - p0[:, 0], o[..., 1] - p0[:, 1], o[..., 2] - p0[:, 2]
+        u = (tx * px + ty * py + tz * pz) * inv
+        qx = ty * e1[:, 2] - tz * e1[:, 1]
+        qy = tz * e1[:, 0] - tx * e1[:, 2]
+        qz = tx * e1[:, 1] - ty * e1[:, 0]
+        v = (d[..., 0] * qx + d[..., 1] * qy + d[..., 2] * qz) * inv
+        t = (e2[:, 0] * qx + e2[:, 1] * qy + e2[:, 2] * qz) * inv
+        ok = ((det != 0) & (u >= 0) & (u <= 1) & (v >= 0) & (u + v <= 1)
+              & (t >= rays.tmin[:, None]) & (t <= rays.tmax[:, None]))
+    t = np.where(ok, t, np.inf)
+    prim = np.argmin(t, axis=1).astype(np.int32)
+    best = t[np.arange(len(t)), prim]
+    prim[~np.isfinite(best)] = -1
+    return best, prim
+
+
+def hard_rays(scene: Scene, tree, n: int, seed: int = 7) -> RayBatch:
+    """Random rays plus zero / -0.0 direction components and origins on the tree's split planes."""
+    rng = np.random.default_rng(seed)
+    o = rng.uniform(-1.5, 1.5, (n, 3)).astype(np.float32)
+    d = rng.normal(size=(n, 3)).astype(np.float32)
+    q = n // 6
+    d[:q, 0] = 0.0
+    d[q:2 * q, 1] = -0.0
+    d[2 * q:3 * q, :2] = 0.0
+    interior = np.flatnonzero((tree.nodes[:, 1] & 3) != 3)
+    if len(interior):
+        pick = interior[rng.integers(0, len(interior), 2 * q)]
+        axis = (tree.nodes[pick, 1] & 3).astype(int)
+        split = tree.nodes[pick, 0].view(np.float32)
+        rows = np.arange(3 * q, 5 * q)
+        o[rows, axis] = split                      # origin exactly on a split plane ...
+        d[rows[:q], axis[:q]] = 0.0                # ... half of them lying in it
+    return RayBatch.make(o, d)
+
+
+# --------------------------------------------------------------------------- devices
+
+
+def test_device_cpu_selects_a_cpu_device():
+    r = OpenCL(device="cpu")
+    info = r.build(soup(4))
+    assert "CPU" in info.extra["device_type"]
+    assert info.extra["compute_units"] >= 1 and info.extra["driver_version"]
+
+
+def test_device_unknown_substring_lists_the_devices_found():
+    r = OpenCLKd(device="no-such-device-xyz")
+    with pytest.raises(UserError) as exc:
+        r.build(soup(4))
+    msg = str(exc.value)
+    assert "'no-such-device-xyz'" in msg and "found:" in msg
+    p, d = ocl.all_devices()[0]
+    assert d.name.strip() in msg
+
+
+def test_probe_names_the_device_or_why_not():
+    ok = ocl.probe_device("cpu")
+    assert ok.available and ok.detail
+    bad = ocl.probe_device("no-such-device-xyz")
+    assert not bad.available and "no-such-device-xyz" in bad.reason
+
+
+# --------------------------------------------------------------------------- ICD fix-up
+
+
+def test_icd_fixup_writes_nvidia_icd_and_keeps_registered_ones(tmp_path):
+    lib = tmp_path / "lib" / ocl.NVIDIA_LIB
+    lib.parent.mkdir()
+    lib.write_bytes(b"")
+    vendors = tmp_path / "vendors"
+    vendors.mkdir()
+    (vendors / "intel.icd").write_text("libintelocl.so\n")
+    env = {"OCL_ICD_VENDORS": str(vendors)}
+    note = ocl.setup_nvidia_icd(env=env, lib_path=str(lib), folder=tmp_path / "cache")
+    assert note == f"wrote {tmp_path / 'cache' / 'nvidia.icd'} naming {lib}"
+    assert env["OCL_ICD_VENDORS"] == str(tmp_path / "cache")
+    icds = ocl.registered_icds([env["OCL_ICD_VENDORS"]])
+    assert sorted(icds.values()) == sorted([str(lib), "libintelocl.so"])
+
+
+def test_icd_fixup_does_nothing_when_nvidia_is_registered(tmp_path):
+    vendors = tmp_path / "vendors"
+    vendors.mkdir()
+    (vendors / "nvidia.icd").write_text("libnvidia-opencl.so.1\n")
+    env = {"OCL_ICD_VENDORS": str(vendors)}
+    assert ocl.setup_nvidia_icd(env=env, lib_path="/x/libnvidia-opencl.so.1", folder=tmp_path / "c") is None
+    assert env == {"OCL_ICD_VENDORS": str(vendors)} and not (tmp_path / "c").exists()
+
+
+def test_icd_fixup_can_be_turned_off(tmp_path):
+    env = {"RAYBENCH_OPENCL_ICD_FIXUP": "0"}
+    assert ocl.setup_nvidia_icd(env=env, lib_path="/x/libnvidia-opencl.so.1", folder=tmp_path) is None
+    assert "OCL_ICD_VENDORS" not in env
+
+
+def test_find_nvidia_lib_reads_ldconfig_then_folders(tmp_path):
+    lib = tmp_path / ocl.NVIDIA_LIB
+    assert ocl.find_nvidia_opencl_lib(search_dirs=[str(tmp_path)], ldconfig_output="") is None
+    lib.write_bytes(b"")
+    assert ocl.find_nvidia_opencl_lib(search_dirs=[str(tmp_path)], ldconfig_output="") == str(lib)
+    ld = f"\tlibnvidia-opencl.so.1 (libc6,x86-64) => {lib}\n"
+    assert ocl.find_nvidia_opencl_lib(search_dirs=[], ldconfig_output=ld) == str(lib)
+
+
+# --------------------------------------------------------------------------- stack guard
+
+
+class HandTree:
+    """A FlatKdTree-like object built by hand (the layout of renderers/_kdtree.py)."""
+
+    def __init__(self, nodes, tri_index, lo, hi, max_depth):
+        self.nodes = np.asarray(nodes, np.uint32).reshape(-1, 2)
+        self.tri_index = np.asarray(tri_index, np.int32)
+        self.lo = np.asarray(lo, np.float32)
+        self.hi = np.asarray(hi, np.float32)
+        self.max_depth = max_depth
+        leaf = (self.nodes[:, 1] & 3) == 3
+        self.n_leaves = int(leaf.sum())
+        self.n_empty_leaves = int((leaf & ((self.nodes[:, 1] >> 2) == 0)).sum())
+        self.tri_refs = len(self.tri_index)
+        self.mean_leaf_tris = self.tri_refs / max(self.n_leaves, 1)
+        self.nbytes = self.nodes.nbytes + self.tri_index.nbytes
+
+
+def interior(axis, split, above):
+    return (int(np.float32(split).view(np.uint32)), axis | (above << 2))
+
+
+def leaf(first, count):
+    return (first, 3 | (count << 2))
+
+
+def chain_tree(claimed_depth):
+    """Three nested x splits whose below child is interior: a +x ray pushes three far children.
+    The only triangle lies beyond x = 0.75 (node 6)."""
+    nodes = [interior(0, 0.75, 6), interior(0, 0.5, 5), interior(0, 0.25, 4),
+             leaf(0, 0), leaf(0, 0), leaf(0, 0), leaf(0, 1)]
+    return HandTree(nodes, [0], [-1, -1, -1], [1, 1, 1], claimed_depth)
+
+
+def chain_scene():
+    return make_scene([[0.9, -1, -1], [0.9, 1, -1], [0.9, 0, 1]], [[0, 1, 2]])
+
+
+def test_stack_size_is_depth_plus_one_and_capped():
+    assert stack_size_for(0) == 1 and stack_size_for(MAX_STACK - 1) == MAX_STACK
+    with pytest.raises(UserError, match="Lower max_depth"):
+        stack_size_for(MAX_STACK)
+
+
+def test_tree_deeper_than_the_kernel_is_refused_before_launch():
+    r = OpenCLKd(device="cpu")
+    with pytest.raises(UserError, match=f"{MAX_STACK + 6} levels deep"):
+        r._build_from_tree(chain_scene(), chain_tree(MAX_STACK + 6))
+    with pytest.raises(RuntimeError, match="before build"):
+        r.intersect(RayBatch.make([[-1, 0, 0]], [[1, 0, 0]]))
+
+
+def test_hand_built_tree_finds_the_hit_behind_three_pushes():
+    r = OpenCLKd(device="cpu")
+    r._build_from_tree(chain_scene(), chain_tree(3))
+    hits = r.intersect(RayBatch.make([[-0.9, 0, 0]], [[1, 0, 0]]), counters=True)
+    assert hits.prim[0] == 0 and np.isclose(hits.t[0], 1.8)
+    assert hits.nodes[0] == 7 and hits.tris[0] == 1
+
+
+def test_tree_lying_about_its_depth_is_an_error_not_an_overflow():
+    r = OpenCLKd(device="cpu")
+    r._build_from_tree(chain_scene(), chain_tree(1))  # STACK_SIZE 2 < the 3 pushes needed
+    rays = RayBatch.make([[-0.9, 0, 0]], [[1, 0, 0]])
+    with pytest.raises(RuntimeError, match="stack overflow"):
+        r.intersect(rays)
+    with pytest.raises(RuntimeError, match="stack overflow"):
+        r.occluded(rays)
+
+
+# --------------------------------------------------------------------------- agreement
+
+
+@pytest.mark.parametrize("make", [lambda: OpenCL(device="cpu"),
+                                  lambda: OpenCLKd(device="cpu", split="median"),
+                                  lambda: OpenCLKd(device="cpu", split="sah")],
+                         ids=["opencl", "opencl-kd-median", "opencl-kd-sah"])
+def test_agrees_with_numpy_brute_force_on_random_soup(make):
+    scene = soup(300)
+    tree = build_kdtree(scene.vertices, scene.faces, split="median")
+    rays = hard_rays(scene, tree, 3000)
+    t_ref, prim_ref = numpy_closest(scene, rays)
+    r = make()
+    r.build(scene)
+    hits = r.intersect(rays)
+    assert not np.isnan(hits.t).any() and not np.isnan(hits.u).any() and not np.isnan(hits.v).any()
+    bad = np.flatnonzero(hits.prim != prim_ref)
+    assert len(bad) == 0, f"{len(bad)} rays differ from numpy (first: ray {bad[0]}, " \
+        f"prim {hits.prim[bad[0]]} vs {prim_ref[bad[0]]}, t {hits.t[bad[0]]} vs {t_ref[bad[0]]})"
+    assert np.array_equal(hits.t, t_ref)
+    occ_rays = RayBatch(rays.origins, rays.directions, rays.tmin,
+                        np.where(np.isfinite(t_ref), t_ref * np.float32(0.999), np.float32(1.0)).astype(np.float32))
+    occ = r.occluded(occ_rays)
+    assert np.array_equal(occ, numpy_closest(scene, occ_rays)[1] >= 0)
+
+
+# --------------------------------------------------------------------------- counters, cache
+
+
+def test_counters_are_compiled_in_only_on_request():
+    scene = soup(50)
+    r = OpenCLKd(device="cpu")
+    r.build(scene)
+    rays = hard_rays(scene, build_kdtree(scene.vertices, scene.faces), 200)
+    plain = r.intersect(rays)
+    assert plain.nodes is None and plain.tris is None
+    counted = r.intersect(rays, counters=True)
+    assert np.array_equal(counted.prim, plain.prim)
+    assert counted.nodes.min() >= 0 and counted.nodes.max() >= 1 and counted.tris.sum() > 0
+    p_plain, _, _ = r._program_for(False)
+    p_count, _, _ = r._program_for(True)
+    # Two extra kernel arguments (nodes_out, tris_out) exist only with -D COUNTERS.
+    assert ocl.get_kernel(p_count, "intersect_kd").num_args == ocl.get_kernel(p_plain, "intersect_kd").num_args + 2
+
+
+def test_program_is_built_once_per_context_and_reused():
+    scene = soup(20)
+    first = OpenCL(device="cpu").build(scene)   # may or may not be cached by earlier tests
+    before = ocl.program_cache_size()
+    second = OpenCL(device="cpu").build(scene)
+    assert second.compile_s == 0.0 and second.extra["program_cached"] is True
+    assert ocl.program_cache_size() == before
+    assert first.extra["device"] == second.extra["device"]
+
+
+def test_results_independent_of_batch_split_and_no_nan_on_empty_inputs():
+    scene = soup(100)
+    r = OpenCLKd(device="cpu")
+    r.build(scene)
+    rays = hard_rays(scene, build_kdtree(scene.vertices, scene.faces), 500)
+    whole = r.intersect(rays)
+    parts = [r.intersect(rays.subset(slice(i, i + 37))) for i in range(0, 500, 37)]
+    assert np.array_equal(np.concatenate([p.prim for p in parts]), whole.prim)
+    assert len(r.intersect(rays.subset(slice(0, 0)))) == 0
+
+
+def test_last_timing_splits_upload_kernel_download():
+    scene = soup(30)
+    r = OpenCL(device="cpu")
+    r.build(scene)
+    r.intersect(RayBatch.make(np.zeros((10, 3)), np.ones((10, 3))))
+    lt = r.last_timing
+    assert lt["rays"] == 10
+    assert all(lt[k] >= 0 for k in ("upload_s", "kernel_s", "download_s"))
+    assert lt["total_s"] >= lt["upload_s"] + lt["download_s"]

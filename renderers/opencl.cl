@@ -62,7 +62,7 @@ __kernel void intersect_brute(const uint n, __global const float *org, __global 
                               __global float *t_out, __global int *prim_out,
                               __global float *u_out, __global float *v_out
 #ifdef COUNTERS
-                              , __global int *nodes_out, __global int *tris_out
+                              , __global int *tris_out
 #endif
 ) {
     const uint gid = get_global_id(0);
@@ -90,7 +90,6 @@ __kernel void intersect_brute(const uint n, __global const float *org, __global 
     u_out[gid] = bu;
     v_out[gid] = bv;
 #ifdef COUNTERS
-    nodes_out[gid] = 0;
     tris_out[gid] = ntris;
 #endif
 }

@@ -9,7 +9,8 @@ Choices and reasons:
 - Triangles are uploaded once in ``build`` as three float4 per triangle [p0, e1, e2]: aligned
   16-byte loads, no per-test subtraction.
 - Closest-hit ties in t keep the lowest triangle index; the any-hit kernel stops at the first hit.
-- Counters (``Hits.tris`` = triangles tested, ``Hits.nodes`` = 0) come from a second program
+- Counters (``Hits.tris`` = triangles tested; ``Hits.nodes`` is None: there are no nodes, as
+  in ``naive``) come from a second program
   compiled with ``-D COUNTERS``, only when ``intersect(rays, counters=True)`` asks for them.
 - Timing: ``BuildInfo.extra["upload_s"]`` is the triangle upload; ``BuildInfo.compile_s`` the
   kernel compile (0 when the program came from the cache); ``self.last_timing`` holds the last
@@ -72,14 +73,14 @@ class OpenCL(OpenCLRenderer):
         if n == 0 or self._m == 0:
             hits = Hits.misses(n)
             if counters:
-                hits = Hits(hits.t, hits.prim, hits.u, hits.v, np.zeros(n, np.int32), np.zeros(n, np.int32))
+                hits = Hits(hits.t, hits.prim, hits.u, hits.v, None, np.full(n, self._m, np.int32))
             return hits
         outs = [("t", np.float32), ("prim", np.int32), ("u", np.float32), ("v", np.float32)]
         if counters:
-            outs += [("nodes", np.int32), ("tris", np.int32)]
+            outs += [("tris", np.int32)]
         res = self._run(self._kernel("intersect_brute", counters), rays,
                         [self._tris, np.uint32(self._m)], outs)
-        return self._hits(*res)
+        return self._hits(*res[:4], None, res[4] if counters else None)
 
     def occluded(self, rays: RayBatch) -> np.ndarray:
         self._require_built()

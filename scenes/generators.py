@@ -18,7 +18,7 @@ Generators and their sizes:
   ``tetra -s 6`` writes 4,096 polygons. ``triangles=N`` picks the sf whose count is nearest to N
   (so only powers of 4 are reachable).
 - ``mount``: SPD-style fractal mountain: a (2^sf + 1)^2 height field on [-1, 1]^2 made by seeded
-  midpoint displacement (diamond-square, amplitude halving per level), each cell split into two
+  midpoint displacement (diamond-square, amplitude x0.45 per level), each cell split into two
   triangles, so 2 * 4^sf triangles, with SPD's ``mount`` view and light. SPD's four glass spheres
   are not included. ``triangles=N`` picks the nearest sf.
 - ``soup``: ``triangles`` random triangles with centres uniform in [-1, 1]^3 and Gaussian corner
@@ -109,12 +109,12 @@ def sphere(triangles: int = 1280, radius: float = 1.0, seed: int = 0, width: int
     return _mesh_scene(f"sphere-{len(f)}", v, f, width, height)
 
 
-def blob(triangles: int = 10000, seed: int = 0, amplitude: float = 0.25, waves: int = 24,
+def blob(triangles: int = 10000, seed: int = 0, amplitude: float = 0.4, waves: int = 10,
          width: int = 512, height: int = 512) -> Scene:
     """Unit UV sphere displaced radially by a smooth seeded field: r = 1 + amplitude * n(dir).
 
     n is a sum of ``waves`` plane waves sin(f * (w . dir) + phase) with random unit w, frequency
-    f in [1, 6) and weight 1/f, normalised to [-1, 1], so the surface stays star-shaped (no
+    f in [1.5, 6) and weight 1/f, normalised to [-1, 1], so the surface stays star-shaped (no
     self-intersections) for amplitude < 1.
     """
     triangles = _check_triangles("blob", triangles, MIN_SPHERE_TRIANGLES)
@@ -126,7 +126,7 @@ def blob(triangles: int = 10000, seed: int = 0, amplitude: float = 0.25, waves: 
     rng = np.random.default_rng(seed)
     w = rng.normal(size=(waves, 3))
     w /= np.linalg.norm(w, axis=1, keepdims=True)
-    freq = rng.uniform(1.0, 6.0, size=waves)
+    freq = rng.uniform(1.5, 6.0, size=waves)
     phase = rng.uniform(0.0, 2 * np.pi, size=waves)
     weight = 1.0 / freq
     field = np.sin((v @ w.T) * freq + phase) @ weight / weight.sum()
@@ -212,10 +212,11 @@ MOUNT_LIGHTS = ((-100.0, -100.0, 100.0),)
 
 
 def mount(sf: int | None = None, triangles: int | None = None, seed: int = 0,
-          roughness: float = 0.5, width: int = 512, height: int = 512) -> Scene:
+          roughness: float = 0.45, width: int = 512, height: int = 512) -> Scene:
     """Fractal mountain, 2 * 4**sf triangles (default sf=6: 8,192) on [-1, 1]^2, z up.
 
-    roughness : amplitude factor per subdivision level (0.5 = classic midpoint displacement).
+    roughness : amplitude factor per subdivision level (0.5 = self-similar slopes; the default
+        0.45 keeps SPD mount's height range, about -0.4 .. 0.7, with slightly smoother detail).
     """
     sf = _nearest_sf("mount", sf, triangles, base=2, default=6, max_sf=10)
     if not 0.0 < roughness < 1.0:
@@ -224,7 +225,7 @@ def mount(sf: int | None = None, triangles: int | None = None, seed: int = 0,
     n = 2 ** sf + 1
     h = np.zeros((n, n))
     s = n - 1
-    amp = 0.8
+    amp = 0.6
     first = True
     while s > 1:
         hs = s // 2

@@ -67,6 +67,14 @@ def test_load_gltf_scene_concatenates_geometries_with_world_transforms(tmp_path)
     np.testing.assert_allclose(hi, [11.0, 0.5, 0.25], atol=1e-6)
 
 
+def test_load_gltf_with_external_buffers(tmp_path):
+    files = trimesh.Scene(_box()).export(file_type="gltf")
+    for name, data in files.items():
+        _write(tmp_path / name, data)
+    scene = loaders.load_mesh(tmp_path / "model.gltf")
+    assert _same_triangles(scene, _box())
+
+
 def test_loaded_mesh_gets_default_camera_light_albedo_and_ambient(tmp_path):
     path = _write(tmp_path / "box.ply", _box().export(file_type="ply"))
     scene = loaders.load_mesh(path, width=320, height=200)

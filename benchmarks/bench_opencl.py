@@ -15,7 +15,7 @@ Choices and reasons:
   time (profiling event) is reported too, so launch/transfer overhead is visible.
 - ``opencl`` (brute force) is O(rays × triangles); ``--brute-rays`` caps it to an evenly strided
   subset of the rays, reported as such (``rays`` in its row), and its Mrays/s is over that subset.
-- Agreement: at the smallest size, ``opencl-kd`` against ``kd-cpu`` (hit mismatch, prim
+- Agreement: at the smallest size both lists share, ``opencl-kd`` against ``kd-cpu`` (hit mismatch, prim
   mismatch, max relative t difference on common hits), when both ran.
 - ``--json PATH`` writes every row plus the device facts.
 """
@@ -171,7 +171,9 @@ def main(argv=None) -> int:
     out["icd"] = ocl.ICD_NOTE
     print("OpenCL devices:", "; ".join(out["opencl_devices"]) or "none", flush=True)
 
-    rays_by_size = {s: primary_rays(scene.camera.with_resolution(s, s)) for s in sizes}
+    rays_by_size = {s: primary_rays(scene.camera.with_resolution(s, s)) for s in sorted(set(sizes) | set(cpu_sizes))}
+    common = sorted(set(sizes) & set(cpu_sizes))
+    agree_size = common[0] if common else min(sizes)
     hits_512 = {}
     for name in names:
         try:
@@ -208,14 +210,14 @@ def main(argv=None) -> int:
             kern = f", kernel-only {row['kernel_mrays_per_s']:.4f}" if "kernel_mrays_per_s" in row else ""
             print(f"{name:>10} @ {s}²: {row['mrays_per_s']:10.4f} Mrays/s ({row['rays']} rays"
                   f"{' (subset)' if subset else ''}, {row['intersect_s'] * 1e3:.1f} ms{kern})", flush=True)
-            if s == min(sizes) and not subset:
+            if s == agree_size and not subset:
                 hits_512[name] = hits
         r.close()
     if "kd-cpu" in hits_512:
         for name in ("opencl-kd", "opencl-kd-median", "mitsuba"):
             if name in hits_512:
                 out["agreement"][f"{name} vs kd-cpu"] = a = agreement(hits_512["kd-cpu"], hits_512[name])
-                print(f"agreement {name} vs kd-cpu @ {min(sizes)}²: {a}", flush=True)
+                print(f"agreement {name} vs kd-cpu @ {agree_size}²: {a}", flush=True)
     by = {(r["renderer"], r["size"]): r["mrays_per_s"] for r in out["rows"]}
     ratios = {}
     for s in sizes:

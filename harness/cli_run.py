@@ -1,0 +1,219 @@
+"""``raybench run | list | show``: the main job and its two companions.
+
+    raybench run CONFIG [-o OUT] [--resume] [-q] [--scene S] [--renderer R]
+    raybench list CONFIG                       the expanded cell matrix and its size, nothing run
+    raybench show RESULTS [--format table|csv|json] [--all] [--columns a,b,...]
+
+``run`` shows a rich progress bar (cell name, ETA, live status counts); ``-q`` prints one plain
+line per cell instead, for CI logs. ``show`` prints the latest row per cell unless ``--all``.
+"""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+SHOW_COLUMNS = ["scene", "triangles", "label", "status", "build_s", "trace_s", "mrays_per_s", "compile_s",
+                "nodes_per_ray", "tris_per_ray", "hit_mismatch", "occ_mismatch", "psnr", "error"]
+STATUS_STYLE = {"ok": "green", "failed": "red", "crashed": "red", "timeout": "magenta", "skipped": "dim",
+                "unavailable": "yellow"}
+
+
+def _fmt(v) -> str:
+    import math
+
+    if v is None:
+        return ""
+    if isinstance(v, float):
+        if math.isnan(v):
+            return ""
+        if math.isinf(v):
+            return "∞" if v > 0 else "-∞"
+        if v == 0:
+            return "0"
+        return f"{v:.3g}" if abs(v) < 1e4 else f"{v:,.0f}"
+    try:
+        import pandas as pd
+
+        if v is pd.NA:
+            return ""
+    except ImportError:  # pragma: no cover
+        pass
+    return str(v)
+
+
+def _cell_line(i: int, n: int, row: dict) -> str:
+    parts = [f"[{i}/{n}]", f"{row['scene']} / {row['label']}", row["status"]]
+    if row["status"] == "ok":
+        parts.append(f"trace {row.get('trace_s', 0):.4g} s, {row.get('mrays_per_s') or 0:.3g} Mrays/s, "
+                     f"build {row.get('build_s', 0):.3g} s")
+        if row.get("hit_mismatch") is not None:
+            parts.append(f"hit_mismatch {row['hit_mismatch']:.3g}")
+    elif row.get("error"):
+        parts.append(str(row["error"])[:200])
+    return "  ".join(parts)
+
+
+class _Quiet:
+    def __init__(self):
+        self.i = self.n = 0
+
+    def start(self, plan, todo):
+        self.n = todo
+        print(f"{plan.suite.suite}: {todo} cells to run ({len(plan.cells)} in the matrix)", flush=True)
+
+    def cell_started(self, cell):
+        self.i += 1
+
+    def cell_done(self, cell, row):
+        print(_cell_line(self.i, self.n, row), flush=True)
+
+    def finish(self):
+        pass
+
+
+class _Rich:
+    def __init__(self):
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, \
+            TimeRemainingColumn
+
+        self.progress = Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                                 TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(),
+                                 TextColumn("{task.fields[counts]}"), transient=False)
+        self.counts: dict[str, int] = {}
+        self.task = None
+
+    def _counts(self) -> str:
+        return " ".join(f"[{STATUS_STYLE.get(k, '')}]{k} {v}[/]" for k, v in sorted(self.counts.items()))
+
+    def start(self, plan, todo):
+        self.progress.start()
+        self.task = self.progress.add_task(plan.suite.suite, total=todo, counts="")
+
+    def cell_started(self, cell):
+        from rich.markup import escape
+
+        self.progress.update(self.task, description=escape(cell.title))
+
+    def cell_done(self, cell, row):
+        self.counts[row["status"]] = self.counts.get(row["status"], 0) + 1
+        if row["status"] not in ("ok", "skipped", "unavailable"):
+            style = STATUS_STYLE.get(row["status"], "")
+            from rich.markup import escape
+
+            self.progress.console.print(f"[{style}]{row['status']}[/] "
+                                        + escape(f"{cell.title}: {str(row.get('error'))[:160]}"))
+        self.progress.update(self.task, advance=1, counts=self._counts())
+
+    def finish(self):
+        self.progress.update(self.task, description="done")
+        self.progress.stop()
+
+
+def cmd_run(args) -> int:
+    from harness import config, results, runner
+
+    suite = config.load_suite(args.config)
+    only = None
+    if args.scene or args.renderer:
+        def only(cell):
+            return ((not args.scene or cell.scene.name in args.scene)
+                    and (not args.renderer or cell.renderer in args.renderer or cell.role == "reference"))
+    ui = _Quiet() if args.quiet or not sys.stdout.isatty() and not args.progress else _Rich()
+    prog = runner.Progress(start=ui.start, cell_started=ui.cell_started, cell_done=ui.cell_done,
+                           finish=ui.finish)
+    out = Path(args.output) if args.output else suite.output_dir()
+    rows = runner.run(suite, output=out, resume=args.resume, progress=prog, only=only)
+    counts: dict[str, int] = {}
+    for r in rows:
+        counts[r["status"]] = counts.get(r["status"], 0) + 1
+    summary = ", ".join(f"{v} {k}" for k, v in sorted(counts.items())) or "nothing to run"
+    print(f"{suite.suite}: {summary} -> {results.cells_path(out)}")
+    return 0
+
+
+def cmd_list(args) -> int:
+    from rich.console import Console
+    from rich.markup import escape
+    from rich.table import Table
+
+    from harness import config, runner
+
+    suite = config.load_suite(args.config)
+    plan = runner.expand(suite)
+    cells = runner.list_cells(plan)
+    if args.format == "json":
+        import json
+
+        print(json.dumps(cells, indent=1))
+        return 0
+    table = Table(title=f"{suite.suite}: {len(cells)} cells ({len(plan.scenes)} scenes × "
+                        f"{len(cells) // max(1, len(plan.scenes))} renderer configurations)")
+    for col in ("scene", "source", "triangles", "label", "role", "note"):
+        table.add_column(col)
+    for c in cells:
+        note = f"skipped (> max_triangles {c['max_triangles']})" if c["skip"] else (
+            f"max_triangles {c['max_triangles']}" if c["max_triangles"] else "")
+        table.add_row(*map(escape, (c["scene"], c["source"], _fmt(c["triangles"]) or "?", c["label"],
+                                    c["role"], note)))
+    Console(width=200 if not sys.stdout.isatty() else None).print(table)
+    print(f"{len(cells)} cells")
+    return 0
+
+
+def cmd_show(args) -> int:
+    from harness import results
+    from harness.errors import UserError
+
+    df = results.load(args.results)
+    if not args.all:
+        df = results.latest(df)
+    cols = args.columns.split(",") if args.columns else (list(df.columns) if args.format != "table" else SHOW_COLUMNS)
+    missing = [c for c in cols if c not in df.columns]
+    if missing:
+        raise UserError(f"--columns: unknown column {missing[0]!r} (known: {', '.join(df.columns)}).")
+    df = df[cols]
+    if args.format == "csv":
+        df.to_csv(sys.stdout, index=False)
+    elif args.format == "json":
+        print(df.to_json(orient="records", indent=1))
+    else:
+        from rich.console import Console
+        from rich.markup import escape
+        from rich.table import Table
+
+        table = Table(title=escape(f"{results.cells_path(args.results)}: {len(df)} cells"))
+        for c in cols:
+            table.add_column(c, overflow="fold", max_width=60 if c == "error" else None)
+        for rec in df.to_dict("records"):
+            cells = [escape(_fmt(rec[c])) for c in cols]
+            if "status" in cols:
+                i = cols.index("status")
+                cells[i] = f"[{STATUS_STYLE.get(cells[i], '')}]{cells[i]}[/]"
+            table.add_row(*cells)
+        Console(width=220 if not sys.stdout.isatty() else None).print(table)
+    return 0
+
+
+def register(subparsers) -> None:
+    s = subparsers.add_parser("run", help="run a suite: every cell in its own process, rows to the store")
+    s.add_argument("config", type=Path, help="suite YAML (e.g. configs/quick.yaml)")
+    s.add_argument("-o", "--output", help="store folder (default: the suite's output, else results/<suite>)")
+    s.add_argument("--resume", action="store_true", help="skip cells that already have a row in the store")
+    s.add_argument("-q", "--quiet", action="store_true", help="one plain line per cell (CI logs)")
+    s.add_argument("--progress", action="store_true", help="force the progress bar even without a terminal")
+    s.add_argument("--scene", action="append", help="run only this scene (repeatable)")
+    s.add_argument("--renderer", action="append",
+                   help="run only this renderer (repeatable; the reference cells still run)")
+    s.set_defaults(func=cmd_run)
+
+    s = subparsers.add_parser("list", help="show a suite's expanded cell matrix without running it")
+    s.add_argument("config", type=Path)
+    s.add_argument("--format", choices=["table", "json"], default="table")
+    s.set_defaults(func=cmd_list)
+
+    s = subparsers.add_parser("show", help="print the cells of a results store")
+    s.add_argument("results", type=Path, help="store folder (or its cells.parquet)")
+    s.add_argument("--format", choices=["table", "csv", "json"], default="table")
+    s.add_argument("--all", action="store_true", help="every row of every run, not only the latest per cell")
+    s.add_argument("--columns", help="comma-separated columns to print")
+    s.set_defaults(func=cmd_show)

@@ -1,0 +1,279 @@
+"""Suite configuration: the YAML file ``raybench run`` reads, validated with pydantic.
+
+Choices and reasons:
+- Every model forbids extra keys (``extra="forbid"``), so a typo (``repeat:``) is a one-line
+  error naming the YAML path, never a silently applied default.
+- Errors are ``UserError`` with one line: ``configs/x.yaml: renderers[2].params.max_depth:
+  expected int ≥ 0, got -1``. The YAML path is built from pydantic's error location.
+- Renderer parameters are validated by the renderer's own ``PARAMS`` (through the registry),
+  so the config knows no renderer. A list value is a sweep: every element is validated and the
+  runner takes the cartesian product of all swept parameters.
+- Relative scene file paths are resolved from the YAML file's folder (so a suite works from any
+  working directory); the output folder is resolved from the working directory (results land
+  where the user runs raybench, like asv's ``results_dir``).
+- A scene file may name a ``fallback`` generator used when the file is absent, so a suite that
+  prefers a real mesh still runs without it; the row's ``scene_source`` says which was used.
+  Without a fallback a missing file is an error before anything runs.
+
+Every key is documented in ``configs/README.md``.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from harness.errors import UserError
+
+NAME_RE = r"^[A-Za-z0-9][A-Za-z0-9_.@+-]*$"
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class Fallback(_Model):
+    """Procedural stand-in used when a scene's ``file`` does not exist."""
+
+    generator: str
+    triangles: int | None = Field(default=None, ge=1)
+    seed: int = 0
+    params: dict[str, Any] = Field(default_factory=dict)
+
+
+class SceneSpec(_Model):
+    """One scene entry; ``decimate`` with several targets expands into one scene per target."""
+
+    name: str = Field(pattern=NAME_RE)
+    generator: str | None = None
+    file: str | None = None
+    triangles: int | None = Field(default=None, ge=1)
+    seed: int = 0
+    decimate: list[int] | None = None
+    fallback: Fallback | None = None
+    params: dict[str, Any] = Field(default_factory=dict)
+
+    @field_validator("decimate", mode="before")
+    @classmethod
+    def _one_or_list(cls, v):
+        return [v] if isinstance(v, int) and not isinstance(v, bool) else v
+
+    @field_validator("decimate")
+    @classmethod
+    def _positive(cls, v):
+        if v is not None:
+            if not v:
+                raise ValueError("expected at least one triangle target")
+            bad = [t for t in v if t < 1]
+            if bad:
+                raise ValueError(f"expected triangle targets ≥ 1, got {bad[0]}")
+        return v
+
+    @model_validator(mode="after")
+    def _one_source(self):
+        if (self.generator is None) == (self.file is None):
+            raise ValueError("expected exactly one of 'generator' or 'file'")
+        if self.fallback is not None and self.file is None:
+            raise ValueError("'fallback' only applies to a scene with 'file'")
+        return self
+
+
+class PrimaryRays(_Model):
+    width: int = Field(default=512, ge=1)
+    height: int = Field(default=512, ge=1)
+
+
+class RaySpec(_Model):
+    primary: PrimaryRays = Field(default_factory=PrimaryRays)
+    shadow: bool = True
+    offset: Literal["scale-aware", "epsilon"] = "scale-aware"
+
+
+class RendererSpec(_Model):
+    name: str
+    params: dict[str, Any] = Field(default_factory=dict)
+    max_triangles: int | None = Field(default=None, ge=1)
+    timeout_s: float | None = Field(default=None, gt=0)  # overrides the suite's timeout_s
+    label: str | None = Field(default=None, pattern=NAME_RE)
+
+
+class Suite(_Model):
+    """A validated suite. ``base_dir`` is the YAML file's folder (scene paths resolve from it)."""
+
+    suite: str = Field(pattern=NAME_RE)
+    output: str | None = None
+    repeats: int = Field(default=5, ge=1)
+    warmup: int = Field(default=1, ge=0)
+    timeout_s: float = Field(default=600.0, gt=0)
+    reference: str | None = "oracle"
+    scenes: list[SceneSpec] = Field(min_length=1)
+    rays: RaySpec = Field(default_factory=RaySpec)
+    renderers: list[RendererSpec] = Field(min_length=1)
+    # Not YAML keys: filled by load_suite.
+    base_dir: str = Field(default=".", exclude=True)
+    source: str = Field(default="<dict>", exclude=True)
+
+    @model_validator(mode="after")
+    def _unique_scene_names(self):
+        seen = set()
+        for i, s in enumerate(self.scenes):
+            if s.name in seen:
+                raise ValueError(f"scenes[{i}].name: {s.name!r} is used twice; scene names must be unique")
+            seen.add(s.name)
+        return self
+
+    def output_dir(self) -> Path:
+        return Path(self.output or f"results/{self.suite}")
+
+
+# --------------------------------------------------------------------------- errors
+
+
+def _loc(loc: tuple) -> str:
+    out = ""
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        else:
+            out += ("." if out else "") + str(part)
+    return out
+
+
+def _pydantic_message(err: dict) -> str:
+    kind, msg, value = err["type"], err["msg"], err.get("input")
+    ctx = err.get("ctx") or {}
+    if kind == "extra_forbidden":
+        return "unknown key; remove it or check its spelling (see configs/README.md)"
+    if kind == "missing":
+        return "required key is missing"
+    if kind in ("greater_than_equal", "greater_than", "less_than_equal", "less_than"):
+        sym = {"greater_than_equal": "≥", "greater_than": ">", "less_than_equal": "≤",
+               "less_than": "<"}[kind]
+        bound = next(iter(ctx.values()), "?")
+        return f"expected a number {sym} {bound}, got {value!r}"
+    if kind.startswith("int_"):
+        return f"expected int, got {value!r}"
+    if kind.startswith("float_"):
+        return f"expected number, got {value!r}"
+    if kind.startswith("bool_"):
+        return f"expected true or false, got {value!r}"
+    if kind.startswith("string_pattern"):
+        return f"expected a name of letters, digits and _.@+- , got {value!r}"
+    if kind.startswith("string_"):
+        return f"expected string, got {value!r}"
+    if kind == "literal_error":
+        return f"expected one of {ctx.get('expected', '?')}, got {value!r}"
+    if kind in ("list_type", "dict_type", "model_type"):
+        want = {"list_type": "a list", "dict_type": "a mapping", "model_type": "a mapping"}[kind]
+        return f"expected {want}, got {value!r}"
+    if kind == "too_short":
+        return "expected at least one entry"
+    if kind == "value_error":
+        return msg.removeprefix("Value error, ")
+    return f"{msg}, got {value!r}"
+
+
+def _first_error(exc: ValidationError) -> tuple[str, str]:
+    err = exc.errors()[0]
+    # Union members appear in the location as their type names ("int", "list[int]"); drop them.
+    loc = tuple(p for p in err["loc"] if not (isinstance(p, str) and ("[" in p or p in ("int", "str", "none"))))
+    return _loc(loc), _pydantic_message(err)
+
+
+# --------------------------------------------------------------------------- loading
+
+
+def _read_yaml(path: Path) -> Any:
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise UserError(f"{path}: suite file not found. Check the path (bundled suites are in configs/).") from None
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None) or getattr(exc, "context_mark", None)
+        where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else "somewhere"
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise UserError(f"{path}: {where}: malformed YAML ({problem}). Fix the syntax at that line.") from None
+
+
+def _validate_renderer_params(src: str, i: int, spec: RendererSpec) -> None:
+    from harness import registry
+
+    where = f"{src}: renderers[{i}]"
+    try:
+        cls = registry.load(spec.name, where=where)
+    except UserError:
+        raise
+    except Exception:
+        # The plugin does not import here; the runner's probe records it as unavailable with the
+        # reason, and parameters cannot be checked without the class.
+        return
+    known = cls.PARAMS
+    for key, value in spec.params.items():
+        if key not in known:
+            names = ", ".join(sorted(known)) or "none"
+            raise UserError(f"{where}.params.{key}: unknown parameter of {spec.name} (known: {names}). "
+                            "Check the spelling; `raybench renderers -v` lists each renderer's parameters.")
+        values = value if isinstance(value, list) else [value]
+        if not values:
+            raise UserError(f"{where}.params.{key}: an empty list sweeps nothing; give at least one value.")
+        for v in values:
+            try:
+                known[key].validate(v)
+            except ValueError as exc:
+                raise UserError(f"{where}.params.{key}: {exc}") from None
+
+
+def _check_files(suite: Suite) -> None:
+    base = Path(suite.base_dir)
+    for i, s in enumerate(suite.scenes):
+        if s.file is None or s.fallback is not None:
+            continue
+        path = (base / s.file).resolve() if not Path(s.file).is_absolute() else Path(s.file)
+        if not path.exists():
+            raise UserError(
+                f"{suite.source}: scenes[{i}].file: {path} not found (relative paths are resolved from "
+                f"the YAML file's folder {base.resolve()}). Fix the path, or add a 'fallback' generator.")
+
+
+def load_suite(source: str | Path | dict, base_dir: str | Path | None = None) -> Suite:
+    """Validate a suite from a YAML path or an already parsed dict.
+
+    ``base_dir`` (default: the YAML file's folder, or the working directory for a dict) is where
+    relative scene file paths are resolved from. Raises UserError with one line on any mistake.
+    """
+    if isinstance(source, dict):
+        data, src = source, "<suite dict>"
+        base = Path(base_dir) if base_dir is not None else Path.cwd()
+    else:
+        path = Path(source)
+        data, src = _read_yaml(path), str(path)
+        base = Path(base_dir) if base_dir is not None else path.parent
+    if not isinstance(data, dict):
+        raise UserError(f"{src}: expected a mapping with keys suite, scenes, renderers, ..., got "
+                        f"{type(data).__name__}. See configs/README.md.")
+    try:
+        suite = Suite(**data, base_dir=str(base), source=src)
+    except ValidationError as exc:
+        loc, msg = _first_error(exc)
+        raise UserError(f"{src}: {loc}: {msg}" if loc else f"{src}: {msg}") from None
+    except TypeError as exc:  # keys that are not strings
+        raise UserError(f"{src}: {exc}") from None
+    if suite.reference is not None:
+        from harness import registry
+
+        if suite.reference not in registry.names():
+            raise UserError(registry.unknown_message(suite.reference, where=f"{src}: reference"))
+    for i, r in enumerate(suite.renderers):
+        _validate_renderer_params(src, i, r)
+    _check_files(suite)
+    return suite
+
+
+def resolve_scene_file(suite: Suite, file: str) -> Path:
+    p = Path(file)
+    return p if p.is_absolute() else (Path(suite.base_dir) / p).resolve()
+

@@ -1,0 +1,123 @@
+"""Machine description stored with every run (``runs/<run_id>.json``), like asv's ``Machine``.
+
+``FIELDS`` documents each key. OpenCL devices are enumerated in a subprocess with a timeout,
+because some drivers crash or hang on enumeration (the same reason renderer probes do).
+Nothing here fails a run: an unknown value is recorded as ``"unknown"``.
+"""
+from __future__ import annotations
+
+import json
+import os
+import platform
+import subprocess
+import sys
+from importlib import metadata
+from pathlib import Path
+
+FIELDS = {
+    "label": "short label used in the 'machine' column: CPU model and logical core count",
+    "hostname": "platform.node()",
+    "cpu_model": "CPU model name from /proc/cpuinfo (or platform.processor())",
+    "cores": "logical CPUs usable by this process (os.sched_getaffinity)",
+    "cpu_count": "logical CPUs of the machine (os.cpu_count)",
+    "memory_bytes": "physical memory",
+    "os": "platform.platform()",
+    "python": "Python version",
+    "packages": "versions of raybench and its backends (absent packages are omitted)",
+    "git_commit": "raybench's git commit (with '-dirty' when the working tree has changes)",
+    "opencl_devices": "'platform: device' for every OpenCL device found (empty if none)",
+}
+
+PACKAGES = ("raybench", "numpy", "numba", "llvmlite", "pyopencl", "pocl-binary-distribution", "embreex",
+            "mitsuba", "drjit", "trimesh", "fast-simplification", "scipy", "pandas", "pyarrow",
+            "pydantic", "flip-evaluator")
+
+_OPENCL_SNIPPET = (
+    "import json, pyopencl as cl\n"
+    "print(json.dumps([f'{p.name.strip()}: {d.name.strip()}' for p in cl.get_platforms() for d in p.get_devices()]))"
+)
+
+
+def cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.lower().startswith("model name"):
+                return " ".join(line.split(":", 1)[1].split())
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+def memory_bytes() -> int | None:
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def packages() -> dict[str, str]:
+    out = {}
+    for name in PACKAGES:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            pass
+    return out
+
+
+def git_commit() -> str:
+    repo = Path(__file__).resolve().parent.parent
+    try:
+        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=repo, capture_output=True, text=True,
+                              timeout=10)
+        if head.returncode != 0:
+            return "unknown"
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=repo,
+                               capture_output=True, text=True, timeout=10)
+        return head.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
+    except (OSError, subprocess.TimeoutExpired):
+        return "unknown"
+
+
+def opencl_devices(timeout_s: float = 60.0) -> list[str]:
+    try:
+        proc = subprocess.run([sys.executable, "-c", _OPENCL_SNIPPET], capture_output=True, text=True,
+                              timeout=timeout_s)
+        line = (proc.stdout.strip().splitlines() or [""])[-1]
+        return json.loads(line) if proc.returncode == 0 and line.startswith("[") else []
+    except (OSError, subprocess.TimeoutExpired, ValueError):
+        return []
+
+
+def label(model: str | None = None, n: int | None = None) -> str:
+    model = model or cpu_model()
+    for noise in ("(R)", "(TM)", "CPU", "Processor", "with Radeon Graphics"):
+        model = model.replace(noise, "")
+    model = " ".join(model.split()).split(" @ ")[0]
+    return f"{model} x{n or cores()}"
+
+
+def describe(opencl: bool = True) -> dict:
+    """Everything in ``FIELDS`` for this machine (``opencl=False`` leaves the slow device
+    enumeration out; the runner fills it in from a background thread)."""
+    model, n = cpu_model(), cores()
+    return {
+        "label": label(model, n),
+        "hostname": platform.node(),
+        "cpu_model": model,
+        "cores": n,
+        "cpu_count": os.cpu_count(),
+        "memory_bytes": memory_bytes(),
+        "os": platform.platform(),
+        "python": platform.python_version(),
+        "packages": packages(),
+        "git_commit": git_commit(),
+        "opencl_devices": opencl_devices() if opencl else None,
+    }

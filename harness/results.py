@@ -1,0 +1,291 @@
+"""The results store: what the runner writes and every later stage reads.
+
+Layout of a store folder (``results/<suite>/`` by default)::
+
+    cells.parquet          one row per cell, append-only, every run of the suite
+    runs/<run_id>.json     one file per run: machine, versions, suite hash, timestamps
+    images/<cell_id>.png   the cell's image (8-bit sRGB) + .npy (linear float32) + _flip maps
+    cache/<scene_key>/     per-scene reference data (hits, shadow rays, image) shared by cells
+
+Choices and reasons:
+- Append-only and atomic: each cell's row is appended by rewriting the table to a temporary
+  file in the same folder and ``os.replace``-ing it over ``cells.parquet``. A killed run loses at
+  most the cell in flight; a half-written temporary file is never read (only ``cells.parquet``
+  is) and stale ones are removed by the next write. Rewriting is O(rows) per cell, fine for
+  the hundreds of cells a suite has, and keeps one self-describing file.
+- Versioned like asv's ``Results.api_version``: ``schema_version`` lives in the Parquet
+  metadata; ``load`` upgrades older stores in memory through ``MIGRATIONS`` (one function per
+  old version) and the next append writes the current version. A store from a newer raybench is
+  refused with a one-line error.
+- A row of a failed cell keeps ``status`` and ``error`` (asv ``runner.fail_benchmark``): results
+  are never lost, only marked.
+- Several runs of one suite append rows with the same ``cell_id`` and different ``run_id``;
+  ``latest`` keeps the most recent row per cell for reports that want one.
+
+``COLUMNS`` documents every column (name -> (arrow type, meaning)).
+"""
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from harness.errors import UserError
+
+SCHEMA_VERSION = 1
+META_KEY = b"raybench.schema_version"
+CELLS = "cells.parquet"
+STATUSES = ("ok", "failed", "crashed", "timeout", "skipped", "unavailable")
+
+_S, _F, _I, _B = pa.string(), pa.float64(), pa.int64(), pa.bool_()
+
+COLUMNS: dict[str, tuple[pa.DataType, str]] = {
+    # identity
+    "suite": (_S, "suite name (YAML 'suite')"),
+    "scene": (_S, "scene name; decimated scenes are '<name>-<target>'"),
+    "scene_source": (_S, "where the triangles came from: 'generator:<g>', 'file:<path>', 'fallback:<g>'"),
+    "triangles": (_I, "triangle count of the scene as traced"),
+    "renderer": (_S, "renderer name from the registry"),
+    "label": (_S, "display label: the YAML 'label' or '<renderer>[k=v,...]' of the swept params"),
+    "params": (_S, "JSON of the full validated parameters (defaults filled)"),
+    "role": (_S, "'reference' for the cell whose hits define agreement and shadow rays, else 'cell'"),
+    "cell_id": (_S, "stable hash of the cell definition (suite, scene, renderer, params, rays, repeats)"),
+    "run_id": (_S, "the run that produced the row; runs/<run_id>.json describes it"),
+    "machine": (_S, "short machine label (CPU model / cores)"),
+    "device": (_S, "what the renderer ran on (its BuildInfo.extra['device'], probe detail or capability)"),
+    "status": (_S, "ok | failed | crashed | timeout | skipped | unavailable"),
+    "error": (_S, "one line: why the cell is not ok (empty when ok)"),
+    "notes": (_S, "non-fatal remarks, e.g. why agreement columns are null"),
+    "stderr_tail": (_S, "last lines of the cell process's stderr"),
+    "started_at": (_S, "UTC ISO time the cell started"),
+    "wall_s": (_F, "wall seconds of the whole cell process (scene, build, timing, metrics)"),
+    # rays
+    "width": (_I, "image width in pixels"),
+    "height": (_I, "image height in pixels"),
+    "rays": (_I, "primary rays traced (width * height)"),
+    "hits": (_I, "primary rays that hit something"),
+    "shadow_rays": (_I, "shadow rays traced (the reference's set, shared by every renderer)"),
+    "occluded": (_I, "shadow rays blocked"),
+    # timing (seconds)
+    "build_s": (_F, "acceleration-structure build, wall seconds measured by the harness"),
+    "trace_s": (_F, "median over repeats of intersect(primary) + occluded(shadow)"),
+    "intersect_s": (_F, "median intersect(primary) seconds"),
+    "occluded_s": (_F, "median occluded(shadow) seconds"),
+    "trace_min_s": (_F, "fastest repeat of trace"),
+    "trace_iqr_s": (_F, "interquartile range of trace over repeats"),
+    "render_s": (_F, "one full pass of the shared pipeline (intersect, shadow rays, occluded, shade)"),
+    "mrays_per_s": (_F, "(rays + shadow_rays) / trace_s / 1e6"),
+    "compile_s": (_F, "first call minus median warm trace (JIT/kernel compile), + BuildInfo.compile_s"),
+    "repeats": (_I, "timed repetitions after warmup"),
+    "warmup": (_I, "untimed warmup calls"),
+    # memory and structure
+    "peak_rss_bytes": (_I, "peak resident set size of the cell process"),
+    "accel_bytes": (_I, "bytes of the acceleration structure (BuildInfo)"),
+    "nodes": (_I, "structure nodes (BuildInfo)"),
+    "leaves": (_I, "leaves (BuildInfo)"),
+    "empty_leaves": (_I, "empty leaves (BuildInfo)"),
+    "max_depth": (_I, "depth of the deepest leaf (BuildInfo)"),
+    "mean_leaf_tris": (_F, "mean triangles per non-empty leaf (BuildInfo)"),
+    "tri_refs": (_I, "triangle references in leaves (BuildInfo)"),
+    "build_extra": (_S, "JSON of BuildInfo.extra"),
+    # counters (primary rays, untimed call)
+    "nodes_per_ray": (_F, "mean nodes visited per primary ray (renderers with counters)"),
+    "tris_per_ray": (_F, "mean triangles tested per primary ray (renderers with counters)"),
+    # agreement with the reference (harness.metrics)
+    "n_rays": (_I, "primary rays compared (harness.metrics.ray_agreement)"),
+    "hit_mismatch": (_F, "fraction of primary rays whose hit/miss differs from the reference"),
+    "false_miss": (_F, "fraction of primary rays: reference hit, renderer missed"),
+    "false_hit": (_F, "fraction of primary rays: reference missed, renderer hit"),
+    "false_miss_edge": (_F, "fraction of primary rays: false misses within edge_eps of an edge/vertex"),
+    "prim_mismatch": (_F, "fraction of rays both hit: different triangle at a different t"),
+    "prim_tie": (_F, "fraction of rays both hit: different triangle at the same t (a tie, not an error)"),
+    "t_rel_p50": (_F, "median relative t error where both hit"),
+    "t_rel_p99": (_F, "99th percentile relative t error"),
+    "t_rel_max": (_F, "largest relative t error"),
+    "nan_count": (_I, "rays with non-finite output the contract forbids"),
+    "occ_mismatch": (_F, "fraction of shadow rays whose occlusion differs from the reference"),
+    "occ_false_block": (_F, "fraction of shadow rays: reference passes, renderer blocks"),
+    "occ_false_pass": (_F, "fraction of shadow rays: reference blocks, renderer passes (leak)"),
+    "psnr": (_F, "image PSNR against the reference image, dB"),
+    "flip_mean": (_F, "mean FLIP error against the reference image"),
+    "flip_q1": (_F, "FLIP first quartile"),
+    "flip_median": (_F, "FLIP median"),
+    "flip_q3": (_F, "FLIP third quartile"),
+    "max_abs_err": (_F, "largest absolute linear-radiance difference"),
+    "image": (_S, "image PNG path relative to the store folder"),
+    "flip_map": (_S, "FLIP error map path relative to the store folder"),
+}
+
+
+# --------------------------------------------------------------------------- migrations
+
+
+def _migrate_0_to_1(df: pd.DataFrame) -> pd.DataFrame:
+    """Schema 0 (pre-release, no metadata): ``rays_per_s`` in rays/s, ``time_s`` for the trace
+    median, ``mem_bytes`` for the structure size, no ``cell_id``/``role``/``scene_source``."""
+    import hashlib
+
+    df = df.rename(columns={"time_s": "trace_s", "mem_bytes": "accel_bytes"})
+    if "rays_per_s" in df:
+        df["mrays_per_s"] = df.pop("rays_per_s") / 1e6
+    if "cell_id" not in df:
+        key = df[["suite", "scene", "renderer", "params"]].astype(str).agg("|".join, axis=1)
+        df["cell_id"] = key.map(lambda k: hashlib.sha256(k.encode()).hexdigest()[:16])
+    for col, default in (("role", "cell"), ("scene_source", "unknown")):
+        if col not in df:
+            df[col] = default
+    return df
+
+
+# version -> function upgrading a DataFrame of that version to version + 1.
+MIGRATIONS = {0: _migrate_0_to_1}
+
+
+def migrate(df: pd.DataFrame, version: int) -> pd.DataFrame:
+    while version < SCHEMA_VERSION:
+        df = MIGRATIONS[version](df)
+        version += 1
+    return df
+
+
+# --------------------------------------------------------------------------- reading
+
+
+def cells_path(root: str | Path) -> Path:
+    """``root`` may be the store folder or its cells.parquet."""
+    root = Path(root)
+    return root if root.suffix == ".parquet" else root / CELLS
+
+
+def schema_version(path: str | Path) -> int:
+    meta = pq.read_schema(path).metadata or {}
+    return int(meta.get(META_KEY, b"0"))
+
+
+def _conform(df: pd.DataFrame) -> pd.DataFrame:
+    """Every documented column present with its type, documented columns first."""
+    for name, (typ, _) in COLUMNS.items():
+        if name not in df:
+            df[name] = pd.Series([None] * len(df), dtype=object)
+        df[name] = _cast(df[name], typ)
+    extra = [c for c in df.columns if c not in COLUMNS]
+    return df[list(COLUMNS) + extra]
+
+
+def _cast(s: pd.Series, typ: pa.DataType) -> pd.Series:
+    if typ == _S:
+        return s.astype(object).where(s.notna(), None)
+    if typ == _I:
+        return pd.to_numeric(s, errors="coerce").astype("Int64")
+    if typ == _F:
+        return pd.to_numeric(s, errors="coerce").astype("float64")
+    return s
+
+
+def load(root: str | Path) -> pd.DataFrame:
+    """All rows of a store as a DataFrame (migrated to the current schema, typed columns)."""
+    path = cells_path(root)
+    if not path.exists():
+        raise UserError(f"{path}: no results store here. Run `raybench run CONFIG` first, or give the "
+                        "folder that holds cells.parquet.")
+    version = schema_version(path)
+    if version > SCHEMA_VERSION:
+        raise UserError(f"{path}: schema_version {version} is newer than this raybench's "
+                        f"({SCHEMA_VERSION}). Upgrade raybench to read it.")
+    df = pq.read_table(path).to_pandas()
+    return _conform(migrate(df, version))
+
+
+def latest(df: pd.DataFrame) -> pd.DataFrame:
+    """The most recent row per cell_id (rows are stored in run order)."""
+    return df.drop_duplicates("cell_id", keep="last").reset_index(drop=True)
+
+
+# --------------------------------------------------------------------------- writing
+
+
+def _to_table(df: pd.DataFrame) -> pa.Table:
+    fields, arrays = [], []
+    for name in df.columns:
+        typ = COLUMNS[name][0] if name in COLUMNS else None
+        col = df[name]
+        if typ is None:  # undocumented column (e.g. a new metric): let arrow infer it
+            arr = pa.array(col.astype(object).where(col.notna(), None).tolist())
+        else:
+            arr = pa.array(col.astype(object).where(col.notna(), None).tolist(), type=typ)
+        fields.append(pa.field(name, arr.type))
+        arrays.append(arr)
+    schema = pa.schema(fields, metadata={META_KEY: str(SCHEMA_VERSION).encode()})
+    return pa.Table.from_arrays(arrays, schema=schema)
+
+
+def _write_atomic(table: pa.Table, path: Path) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        pq.write_table(table, tmp)
+        with open(tmp, "rb") as fh:  # the data must be on disk before the rename makes it visible
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _remove_stale_temps(folder: Path) -> None:
+    for tmp in folder.glob(f".{CELLS}.*.tmp"):
+        try:
+            tmp.unlink()
+        except OSError:
+            pass
+
+
+def append(root: str | Path, rows: list[dict[str, Any]]) -> None:
+    """Append ``rows`` (dicts of column -> value) to the store, atomically."""
+    if not rows:
+        return
+    path = cells_path(root)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    for row in rows:
+        if row.get("status") not in STATUSES:
+            raise ValueError(f"row status {row.get('status')!r} is not one of {STATUSES}")
+    new = _conform(pd.DataFrame(rows))
+    if path.exists():
+        _remove_stale_temps(path.parent)
+        df = pd.concat([load(path), new], ignore_index=True)
+        df = _conform(df)
+    else:
+        df = new
+    _write_atomic(_to_table(df), path)
+
+
+def finished_cell_ids(root: str | Path) -> set[str]:
+    """cell_ids that already have a row (any status): what ``--resume`` skips."""
+    path = cells_path(root)
+    if not path.exists():
+        return set()
+    return set(load(path)["cell_id"].dropna())
+
+
+def write_run(root: str | Path, run_id: str, info: dict[str, Any]) -> Path:
+    """Write (or rewrite) ``runs/<run_id>.json`` atomically."""
+    folder = Path(root) / "runs"
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / f"{run_id}.json"
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
+    with os.fdopen(fd, "w") as fh:
+        json.dump(info, fh, indent=2, default=str)
+    os.replace(tmp, path)
+    return path
+
+
+def load_runs(root: str | Path) -> dict[str, dict]:
+    """run_id -> run.json contents for every run in the store."""
+    folder = Path(root) / "runs"
+    return {p.stem: json.loads(p.read_text()) for p in sorted(folder.glob("*.json"))} if folder.exists() else {}

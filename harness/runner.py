@@ -1,0 +1,396 @@
+"""The runner: expand a suite into cells, run each in its own process, append rows to the store.
+
+Choices and reasons:
+- A cell is (scene, renderer, params, ray set). Sweeps (list-valued params) expand to the
+  cartesian product; a ``decimate`` list expands to one scene per target.
+- Cells run scene by scene, the reference cell first: it writes the scene's reference data
+  (hits, shadow rays, occlusion, image) to ``cache/<scene_key>/`` and every later cell of the
+  scene loads it, so all renderers trace the same rays and are compared against the same answer.
+  If the reference renderer is not listed among the suite's renderers with default parameters,
+  a reference cell is added (and stored like any other, with ``role = reference``).
+- One subprocess per cell (``python -m harness.cell``), started in its own session so that
+  Ctrl-C reaches only the runner and a timeout kills the cell's whole process group. The child's
+  ``PYTHONPATH`` carries the runner's ``sys.path``: a cell imports exactly what the runner could
+  (plugins registered from a test folder included).
+- Status: ``ok``; ``failed`` (the cell raised; error = the exception); ``crashed`` (the process
+  died without a result: signal or exit code); ``timeout`` (killed after ``timeout_s``);
+  ``skipped`` (scene larger than the renderer's ``max_triangles``); ``unavailable`` (the
+  registry's probe said no, once per renderer per run). Every status is a row.
+- Rows are appended one cell at a time (``harness.results.append`` is atomic), so killing the
+  run loses at most the cell in flight. ``resume=True`` skips every cell whose ``cell_id``
+  already has a row, whatever its status; delete the rows (or the store) to retry failures.
+- Ctrl-C: the cell in flight is killed and not recorded, ``runs/<run_id>.json`` is marked
+  ``interrupted``, and KeyboardInterrupt propagates (the CLI exits 130).
+The runner knows no renderer: names come from the suite and go to the registry.
+"""
+from __future__ import annotations
+
+import datetime as _dt
+import hashlib
+import itertools
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import uuid
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+from harness import config as cfg
+from harness.errors import UserError
+
+STDERR_TAIL_LINES = 30
+STDERR_TAIL_CHARS = 4000
+
+
+@dataclass(frozen=True)
+class ScenePlan:
+    """One scene of the matrix: how to build it and where its triangles come from."""
+
+    name: str
+    build: dict[str, Any]  # build_scene kwargs (+ "decimate" target)
+    source: str  # scene_source column
+    expected_triangles: int | None  # known before building (generator triangles, decimate target)
+    key: str  # cache key: hash of the build recipe and the ray set
+
+
+@dataclass(frozen=True)
+class Cell:
+    scene: ScenePlan
+    renderer: str
+    params: dict[str, Any]  # the full validated parameters (defaults filled)
+    given: dict[str, Any]  # the parameters the suite set (the sweep point)
+    label: str
+    role: str  # "reference" | "cell"
+    max_triangles: int | None
+    cell_id: str
+    timeout_s: float | None = None  # the renderer entry's override of the suite's timeout_s
+
+    @property
+    def title(self) -> str:
+        return f"{self.scene.name} / {self.label}"
+
+
+@dataclass
+class Plan:
+    suite: cfg.Suite
+    scenes: list[ScenePlan]
+    cells: list[Cell] = field(default_factory=list)
+
+
+def _hash(obj: Any, n: int = 16) -> str:
+    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:n]
+
+
+def _scene_plans(suite: cfg.Suite) -> list[ScenePlan]:
+    rays = suite.rays.model_dump()
+    plans = []
+    for s in suite.scenes:
+        recipe = {"generator": s.generator, "file": s.file, "triangles": s.triangles, "seed": s.seed,
+                  "params": dict(s.params)}
+        if s.file is not None:
+            path = cfg.resolve_scene_file(suite, s.file)
+            if path.exists():
+                build = {"file": str(path), "seed": s.seed, "params": dict(s.params)}
+                source = f"file:{s.file}"
+            else:  # config validation guarantees a fallback here
+                fb = s.fallback
+                build = {"generator": fb.generator, "triangles": fb.triangles, "seed": fb.seed,
+                         "params": dict(fb.params)}
+                source = f"fallback:{fb.generator}"
+                recipe["fallback"] = fb.model_dump()
+        else:
+            build = {"generator": s.generator, "triangles": s.triangles, "seed": s.seed,
+                     "params": dict(s.params)}
+            source = f"generator:{s.generator}"
+        targets = s.decimate or [None]
+        for target in targets:
+            b = dict(build, name=s.name if target is None else f"{s.name}-{target}",
+                     base_dir=str(Path(suite.base_dir).resolve()))
+            expected = s.triangles if s.generator is not None else None
+            if target is not None:
+                if source.startswith("fallback:"):
+                    # A stand-in of the same size: the generator makes ``target`` triangles.
+                    b["triangles"] = b["triangles"] or target
+                else:
+                    b["decimate"] = target
+                expected = target
+            if source.startswith("fallback:") and target is None:
+                expected = b.get("triangles")
+            key = _hash({"recipe": recipe, "source": source, "target": target, "rays": rays})
+            plans.append(ScenePlan(b["name"], b, source, expected, key))
+    return plans
+
+
+def _sweep(params: dict[str, Any]) -> list[dict[str, Any]]:
+    keys = list(params)
+    values = [v if isinstance(v, list) else [v] for v in params.values()]
+    return [dict(zip(keys, combo)) for combo in itertools.product(*values)]
+
+
+def _full_params(name: str, given: dict[str, Any]) -> dict[str, Any]:
+    from harness import contract, registry
+
+    try:
+        cls = registry.load(name)
+    except UserError:
+        raise
+    except Exception:  # an unimportable plugin: its cells are recorded as unavailable
+        return dict(given)
+    return contract.validate_params(name, cls.PARAMS, given)
+
+
+def _label(name: str, given: dict[str, Any]) -> str:
+    """``kd-cpu[split=median,max_depth=8]``: the renderer and the parameters the suite set."""
+    if not given:
+        return name
+    return name + "[" + ",".join(f"{k}={v}" for k, v in given.items()) + "]"
+
+
+def expand(suite: cfg.Suite) -> Plan:
+    """The cell matrix of ``suite``, in run order (per scene: reference first)."""
+    plan = Plan(suite, _scene_plans(suite))
+    rays = suite.rays.model_dump()
+    entries = []  # (renderer, given params, label, max_triangles, timeout_s)
+    for spec in suite.renderers:
+        swept = [k for k, v in spec.params.items() if isinstance(v, list)]
+        for point in _sweep(spec.params):
+            label = spec.label if spec.label and not swept else (
+                f"{spec.label}[" + ",".join(f"{k}={point[k]}" for k in swept) + "]" if spec.label
+                else _label(spec.name, point))
+            entries.append((spec.name, point, label, spec.max_triangles, spec.timeout_s))
+    ref = suite.reference
+    ref_index = next((i for i, e in enumerate(entries) if ref is not None and e[0] == ref and not e[1]), None)
+    if ref is not None and ref_index is None:
+        entries.insert(0, (ref, {}, ref, None, None))
+        ref_index = 0
+    elif ref_index is not None:
+        entries.insert(0, entries.pop(ref_index))
+        ref_index = 0
+    base = {"suite": suite.suite, "rays": rays, "repeats": suite.repeats, "warmup": suite.warmup,
+            "reference": ref}
+    full = {}
+    for sp in plan.scenes:
+        for i, (name, given, label, max_tris, timeout) in enumerate(entries):
+            key = (name, json.dumps(given, sort_keys=True))
+            if key not in full:
+                full[key] = _full_params(name, given)
+            role = "reference" if i == ref_index else "cell"
+            cid = _hash(dict(base, scene=sp.key, renderer=name, params=given))
+            plan.cells.append(Cell(sp, name, full[key], given, label, role, max_tris, cid, timeout))
+    ids = [c.cell_id for c in plan.cells]
+    if len(set(ids)) != len(ids):
+        dup = next(c for c in plan.cells if ids.count(c.cell_id) > 1)
+        raise UserError(f"{suite.source}: the cell {dup.title} appears twice (same renderer and parameters "
+                        "listed more than once). Remove the duplicate entry.")
+    return plan
+
+
+# --------------------------------------------------------------------------- running one cell
+
+
+def _child_env() -> dict[str, str]:
+    env = os.environ.copy()
+    paths = [p for p in sys.path if p and Path(p).is_dir()]
+    if "" in sys.path or not sys.path:
+        paths.insert(0, os.getcwd())
+    env["PYTHONPATH"] = os.pathsep.join(dict.fromkeys(paths))
+    return env
+
+
+def _tail(text: str) -> str:
+    lines = text.strip().splitlines()[-STDERR_TAIL_LINES:]
+    return "\n".join(lines)[-STDERR_TAIL_CHARS:]
+
+
+def _signal_name(code: int) -> str:
+    try:
+        return signal.Signals(-code).name
+    except ValueError:
+        return f"signal {-code}"
+
+
+def _kill_group(proc: subprocess.Popen) -> None:
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)
+    except (ProcessLookupError, PermissionError):
+        pass
+    proc.wait()
+
+
+def run_cell_process(spec: dict, timeout_s: float) -> dict:
+    """Run ``python -m harness.cell`` for ``spec``; returns its result dict plus status fields."""
+    with tempfile.TemporaryDirectory(prefix="raybench-cell-") as tmp:
+        spec_path, result_path, log_path = Path(tmp, "spec.json"), Path(tmp, "result.json"), Path(tmp, "log")
+        spec_path.write_text(json.dumps(spec, default=str))
+        with open(log_path, "wb") as log:
+            t0 = time.perf_counter()
+            proc = subprocess.Popen([sys.executable, "-m", "harness.cell", str(spec_path), str(result_path)],
+                                    stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
+                                    env=_child_env(), start_new_session=True)
+            timed_out = False
+            try:
+                proc.wait(timeout=timeout_s)
+            except subprocess.TimeoutExpired:
+                timed_out = True
+                _kill_group(proc)
+            except BaseException:  # Ctrl-C: the cell in flight dies with the run
+                _kill_group(proc)
+                raise
+            wall = time.perf_counter() - t0
+        stderr = log_path.read_text(errors="replace")
+        if timed_out:
+            out = {"status": "timeout", "error": f"cell ran past timeout_s = {timeout_s:g} s and was killed"}
+        elif result_path.exists():
+            out = json.loads(result_path.read_text())
+        elif proc.returncode < 0:
+            out = {"status": "crashed", "error": f"cell process killed by {_signal_name(proc.returncode)}"}
+        else:
+            out = {"status": "crashed",
+                   "error": f"cell process exited with status {proc.returncode} without a result"}
+        out["wall_s"] = wall
+        out["stderr_tail"] = _tail(stderr)
+        return out
+
+
+# --------------------------------------------------------------------------- running a suite
+
+
+def _now() -> str:
+    return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+
+
+def new_run_id() -> str:
+    return _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ") + "-" + uuid.uuid4().hex[:6]
+
+
+def suite_hash(suite: cfg.Suite) -> str:
+    return _hash(suite.model_dump(mode="json"), 64)
+
+
+@dataclass
+class Progress:
+    """Callbacks the CLI uses to show progress; the API passes none."""
+
+    start: Callable[[Plan, int], None] = lambda plan, todo: None
+    cell_started: Callable[[Cell], None] = lambda cell: None
+    cell_done: Callable[[Cell, dict], None] = lambda cell, row: None
+    finish: Callable[[], None] = lambda: None
+
+
+def run(suite: cfg.Suite, output: str | Path | None = None, resume: bool = False,
+        progress: Progress | None = None, only: Callable[[Cell], bool] | None = None) -> list[dict]:
+    """Run every cell of ``suite``; append a row per cell to the store; return this run's rows.
+
+    output : store folder (default: the suite's ``output``, else results/<suite>)
+    resume : skip cells whose cell_id already has a row in the store
+    only : optional filter; cells it rejects are neither run nor recorded
+    """
+    from harness import machine, registry, results
+
+    progress = progress or Progress()
+    plan = expand(suite)
+    store = Path(output) if output is not None else suite.output_dir()
+    store.mkdir(parents=True, exist_ok=True)
+    done = results.finished_cell_ids(store) if resume else set()
+    cells = [c for c in plan.cells if (only is None or only(c))]
+    todo = [c for c in cells if c.cell_id not in done]
+    run_id = new_run_id()
+    mach = machine.describe(opencl=False)
+    # OpenCL enumeration takes a second or more (a subprocess importing the driver): overlap it
+    # with the first cells instead of delaying the run.
+    opencl: dict[str, Any] = {}
+    enum = threading.Thread(target=lambda: opencl.update(devices=machine.opencl_devices()), daemon=True)
+    enum.start()
+    info = {"run_id": run_id, "suite": suite.suite, "suite_source": suite.source, "suite_hash": suite_hash(suite),
+            "suite_config": suite.model_dump(mode="json"), "started_at": _now(), "finished_at": None,
+            "status": "running", "cells_planned": len(cells), "cells_resumed": len(cells) - len(todo),
+            "machine": mach}
+    results.write_run(store, run_id, info)
+
+    avail_cache: dict[str, Any] = {}
+    triangles: dict[str, int] = {}  # scene name -> count seen by an earlier cell
+    rows: list[dict] = []
+    counts: dict[str, int] = {}
+    progress.start(plan, len(todo))
+    status = "finished"
+    try:
+        for cell in todo:
+            progress.cell_started(cell)
+            row = _run_one(cell, suite, store, run_id, mach["label"], avail_cache, triangles, registry)
+            results.append(store, [row])
+            rows.append(row)
+            counts[row["status"]] = counts.get(row["status"], 0) + 1
+            if row.get("triangles") is not None:
+                triangles.setdefault(cell.scene.name, int(row["triangles"]))
+            progress.cell_done(cell, row)
+    except KeyboardInterrupt:
+        status = "interrupted"
+        raise
+    finally:
+        progress.finish()
+        enum.join(timeout=0 if status == "interrupted" else 120)
+        mach["opencl_devices"] = opencl.get("devices")
+        info.update(finished_at=_now(), status=status, counts=counts, cells_run=len(rows))
+        results.write_run(store, run_id, info)
+    return rows
+
+
+def _run_one(cell: Cell, suite: cfg.Suite, store: Path, run_id: str, machine_label: str,
+             avail_cache: dict, triangles: dict, registry) -> dict:
+    row: dict[str, Any] = {
+        "suite": suite.suite, "scene": cell.scene.name, "scene_source": cell.scene.source,
+        "renderer": cell.renderer, "label": cell.label, "params": json.dumps(cell.params, sort_keys=True),
+        "role": cell.role, "cell_id": cell.cell_id, "run_id": run_id, "machine": machine_label,
+        "started_at": _now(), "width": suite.rays.primary.width, "height": suite.rays.primary.height,
+        "repeats": suite.repeats, "warmup": suite.warmup, "error": "", "notes": "",
+    }
+    if cell.renderer not in avail_cache:
+        avail_cache[cell.renderer] = registry.probe(cell.renderer)
+    avail = avail_cache[cell.renderer]
+    known = triangles.get(cell.scene.name, cell.scene.expected_triangles)
+    if known is not None:
+        row["triangles"] = known
+    if not avail.available:
+        row.update(status="unavailable", error=f"{cell.renderer}: {avail.describe()}")
+        return row
+    if cell.max_triangles is not None and known is not None and known > cell.max_triangles:
+        row.update(status="skipped", error=f"{known} triangles > max_triangles {cell.max_triangles} "
+                                           "for this renderer")
+        return row
+    cache = store / "cache" / cell.scene.key
+    ref_note = None
+    if cell.role != "reference" and suite.reference is not None:
+        ref_avail = avail_cache.get(suite.reference)
+        if ref_avail is not None and not ref_avail.available:
+            ref_note = f"reference {suite.reference} {ref_avail.describe()}"
+    elif suite.reference is None:
+        ref_note = "the suite sets no reference"
+    spec = {
+        "cell_id": cell.cell_id, "role": cell.role, "store": str(store.resolve()),
+        "scene": cell.scene.build, "scene_cache": str((cache / "scene.pkl").resolve()),
+        "ref_cache": str((cache / "reference.npz").resolve()),
+        "width": suite.rays.primary.width, "height": suite.rays.primary.height,
+        "shadow": suite.rays.shadow, "offset": suite.rays.offset,
+        "renderer": cell.renderer, "params": cell.params, "repeats": suite.repeats, "warmup": suite.warmup,
+        "max_triangles": cell.max_triangles, "probe_detail": avail.detail, "reference_note": ref_note,
+    }
+    out = run_cell_process(spec, cell.timeout_s or suite.timeout_s)
+    row.update(out)
+    return row
+
+
+def list_cells(plan: Plan) -> list[dict]:
+    """One dict per cell for ``raybench list`` (nothing is run or probed)."""
+    return [{"scene": c.scene.name, "source": c.scene.source,
+             "triangles": c.scene.expected_triangles, "renderer": c.renderer, "label": c.label,
+             "role": c.role, "max_triangles": c.max_triangles,
+             "skip": (c.max_triangles is not None and c.scene.expected_triangles is not None
+                      and c.scene.expected_triangles > c.max_triangles),
+             "cell_id": c.cell_id} for c in plan.cells]
+

@@ -1,0 +1,61 @@
+"""Test-only renderers that misbehave on purpose, registered only by the runner's tests.
+
+``harness.registry.register_extra(name, "tests.harness.plugins:Crashes")`` makes one visible to
+the runner and, through RAYBENCH_EXTRA_RENDERERS, to its cell subprocesses. Each builds fine and
+breaks in ``intersect``, the timed call, so the runner must survive it mid-cell.
+"""
+import os
+import time
+
+import numpy as np
+
+from harness.contract import BuildInfo, Param, Renderer
+
+
+def _note_pid():
+    # Lets a test check that the runner really killed this process (no orphan left behind).
+    path = os.environ.get("RAYBENCH_TEST_PIDFILE")
+    if path:
+        with open(path, "w") as fh:
+            fh.write(str(os.getpid()))
+
+
+class _Builds(Renderer):
+    def build(self, scene):
+        self.n = scene.n_triangles
+        return BuildInfo(build_s=0.0)
+
+    def occluded(self, rays):
+        return np.zeros(len(rays), bool)
+
+
+class Crashes(_Builds):
+    """Aborts the process inside intersect (like LLVM's "Cannot select" or a driver segfault)."""
+
+    name = "crashes"
+
+    def intersect(self, rays, counters=False):
+        _note_pid()
+        os.abort()
+
+
+class Hangs(_Builds):
+    """Never returns from intersect (a GPU kernel stuck in an infinite loop)."""
+
+    name = "hangs"
+
+    def intersect(self, rays, counters=False):
+        _note_pid()
+        while True:
+            time.sleep(3600)
+
+
+class Raises(_Builds):
+    """Raises a RuntimeError from intersect (a bug in the renderer)."""
+
+    name = "raises"
+    PARAMS = {"message": Param(str, "broken on purpose", "text of the RuntimeError"),
+              "depth": Param(int, 0, "unused; a bounded int for the config tests", minimum=0)}
+
+    def intersect(self, rays, counters=False):
+        raise RuntimeError(self.params["message"])

@@ -1,0 +1,164 @@
+"""Suite validation: every mistake is one line naming the YAML path, the problem and the fix."""
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from harness import config, registry
+from harness.errors import UserError
+
+PLUGINS = {"crashes": "tests.harness.plugins:Crashes", "hangs": "tests.harness.plugins:Hangs",
+           "raises": "tests.harness.plugins:Raises"}
+
+
+@pytest.fixture(autouse=True)
+def plugins(monkeypatch):
+    monkeypatch.setenv("RAYBENCH_EXTRA_RENDERERS", "")
+    for name, target in PLUGINS.items():
+        registry.register_extra(name, target)
+    yield
+    monkeypatch.delenv("RAYBENCH_EXTRA_RENDERERS")
+    registry._entry_points.cache_clear()
+    registry.probe.cache_clear()
+
+
+def write(tmp_path: Path, text: str, name: str = "suite.yaml") -> Path:
+    path = tmp_path / name
+    path.write_text(textwrap.dedent(text))
+    return path
+
+
+GOOD = """\
+    suite: t
+    reference: raises
+    scenes:
+      - {name: c, generator: cornell}
+    renderers:
+      - {name: raises, params: {depth: [1, 2]}}
+    """
+
+
+def error_of(path_or_dict, **kw) -> str:
+    with pytest.raises(UserError) as info:
+        config.load_suite(path_or_dict, **kw)
+    msg = str(info.value)
+    assert "\n" not in msg
+    return msg
+
+
+def test_good_suite_loads_with_defaults(tmp_path):
+    suite = config.load_suite(write(tmp_path, GOOD))
+    assert suite.suite == "t" and suite.repeats == 5 and suite.warmup == 1
+    assert suite.rays.primary.width == 512 and suite.rays.shadow is True
+    assert suite.output_dir() == Path("results/t")
+    assert suite.base_dir == str(tmp_path)
+
+
+def test_bad_param_value_names_yaml_path_and_expectation(tmp_path):
+    path = write(tmp_path, GOOD.replace("depth: [1, 2]", "depth: [1, -1]"))
+    assert error_of(path) == f"{path}: renderers[0].params.depth: expected int ≥ 0, got -1"
+
+
+def test_bad_param_type(tmp_path):
+    path = write(tmp_path, GOOD.replace("depth: [1, 2]", "depth: deep"))
+    assert error_of(path) == f"{path}: renderers[0].params.depth: expected int ≥ 0, got 'deep'"
+
+
+def test_unknown_param_lists_known_ones(tmp_path):
+    path = write(tmp_path, GOOD.replace("depth: [1, 2]", "dpeth: 3"))
+    msg = error_of(path)
+    assert msg.startswith(f"{path}: renderers[0].params.dpeth: unknown parameter of raises (known: depth, message)")
+
+
+def test_bad_suite_key_type(tmp_path):
+    path = write(tmp_path, GOOD + "repeats: many\n")
+    assert error_of(path) == f"{path}: repeats: expected int, got 'many'"
+
+
+def test_negative_repeats(tmp_path):
+    path = write(tmp_path, GOOD + "repeats: 0\n")
+    assert error_of(path) == f"{path}: repeats: expected a number ≥ 1, got 0"
+
+
+def test_unknown_key_is_an_error_not_a_default(tmp_path):
+    path = write(tmp_path, GOOD + "repeat: 3\n")
+    msg = error_of(path)
+    assert msg.startswith(f"{path}: repeat: unknown key")
+
+
+def test_unknown_nested_key(tmp_path):
+    path = write(tmp_path, GOOD.replace("generator: cornell}", "generator: cornell, seeed: 2}"))
+    assert error_of(path).startswith(f"{path}: scenes[0].seeed: unknown key")
+
+
+def test_unknown_renderer_lists_known_ones(tmp_path):
+    path = write(tmp_path, GOOD + "  - {name: kd-gpu}\n")
+    msg = error_of(path)
+    assert msg.startswith(f"{path}: renderers[1]: renderer 'kd-gpu' is not registered (known: ")
+    for name in ("crashes", "hangs", "raises"):
+        assert name in msg
+
+
+def test_unknown_reference_renderer(tmp_path):
+    path = write(tmp_path, GOOD.replace("reference: raises", "reference: nope"))
+    assert error_of(path).startswith(f"{path}: reference: renderer 'nope' is not registered (known: ")
+
+
+def test_missing_mesh_names_resolved_path_and_base(tmp_path):
+    (tmp_path / "configs").mkdir()
+    path = write(tmp_path / "configs", GOOD.replace("generator: cornell}", "file: ../meshes/gone.ply}"))
+    msg = error_of(path)
+    resolved = (tmp_path / "meshes" / "gone.ply").resolve()
+    assert msg.startswith(f"{path}: scenes[0].file: {resolved} not found (relative paths are resolved "
+                          f"from the YAML file's folder {(tmp_path / 'configs').resolve()})")
+
+
+def test_missing_mesh_with_fallback_is_fine(tmp_path):
+    text = GOOD.replace("generator: cornell}",
+                        "file: gone.ply, fallback: {generator: blob, triangles: 500}}")
+    suite = config.load_suite(write(tmp_path, text))
+    assert suite.scenes[0].fallback.generator == "blob"
+
+
+def test_scene_needs_exactly_one_source(tmp_path):
+    path = write(tmp_path, GOOD.replace("generator: cornell}", "generator: cornell, file: x.ply}"))
+    assert error_of(path) == f"{path}: scenes[0]: expected exactly one of 'generator' or 'file'"
+
+
+def test_malformed_yaml_is_one_line_with_line_number(tmp_path):
+    path = write(tmp_path, "suite: t\nscenes:\n  - {name: c, generator: cornell\nrenderers: []\n")
+    msg = error_of(path)
+    assert msg.startswith(f"{path}: line ") and "malformed YAML" in msg
+
+
+def test_yaml_that_is_not_a_mapping(tmp_path):
+    path = write(tmp_path, "- just\n- a list\n")
+    assert "expected a mapping" in error_of(path)
+
+
+def test_missing_suite_file():
+    assert "suite file not found" in error_of("nowhere/none.yaml")
+
+
+def test_dict_suite_resolves_from_base_dir(tmp_path):
+    (tmp_path / "m.ply").write_text("ply\n")
+    d = {"suite": "d", "scenes": [{"name": "m", "file": "m.ply"}], "renderers": [{"name": "raises"}],
+         "reference": None}
+    suite = config.load_suite(d, base_dir=tmp_path)
+    assert config.resolve_scene_file(suite, "m.ply") == (tmp_path / "m.ply").resolve()
+    assert error_of(d).startswith("<suite dict>: scenes[0].file: ")
+
+
+def test_duplicate_scene_names(tmp_path):
+    path = write(tmp_path, GOOD.replace("  - {name: c, generator: cornell}",
+                                        "  - {name: c, generator: cornell}\n      - {name: c, generator: tetra}"))
+    assert "'c' is used twice" in error_of(path)
+
+
+@pytest.mark.parametrize("name", ["quick", "paper", "scaling"])
+def test_bundled_suites_validate(name):
+    path = Path(__file__).resolve().parents[2] / "configs" / f"{name}.yaml"
+    if not path.exists():
+        pytest.skip(f"{path} not written yet")
+    suite = config.load_suite(path)
+    assert suite.suite == name

@@ -1,0 +1,110 @@
+"""The results store: append-only, atomic, typed, versioned with migrations."""
+from pathlib import Path
+
+import pyarrow.parquet as pq
+import pytest
+
+from harness import results
+from harness.errors import UserError
+
+OLD_STORE = Path(__file__).resolve().parents[1] / "data" / "old_store"
+
+
+def row(cell_id="a", status="ok", **kw):
+    base = {"suite": "s", "scene": "c", "renderer": "oracle", "label": "oracle", "params": "{}",
+            "cell_id": cell_id, "run_id": "r1", "status": status, "triangles": 30, "trace_s": 0.5,
+            "hits": 10, "error": ""}
+    base.update(kw)
+    return base
+
+
+def test_append_then_load_round_trips_typed_columns(tmp_path):
+    results.append(tmp_path, [row("a"), row("b", status="failed", trace_s=None, hits=None, error="boom")])
+    df = results.load(tmp_path)
+    assert list(df.columns[:len(results.COLUMNS)]) == list(results.COLUMNS)
+    assert list(df.cell_id) == ["a", "b"] and list(df.status) == ["ok", "failed"]
+    assert str(df.hits.dtype) == "Int64" and df.hits.isna().tolist() == [False, True]
+    assert df.trace_s.dtype == "float64" and df.mrays_per_s.isna().all()
+    assert results.schema_version(tmp_path / results.CELLS) == results.SCHEMA_VERSION
+
+
+def test_append_is_append_only(tmp_path):
+    results.append(tmp_path, [row("a")])
+    results.append(tmp_path, [row("a", run_id="r2", trace_s=0.25), row("b")])
+    df = results.load(tmp_path)
+    assert list(zip(df.cell_id, df.run_id)) == [("a", "r1"), ("a", "r2"), ("b", "r1")]
+    assert list(results.latest(df).trace_s) == [0.25, 0.5]
+    assert results.finished_cell_ids(tmp_path) == {"a", "b"}
+
+
+def test_undocumented_columns_are_kept(tmp_path):
+    results.append(tmp_path, [row("a", new_metric=1.5)])
+    results.append(tmp_path, [row("b")])
+    df = results.load(tmp_path)
+    assert df.new_metric.tolist()[0] == 1.5 and df.new_metric.isna().tolist()[1]
+
+
+def test_bad_status_is_a_bug(tmp_path):
+    with pytest.raises(ValueError, match="status 'done'"):
+        results.append(tmp_path, [row(status="done")])
+
+
+def test_partial_temp_file_is_ignored_and_cleaned(tmp_path):
+    results.append(tmp_path, [row("a")])
+    stale = tmp_path / f".{results.CELLS}.killed.tmp"
+    stale.write_bytes(b"PAR1 half a parquet file")
+    assert list(results.load(tmp_path).cell_id) == ["a"]
+    results.append(tmp_path, [row("b")])
+    assert not stale.exists()
+    assert list(results.load(tmp_path).cell_id) == ["a", "b"]
+
+
+def test_write_interrupted_midway_leaves_store_untouched(tmp_path, monkeypatch):
+    results.append(tmp_path, [row("a")])
+    before = (tmp_path / results.CELLS).read_bytes()
+
+    def dies(table, where, **kw):
+        Path(where).write_bytes(b"PAR1 partial")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(pq, "write_table", dies)
+    with pytest.raises(KeyboardInterrupt):
+        results.append(tmp_path, [row("b")])
+    assert (tmp_path / results.CELLS).read_bytes() == before
+    assert list(tmp_path.glob(".*.tmp")) == []
+
+
+def test_old_store_loads_through_migration():
+    assert results.schema_version(OLD_STORE / results.CELLS) == 0
+    df = results.load(OLD_STORE)
+    assert len(df) == 3
+    assert df.mrays_per_s.tolist()[:2] == [2.0, 8.0]  # rays_per_s / 1e6
+    assert df.trace_s.tolist()[:2] == [0.5, 0.125] and df.accel_bytes.tolist()[:2] == [0, 4096]
+    assert df.cell_id.notna().all() and df.cell_id.is_unique
+    assert set(df.role) == {"cell"} and "rays_per_s" not in df and "time_s" not in df
+
+
+def test_appending_to_an_old_store_upgrades_it(tmp_path):
+    (tmp_path / results.CELLS).write_bytes((OLD_STORE / results.CELLS).read_bytes())
+    results.append(tmp_path, [row("new")])
+    assert results.schema_version(tmp_path / results.CELLS) == results.SCHEMA_VERSION
+    df = results.load(tmp_path)
+    assert len(df) == 4 and df.mrays_per_s.tolist()[:2] == [2.0, 8.0]
+
+
+def test_newer_store_is_refused(tmp_path, monkeypatch):
+    results.append(tmp_path, [row("a")])
+    monkeypatch.setattr(results, "SCHEMA_VERSION", 0)
+    with pytest.raises(UserError, match="newer than this raybench"):
+        results.load(tmp_path)
+
+
+def test_missing_store_is_a_user_error(tmp_path):
+    with pytest.raises(UserError, match="no results store here"):
+        results.load(tmp_path / "nothing")
+
+
+def test_runs_json_round_trip(tmp_path):
+    results.write_run(tmp_path, "r1", {"status": "running"})
+    results.write_run(tmp_path, "r1", {"status": "finished"})
+    assert results.load_runs(tmp_path) == {"r1": {"status": "finished"}}

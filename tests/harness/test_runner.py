@@ -1,0 +1,264 @@
+"""The runner: matrix expansion, isolation of broken renderers, resume and Ctrl-C.
+
+Every run here uses tiny scenes (cornell at 16x16, small blobs), the oracle as reference and the
+misbehaving plugins of ``tests/harness/plugins.py``, so the whole file stays well under 90 s.
+"""
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+
+from harness import config, registry, results, runner
+from harness.errors import UserError
+
+ROOT = Path(__file__).resolve().parents[2]
+PLUGINS = {"crashes": "tests.harness.plugins:Crashes", "hangs": "tests.harness.plugins:Hangs",
+           "raises": "tests.harness.plugins:Raises"}
+
+
+@pytest.fixture(autouse=True)
+def plugins(monkeypatch):
+    monkeypatch.setenv("RAYBENCH_EXTRA_RENDERERS", "")
+    # The cell subprocesses import tests.harness.plugins: the repo root must be importable there.
+    monkeypatch.setenv("PYTHONPATH", str(ROOT))
+    for name, target in PLUGINS.items():
+        registry.register_extra(name, target)
+    yield
+    monkeypatch.delenv("RAYBENCH_EXTRA_RENDERERS")
+    registry._entry_points.cache_clear()
+    registry.probe.cache_clear()
+
+
+def suite_dict(**over):
+    d = {"suite": "t", "repeats": 2, "warmup": 1, "timeout_s": 300, "reference": "oracle",
+         "scenes": [{"name": "c", "generator": "cornell"}],
+         "rays": {"primary": {"width": 16, "height": 16}},
+         "renderers": [{"name": "oracle"}]}
+    d.update(over)
+    return d
+
+
+def plan_of(**over):
+    return runner.expand(config.load_suite(suite_dict(**over)))
+
+
+# --------------------------------------------------------------------------- expansion
+
+
+def test_list_params_sweep_as_cartesian_product():
+    plan = plan_of(renderers=[{"name": "oracle"},
+                              {"name": "raises", "params": {"depth": [1, 2, 3], "message": ["a", "b"]}}])
+    cells = [c for c in plan.cells if c.renderer == "raises"]
+    assert len(cells) == 6
+    assert {(c.params["depth"], c.params["message"]) for c in cells} == {
+        (d, m) for d in (1, 2, 3) for m in ("a", "b")}
+    assert cells[0].label == "raises[depth=1,message=a]"
+
+
+def test_scalar_params_are_filled_with_defaults():
+    (cell,) = [c for c in plan_of(renderers=[{"name": "raises", "params": {"depth": 4}}]).cells
+               if c.renderer == "raises"]
+    assert cell.params == {"depth": 4, "message": "broken on purpose"}
+    assert cell.given == {"depth": 4}
+
+
+def test_reference_runs_first_per_scene_and_is_added_when_not_listed():
+    plan = plan_of(scenes=[{"name": "a", "generator": "cornell"}, {"name": "b", "generator": "tetra"}],
+                   renderers=[{"name": "raises"}])
+    assert [(c.scene.name, c.renderer, c.role) for c in plan.cells] == [
+        ("a", "oracle", "reference"), ("a", "raises", "cell"),
+        ("b", "oracle", "reference"), ("b", "raises", "cell")]
+
+
+def test_listed_reference_is_moved_first_not_duplicated():
+    plan = plan_of(renderers=[{"name": "raises"}, {"name": "oracle"}])
+    assert [c.renderer for c in plan.cells] == ["oracle", "raises"]
+    assert plan.cells[0].role == "reference"
+
+
+def test_decimate_list_gives_one_scene_per_target_and_fallback_stands_in(tmp_path):
+    suite = config.load_suite(suite_dict(scenes=[
+        {"name": "dragon", "file": "absent.ply", "decimate": [100, 400],
+         "fallback": {"generator": "blob", "seed": 3}}]), base_dir=tmp_path)
+    plan = runner.expand(suite)
+    assert [s.name for s in plan.scenes] == ["dragon-100", "dragon-400"]
+    assert all(s.source == "fallback:blob" for s in plan.scenes)
+    assert [s.build["triangles"] for s in plan.scenes] == [100, 400]
+    assert "decimate" not in plan.scenes[0].build
+
+
+def test_existing_file_is_used_and_decimated(tmp_path):
+    (tmp_path / "m.ply").write_text("ply\n")
+    suite = config.load_suite(suite_dict(scenes=[
+        {"name": "m", "file": "m.ply", "decimate": 50, "fallback": {"generator": "blob"}}]), base_dir=tmp_path)
+    (sp,) = runner.expand(suite).scenes
+    assert sp.source == "file:m.ply" and sp.build["file"] == str((tmp_path / "m.ply").resolve())
+    assert sp.build["decimate"] == 50 and sp.expected_triangles == 50
+
+
+def test_max_triangles_marks_larger_scenes_skipped_in_list():
+    plan = plan_of(scenes=[{"name": "small", "generator": "blob", "triangles": 200},
+                           {"name": "big", "generator": "blob", "triangles": 5000}],
+                   renderers=[{"name": "raises", "max_triangles": 1000}])
+    listed = {(c["scene"], c["renderer"]): c["skip"] for c in runner.list_cells(plan)}
+    assert listed == {("small", "oracle"): False, ("small", "raises"): False,
+                      ("big", "oracle"): False, ("big", "raises"): True}
+
+
+def test_cell_ids_are_stable_and_distinct():
+    a = [c.cell_id for c in plan_of(renderers=[{"name": "raises", "params": {"depth": [1, 2]}}]).cells]
+    b = [c.cell_id for c in plan_of(renderers=[{"name": "raises", "params": {"depth": [1, 2]}}]).cells]
+    assert a == b and len(set(a)) == len(a)
+    c = [c.cell_id for c in plan_of(rays={"primary": {"width": 8, "height": 8}},
+                                    renderers=[{"name": "raises", "params": {"depth": [1, 2]}}]).cells]
+    assert not set(a) & set(c)
+
+
+def test_duplicate_cells_are_a_user_error():
+    with pytest.raises(UserError, match="appears twice"):
+        plan_of(renderers=[{"name": "raises"}, {"name": "raises"}])
+
+
+# --------------------------------------------------------------------------- running
+
+
+def by_label(rows):
+    return {(r["scene"], r["label"]): r for r in rows}
+
+
+def test_broken_renderers_leave_the_suite_running_and_the_store_consistent(tmp_path):
+    suite = config.load_suite(suite_dict(
+        timeout_s=300,
+        scenes=[{"name": "c", "generator": "cornell"}, {"name": "b", "generator": "blob", "triangles": 300}],
+        renderers=[{"name": "oracle"}, {"name": "raises", "params": {"message": "kaputt"}},
+                   {"name": "crashes"}, {"name": "hangs", "max_triangles": 100, "timeout_s": 3}]))
+    rows = runner.run(suite, output=tmp_path)
+    got = {k: r["status"] for k, r in by_label(rows).items()}
+    assert got == {("c", "oracle"): "ok", ("c", "raises[message=kaputt]"): "failed", ("c", "crashes"): "crashed",
+                   ("c", "hangs"): "timeout",
+                   ("b", "oracle"): "ok", ("b", "raises[message=kaputt]"): "failed", ("b", "crashes"): "crashed",
+                   ("b", "hangs"): "skipped"}
+    rows = by_label(rows)
+    assert rows[("c", "raises[message=kaputt]")]["error"] == "RuntimeError: kaputt"
+    assert "RuntimeError: kaputt" in rows[("c", "raises[message=kaputt]")]["stderr_tail"]
+    assert "SIGABRT" in rows[("c", "crashes")]["error"]
+    assert "timeout_s = 3 s" in rows[("c", "hangs")]["error"]
+
+    df = results.load(tmp_path)
+    assert len(df) == 8 and df["cell_id"].is_unique
+    assert set(df["status"]) <= set(results.STATUSES)
+    ok = df[df.status == "ok"]
+    assert (ok.rays == 256).all() and (ok.hits > 0).all() and (ok.trace_s > 0).all()
+    assert (ok.hit_mismatch == 0).all() and (ok.role == "reference").all()
+    for rel in ok.image:
+        assert (tmp_path / rel).exists()
+    (run,) = results.load_runs(tmp_path).values()
+    assert run["status"] == "finished" and run["counts"] == {"ok": 2, "failed": 2, "crashed": 2,
+                                                           "timeout": 1, "skipped": 1}
+    assert run["machine"]["cores"] >= 1 and run["suite_hash"] == runner.suite_hash(suite)
+
+
+def test_cells_share_the_reference_shadow_rays(tmp_path):
+    suite = config.load_suite(suite_dict(renderers=[{"name": "oracle"}, {"name": "oracle",
+                                                                        "params": {"brute": True}}]))
+    rows = runner.run(suite, output=tmp_path)
+    ref, other = rows
+    assert ref["role"] == "reference" and other["role"] == "cell"
+    assert other["shadow_rays"] == ref["shadow_rays"] > 0 and other["occluded"] == ref["occluded"]
+    assert other["hit_mismatch"] == 0 and other["occ_mismatch"] == 0 and other["notes"] == ""
+
+
+def test_unavailable_reference_leaves_agreement_null_with_a_note(tmp_path, monkeypatch):
+    suite = config.load_suite(suite_dict(reference="crashes", renderers=[{"name": "oracle"}]))
+    rows = by_label(runner.run(suite, output=tmp_path))
+    assert rows[("c", "crashes")]["status"] == "crashed"
+    oracle = rows[("c", "oracle")]
+    assert oracle["status"] == "ok" and oracle.get("hit_mismatch") is None
+    assert "no reference data" in oracle["notes"] and oracle["shadow_rays"] > 0
+
+
+def test_resume_runs_only_the_missing_cells(tmp_path):
+    suite = config.load_suite(suite_dict(scenes=[{"name": "c", "generator": "cornell"},
+                                                 {"name": "t", "generator": "tetra", "triangles": 16}],
+                                         renderers=[{"name": "oracle"}, {"name": "raises"}]))
+    # A run killed after two cells leaves exactly what a filtered run leaves: rows appended cell by cell.
+    first = runner.run(suite, output=tmp_path, only=lambda c: c.scene.name == "c")
+    assert len(first) == 2
+    second = runner.run(suite, output=tmp_path, resume=True)
+    assert [(r["scene"], r["renderer"]) for r in second] == [("t", "oracle"), ("t", "raises")]
+    df = results.load(tmp_path)
+    assert len(df) == 4 and df["cell_id"].is_unique
+    assert runner.run(suite, output=tmp_path, resume=True) == []
+
+
+def _wait_for(predicate, timeout=60.0):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if predicate():
+            return True
+        time.sleep(0.1)
+    return False
+
+
+def test_ctrl_c_stops_cleanly_keeps_rows_and_resume_finishes(tmp_path):
+    suite_path = tmp_path / "s.yaml"
+    suite_path.write_text(textwrap.dedent("""\
+        suite: kill
+        repeats: 1
+        warmup: 0
+        timeout_s: 300
+        rays: {primary: {width: 8, height: 8}}
+        scenes: [{name: c, generator: cornell}]
+        renderers: [{name: oracle}, {name: raises}, {name: hangs, timeout_s: 3}]
+        """))
+    store, pidfile = tmp_path / "store", tmp_path / "hang.pid"
+    env = dict(os.environ, RAYBENCH_TEST_PIDFILE=str(pidfile))
+    proc = subprocess.Popen([sys.executable, "-m", "harness.cli", "run", str(suite_path), "-q", "-o", str(store)],
+                            env=env, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert _wait_for(pidfile.exists), "the hanging cell never started"
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=30)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130, err
+    assert "interrupted" in err
+    child = int(pidfile.read_text())
+    assert _wait_for(lambda: not os.path.exists(f"/proc/{child}")), "the cell in flight was not killed"
+    df = results.load(store)
+    assert list(df["renderer"]) == ["oracle", "raises"]  # the cell in flight is not recorded
+    (run,) = results.load_runs(store).values()
+    assert run["status"] == "interrupted"
+
+    resumed = runner.run(config.load_suite(suite_path), output=store, resume=True)
+    assert [(r["renderer"], r["status"]) for r in resumed] == [("hangs", "timeout")]
+    df = results.load(store)
+    assert len(df) == 3 and df["cell_id"].is_unique
+
+
+def test_cli_list_and_show(tmp_path, capsys):
+    from harness import cli
+
+    suite_path = tmp_path / "s.yaml"
+    suite_path.write_text(json.dumps(suite_dict(renderers=[{"name": "oracle"},
+                                                           {"name": "raises", "params": {"depth": [1, 2]}}])))
+    assert cli.main(["list", str(suite_path)]) == 0
+    out = capsys.readouterr().out
+    assert "3 cells" in out and "raises[depth=2]" in out
+    rows = runner.run(config.load_suite(suite_path), output=tmp_path / "store")
+    assert len(rows) == 3
+    assert cli.main(["show", str(tmp_path / "store"), "--format", "csv", "--columns", "renderer,status"]) == 0
+    out = capsys.readouterr().out
+    assert out.splitlines() == ["renderer,status", "oracle,ok", "raises,failed", "raises,failed"]
+    assert cli.main(["show", str(tmp_path / "store"), "--format", "json"]) == 0
+    assert len(json.loads(capsys.readouterr().out)) == 3
+    assert cli.main(["show", str(tmp_path / "store")]) == 0
+    assert "oracle" in capsys.readouterr().out
+    assert cli.main(["show", str(tmp_path / "nowhere")]) == 2
+    assert "no results store" in capsys.readouterr().err

@@ -13,7 +13,8 @@ Choices and reasons:
 - PLY, STL, OFF, GLB/GLTF go through trimesh with ``process=False`` so that vertices are neither
   merged nor dropped (a benchmark must see the file's triangles, degenerate ones included). A
   multi-geometry file (trimesh ``Scene``) is concatenated into one soup with each node's world
-  transform applied; a glTF PBR ``baseColorFactor`` becomes that geometry's albedo.
+  transform applied. Face or vertex colours (sRGB-decoded) or a glTF PBR ``baseColorFactor``
+  become the albedo; files without colours get 0.8 grey.
 - NFF (Standard Procedural Databases) is read by `scenes.nff` and keeps its own view and lights.
 - ``.gz`` on any of these is decompressed in memory first (``bunny.ply.gz``, ``mesh.obj.gz``).
 - Every other file gets the default camera framing the mesh and the default exposed key light
@@ -236,7 +237,7 @@ def _trimesh_geometry(data: bytes, fmt: str, path: Path):
         v = np.asarray(mesh.vertices, dtype=np.float64).reshape(-1, 3)
         v = v @ transform[:3, :3].T + transform[:3, 3]
         f = np.asarray(mesh.faces, dtype=np.int64).reshape(-1, 3)
-        colour = _base_colour(mesh)
+        colour = _mesh_colour(mesh)
         any_colour |= colour is not None
         cols.append(np.broadcast_to(colour if colour is not None else defaults.DEFAULT_ALBEDO,
                                     (len(f), 3)))
@@ -264,15 +265,27 @@ def _sniff(data: bytes, fmt: str, path: Path) -> None:
                         f"not {fmt.upper()}; re-export or re-download it.")
 
 
-def _base_colour(mesh) -> np.ndarray | None:
-    """A glTF PBR material's baseColorFactor RGB in [0, 1], or None."""
-    material = getattr(getattr(mesh, "visual", None), "material", None)
-    factor = getattr(material, "baseColorFactor", None)
+def _srgb_to_linear(c: np.ndarray) -> np.ndarray:
+    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+
+
+def _mesh_colour(mesh) -> np.ndarray | None:
+    """Albedo from the file's colours, (m, 3) or (3,) in [0, 1], or None when it has none.
+
+    Per-face or per-vertex 8-bit colours (PLY, OFF) are display colours, so they are sRGB-decoded
+    (a 50 % grey face renders back as 50 % grey under unit exposure); per-vertex colours are
+    averaged per face (by trimesh). A glTF PBR ``baseColorFactor`` is linear by the glTF spec.
+    """
+    visual = getattr(mesh, "visual", None)
+    kind = getattr(visual, "kind", None)
+    if kind in ("face", "vertex"):
+        rgb = np.asarray(visual.face_colors, dtype=np.float64)[:, :3] / 255.0
+        return np.clip(_srgb_to_linear(rgb), 0.0, 1.0)
+    factor = getattr(getattr(visual, "material", None), "baseColorFactor", None)
     if factor is None:
         return None
-    rgb = np.asarray(factor, dtype=np.float64).reshape(-1)[:3]
-    if rgb.max() > 1.0:  # trimesh stores 8-bit colours
-        rgb = rgb / 255.0
+    factor = np.asarray(factor).reshape(-1)[:3]
+    rgb = factor / 255.0 if np.issubdtype(factor.dtype, np.integer) else factor.astype(np.float64)
     return np.clip(rgb, 0.0, 1.0)
 
 

@@ -75,6 +75,20 @@ def test_load_gltf_with_external_buffers(tmp_path):
     assert _same_triangles(scene, _box())
 
 
+def test_file_colours_become_albedo(tmp_path):
+    mesh = _box()
+    mesh.visual.face_colors = np.tile([255, 0, 0, 255], (12, 1))
+    mesh.visual.face_colors[0] = [188, 188, 188, 255]  # sRGB 188 ~ linear 0.5
+    scene = loaders.load_mesh(_write(tmp_path / "red.ply", mesh.export(file_type="ply")))
+    np.testing.assert_allclose(scene.albedo[1:], [[1, 0, 0]] * 11)
+    np.testing.assert_allclose(scene.albedo[0], 0.5, atol=0.01)
+    pbr = _box()
+    pbr.visual = trimesh.visual.TextureVisuals(
+        material=trimesh.visual.material.PBRMaterial(baseColorFactor=[0.2, 0.4, 0.6, 1.0]))
+    scene = loaders.load_mesh(_write(tmp_path / "pbr.glb", trimesh.Scene(pbr).export(file_type="glb")))
+    np.testing.assert_allclose(scene.albedo, [[0.2, 0.4, 0.6]] * 12, atol=1 / 255)
+
+
 def test_loaded_mesh_gets_default_camera_light_albedo_and_ambient(tmp_path):
     path = _write(tmp_path / "box.ply", _box().export(file_type="ply"))
     scene = loaders.load_mesh(path, width=320, height=200)

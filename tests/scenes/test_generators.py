@@ -10,6 +10,7 @@ from harness.errors import UserError
 from scenes import generators
 
 SPD = Path("/work/shared/spd")
+MESHES = Path("/work/shared/meshes")
 
 
 def brute_force_hits(tris: np.ndarray, origins: np.ndarray, dirs: np.ndarray):
@@ -214,3 +215,17 @@ def test_cornell_box_is_lit_and_the_camera_looks_in_through_the_front():
     dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
     _, prim = brute_force_hits(scene.triangles(), np.tile(cam.eye, (200, 1)), dirs)
     assert np.all(prim >= 0)
+
+
+@pytest.mark.skipif(not (MESHES / "cornell_box.obj").exists(), reason="/work/shared/meshes absent")
+def test_cornell_matches_cornell_box_obj_minus_light_quad_and_block_footprints():
+    from scenes import loaders
+
+    def tri_set(scene):
+        return {tuple(sorted(map(tuple, t))) for t in np.round(scene.triangles().astype(np.float64), 3).tolist()}
+
+    ours, real = tri_set(generators.cornell()), tri_set(loaders.load_mesh(MESHES / "cornell_box.obj"))
+    assert ours <= real
+    extra = real - ours  # the light quad (y = 548) and the two block footprints on the floor (y = 0)
+    assert len(extra) == 6
+    assert all(len({p[1] for p in t}) == 1 and t[0][1] in (0.0, 548.0) for t in extra)

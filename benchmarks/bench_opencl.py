@@ -149,6 +149,8 @@ def main(argv=None) -> int:
     ap.add_argument("--device", default="auto", help="OpenCL device (auto | gpu | cpu | name)")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--brute-rays", type=int, default=4096, help="ray cap for opencl (brute force)")
+    ap.add_argument("--wg-sweep", default="", help="comma-separated work-group sizes to try for "
+                    "opencl-kd at the largest size (e.g. 32,64,128,256)")
     ap.add_argument("--json", default=None, help="write results here")
     args = ap.parse_args(argv)
 
@@ -176,6 +178,7 @@ def main(argv=None) -> int:
     agree_size = common[0] if common else min(sizes)
     hits_512 = {}
     for name in names:
+        r = None
         try:
             t0 = time.perf_counter()
             r = make_renderer(name, args.device)
@@ -212,6 +215,31 @@ def main(argv=None) -> int:
                   f"{' (subset)' if subset else ''}, {row['intersect_s'] * 1e3:.1f} ms{kern})", flush=True)
             if s == agree_size and not subset:
                 hits_512[name] = hits
+        if name == "opencl-kd" and args.wg_sweep:
+            big = rays_by_size[max(sizes)]
+            for wg in [int(w) for w in args.wg_sweep.split(",") if w]:
+                # Same built tree, another launch shape: set the launch's local size directly
+                # rather than rebuilding the tree for each value.
+                r._local = wg
+                try:
+                    row, _ = time_intersect(r, big, args.repeats)
+                except Exception as exc:
+                    print(f"opencl-kd wg {wg}: failed: {exc}", flush=True)
+                    continue
+                row.update(renderer="opencl-kd", size=max(sizes), work_group_size=wg, sweep=True)
+                out.setdefault("wg_sweep", []).append(row)
+                print(f"  opencl-kd wg {wg:4d} @ {max(sizes)}²: {row['mrays_per_s']:10.2f} Mrays/s "
+                      f"(kernel-only {row.get('kernel_mrays_per_s', float('nan')):.2f})", flush=True)
+        if name == "opencl-kd":
+            try:
+                counted = r.intersect(rays_by_size[agree_size], counters=True)
+                out["opencl_kd_counters"] = c = {
+                    "size": agree_size, "nodes_per_ray": float(counted.nodes.mean()),
+                    "tris_per_ray": float(counted.tris.mean()), "nodes_p99": float(np.percentile(counted.nodes, 99)),
+                    "tris_p99": float(np.percentile(counted.tris, 99))}
+                print(f"  opencl-kd counters @ {agree_size}²: {c}", flush=True)
+            except Exception as exc:
+                print(f"opencl-kd counters failed: {exc}", flush=True)
         r.close()
     if "kd-cpu" in hits_512:
         for name in ("opencl-kd", "opencl-kd-median", "mitsuba"):

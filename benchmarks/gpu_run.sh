@@ -12,7 +12,8 @@
 # renderers/_opencl.py registers libnvidia-opencl.so.1 with the ICD loader itself (and says so).
 # Writes "$OUT/gpu_results.json" when OUT is set. Budget: about 5 minutes.
 # Environment: PYTHON (default python3), SIZES (default 512,1024,2048), RENDERERS,
-# BRUTE_RAYS (default 65536), DEVICE (default gpu).
+# BRUTE_RAYS (default 65536), DEVICE (default gpu), CPU_SIZES (default 512),
+# WG_SWEEP (opencl-kd work-group sizes tried at the largest size; default 32,64,128,256).
 set -uo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cd "$root"
@@ -50,7 +51,7 @@ if [ -n "${OUT:-}" ]; then mkdir -p "$OUT"; json_args=(--json "$OUT/gpu_results.
 echo "== benchmark ($renderers) on $mesh"
 timeout 280 $PY benchmarks/bench_opencl.py --mesh "$mesh" --sizes "${SIZES:-512,1024,2048}" \
   --cpu-sizes "${CPU_SIZES:-512}" --renderers "$renderers" --device "${DEVICE:-gpu}" --repeats 5 \
-  --brute-rays "${BRUTE_RAYS:-65536}" "${json_args[@]}"
+  --brute-rays "${BRUTE_RAYS:-65536}" --wg-sweep "${WG_SWEEP:-32,64,128,256}" "${json_args[@]}"
 rc=$?
 [ $rc -eq 124 ] && echo "gpu_run.sh: benchmark hit the 280 s limit" >&2
 exit $rc

@@ -280,8 +280,14 @@ def kernel_source(filename: str) -> str:
     return resources.files("renderers").joinpath(filename).read_text()
 
 
-def build_options(defines: dict) -> tuple[str, ...]:
-    return tuple(f"-D{k}={v}" for k, v in sorted(defines.items())) + ("-cl-std=CL1.2",)
+def build_options(defines: dict, nvidia: bool = False) -> tuple[str, ...]:
+    """Compiler options: the defines, OpenCL C 1.2, and on NVIDIA ``-cl-nv-verbose`` so the
+    build log carries ptxas' register and spill counts (what limits occupancy)."""
+    opts = tuple(f"-D{k}={v}" for k, v in sorted(defines.items())) + ("-cl-std=CL1.2",)
+    return opts + ("-cl-nv-verbose",) if nvidia else opts
+
+
+_BUILD_LOGS: dict[int, str] = {}
 
 
 def get_program(ctx: cl.Context, source: str, defines: dict) -> tuple[cl.Program, float, bool]:
@@ -289,15 +295,41 @@ def get_program(ctx: cl.Context, source: str, defines: dict) -> tuple[cl.Program
 
     Cached per (context, source hash, options) for the life of the process.
     """
-    options = build_options(defines)
+    dev = ctx.devices[0]
+    options = build_options(defines, nvidia="nvidia" in dev.platform.name.lower())
     key = (ctx.int_ptr, hashlib.sha256(source.encode()).hexdigest(), options)
     if key in _PROGRAMS:
         return _PROGRAMS[key], 0.0, True
     t0 = time.perf_counter()
     prog = cl.Program(ctx, source).build(options=list(options))
     compile_s = time.perf_counter() - t0
+    try:
+        _BUILD_LOGS[prog.int_ptr] = prog.get_build_info(dev, cl.program_build_info.LOG) or ""
+    except cl.Error:
+        _BUILD_LOGS[prog.int_ptr] = ""
     _PROGRAMS[key] = prog
     return prog, compile_s, False
+
+
+def kernel_facts(prog: cl.Program, name: str, dev: cl.Device) -> dict:
+    """Per-kernel facts for ``BuildInfo.extra``: private memory per work-item, the preferred
+    work-group multiple (warp size), and the build log lines on registers/spills (NVIDIA)."""
+    k = get_kernel(prog, name)
+    info = cl.kernel_work_group_info
+    out = {}
+    for key, what in (("private_mem_bytes", info.PRIVATE_MEM_SIZE), ("local_mem_bytes", info.LOCAL_MEM_SIZE),
+                      ("max_work_group_size", info.WORK_GROUP_SIZE),
+                      ("preferred_work_group_multiple", info.PREFERRED_WORK_GROUP_SIZE_MULTIPLE)):
+        try:
+            out[key] = int(k.get_work_group_info(what, dev))
+        except cl.Error:
+            pass
+    log = _BUILD_LOGS.get(prog.int_ptr, "")
+    notes = [ln.strip() for ln in log.splitlines()
+             if any(w in ln for w in ("entry function", "registers", "spill", "stack frame"))]
+    if notes:
+        out["ptxas"] = notes[:12]
+    return out
 
 
 _KERNELS: dict[tuple[int, str], cl.Kernel] = {}
@@ -438,6 +470,6 @@ class OpenCLRenderer(Renderer):
 
 __all__ = [
     "BuildInfo", "ICD_NOTE", "OpenCLRenderer", "all_devices", "cl", "context_for", "device_info",
-    "device_label", "find_nvidia_opencl_lib", "get_kernel", "get_program", "kernel_source",
+    "device_label", "find_nvidia_opencl_lib", "get_kernel", "get_program", "kernel_facts", "kernel_source",
     "probe_device", "registered_icds", "select_device", "setup_nvidia_icd", "write_icd_folder",
 ]

@@ -28,7 +28,7 @@ import time
 import numpy as np
 
 from harness.contract import BuildInfo, Hits, RayBatch
-from renderers._opencl import OpenCLRenderer, get_kernel
+from renderers._opencl import OpenCLRenderer, get_kernel, kernel_facts
 
 KERNEL_FILE = "opencl.cl"
 
@@ -59,7 +59,8 @@ class OpenCL(OpenCLRenderer):
         self._queue.finish()
         upload_s = time.perf_counter() - t_up
         self._built = True
-        info.update(upload_s=upload_s, program_cached=cached)
+        info.update(upload_s=upload_s, program_cached=cached,
+                    kernel=kernel_facts(prog, "intersect_brute", self._dev))
         return BuildInfo(build_s=time.perf_counter() - t0, accel_bytes=0, compile_s=compile_s,
                          extra=info)
 

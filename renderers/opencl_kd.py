@@ -50,7 +50,7 @@ import numpy as np
 from harness.contract import BuildInfo, Hits, Param, RayBatch
 from harness.errors import UserError
 from renderers._kdtree import build_kdtree
-from renderers._opencl import OpenCLRenderer, cl, get_kernel, get_program, kernel_source
+from renderers._opencl import OpenCLRenderer, cl, get_kernel, get_program, kernel_facts, kernel_source
 from renderers.opencl import KERNEL_FILE as TRI_KERNEL_FILE
 from renderers.opencl import pack_triangles_float4
 
@@ -123,7 +123,8 @@ class OpenCLKd(OpenCLRenderer):
         self._empty = len(tri_index) == 0
         self._built = True
         info.update(upload_s=upload_s, tree_build_s=tree_s, program_cached=cached, stack_size=stack,
-                    device_bytes=int(nodes.nbytes + tri_index.nbytes + leaf_tris.nbytes))
+                    device_bytes=int(nodes.nbytes + tri_index.nbytes + leaf_tris.nbytes),
+                    kernel=kernel_facts(prog, "intersect_kd", self._dev))
         return BuildInfo(
             build_s=time.perf_counter() - t0, accel_bytes=int(nodes.nbytes + tri_index.nbytes),
             nodes=int(len(nodes)), leaves=int(tree.n_leaves), empty_leaves=int(tree.n_empty_leaves),

@@ -1,0 +1,50 @@
+"""Tests for harness/hardcases_report.py: rows, closed-form columns and the printed table."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from harness import hardcases_report as hr
+from harness import registry
+
+
+def _need(*names):
+    for n in names:
+        if n not in registry.names() or not registry.probe(n).available:
+            pytest.skip(f"{n} renderer not available")
+
+
+def test_oracle_rows_are_exact_and_naive_leaks_on_shared_vertices():
+    _need("oracle", "naive")
+    df = hr.run_hardcases(["oracle", "naive"], cases=["edges_cube", "shadow_t5e3"], isolate=False)
+    assert set(df["status"]) == {"ok"}
+    o = df[df.renderer == "oracle"].set_index("case")
+    assert (o[["leak", "false_hit", "closed_leak", "prim_mismatch"]] == 0).all().all()
+    assert o.loc["edges_cube", "t_exact_rel_max"] < 1e-12
+    # float32 Moller-Trumbore is not watertight: rays at exact shared vertices leak
+    n = df[df.renderer == "naive"].set_index("case")
+    assert n.loc["edges_cube", "closed_leak"] > 0
+    assert n.loc["edges_cube", "leak"] == pytest.approx(n.loc["edges_cube", "closed_leak"])
+    # case 7: at 5e3 the fixed epsilon is below the float32 spacing (acne), scale-aware is not
+    s = o.loc["shadow_t5e3"]
+    assert s["acne_epsilon"] > 0.1 and s["acne_scale_aware"] == 0.0
+    table = hr.format_table(df)
+    assert "edges_cube" in table and "naive" in table and "acne_epsilon" in table
+
+
+def test_unavailable_renderer_gives_unavailable_rows(monkeypatch):
+    from harness.contract import Availability
+
+    monkeypatch.setattr(hr.registry, "probe", lambda name: Availability(False, "no device", "install one"))
+    rows = hr.evaluate_renderer("naive", {}, ["flat"])
+    assert rows[0]["status"] == "unavailable" and "no device" in rows[0]["error"]
+
+
+def test_case_batch_is_a_copy():
+    from scenes import hardcases as hc
+
+    case = hc.get_case("flat")
+    b = hr.case_batch(case)
+    b.origins[0, 0] = 123.0
+    assert case.rays.origins[0, 0] != 123.0
+    assert np.array_equal(b.directions, case.rays.directions)

@@ -21,9 +21,10 @@
 // Möller–Trumbore, float32. Returns 1 and writes t, u, v on a hit with tmin <= t <= tmax.
 // Every rejection is written `!(lo <= x && x <= hi)`, so a NaN (a determinant that underflows
 // to a subnormal makes 1/det infinite, and 0 * inf is NaN) rejects instead of slipping through.
-inline int tri_hit(float ox, float oy, float oz, float dx, float dy, float dz, float tmin,
-                   float tmax, __global const float4 *tri, uint i, float *t_out, float *u_out,
-                   float *v_out) {
+// (Plain functions, not `inline`: C99 inline semantics give no external definition, and a
+// compiler that declines to inline would fail to link.)
+int tri_hit(float ox, float oy, float oz, float dx, float dy, float dz, float tmin, float tmax,
+            __global const float4 *tri, uint i, float *t_out, float *u_out, float *v_out) {
     const float4 p0 = tri[3 * i];
     const float4 e1 = tri[3 * i + 1];
     const float4 e2 = tri[3 * i + 2];

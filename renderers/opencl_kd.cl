@@ -40,11 +40,11 @@
 // Returns the reference index (position in leaf order) of the closest hit, -1 for none, or -2
 // if the stack would overflow (cannot happen for a tree of depth < STACK_SIZE; reported, never
 // ignored). any_hit: stop at the first hit.
-inline int kd_traverse(const float3 o, const float3 d, const float tmin, const float tmax,
-                       __global const uint2 *nodes, __global const float4 *tris,
-                       __global const int *tri_index,
-                       const float3 lo, const float3 hi, const int any_hit,
-                       float *t_best, float *u_best, float *v_best, int *n_nodes, int *n_tris) {
+int kd_traverse(const float3 o, const float3 d, const float tmin, const float tmax,
+                __global const uint2 *nodes, __global const float4 *tris,
+                __global const int *tri_index,
+                const float3 lo, const float3 hi, const int any_hit,
+                float *t_best, float *u_best, float *v_best, int *n_nodes, int *n_tris) {
     const float3 inv = 1.0f / d;
     // Clip [tmin, tmax] to the root box.
     float t0 = tmin, tfar = INFINITY;

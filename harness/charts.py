@@ -124,7 +124,7 @@ def _tag(variant: str, machine: str, several: bool) -> str:
     return f"{variant} @ {machine}" if several else variant
 
 
-def depth_sweep(df: pd.DataFrame, out_dir: Path, variants_order: list[str]) -> Chart:
+def depth_sweep(df: pd.DataFrame, out_dir: Path) -> Chart:
     """The paper's Figure 1: render time (ms) against KD-tree max depth, one line per scene
     (and renderer, machine), with the paper's Table 1 dashed in grey."""
     chart = Chart("depth_sweep", "Render time against KD-tree max depth (the paper's Figure 1)",
@@ -137,17 +137,18 @@ def depth_sweep(df: pd.DataFrame, out_dir: Path, variants_order: list[str]) -> C
     fig, ax = plt.subplots(figsize=(9, 5.5))
     machines = _machines(sweep)
     several = len(machines) > 1
-    styles = _Styles(variants_order)
     scenes = list(dict.fromkeys(sweep.sort_values("triangles")["scene"]))
+    # Colour = scene, line style = (renderer, machine): the reader follows a scene across machines.
+    styles = ["-", ":", "-.", (0, (5, 1)), (0, (3, 1, 1, 1, 1, 1))]
+    combos = list(dict.fromkeys(zip(sweep["sweep_base"], sweep["machine_label"])))
     for (base, machine), grp in sweep.groupby(["sweep_base", "machine_label"], sort=False):
+        style = styles[combos.index((base, machine)) % len(styles)]
         for si, scene in enumerate(scenes):
             pts = grp[grp["scene"] == scene].sort_values("max_depth_param")
             if pts.empty:
                 continue
-            ax.plot(pts["max_depth_param"], pts["time_ms"], marker=styles.marker(si),
-                    color=styles.colour.get(base, _PALETTE[si % len(_PALETTE)]) if len(scenes) == 1
-                    else _PALETTE[si % len(_PALETTE)],
-                    linestyle="-" if machines.index(machine) == 0 else ":",
+            ax.plot(pts["max_depth_param"], pts["time_ms"], marker=_MARKERS[si % len(_MARKERS)],
+                    color=_PALETTE[si % len(_PALETTE)], linestyle=style,
                     label=f"{scene} — {_tag(base, machine, several)}")
     greys = ["#555555", "#888888", "#aaaaaa"]
     for gi, pscene in enumerate(paper_data.TABLE1_SCENES):

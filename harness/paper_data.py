@@ -77,6 +77,18 @@ TABLE2_MS: dict[str, dict[str, float | None]] = {
 
 #: The paper's renderer (Table 2 row) that each raybench renderer rebuilds.
 RENDERER_ROWS = {"naive": "Naive", "kd-cpu": "KD-tree", "opencl": "GPU", "opencl-kd": "GPU + KD-tree"}
+#: Parameters a cell must have to stand for the paper's renderer: its trees split at the spatial
+#: median ("we split at the midpoints of longest dimensions"); an SAH tree is not the paper's.
+RENDERER_PARAMS = {"kd-cpu": {"split": "median"}, "opencl-kd": {"split": "median"}}
+
+
+def paper_row(renderer: str, params: dict) -> str | None:
+    """The paper's Table 2 row a cell reproduces, or None (other renderer or other method)."""
+    row = RENDERER_ROWS.get(renderer)
+    need = RENDERER_PARAMS.get(renderer, {})
+    if row is None or any(params.get(k, v) != v for k, v in need.items()):
+        return None
+    return row
 
 _NAME_RULES = (
     (re.compile(r"cornell"), "Cornell Box"),

@@ -407,7 +407,7 @@ def table2(df: pd.DataFrame, machines: dict[str, Machine], notes: _Footnotes) ->
     rows = []
     for v in variants:
         vrows = t2[t2["variant"] == v]
-        paper_row = paper_data.RENDERER_ROWS.get(str(vrows["renderer"].iloc[0]))
+        paper_row = paper_data.paper_row(str(vrows["renderer"].iloc[0]), vrows["params_dict"].iloc[0])
         row = [TCell(v, "rowhead"), TCell(paper_row or "—", "paperrow")]
         for kind, what in getters:
             if kind == "paper":
@@ -421,11 +421,13 @@ def table2(df: pd.DataFrame, machines: dict[str, Machine], notes: _Footnotes) ->
                     cell.text += f" @d{int(hit.iloc[-1]['best_depth'])}"
                 row.append(cell)
         rows.append(row)
-    present = set(t2["renderer"])
+    present = {paper_data.paper_row(r, p) for r, p in zip(t2["renderer"], t2["params_dict"])}
     for ours, paper_row in paper_data.RENDERER_ROWS.items():
-        if ours in present:
+        if paper_row in present:
             continue
-        row = [TCell(f"{ours} (not in these stores)", "rowhead missing"), TCell(paper_row, "paperrow")]
+        need = _kv(paper_data.RENDERER_PARAMS.get(ours, {}), paper_data.RENDERER_PARAMS.get(ours, {}))
+        name = f"{ours}[{need}]" if need else ours
+        row = [TCell(f"{name} (not in these stores)", "rowhead missing"), TCell(paper_row, "paperrow")]
         for kind, what in getters:
             row.append(TCell(fmt(paper_data.TABLE2_MS[paper_row].get(what)), "num paper") if kind == "paper"
                        else TCell("not run", "missing"))
@@ -531,9 +533,10 @@ def image_grids(df: pd.DataFrame, machines: dict[str, Machine], out_dir: Path) -
     several = len(machines) > 1
     for scene in _order_scenes(t2):
         sdf = t2[t2["scene"] == scene]
-        sdf = sdf.assign(_ref=(sdf.get("role", pd.Series("", index=sdf.index)) != "reference"))
+        refs = set(sdf.loc[sdf["role"] == "reference", "variant"]) if "role" in sdf else set()
         tiles = []
-        for v in _order_variants(sdf.sort_values("_ref")):
+        # The reference first: every FLIP map in the row is measured against it.
+        for v in sorted(_order_variants(sdf), key=lambda v: v not in refs):
             for m in machines:
                 hit = sdf[(sdf["variant"] == v) & (sdf["machine_key"] == m)]
                 if hit.empty:
@@ -646,9 +649,10 @@ def _machines_tables(machines: dict[str, Machine], df: pd.DataFrame) -> tuple[Ta
                [("", "machine"), ("", "CPU"), ("", "cores"), ("", "OpenCL devices"), ("", "OS"), ("", "suite"),
                 ("", "suite hash"), ("", "git commit"), ("", "run"), ("", "started")], rows)
     labels = [m.label for m in machines.values()]
-    vrows = [[TCell(name, "rowhead")] + [TCell(vers.get(lb, "–")) for lb in labels]
-             for name, vers in sorted(pkgs.items())]
-    vt = Table("versions", "Package versions", [("", "package")] + [("", lb) for lb in labels], vrows)
+    names = sorted(pkgs)
+    # One row per machine: a dozen packages read better across than down.
+    vrows = [[TCell(lb, "rowhead")] + [TCell(pkgs[n].get(lb, "–")) for n in names] for lb in labels]
+    vt = Table("versions", "Package versions", [("", "machine")] + [("", n) for n in names], vrows)
     return mt, vt
 
 
@@ -681,9 +685,10 @@ def build_report(paths: list[str | Path], out_dir: str | Path, title: str | None
     ok = df[df["status"] == OK]
     t2rows_ok = _table2_rows(df)
     t2rows_ok = t2rows_ok[t2rows_ok["status"] == OK]
-    order = _order_variants(pd.concat([df, _table2_rows(df)], ignore_index=True))
+    # Colours are keyed by this order; sweep points are not in it (one colour per sweep).
+    order = _order_variants(_table2_rows(df))
     chart_dir = out / "charts"
-    c_depth = charts.depth_sweep(ok, chart_dir, order)
+    c_depth = charts.depth_sweep(ok, chart_dir)
     c_time, time_fits = charts.time_vs_triangles(t2rows_ok, chart_dir, order)
     c_build, build_fits = charts.build_vs_triangles(t2rows_ok, chart_dir, order)
     c_err = [charts.speed_vs_error(t2rows_ok, chart_dir, order, e) for e in ("hit_mismatch", "flip_mean")]

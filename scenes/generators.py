@@ -24,6 +24,8 @@ Generators and their sizes:
 - ``soup``: ``triangles`` random triangles with centres uniform in [-1, 1]^3 and Gaussian corner
   offsets, scaled so that a ray crossing the box meets about ``depth`` triangles on average
   (default 2, so most rays through the box hit something but many triangles are also occluded).
+  Its camera looks at the box head-on from +z with the box's middle plane filling the image, so
+  about 78 % of primary rays hit (3,000 triangles, 128x128, measured with the oracle).
 
 Every generator takes ``seed`` (ignored by the ones that involve no randomness: cornell, sphere,
 tetra), ``width`` and ``height`` (image size, default 512x512).
@@ -134,6 +136,10 @@ def blob(triangles: int = 10000, seed: int = 0, amplitude: float = 0.4, waves: i
     return _mesh_scene(f"blob-{len(f)}", v, f, width, height)
 
 
+# The box's middle plane (z = 0, half-size 1) fills ~95 % of a 45 degree view.
+SOUP_EYE = (0.0, 0.0, 1.0 / (0.95 * math.tan(math.radians(22.5))))
+
+
 def soup(triangles: int = 10000, seed: int = 0, depth: float = 2.0, width: int = 512,
          height: int = 512) -> Scene:
     """``triangles`` random triangles in [-1, 1]^3 (see module docstring for the sizing)."""
@@ -153,7 +159,13 @@ def soup(triangles: int = 10000, seed: int = 0, depth: float = 2.0, width: int =
     tri = centres + scale * offsets
     v = tri.reshape(-1, 3)
     f = np.arange(3 * triangles, dtype=np.int64).reshape(-1, 3)
-    return _mesh_scene(f"soup-{triangles}", v, f, width, height)
+    # Head-on camera close enough that even edge pixels cross part of the box (the default
+    # camera frames the box's bounding sphere and leaves most pixels empty: ~25 % hit).
+    camera = Camera(eye=SOUP_EYE, look_at=(0.0, 0.0, 0.0), up=(0.0, 1.0, 0.0), fov_deg=45.0,
+                    width=width, height=height)
+    return Scene(name=f"soup-{triangles}", vertices=v, faces=f,
+                 albedo=np.array(defaults.DEFAULT_ALBEDO), camera=camera,
+                 lights=defaults.default_lights(v, camera), ambient=np.array(defaults.DEFAULT_AMBIENT))
 
 
 # ------------------------------------------------------------------------------ SPD scenes

@@ -147,6 +147,19 @@ def test_soup_rays_through_the_box_mostly_hit():
     assert 0.7 < frac < 0.97
 
 
+def test_soup_camera_rays_mostly_hit():
+    scene = generators.soup(triangles=1000, seed=4, width=24, height=24)
+    cam = scene.camera
+    right, up, fwd = cam.basis()
+    half = np.tan(np.radians(cam.fov_deg) / 2)
+    px = ((np.arange(24) + 0.5) / 24 * 2 - 1) * half
+    gx, gy = np.meshgrid(px, -px)
+    dirs = fwd + gx.reshape(-1, 1) * right + gy.reshape(-1, 1) * up
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    _, prim = brute_force_hits(scene.triangles(), np.tile(cam.eye, (len(dirs), 1)), dirs)
+    assert np.mean(prim >= 0) > 0.6
+
+
 def test_every_generator_builds_a_complete_scene():
     for name in ("cornell", "blob", "tetra", "mount", "soup", "sphere"):
         scene = getattr(generators, name)(width=64, height=32)

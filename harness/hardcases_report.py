@@ -16,7 +16,8 @@ Choices and reasons:
   ``false_hit``; ``nan`` rays with NaN/inf outputs (count); ``prim_mismatch``; ``t_rel_p99`` and
   ``t_rel_max`` relative t error vs the oracle; ``closed_leak`` misses among ``must_hit`` rays
   (fraction of those); ``closed_false_hit`` hits among ``must_miss`` rays; ``t_exact_rel_max``
-  vs the closed-form t; ``occ_mismatch`` occluded() vs the oracle's occluded() on the case rays.
+  vs the closed-form t; ``t_ideal_rel_p50/p99`` (case 6) vs the unrounded float64 mesh and rays,
+  i.e. float32 storage loss plus arithmetic; ``occ_mismatch`` occluded() vs the oracle's occluded() on the case rays.
   Shadow cases add ``acne_<method>`` (blocked although the light is visible) and
   ``leak_<method>`` (passes although the plate blocks), fractions of that method's shadow rays,
   for the two ``harness.pipeline.offset_origins`` methods.
@@ -60,6 +61,12 @@ def _closed_form(case: hardcases.HardCase, hits: Hits) -> dict:
         out["t_exact_rel_max"] = float(rel.max()) if k.any() else float("nan")
     else:
         out["t_exact_rel_max"] = float("nan")
+    ti = e.get("t_ideal")
+    if ti is not None:
+        k = np.isfinite(ti) & hit
+        rel = np.abs(hits.t[k].astype(np.float64) - ti[k]) / np.abs(ti[k])
+        out["t_ideal_rel_p50"] = float(np.median(rel)) if k.any() else float("nan")
+        out["t_ideal_rel_p99"] = float(np.percentile(rel, 99)) if k.any() else float("nan")
     return out
 
 
@@ -173,6 +180,13 @@ def format_table(df) -> str:
         closed = df.pivot_table(index="case", columns="label", values="closed_leak", aggfunc="first", sort=False)
         lines += ["", "closed-form leak rate (misses among rays that must hit):",
                   closed.map(_pct).to_string()]
+    if "t_ideal_rel_p99" in df:
+        ideal = df[df["t_ideal_rel_p99"].notna()]
+        if len(ideal):
+            tab = ideal.pivot_table(index="case", columns="label", values="t_ideal_rel_p99", aggfunc="first",
+                                    sort=False)
+            lines += ["", "case 6: p99 relative t error vs the unrounded float64 mesh and rays "
+                      "(float32 storage + arithmetic):", tab.map(lambda x: f"{x:.1e}").to_string()]
     shadow_cols = [c for c in df.columns if c.startswith(("acne_", "leak_")) and c != "leak_edge"]
     if shadow_cols:
         sh = df[df["status"].eq("ok") & df[shadow_cols[0]].notna()]

@@ -13,6 +13,8 @@ Ground truth for everything else is the float64 ``oracle`` renderer, run by the 
 - ``must_miss`` bool: the ray must miss (parallel above a plane; a t-window before the first hit).
 - ``t_exact`` float64: the exact hit distance of the float32 ray against the float32 geometry
   (computed in float64 from planes that the geometry represents exactly), NaN where unknown.
+- ``t_ideal`` float64 (case 6): closest-hit t of the *unrounded* (float64) rays against the
+  unrounded mesh, inf = miss: what float32 storage loses, as opposed to arithmetic error.
 - ``shadow_blocked`` bool (``kind == "shadow"`` only): for each primary ray, whether the segment
   from its exact hit point to the scene's light is blocked (closed form). The harness shoots the
   primary rays, builds shadow rays with ``harness.pipeline.shadow_rays`` under each offset
@@ -195,6 +197,30 @@ def _edge_midpoints(v: np.ndarray, f: np.ndarray) -> np.ndarray:
     e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
     e = np.unique(np.sort(e, axis=1), axis=0)
     return 0.5 * (v[e[:, 0]] + v[e[:, 1]])
+
+
+def ideal_closest_t(o: np.ndarray, d: np.ndarray, v: np.ndarray, f: np.ndarray, chunk: int = 128) -> np.ndarray:
+    """(N,) float64 closest-hit t of float64 rays against a float64 mesh (Möller–Trumbore, inf = miss).
+
+    Used only for ideal answers before float32 rounding; edges are inclusive (a ray exactly on
+    an edge hits), which is irrelevant for random rays at float64 resolution.
+    """
+    p0, e1, e2 = v[f[:, 0]], v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]
+    out = np.full(len(o), np.inf)
+    for s in range(0, len(o), chunk):
+        oo, dd = o[s:s + chunk, None, :], d[s:s + chunk, None, :]
+        pv = np.cross(dd, e2[None])
+        det = np.einsum("rtk,tk->rt", pv, e1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            inv = 1.0 / det
+            tv = oo - p0[None]
+            u = np.einsum("rtk,rtk->rt", tv, pv) * inv
+            qv = np.cross(tv, e1[None])
+            w = np.einsum("rtk,rtk->rt", np.broadcast_to(dd, qv.shape), qv) * inv
+            t = np.einsum("tk,rtk->rt", e2, qv) * inv
+        ok = (det != 0) & (u >= 0) & (w >= 0) & (u + w <= 1) & (t >= 0)
+        out[s:s + chunk] = np.where(ok, t, np.inf).min(axis=1)
+    return out
 
 
 def _cube_exit_t(o: np.ndarray, d: np.ndarray, half: float) -> np.ndarray:
@@ -533,12 +559,15 @@ def transformed_sphere(translate: float = 0.0, scale: float = 1.0, level: int = 
     o_out = c + 3.0 * scale * dirs
     d_out = (c + 0.7 * scale * rng.uniform(-1, 1, (n_rays - k, 3))) - o_out
     rays = _cat(_rays(o_in, d_in), _rays(o_out, d_out))
+    # The answer before float32 storage: the unrounded rays against the unrounded mesh, so the
+    # growth of (renderer t - ideal t) with translation is the float32 precision loss itself.
+    t_ideal = ideal_closest_t(np.concatenate([o_in, o_out]), np.concatenate([d_in, d_out]), v * scale + c, f)
     # A closed mesh is still closed after rounding, but at 1e7 the rounded centre need not be
     # inside the collapsed mesh: claim "must hit" only while the sphere keeps its shape.
     keeps_shape = scale / max(abs(translate), 1e-30) > 1e-6
     must = np.concatenate([np.full(k, keeps_shape), np.zeros(n_rays - k, bool)])
     name = f"sphere_t{translate:.0e}_s{scale:.0e}".replace("+", "")
-    return HardCase(name, _scene(name, v32, f), rays, {"must_hit": must},
+    return HardCase(name, _scene(name, v32, f), rays, {"must_hit": must, "t_ideal": t_ideal},
                     f"Unit icosphere scaled by {scale:g} and translated by {translate:g}: half the "
                     "rays from inside (must hit while the mesh keeps its shape), half from outside.", 6)
 

@@ -142,7 +142,7 @@ def _soup_rays(n: int = BATCH_RAYS, seed: int = 7) -> RayBatch:
     tmax = np.full(n, np.inf)
     q = rng.random(n) < 0.25
     tmax[q] = rng.uniform(0.2, 1.5, q.sum())
-    return RayBatch.make(o, d, 0.0, tmax)
+    return RayBatch.make(o, d, 0.0, tmax).copy()  # writable, so a mutation can happen and be seen
 
 
 def edge_distance(scene: Scene, rays: RayBatch, t: np.ndarray, prim: np.ndarray) -> np.ndarray:
@@ -355,6 +355,12 @@ def check_build_is_idempotent(renderer: Renderer):
     _assert_same_hits(renderer, first, renderer.intersect(rays), "a second build() of the same scene",
                       "build() must replace, not add to, the previous structure.")
     renderer.build(S.stairs())
+    stairs_rays = pipeline.primary_rays(S.stairs().camera.with_resolution(24, 24))
+    fresh = _fresh(renderer)
+    fresh.build(S.stairs())
+    _assert_same_hits(renderer, fresh.intersect(stairs_rays), renderer.intersect(stairs_rays),
+                      "building another scene after the first", "build() must not keep state from the previous scene.")
+    fresh.close()
     renderer.build(S.soup())
     _assert_same_hits(renderer, first, renderer.intersect(rays), "building another scene in between",
                       "build() must not keep state from the previous scene.")
@@ -369,6 +375,9 @@ def check_hits_invariant_to_batch_split(renderer: Renderer, batch: int = 7):
     """Tracing in chunks of ``batch`` rays gives bit-identical hits and occlusion."""
     renderer.build(S.soup())
     rays = _soup_rays()
+    # Batch 1 means one call per ray; 300 calls already show a dependence and stay cheap on
+    # renderers with a per-call launch cost (GPU, Mitsuba).
+    rays = rays.subset(slice(0, min(len(rays), 300 * batch)))
     whole = renderer.intersect(rays)
     whole_occ = renderer.occluded(rays)
     parts, occ = [], []
@@ -592,10 +601,13 @@ def check_matches_oracle_on_procedural(renderer: Renderer):
 
 
 def check_matches_oracle_on_real_mesh(renderer: Renderer):
-    """The Stanford bunny (69k triangles) at 64x64, when ../shared/meshes is present."""
+    """The Stanford bunny (69k triangles) at 40x40, when ../shared/meshes is present.
+
+    40x40 keeps brute-force renderers (naive: 69k triangles per ray) to seconds; the runner's
+    suites compare full-resolution images."""
     if S.real_mesh_path() is None:
         raise unittest.SkipTest(f"no real mesh: {S.MESHES / 'bunny.ply'} is absent")
-    _check_against_oracle(renderer, S.bunny, 64, 64, "bunny")
+    _check_against_oracle(renderer, S.bunny, 40, 40, "bunny")
 
 
 @_requires("robust_watertight")

@@ -57,6 +57,7 @@ NVIDIA_LIB_DIRS = (
     "/usr/lib64", "/usr/lib", "/usr/local/cuda/compat", "/usr/lib/wsl/lib",
 )
 DEFAULT_VENDORS_DIR = "/etc/OpenCL/vendors"
+ICD_MARKER = "RAYBENCH_WROTE_THIS"
 
 
 def find_nvidia_opencl_lib(search_dirs=NVIDIA_LIB_DIRS, ldconfig_output: str | None = None) -> str | None:
@@ -123,17 +124,30 @@ def write_icd_folder(lib_path: str, folder: Path, keep: dict[str, str]) -> Path:
     Returns the path of the written ICD file. Stale links from an earlier run are replaced.
     """
     folder.mkdir(parents=True, exist_ok=True)
+    # Other processes may be reading this folder: every file is replaced atomically, and only
+    # links that are no longer wanted are removed.
+    wanted = {"nvidia.icd"} | {f"kept{i}-{os.path.basename(src)}" for i, src in enumerate(sorted(keep))}
     for old in folder.glob("*.icd"):
-        old.unlink()
+        if old.name not in wanted:
+            old.unlink(missing_ok=True)
     icd = folder / "nvidia.icd"
-    icd.write_text(lib_path + "\n")
+    _atomic_write(icd, lib_path + "\n")
+    _atomic_write(folder / ICD_MARKER, "written by raybench (renderers/_opencl.py)\n")
     for i, src in enumerate(sorted(keep)):
         dst = folder / f"kept{i}-{os.path.basename(src)}"
+        tmp = folder / f".{dst.name}.{os.getpid()}"
         try:
-            dst.symlink_to(os.path.abspath(src))
+            tmp.symlink_to(os.path.abspath(src))
         except OSError:
-            shutil.copyfile(src, dst)
+            shutil.copyfile(src, tmp)
+        os.replace(tmp, dst)
     return icd
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.{os.getpid()}")
+    tmp.write_text(text)
+    os.replace(tmp, path)
 
 
 def setup_nvidia_icd(env=None, lib_path: str | None = None, folder: Path | None = None,
@@ -152,9 +166,13 @@ def setup_nvidia_icd(env=None, lib_path: str | None = None, folder: Path | None 
         lib_path = find_nvidia_opencl_lib()
     if lib_path is None:
         return None
-    existing = registered_icds(vendors_dirs(env))
-    if any("nvidia" in name.lower() for name in existing.values()):
-        return None
+    dirs = vendors_dirs(env)
+    existing = registered_icds(dirs)
+    nvidia = [f for f, name in existing.items() if "nvidia" in name.lower()]
+    if nvidia:
+        # A parent process (the registry's probe, the runner) may have written it: say so again.
+        ours = [f for f in nvidia if (Path(f).parent / ICD_MARKER).exists()]
+        return f"using {ours[0]} naming {existing[ours[0]]}" if ours else None
     folder = icd_cache_dir() if folder is None else Path(folder)
     try:
         icd = write_icd_folder(lib_path, folder, existing)
@@ -169,7 +187,7 @@ def setup_nvidia_icd(env=None, lib_path: str | None = None, folder: Path | None 
 # Runs even if pyopencl is already imported: the loader reads OCL_ICD_VENDORS on the first
 # platform query, not at import.
 ICD_NOTE = setup_nvidia_icd()
-if ICD_NOTE:
+if ICD_NOTE and ICD_NOTE.startswith("wrote"):
     print(f"raybench opencl: {ICD_NOTE} (OCL_ICD_VENDORS={os.environ['OCL_ICD_VENDORS']})",
           file=sys.stderr)
 
@@ -417,7 +435,9 @@ class OpenCLRenderer(Renderer):
             raise RuntimeError(f"{self.name}: intersect/occluded called before build()")
 
     def _global_size(self, n: int) -> int:
-        return -(-n // _PAD) * _PAD
+        # OpenCL 1.2 needs the global size to be a multiple of the local size.
+        pad = self._local or _PAD
+        return -(-n // pad) * pad
 
     def _run(self, kernel: cl.Kernel, rays: RayBatch, scene_args: list, outputs: list[tuple[str, np.dtype]]):
         """Upload ``rays``, run ``kernel`` over them, download ``outputs``; fill ``last_timing``.

@@ -125,6 +125,13 @@ def test_icd_fixup_writes_nvidia_icd_and_keeps_registered_ones(tmp_path):
     assert env["OCL_ICD_VENDORS"] == str(tmp_path / "cache")
     icds = ocl.registered_icds([env["OCL_ICD_VENDORS"]])
     assert sorted(icds.values()) == sorted([str(lib), "libintelocl.so"])
+    # A child process inheriting the variable reuses the folder and still says so.
+    again = ocl.setup_nvidia_icd(env=dict(env), lib_path=str(lib), folder=tmp_path / "other")
+    assert again == f"using {tmp_path / 'cache' / 'nvidia.icd'} naming {lib}"
+    assert not (tmp_path / "other").exists()
+    # Writing twice (another process) leaves the same set of files.
+    ocl.setup_nvidia_icd(env={"OCL_ICD_VENDORS": str(vendors)}, lib_path=str(lib), folder=tmp_path / "cache")
+    assert sorted(p.name for p in (tmp_path / "cache").glob("*.icd")) == ["kept0-intel.icd", "nvidia.icd"]
 
 
 def test_icd_fixup_does_nothing_when_nvidia_is_registered(tmp_path):

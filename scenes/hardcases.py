@@ -206,18 +206,21 @@ def ideal_closest_t(o: np.ndarray, d: np.ndarray, v: np.ndarray, f: np.ndarray, 
     an edge hits), which is irrelevant for random rays at float64 resolution.
     """
     p0, e1, e2 = v[f[:, 0]], v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]
+    (px0, py0, pz0), (ax, ay, az), (bx, by, bz) = p0.T, e1.T, e2.T
     out = np.full(len(o), np.inf)
     for s in range(0, len(o), chunk):
-        oo, dd = o[s:s + chunk, None, :], d[s:s + chunk, None, :]
-        pv = np.cross(dd, e2[None])
-        det = np.einsum("rtk,tk->rt", pv, e1)
+        ox, oy, oz = (o[s:s + chunk, k, None] for k in range(3))
+        dx, dy, dz = (d[s:s + chunk, k, None] for k in range(3))
+        # Component-wise on (rays, triangles) arrays: several times faster than np.cross here.
+        qx, qy, qz = dy * bz - dz * by, dz * bx - dx * bz, dx * by - dy * bx
+        det = ax * qx + ay * qy + az * qz
+        tx, ty, tz = ox - px0, oy - py0, oz - pz0
         with np.errstate(divide="ignore", invalid="ignore"):
             inv = 1.0 / det
-            tv = oo - p0[None]
-            u = np.einsum("rtk,rtk->rt", tv, pv) * inv
-            qv = np.cross(tv, e1[None])
-            w = np.einsum("rtk,rtk->rt", np.broadcast_to(dd, qv.shape), qv) * inv
-            t = np.einsum("tk,rtk->rt", e2, qv) * inv
+            u = (tx * qx + ty * qy + tz * qz) * inv
+            rx, ry, rz = ty * az - tz * ay, tz * ax - tx * az, tx * ay - ty * ax
+            w = (dx * rx + dy * ry + dz * rz) * inv
+            t = (bx * rx + by * ry + bz * rz) * inv
         ok = (det != 0) & (u >= 0) & (w >= 0) & (u + w <= 1) & (t >= 0)
         out[s:s + chunk] = np.where(ok, t, np.inf).min(axis=1)
     return out

@@ -40,11 +40,13 @@ def test_case_is_well_formed(name):
 
 @pytest.mark.parametrize("name", CASES)
 def test_case_builds_deterministically(name):
-    a = hc.HARD_CASES[name]()
-    b = hc.HARD_CASES[name]()
+    a = hc.get_case(name)  # cached build
+    b = hc.HARD_CASES[name]()  # a fresh one
     for x, y in zip(a.rays, b.rays):
         assert x.tobytes() == y.tobytes()  # bit-identical, -0.0 included
     assert a.scene.vertices.tobytes() == b.scene.vertices.tobytes()
+    for key, val in a.expect.items():
+        assert np.array_equal(val, b.expect[key], equal_nan=val.dtype.kind == "f"), key
     assert np.array_equal(a.scene.faces, b.scene.faces)
 
 

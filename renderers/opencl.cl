@@ -24,7 +24,7 @@
 // (Plain functions, not `inline`: C99 inline semantics give no external definition, and a
 // compiler that declines to inline would fail to link.)
 int tri_hit(float ox, float oy, float oz, float dx, float dy, float dz, float tmin, float tmax,
-            __global const float4 *tri, uint i, float *t_out, float *u_out, float *v_out) {
+            __global const float4 *restrict tri, uint i, float *t_out, float *u_out, float *v_out) {
     const float4 p0 = tri[3 * i];
     const float4 e1 = tri[3 * i + 1];
     const float4 e2 = tri[3 * i + 2];
@@ -57,9 +57,9 @@ int tri_hit(float ox, float oy, float oz, float dx, float dy, float dz, float tm
 #ifndef RAYBENCH_TRIANGLE_ONLY
 
 // Closest hit over all m triangles. Ties in t keep the lowest triangle index (first found).
-__kernel void intersect_brute(const uint n, __global const float *org, __global const float *dir,
-                              __global const float *tmin_a, __global const float *tmax_a,
-                              __global const float4 *tris, const uint m,
+__kernel void intersect_brute(const uint n, __global const float *restrict org, __global const float *restrict dir,
+                              __global const float *restrict tmin_a, __global const float *restrict tmax_a,
+                              __global const float4 *restrict tris, const uint m,
                               __global float *t_out, __global int *prim_out,
                               __global float *u_out, __global float *v_out
 #ifdef COUNTERS
@@ -96,9 +96,9 @@ __kernel void intersect_brute(const uint n, __global const float *org, __global 
 }
 
 // Any hit with tmin <= t <= tmax: stops at the first.
-__kernel void occluded_brute(const uint n, __global const float *org, __global const float *dir,
-                             __global const float *tmin_a, __global const float *tmax_a,
-                             __global const float4 *tris, const uint m, __global uchar *occ_out) {
+__kernel void occluded_brute(const uint n, __global const float *restrict org, __global const float *restrict dir,
+                             __global const float *restrict tmin_a, __global const float *restrict tmax_a,
+                             __global const float4 *restrict tris, const uint m, __global uchar *occ_out) {
     const uint gid = get_global_id(0);
     if (gid >= n) return;
     const float3 o = vload3(gid, org);

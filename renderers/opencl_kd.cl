@@ -23,6 +23,8 @@
 //     exactly at an end of the interval visits both children, and a ray lying in the split
 //     plane (d == 0, o == split) visits both with its whole interval (the builder may put a
 //     triangle touching the plane in either child), and the early exit waits for both.
+// Read-only inputs are `const restrict`, so NVIDIA's compiler may route them through the
+// read-only data cache.
 // Divisions by zero direction components give +-inf; every comparison on values that can be
 // NaN (0 * inf at a slab boundary) is written so that NaN keeps the wider interval.
 
@@ -41,8 +43,8 @@
 // if the stack would overflow (cannot happen for a tree of depth < STACK_SIZE; reported, never
 // ignored). any_hit: stop at the first hit.
 int kd_traverse(const float3 o, const float3 d, const float tmin, const float tmax,
-                __global const uint2 *nodes, __global const float4 *tris,
-                __global const int *tri_index,
+                __global const uint2 *restrict nodes, __global const float4 *restrict tris,
+                __global const int *restrict tri_index,
                 const float3 lo, const float3 hi, const int any_hit,
                 float *t_best, float *u_best, float *v_best, int *n_nodes, int *n_tris) {
     const float3 inv = 1.0f / d;
@@ -154,10 +156,10 @@ int kd_traverse(const float3 o, const float3 d, const float tmin, const float tm
     return best_ref;
 }
 
-__kernel void intersect_kd(const uint n, __global const float *org, __global const float *dir,
-                           __global const float *tmin_a, __global const float *tmax_a,
-                           __global const uint2 *nodes, __global const float4 *tris,
-                           __global const int *tri_index, const float4 lo, const float4 hi,
+__kernel void intersect_kd(const uint n, __global const float *restrict org, __global const float *restrict dir,
+                           __global const float *restrict tmin_a, __global const float *restrict tmax_a,
+                           __global const uint2 *restrict nodes, __global const float4 *restrict tris,
+                           __global const int *restrict tri_index, const float4 lo, const float4 hi,
                            __global float *t_out, __global int *prim_out,
                            __global float *u_out, __global float *v_out
 #ifdef COUNTERS
@@ -181,10 +183,10 @@ __kernel void intersect_kd(const uint n, __global const float *org, __global con
 }
 
 // occ_out: 1 = a hit with tmin <= t <= tmax, 0 = none, 2 = stack overflow (host raises).
-__kernel void occluded_kd(const uint n, __global const float *org, __global const float *dir,
-                          __global const float *tmin_a, __global const float *tmax_a,
-                          __global const uint2 *nodes, __global const float4 *tris,
-                          __global const int *tri_index, const float4 lo, const float4 hi,
+__kernel void occluded_kd(const uint n, __global const float *restrict org, __global const float *restrict dir,
+                          __global const float *restrict tmin_a, __global const float *restrict tmax_a,
+                          __global const uint2 *restrict nodes, __global const float4 *restrict tris,
+                          __global const int *restrict tri_index, const float4 lo, const float4 hi,
                           __global uchar *occ_out) {
     const uint gid = get_global_id(0);
     if (gid >= n) return;

@@ -1,0 +1,144 @@
+"""Module boundaries, checked by parsing every import with ``ast`` (nothing is imported).
+
+The rules (brief "Module boundaries"; STYLE.md):
+
+- ``scenes/`` imports no renderer and no harness module: files and generators in, the scene
+  model out. One exception: ``harness.errors``, the shared ``UserError`` type every user-facing
+  failure must raise (it imports nothing, so it drags no layer in).
+- ``renderers/`` imports numpy, its backend, ``scenes``, ``harness.contract``,
+  ``harness.errors`` and ``renderers._*`` helper modules — never another plugin module and
+  never the runner, results, config, pipeline, metrics or CLI (renderers do not shade, time
+  themselves or write files).
+- ``harness/`` never imports ``renderers.*``: it reaches renderers only through the registry.
+- Inside the harness, stages meet through stored data: ``metrics`` is pure (no other harness
+  stage), and the store readers (report, charts, gate, cli_report) never import the runner.
+
+Imports inside functions count too: a lazy import is still a dependency.
+"""
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+RENDERER_ALLOWED_HARNESS = {"harness.contract", "harness.errors"}
+HARNESS_STAGES = {"runner", "cell", "results", "config", "pipeline", "metrics", "cli", "cli_run", "cli_report",
+                  "report", "charts", "gate", "api", "registry", "probe", "machine", "hardcases_report"}
+STORE_READERS = {"report", "charts", "gate", "cli_report"}
+
+
+def imports_of(source: str, module: str) -> list[tuple[int, str]]:
+    """(line, absolute module name) for every import in ``source`` of dotted ``module``."""
+    out = []
+    package = module.rsplit(".", 1)[0] if "." in module else ""
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Import):
+            out += [(node.lineno, a.name) for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.split(".")
+                base = base[: len(base) - (node.level - 1)]
+                target = ".".join(base + ([node.module] if node.module else []))
+            else:
+                target = node.module or ""
+            if "." in target or not node.names or node.names[0].name == "*":
+                out.append((node.lineno, target))
+            else:
+                # ``from harness import runner`` imports the module harness.runner.
+                out += [(node.lineno, f"{target}.{a.name}") for a in node.names]
+    return out
+
+
+def _under(name: str, prefix: str) -> bool:
+    return name == prefix or name.startswith(prefix + ".")
+
+
+def violations_of(path: str, source: str) -> list[str]:
+    """The layering violations of one file, as ``path:line imports X; <rule>`` strings.
+
+    ``path`` is relative to the repository root (``harness/report.py``)."""
+    parts = Path(path).with_suffix("").parts
+    module = ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+    layer, stem = parts[0], parts[-1]
+    found = []
+    for line, name in imports_of(source, module):
+        why = None
+        if layer == "scenes":
+            if _under(name, "renderers"):
+                why = "scenes/ knows no renderer"
+            elif _under(name, "harness") and not _under(name, "harness.errors") and name != "harness":
+                why = "scenes/ imports no harness module except harness.errors"
+        elif layer == "renderers":
+            if _under(name, "harness") and name != "harness" and not any(_under(name, a) for a in RENDERER_ALLOWED_HARNESS):
+                why = "a renderer imports only harness.contract and harness.errors from the harness"
+            elif _under(name, "renderers") and name != "renderers":
+                sub = name.split(".")[1]
+                if not sub.startswith("_"):
+                    why = "a renderer imports only renderers._* helper modules, not another plugin"
+        elif layer == "harness":
+            if _under(name, "renderers"):
+                why = "the harness reaches renderers only through the registry"
+            elif stem == "metrics" and _under(name, "harness") and name.count(".") >= 1 \
+                    and name.split(".")[1] in HARNESS_STAGES:
+                why = "metrics are pure functions and import no other harness stage"
+            elif stem in STORE_READERS and (_under(name, "harness.runner") or _under(name, "harness.cell")):
+                why = "report, charts and gate read the results store and never import the runner"
+        if why:
+            found.append(f"{path}:{line} imports {name}; {why}")
+    return found
+
+
+# Known violations, each a strict xfail with its fix, so fixing one turns the xfail into a pass
+# that must be acknowledged by deleting the entry (the EXPECTED_FAILURES idea of the suite).
+KNOWN_VIOLATIONS = {
+    "renderers/opencl_kd.py": "imports pack_triangles_float4 and KERNEL_FILE from the plugin renderers.opencl; "
+                              "move them into the helper renderers/_opencl.py",
+}
+
+
+def _files() -> list[str]:
+    return [f.relative_to(ROOT).as_posix() for layer in ("harness", "renderers", "scenes")
+            for f in sorted((ROOT / layer).rglob("*.py"))]
+
+
+@pytest.mark.parametrize("path", _files())
+def test_module_respects_layer_boundaries(path, request):
+    if path in KNOWN_VIOLATIONS:
+        request.applymarker(pytest.mark.xfail(strict=True, reason=KNOWN_VIOLATIONS[path]))
+    bad = violations_of(path, (ROOT / path).read_text(encoding="utf-8"))
+    assert not bad, "\n".join(bad)
+
+
+@pytest.mark.parametrize("path, source, expected", [
+    ("harness/report.py", "import numpy\nfrom renderers import kd_cpu\n",
+     "harness/report.py:2 imports renderers.kd_cpu; the harness reaches renderers only through the registry"),
+    ("harness/report.py", "def f():\n    from harness import runner\n",
+     "harness/report.py:2 imports harness.runner; report, charts and gate read the results store"),
+    ("harness/metrics.py", "from harness.results import load\n",
+     "harness/metrics.py:1 imports harness.results; metrics are pure functions"),
+    ("renderers/kd_cpu.py", "from harness import pipeline\n",
+     "renderers/kd_cpu.py:1 imports harness.pipeline; a renderer imports only harness.contract"),
+    ("renderers/opencl_kd.py", "from .opencl import pack\n",
+     "renderers/opencl_kd.py:1 imports renderers.opencl; a renderer imports only renderers._* helper modules"),
+    ("scenes/library.py", "import renderers.oracle\n",
+     "scenes/library.py:1 imports renderers.oracle; scenes/ knows no renderer"),
+    ("scenes/loaders.py", "from harness.registry import load\n",
+     "scenes/loaders.py:1 imports harness.registry; scenes/ imports no harness module"),
+])
+def test_layering_reports_a_violation_with_file_and_line(path, source, expected):
+    found = violations_of(path, source)
+    assert len(found) == 1 and found[0].startswith(expected), found
+
+
+@pytest.mark.parametrize("path, source", [
+    ("renderers/kd_cpu.py", "from harness.contract import Hits\nfrom renderers._kdtree import build_kdtree\n"
+                            "from scenes.model import Scene\nimport numba\n"),
+    ("scenes/loaders.py", "from harness.errors import UserError\nfrom scenes import defaults\n"),
+    ("harness/report.py", "from harness import results, charts\n"),
+    ("harness/runner.py", "from harness import registry, results\n"),
+])
+def test_layering_allows_the_documented_imports(path, source):
+    assert violations_of(path, source) == []

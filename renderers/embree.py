@@ -46,6 +46,31 @@ from scenes.model import Scene
 CHUNK_RAYS = 16384
 
 
+def prepare_rays(o: np.ndarray, d: np.ndarray, tmin: np.ndarray, tmax: np.ndarray):
+    """Emulate tmin for a tracer that starts every ray at t = 0 (see the module docstring).
+
+    o, d : (K, 3) float32; tmin, tmax : (K,) float32. Returns (origins (K, 3) float32 C-contiguous,
+    tfar (K,) float32 fresh array, valid (K,) bool, shifted: whether any origin moved). Rays that
+    cannot hit (non-finite origin/direction/tmin, NaN tmax, tmin > tmax) are ``valid=False``.
+    The common case (all tmin == 0, all finite) costs a few vector passes and no copy of o.
+    (``renderers/mitsuba.py`` keeps the same function; plugins do not import each other.)
+    """
+    with np.errstate(invalid="ignore", over="ignore"):
+        valid = (tmin <= tmax) & np.isfinite(tmin)   # NaN tmax compares False: invalid
+        if not (np.isfinite(o).all() and np.isfinite(d).all()):
+            valid &= np.isfinite(o).all(axis=1) & np.isfinite(d).all(axis=1)
+        move = valid & (tmin != 0)
+        if not move.any():
+            return o, np.where(valid, tmax, np.float32(0)).astype(np.float32), valid, False
+        org = o.copy()
+        org[move] = (o[move].astype(np.float64)
+                     + tmin[move, None].astype(np.float64) * d[move]).astype(np.float32)
+        span = np.where(move, tmax.astype(np.float64) - tmin.astype(np.float64), tmax)
+        # A shifted origin can overflow to inf for absurd tmin: such a ray cannot hit.
+        valid &= ~move | np.isfinite(org).all(axis=1)
+        return org, np.where(valid, span, 0.0).astype(np.float32), valid, True
+
+
 def _embreex():
     from embreex import mesh_construction, rtcore_scene
 
@@ -111,63 +136,52 @@ class Embree(Renderer):
 
     # ------------------------------------------------------------------ tracing
 
-    def _prepare(self, rays: RayBatch):
-        """Shifted origins, tfar and the mask of rays worth tracing (see module docstring)."""
-        o, d = rays.origins, rays.directions
-        tmin = rays.tmin.astype(np.float64)
-        tmax = rays.tmax.astype(np.float64)
-        with np.errstate(invalid="ignore", over="ignore"):
-            valid = (np.isfinite(o).all(axis=1) & np.isfinite(d).all(axis=1) & np.isfinite(tmin)
-                     & ~np.isnan(tmax) & (tmin <= tmax))
-            shift = valid & (tmin != 0.0)
-            org = o.copy()
-            if shift.any():
-                org[shift] = (o[shift].astype(np.float64)
-                              + tmin[shift, None] * d[shift].astype(np.float64)).astype(np.float32)
-            tfar = np.where(valid, tmax - np.where(shift, tmin, 0.0), 0.0).astype(np.float32)
-            # A shifted origin can overflow to inf for absurd tmin: such a ray cannot hit.
-            valid &= np.isfinite(org).all(axis=1)
-        return org, tfar, valid, shift
-
-    def _map(self, fn, n: int):
+    def _map(self, fn, n: int) -> None:
         spans = [(i, min(i + CHUNK_RAYS, n)) for i in range(0, n, CHUNK_RAYS)]
         if self._pool is None or len(spans) == 1:
-            return [fn(a, b) for a, b in spans]
-        return list(self._pool.map(lambda s: fn(*s), spans))
+            for a, b in spans:
+                fn(a, b)
+        else:
+            # Every chunk prepares, traces and scatters its own slice (disjoint writes), so the
+            # numpy pre/post-processing runs in parallel too, not only Embree.
+            for f in [self._pool.submit(fn, a, b) for a, b in spans]:
+                f.result()
 
     def intersect(self, rays: RayBatch, counters: bool = False) -> Hits:
         n = len(rays)
+        out = Hits.misses(n)
         if self._empty or n == 0:
-            return Hits.misses(n)
-        org, tfar, valid, shift = self._prepare(rays)
-        idx = np.flatnonzero(valid)
-        o_v = np.ascontiguousarray(org[idx])
-        d_v = np.ascontiguousarray(rays.directions[idx])
-        f_v = np.ascontiguousarray(tfar[idx])
+            return out
         scene = self._scene
 
-        def trace(a, b):
-            # run() writes the hit distances into its dists argument: give it a private copy.
-            r = scene.run(o_v[a:b], d_v[a:b], dists=f_v[a:b].copy(), query="INTERSECT", output=True)
-            return r["tfar"], r["primID"], r["u"], r["v"]
+        def work(a, b):
+            tmin, tmax = rays.tmin[a:b], rays.tmax[a:b]
+            org, tfar, valid, shifted = prepare_rays(rays.origins[a:b], rays.directions[a:b], tmin, tmax)
+            idx = None if valid.all() else np.flatnonzero(valid)
+            d = rays.directions[a:b]
+            if idx is not None:
+                org, d, tfar = org[idx], np.ascontiguousarray(d[idx]), tfar[idx]
+            # run() writes the hit distances into its dists argument: tfar is always a fresh array.
+            r = scene.run(org, d, dists=tfar, query="INTERSECT", output=True)
+            prim = r["primID"]
+            hit = prim >= 0
+            pos = np.flatnonzero(hit) if idx is None else idx[hit]
+            t = r["tfar"][hit]
+            if shifted:
+                t = np.clip(t.astype(np.float64) + tmin[pos], tmin[pos], tmax[pos]).astype(np.float32)
+            u, v = r["u"][hit], r["v"][hit]
+            # A NaN here would be an Embree bug on a degenerate ray: keep the contract (no NaN).
+            ok = np.isfinite(t) & np.isfinite(u) & np.isfinite(v)
+            if not ok.all():
+                pos, t, u, v, prim_h = pos[ok], t[ok], u[ok], v[ok], prim[hit][ok]
+            else:
+                prim_h = prim[hit]
+            out.t[a + pos] = t
+            out.prim[a + pos] = prim_h
+            out.u[a + pos] = u
+            out.v[a + pos] = v
 
-        parts = self._map(trace, len(idx))
-        out = Hits.misses(n)
-        if not parts:
-            return out
-        t_p, prim_p, u_p, v_p = (np.concatenate([p[k] for p in parts]) for k in range(4))
-        hit = prim_p >= 0
-        hi = idx[hit]
-        t = t_p[hit].astype(np.float64) + np.where(shift[hi], rays.tmin[hi].astype(np.float64), 0.0)
-        t = np.clip(t, rays.tmin[hi], rays.tmax[hi]).astype(np.float32)
-        # Embree reports the hit distance in units of |d|; a NaN here would be an Embree bug on a
-        # degenerate ray: keep the contract (no NaN) by dropping such hits.
-        ok = np.isfinite(t) & np.isfinite(u_p[hit]) & np.isfinite(v_p[hit])
-        hi = hi[ok]
-        out.t[hi] = t[ok]
-        out.prim[hi] = prim_p[hit][ok]
-        out.u[hi] = u_p[hit][ok]
-        out.v[hi] = v_p[hit][ok]
+        self._map(work, n)
         return out
 
     def occluded(self, rays: RayBatch) -> np.ndarray:
@@ -175,20 +189,21 @@ class Embree(Renderer):
         out = np.zeros(n, bool)
         if self._empty or n == 0:
             return out
-        org, tfar, valid, _ = self._prepare(rays)
-        idx = np.flatnonzero(valid)
-        o_v = np.ascontiguousarray(org[idx])
-        d_v = np.ascontiguousarray(rays.directions[idx])
-        f_v = np.ascontiguousarray(tfar[idx])
         scene = self._scene
 
-        def trace(a, b):
-            # OCCLUDED returns the geometry id of a blocker, or -1 (RTC_INVALID_GEOMETRY_ID).
-            return scene.run(o_v[a:b], d_v[a:b], dists=f_v[a:b].copy(), query="OCCLUDED") != -1
+        def work(a, b):
+            org, tfar, valid, _ = prepare_rays(rays.origins[a:b], rays.directions[a:b],
+                                               rays.tmin[a:b], rays.tmax[a:b])
+            d = rays.directions[a:b]
+            if valid.all():
+                # OCCLUDED returns the geometry id of a blocker, or -1 (RTC_INVALID_GEOMETRY_ID).
+                out[a:b] = scene.run(org, d, dists=tfar, query="OCCLUDED") != -1
+            else:
+                idx = np.flatnonzero(valid)
+                got = scene.run(org[idx], np.ascontiguousarray(d[idx]), dists=tfar[idx], query="OCCLUDED")
+                out[a + idx] = got != -1
 
-        parts = self._map(trace, len(idx))
-        if parts:
-            out[idx] = np.concatenate(parts)
+        self._map(work, n)
         return out
 
     def close(self) -> None:

@@ -58,6 +58,29 @@ WARMUP_RAYS = 1024
 F32_MAX = float(np.finfo(np.float32).max)
 
 
+def prepare_rays(o: np.ndarray, d: np.ndarray, tmin: np.ndarray, tmax: np.ndarray):
+    """Emulate tmin for a tracer that starts every ray at t = 0 (see the module docstring).
+
+    Same function as ``renderers.embree.prepare_rays`` (plugins do not import each other).
+    o, d : (K, 3) float32; tmin, tmax : (K,) float32. Returns (origins (K, 3) float32, maxt (K,)
+    float32, valid (K,) bool, shifted: whether any origin moved). Rays that cannot hit
+    (non-finite origin/direction/tmin, NaN tmax, tmin > tmax) are ``valid=False``.
+    """
+    with np.errstate(invalid="ignore", over="ignore"):
+        valid = (tmin <= tmax) & np.isfinite(tmin)   # NaN tmax compares False: invalid
+        if not (np.isfinite(o).all() and np.isfinite(d).all()):
+            valid &= np.isfinite(o).all(axis=1) & np.isfinite(d).all(axis=1)
+        move = valid & (tmin != 0)
+        if not move.any():
+            return o, np.where(valid, tmax, np.float32(0)).astype(np.float32), valid, False
+        org = o.copy()
+        org[move] = (o[move].astype(np.float64)
+                     + tmin[move, None].astype(np.float64) * d[move]).astype(np.float32)
+        span = np.where(move, tmax.astype(np.float64) - tmin.astype(np.float64), tmax)
+        valid &= ~move | np.isfinite(org).all(axis=1)
+        return org, np.where(valid, span, 0.0).astype(np.float32), valid, True
+
+
 def cache_dir() -> Path:
     """Dr.Jit's kernel cache folder: ``$RAYBENCH_CACHE/drjit`` or ``~/.cache/raybench/drjit``."""
     base = os.environ.get("RAYBENCH_CACHE") or os.path.join(os.path.expanduser("~"), ".cache", "raybench")
@@ -191,63 +214,55 @@ class Mitsuba(Renderer):
 
     # ------------------------------------------------------------------ tracing
 
-    @staticmethod
-    def _prepare(rays: RayBatch):
-        """Shifted origins, maxt and the mask of rays worth tracing (see module docstring)."""
-        o, d = rays.origins, rays.directions
-        tmin = rays.tmin.astype(np.float64)
-        tmax = rays.tmax.astype(np.float64)
-        with np.errstate(invalid="ignore", over="ignore"):
-            valid = (np.isfinite(o).all(axis=1) & np.isfinite(d).all(axis=1) & np.isfinite(tmin)
-                     & ~np.isnan(tmax) & (tmin <= tmax) & (np.abs(d).max(axis=1) > 0))
-            shift = valid & (tmin != 0.0)
-            org = o.copy()
-            if shift.any():
-                org[shift] = (o[shift].astype(np.float64)
-                              + tmin[shift, None] * d[shift].astype(np.float64)).astype(np.float32)
-            maxt = np.minimum(np.where(valid, tmax - np.where(shift, tmin, 0.0), 0.0), F32_MAX)
-            valid &= np.isfinite(org).all(axis=1)
-        return org, maxt.astype(np.float32), valid, shift
-
     def _rays(self, org, d, maxt):
         dr, mi = _import_mitsuba(self.variant)
         oc = np.ascontiguousarray(org.T)
         dc = np.ascontiguousarray(d.T)
         ray = mi.Ray3f(mi.Point3f(oc[0], oc[1], oc[2]), mi.Vector3f(dc[0], dc[1], dc[2]))
-        ray.maxt = mi.Float(maxt)
-        # Evaluate the inputs first: a trace kernel that reads only evaluated buffers has the
-        # same IR for every batch, so it is compiled once (warm-up) and then reused.
+        ray.maxt = mi.Float(np.minimum(maxt, np.float32(F32_MAX)))
+        # Evaluate the inputs first, so the trace kernel reads evaluated buffers only.
         dr.make_opaque(ray)
         return dr, mi, ray
+
+    def _select(self, rays: RayBatch):
+        org, maxt, valid, shifted = prepare_rays(rays.origins, rays.directions, rays.tmin, rays.tmax)
+        # Zero-length directions: Embree and OptiX disagree on them; the contract says miss.
+        d = rays.directions
+        valid &= (d[:, 0] != 0) | (d[:, 1] != 0) | (d[:, 2] != 0)
+        if valid.all():
+            return None, org, d, maxt, shifted
+        idx = np.flatnonzero(valid)
+        return idx, org[idx], d[idx], maxt[idx], shifted
 
     def intersect(self, rays: RayBatch, counters: bool = False) -> Hits:
         n = len(rays)
         out = Hits.misses(n)
         if self._empty or n == 0:
             return out
-        org, maxt, valid, shift = self._prepare(rays)
-        idx = np.flatnonzero(valid)
-        if len(idx) == 0:
+        idx, org, d, maxt, shifted = self._select(rays)
+        if len(org) == 0:
             return out
-        dr, mi, ray = self._rays(org[idx], rays.directions[idx], maxt[idx])
+        dr, mi, ray = self._rays(org, d, maxt)
         pi = self._scene.ray_intersect_preliminary(ray)
         ok = pi.is_valid()
         dr.eval(pi.t, pi.prim_index, pi.prim_uv, ok)
         dr.sync_thread()
         hit = ok.numpy().astype(bool)
-        t_p = pi.t.numpy()
-        prim_p = pi.prim_index.numpy()
+        pos = np.flatnonzero(hit) if idx is None else idx[hit]
+        t = pi.t.numpy()[hit]
+        if shifted:
+            tmin, tmax = rays.tmin[pos], rays.tmax[pos]
+            t = np.clip(t.astype(np.float64) + tmin, tmin, tmax).astype(np.float32)
         uv = pi.prim_uv.numpy()  # (2, K)
-        hi = idx[hit]
-        t = t_p[hit].astype(np.float64) + np.where(shift[hi], rays.tmin[hi].astype(np.float64), 0.0)
-        t = np.clip(t, rays.tmin[hi], rays.tmax[hi]).astype(np.float32)
         u, v = uv[0][hit], uv[1][hit]
+        prim = pi.prim_index.numpy()[hit].astype(np.int32)
         good = np.isfinite(t) & np.isfinite(u) & np.isfinite(v)
-        hi = hi[good]
-        out.t[hi] = t[good]
-        out.prim[hi] = prim_p[hit][good].astype(np.int32)
-        out.u[hi] = u[good]
-        out.v[hi] = v[good]
+        if not good.all():
+            pos, t, u, v, prim = pos[good], t[good], u[good], v[good], prim[good]
+        out.t[pos] = t
+        out.prim[pos] = prim
+        out.u[pos] = u
+        out.v[pos] = v
         return out
 
     def occluded(self, rays: RayBatch) -> np.ndarray:
@@ -255,15 +270,18 @@ class Mitsuba(Renderer):
         out = np.zeros(n, bool)
         if self._empty or n == 0:
             return out
-        org, maxt, valid, _ = self._prepare(rays)
-        idx = np.flatnonzero(valid)
-        if len(idx) == 0:
+        idx, org, d, maxt, _ = self._select(rays)
+        if len(org) == 0:
             return out
-        dr, mi, ray = self._rays(org[idx], rays.directions[idx], maxt[idx])
+        dr, mi, ray = self._rays(org, d, maxt)
         occ = self._scene.ray_test(ray)
         dr.eval(occ)
         dr.sync_thread()
-        out[idx] = occ.numpy().astype(bool)
+        got = occ.numpy().astype(bool)
+        if idx is None:
+            out[:] = got
+        else:
+            out[idx] = got
         return out
 
     def close(self) -> None:

@@ -8,10 +8,13 @@ Choices and their reasons:
 - **Rates are fractions of all rays** (``hit_mismatch = false_miss + false_hit``), so leak rates
   of different ray sets add up and compare directly. ``prim_mismatch`` and ``prim_tie`` are
   fractions of the rays that *both* renderers hit, since only those have a primitive to compare.
-- **Ties are not errors.** Two renderers that hit different triangles at the same distance (a
-  shared edge or vertex, duplicated or overlapping triangles) both returned a correct closest hit;
-  a different primitive with |Δt| <= ``tie_rtol`` · |t_ref| is a ``prim_tie``. Only a different
-  primitive at a different distance is a ``prim_mismatch``.
+- **Ties are not errors.** Two renderers that hit different triangles at the same point (a
+  shared edge or vertex, duplicated or overlapping triangles) both returned a correct closest hit.
+  A different primitive is a ``prim_tie`` when |Δt| <= ``tie_rtol`` · |t_ref|, or when the
+  reference hit point lies on the test's triangle too (barycentrics >= -``edge_eps``, distance
+  to its plane <= ``tie_rtol`` · |t_ref d|): at the apex of a fan of needle triangles float32 t
+  is ill-conditioned (relative errors of 1e-4 are normal) although every needle contains the
+  point. Only a different primitive at a different point is a ``prim_mismatch``.
 - **t error over every ray both hit** (same primitive or not): a wrong primitive at a wrong
   distance must show in ``t_rel_*``, and a tie adds ~0. ``t_rel = |t - t_ref| / |t_ref|``, with
   0/0 = 0 (both exactly at the origin) and x/0 = inf. Percentiles are NaN when no ray was hit by
@@ -68,10 +71,16 @@ def reference_barycentrics(scene: Scene, rays: RayBatch, t: np.ndarray, prim: np
     exactly on it. Degenerate (zero-area) triangles give NaN rows (callers treat them as edges:
     a zero-area triangle is all edge).
     """
-    if len(prim) == 0:
-        return np.zeros((0, 3))
-    tri = scene.vertices[scene.faces[prim]].astype(np.float64)
     p = rays.origins.astype(np.float64) + t.astype(np.float64)[:, None] * rays.directions.astype(np.float64)
+    return _barycentrics(scene, p, prim)[0]
+
+
+def _barycentrics(scene: Scene, p: np.ndarray, prim: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Least-squares barycentrics (K, 3) of points ``p`` on triangles ``prim`` and their distance
+    (K,) to the triangle's plane; NaN rows for degenerate triangles."""
+    if len(prim) == 0:
+        return np.zeros((0, 3)), np.zeros(0)
+    tri = scene.vertices[scene.faces[prim]].astype(np.float64)
     e1 = tri[:, 1] - tri[:, 0]
     e2 = tri[:, 2] - tri[:, 0]
     w = p - tri[:, 0]
@@ -86,7 +95,8 @@ def reference_barycentrics(scene: Scene, rays: RayBatch, t: np.ndarray, prim: np
         b2 = (d11 * w2 - d12 * w1) / den
     b1 = np.where(den > 0, b1, np.nan)
     b2 = np.where(den > 0, b2, np.nan)
-    return np.stack([1.0 - b1 - b2, b1, b2], axis=1)
+    resid = w - b1[:, None] * e1 - b2[:, None] * e2
+    return np.stack([1.0 - b1 - b2, b1, b2], axis=1), np.linalg.norm(resid, axis=1)
 
 
 def ray_agreement(scene: Scene, rays: RayBatch, ref: Hits, hits: Hits, *, tie_rtol: float = TIE_RTOL,
@@ -117,6 +127,16 @@ def ray_agreement(scene: Scene, rays: RayBatch, ref: Hits, hits: Hits, *, tie_rt
     diff_prim = both & (ref.prim != hits.prim)
     with np.errstate(invalid="ignore"):
         tie = diff_prim & (dt <= tie_rtol * np.abs(t_ref))
+    # Different t, but is the reference point on the test's triangle too (a shared vertex)?
+    cand = np.flatnonzero(diff_prim & ~tie & (hits.prim < scene.n_triangles))
+    if len(cand):
+        d64 = rays.directions[cand].astype(np.float64)
+        p = rays.origins[cand].astype(np.float64) + t_ref[cand, None] * d64
+        b, dist = _barycentrics(scene, p, hits.prim[cand])
+        with np.errstate(invalid="ignore"):
+            on = (np.min(b, axis=1) >= -edge_eps) & (dist <= tie_rtol * np.abs(t_ref[cand])
+                                                     * np.linalg.norm(d64, axis=1))
+        tie[cand[on]] = True
 
     edge = np.zeros(n, bool)
     idx = np.flatnonzero(false_miss)

@@ -165,3 +165,17 @@ def test_save_flip_map_writes_magma_png(tmp_path):
     assert img.shape == (8, 8, 3) and img.dtype == np.uint8
     # magma: black-ish at 0, light yellow at 1
     assert img[0, 0].sum() < 60 and img[-1, -1].sum() > 600
+
+
+def test_different_prim_at_a_shared_vertex_is_a_tie_even_with_t_noise():
+    # Ray straight down at vertex (0, 0) shared by both triangles; the test reports the other
+    # triangle with a 1e-3 relative t error (ill-conditioned needle-like t): still a tie, and the
+    # t error still shows in t_rel_max.
+    scene = _quad_scene()
+    rays = _rays([(0.0, 0.0), (0.2, 0.8)])
+    ref = _hits([1.0, 1.0], [0, 1])
+    test = _hits([1.001, 1.001], [1, 0])  # ray 1: (0.2, 0.8) is not on triangle 0 -> mismatch
+    m = metrics.ray_agreement(scene, rays, ref, test)
+    assert m["prim_tie"] == pytest.approx(0.5)
+    assert m["prim_mismatch"] == pytest.approx(0.5)
+    assert m["t_rel_max"] == pytest.approx(1e-3, rel=1e-3)

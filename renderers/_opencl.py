@@ -276,6 +276,22 @@ def probe_device(spec: str = "auto") -> Availability:
     return Availability(True, detail=device_label(p, d) + (f"; ICD: {ICD_NOTE}" if ICD_NOTE else ""))
 
 
+# --------------------------------------------------------------------------- scene data
+
+# Holds tri_hit() (shared by both renderers) and the brute-force kernels of ``opencl``.
+TRI_KERNEL_FILE = "opencl.cl"
+
+
+def pack_triangles_float4(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(m, 12) float32 rows [p0, 0, e1, 0, e2, 0]: three aligned float4 per triangle."""
+    tri = vertices[faces].astype(np.float32)
+    out = np.zeros((len(faces), 12), np.float32)
+    out[:, 0:3] = tri[:, 0]
+    out[:, 4:7] = tri[:, 1] - tri[:, 0]
+    out[:, 8:11] = tri[:, 2] - tri[:, 0]
+    return out
+
+
 # --------------------------------------------------------------------------- contexts, programs
 
 _CONTEXTS: dict[int, tuple[cl.Context, cl.CommandQueue]] = {}
@@ -489,7 +505,7 @@ class OpenCLRenderer(Renderer):
 
 
 __all__ = [
-    "BuildInfo", "ICD_NOTE", "OpenCLRenderer", "all_devices", "cl", "context_for", "device_info",
+    "BuildInfo", "ICD_NOTE", "TRI_KERNEL_FILE", "pack_triangles_float4", "OpenCLRenderer", "all_devices", "cl", "context_for", "device_info",
     "device_label", "find_nvidia_opencl_lib", "get_kernel", "get_program", "kernel_facts", "kernel_source",
     "probe_device", "registered_icds", "select_device", "setup_nvidia_icd", "write_icd_folder",
 ]

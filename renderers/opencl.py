@@ -28,19 +28,9 @@ import time
 import numpy as np
 
 from harness.contract import BuildInfo, Hits, RayBatch
-from renderers._opencl import OpenCLRenderer, get_kernel, kernel_facts
+from renderers._opencl import TRI_KERNEL_FILE, OpenCLRenderer, get_kernel, kernel_facts, pack_triangles_float4
 
-KERNEL_FILE = "opencl.cl"
-
-
-def pack_triangles_float4(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(m, 12) float32 rows [p0, 0, e1, 0, e2, 0] (three float4 per triangle)."""
-    tri = vertices[faces].astype(np.float32)
-    out = np.zeros((len(faces), 12), np.float32)
-    out[:, 0:3] = tri[:, 0]
-    out[:, 4:7] = tri[:, 1] - tri[:, 0]
-    out[:, 8:11] = tri[:, 2] - tri[:, 0]
-    return out
+KERNEL_FILE = TRI_KERNEL_FILE
 
 
 class OpenCL(OpenCLRenderer):

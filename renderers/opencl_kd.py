@@ -50,9 +50,8 @@ import numpy as np
 from harness.contract import BuildInfo, Hits, Param, RayBatch
 from harness.errors import UserError
 from renderers._kdtree import build_kdtree
-from renderers._opencl import OpenCLRenderer, cl, get_kernel, get_program, kernel_facts, kernel_source
-from renderers.opencl import KERNEL_FILE as TRI_KERNEL_FILE
-from renderers.opencl import pack_triangles_float4
+from renderers._opencl import (TRI_KERNEL_FILE, OpenCLRenderer, cl, get_kernel, get_program, kernel_facts,
+                               kernel_source, pack_triangles_float4)
 
 KERNEL_FILE = "opencl_kd.cl"
 # Hard cap on the private traversal stack (entries); see the module docstring.

@@ -93,10 +93,7 @@ def violations_of(path: str, source: str) -> list[str]:
 
 # Known violations, each a strict xfail with its fix, so fixing one turns the xfail into a pass
 # that must be acknowledged by deleting the entry (the EXPECTED_FAILURES idea of the suite).
-KNOWN_VIOLATIONS = {
-    "renderers/opencl_kd.py": "imports pack_triangles_float4 and KERNEL_FILE from the plugin renderers.opencl; "
-                              "move them into the helper renderers/_opencl.py",
-}
+KNOWN_VIOLATIONS = {}
 
 
 def _files() -> list[str]:

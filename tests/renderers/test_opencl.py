@@ -254,6 +254,13 @@ def test_agrees_with_numpy_brute_force_on_random_soup(make):
                         np.where(np.isfinite(t_ref), t_ref * np.float32(0.999), np.float32(1.0)).astype(np.float32))
     occ = r.occluded(occ_rays)
     assert np.array_equal(occ, numpy_closest(scene, occ_rays)[1] >= 0)
+    # Finite intervals, some starting behind the origin: the interval logic must not assume tmin = 0.
+    rng = np.random.default_rng(3)
+    tmin = rng.uniform(-2, 1, len(rays)).astype(np.float32)
+    cut = RayBatch(rays.origins, rays.directions, tmin, (tmin + rng.uniform(0, 3, len(rays))).astype(np.float32))
+    t_cut, prim_cut = numpy_closest(scene, cut)
+    assert np.array_equal(r.intersect(cut).prim, prim_cut)
+    assert np.array_equal(r.occluded(cut), prim_cut >= 0)
 
 
 # --------------------------------------------------------------------------- counters, cache
@@ -294,6 +301,15 @@ def test_results_independent_of_batch_split_and_no_nan_on_empty_inputs():
     parts = [r.intersect(rays.subset(slice(i, i + 37))) for i in range(0, 500, 37)]
     assert np.array_equal(np.concatenate([p.prim for p in parts]), whole.prim)
     assert len(r.intersect(rays.subset(slice(0, 0)))) == 0
+
+
+def test_explicit_work_group_size_gives_the_same_hits():
+    scene = soup(80)
+    rays = hard_rays(scene, build_kdtree(scene.vertices, scene.faces), 333)  # not a multiple of 48
+    a, b = OpenCLKd(device="cpu"), OpenCLKd(device="cpu", work_group_size=48)
+    a.build(scene)
+    b.build(scene)
+    assert np.array_equal(a.intersect(rays).prim, b.intersect(rays).prim)
 
 
 def test_last_timing_splits_upload_kernel_download():

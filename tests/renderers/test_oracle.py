@@ -181,3 +181,19 @@ def test_oracle_handles_an_empty_scene_and_an_empty_batch():
         assert h.prim[0] == -1 and np.isinf(h.t[0])
         o.build(TRI)
         assert len(o.intersect(RayBatch.make(np.zeros((0, 3)), np.zeros((0, 3))))) == 0
+
+
+def test_oracle_bvh_agrees_with_brute_force_on_axis_aligned_and_degenerate_rays():
+    """Rays starting on box planes, in face planes and with ±0 components: the BVH's slab test
+    meets 0·inf there, and must still prune nothing."""
+    from tests.conformance.checks import _hard_rays
+
+    cube = S.grid_cube(4)
+    rays = _hard_rays()
+    g = np.arange(-8, 9) / 2.0
+    xs, ys = np.meshgrid(g, g)
+    grid_o = np.column_stack([xs.ravel(), ys.ravel(), np.full(xs.size, 6.0)])
+    o = np.vstack([rays.origins, grid_o, grid_o * [1, 1, 0]])
+    d = np.vstack([rays.directions, np.tile([0, 0, -1.0], (len(grid_o), 1)), np.tile([1.0, -0.0, 0], (len(grid_o), 1))])
+    h = trace(cube, o, d)
+    assert h.hit[len(rays):len(rays) + len(grid_o)].all()  # every grid point of the top face, edges included

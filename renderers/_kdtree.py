@@ -257,6 +257,35 @@ def _merge(a, b):
 
 
 @nb.njit(cache=True)
+def _split_events(evk, side, newl, newr, any_new):
+    """Events of one axis for the below/above child: kept in order, new (clipped) ones merged."""
+    nl = 0
+    nr = 0
+    for e in range(evk.shape[0]):
+        s_ = side[_key_tri(evk[e])]
+        if s_ == 1:
+            nl += 1
+        elif s_ == 2:
+            nr += 1
+    lk = np.empty(nl + newl.shape[0], np.uint64)
+    rk = np.empty(nr + newr.shape[0], np.uint64)
+    nl = 0
+    nr = 0
+    for e in range(evk.shape[0]):
+        s_ = side[_key_tri(evk[e])]
+        if s_ == 1:
+            lk[nl] = evk[e]
+            nl += 1
+        elif s_ == 2:
+            rk[nr] = evk[e]
+            nr += 1
+    if any_new:
+        lk = _merge(lk[:nl], np.sort(newl))
+        rk = _merge(rk[:nr], np.sort(newr))
+    return lk, rk
+
+
+@nb.njit(cache=True)
 def _build(tri, ev0, ev1, ev2, root_lo, root_hi, median, depth_limit, leaf_size, ct, ci, eb):
     """Depth-first build straight into the flat layout. Returns (nodes, tri_index, stats)."""
     m = tri.shape[0]
@@ -380,9 +409,11 @@ def _build(tri, ev0, ev1, ev2, root_lo, root_hi, median, depth_limit, leaf_size,
                                     planar_below = False
                             nl += pstart + pplan
                 leaf_cost = ci * n
-                if axis >= 0 and best > leaf_cost:
+                if axis >= 0 and best >= leaf_cost:
+                    # A split worse than a leaf may still pay off further down for big nodes
+                    # (pbrt's "bad refines"); small nodes stop, or the tree grows to max_depth.
                     bad += 1
-                    if (best > 4.0 * leaf_cost and n < 16) or bad >= 3:
+                    if n <= 16 or bad >= 3:
                         axis = -1
             if axis < 0:
                 make_leaf = True
@@ -486,51 +517,26 @@ def _build(tri, ev0, ev1, ev2, root_lo, root_hi, median, depth_limit, leaf_size,
                         dst[k, cnt[k] + 1] = _key(cb[3 + k], _END, t, scratch_f, scratch_u)
                         cnt[k] += 2
         # ---- split each axis' events in order, then merge in the sorted new ones
-        outs = nb.typed.List()
-        for k in range(3):
-            evk = cur0 if k == 0 else (cur1 if k == 1 else cur2)
-            nl = 0
-            nr = 0
-            for e in range(evk.shape[0]):
-                s_ = side[_key_tri(evk[e])]
-                if s_ == 1:
-                    nl += 1
-                elif s_ == 2:
-                    nr += 1
-            lk = np.empty(nl, np.uint64)
-            rk = np.empty(nr, np.uint64)
-            nl = 0
-            nr = 0
-            for e in range(evk.shape[0]):
-                s_ = side[_key_tri(evk[e])]
-                if s_ == 1:
-                    lk[nl] = evk[e]
-                    nl += 1
-                elif s_ == 2:
-                    rk[nr] = evk[e]
-                    nr += 1
-            if n_both > 0:
-                lk = _merge(lk, np.sort(newl[k, : cntl[k]]))
-                rk = _merge(rk, np.sort(newr[k, : cntr[k]]))
-            outs.append(lk)
-            outs.append(rk)
+        l0, r0 = _split_events(cur0, side, newl[0, : cntl[0]], newr[0, : cntr[0]], n_both > 0)
+        l1, r1 = _split_events(cur1, side, newl[1, : cntl[1]], newr[1, : cntr[1]], n_both > 0)
+        l2, r2 = _split_events(cur2, side, newl[2, : cntl[2]], newr[2, : cntr[2]], n_both > 0)
         # ---- emit the interior node; the above child's index is patched when it is started
         nodes = _grow_u32(nodes, n_nodes + 1)
         scratch_f[0] = split
         nodes[n_nodes, 0] = scratch_u[0]
         nodes[n_nodes, 1] = np.uint32(axis)
-        st_ev[3 * sp] = outs[1]
-        st_ev[3 * sp + 1] = outs[3]
-        st_ev[3 * sp + 2] = outs[5]
+        st_ev[3 * sp] = r0
+        st_ev[3 * sp + 1] = r1
+        st_ev[3 * sp + 2] = r2
         st_box[sp] = rbox
         st_depth[sp] = depth + 1
         st_bad[sp] = bad
         st_parent[sp] = n_nodes
         sp += 1
         n_nodes += 1
-        cur0 = outs[0]
-        cur1 = outs[2]
-        cur2 = outs[4]
+        cur0 = l0
+        cur1 = l1
+        cur2 = l2
         box[:] = lbox
         depth += 1
 

@@ -18,11 +18,14 @@ Choices and reasons
   goes to the side its direction points to; a ray lying *in* the plane (d = 0, o = split) visits
   both children with the same interval, so triangles touching the plane from either side are
   found.
-- **Early exit only when the closest hit lies before the next pending node's interval**, i.e.
-  ``t_hit < t_enter`` of that node. The paper's Algorithm 1 returns the first hit found in the
-  near child, which is wrong when a triangle straddling the plane is hit beyond the plane while a
-  nearer triangle waits in the far child (tests/renderers/test_kd_cpu.py shows it). A hit exactly
-  at ``t_enter`` keeps traversing so that equal t resolves to the lowest prim id, like the oracle.
+- **Early exit only when the closest hit lies before every pending node**: pending nodes with
+  ``t_enter > t_hit`` are skipped, and traversal ends when the stack is empty. (Skipped, not
+  "stop at the first one": the in-plane and on-plane cases push nodes that start before nodes
+  pushed later, so the stack is not sorted by ``t_enter``.) The paper's Algorithm 1 returns the
+  first hit found in the near child, which is wrong when a triangle straddling the plane is hit
+  beyond the plane while a nearer triangle waits in the far child
+  (tests/renderers/test_kd_cpu.py shows it). A hit exactly at ``t_enter`` keeps traversing so that
+  equal t resolves to the lowest prim id, like the oracle.
 - **Intersection**: float32 Möller–Trumbore from ``renderers._numba_tri`` (like the paper); not
   watertight, so ``robust_watertight`` is False.
 - **Counters** (nodes visited, triangles tested) are compiled in only when requested: the counter
@@ -179,8 +182,9 @@ def _trace(ox, oy, oz, dx, dy, dz, tmin, tmax, nodes, splits, ltri, lprim, lo, h
                     best_p = p
                     best_u = u
                     best_v = v
-        # next pending node; stop once the closest hit lies before it (strictly: equal t may
-        # still meet a lower prim id)
+        # next pending node; skip those that start beyond the closest hit (strictly: equal t
+        # may still meet a lower prim id). Skip, not stop: the in-plane and on-plane cases push
+        # entries that start *before* entries pushed later, so the stack is not sorted by t0.
         while True:
             if sp == 0:
                 if best_p < 0:
@@ -189,7 +193,7 @@ def _trace(ox, oy, oz, dx, dy, dz, tmin, tmax, nodes, splits, ltri, lprim, lo, h
             sp -= 1
             t0 = st_t0[sp]
             if best_p >= 0 and best_t < t0:
-                return best_p, best_t, best_u, best_v, n_nodes, n_tris
+                continue
             node = st_node[sp]
             t1 = st_t1[sp]
             break

@@ -205,14 +205,20 @@ def _benchmark() -> None:  # pragma: no cover - a developer tool, run by hand
         "watertight, setup hoisted": lambda: brute_intersect_watertight(o, d, lo, hi, raw, *outs),
     }
     tests = n * len(f)
+    rounds = 15
     print(f"{n} rays x {len(f)} triangles = {tests / 1e6:.1f} M ray/triangle tests, "
-          f"{nb.get_num_threads()} threads, best of 5")
-    base = None
-    for name, fn in runs.items():
-        fn()
-        best = min(_timed(fn, time) for _ in range(5))
-        base = base or best
-        print(f"  {name:32s} {best * 1e3:8.2f} ms  {tests / best / 1e6:8.1f} M tests/s  x{best / base:.2f}")
+          f"{nb.get_num_threads()} threads, best of {rounds} interleaved rounds")
+    for fn in runs.values():
+        fn()  # compile
+    # Interleaved rounds, best of each: on a shared machine load comes and goes, and a
+    # back-to-back series would hand one variant all the quiet seconds.
+    best = {name: np.inf for name in runs}
+    for _ in range(rounds):
+        for name, fn in runs.items():
+            best[name] = min(best[name], _timed(fn, time))
+    base = best[next(iter(runs))]
+    for name, b in best.items():
+        print(f"  {name:32s} {b * 1e3:8.2f} ms  {tests / b / 1e6:8.1f} M tests/s  x{b / base:.2f}")
 
 
 def _timed(fn, time) -> float:

@@ -26,6 +26,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib import ticker  # noqa: E402
 import pandas as pd  # noqa: E402
 
 from harness import paper_data  # noqa: E402
@@ -105,15 +106,51 @@ class _Styles:
         return _MARKERS[i % len(_MARKERS)]
 
 
+def _plain(value: float, _pos=None) -> str:
+    """Log-axis tick labels as plain numbers ("0.4", "2,000"): easier to read than 4×10⁻¹, and
+    mathtext layout was most of the time of a report."""
+    if value <= 0:
+        return ""
+    return f"{value:,.0f}" if value >= 1000 else f"{value:g}"
+
+
+class _MinorPlain(ticker.Formatter):
+    """Minor log ticks labelled at 2 and 5 only when the axis spans under two decades, so a
+    panel whose data sit inside one decade still has numbers on it."""
+
+    def __call__(self, value, pos=None):
+        lo, hi = sorted(abs(v) for v in self.axis.get_view_interval())
+        if value <= 0 or lo <= 0 or hi / lo > 100:
+            return ""
+        mantissa = round(value / 10 ** math.floor(math.log10(value) + 1e-9), 6)
+        return _plain(value) if mantissa in (2.0, 5.0) else ""
+
+
+def _log(ax, *axes: str) -> None:
+    for which in axes:
+        axis = ax.xaxis if which == "x" else ax.yaxis
+        (ax.set_xscale if which == "x" else ax.set_yscale)("log")
+        axis.set_major_formatter(ticker.FuncFormatter(_plain))
+        axis.set_minor_formatter(_MinorPlain())
+
+
 def _save(fig, out_dir: Path, name: str) -> dict[str, str]:
     out_dir.mkdir(parents=True, exist_ok=True)
     files = {}
     for ext in ("png", "svg"):
         path = out_dir / f"{name}.{ext}"
-        fig.savefig(path, bbox_inches="tight", dpi=110 if ext == "png" else None)
+        # Layouts are fixed by _right_legend / subplots_adjust rather than bbox_inches="tight",
+        # which draws every figure twice more (a third of a report's time).
+        fig.savefig(path, dpi=110 if ext == "png" else None)
         files[ext] = f"{out_dir.name}/{path.name}"
     plt.close(fig)
     return files
+
+
+def _right_legend(fig, ax, bottom: float = 0.12) -> None:
+    """Legend outside the axes on the right, in a margin reserved for it."""
+    ax.legend(loc="center left", bbox_to_anchor=(1.02, 0.5))
+    fig.subplots_adjust(left=0.08, right=0.64, top=0.92, bottom=bottom)
 
 
 def _machines(df: pd.DataFrame) -> list[str]:
@@ -134,7 +171,7 @@ def depth_sweep(df: pd.DataFrame, out_dir: Path) -> Chart:
     if sweep.empty:
         chart.note = "Skipped: no renderer was run with a max_depth sweep (≥ 3 depths) in these stores."
         return chart
-    fig, ax = plt.subplots(figsize=(9, 5.5))
+    fig, ax = plt.subplots(figsize=(12, 5.5))
     machines = _machines(sweep)
     several = len(machines) > 1
     scenes = list(dict.fromkeys(sweep.sort_values("triangles")["scene"]))
@@ -155,11 +192,11 @@ def depth_sweep(df: pd.DataFrame, out_dir: Path) -> Chart:
         depths = sorted(paper_data.TABLE1_MS)
         ax.plot(depths, [paper_data.TABLE1_MS[d][pscene] for d in depths], color=greys[gi],
                 linestyle="--", marker=_MARKERS[gi], markersize=4, label=f"paper: {pscene}")
-    ax.set_yscale("log")
+    _log(ax, "y")
     ax.set_xlabel("KD-tree max depth (root = 0)")
     ax.set_ylabel("render time (ms, log scale)")
     ax.set_title(chart.title)
-    ax.legend(loc="center left", bbox_to_anchor=(1.01, 0.5))
+    _right_legend(fig, ax)
     chart.files = _save(fig, out_dir, chart.name)
     return chart
 
@@ -176,7 +213,7 @@ def time_vs_triangles(df: pd.DataFrame, out_dir: Path, variants_order: list[str]
         chart.note = ("Skipped: needs ok cells with trace times at two or more triangle counts "
                       f"(found {data['triangles'].nunique() if not data.empty else 0}).")
         return chart, fits
-    fig, ax = plt.subplots(figsize=(9, 5.5))
+    fig, ax = plt.subplots(figsize=(12, 5.5))
     machines = _machines(data)
     several = len(machines) > 1
     styles = _Styles(variants_order)
@@ -193,12 +230,11 @@ def time_vs_triangles(df: pd.DataFrame, out_dir: Path, variants_order: list[str]
             ax.plot(xs, 10 ** (fit.slope * np.log10(xs) + fit.intercept), color=colour,
                     linestyle="-" if machines.index(machine) == 0 else ":", linewidth=1.2)
         ax.scatter(grp["triangles"], grp["us_per_ray"], color=colour, marker=marker, label=label, s=30)
-    ax.set_xscale("log")
-    ax.set_yscale("log")
+    _log(ax, "x", "y")
     ax.set_xlabel("triangles (log scale)")
     ax.set_ylabel("trace time per ray (µs, log scale)")
     ax.set_title(chart.title)
-    ax.legend(loc="center left", bbox_to_anchor=(1.01, 0.5))
+    _right_legend(fig, ax)
     chart.files = _save(fig, out_dir, chart.name)
     return chart, fits
 
@@ -222,7 +258,9 @@ def speed_vs_error(df: pd.DataFrame, out_dir: Path, variants_order: list[str], e
     scenes = list(dict.fromkeys(data.sort_values("triangles")["scene"]))
     ncols = min(3, len(scenes))
     nrows = math.ceil(len(scenes) / ncols)
-    fig, axes = plt.subplots(nrows, ncols, figsize=(5.2 * ncols, 4.2 * nrows), squeeze=False)
+    legend_rows = math.ceil(data["variant"].nunique() * data["machine_label"].nunique() / 4)
+    height = 4.0 * nrows + 0.8 + 0.3 * legend_rows
+    fig, axes = plt.subplots(nrows, ncols, figsize=(5.4 * ncols + 0.6, height), squeeze=False)
     styles = _Styles(variants_order)
     machines = _machines(data)
     several = len(machines) > 1
@@ -238,17 +276,26 @@ def speed_vs_error(df: pd.DataFrame, out_dir: Path, variants_order: list[str], e
             seen.setdefault(tag, h)
         fp = pts[front].sort_values(error)
         ax.plot(fp[error], fp["mrays_per_s"], color="black", linewidth=1, alpha=0.6, zorder=2)
-        ax.set_yscale("log")
+        _log(ax, "y")
         ax.set_title(f"{scene} ({int(pts['triangles'].iloc[0]):,} triangles)", fontsize=11)
         ax.set_xlabel(_ERROR_LABELS.get(error, error))
         ax.set_ylabel("Mrays/s (log scale)")
         ax.ticklabel_format(axis="x", style="sci", scilimits=(-3, 3))
+        # Errors are ≥ 0: never show a negative error axis, even when every point is at 0.
+        xmax = float(pts[error].max())
+        if xmax > 0:
+            ax.set_xlim(-0.04 * xmax, 1.08 * xmax)
+        else:
+            ax.set_xlim(-0.05, 1.0)
+            ax.text(0.5, 0.5, f"every renderer: {error} = 0", transform=ax.transAxes, ha="center",
+                    color="#555555")
     for ax in list(axes.flat)[len(scenes):]:
         ax.set_visible(False)
     fig.suptitle(chart.title, fontsize=13)
-    fig.legend(list(seen.values()), list(seen.keys()), loc="lower center",
-               ncol=min(4, len(seen)), bbox_to_anchor=(0.5, -0.02 - 0.03 * math.ceil(len(seen) / 4)))
-    fig.tight_layout()
+    fig.legend(list(seen.values()), list(seen.keys()), loc="lower center", ncol=min(4, len(seen)),
+               bbox_to_anchor=(0.5, 0.0))
+    fig.subplots_adjust(left=0.1 / ncols + 0.03, right=0.98, top=1 - 0.55 / height,
+                        bottom=(0.75 + 0.3 * math.ceil(len(seen) / 4)) / height, hspace=0.5, wspace=0.35)
     chart.files = _save(fig, out_dir, chart.name)
     return chart
 
@@ -279,11 +326,11 @@ def throughput_bars(df: pd.DataFrame, out_dir: Path, variants_order: list[str]) 
                label=_tag(variant, machine, several))
     ax.set_xticks(np.arange(len(scenes)))
     ax.set_xticklabels(scenes, rotation=20, ha="right")
-    ax.set_yscale("log")
+    _log(ax, "y")
     ax.set_ylabel("Mrays/s (log scale)")
     ax.set_xlabel("scene (by triangle count)")
     ax.set_title(chart.title)
-    ax.legend(loc="center left", bbox_to_anchor=(1.01, 0.5))
+    _right_legend(fig, ax)
     chart.files = _save(fig, out_dir, chart.name)
     return chart
 
@@ -297,7 +344,7 @@ def build_vs_triangles(df: pd.DataFrame, out_dir: Path, variants_order: list[str
     if data.empty or data["triangles"].nunique() < 2:
         chart.note = "Skipped: needs ok cells with build times at two or more triangle counts."
         return chart, fits
-    fig, ax = plt.subplots(figsize=(9, 5.5))
+    fig, ax = plt.subplots(figsize=(12, 5.5))
     machines = _machines(data)
     several = len(machines) > 1
     styles = _Styles(variants_order)
@@ -314,11 +361,10 @@ def build_vs_triangles(df: pd.DataFrame, out_dir: Path, variants_order: list[str
                     linestyle="-" if machines.index(machine) == 0 else ":")
         ax.scatter(grp["triangles"], grp["build_s"] * 1000, color=colour,
                    marker=styles.marker(machines.index(machine)), label=label, s=30)
-    ax.set_xscale("log")
-    ax.set_yscale("log")
+    _log(ax, "x", "y")
     ax.set_xlabel("triangles (log scale)")
     ax.set_ylabel("build time (ms, log scale)")
     ax.set_title(chart.title)
-    ax.legend(loc="center left", bbox_to_anchor=(1.01, 0.5))
+    _right_legend(fig, ax)
     chart.files = _save(fig, out_dir, chart.name)
     return chart, fits

@@ -46,11 +46,13 @@ def _ok(run_id, machine, scene, n, renderer, params, trace_s, store, seed, **ext
     return _row(run_id, machine, scene, n, renderer, params, **values)
 
 
+SCENES = [("cornell", 36), ("dragon_res4", 11_102), ("blob-100000", 100_000)]
+
+
 def make_store(root: Path, machine: str = "Test CPU x2", run_id: str = "run1", speed: float = 1.0,
-               cpu_model: str = "Test CPU 9000") -> Path:
+               cpu_model: str = "Test CPU 9000", scenes=SCENES, depths=range(1, 16)) -> Path:
     """A store with every status, a kd-cpu max_depth sweep and a naive renderer whose trace time
     is exactly proportional to N (so its fitted slope is 1)."""
-    scenes = [("cornell", 36), ("dragon_res4", 11_102), ("blob-100000", 100_000)]
     rows, seed = [], abs(hash((machine, run_id))) % 10_000 * 100
     for scene, n in scenes:
         seed += 10
@@ -58,18 +60,19 @@ def make_store(root: Path, machine: str = "Test CPU x2", run_id: str = "run1", s
         rows.append(_ok(run_id, machine, scene, n, "naive", {}, 1e-7 * n * speed, root, seed + 1))
         rows.append(_ok(run_id, machine, scene, n, "embree", {}, 1e-4 * np.log2(n + 1) * speed, root, seed + 2,
                         hit_mismatch=2, flip_mean=0.002))
-        for depth in range(1, 16):
+        for depth in depths:
             t = 1e-3 * (1 + (depth - 8) ** 2 / 10) * speed * np.log10(n + 10)
             rows.append(_ok(run_id, machine, scene, n, "kd-cpu", {"split": "median", "max_depth": depth},
                             t, root, seed + 3 if depth == 8 else seed + 3, hit_mismatch=depth % 3))
         rows.append(_row(run_id, machine, scene, n, "opencl", {}, status="unavailable",
                          error="opencl: unavailable: no OpenCL platform found; install pocl-opencl-icd."))
-    rows.append(_row(run_id, machine, "cornell", 36, "opencl-kd", {}, status="failed",
+    (s0, n0), (s1, n1), (s2, n2) = (list(scenes) * 3)[:3]
+    rows.append(_row(run_id, machine, s0, n0, "opencl-kd", {}, status="failed",
                      error="ValueError: kernel build failed (CL_BUILD_PROGRAM_FAILURE)",
                      stderr_tail="Traceback ...\nValueError: kernel build failed"))
-    rows.append(_row(run_id, machine, "dragon_res4", 11_102, "opencl-kd", {}, status="timeout",
+    rows.append(_row(run_id, machine, s1, n1, "opencl-kd", {}, status="timeout",
                      error="timed out after 600 s"))
-    rows.append(_row(run_id, machine, "blob-100000", 100_000, "mitsuba", {}, status="skipped",
+    rows.append(_row(run_id, machine, s2, n2, "mitsuba", {}, status="skipped",
                      error="skipped: mitsuba not installed"))
     results.append(root, rows)
     results.write_run(root, run_id, {"label": machine, "cpu_model": cpu_model, "cores": 2,
@@ -83,7 +86,9 @@ def make_store(root: Path, machine: str = "Test CPU x2", run_id: str = "run1", s
 def one_report(tmp_path_factory):
     base = tmp_path_factory.mktemp("report")
     store = make_store(base / "results" / "synthetic")
-    index = report.build_report([store], base / "out")
+    # Through the CLI, so `raybench report RESULTS -o DIR` itself is what the tests below check.
+    assert cli_main(["report", str(store), "-o", str(base / "out")]) == 0
+    index = base / "out" / "index.html"
     return index, index.read_text(encoding="utf-8"), (index.parent / "README.md").read_text(encoding="utf-8")
 
 
@@ -150,8 +155,9 @@ def test_pareto_front_marks_undominated_points():
 
 
 def test_merged_stores_from_two_machines_get_one_column_group_each(tmp_path):
-    a = make_store(tmp_path / "a", machine="Alpha CPU x2", run_id="ra", cpu_model="Alpha CPU")
-    b = make_store(tmp_path / "b", machine="Beta CPU x64", run_id="rb", speed=0.1, cpu_model="Beta CPU")
+    small = dict(scenes=SCENES[:2], depths=range(1, 5))
+    a = make_store(tmp_path / "a", machine="Alpha CPU x2", run_id="ra", cpu_model="Alpha CPU", **small)
+    b = make_store(tmp_path / "b", machine="Beta CPU x64", run_id="rb", speed=0.1, cpu_model="Beta CPU", **small)
     index = report.build_report([a, b], tmp_path / "out")
     html = index.read_text(encoding="utf-8")
     md = (tmp_path / "out" / "README.md").read_text(encoding="utf-8")
@@ -180,13 +186,6 @@ def test_cli_report_missing_store_exits_2_with_one_line(tmp_path, capsys):
     assert cli_main(["report", str(tmp_path / "x"), "-o", str(tmp_path / "out")]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "no cells.parquet found" in err
-
-
-def test_cli_report_writes_the_folder(tmp_path, capsys):
-    store = make_store(tmp_path / "results" / "syn")
-    assert cli_main(["report", str(store), "-o", str(tmp_path / "reports" / "syn")]) == 0
-    assert (tmp_path / "reports" / "syn" / "index.html").exists()
-    assert (tmp_path / "reports" / "syn" / "README.md").exists()
 
 
 def test_html_is_self_contained(one_report):

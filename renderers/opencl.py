@@ -34,6 +34,7 @@ KERNEL_FILE = TRI_KERNEL_FILE
 
 
 class OpenCL(OpenCLRenderer):
+    __doc__ = __doc__  # the module docstring: `raybench renderers -v` prints it
     name = "opencl"
     PARAMS = dict(OpenCLRenderer.COMMON_PARAMS)
 

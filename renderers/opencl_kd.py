@@ -11,18 +11,22 @@ Choices and reasons:
   tree.max_depth + 1`` (one pending far child per level, plus one spare). One program per stack
   size, cached. A tree deeper than ``MAX_STACK - 1`` is a UserError in ``build``, before any
   launch; the kernel also checks every push and the host raises if it ever reports an overflow,
-  so a wrong depth can never overflow silently. The cap keeps the per-ray stack (12 bytes an
-  entry) at most 768 bytes, beyond which GPU occupancy collapses.
-- Closest hit: early exit only once the closest hit so far lies within the current node's
-  interval, which keeps the result the true closest hit (the paper's Algorithm 1 stops at the
+  so a wrong depth can never overflow silently. The cap bounds the per-ray stack (12 bytes an
+  entry: node, t_enter, t_exit) to 768 bytes of private memory, which on a GPU lives in
+  L1-cached local memory and costs occupancy as it grows.
+- Closest hit: after a leaf, stop only if the closest hit so far lies strictly before the
+  leaf's far end (every pending node starts there or later), and skip popped nodes that start
+  beyond it; this keeps the result the true closest hit (the paper's Algorithm 1 stops at the
   first leaf with a hit, which can be a farther triangle that straddles into a nearer leaf).
-  Any hit (``occluded``): stops at the first hit in [tmin, tmax].
+  Equal t keeps the lowest triangle id, like the oracle and kd-cpu. Any hit (``occluded``):
+  stops at the first hit in [tmin, tmax].
 - Split-plane ties follow pbrt: the near child is the one the ray enters first (for t >= 0 the
   same as pbrt's belowFirst rule); a plane hit exactly at an end of the interval visits both
-  children; a ray lying in a split plane visits both with its whole interval.
+  children; a ray lying in a split plane visits both with its whole interval, and the early
+  exit waits until both are done (such stack entries carry a flag).
 - Triangles are uploaded in leaf order (``tris[j]`` is triangle ``tri_index[j]``, three float4
   [p0, e1, e2] each), so a leaf's tests read one contiguous run without an indirection;
-  ``tri_index`` is read once per ray, for the final hit. Costs ``tri_refs × 48`` bytes of
+  ``tri_index`` is read for the final hit and on exact ties in t. Costs ``tri_refs × 48`` bytes of
   device memory (``BuildInfo.extra["device_bytes"]``).
 - Counters (``Hits.nodes``: nodes visited, ``Hits.tris``: triangle tests) exist only in a
   program compiled with ``-D COUNTERS``, used only for ``intersect(rays, counters=True)``.
@@ -73,6 +77,7 @@ def stack_size_for(max_depth: int, renderer: str = "opencl-kd") -> int:
 
 
 class OpenCLKd(OpenCLRenderer):
+    __doc__ = __doc__  # the module docstring: `raybench renderers -v` prints it
     name = "opencl-kd"
     PARAMS = dict(
         OpenCLRenderer.COMMON_PARAMS,

@@ -146,8 +146,9 @@ def cmd_list(args) -> int:
 
         print(json.dumps(cells, indent=1))
         return 0
-    table = Table(title=f"{suite.suite}: {len(cells)} cells ({len(plan.scenes)} scenes × "
-                        f"{len(cells) // max(1, len(plan.scenes))} renderer configurations)")
+    configs = len({(c["renderer"], c["label"]) for c in cells})
+    table = Table(title=escape(f"{suite.suite}: {len(cells)} cells ({len(plan.scenes)} scenes, "
+                               f"{configs} renderer configurations)"))
     for col in ("scene", "source", "triangles", "label", "role", "note"):
         table.add_column(col)
     for c in cells:

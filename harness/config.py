@@ -96,6 +96,7 @@ class RendererSpec(_Model):
     params: dict[str, Any] = Field(default_factory=dict)
     max_triangles: int | None = Field(default=None, ge=1)
     timeout_s: float | None = Field(default=None, gt=0)  # overrides the suite's timeout_s
+    scenes: list[str] | None = None  # only these scene entries (by name); default: every scene
     label: str | None = Field(default=None, pattern=NAME_RE)
 
 
@@ -122,6 +123,11 @@ class Suite(_Model):
             if s.name in seen:
                 raise ValueError(f"scenes[{i}].name: {s.name!r} is used twice; scene names must be unique")
             seen.add(s.name)
+        for i, r in enumerate(self.renderers):
+            for j, name in enumerate(r.scenes or []):
+                if name not in seen:
+                    raise ValueError(f"renderers[{i}].scenes[{j}]: no scene named {name!r} "
+                                     f"(scenes: {', '.join(sorted(seen))})")
         return self
 
     def output_dir(self) -> Path:

@@ -53,6 +53,7 @@ class ScenePlan:
     """One scene of the matrix: how to build it and where its triangles come from."""
 
     name: str
+    entry: str  # the YAML scene entry it comes from (decimate targets share one)
     build: dict[str, Any]  # build_scene kwargs (+ "decimate" target)
     source: str  # scene_source column
     expected_triangles: int | None  # known before building (generator triangles, decimate target)
@@ -123,7 +124,7 @@ def _scene_plans(suite: cfg.Suite) -> list[ScenePlan]:
             if source.startswith("fallback:") and target is None:
                 expected = b.get("triangles")
             key = _hash({"recipe": recipe, "source": source, "target": target, "rays": rays})
-            plans.append(ScenePlan(b["name"], b, source, expected, key))
+            plans.append(ScenePlan(b["name"], s.name, b, source, expected, key))
     return plans
 
 
@@ -156,18 +157,19 @@ def expand(suite: cfg.Suite) -> Plan:
     """The cell matrix of ``suite``, in run order (per scene: reference first)."""
     plan = Plan(suite, _scene_plans(suite))
     rays = suite.rays.model_dump()
-    entries = []  # (renderer, given params, label, max_triangles, timeout_s)
+    entries = []  # (renderer, given params, label, max_triangles, timeout_s, scene entries or None)
     for spec in suite.renderers:
         swept = [k for k, v in spec.params.items() if isinstance(v, list)]
         for point in _sweep(spec.params):
             label = spec.label if spec.label and not swept else (
                 f"{spec.label}[" + ",".join(f"{k}={point[k]}" for k in swept) + "]" if spec.label
                 else _label(spec.name, point))
-            entries.append((spec.name, point, label, spec.max_triangles, spec.timeout_s))
+            entries.append((spec.name, point, label, spec.max_triangles, spec.timeout_s, spec.scenes))
     ref = suite.reference
-    ref_index = next((i for i, e in enumerate(entries) if ref is not None and e[0] == ref and not e[1]), None)
+    ref_index = next((i for i, e in enumerate(entries)
+                      if ref is not None and e[0] == ref and not e[1] and e[5] is None), None)
     if ref is not None and ref_index is None:
-        entries.insert(0, (ref, {}, ref, None, None))
+        entries.insert(0, (ref, {}, ref, None, None, None))
         ref_index = 0
     elif ref_index is not None:
         entries.insert(0, entries.pop(ref_index))
@@ -176,7 +178,9 @@ def expand(suite: cfg.Suite) -> Plan:
             "reference": ref}
     full = {}
     for sp in plan.scenes:
-        for i, (name, given, label, max_tris, timeout) in enumerate(entries):
+        for i, (name, given, label, max_tris, timeout, only) in enumerate(entries):
+            if only is not None and sp.entry not in only:
+                continue
             key = (name, json.dumps(given, sort_keys=True))
             if key not in full:
                 full[key] = _full_params(name, given)
@@ -313,7 +317,12 @@ def run(suite: cfg.Suite, output: str | Path | None = None, resume: bool = False
             "machine": mach}
     results.write_run(store, run_id, info)
 
-    avail_cache: dict[str, Any] = {}
+    # Probes are subprocesses that import each backend (seconds each): run them side by side.
+    from concurrent.futures import ThreadPoolExecutor
+
+    names = list(dict.fromkeys(c.renderer for c in todo))
+    with ThreadPoolExecutor(max_workers=max(1, min(8, len(names)))) as pool:
+        avail_cache: dict[str, Any] = dict(zip(names, pool.map(registry.probe, names)))
     triangles: dict[str, int] = {}  # scene name -> count seen by an earlier cell
     rows: list[dict] = []
     counts: dict[str, int] = {}

@@ -262,3 +262,13 @@ def test_cli_list_and_show(tmp_path, capsys):
     assert "oracle" in capsys.readouterr().out
     assert cli.main(["show", str(tmp_path / "nowhere")]) == 2
     assert "no results store" in capsys.readouterr().err
+
+
+def test_renderer_scenes_restricts_its_cells():
+    plan = plan_of(scenes=[{"name": "a", "generator": "cornell"}, {"name": "d", "generator": "blob",
+                                                                   "triangles": 100, "decimate": [50, 80]}],
+                   renderers=[{"name": "raises", "scenes": ["d"]}])
+    assert [(c.scene.name, c.renderer) for c in plan.cells] == [
+        ("a", "oracle"), ("d-50", "oracle"), ("d-50", "raises"), ("d-80", "oracle"), ("d-80", "raises")]
+    with pytest.raises(UserError, match=r"renderers\[0\].scenes\[0\]: no scene named 'x'"):
+        plan_of(renderers=[{"name": "raises", "scenes": ["x"]}])

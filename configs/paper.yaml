@@ -1,0 +1,52 @@
+# The paper's experiments (Timour & Ghavamian, "GPU Raytracing with KD-trees"), rebuilt:
+#   Table 1: KD-tree depth cutoff 1..15, spatial-median split, on the Cornell box and the tiny and
+#            medium dragons (paper_data: the paper's numbers match its GPU + KD-tree renderer, so
+#            both kd-cpu and opencl-kd are swept).
+#   Table 2: naive / KD-tree / GPU / GPU + KD-tree on the Cornell box and four dragon sizes.
+# The dragons are the Stanford dragon's official resolutions (the scene mapping of
+# harness/paper_data.py). Without /work/shared/meshes each one is replaced by a procedural blob
+# of the same triangle count; the row's scene_source says which was used. The full-resolution
+# dragon (871k triangles, "large") is not shipped: put dragon_vrip.ply.gz beside the others to
+# use it. The paper's figure 2 is 500x500, so that is the resolution. Keys: configs/README.md.
+suite: paper
+repeats: 3
+warmup: 1
+timeout_s: 1800
+reference: oracle
+scenes:
+  - {name: cornell, generator: cornell}
+  - name: dragon-tiny
+    file: ../../shared/meshes/dragon_res4.ply.gz
+    fallback: {generator: blob, triangles: 11102, seed: 4}
+  - name: dragon-small
+    file: ../../shared/meshes/dragon_res3.ply.gz
+    fallback: {generator: blob, triangles: 47794, seed: 3}
+  - name: dragon-medium
+    file: ../../shared/meshes/dragon_res2.ply.gz
+    fallback: {generator: blob, triangles: 202520, seed: 2}
+  - name: dragon-large
+    file: ../../shared/meshes/dragon_vrip.ply.gz
+    fallback: {generator: blob, triangles: 871414, seed: 1}
+rays:
+  primary: {width: 500, height: 500}
+  shadow: true
+renderers:
+  - {name: oracle}
+  # Table 1: depth sweep (median split, the paper's heuristic).
+  - name: kd-cpu
+    params: {split: median, max_depth: [1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15]}
+    scenes: [cornell, dragon-tiny, dragon-medium]
+  - name: opencl-kd
+    params: {split: median, max_depth: [1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15]}
+    scenes: [cornell, dragon-tiny, dragon-medium]
+  # Table 2: the four renderers at their defaults for the paper's method (median split).
+  # The paper gave up on naive for the two largest dragons ("—"): same here.
+  - {name: naive, max_triangles: 50000}
+  - {name: kd-cpu, params: {split: median}}
+  - {name: opencl}
+  - {name: opencl-kd, params: {split: median}}
+  # Beyond the paper: SAH trees and the production libraries on the same scenes.
+  - {name: kd-cpu, params: {split: sah}}
+  - {name: opencl-kd, params: {split: sah}}
+  - {name: embree}
+  - {name: mitsuba}

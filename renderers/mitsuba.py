@@ -9,7 +9,10 @@ variant : str, default "auto"
     ``BuildInfo.extra["variant"]``.
 robust : bool, default False
     The scene's ``embree_use_robust_intersections`` (Mitsuba's own default is False). Only the
-    llvm variant uses Embree; OptiX ignores it (recorded in ``extra``).
+    llvm variant uses Embree; OptiX ignores it (recorded in ``extra``). Measured with
+    ``benchmarks/bench_references.py`` on rays from inside closed meshes aimed exactly at shared
+    edges/vertices: llvm with robust=False lets 10 %, 5.6 % and 16 % escape (edges_cube,
+    edges_sphere, needle_fan), with robust=True none; cuda_ad_rgb (OptiX, H100) none.
 
 Choices and reasons
 - The mesh is one ``mi.Mesh(name, vertex_count, face_count)`` filled through ``mi.traverse``
@@ -128,6 +131,7 @@ def _import_mitsuba(variant: str):
 
 
 class Mitsuba(Renderer):
+    __doc__ = __doc__  # the module docstring lists the parameters; `raybench renderers -v` prints it
     name = "mitsuba"
     capabilities = Capabilities(robust_watertight=False, counters=False, device="cpu",
                                 float64=False, exact_tmin=False)

@@ -42,6 +42,8 @@ Choices and reasons
 from __future__ import annotations
 
 import math
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numba as nb
@@ -259,16 +261,9 @@ def _merge(a, b):
 @nb.njit(cache=True)
 def _split_events(evk, side, newl, newr, any_new):
     """Events of one axis for the below/above child: kept in order, new (clipped) ones merged."""
-    nl = 0
-    nr = 0
-    for e in range(evk.shape[0]):
-        s_ = side[_key_tri(evk[e])]
-        if s_ == 1:
-            nl += 1
-        elif s_ == 2:
-            nr += 1
-    lk = np.empty(nl + newl.shape[0], np.uint64)
-    rk = np.empty(nr + newr.shape[0], np.uint64)
+    # one pass into upper-bound buffers (np.empty does not touch the memory)
+    lk = np.empty(evk.shape[0], np.uint64)
+    rk = np.empty(evk.shape[0], np.uint64)
     nl = 0
     nr = 0
     for e in range(evk.shape[0]):
@@ -280,14 +275,19 @@ def _split_events(evk, side, newl, newr, any_new):
             rk[nr] = evk[e]
             nr += 1
     if any_new:
-        lk = _merge(lk[:nl], np.sort(newl))
-        rk = _merge(rk[:nr], np.sort(newr))
-    return lk, rk
+        return _merge(lk[:nl], np.sort(newl)), _merge(rk[:nr], np.sort(newr))
+    return lk[:nl].copy(), rk[:nr].copy()
 
 
-@nb.njit(cache=True)
-def _build(tri, ev0, ev1, ev2, root_lo, root_hi, median, depth_limit, leaf_size, ct, ci, eb):
-    """Depth-first build straight into the flat layout. Returns (nodes, tri_index, stats)."""
+@nb.njit(cache=True, nogil=True)
+def _build(tri, ev0, ev1, ev2, m_node, root_lo, root_hi, root_depth, root_bad, median, depth_limit,
+           leaf_size, ct, ci, eb, cut_depth):
+    """Depth-first build straight into the flat layout. Returns (nodes, tri_index, stats, tasks).
+
+    With ``cut_depth`` >= 0, a node at that depth that would be split becomes a placeholder
+    (nodes[i] = (task id, 0xFFFFFFFF)) and its events, box and (depth, bad, n) are returned in
+    ``tasks`` so that the subtrees can be built in parallel and stitched in (see build_kdtree).
+    """
     m = tri.shape[0]
     scratch_f = np.zeros(1, np.float32)
     scratch_u = scratch_f.view(np.uint32)
@@ -312,6 +312,7 @@ def _build(tri, ev0, ev1, ev2, root_lo, root_hi, median, depth_limit, leaf_size,
     st_depth = np.empty(cap, np.int64)
     st_bad = np.empty(cap, np.int64)
     st_parent = np.empty(cap, np.int64)
+    st_n = np.empty(cap, np.int64)
     sp = 0
 
     cur0 = ev0
@@ -320,19 +321,25 @@ def _build(tri, ev0, ev1, ev2, root_lo, root_hi, median, depth_limit, leaf_size,
     box = np.empty(6, np.float32)
     box[0:3] = root_lo
     box[3:6] = root_hi
-    depth = 0
-    bad = 0
+    depth = root_depth
+    bad = root_bad
+    n = m_node
+    # (a dummy first entry types the lists; task ids start at 1)
+    task_ev = nb.typed.List()
+    task_ev.append(np.empty(0, np.uint64))
+    task_ev.append(np.empty(0, np.uint64))
+    task_ev.append(np.empty(0, np.uint64))
+    task_box = nb.typed.List()
+    task_box.append(np.empty(6, np.float32))
+    task_int = nb.typed.List()
+    task_int.append(np.zeros(3, np.int64))
     while True:
-        # triangles in this node: one start or planar event per triangle on axis 0
-        n = 0
-        for e in range(cur0.shape[0]):
-            if _key_type(cur0[e]) != _END:
-                n += 1
         make_leaf = depth >= depth_limit or n <= leaf_size
+        placeholder = depth == cut_depth and not make_leaf
         axis = -1
         split = np.float32(0.0)
         planar_below = False
-        if not make_leaf:
+        if not make_leaf and not placeholder:
             if median:
                 ext0 = box[3] - box[0]
                 ext1 = box[4] - box[1]
@@ -418,7 +425,17 @@ def _build(tri, ev0, ev1, ev2, root_lo, root_hi, median, depth_limit, leaf_size,
             if axis < 0:
                 make_leaf = True
 
-        if make_leaf:
+        if placeholder:
+            nodes = _grow_u32(nodes, n_nodes + 1)
+            nodes[n_nodes, 0] = np.uint32(len(task_box))
+            nodes[n_nodes, 1] = np.uint32(0xFFFFFFFF)
+            n_nodes += 1
+            task_ev.append(cur0)
+            task_ev.append(cur1)
+            task_ev.append(cur2)
+            task_box.append(box.copy())
+            task_int.append(np.array([depth, bad, n], np.int64))
+        elif make_leaf:
             nodes = _grow_u32(nodes, n_nodes + 1)
             index = _grow_i32(index, n_refs + n)
             nodes[n_nodes, 0] = np.uint32(n_refs)
@@ -435,6 +452,7 @@ def _build(tri, ev0, ev1, ev2, root_lo, root_hi, median, depth_limit, leaf_size,
                 n_empty += 1
             if depth > deepest:
                 deepest = depth
+        if placeholder or make_leaf:
             if sp == 0:
                 break
             sp -= 1
@@ -448,6 +466,7 @@ def _build(tri, ev0, ev1, ev2, root_lo, root_hi, median, depth_limit, leaf_size,
             depth = st_depth[sp]
             bad = st_bad[sp]
             parent = st_parent[sp]
+            n = st_n[sp]
             nodes[parent, 1] = nodes[parent, 1] | (np.uint32(n_nodes) << np.uint32(2))
             continue
 
@@ -470,23 +489,26 @@ def _build(tri, ev0, ev1, ev2, root_lo, root_hi, median, depth_limit, leaf_size,
                     side[t] = 1
                 else:
                     side[t] = 2
-        for e in range(ev.shape[0]):
-            key = ev[e]
-            if _key_type(key) != _END and side[_key_tri(key)] == 0:
-                n_both += 1
         # ---- child boxes
         lbox = box.copy()
         lbox[3 + axis] = split
         rbox = box.copy()
         rbox[axis] = split
-        # ---- new events of straddling triangles, clipped to each child
-        both = np.empty(n_both, np.int64)
-        j = 0
+        # ---- straddling triangles (one start or planar event per triangle)
+        both = np.empty(n, np.int64)
+        n_below = 0
+        n_above = 0
         for e in range(ev.shape[0]):
             key = ev[e]
-            if _key_type(key) != _END and side[_key_tri(key)] == 0:
-                both[j] = _key_tri(key)
-                j += 1
+            if _key_type(key) != _END:
+                s_ = side[_key_tri(key)]
+                if s_ == 0:
+                    both[n_both] = _key_tri(key)
+                    n_both += 1
+                elif s_ == 1:
+                    n_below += 1
+                else:
+                    n_above += 1
         newl = np.empty((3, 2 * n_both), np.uint64)
         newr = np.empty((3, 2 * n_both), np.uint64)
         cntl = np.zeros(3, np.int64)
@@ -532,6 +554,7 @@ def _build(tri, ev0, ev1, ev2, root_lo, root_hi, median, depth_limit, leaf_size,
         st_depth[sp] = depth + 1
         st_bad[sp] = bad
         st_parent[sp] = n_nodes
+        st_n[sp] = n_above + n_both
         sp += 1
         n_nodes += 1
         cur0 = l0
@@ -539,9 +562,10 @@ def _build(tri, ev0, ev1, ev2, root_lo, root_hi, median, depth_limit, leaf_size,
         cur2 = l2
         box[:] = lbox
         depth += 1
+        n = n_below + n_both
 
     stats = np.array([n_leaves, n_empty, deepest], np.int64)
-    return nodes[:n_nodes].copy(), index[:n_refs].copy(), stats
+    return nodes[:n_nodes].copy(), index[:n_refs].copy(), stats, task_ev, task_box, task_int
 
 
 def _root_events(tlo: np.ndarray, thi: np.ndarray, axis: int) -> np.ndarray:
@@ -562,6 +586,53 @@ def _root_events(tlo: np.ndarray, thi: np.ndarray, axis: int) -> np.ndarray:
     ev = np.concatenate(parts)
     ev.sort()
     return ev
+
+
+PARALLEL_MIN_TRIANGLES = 50_000
+
+
+def _build_threads() -> int:
+    return max(1, min(nb.get_num_threads(), os.cpu_count() or 1))
+
+
+def _stitch(top_nodes, top_index, top_stats, subs):
+    """Replace the placeholders of the top tree by the subtrees, keeping depth-first order."""
+    placeholder = top_nodes[:, 1] == np.uint32(0xFFFFFFFF)
+    # new position of every top node = old position + nodes inserted before it by subtrees
+    sizes = np.zeros(len(top_nodes), np.int64)
+    sizes[placeholder] = [len(subs[int(t) - 1][0]) - 1 for t in top_nodes[placeholder, 0]]
+    shift = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    newpos = np.arange(len(top_nodes)) + shift
+    parts_index = []
+    n_refs = 0
+    out = top_nodes.copy()
+    interior = ((top_nodes[:, 1] & 3) != LEAF) & ~placeholder
+    above = (top_nodes[interior, 1] >> 2).astype(np.int64)
+    out[interior, 1] = (top_nodes[interior, 1] & 3) | (newpos[above] << 2).astype(np.uint32)
+    leaves, empty, deepest = (int(x) for x in top_stats)
+    pieces = []
+    for i in range(len(top_nodes)):
+        if not placeholder[i]:
+            if (out[i, 1] & 3) == LEAF:  # refs laid out in depth-first order, as a serial build
+                start, count = int(out[i, 0]), int(out[i, 1] >> 2)
+                parts_index.append(top_index[start:start + count])
+                out[i, 0] = n_refs
+                n_refs += count
+            pieces.append(out[i:i + 1])
+            continue
+        sub_nodes, sub_index, sub_stats = subs[int(top_nodes[i, 0]) - 1]
+        sub_nodes = sub_nodes.copy()
+        leaf = (sub_nodes[:, 1] & 3) == LEAF
+        sub_nodes[leaf, 0] += np.uint32(n_refs)
+        sub_nodes[~leaf, 1] += np.uint32(newpos[i] << 2)
+        pieces.append(sub_nodes)
+        parts_index.append(sub_index)
+        n_refs += len(sub_index)
+        leaves += int(sub_stats[0])
+        empty += int(sub_stats[1])
+        deepest = max(deepest, int(sub_stats[2]))
+    return (np.ascontiguousarray(np.concatenate(pieces)), np.concatenate(parts_index + [np.zeros(0, np.int32)]).astype(np.int32),
+            np.array([leaves, empty, deepest], np.int64))
 
 
 def build_kdtree(
@@ -603,10 +674,26 @@ def build_kdtree(
     lo = (tlo.min(axis=0) if m else np.zeros(3)).astype(np.float32)
     hi = (thi.max(axis=0) if m else np.zeros(3)).astype(np.float32)
     evs = [_root_events(tlo, thi, k) for k in range(3)]
-    nodes, index, stats = _build(
-        np.ascontiguousarray(tri, np.float32), evs[0], evs[1], evs[2], lo, hi, split == "median",
-        depth_limit, int(leaf_size), float(traversal_cost), float(intersection_cost), float(empty_bonus),
-    )
+    tri32 = np.ascontiguousarray(tri, np.float32)
+    costs = (float(traversal_cost), float(intersection_cost), float(empty_bonus))
+    median = split == "median"
+    threads = _build_threads() if m >= PARALLEL_MIN_TRIANGLES else 1
+    # The top levels are built first, down to depth cut; the subtrees below are independent and
+    # are built on `threads` threads (the numba builder releases the GIL), then stitched in.
+    cut = -1 if threads == 1 else max(1, int(math.ceil(math.log2(2 * threads))))
+    nodes, index, stats, t_ev, t_box, t_int = _build(
+        tri32, evs[0], evs[1], evs[2], m, lo, hi, 0, 0, median, depth_limit, int(leaf_size),
+        *costs, cut)
+    del evs
+    if len(t_box) > 1:
+        def sub(k):
+            d, bad, n = (int(x) for x in t_int[k])
+            return _build(tri32, t_ev[3 * k], t_ev[3 * k + 1], t_ev[3 * k + 2], n, t_box[k][0:3].copy(),
+                          t_box[k][3:6].copy(), d, bad, median, depth_limit, int(leaf_size), *costs, -1)[:3]
+
+        with ThreadPoolExecutor(max_workers=threads) as pool:
+            subs = list(pool.map(sub, range(1, len(t_box))))
+        nodes, index, stats = _stitch(nodes, index, stats, subs)
     n_leaves, n_empty, deepest = (int(x) for x in stats)
     return FlatKdTree(
         nodes=nodes, tri_index=index, lo=lo, hi=hi, max_depth=deepest,

@@ -425,3 +425,19 @@ def test_kd_rejects_bad_input():
         build_kdtree(np.array([[0, 0, 0], [1, 0, np.nan], [0, 1, 0]]), [[0, 1, 2]])
     with pytest.raises(UserError, match="split"):
         KdCpu(split="spatial")
+
+
+def test_kd_parallel_subtree_build_equals_serial(monkeypatch):
+    import renderers._kdtree as kdtree
+
+    scene = soup(3000)
+    for split in ("median", "sah"):
+        monkeypatch.setattr(kdtree, "PARALLEL_MIN_TRIANGLES", 10**9)
+        serial = build_kdtree(scene.vertices, scene.faces, split=split)
+        monkeypatch.setattr(kdtree, "PARALLEL_MIN_TRIANGLES", 0)
+        monkeypatch.setattr(kdtree, "_build_threads", lambda: 3)  # 3 → cut at depth 3: 8 subtrees
+        parallel = build_kdtree(scene.vertices, scene.faces, split=split)
+        np.testing.assert_array_equal(serial.nodes, parallel.nodes)
+        np.testing.assert_array_equal(serial.tri_index, parallel.tri_index)
+        assert (serial.max_depth, serial.n_leaves, serial.n_empty_leaves) == (
+            parallel.max_depth, parallel.n_leaves, parallel.n_empty_leaves)

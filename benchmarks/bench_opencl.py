@@ -17,7 +17,7 @@ Choices and reasons:
   subset of the rays, reported as such (``rays`` in its row), and its Mrays/s is over that subset.
 - Agreement: at the smallest size both lists share, ``opencl-kd`` against ``kd-cpu`` (hit mismatch, prim
   mismatch, max relative t difference on common hits), when both ran.
-- ``--json PATH`` writes every row plus the device facts.
+- ``--json PATH`` writes every row plus the device facts; ``--markdown PATH`` a short write-up.
 """
 from __future__ import annotations
 
@@ -152,6 +152,7 @@ def main(argv=None) -> int:
     ap.add_argument("--wg-sweep", default="", help="comma-separated work-group sizes to try for "
                     "opencl-kd at the largest size (e.g. 32,64,128,256)")
     ap.add_argument("--json", default=None, help="write results here")
+    ap.add_argument("--markdown", default=None, help="write a short write-up (for reports/) here")
     args = ap.parse_args(argv)
 
     mesh = Path(args.mesh) if args.mesh else next((p for p in MESH_CANDIDATES if p.exists()), None)
@@ -255,11 +256,50 @@ def main(argv=None) -> int:
     out["ratios"] = ratios
     for k, v in ratios.items():
         print(f"ratio {k}: {v:.2f}x", flush=True)
+    out["command"] = " ".join([Path(sys.executable).name, *sys.argv])
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(out, indent=1, default=str))
         print(f"wrote {args.json}", flush=True)
+    if args.markdown:
+        Path(args.markdown).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.markdown).write_text(markdown(out))
+        print(f"wrote {args.markdown}", flush=True)
     return 0
+
+
+def markdown(out: dict) -> str:
+    """A short write-up of one run (for reports/): devices, a throughput table, ratios, agreement."""
+    lines = [f"# OpenCL renderers on {out['mesh'].split('/')[-1]} ({out['triangles']} triangles)", "",
+             f"Command: `{out.get('command', '')}`  ", f"Host: {out['host']}, Python {out['python']}  ",
+             "OpenCL devices: " + ("; ".join(out["opencl_devices"]) or "none") + "  ",
+             f"ICD: {out['icd'] or 'registered by the system'}", ""]
+    for name, b in out["builds"].items():
+        ex = b.get("extra", {})
+        facts = ", ".join(f"{k} {ex[k]}" for k in ("device", "driver_version", "compute_units", "opencl_version",
+                                                      "variant", "work_group_size", "stack_size") if k in ex)
+        lines.append(f"- **{name}**: build {b['build_wall_s']:.2f} s (compile {b.get('compile_s')}, "
+                     f"upload {ex.get('upload_s')}), depth {b.get('max_depth')}; {facts}")
+        if "kernel" in ex:
+            lines.append(f"  - kernel: {ex['kernel']}")
+    lines += ["", "| renderer | rays | Mrays/s (intersect wall) | Mrays/s (kernel only) | ms |", "|---|---:|---:|---:|---:|"]
+    for r in out["rows"]:
+        k = f"{r['kernel_mrays_per_s']:.4g}" if "kernel_mrays_per_s" in r else ""
+        note = " (subset)" if r.get("subset") else ""
+        lines.append(f"| {r['renderer']} @ {r['size']}² | {r['rays']}{note} | {r['mrays_per_s']:.4g} | {k} | "
+                     f"{r['intersect_s'] * 1e3:.2f} |")
+    if out.get("wg_sweep"):
+        lines += ["", "Work-group sweep (opencl-kd): " + ", ".join(
+            f"{r['work_group_size']}: {r['mrays_per_s']:.1f} ({r.get('kernel_mrays_per_s', 0):.1f} kernel)"
+            for r in out["wg_sweep"])]
+    if out.get("opencl_kd_counters"):
+        lines += ["", f"opencl-kd counters: {out['opencl_kd_counters']}"]
+    lines += ["", "Ratios: " + (", ".join(f"{k} {v:.2f}x" for k, v in out["ratios"].items()) or "none")]
+    for k, v in out["agreement"].items():
+        lines.append(f"Agreement {k}: {v}")
+    for k, v in out["errors"].items():
+        lines.append(f"Error {k}: {v}")
+    return "\n".join(lines) + "\n"
 
 
 if __name__ == "__main__":

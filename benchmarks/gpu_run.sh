@@ -10,7 +10,7 @@
 # set by the caller; raybench itself is not installed there, so the repo root is put on
 # PYTHONPATH here and the benchmark imports renderer classes directly (no entry points).
 # renderers/_opencl.py registers libnvidia-opencl.so.1 with the ICD loader itself (and says so).
-# Writes "$OUT/gpu_results.json" when OUT is set. Budget: about 5 minutes.
+# Writes "$OUT/gpu_results.json" and a short write-up "$OUT/gpu_results.md" when OUT is set. Budget: about 5 minutes.
 # Environment: PYTHON (default python3), SIZES (default 512,1024,2048), RENDERERS,
 # BRUTE_RAYS (default 65536), DEVICE (default gpu), CPU_SIZES (default 512),
 # WG_SWEEP (opencl-kd work-group sizes tried at the largest size; default 32,64,128,256).
@@ -47,7 +47,9 @@ EOF
 renderers=${RENDERERS:-opencl-kd,opencl,mitsuba,kd-cpu}
 if [ ! -f renderers/mitsuba.py ]; then renderers=${renderers//mitsuba,/}; fi
 json_args=()
-if [ -n "${OUT:-}" ]; then mkdir -p "$OUT"; json_args=(--json "$OUT/gpu_results.json"); fi
+if [ -n "${OUT:-}" ]; then
+  mkdir -p "$OUT"; json_args=(--json "$OUT/gpu_results.json" --markdown "$OUT/gpu_results.md")
+fi
 echo "== benchmark ($renderers) on $mesh"
 timeout 280 $PY benchmarks/bench_opencl.py --mesh "$mesh" --sizes "${SIZES:-512,1024,2048}" \
   --cpu-sizes "${CPU_SIZES:-512}" --renderers "$renderers" --device "${DEVICE:-gpu}" --repeats 5 \

@@ -478,11 +478,12 @@ class OpenCLRenderer(Renderer):
                                         None if self._local is None else (self._local,))
         ev.wait()
         t2 = time.perf_counter()
-        results = []
+        results, evs = [], []
         for (name, dt), b in zip(outputs, out_bufs):
             host = np.empty(n, dt)
-            cl.enqueue_copy(q, host, b, is_blocking=True)
+            evs.append(cl.enqueue_copy(q, host, b, is_blocking=False))  # one sync for all
             results.append(host)
+        cl.wait_for_events(evs)
         t3 = time.perf_counter()
         try:
             kernel_event_s = (ev.profile.end - ev.profile.start) * 1e-9

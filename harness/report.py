@@ -28,6 +28,7 @@ Choices and reasons:
 from __future__ import annotations
 
 import datetime as _dt
+import html
 import json
 import math
 import re
@@ -150,8 +151,12 @@ def prepare(frames: list[pd.DataFrame], runs: dict[str, dict]) -> tuple[pd.DataF
     run_machine = {rid: str(r.get("label") or "") for rid, r in runs.items()}
     machine = df["machine"].astype(object)
     missing = machine.isna() | (machine.astype(str) == "")
-    machine[missing] = df.loc[missing, "run_id"].map(run_machine).fillna("unknown machine")
-    df["machine_key"] = machine.astype(str)
+    machine[missing] = df.loc[missing, "run_id"].map(lambda r: run_machine.get(r) or "unknown machine")
+    # The machine column names the CPU only; two hosts with the same CPU but different GPUs are
+    # different machines, so the key also carries the run's non-CPU OpenCL devices.
+    run_accel = {rid: " + ".join(_accelerators(r)) for rid, r in runs.items()}
+    accel_of_row = df["run_id"].map(lambda r: run_accel.get(r, ""))
+    df["machine_key"] = [m if not a else f"{m} + {a}" for m, a in zip(machine.astype(str), accel_of_row)]
 
     machines: dict[str, Machine] = {}
     for key, grp in df.groupby("machine_key", sort=False):
@@ -159,8 +164,7 @@ def prepare(frames: list[pd.DataFrame], runs: dict[str, dict]) -> tuple[pd.DataF
         cpu = next((r["cpu_model"] for r in m_runs if r.get("cpu_model")), "unknown")
         cores = next((str(r["cores"]) for r in m_runs if r.get("cores")), "")
         accel = list(dict.fromkeys(a for r in m_runs for a in _accelerators(r)))
-        label = key + (" + " + " + ".join(accel) if accel else "")
-        machines[key] = Machine(key, label, cpu, cores, accel, next((r.get("os", "") for r in m_runs), ""), m_runs)
+        machines[key] = Machine(key, key, cpu, cores, accel, next((r.get("os", "") for r in m_runs), ""), m_runs)
     df["machine_label"] = df["machine_key"].map(lambda k: machines[k].label)
 
     # Several runs of one cell on one machine: keep the latest row (stores are in run order).
@@ -610,11 +614,13 @@ def render_markdown(ctx: dict) -> str:
         out += [f"### {grid['title']}", ""]
         heads, imgs, flips = [], [], []
         for tile in grid["tiles"]:
+            alt = html.escape(tile["label"], quote=True)
             heads.append(_md_escape(tile["label"] + (" (reference)" if tile["reference"] else "")))
-            imgs.append(f"![{_md_escape(tile['label'])}]({tile['image']})" if tile["image"]
+            # <img width> keeps a row of 512-pixel tiles readable on GitHub (Markdown has no size).
+            imgs.append(f'<img src="{tile["image"]}" width="160" alt="{alt}">' if tile["image"]
                         else _md_escape(f"{tile['status']}: {tile['error']}" if tile["status"] != OK else "no image"))
-            flips.append(f"![FLIP {_md_escape(tile['label'])}]({tile['flip']}) {tile['stats']}" if tile["flip"]
-                         else _md_escape(tile["stats"] or "–"))
+            flips.append(f'<img src="{tile["flip"]}" width="160" alt="FLIP {alt}"><br>{tile["stats"]}'
+                         if tile["flip"] else _md_escape(tile["stats"] or "–"))
         if heads:
             out += ["| " + " | ".join(heads) + " |", "|" + "---|" * len(heads), "| " + " | ".join(imgs) + " |",
                     "| " + " | ".join(flips) + " |", ""]

@@ -50,7 +50,8 @@ SCENES = [("cornell", 36), ("dragon_res4", 11_102), ("blob-100000", 100_000)]
 
 
 def make_store(root: Path, machine: str = "Test CPU x2", run_id: str = "run1", speed: float = 1.0,
-               cpu_model: str = "Test CPU 9000", scenes=SCENES, depths=range(1, 16)) -> Path:
+               cpu_model: str = "Test CPU 9000", scenes=SCENES, depths=range(1, 16),
+               opencl_devices=()) -> Path:
     """A store with every status, a kd-cpu max_depth sweep and a naive renderer whose trace time
     is exactly proportional to N (so its fitted slope is 1)."""
     rows, seed = [], abs(hash((machine, run_id))) % 10_000 * 100
@@ -77,7 +78,7 @@ def make_store(root: Path, machine: str = "Test CPU x2", run_id: str = "run1", s
     results.append(root, rows)
     results.write_run(root, run_id, {"label": machine, "cpu_model": cpu_model, "cores": 2,
                                      "os": "Linux-test", "packages": {"numpy": np.__version__},
-                                     "git_commit": "abc123", "opencl_devices": [],
+                                     "git_commit": "abc123", "opencl_devices": list(opencl_devices),
                                      "suite": "synthetic", "suite_hash": "deadbeef"})
     return root
 
@@ -169,6 +170,19 @@ def test_merged_stores_from_two_machines_get_one_column_group_each(tmp_path):
     assert "Alpha CPU" in md and "Beta CPU" in md
 
 
+def test_same_cpu_with_a_gpu_is_another_machine_named_by_its_gpu(tmp_path):
+    small = dict(scenes=SCENES[:1], depths=range(1, 2))
+    a = make_store(tmp_path / "a", machine="Xeon x16", run_id="ra",
+                   opencl_devices=["Portable Computing Language: cpu-haswell-Xeon"], **small)
+    b = make_store(tmp_path / "b", machine="Xeon x16", run_id="rb", speed=0.1,
+                   opencl_devices=["Portable Computing Language: cpu-haswell-Xeon",
+                                   "NVIDIA CUDA: NVIDIA H100 80GB HBM3"], **small)
+    report.build_report([a, b], tmp_path / "out")
+    md = (tmp_path / "out" / "README.md").read_text(encoding="utf-8")
+    header = md.split("### Speed, memory and work per ray")[1].split("###")[0].splitlines()[4]
+    assert "| Xeon x16 · Mrays/s |" in header and "| Xeon x16 + NVIDIA H100 80GB HBM3 · Mrays/s |" in header
+
+
 def test_missing_store_is_a_one_line_user_error(tmp_path):
     with pytest.raises(UserError, match=r"no cells\.parquet found; run raybench run <suite> first"):
         report.build_report([tmp_path / "nothing"], tmp_path / "out")
@@ -196,7 +210,9 @@ def test_html_is_self_contained(one_report):
         assert not re.match(r"[a-z]+:", ref) and not ref.startswith("/"), ref
         assert (index.parent / ref).is_file(), ref
     assert "http://" not in html and "https://" not in html
-    for ref in re.findall(r"\]\(([^)]+)\)", md):
+    md_refs = re.findall(r"\]\(([^)]+)\)", md) + re.findall(r'<img src="([^"]+)"', md)
+    assert any("images/" in r for r in md_refs) and any("charts/" in r for r in md_refs)
+    for ref in md_refs:
         assert (index.parent / ref).is_file(), ref
 
 

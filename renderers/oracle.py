@@ -274,13 +274,19 @@ def _build_bvh(tlo, thi, cen, leaf_size):
 
 
 @nb.njit(inline="always", cache=True, error_model="numpy")
-def _slab(box_lo, box_hi, node, o, inv, pad, t0, t1):
+def _slab(box_lo, box_hi, node, ox, oy, oz, ix, iy, iz, pad, t0, t1):
     """Conservative ray/box overlap of the padded box with [t0, t1]; returns (overlap, tnear)."""
     tn = t0
     tf = t1
     for k in range(3):
-        a = (box_lo[node, k] - pad - o[k]) * inv[k]
-        b = (box_hi[node, k] + pad - o[k]) * inv[k]
+        if k == 0:
+            o, inv = ox, ix
+        elif k == 1:
+            o, inv = oy, iy
+        else:
+            o, inv = oz, iz
+        a = (box_lo[node, k] - pad - o) * inv
+        b = (box_hi[node, k] + pad - o) * inv
         # NaN (0 * inf: origin on the padded plane with a zero component) never prunes.
         if a != a or b != b:
             continue
@@ -295,11 +301,20 @@ def _slab(box_lo, box_hi, node, o, inv, pad, t0, t1):
     return tn <= tf, tn
 
 
+@nb.njit(inline="always", cache=True, error_model="numpy")
+def _recip(x):
+    # 1/±0 is ±inf, which is what the slab test wants.
+    if x != 0.0:
+        return 1.0 / x
+    return -np.inf if np.signbit(x) else np.inf
+
+
 @nb.njit(parallel=True, cache=True, error_model="numpy")
 def _bvh_trace(o, d, tmin, tmax, tri, box_lo, box_hi, first, count, order, scale, any_hit,
                out_t, out_prim, out_u, out_v, out_occ):
     n = o.shape[0]
     for r in nb.prange(n):
+        stack = np.empty(_STACK, np.int64)
         ox = np.float64(o[r, 0])
         oy = np.float64(o[r, 1])
         oz = np.float64(o[r, 2])
@@ -315,19 +330,12 @@ def _bvh_trace(o, d, tmin, tmax, tri, box_lo, box_hi, first, count, order, scale
         if ok:
             lo_t = np.float64(tmin[r])
             hi_t = np.float64(tmax[r])
-            orig = np.empty(3)
-            orig[0] = ox
-            orig[1] = oy
-            orig[2] = oz
-            inv = np.empty(3)
-            # 1/±0 is ±inf, which is what the slab test wants.
-            inv[0] = 1.0 / dx if dx != 0.0 else (np.inf if not np.signbit(dx) else -np.inf)
-            inv[1] = 1.0 / dy if dy != 0.0 else (np.inf if not np.signbit(dy) else -np.inf)
-            inv[2] = 1.0 / dz if dz != 0.0 else (np.inf if not np.signbit(dz) else -np.inf)
+            ix = _recip(dx)
+            iy = _recip(dy)
+            iz = _recip(dz)
             pad = _PAD_REL * (scale + max(abs(ox), abs(oy), abs(oz)))
-            stack = np.empty(_STACK, np.int64)
             sp = 0
-            hit0, _tn = _slab(box_lo, box_hi, 0, orig, inv, pad, lo_t, hi_t)
+            hit0, _tn = _slab(box_lo, box_hi, 0, ox, oy, oz, ix, iy, iz, pad, lo_t, hi_t)
             if hit0 and first.shape[0] > 0:
                 stack[0] = 0
                 sp = 1
@@ -356,8 +364,8 @@ def _bvh_trace(o, d, tmin, tmax, tri, box_lo, box_hi, first, count, order, scale
                 c0 = first[node]
                 c1 = c0 + 1
                 limit = min(hi_t, best_t)
-                h0, n0 = _slab(box_lo, box_hi, c0, orig, inv, pad, lo_t, limit)
-                h1, n1 = _slab(box_lo, box_hi, c1, orig, inv, pad, lo_t, limit)
+                h0, n0 = _slab(box_lo, box_hi, c0, ox, oy, oz, ix, iy, iz, pad, lo_t, limit)
+                h1, n1 = _slab(box_lo, box_hi, c1, ox, oy, oz, ix, iy, iz, pad, lo_t, limit)
                 if h0 and h1:
                     if n0 <= n1:
                         stack[sp] = c1

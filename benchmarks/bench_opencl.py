@@ -169,9 +169,13 @@ def main(argv=None) -> int:
     out = {"mesh": str(mesh), "triangles": int(scene.n_triangles), "host": platform.node(),
            "python": sys.version.split()[0], "builds": {}, "rows": [], "agreement": {}, "errors": {}}
 
-    import renderers._opencl as ocl
-    out["opencl_devices"] = [ocl.device_label(p, d) for p, d in ocl.all_devices()]
-    out["icd"] = ocl.ICD_NOTE
+    try:
+        import renderers._opencl as ocl
+        out["opencl_devices"] = [ocl.device_label(p, d) for p, d in ocl.all_devices()]
+        out["icd"] = ocl.ICD_NOTE
+    except Exception as exc:  # no pyopencl here: the other renderers still run
+        out["opencl_devices"], out["icd"] = [], None
+        out["errors"]["opencl"] = f"{type(exc).__name__}: {exc}"
     print("OpenCL devices:", "; ".join(out["opencl_devices"]) or "none", flush=True)
 
     rays_by_size = {s: primary_rays(scene.camera.with_resolution(s, s)) for s in sorted(set(sizes) | set(cpu_sizes))}

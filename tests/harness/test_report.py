@@ -60,7 +60,8 @@ def make_store(root: Path, machine: str = "Test CPU x2", run_id: str = "run1", s
         rows.append(_ok(run_id, machine, scene, n, "oracle", {}, 2e-7 * n * speed, root, seed, role="reference"))
         rows.append(_ok(run_id, machine, scene, n, "naive", {}, 1e-7 * n * speed, root, seed + 1))
         rows.append(_ok(run_id, machine, scene, n, "embree", {}, 1e-4 * np.log2(n + 1) * speed, root, seed + 2,
-                        hit_mismatch=2, flip_mean=0.002))
+                        hit_mismatch=2, flip_mean=0.002, device="embreex 4.4",
+                        notes="counters unsupported: nodes_per_ray is null"))
         for depth in depths:
             t = 1e-3 * (1 + (depth - 8) ** 2 / 10) * speed * np.log10(n + 10)
             rows.append(_ok(run_id, machine, scene, n, "kd-cpu", {"split": "median", "max_depth": depth},
@@ -112,6 +113,13 @@ def test_report_shows_every_status_with_its_error(one_report):
         assert text in html, text
         assert text in md, text
     assert "Cells that did not run ok (6)" in md  # 3 unavailable + failed + timeout + skipped
+
+
+def test_report_shows_cell_notes_and_devices(one_report):
+    _, html, md = one_report
+    assert "note: counters unsupported: nodes_per_ray is null" in md and "counters unsupported" in html
+    devices = md.split("### Where each renderer ran")[1].split("###")[0]
+    assert re.search(r"^\| embree \| embreex 4\.4 \|", devices, re.M), devices
 
 
 def test_report_puts_paper_numbers_beside_ours(one_report):

@@ -73,9 +73,9 @@ def test_every_image_loads_in_chromium(rendered):
 def test_tables_are_present_in_chromium(rendered):
     _, _, dom = rendered
     for tid in ("machines", "versions", "table1-kd-cpu", "table2", "main", "agreement", "problems",
-                "slopes-trace", "slopes-build"):
+                "slopes-trace", "slopes-build", "devices"):
         assert f'data-table="{tid}"' in dom, tid
-    assert dom.count("<table") >= 9
+    assert dom.count("<table") >= 10
 
 
 def test_screenshot_renders(rendered):

@@ -76,8 +76,11 @@ def get_scene(spec: dict):
     """The cell's scene, from the per-scene cache when a previous cell built it."""
     cache = Path(spec["scene_cache"])
     if cache.exists():
-        with open(cache, "rb") as fh:
-            return pickle.load(fh)
+        try:
+            with open(cache, "rb") as fh:
+                return pickle.load(fh)
+        except Exception:  # written by an older raybench (changed Scene class): rebuild it
+            cache.unlink(missing_ok=True)
     from scenes import library
 
     b = spec["scene"]

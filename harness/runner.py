@@ -332,6 +332,9 @@ def run(suite: cfg.Suite, output: str | Path | None = None, resume: bool = False
         for cell in todo:
             progress.cell_started(cell)
             row = _run_one(cell, suite, store, run_id, mach["label"], avail_cache, triangles, registry)
+            if cell.role == "reference" and row["status"] != "ok":
+                # Never let later cells compare against reference data of an earlier run.
+                _ref_cache(store, cell, suite).unlink(missing_ok=True)
             results.append(store, [row])
             rows.append(row)
             counts[row["status"]] = counts.get(row["status"], 0) + 1
@@ -383,7 +386,7 @@ def _run_one(cell: Cell, suite: cfg.Suite, store: Path, run_id: str, machine_lab
     spec = {
         "cell_id": cell.cell_id, "role": cell.role, "store": str(store.resolve()),
         "scene": cell.scene.build, "scene_cache": str((cache / "scene.pkl").resolve()),
-        "ref_cache": str((cache / "reference.npz").resolve()),
+        "ref_cache": str(_ref_cache(store, cell, suite)),
         "width": suite.rays.primary.width, "height": suite.rays.primary.height,
         "shadow": suite.rays.shadow, "offset": suite.rays.offset,
         "renderer": cell.renderer, "params": cell.params, "repeats": suite.repeats, "warmup": suite.warmup,
@@ -392,6 +395,10 @@ def _run_one(cell: Cell, suite: cfg.Suite, store: Path, run_id: str, machine_lab
     out = run_cell_process(spec, cell.timeout_s or suite.timeout_s)
     row.update(out)
     return row
+
+
+def _ref_cache(store: Path, cell: Cell, suite: cfg.Suite) -> Path:
+    return (store / "cache" / cell.scene.key / f"reference-{suite.reference}.npz").resolve()
 
 
 def list_cells(plan: Plan) -> list[dict]:

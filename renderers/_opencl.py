@@ -14,7 +14,8 @@ Choices and reasons:
   ``OCL_ICD_VENDORS`` (seen with ``OCL_ICD_DEBUG=7``); ``pocl-binary-distribution`` itself is an
   empty marker package. Linking that ``pocl.icd`` too would list PoCL twice. The fix-up says
   what it did on stderr (one line) and in ``BuildInfo.extra["icd"]``; set
-  ``RAYBENCH_OPENCL_ICD_FIXUP=0`` to turn it off.
+  ``RAYBENCH_OPENCL_ICD_FIXUP=0`` to turn it off, ``RAYBENCH_NVIDIA_OPENCL_LIB`` to name the
+  library when it is somewhere unusual.
 - Device selection (``device`` parameter): ``auto`` = the first GPU of any platform, else the
   first CPU device (PoCL); ``gpu``/``cpu`` = the first device of that type; anything else is a
   case-insensitive substring of the device or platform name. No match is a UserError that lists
@@ -63,9 +64,12 @@ ICD_MARKER = "RAYBENCH_WROTE_THIS"
 def find_nvidia_opencl_lib(search_dirs=NVIDIA_LIB_DIRS, ldconfig_output: str | None = None) -> str | None:
     """Absolute path of ``libnvidia-opencl.so.1``, or None.
 
-    Looks in ``ldconfig -p`` first (``ldconfig_output`` replaces running it, for tests), then in
-    ``search_dirs``.
+    ``RAYBENCH_NVIDIA_OPENCL_LIB`` (a driver in an unusual place) wins if it names a file; then
+    ``ldconfig -p`` (``ldconfig_output`` replaces running it, for tests), then ``search_dirs``.
     """
+    forced = os.environ.get("RAYBENCH_NVIDIA_OPENCL_LIB", "")
+    if forced and os.path.isfile(forced):
+        return forced
     if ldconfig_output is None:
         try:
             ldconfig_output = subprocess.run(["ldconfig", "-p"], capture_output=True, text=True,

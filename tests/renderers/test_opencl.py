@@ -4,6 +4,8 @@ with a numpy brute force (the contract rules themselves live in tests/conformanc
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -147,6 +149,25 @@ def test_icd_fixup_can_be_turned_off(tmp_path):
     env = {"RAYBENCH_OPENCL_ICD_FIXUP": "0"}
     assert ocl.setup_nvidia_icd(env=env, lib_path="/x/libnvidia-opencl.so.1", folder=tmp_path) is None
     assert "OCL_ICD_VENDORS" not in env
+
+
+def test_icd_fixup_runs_at_import_and_keeps_pocl_visible(tmp_path):
+    """The whole import-time path in a fresh process: a stand-in (empty) NVIDIA library is
+    registered before pyopencl's first platform query, said on stderr, and the bundled PoCL
+    stays visible (the loader skips the library it cannot load)."""
+    lib = tmp_path / ocl.NVIDIA_LIB
+    lib.write_bytes(b"")
+    env = {k: v for k, v in os.environ.items() if k != "OCL_ICD_VENDORS"}
+    env.update(RAYBENCH_NVIDIA_OPENCL_LIB=str(lib), XDG_CACHE_HOME=str(tmp_path / "cache"))
+    code = ("import os, renderers._opencl as o; print(o.ICD_NOTE); print(os.environ['OCL_ICD_VENDORS']); "
+            "print(len(o.all_devices()))")
+    proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    note, vendors, n_devices = proc.stdout.split("\n")[:3]
+    folder = tmp_path / "cache" / "raybench" / "opencl-vendors"
+    assert note == f"wrote {folder / 'nvidia.icd'} naming {lib}" and vendors == str(folder)
+    assert f"raybench opencl: {note}" in proc.stderr
+    assert int(n_devices) == len(ocl.all_devices())
 
 
 def test_find_nvidia_lib_reads_ldconfig_then_folders(tmp_path):

@@ -308,8 +308,16 @@ def _order_variants(df: pd.DataFrame) -> list[str]:
 
 
 def _scene_title(scene: str, df: pd.DataFrame) -> str:
-    tri = df.loc[df["scene"] == scene, "triangles"].dropna()
-    return f"{scene} ({int(tri.iloc[0]):,} tris)" if len(tri) else scene
+    """'dragon-tiny (11,102 tris)'; a scene whose mesh file was absent says what replaced it, so
+    a procedural stand-in is never read as the paper's dragon."""
+    rows = df[df["scene"] == scene]
+    tri = rows["triangles"].dropna()
+    title = f"{scene} ({int(tri.iloc[0]):,} tris)" if len(tri) else scene
+    sources = rows["scene_source"].dropna().astype(str) if "scene_source" in rows else pd.Series(dtype=str)
+    fallback = [src for src in dict.fromkeys(sources) if src.startswith("fallback:")]
+    if fallback:
+        title += f" [stand-in: {fallback[0].split(':', 1)[1]}]"
+    return title
 
 
 def table1(df: pd.DataFrame, machines: dict[str, Machine], notes: _Footnotes) -> list[Table]:

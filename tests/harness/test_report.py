@@ -259,3 +259,11 @@ def test_paper_tables_are_transcribed_completely():
     assert set(paper_data.TABLE2_MS) == set(paper_data.RENDERER_ROWS.values())
     assert paper_data.TABLE2_MS["Naive"]["Medium Dragon"] is None
     assert paper_data.TABLE2_MS["GPU + KD-tree"]["Large Dragon"] == 10234.0
+
+
+def test_stand_in_scene_is_labelled_as_such(tmp_path):
+    store = tmp_path / "s"
+    results.append(store, [_ok("r", "M x1", "dragon-large", 871_414, "naive", {}, 1.0, store, 7,
+                               scene_source="fallback:blob")])
+    md = report.build_report([store], tmp_path / "out").with_name("README.md").read_text(encoding="utf-8")
+    assert "dragon-large (871,414 tris) [stand-in: blob] ≙ Large Dragon" in md

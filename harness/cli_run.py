@@ -1,6 +1,6 @@
 """``raybench run | list | show``: the main job and its two companions.
 
-    raybench run CONFIG [-o OUT] [--resume] [-q] [--scene S] [--renderer R]
+    raybench run [CONFIG] [-o OUT] [--resume] [-q] [--scene S] [--renderer R]
     raybench list CONFIG                       the expanded cell matrix and its size, nothing run
     raybench show RESULTS [--format table|csv|json] [--all] [--columns a,b,...]
 
@@ -197,7 +197,8 @@ def cmd_show(args) -> int:
 
 def register(subparsers) -> None:
     s = subparsers.add_parser("run", help="run a suite: every cell in its own process, rows to the store")
-    s.add_argument("config", type=Path, help="suite YAML (e.g. configs/quick.yaml)")
+    s.add_argument("config", type=Path, nargs="?", default=Path("configs/quick.yaml"),
+                   help="suite YAML (default: configs/quick.yaml, the main job)")
     s.add_argument("-o", "--output", help="store folder (default: the suite's output, else results/<suite>)")
     s.add_argument("--resume", action="store_true", help="skip cells that already have a row in the store")
     s.add_argument("-q", "--quiet", action="store_true", help="one plain line per cell (CI logs)")

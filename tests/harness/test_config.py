@@ -162,3 +162,37 @@ def test_bundled_suites_validate(name):
         pytest.skip(f"{path} not written yet")
     suite = config.load_suite(path)
     assert suite.suite == name
+
+
+CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+
+
+def test_quick_suite_runs_every_registered_renderer():
+    suite = config.load_suite(CONFIGS / "quick.yaml")
+    listed = {r.name for r in suite.renderers}
+    assert listed == set(registry.names()) - set(PLUGINS)
+    assert all(s.generator is not None for s in suite.scenes), "quick.yaml: procedural scenes only"
+
+
+def test_paper_suite_works_without_shared_meshes(tmp_path):
+    from harness import runner
+
+    # From a folder with no ../../shared beside it, every dragon falls back to a blob of its size.
+    suite = config.load_suite(CONFIGS / "paper.yaml", base_dir=tmp_path / "a" / "configs")
+    plans = {p.name: p for p in runner.expand(suite).scenes}
+    assert plans["cornell"].source == "generator:cornell"
+    sizes = {name: p.build["triangles"] for name, p in plans.items() if name.startswith("dragon")}
+    assert sizes == {"dragon-tiny": 11102, "dragon-small": 47794, "dragon-medium": 202520,
+                     "dragon-large": 871414}
+    assert all(plans[n].source == "fallback:blob" for n in sizes)
+
+
+def test_paper_suite_uses_real_dragons_when_present():
+    from harness import runner
+
+    shared = CONFIGS.parent.parent / "shared" / "meshes" / "dragon_res4.ply.gz"
+    if not shared.exists():
+        pytest.skip(f"{shared} not here (the project must work without it)")
+    plans = {p.name: p for p in runner.expand(config.load_suite(CONFIGS / "paper.yaml")).scenes}
+    assert plans["dragon-tiny"].source == "file:../../shared/meshes/dragon_res4.ply.gz"
+    assert plans["dragon-tiny"].build["file"] == str(shared.resolve())

@@ -272,3 +272,17 @@ def test_renderer_scenes_restricts_its_cells():
         ("a", "oracle"), ("d-50", "oracle"), ("d-50", "raises"), ("d-80", "oracle"), ("d-80", "raises")]
     with pytest.raises(UserError, match=r"renderers\[0\].scenes\[0\]: no scene named 'x'"):
         plan_of(renderers=[{"name": "raises", "scenes": ["x"]}])
+
+
+def test_scene_source_records_file_or_fallback(tmp_path):
+    (tmp_path / "quad.obj").write_text("v -1 -1 0\nv 1 -1 0\nv 1 1 0\nv -1 1 0\nf 1 2 3\nf 1 3 4\n")
+    suite = config.load_suite(suite_dict(
+        repeats=1, warmup=0,
+        scenes=[{"name": "quad", "file": "quad.obj"},
+                {"name": "gone", "file": "gone.ply", "fallback": {"generator": "blob", "triangles": 200}}]),
+        base_dir=tmp_path)
+    rows = runner.run(suite, output=tmp_path / "store")
+    assert [(r["scene"], r["status"]) for r in rows] == [("quad", "ok"), ("gone", "ok")]
+    df = results.load(tmp_path / "store")
+    assert list(df.scene_source) == ["file:quad.obj", "fallback:blob"]
+    assert df.triangles.tolist()[0] == 2 and abs(df.triangles.tolist()[1] - 200) <= 4

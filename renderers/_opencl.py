@@ -391,9 +391,9 @@ def program_cache_size() -> int:
 class OpenCLRenderer(Renderer):
     """Common device handling, buffers and launch/timing code of the OpenCL renderers.
 
-    Subclasses implement ``build`` (calling ``_open_device`` and ``_program``) and supply
-    ``_launch(kernel_name, n, extra_args, counters)``-compatible kernels whose first arguments
-    are (n, origins, directions, tmin, tmax) and whose outputs follow the scene arguments.
+    Subclasses implement ``build`` (calling ``_open_device`` first) and launch their kernels
+    through ``_run``; every kernel takes (uint n, origins, directions, tmin, tmax), then its
+    scene arguments, then one output buffer per result array.
     """
 
     capabilities = Capabilities(robust_watertight=False, counters=True, device="opencl",

@@ -12,10 +12,17 @@ from the hit point to the light is unblocked, and black for primary misses. ``al
 the Lambertian BRDF, so the same scene rendered by Mitsuba's ``diffuse`` BSDF lit by a
 ``point`` emitter gives the same radiance (the independent check of issue 4).
 
-Shadow-ray origins are offset off the surface with the scale-aware integer-ULP offset of
-Wächter & Binder (Ray Tracing Gems, ch. 6): a fixed epsilon is either too small far from the
-origin (self-shadowing "acne" at 1e5) or too large near it (light leaking through thin walls at
-1e-6). The fixed epsilon stays available as ``offset="epsilon"`` for the hard-case comparison.
+Shadow-ray origins: the hit point o + t·d is first projected back onto its triangle's plane
+(in float64, so the float32 error of t, which grows with distance, does not leave the point
+below the surface), then pushed off along the normal by 256 float32 ULPs *of the triangle's
+coordinate magnitude* (2^-15 · max |coordinate| of its vertices and the point). That is the
+scale-aware idea of Wächter & Binder (Ray Tracing Gems, ch. 6) with one correction: their
+per-component ULP offset, with its fixed 1/65536 step near zero, is too small where a large
+triangle passes through a coordinate plane (the Cornell box's x = 0 wall at 555 units), because
+a float32 intersector's error there scales with the triangle's coordinates (~555 · 2^-23), not
+with the point's. A fixed epsilon is either too small far from the origin (self-shadowing
+"acne" at 1e5) or too large near it (light leaking through thin walls at 1e-6); it stays
+available as ``offset="epsilon"`` for the hard-case comparison.
 """
 from __future__ import annotations
 
@@ -62,24 +69,28 @@ def geometric_normals(scene: Scene, prim: np.ndarray) -> np.ndarray:
     return np.divide(n, length, out=np.zeros_like(n), where=length > 0)
 
 
-def offset_origins(p: np.ndarray, n: np.ndarray, method: str = "scale-aware") -> np.ndarray:
+def offset_origins(p: np.ndarray, n: np.ndarray, method: str = "scale-aware",
+                   scale: np.ndarray | None = None) -> np.ndarray:
     """Move points ``p`` (K,3) off their surface along unit normals ``n`` (K,3); float32 result.
 
-    "scale-aware": Wächter & Binder's offset — a fixed number of float32 ULPs (256 * n) away
-    from the surface, or a tiny absolute step (n / 65536) near the origin where ULPs vanish.
-    "epsilon": p + 1e-4 * n, the classic fixed epsilon.
+    "scale-aware": p + 2^-15 · s · n, i.e. 256 float32 ULPs at magnitude s, where
+    s = max(scale, max |p_i|) per point (``scale``: (K,) magnitude of the surface's coordinates,
+    e.g. the largest |vertex coordinate| of the hit triangle; default: the point's own).
+    "epsilon": p + 1e-4 · n, the classic fixed epsilon.
     """
-    p = np.asarray(p, np.float32)
-    n = np.asarray(n, np.float32)
+    p64 = np.asarray(p, np.float64)
+    n64 = np.asarray(n, np.float64)
     if method == "epsilon":
-        return (p + np.float32(EPSILON) * n).astype(np.float32)
+        return (np.asarray(p, np.float32) + np.float32(EPSILON) * np.asarray(n, np.float32)).astype(np.float32)
     if method != "scale-aware":
         raise ValueError(f"offset method: expected one of {OFFSET_METHODS}, got {method!r}")
-    of_i = (np.float32(256.0) * n).astype(np.int32)
-    p_i = p.view(np.int32) + np.where(p < 0, -of_i, of_i)
-    stepped = p_i.astype(np.int32).view(np.float32)
-    near = np.abs(p) < np.float32(1.0 / 32.0)
-    return np.where(near, p + np.float32(1.0 / 65536.0) * n, stepped).astype(np.float32)
+    mag = np.abs(p64).max(axis=1) if len(p64) else np.zeros(0)
+    if scale is not None:
+        mag = np.maximum(mag, np.asarray(scale, np.float64))
+    # A point at the exact origin of a degenerate triangle still moves by 256 of the smallest
+    # normal float32 steps rather than not at all.
+    delta = np.float64(2.0 ** -15) * np.maximum(mag, np.float64(np.finfo(np.float32).tiny))
+    return (p64 + delta[:, None] * n64).astype(np.float32)
 
 
 @dataclass(frozen=True)
@@ -105,25 +116,32 @@ class ShadowRays:
 def shadow_rays(scene: Scene, rays: RayBatch, hits: Hits, offset: str = "scale-aware") -> ShadowRays:
     """Shadow rays from every primary hit to every light that faces it.
 
-    Hit points are o + t d in float64 (independent of each renderer's barycentric convention);
-    the normal is the geometric one, flipped to the side the primary ray came from, and the
-    origin is offset to that side. A light behind the surface gets no ray (it contributes 0).
+    Hit points are o + t d in float64 projected onto the hit triangle's plane (independent of
+    each renderer's barycentric convention); the normal is the geometric one, flipped to the side
+    the primary ray came from, and the origin is offset to that side (see the module docstring). A light behind the surface gets no ray (it contributes 0).
     """
     idx = np.flatnonzero(hits.prim >= 0)
     o = rays.origins[idx].astype(np.float64)
     d = rays.directions[idx].astype(np.float64)
     p = o + hits.t[idx].astype(np.float64)[:, None] * d
     n = geometric_normals(scene, hits.prim[idx])
+    tri = scene.vertices[scene.faces[hits.prim[idx]]].astype(np.float64)
+    # Back onto the triangle's plane: the error of a float32 t moves p along the ray, and any
+    # part of that below the surface would make the shadow ray hit its own triangle.
+    p -= np.einsum("ij,ij->i", p - tri[:, 0], n)[:, None] * n
     n = np.where((np.einsum("ij,ij->i", n, d) > 0)[:, None], -n, n)
-    origin = offset_origins(p, n, offset)
+    scale = np.abs(tri).max(axis=(1, 2)) if len(tri) else np.zeros(0)
+    origin = offset_origins(p, n, offset, scale=scale)
     parts = []
     for li, light in enumerate(scene.lights):
+        # Shading terms from the surface point itself; the ray from the offset origin.
+        surf = light.position[None, :] - p
+        dist2 = np.einsum("ij,ij->i", surf, surf)
+        cos = np.einsum("ij,ij->i", surf, n) / np.sqrt(np.where(dist2 > 0, dist2, 1.0))
         to_l = light.position[None, :] - origin.astype(np.float64)
-        dist2 = np.einsum("ij,ij->i", to_l, to_l)
-        dist = np.sqrt(dist2)
+        dist = np.sqrt(np.einsum("ij,ij->i", to_l, to_l))
         ldir = np.divide(to_l, dist[:, None], out=np.zeros_like(to_l), where=dist[:, None] > 0)
-        cos = np.einsum("ij,ij->i", ldir, n)
-        keep = (cos > 0) & (dist > 0)
+        keep = (cos > 0) & (dist > 0) & (dist2 > 0)
         parts.append((idx[keep], np.full(int(keep.sum()), li), origin[keep], ldir[keep], dist[keep],
                       cos[keep], dist2[keep]))
     if not parts:

@@ -37,9 +37,8 @@ def test_hand_computed_pixel():
     out = _render(_scene())
     assert out.hits.prim[0] == 0 and out.hits.t[0] == 5.0
     expected = ALBEDO * AMBIENT + ALBEDO / np.pi * INTENSITY * (4 / 5) / 25
-    # The shadow ray starts 1/65536 off the surface (near-origin offset), which moves cos θ and
-    # r² by ~1e-6 relative.
-    np.testing.assert_allclose(out.image[0, 0], expected, rtol=1e-5)
+    # Shading terms come from the surface point, not the offset shadow-ray origin: exact.
+    np.testing.assert_allclose(out.image[0, 0], expected, rtol=1e-6)
     assert out.image.shape == (1, 1, 3) and out.image.dtype == np.float32
     assert len(out.shadows) == 1 and not out.occluded[0]
     np.testing.assert_allclose(out.shadows.cos_theta[0], 0.8, rtol=1e-5)

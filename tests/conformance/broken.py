@@ -12,6 +12,7 @@ import dataclasses
 import numpy as np
 
 from harness.contract import Capabilities, Hits, RayBatch
+from renderers.naive import Naive
 from renderers.oracle import Oracle
 
 
@@ -144,3 +145,11 @@ class DeclaresNothing(Oracle):
 
     name = "declares-nothing"
     capabilities = Capabilities()
+
+
+class NaiveClaimsWatertight(Naive):
+    """The paper's float32 Möller–Trumbore claiming robust_watertight: it is not, and the
+    watertight check must see its cracks (rays from inside a closed cube slip through edges)."""
+
+    name = "naive-claims-watertight"
+    capabilities = dataclasses.replace(Naive.capabilities, robust_watertight=True)

@@ -612,7 +612,8 @@ def check_matches_oracle_on_real_mesh(renderer: Renderer):
 
 @_requires("robust_watertight")
 def check_edges_and_vertices_watertight(renderer: Renderer):
-    """Rays aimed exactly at shared edges, vertices and diagonals of a closed cube never miss."""
+    """Rays aimed exactly (or to within an ULP, from inside) at shared edges, vertices and
+    diagonals of a closed cube never miss."""
     half = 4
     scene = S.grid_cube(half)
     renderer.build(scene)
@@ -624,6 +625,12 @@ def check_edges_and_vertices_watertight(renderer: Renderer):
     mids = np.unique(np.vstack([(verts[f[:, a]] + verts[f[:, b]]) / 2 for a, b in ((0, 1), (1, 2), (2, 0))]), axis=0)
     targets = np.vstack([verts, mids])
     for o in inside:
+        o_list.append(np.broadcast_to(o, targets.shape))
+        d_list.append(targets - o)
+    # From inside points that are not dyadic: d = target - o rounds, so the ray passes within an
+    # ULP of the vertex or edge, on an unpredictable side. From inside a closed mesh every ray must
+    # hit whatever side it passes on; this is where a non-watertight test leaks.
+    for o in np.array([(0.3, 0.1, 0.7), (-1.1, 2.3, -0.9), (3.3, -3.7, 0.1)]):
         o_list.append(np.broadcast_to(o, targets.shape))
         d_list.append(targets - o)
     # From outside, onto every face's interior grid points (vertices, edge midpoints, diagonal
@@ -650,18 +657,18 @@ def check_edges_and_vertices_watertight(renderer: Renderer):
     miss = ~h.hit
     if miss.any():
         i = _first(miss)
-        _fail(renderer, f"{int(miss.sum())} of {n} rays aimed exactly at shared edges and vertices of a closed cube "
-                        f"miss (first: ray {i}, origin {rays.origins[i]}, direction {rays.directions[i]}); the "
+        _fail(renderer, f"{int(miss.sum())} of {n} rays aimed at shared edges and vertices of a closed cube (exactly, "
+                        f"or within an ULP from inside) miss (first: ray {i}, origin {rays.origins[i]}, direction {rays.directions[i]}); the "
                         f"renderer declares robust_watertight=True.")
     if (~occ).any():
         i = _first(~occ)
-        _fail(renderer, f"occluded() passes {int((~occ).sum())} of {n} rays aimed exactly at shared edges and vertices "
+        _fail(renderer, f"occluded() passes {int((~occ).sum())} of {n} rays aimed at shared edges and vertices "
                         f"of a closed cube (first: ray {i}); the renderer declares robust_watertight=True.")
     with np.errstate(invalid="ignore"):
         off = ~(np.abs(np.asarray(h.t, np.float64) - 1.0) <= 1e-5)
     if off.any():
         i = _first(off)
-        _fail(renderer, f"{int(off.sum())} of {n} rays aimed exactly at edges and vertices hit at t != 1 (first: "
+        _fail(renderer, f"{int(off.sum())} of {n} rays aimed at edges and vertices hit at t != 1 ± 1e-5 (first: "
                         f"ray {i}: t={h.t[i]}).")
 
 

@@ -46,8 +46,11 @@ CASES = [
     (broken.DropsTriangles, checks.check_matches_oracle_on_cornell, r"^drops-triangles: misses \d+ of 4096 cornell"),
     (broken.DropsTriangles, checks.check_matches_oracle_on_procedural, r"^drops-triangles: .* of 4096 \S*blob"),
     (broken.LeaksEdges, checks.check_edges_and_vertices_watertight,
-     r"^leaks-edges: \d+ of \d+ rays aimed exactly at shared edges and vertices of a closed cube miss "
+     r"^leaks-edges: \d+ of \d+ rays aimed at shared edges and vertices of a closed cube \(exactly, or within "
+     r"an ULP from inside\) miss "
      r"\(first: ray \d+, .*\); the renderer declares robust_watertight=True\.$"),
+    (broken.NaiveClaimsWatertight, checks.check_edges_and_vertices_watertight,
+     r"^naive-claims-watertight: \d+ of \d+ rays aimed at shared edges and vertices of a closed cube"),
     (broken.CountersMissing, checks.check_counters_shape,
      r"^counters-missing: intersect\(counters=True\) returns neither Hits\.nodes nor Hits\.tris"),
 ]

@@ -173,7 +173,10 @@ def run_cell(spec: dict) -> dict:
     for key in ("accel_bytes", "nodes", "leaves", "empty_leaves", "max_depth", "mean_leaf_tris", "tri_refs"):
         out[key] = getattr(info, key)
     out["build_extra"] = json.dumps(info.extra, default=_json_default, sort_keys=True)
-    out["device"] = str(info.extra.get("device") or spec.get("probe_detail") or caps.device)
+    # The renderer's own word on its device wins; else its declared kind plus the probe's detail
+    # (e.g. "opencl (pthread-Intel(R) Xeon(R) ...)").
+    detail = spec.get("probe_detail")
+    out["device"] = str(info.extra.get("device") or (f"{caps.device} ({detail})" if detail else caps.device))
 
     primary = pipeline.primary_rays(scene.camera)
     ref_path = Path(spec["ref_cache"])

@@ -75,6 +75,9 @@ class SceneSpec(_Model):
     def _one_source(self):
         if (self.generator is None) == (self.file is None):
             raise ValueError("expected exactly one of 'generator' or 'file'")
+        if self.file is not None and self.triangles is not None and self.decimate is not None:
+            raise ValueError("for a file, 'triangles' means a decimation target; give 'triangles' or "
+                             "'decimate', not both")
         if self.fallback is not None and self.file is None:
             raise ValueError("'fallback' only applies to a scene with 'file'")
         return self

@@ -98,6 +98,8 @@ def _scene_plans(suite: cfg.Suite) -> list[ScenePlan]:
             path = cfg.resolve_scene_file(suite, s.file)
             if path.exists():
                 build = {"file": str(path), "seed": s.seed, "params": dict(s.params)}
+                if s.triangles is not None:  # for a file, a triangle count means decimation
+                    build["decimate"] = s.triangles
                 source = f"file:{s.file}"
             else:  # config validation guarantees a fallback here
                 fb = s.fallback
@@ -113,7 +115,7 @@ def _scene_plans(suite: cfg.Suite) -> list[ScenePlan]:
         for target in targets:
             b = dict(build, name=s.name if target is None else f"{s.name}-{target}",
                      base_dir=str(Path(suite.base_dir).resolve()))
-            expected = s.triangles if s.generator is not None else None
+            expected = s.triangles if (s.generator is not None or "decimate" in build) else None
             if target is not None:
                 if source.startswith("fallback:"):
                     # A stand-in of the same size: the generator makes ``target`` triangles.
@@ -273,7 +275,13 @@ def new_run_id() -> str:
     return _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ") + "-" + uuid.uuid4().hex[:6]
 
 
+def _file_sha256(path: str) -> str | None:
+    p = Path(path)
+    return hashlib.sha256(p.read_bytes()).hexdigest() if p.is_file() else None
+
+
 def suite_hash(suite: cfg.Suite) -> str:
+    """Hash of the validated suite (defaults filled), so equivalent YAML spellings agree."""
     return _hash(suite.model_dump(mode="json"), 64)
 
 
@@ -312,7 +320,7 @@ def run(suite: cfg.Suite, output: str | Path | None = None, resume: bool = False
     enum = threading.Thread(target=lambda: opencl.update(devices=machine.opencl_devices()), daemon=True)
     enum.start()
     info = {"run_id": run_id, "suite": suite.suite, "suite_source": suite.source, "suite_hash": suite_hash(suite),
-            "suite_config": suite.model_dump(mode="json"), "started_at": _now(), "finished_at": None,
+            "suite_file_sha256": _file_sha256(suite.source), "suite_config": suite.model_dump(mode="json"), "started_at": _now(), "finished_at": None,
             "status": "running", "cells_planned": len(cells), "cells_resumed": len(cells) - len(todo),
             "machine": mach}
     results.write_run(store, run_id, info)

@@ -286,3 +286,14 @@ def test_scene_source_records_file_or_fallback(tmp_path):
     df = results.load(tmp_path / "store")
     assert list(df.scene_source) == ["file:quad.obj", "fallback:blob"]
     assert df.triangles.tolist()[0] == 2 and abs(df.triangles.tolist()[1] - 200) <= 4
+
+
+def test_file_triangles_means_decimation(tmp_path):
+    (tmp_path / "m.ply").write_text("ply\n")
+    suite = config.load_suite(suite_dict(scenes=[{"name": "m", "file": "m.ply", "triangles": 500}]),
+                              base_dir=tmp_path)
+    (sp,) = runner.expand(suite).scenes
+    assert sp.name == "m" and sp.build["decimate"] == 500 and sp.expected_triangles == 500
+    with pytest.raises(UserError, match="give 'triangles' or 'decimate', not both"):
+        config.load_suite(suite_dict(scenes=[{"name": "m", "file": "m.ply", "triangles": 5, "decimate": [4]}]),
+                          base_dir=tmp_path)

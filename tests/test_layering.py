@@ -91,20 +91,13 @@ def violations_of(path: str, source: str) -> list[str]:
     return found
 
 
-# Known violations, each a strict xfail with its fix, so fixing one turns the xfail into a pass
-# that must be acknowledged by deleting the entry (the EXPECTED_FAILURES idea of the suite).
-KNOWN_VIOLATIONS = {}
-
-
 def _files() -> list[str]:
     return [f.relative_to(ROOT).as_posix() for layer in ("harness", "renderers", "scenes")
             for f in sorted((ROOT / layer).rglob("*.py"))]
 
 
 @pytest.mark.parametrize("path", _files())
-def test_module_respects_layer_boundaries(path, request):
-    if path in KNOWN_VIOLATIONS:
-        request.applymarker(pytest.mark.xfail(strict=True, reason=KNOWN_VIOLATIONS[path]))
+def test_module_respects_layer_boundaries(path):
     bad = violations_of(path, (ROOT / path).read_text(encoding="utf-8"))
     assert not bad, "\n".join(bad)
 

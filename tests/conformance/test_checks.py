@@ -93,3 +93,29 @@ def test_check_ids_name_the_variant():
     assert "check_hits_invariant_to_batch_split(batch=1)" in ids
     assert "check_occluded_agrees_with_intersect(tmax=below)" in ids
     assert len(ids) == len(set(ids))
+
+
+class _KnownGap(broken.WrongMissConvention):
+    EXPECTED_FAILURES = {"check_miss_convention": "misses report FLT_MAX, issue #0"}
+
+
+class _FixedGap(Oracle):
+    name = "fixed-gap"
+    EXPECTED_FAILURES = {"check_miss_convention": "was broken once, issue #0"}
+
+
+def test_expected_failure_is_a_strict_xfail():
+    from tests.conformance.test_conformance import run_check
+
+    with pytest.raises(pytest.xfail.Exception, match=r"misses report FLT_MAX, issue #0 — wrong-miss-convention: "):
+        run_check(_KnownGap(), checks.check_miss_convention)
+    with pytest.raises(pytest.fail.Exception, match=r"^fixed-gap: check_miss_convention now passes but is listed in "
+                                                     r"EXPECTED_FAILURES \(was broken once, issue #0\)\. Remove the entry\.$"):
+        run_check(_FixedGap(), checks.check_miss_convention)
+
+
+def test_capability_gated_check_is_skipped_with_the_reason():
+    from tests.conformance.test_conformance import run_check
+
+    with pytest.raises(pytest.skip.Exception, match=r"^declares-nothing: capabilities\.robust_watertight is False$"):
+        run_check(broken.DeclaresNothing(), checks.check_edges_and_vertices_watertight)

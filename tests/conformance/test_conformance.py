@@ -15,13 +15,26 @@ from tests.conformance import checks
 CHECKS = checks.all_checks()
 
 
-@pytest.mark.parametrize("check", CHECKS, ids=[checks.check_id(c) for c in CHECKS])
-def test_conformance(renderer, check, request):
+def run_check(renderer, check) -> None:
+    """Run one check on one renderer with the suite's capability gating and strict xfails."""
     for cap in checks.requirements(check):
         if not getattr(renderer.capabilities, cap):
             pytest.skip(f"{renderer.name}: capabilities.{cap} is False")
     expected = renderer.EXPECTED_FAILURES
     reason = expected.get(checks.check_id(check), expected.get(checks.check_base_name(check)))
-    if reason is not None:
-        request.applymarker(pytest.mark.xfail(strict=True, raises=AssertionError, reason=reason))
-    check(renderer)
+    if reason is None:
+        check(renderer)
+        return
+    # A strict xfail, spelled out: a marker added at run time does not turn an unexpected pass
+    # into a failure in every pytest version, and a fixed gap must not go unnoticed.
+    try:
+        check(renderer)
+    except AssertionError as exc:
+        pytest.xfail(f"{reason} — {exc}")
+    pytest.fail(f"{renderer.name}: {checks.check_id(check)} now passes but is listed in EXPECTED_FAILURES "
+                f"({reason}). Remove the entry.")
+
+
+@pytest.mark.parametrize("check", CHECKS, ids=[checks.check_id(c) for c in CHECKS])
+def test_conformance(renderer, check):
+    run_check(renderer, check)

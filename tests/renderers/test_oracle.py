@@ -197,3 +197,20 @@ def test_oracle_bvh_agrees_with_brute_force_on_axis_aligned_and_degenerate_rays(
     d = np.vstack([rays.directions, np.tile([0, 0, -1.0], (len(grid_o), 1)), np.tile([1.0, -0.0, 0], (len(grid_o), 1))])
     h = trace(cube, o, d)
     assert h.hit[len(rays):len(rays) + len(grid_o)].all()  # every grid point of the top face, edges included
+
+
+def test_oracle_bvh_agrees_with_brute_force_on_a_real_mesh():
+    """Conservativeness on real data: camera and shadow rays on the 16k-triangle bunny."""
+    path = S.MESHES / "bunny_res2.ply"
+    if not path.exists():
+        pytest.skip(f"no real mesh: {path} is absent")
+    from harness import pipeline
+    from scenes.loaders import load_mesh
+
+    scene = load_mesh(path)
+    rays = pipeline.primary_rays(scene.camera.with_resolution(48, 48))
+    h = trace(scene, rays.origins, rays.directions)
+    shadows = pipeline.shadow_rays(scene, rays, h)
+    b = shadows.batch
+    trace(scene, b.origins, b.directions, b.tmin, b.tmax)
+    assert h.hit.mean() > 0.1

@@ -33,7 +33,7 @@ from scenes.model import Scene
 def _check(owner: str, name: str, arr: np.ndarray, shape: tuple, dtypes: tuple) -> None:
     ok_shape = arr.ndim == len(shape) and all(s is None or s == a for s, a in zip(shape, arr.shape))
     if not ok_shape or arr.dtype not in dtypes or not arr.flags.c_contiguous:
-        want = "(" + ", ".join("N" if s is None else str(s) for s in shape) + ")"
+        want = "(" + ", ".join("N" if s is None else str(s) for s in shape) + ("," if len(shape) == 1 else "") + ")"
         raise ValueError(
             f"{owner}.{name}: expected {want} {'/'.join(str(np.dtype(d)) for d in dtypes)} "
             f"C-contiguous, got {arr.shape} {arr.dtype}"

@@ -195,6 +195,19 @@ def cmd_show(args) -> int:
     return 0
 
 
+def _quiet_broken_pipe(func):
+    """``raybench show ... | head`` closes the pipe early: that is not an error."""
+    def wrapper(args):
+        try:
+            return func(args)
+        except BrokenPipeError:
+            import os
+
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+            return 0
+    return wrapper
+
+
 def register(subparsers) -> None:
     s = subparsers.add_parser("run", help="run a suite: every cell in its own process, rows to the store")
     s.add_argument("config", type=Path, nargs="?", default=Path("configs/quick.yaml"),
@@ -211,11 +224,11 @@ def register(subparsers) -> None:
     s = subparsers.add_parser("list", help="show a suite's expanded cell matrix without running it")
     s.add_argument("config", type=Path)
     s.add_argument("--format", choices=["table", "json"], default="table")
-    s.set_defaults(func=cmd_list)
+    s.set_defaults(func=_quiet_broken_pipe(cmd_list))
 
     s = subparsers.add_parser("show", help="print the cells of a results store")
     s.add_argument("results", type=Path, help="store folder (or its cells.parquet)")
     s.add_argument("--format", choices=["table", "csv", "json"], default="table")
     s.add_argument("--all", action="store_true", help="every row of every run, not only the latest per cell")
     s.add_argument("--columns", help="comma-separated columns to print")
-    s.set_defaults(func=cmd_show)
+    s.set_defaults(func=_quiet_broken_pipe(cmd_show))

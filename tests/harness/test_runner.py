@@ -297,3 +297,17 @@ def test_file_triangles_means_decimation(tmp_path):
     with pytest.raises(UserError, match="give 'triangles' or 'decimate', not both"):
         config.load_suite(suite_dict(scenes=[{"name": "m", "file": "m.ply", "triangles": 5, "decimate": [4]}]),
                           base_dir=tmp_path)
+
+
+def test_notebook_api_returns_this_runs_cells_as_a_dataframe(tmp_path):
+    from harness import api
+
+    d = suite_dict(repeats=1, warmup=0, rays={"primary": {"width": 8, "height": 8}},
+                   renderers=[{"name": "oracle"}, {"name": "raises"}])
+    first = api.run_suite(d, output=tmp_path)
+    assert list(first.renderer) == ["oracle", "raises"] and list(first.status) == ["ok", "failed"]
+    again = api.run_suite(d, output=tmp_path, resume=True)
+    assert len(again) == 0
+    assert len(api.load_results(tmp_path)) == 2
+    listed = api.expand_suite(d)
+    assert list(listed.renderer) == ["oracle", "raises"]

@@ -97,6 +97,15 @@ def _natural(text: str) -> tuple:
     return tuple(int(part) if part.isdigit() else part for part in re.split(r"(\d+)", str(text)))
 
 
+def _strip_sweep(label: str) -> str:
+    """'kd-cpu[split=median,max_depth=8]' -> 'kd-cpu[split=median]'; 'x[max_depth=2]' -> 'x'."""
+    name, sep, rest = label.partition("[")
+    if not sep or not rest.endswith("]"):
+        return label
+    kept = [kv for kv in rest[:-1].split(",") if kv and not kv.startswith(f"{SWEEP_PARAM}=")]
+    return f"{name}[{','.join(kept)}]" if kept else name
+
+
 def _flat_run(run: dict) -> dict:
     """runs/<id>.json nests the machine description under "machine" (harness.machine.FIELDS);
     lift it beside the run's own keys (suite, suite_hash, started_at, ...)."""
@@ -194,6 +203,7 @@ def prepare(frames: list[pd.DataFrame], runs: dict[str, dict]) -> tuple[pd.DataF
         user = df["label"].notna() & (df["label"].astype(str) != "")
         # A YAML label names the variant; the runner's own '<renderer>[...]' labels match ours.
         df.loc[user, "variant"] = df.loc[user, "label"].astype(str)
+        df.loc[user, "sweep_base"] = df.loc[user, "label"].astype(str).map(_strip_sweep)
     depth_counts = df.groupby("sweep_base")["max_depth_param"].nunique()
     sweeps = set(depth_counts[depth_counts >= MIN_SWEEP_POINTS].index)
     df["sweep"] = df["sweep_base"].isin(sweeps) & df["max_depth_param"].notna()

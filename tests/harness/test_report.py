@@ -267,3 +267,13 @@ def test_stand_in_scene_is_labelled_as_such(tmp_path):
                                scene_source="fallback:blob")])
     md = report.build_report([store], tmp_path / "out").with_name("README.md").read_text(encoding="utf-8")
     assert "dragon-large (871,414 tris) [stand-in: blob] ≙ Large Dragon" in md
+
+
+@pytest.mark.parametrize("label,base", [
+    ("kd-cpu[split=median,max_depth=8]", "kd-cpu[split=median]"),
+    ("opencl-kd[max_depth=2]", "opencl-kd"),
+    ("kd-cpu[split=sah]", "kd-cpu[split=sah]"),
+    ("mine", "mine"),
+])
+def test_runner_labels_lose_only_max_depth_in_the_sweep_name(label, base):
+    assert report._strip_sweep(label) == base

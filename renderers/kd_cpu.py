@@ -119,8 +119,18 @@ def _trace(ox, oy, oz, dx, dy, dz, tmin, tmax, nodes, splits, ltri, lprim, lo, h
         axis = info & np.uint32(3)
         if axis != np.uint32(3):
             s = splits[node, 0]
-            o = ro[axis]
-            d = rd[axis]
+            if axis == np.uint32(0):
+                o = ox
+                d = dx
+                inv_a = rinv[0]
+            elif axis == np.uint32(1):
+                o = oy
+                d = dy
+                inv_a = rinv[1]
+            else:
+                o = oz
+                d = dz
+                inv_a = rinv[2]
             below = node + 1
             above = np.int64(info >> np.uint32(2))
             if o == s:
@@ -147,7 +157,7 @@ def _trace(ox, oy, oz, dx, dy, dz, tmin, tmax, nodes, splits, ltri, lprim, lo, h
                     sp += 1
                 node = first
                 continue
-            tp = (s - o) * rinv[axis]
+            tp = (s - o) * inv_a
             if o < s:
                 first = below
                 second = above

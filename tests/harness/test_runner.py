@@ -22,15 +22,17 @@ PLUGINS = {"crashes": "tests.harness.plugins:Crashes", "hangs": "tests.harness.p
            "raises": "tests.harness.plugins:Raises"}
 
 
-@pytest.fixture(autouse=True)
-def plugins(monkeypatch):
-    monkeypatch.setenv("RAYBENCH_EXTRA_RENDERERS", "")
-    # The cell subprocesses import tests.harness.plugins: the repo root must be importable there.
-    monkeypatch.setenv("PYTHONPATH", str(ROOT))
-    for name, target in PLUGINS.items():
-        registry.register_extra(name, target)
-    yield
-    monkeypatch.delenv("RAYBENCH_EXTRA_RENDERERS")
+@pytest.fixture(autouse=True, scope="module")
+def plugins():
+    # Module scope: the registry caches probe results (a subprocess each) for the whole module.
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("RAYBENCH_EXTRA_RENDERERS", "")
+        # The cell subprocesses import tests.harness.plugins: the repo root must be importable there.
+        mp.setenv("PYTHONPATH", str(ROOT))
+        for name, target in PLUGINS.items():
+            registry.register_extra(name, target)
+        yield
+        mp.delenv("RAYBENCH_EXTRA_RENDERERS")
     registry._entry_points.cache_clear()
     registry.probe.cache_clear()
 
@@ -174,7 +176,7 @@ def test_cells_share_the_reference_shadow_rays(tmp_path):
     assert other["hit_mismatch"] == 0 and other["occ_mismatch"] == 0 and other["notes"] == ""
 
 
-def test_unavailable_reference_leaves_agreement_null_with_a_note(tmp_path, monkeypatch):
+def test_unavailable_reference_leaves_agreement_null_with_a_note(tmp_path):
     suite = config.load_suite(suite_dict(reference="crashes", renderers=[{"name": "oracle"}]))
     rows = by_label(runner.run(suite, output=tmp_path))
     assert rows[("c", "crashes")]["status"] == "crashed"

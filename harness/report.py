@@ -214,8 +214,23 @@ def prepare(frames: list[pd.DataFrame], runs: dict[str, dict]) -> tuple[pd.DataF
     total_rays = num("rays").fillna(0) + num("shadow_rays").fillna(0)
     df["us_per_ray"] = (num("trace_s") / total_rays.replace(0, np.nan) * 1e6).where(ok)
     df["bytes_per_tri"] = (num("accel_bytes") / num("triangles").replace(0, np.nan)).where(ok)
-    df["paper_scene"] = [paper_data.paper_scene(s, t) for s, t in zip(df["scene"], num("triangles"))]
+    # object dtype: pandas would otherwise infer a string column and turn None into NaN (truthy).
+    df["paper_scene"] = pd.Series([paper_data.paper_scene(s, t) for s, t in zip(df["scene"], num("triangles"))],
+                                  index=df.index, dtype=object)
     df["triangles"] = num("triangles")
+    df["scene_name"] = df["scene"]
+    # Tables are keyed by (scene, variant, machine). Stores of several suites, or of one suite
+    # re-run at another resolution, can hold the same scene name twice with different content:
+    # name such scenes apart rather than show one and silently drop the other.
+    if df["suite"].nunique() > 1:
+        df["scene"] = df["scene"].astype(str) + " (" + df["suite"].astype(str) + ")"
+    res = df["width"].astype("string").fillna("?") + "x" + df["height"].astype("string").fillna("?")
+    multi_res = df.assign(_res=res).groupby("scene")["_res"].transform("nunique") > 1
+    df.loc[multi_res, "scene"] = df.loc[multi_res, "scene"].astype(str) + " @" + res[multi_res]
+    dup = df.duplicated(["machine_key", "scene", "variant"], keep=False)
+    if dup.any():  # two parameter sets under one YAML label
+        df.loc[dup, "variant"] = df.loc[dup, "variant"] + " #" + df[dup].groupby(
+            ["machine_key", "scene", "variant"]).cumcount().add(1).astype(str)
     return df, machines, notes
 
 
@@ -341,13 +356,12 @@ def table1(df: pd.DataFrame, machines: dict[str, Machine], notes: _Footnotes) ->
     for base in sweep_bases or [None]:
         rows_df = sweep[sweep["sweep_base"] == base] if base else sweep
         scenes = _order_scenes(rows_df) if base else []
-        matched = {paper_data.paper_scene(s, rows_df.loc[rows_df["scene"] == s, "triangles"].iloc[0])
-                   for s in scenes}
+        matched = {rows_df.loc[rows_df["scene"] == s, "paper_scene"].iloc[0] for s in scenes}
         mkeys = [m for m in machines if (rows_df["machine_key"] == m).any()]
         columns: list[tuple[str, str]] = [("", "max depth")]
         getters = []
         for scene in scenes:
-            ps = paper_data.paper_scene(scene, rows_df.loc[rows_df["scene"] == scene, "triangles"].iloc[0])
+            ps = rows_df.loc[rows_df["scene"] == scene, "paper_scene"].iloc[0]
             group = _scene_title(scene, df) + (f" ≙ {ps}" if ps else "")
             if ps in paper_data.TABLE1_SCENES:
                 columns.append((group, "paper ms"))
@@ -411,7 +425,7 @@ def table2(df: pd.DataFrame, machines: dict[str, Machine], notes: _Footnotes) ->
     getters = []
     matched = set()
     for scene in scenes:
-        ps = paper_data.paper_scene(scene, t2.loc[t2["scene"] == scene, "triangles"].iloc[0])
+        ps = t2.loc[t2["scene"] == scene, "paper_scene"].iloc[0]
         matched.add(ps)
         group = _scene_title(scene, df) + (f" ≙ {ps}" if ps else "")
         if ps:

@@ -277,3 +277,24 @@ def test_stand_in_scene_is_labelled_as_such(tmp_path):
 ])
 def test_runner_labels_lose_only_max_depth_in_the_sweep_name(label, base):
     assert report._strip_sweep(label) == base
+
+
+def test_two_suites_with_the_same_scene_names_are_kept_apart(tmp_path):
+    a, b = tmp_path / "quick", tmp_path / "paper"
+    results.append(a, [_ok("r1", "M x1", "cornell", 36, "naive", {}, 1e-3, a, 1)])
+    row = _ok("r2", "M x1", "cornell", 36, "naive", {}, 5e-3, b, 2)
+    row.update(suite="paper", width=500, height=500)
+    results.append(b, [row])
+    md = report.build_report([a, b], tmp_path / "out").with_name("README.md").read_text(encoding="utf-8")
+    main = md.split("### Speed, memory and work per ray")[1].split("###")[0]
+    assert "| cornell (synthetic) | 36 | naive |" in main and "| cornell (paper) | 36 | naive |" in main
+    assert "cornell (paper) (36 tris) ≙ Cornell Box" in md
+
+
+def test_one_label_on_two_parameter_sets_keeps_both_rows(tmp_path):
+    store = tmp_path / "s"
+    results.append(store, [_ok("r", "M x1", "cornell", 36, "kd-cpu", {"split": s}, 1e-3, store, i, label="mine")
+                           for i, s in enumerate(("median", "sah"))])
+    md = report.build_report([store], tmp_path / "out").with_name("README.md").read_text(encoding="utf-8")
+    main = md.split("### Speed, memory and work per ray")[1].split("###")[0]
+    assert "| cornell | 36 | mine #1 |" in main and "| cornell | 36 | mine #2 |" in main

@@ -263,9 +263,27 @@ def run_cell(spec: dict) -> dict:
     return out
 
 
+def _die_with_parent(parent_pid: int | None) -> None:
+    """Ask Linux to SIGKILL this cell when the runner dies (even by SIGKILL), so a hanging cell
+    never outlives its run. Elsewhere this is a no-op; the runner's own timeout still applies."""
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        import ctypes
+        import signal
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, int(signal.SIGKILL), 0, 0, 0)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return
+    if parent_pid is not None and os.getppid() != parent_pid:  # the runner died before prctl
+        os._exit(1)
+
+
 def main(argv: list[str]) -> int:
     spec_path, result_path = Path(argv[0]), Path(argv[1])
     spec = json.loads(spec_path.read_text())
+    _die_with_parent(spec.get("parent_pid"))
     try:
         out = run_cell(spec)
         code = 0

@@ -19,8 +19,10 @@ Choices and reasons:
 - Rows are appended one cell at a time (``harness.results.append`` is atomic), so killing the
   run loses at most the cell in flight. ``resume=True`` skips every cell whose ``cell_id``
   already has a row, whatever its status; delete the rows (or the store) to retry failures.
-- Ctrl-C: the cell in flight is killed and not recorded, ``runs/<run_id>.json`` is marked
-  ``interrupted``, and KeyboardInterrupt propagates (the CLI exits 130).
+- Ctrl-C or SIGTERM: the cell in flight is killed and not recorded, ``runs/<run_id>.json`` is
+  marked ``interrupted``, and KeyboardInterrupt propagates (the CLI exits 130). If the runner is
+  killed outright (SIGKILL), each cell asked Linux to kill it too (PR_SET_PDEATHSIG), so a
+  hanging cell never outlives its run.
 The runner knows no renderer: names come from the suite and go to the registry.
 """
 from __future__ import annotations
@@ -336,6 +338,7 @@ def run(suite: cfg.Suite, output: str | Path | None = None, resume: bool = False
     counts: dict[str, int] = {}
     progress.start(plan, len(todo))
     status = "finished"
+    previous_term = _term_as_interrupt()
     try:
         for cell in todo:
             progress.cell_started(cell)
@@ -353,12 +356,28 @@ def run(suite: cfg.Suite, output: str | Path | None = None, resume: bool = False
         status = "interrupted"
         raise
     finally:
+        if previous_term is not None:
+            signal.signal(signal.SIGTERM, previous_term)
         progress.finish()
         enum.join(timeout=0 if status == "interrupted" else 120)
         mach["opencl_devices"] = opencl.get("devices")
         info.update(finished_at=_now(), status=status, counts=counts, cells_run=len(rows))
         results.write_run(store, run_id, info)
     return rows
+
+
+def _term_as_interrupt():
+    """SIGTERM (a cancelled CI job, ``kill``) stops the run like Ctrl-C: the cell in flight is
+    killed and the rows so far are kept. Returns the previous handler (None off the main thread)."""
+    import threading as _threading
+
+    if _threading.current_thread() is not _threading.main_thread():
+        return None
+
+    def handler(signum, frame):
+        raise KeyboardInterrupt
+
+    return signal.signal(signal.SIGTERM, handler)
 
 
 def _run_one(cell: Cell, suite: cfg.Suite, store: Path, run_id: str, machine_label: str,
@@ -399,6 +418,7 @@ def _run_one(cell: Cell, suite: cfg.Suite, store: Path, run_id: str, machine_lab
         "shadow": suite.rays.shadow, "offset": suite.rays.offset,
         "renderer": cell.renderer, "params": cell.params, "repeats": suite.repeats, "warmup": suite.warmup,
         "max_triangles": cell.max_triangles, "probe_detail": avail.detail, "reference_note": ref_note,
+        "parent_pid": os.getpid(),
     }
     out = run_cell_process(spec, cell.timeout_s or suite.timeout_s)
     row.update(out)

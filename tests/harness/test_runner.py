@@ -313,3 +313,28 @@ def test_notebook_api_returns_this_runs_cells_as_a_dataframe(tmp_path):
     assert len(api.load_results(tmp_path)) == 2
     listed = api.expand_suite(d)
     assert list(listed.renderer) == ["oracle", "raises"]
+
+
+def test_sigkill_of_the_runner_takes_the_cell_in_flight_with_it(tmp_path):
+    suite_path = tmp_path / "s.yaml"
+    suite_path.write_text(textwrap.dedent("""\
+        suite: kill9
+        repeats: 1
+        warmup: 0
+        rays: {primary: {width: 8, height: 8}}
+        scenes: [{name: c, generator: cornell}]
+        renderers: [{name: oracle}, {name: hangs}]
+        """))
+    store, pidfile = tmp_path / "store", tmp_path / "hang.pid"
+    env = dict(os.environ, RAYBENCH_TEST_PIDFILE=str(pidfile))
+    proc = subprocess.Popen([sys.executable, "-m", "harness.cli", "run", str(suite_path), "-q", "-o", str(store)],
+                            env=env, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        assert _wait_for(pidfile.exists), "the hanging cell never started"
+    finally:
+        proc.kill()
+        proc.wait()
+    child = int(pidfile.read_text())
+    assert _wait_for(lambda: not os.path.exists(f"/proc/{child}"), timeout=10), "orphaned cell still runs"
+    df = results.load(store)
+    assert list(df.renderer) == ["oracle"] and list(df.status) == ["ok"]

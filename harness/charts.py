@@ -256,7 +256,7 @@ def speed_vs_error(df: pd.DataFrame, out_dir: Path, variants_order: list[str], e
         chart.note = f"Skipped: no ok cell has both mrays_per_s and {error}."
         return chart
     scenes = list(dict.fromkeys(data.sort_values("triangles")["scene"]))
-    ncols = min(3, len(scenes))
+    ncols = 2 if len(scenes) == 4 else min(3, len(scenes))
     nrows = math.ceil(len(scenes) / ncols)
     legend_rows = math.ceil(data["variant"].nunique() * data["machine_label"].nunique() / 4)
     height = 4.0 * nrows + 0.8 + 0.3 * legend_rows
@@ -270,10 +270,13 @@ def speed_vs_error(df: pd.DataFrame, out_dir: Path, variants_order: list[str], e
         front = pareto_front(pts["mrays_per_s"], pts[error])
         for (_, row), on_front in zip(pts.iterrows(), front):
             tag = _tag(row["variant"], row["machine_label"], several)
-            h = ax.scatter(row[error], row["mrays_per_s"], color=styles.colour.get(row["variant"], "#333"),
-                           marker=styles.marker(machines.index(row["machine_label"])), s=45, zorder=3,
-                           edgecolors="black" if on_front else "none", linewidths=1.5)
-            seen.setdefault(tag, h)
+            ax.scatter(row[error], row["mrays_per_s"], color=styles.colour.get(row["variant"], "#333"),
+                       marker=styles.marker(machines.index(row["machine_label"])), s=45, zorder=3,
+                       edgecolors="black" if on_front else "none", linewidths=1.5)
+            # Legend proxies carry no front ring, whichever point of a renderer came first.
+            marker = styles.marker(machines.index(row["machine_label"]))
+            seen.setdefault(tag, plt.Line2D([], [], linestyle="", marker=marker, markersize=7,
+                                            color=styles.colour.get(row["variant"], "#333")))
         fp = pts[front].sort_values(error)
         ax.plot(fp[error], fp["mrays_per_s"], color="black", linewidth=1, alpha=0.6, zorder=2)
         _log(ax, "y")
@@ -291,10 +294,10 @@ def speed_vs_error(df: pd.DataFrame, out_dir: Path, variants_order: list[str], e
                     color="#555555")
     for ax in list(axes.flat)[len(scenes):]:
         ax.set_visible(False)
-    fig.suptitle(chart.title, fontsize=13)
+    fig.suptitle(chart.title, fontsize=13, y=1 - 0.12 / height)
     fig.legend(list(seen.values()), list(seen.keys()), loc="lower center", ncol=min(4, len(seen)),
                bbox_to_anchor=(0.5, 0.0))
-    fig.subplots_adjust(left=0.1 / ncols + 0.03, right=0.98, top=1 - 0.55 / height,
+    fig.subplots_adjust(left=0.1 / ncols + 0.03, right=0.98, top=1 - 0.95 / height,
                         bottom=(0.75 + 0.3 * math.ceil(len(seen) / 4)) / height, hspace=0.5, wspace=0.35)
     chart.files = _save(fig, out_dir, chart.name)
     return chart

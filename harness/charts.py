@@ -304,36 +304,41 @@ def speed_vs_error(df: pd.DataFrame, out_dir: Path, variants_order: list[str], e
 
 
 def throughput_bars(df: pd.DataFrame, out_dir: Path, variants_order: list[str]) -> Chart:
-    """Grouped bars: Mrays/s per scene, one bar per renderer (and machine)."""
-    chart = Chart("throughput", "Throughput per scene", "Higher is better; log scale.")
+    """Grouped bars: Mrays/s per scene, one bar per renderer; one panel per machine (same y
+    scale), so labels stay short and machines compare panel against panel."""
+    chart = Chart("throughput", "Throughput per scene", "Higher is better; log scale; one panel per machine.")
     data = df[df["mrays_per_s"].notna() & (df["mrays_per_s"] > 0)]
     if data.empty:
         chart.note = "Skipped: no ok cell has mrays_per_s."
         return chart
     scenes = list(dict.fromkeys(data.sort_values("triangles")["scene"]))
     machines = _machines(data)
-    several = len(machines) > 1
-    series = [(v, m) for m in machines for v in variants_order
-              if ((data["variant"] == v) & (data["machine_label"] == m)).any()]
+    variants = [v for v in variants_order if (data["variant"] == v).any()]
     styles = _Styles(variants_order)
-    width = 0.8 / max(1, len(series))
-    fig, ax = plt.subplots(figsize=(max(8, 1.2 * len(scenes) * max(1, len(series)) * 0.35 + 3), 5.5))
-    hatches = ["", "//", "..", "xx"]
-    for k, (variant, machine) in enumerate(series):
-        grp = data[(data["variant"] == variant) & (data["machine_label"] == machine)]
-        vals = [grp.loc[grp["scene"] == s, "mrays_per_s"].max() if (grp["scene"] == s).any() else np.nan
-                for s in scenes]
-        xs = np.arange(len(scenes)) - 0.4 + width * (k + 0.5)
-        ax.bar(xs, vals, width=width, color=styles.colour.get(variant, "#333"),
-               hatch=hatches[machines.index(machine) % len(hatches)], edgecolor="white",
-               label=_tag(variant, machine, several))
-    ax.set_xticks(np.arange(len(scenes)))
-    ax.set_xticklabels(scenes, rotation=20, ha="right")
-    _log(ax, "y")
-    ax.set_ylabel("Mrays/s (log scale)")
-    ax.set_xlabel("scene (by triangle count)")
-    ax.set_title(chart.title)
-    _right_legend(fig, ax)
+    width = 0.8 / max(1, len(variants))
+    fig_w = min(16.0, max(10.0, 0.9 * len(scenes) * max(1.0, len(variants) * 0.3) + 4))
+    fig, axes = plt.subplots(len(machines), 1, figsize=(fig_w, 4.6 * len(machines) + 0.6), squeeze=False,
+                             sharey=True)
+    for ax, machine in zip(axes[:, 0], machines):
+        mdata = data[data["machine_label"] == machine]
+        for k, variant in enumerate(variants):
+            grp = mdata[mdata["variant"] == variant]
+            vals = [grp.loc[grp["scene"] == s, "mrays_per_s"].max() if (grp["scene"] == s).any() else np.nan
+                    for s in scenes]
+            xs = np.arange(len(scenes)) - 0.4 + width * (k + 0.5)
+            ax.bar(xs, vals, width=width, color=styles.colour.get(variant, "#333"), edgecolor="white",
+                   label=variant)
+        ax.set_xticks(np.arange(len(scenes)))
+        ax.set_xticklabels(scenes, rotation=15, ha="right")
+        _log(ax, "y")
+        ax.set_ylabel("Mrays/s (log scale)")
+        ax.set_title(machine if len(machines) > 1 else chart.title, fontsize=11 if len(machines) > 1 else 13)
+    axes[-1, 0].set_xlabel("scene (by triangle count)")
+    axes[0, 0].legend(loc="upper left", bbox_to_anchor=(1.02, 1.0))
+    height = 4.6 * len(machines) + 0.6
+    if len(machines) > 1:
+        fig.suptitle(chart.title, fontsize=13, y=1 - 0.12 / height)
+    fig.subplots_adjust(left=0.07, right=0.78, top=1 - 0.6 / height, bottom=0.9 / height, hspace=0.45)
     chart.files = _save(fig, out_dir, chart.name)
     return chart
 

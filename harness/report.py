@@ -169,7 +169,7 @@ def prepare(frames: list[pd.DataFrame], runs: dict[str, dict]) -> tuple[pd.DataF
 
     machines: dict[str, Machine] = {}
     for key, grp in df.groupby("machine_key", sort=False):
-        m_runs = [dict(runs[r], run_id=r) for r in dict.fromkeys(grp["run_id"].dropna()) if r in runs]
+        m_runs = [dict(runs[r]) for r in dict.fromkeys(grp["run_id"].dropna()) if r in runs]
         cpu = next((r["cpu_model"] for r in m_runs if r.get("cpu_model")), "unknown")
         cores = next((str(r["cores"]) for r in m_runs if r.get("cores")), "")
         accel = list(dict.fromkeys(a for r in m_runs for a in _accelerators(r)))
@@ -727,8 +727,10 @@ def build_report(paths: list[str | Path], out_dir: str | Path, title: str | None
     frames, runs = [], {}
     for p in paths:
         df, r = load_store(p)
+        # Runs are looked up per store: a copied store can reuse a run id with other contents.
+        df["run_id"] = df["store"] + "::" + df["run_id"].astype(str)
+        runs.update({f"{Path(p)}::{rid}": dict(info, run_id=rid) for rid, info in r.items()})
         frames.append(df)
-        runs.update(r)
     df, machines, notes = prepare(frames, runs)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

@@ -191,6 +191,17 @@ def test_same_cpu_with_a_gpu_is_another_machine_named_by_its_gpu(tmp_path):
     assert "| Xeon x16 · Mrays/s |" in header and "| Xeon x16 + NVIDIA H100 80GB HBM3 · Mrays/s |" in header
 
 
+def test_copied_store_with_the_same_run_id_keeps_its_own_run(tmp_path):
+    small = dict(scenes=SCENES[:1], depths=range(1, 2))
+    a = make_store(tmp_path / "a", machine="Xeon x16", run_id="same", **small)
+    b = make_store(tmp_path / "b", machine="Xeon x16", run_id="same", speed=0.1,
+                   opencl_devices=["NVIDIA CUDA: NVIDIA H100 80GB HBM3"], **small)
+    report.build_report([str(a) + "/", b], tmp_path / "out")
+    md = (tmp_path / "out" / "README.md").read_text(encoding="utf-8")
+    header = md.split("### Speed, memory and work per ray")[1].split("###")[0].splitlines()[4]
+    assert "| Xeon x16 · Mrays/s |" in header and "| Xeon x16 + NVIDIA H100 80GB HBM3 · Mrays/s |" in header
+
+
 def test_missing_store_is_a_one_line_user_error(tmp_path):
     with pytest.raises(UserError, match=r"no cells\.parquet found; run raybench run <suite> first"):
         report.build_report([tmp_path / "nothing"], tmp_path / "out")

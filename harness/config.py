@@ -161,7 +161,9 @@ def _pydantic_message(err: dict) -> str:
         sym = {"greater_than_equal": "≥", "greater_than": ">", "less_than_equal": "≤",
                "less_than": "<"}[kind]
         bound = next(iter(ctx.values()), "?")
-        return f"expected a number {sym} {bound}, got {value!r}"
+        kind_name = "int" if isinstance(bound, int) and not isinstance(bound, bool) else "a number"
+        return f"expected {kind_name} {sym} {bound:g}, got {value!r}" if isinstance(bound, (int, float)) \
+            else f"expected {kind_name} {sym} {bound}, got {value!r}"
     if kind.startswith("int_"):
         return f"expected int, got {value!r}"
     if kind.startswith("float_"):
@@ -169,7 +171,7 @@ def _pydantic_message(err: dict) -> str:
     if kind.startswith("bool_"):
         return f"expected true or false, got {value!r}"
     if kind.startswith("string_pattern"):
-        return f"expected a name of letters, digits and _.@+- , got {value!r}"
+        return f"expected a name of letters, digits and _.@+- (starting with a letter or digit), got {value!r}"
     if kind.startswith("string_"):
         return f"expected string, got {value!r}"
     if kind == "literal_error":

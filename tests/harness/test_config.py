@@ -77,7 +77,12 @@ def test_bad_suite_key_type(tmp_path):
 
 def test_negative_repeats(tmp_path):
     path = write(tmp_path, GOOD + "repeats: 0\n")
-    assert error_of(path) == f"{path}: repeats: expected a number ≥ 1, got 0"
+    assert error_of(path) == f"{path}: repeats: expected int ≥ 1, got 0"
+
+
+def test_bad_float_bound(tmp_path):
+    path = write(tmp_path, GOOD + "timeout_s: -1\n")
+    assert error_of(path) == f"{path}: timeout_s: expected a number > 0, got -1"
 
 
 def test_unknown_key_is_an_error_not_a_default(tmp_path):

@@ -19,6 +19,8 @@ Choices and reasons:
   refused with a one-line error.
 - A row of a failed cell keeps ``status`` and ``error`` (asv ``runner.fail_benchmark``): results
   are never lost, only marked.
+- Appends take an advisory lock (``.lock`` beside the table), so two runs writing one store at
+  once keep both their rows.
 - Several runs of one suite append rows with the same ``cell_id`` and different ``run_id``;
   ``latest`` keeps the most recent row per cell for reports that want one.
 
@@ -26,6 +28,7 @@ Choices and reasons:
 """
 from __future__ import annotations
 
+import fcntl
 import json
 import os
 import tempfile
@@ -256,13 +259,16 @@ def append(root: str | Path, rows: list[dict[str, Any]]) -> None:
         if row.get("status") not in STATUSES:
             raise ValueError(f"row status {row.get('status')!r} is not one of {STATUSES}")
     new = _conform(pd.DataFrame(rows))
-    if path.exists():
-        _remove_stale_temps(path.parent)
-        df = pd.concat([load(path), new], ignore_index=True)
-        df = _conform(df)
-    else:
-        df = new
-    _write_atomic(_to_table(df), path)
+    # Two runs appending to one store must not lose each other's rows (read-modify-write):
+    # an advisory lock serialises appends; readers never need it (os.replace is atomic).
+    with open(path.parent / ".lock", "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if path.exists():
+            _remove_stale_temps(path.parent)
+            df = _conform(pd.concat([load(path), new], ignore_index=True))
+        else:
+            df = new
+        _write_atomic(_to_table(df), path)
 
 
 def finished_cell_ids(root: str | Path) -> set[str]:

@@ -108,3 +108,18 @@ def test_runs_json_round_trip(tmp_path):
     results.write_run(tmp_path, "r1", {"status": "running"})
     results.write_run(tmp_path, "r1", {"status": "finished"})
     assert results.load_runs(tmp_path) == {"r1": {"status": "finished"}}
+
+
+def test_concurrent_appends_keep_every_row(tmp_path):
+    import threading
+
+    def writer(k):
+        for i in range(5):
+            results.append(tmp_path, [row(f"{k}-{i}")])
+
+    threads = [threading.Thread(target=writer, args=(k,)) for k in range(3)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert sorted(results.load(tmp_path).cell_id) == sorted(f"{k}-{i}" for k in range(3) for i in range(5))

@@ -30,6 +30,8 @@ Choices and reasons:
 - Depth sweep: the paper's Table 1 timed whole renders; here one render = ``intersect`` of the
   primary rays + ``occluded`` of the shadow rays (harness.pipeline.shadow_rays), at ``--size``²
   pixels (128 by default: depth 1 is nearly brute force), plus the build time separately.
+  Timed on one thread in process CPU seconds (best of ``--depth-repeats``), because wall time on
+  this shared machine jitters by more than the differences being measured.
 """
 from __future__ import annotations
 
@@ -116,7 +118,7 @@ def bench_throughput(args, out):
     n = len(rays)
     print(f"## throughput: {scene.name}, {scene.n_triangles} triangles, {n} primary rays")
     renderers = {}
-    for label, params in (("kd-cpu sah", {"split": "sah"}),) + ((("kd-cpu median", {"split": "median"}),) if args.with_median else ()):
+    for label, params in (("kd-cpu sah", {"split": "sah", **json.loads(args.kd_params)}),) + ((("kd-cpu median", {"split": "median"}),) if args.with_median else ()):
         r = KdCpu(**params)
         info = r.build(scene)
         r.intersect(rays)
@@ -227,7 +229,24 @@ def _blob(n):
 # --------------------------------------------------------------------------- depth sweep
 
 
+def _cpu_time(fn, repeats):
+    """Best process CPU seconds of ``fn`` over up to ``repeats`` runs (one if it takes > 1 s)."""
+    best = math.inf
+    for i in range(repeats):
+        c0 = time.process_time()
+        fn()
+        best = min(best, time.process_time() - c0)
+        if best > 1.0:
+            break
+    return best
+
+
 def bench_depth(args, out):
+    # One thread and CPU time: the sweep's differences (a few ms at the optimum) drown in the
+    # load of other processes when timed by wall clock on two shared cores.
+    import numba
+
+    numba.set_num_threads(1)
     specs = [("cornell", "cornell", None),
              ("dragon_res4 (11k)", str(MESHES / "dragon_res4.ply.gz"), 11_000),
              ("dragon_res3 (48k)", str(MESHES / "dragon_res3.ply.gz"), 48_000)]
@@ -240,7 +259,7 @@ def bench_depth(args, out):
         rays = primary_rays(cam)
         rows = []
         print(f"## median-split depth sweep: {label}, {scene.n_triangles} triangles, {len(rays)} pixels")
-        print(f"{'depth':>5} {'render_ms':>10} {'build_ms':>9} {'nodes/ray':>9} {'tris/ray':>9} {'refs/tri':>8}")
+        print(f"{'depth':>5} {"render_ms":>10} {'build_ms':>9} {'nodes/ray':>9} {'tris/ray':>9} {'refs/tri':>8}")
         for depth in range(1, 16):
             r = KdCpu(split="median", max_depth=depth)
             info = r.build(scene)
@@ -253,7 +272,7 @@ def bench_depth(args, out):
                 r.occluded(sh.batch)
                 return h
 
-            t = min(timed(render, args.depth_repeats))
+            t = _cpu_time(render, args.depth_repeats)
             c = r.intersect(rays, counters=True)
             rows.append({"depth": depth, "render_ms": 1e3 * t, "build_ms": 1e3 * info.build_s,
                          "nodes_per_ray": float(c.nodes.mean()), "tris_per_ray": float(c.tris.mean()),
@@ -277,6 +296,7 @@ def main(argv=None):
     ap.add_argument("--build-repeats", type=int, default=1)
     ap.add_argument("--depth-repeats", type=int, default=3)
     ap.add_argument("--with-median", action="store_true", help="throughput: also the paper's median tree")
+    ap.add_argument("--kd-params", default="{}", help="throughput: JSON of extra kd-cpu parameters")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     out = {"argv": sys.argv, "cpu_count": os.cpu_count(), "loadavg": os.getloadavg()}

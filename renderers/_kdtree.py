@@ -29,11 +29,16 @@ Choices and reasons
 - Median: the paper's spatial median of the node box's longest axis, stopping only at
   ``max_depth`` (or ``leaf_size``, or a zero-extent box), so leaves may be big and empty — that is
   the behaviour the paper's Table 1 depth sweep measures.
-- Defaults: ``traversal_cost = 1``, ``intersection_cost = 2``, ``empty_bonus = 0.5``. Our
-  node step (one 8-byte load, a multiply, two compares) is cheap relative to a float32
-  Möller–Trumbore test on packed triangles; the ratio 1:2 was picked by sweeping 1:1…1:10 on the
-  dragon (see benchmarks/bench_kd.py). pbrt-v3's 1:80 makes very deep trees with many duplicated
-  references; Mitsuba's 15:20 assumes SIMD leaf tests.
+- Defaults: ``traversal_cost = 1``, ``intersection_cost = 2``, ``empty_bonus = 0.5``. Measured
+  on the dragon (202k triangles, 512² primary rays; ``benchmarks/bench_kd.py throughput
+  --kd-params '{"empty_bonus": 0.3}'`` and the like):
+  with the pbrt depth limit the tree is depth-limited, so ``intersection_cost`` 1…10 changes
+  neither the tree (±7 % nodes) nor the throughput (within noise). ``empty_bonus`` 0.5 (pbrt's)
+  spends many levels on empty-space cuts; 0.2–0.3 cut triangle tests per ray from 5.8 to 1.5
+  but grow the tree from 21 to 55–63 bytes per triangle (target: ≤ 40) for only 10–20 % more
+  rays/s, so 0.5 stays. pbrt-v3's 1:80 and pbrt-v4's 1:5 ratios assume a costlier triangle
+  test relative to a node step than our packed float32 Möller–Trumbore; Mitsuba's 15:20 with
+  bonus 0.9 assumes SIMD leaf tests.
 - ``max_depth`` None: round(8 + 1.3 log2 N) for SAH (pbrt, Mitsuba); 8 for median (the paper's
   measured optimum, see Table 1).
 - Leaves list their triangle ids in ascending order (deterministic output for equal inputs).
@@ -259,24 +264,57 @@ def _merge(a, b):
 
 
 @nb.njit(cache=True)
-def _split_events(evk, side, newl, newr, any_new):
-    """Events of one axis for the below/above child: kept in order, new (clipped) ones merged."""
-    # one pass into upper-bound buffers (np.empty does not touch the memory)
-    lk = np.empty(evk.shape[0], np.uint64)
-    rk = np.empty(evk.shape[0], np.uint64)
+def _split_events(evk, side, newl, newr):
+    """Events of one axis for the below/above child: the kept ones in order, merged with the
+    (already sorted) new events of clipped straddling triangles. Exact-size outputs, one
+    allocation each: per-node allocations dominate the build time of the many small nodes."""
     nl = 0
     nr = 0
     for e in range(evk.shape[0]):
         s_ = side[_key_tri(evk[e])]
         if s_ == 1:
-            lk[nl] = evk[e]
             nl += 1
         elif s_ == 2:
-            rk[nr] = evk[e]
             nr += 1
-    if any_new:
-        return _merge(lk[:nl], np.sort(newl)), _merge(rk[:nr], np.sort(newr))
-    return lk[:nl].copy(), rk[:nr].copy()
+    lk = np.empty(nl + newl.shape[0], np.uint64)
+    rk = np.empty(nr + newr.shape[0], np.uint64)
+    il = 0
+    ir = 0
+    jl = 0
+    jr = 0
+    for e in range(evk.shape[0]):
+        key = evk[e]
+        s_ = side[_key_tri(key)]
+        if s_ == 1:
+            while jl < newl.shape[0] and newl[jl] < key:
+                lk[il] = newl[jl]
+                il += 1
+                jl += 1
+            lk[il] = key
+            il += 1
+        elif s_ == 2:
+            while jr < newr.shape[0] and newr[jr] < key:
+                rk[ir] = newr[jr]
+                ir += 1
+                jr += 1
+            rk[ir] = key
+            ir += 1
+    while jl < newl.shape[0]:
+        lk[il] = newl[jl]
+        il += 1
+        jl += 1
+    while jr < newr.shape[0]:
+        rk[ir] = newr[jr]
+        ir += 1
+        jr += 1
+    return lk, rk
+
+
+@nb.njit(cache=True)
+def _grow_ev(a, need):
+    if need <= a.shape[1]:
+        return a
+    return np.empty((3, max(need, 2 * a.shape[1])), np.uint64)
 
 
 @nb.njit(cache=True, nogil=True)
@@ -295,6 +333,15 @@ def _build(tri, ev0, ev1, ev2, m_node, root_lo, root_hi, root_depth, root_bad, m
     tmp = np.empty((16, 3), np.float64)
     cb = np.empty(6, np.float32)
     side = np.zeros(max(m, 1), np.int8)  # 0 both, 1 below only, 2 above only
+    # per-node scratch, reused (grown on demand) rather than allocated per node
+    lbox = np.empty(6, np.float32)
+    rbox = np.empty(6, np.float32)
+    both = np.empty(1024, np.int32)
+    newl = np.empty((3, 1024), np.uint64)
+    newr = np.empty((3, 1024), np.uint64)
+    cntl = np.zeros(3, np.int64)
+    cntr = np.zeros(3, np.int64)
+    empty_ev = np.empty(0, np.uint64)
     nodes = np.empty((max(16, 2 * m), 2), np.uint32)
     index = np.empty(max(16, 2 * m), np.int32)
     n_nodes = 0
@@ -445,7 +492,7 @@ def _build(tri, ev0, ev1, ev2, m_node, root_lo, root_hi, root_depth, root_bad, m
                 if _key_type(cur0[e]) != _END:
                     index[n_refs] = np.int32(_key_tri(cur0[e]))
                     n_refs += 1
-            index[start:n_refs] = np.sort(index[start:n_refs])
+            index[start:n_refs].sort()
             n_nodes += 1
             n_leaves += 1
             if n == 0:
@@ -459,9 +506,9 @@ def _build(tri, ev0, ev1, ev2, m_node, root_lo, root_hi, root_depth, root_bad, m
             cur0 = st_ev[3 * sp]
             cur1 = st_ev[3 * sp + 1]
             cur2 = st_ev[3 * sp + 2]
-            st_ev[3 * sp] = np.empty(0, np.uint64)
-            st_ev[3 * sp + 1] = np.empty(0, np.uint64)
-            st_ev[3 * sp + 2] = np.empty(0, np.uint64)
+            st_ev[3 * sp] = empty_ev
+            st_ev[3 * sp + 1] = empty_ev
+            st_ev[3 * sp + 2] = empty_ev
             box[:] = st_box[sp]
             depth = st_depth[sp]
             bad = st_bad[sp]
@@ -490,12 +537,12 @@ def _build(tri, ev0, ev1, ev2, m_node, root_lo, root_hi, root_depth, root_bad, m
                 else:
                     side[t] = 2
         # ---- child boxes
-        lbox = box.copy()
+        lbox[:] = box
         lbox[3 + axis] = split
-        rbox = box.copy()
+        rbox[:] = box
         rbox[axis] = split
         # ---- straddling triangles (one start or planar event per triangle)
-        both = np.empty(n, np.int64)
+        both = _grow_i32(both, n)
         n_below = 0
         n_above = 0
         for e in range(ev.shape[0]):
@@ -503,16 +550,16 @@ def _build(tri, ev0, ev1, ev2, m_node, root_lo, root_hi, root_depth, root_bad, m
             if _key_type(key) != _END:
                 s_ = side[_key_tri(key)]
                 if s_ == 0:
-                    both[n_both] = _key_tri(key)
+                    both[n_both] = np.int32(_key_tri(key))
                     n_both += 1
                 elif s_ == 1:
                     n_below += 1
                 else:
                     n_above += 1
-        newl = np.empty((3, 2 * n_both), np.uint64)
-        newr = np.empty((3, 2 * n_both), np.uint64)
-        cntl = np.zeros(3, np.int64)
-        cntr = np.zeros(3, np.int64)
+        newl = _grow_ev(newl, 2 * n_both)
+        newr = _grow_ev(newr, 2 * n_both)
+        cntl[:] = 0
+        cntr[:] = 0
         for j in range(n_both):
             t = both[j]
             for child in range(2):
@@ -539,9 +586,12 @@ def _build(tri, ev0, ev1, ev2, m_node, root_lo, root_hi, root_depth, root_bad, m
                         dst[k, cnt[k] + 1] = _key(cb[3 + k], _END, t, scratch_f, scratch_u)
                         cnt[k] += 2
         # ---- split each axis' events in order, then merge in the sorted new ones
-        l0, r0 = _split_events(cur0, side, newl[0, : cntl[0]], newr[0, : cntr[0]], n_both > 0)
-        l1, r1 = _split_events(cur1, side, newl[1, : cntl[1]], newr[1, : cntr[1]], n_both > 0)
-        l2, r2 = _split_events(cur2, side, newl[2, : cntl[2]], newr[2, : cntr[2]], n_both > 0)
+        for k in range(3):
+            newl[k, : cntl[k]].sort()
+            newr[k, : cntr[k]].sort()
+        l0, r0 = _split_events(cur0, side, newl[0, : cntl[0]], newr[0, : cntr[0]])
+        l1, r1 = _split_events(cur1, side, newl[1, : cntl[1]], newr[1, : cntr[1]])
+        l2, r2 = _split_events(cur2, side, newl[2, : cntl[2]], newr[2, : cntr[2]])
         # ---- emit the interior node; the above child's index is patched when it is started
         nodes = _grow_u32(nodes, n_nodes + 1)
         scratch_f[0] = split

@@ -47,8 +47,8 @@ leaf_size : int, default 1
 traversal_cost : float, default 1.0
     SAH cost of one node step.
 intersection_cost : float, default 2.0
-    SAH cost of one triangle test (ratio 1:2 measured best here; pbrt-v3 uses 1:80, pbrt-v4
-    1:5, Mitsuba 3 15:20 — see renderers/_kdtree.py).
+    SAH cost of one triangle test (pbrt-v3 uses 1:80, pbrt-v4 1:5, Mitsuba 3 15:20; why 1:2,
+    see renderers/_kdtree.py).
 empty_bonus : float, default 0.5
     SAH discount for a split with one empty side (pbrt's value; Mitsuba uses 0.9).
 """

@@ -37,7 +37,7 @@ _MARKERS = ["o", "s", "^", "D", "v", "P", "X", "*", "<", ">"]
 
 plt.rcParams.update({"font.size": 11, "axes.titlesize": 13, "axes.labelsize": 12,
                      "legend.fontsize": 9, "figure.dpi": 100, "svg.fonttype": "none",
-                     "axes.grid": True, "grid.alpha": 0.3})
+                     "axes.grid": True, "grid.alpha": 0.3, "svg.hashsalt": "raybench"})
 
 
 @dataclass
@@ -141,7 +141,10 @@ def _save(fig, out_dir: Path, name: str) -> dict[str, str]:
         path = out_dir / f"{name}.{ext}"
         # Layouts are fixed by _right_legend / subplots_adjust rather than bbox_inches="tight",
         # which draws every figure twice more (a third of a report's time).
-        fig.savefig(path, dpi=110 if ext == "png" else None)
+        # No date and a fixed SVG id salt: regenerating a report from the same store gives the
+        # same files, so committed reports only change when their data do.
+        fig.savefig(path, dpi=110 if ext == "png" else None,
+                    metadata={"Date": None} if ext == "svg" else None)
         files[ext] = f"{out_dir.name}/{path.name}"
     plt.close(fig)
     return files

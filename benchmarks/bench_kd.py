@@ -259,7 +259,7 @@ def bench_depth(args, out):
         rays = primary_rays(cam)
         rows = []
         print(f"## median-split depth sweep: {label}, {scene.n_triangles} triangles, {len(rays)} pixels")
-        print(f"{'depth':>5} {"render_ms":>10} {'build_ms':>9} {'nodes/ray':>9} {'tris/ray':>9} {'refs/tri':>8}")
+        print(f"{'depth':>5} {'render_cpu_ms':>13} {'build_ms':>9} {'nodes/ray':>9} {'tris/ray':>9} {'refs/tri':>8}")
         for depth in range(1, 16):
             r = KdCpu(split="median", max_depth=depth)
             info = r.build(scene)
@@ -277,7 +277,7 @@ def bench_depth(args, out):
             rows.append({"depth": depth, "render_ms": 1e3 * t, "build_ms": 1e3 * info.build_s,
                          "nodes_per_ray": float(c.nodes.mean()), "tris_per_ray": float(c.tris.mean()),
                          "refs_per_tri": info.extra["duplication"]})
-            print(f"{depth:>5} {1e3 * t:>10.1f} {1e3 * info.build_s:>9.1f} {c.nodes.mean():>9.1f} "
+            print(f"{depth:>5} {1e3 * t:>13.1f} {1e3 * info.build_s:>9.1f} {c.nodes.mean():>9.1f} "
                   f"{c.tris.mean():>9.1f} {info.extra['duplication']:>8.2f}")
         best = min(rows, key=lambda x: x["render_ms"])
         print(f"optimum: depth {best['depth']} ({best['render_ms']:.1f} ms)")

@@ -1,6 +1,6 @@
 """``raybench run | list | show``: the main job and its two companions.
 
-    raybench run [CONFIG] [-o OUT] [--resume] [-q] [--scene S] [--renderer R]
+    raybench run [CONFIG] [-o OUT] [--resume] [-q] [--strict] [--scene S] [--renderer R]
     raybench list CONFIG                       the expanded cell matrix and its size, nothing run
     raybench show RESULTS [--format table|csv|json] [--all] [--columns a,b,...]
 
@@ -10,6 +10,7 @@ line per cell instead, for CI logs. ``show`` prints the latest row per cell unle
 from __future__ import annotations
 
 import sys
+import time
 from pathlib import Path
 
 SHOW_COLUMNS = ["scene", "triangles", "label", "status", "build_s", "trace_s", "mrays_per_s", "compile_s",
@@ -122,13 +123,16 @@ def cmd_run(args) -> int:
     prog = runner.Progress(start=ui.start, cell_started=ui.cell_started, cell_done=ui.cell_done,
                            finish=ui.finish)
     out = Path(args.output) if args.output else suite.output_dir()
+    t0 = time.perf_counter()
     rows = runner.run(suite, output=out, resume=args.resume, progress=prog, only=only)
     counts: dict[str, int] = {}
     for r in rows:
         counts[r["status"]] = counts.get(r["status"], 0) + 1
     summary = ", ".join(f"{v} {k}" for k, v in sorted(counts.items())) or "nothing to run"
-    print(f"{suite.suite}: {summary} -> {results.cells_path(out)}")
-    return 0
+    print(f"{suite.suite}: {summary} in {time.perf_counter() - t0:.0f} s -> {results.cells_path(out)}")
+    broken = sum(counts.get(k, 0) for k in ("failed", "crashed", "timeout"))
+    # A broken cell is a result, not a runner error; --strict turns it into a failing exit for CI.
+    return 1 if args.strict and broken else 0
 
 
 def cmd_list(args) -> int:
@@ -216,6 +220,7 @@ def register(subparsers) -> None:
     s.add_argument("--resume", action="store_true", help="skip cells that already have a row in the store")
     s.add_argument("-q", "--quiet", action="store_true", help="one plain line per cell (CI logs)")
     s.add_argument("--progress", action="store_true", help="force the progress bar even without a terminal")
+    s.add_argument("--strict", action="store_true", help="exit 1 if any cell failed, crashed or timed out")
     s.add_argument("--scene", action="append", help="run only this scene (repeatable)")
     s.add_argument("--renderer", action="append",
                    help="run only this renderer (repeatable; the reference cells still run)")

@@ -253,8 +253,10 @@ def test_cli_list_and_show(tmp_path, capsys):
     assert cli.main(["list", str(suite_path)]) == 0
     out = capsys.readouterr().out
     assert "3 cells" in out and "raises[depth=2]" in out
-    rows = runner.run(config.load_suite(suite_path), output=tmp_path / "store")
-    assert len(rows) == 3
+    # --strict: the failing cells are recorded, and the exit status says so.
+    assert cli.main(["run", str(suite_path), "-q", "--strict", "-o", str(tmp_path / "store")]) == 1
+    out = capsys.readouterr().out
+    assert "[3/3]" in out and "2 failed, 1 ok" in out
     assert cli.main(["show", str(tmp_path / "store"), "--format", "csv", "--columns", "renderer,status"]) == 0
     out = capsys.readouterr().out
     assert out.splitlines() == ["renderer,status", "oracle,ok", "raises,failed", "raises,failed"]

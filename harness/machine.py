@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import os
 import platform
+import shutil
 import subprocess
 import sys
 from importlib import metadata
@@ -26,6 +27,7 @@ FIELDS = {
     "packages": "versions of raybench and its backends (absent packages are omitted)",
     "git_commit": "raybench's git commit (with '-dirty' when the working tree has changes)",
     "opencl_devices": "'platform: device' for every OpenCL device found (empty if none)",
+    "gpus": "NVIDIA GPUs from nvidia-smi ('name, driver, memory'); empty without nvidia-smi",
 }
 
 PACKAGES = ("raybench", "numpy", "numba", "llvmlite", "pyopencl", "pocl-binary-distribution", "embreex",
@@ -96,6 +98,18 @@ def opencl_devices(timeout_s: float = 60.0) -> list[str]:
         return []
 
 
+def gpus(timeout_s: float = 20.0) -> list[str]:
+    exe = shutil.which("nvidia-smi")
+    if exe is None:
+        return []
+    try:
+        proc = subprocess.run([exe, "--query-gpu=name,driver_version,memory.total", "--format=csv,noheader"],
+                              capture_output=True, text=True, timeout=timeout_s)
+        return [ln.strip() for ln in proc.stdout.splitlines() if ln.strip()] if proc.returncode == 0 else []
+    except (OSError, subprocess.TimeoutExpired):
+        return []
+
+
 def label(model: str | None = None, n: int | None = None) -> str:
     model = model or cpu_model()
     for noise in ("(R)", "(TM)", "CPU", "Processor", "with Radeon Graphics"):
@@ -120,4 +134,5 @@ def describe(opencl: bool = True) -> dict:
         "packages": packages(),
         "git_commit": git_commit(),
         "opencl_devices": opencl_devices() if opencl else None,
+        "gpus": gpus(),
     }

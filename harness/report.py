@@ -11,11 +11,15 @@ Choices and reasons:
   the runner: stages meet through stored data (asv's ``publish`` reads ``results``, not ``runner``).
 - One row per cell and machine: several runs of the same cell on the same machine keep the most
   recent row (``results.latest`` order); the number of older rows dropped is printed in the notes.
-- Several machines are column groups side by side (one group per ``machine`` label, named by
-  CPU model and any non-CPU OpenCL device from ``runs/*.json``), so a reader compares machines
-  along a row.
+- Several machines are column groups side by side, so a reader compares machines along a row.
+  A machine is the store's ``machine`` label (CPU model and cores) plus any non-CPU OpenCL
+  device its run found (``runs/*.json``): the same CPU with an H100 is another machine.
+- Several suites (or resolutions) with the same scene name are told apart in the scene label
+  (``cornell (paper)``, ``cornell @500x500``) instead of one hiding the other.
+- Scenes are matched to the paper's by ``harness.paper_data.paper_scene``; a scene whose mesh
+  file was absent and replaced by a generator is labelled ``[stand-in: blob]``.
 - Cells that are not ``ok`` stay in every table as their status (hover or footnote: the error),
-  and all of them are listed again in "Cells that did not run", with error and stderr tail.
+  and all of them are listed again in "Cells that did not run ok", with error and stderr tail.
 - Times in the paper's tables are ``render_s`` (one full pass of the shared pipeline: primary
   rays, shadow rays, shading), in ms, because the paper times whole renders. Build time is not
   included (the paper does not say whether its numbers include it; it is its own column).
@@ -28,6 +32,7 @@ Choices and reasons:
 from __future__ import annotations
 
 import datetime as _dt
+import hashlib
 import html
 import json
 import math
@@ -615,7 +620,10 @@ def image_grids(df: pd.DataFrame, machines: dict[str, Machine], out_dir: Path) -
                         tile["missing"].append(f"{col} {rel} not found in {r['store']}")
                         continue
                     img_dir.mkdir(parents=True, exist_ok=True)
-                    name = _slug(f"{m}_{scene}_{v}_{key}") + src.suffix
+                    full = f"{m}_{scene}_{v}"
+                    # Slugs are cut for readability; the hash keeps long labels from colliding.
+                    digest = hashlib.sha1(full.encode()).hexdigest()[:8]
+                    name = f"{_slug(full)[:60]}-{digest}_{key}{src.suffix}"
                     shutil.copyfile(src, img_dir / name)
                     tile[key] = f"images/{name}"
                 tiles.append(tile)

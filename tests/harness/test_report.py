@@ -309,3 +309,13 @@ def test_one_label_on_two_parameter_sets_keeps_both_rows(tmp_path):
     md = report.build_report([store], tmp_path / "out").with_name("README.md").read_text(encoding="utf-8")
     main = md.split("### Speed, memory and work per ray")[1].split("###")[0]
     assert "| cornell | 36 | mine #1 |" in main and "| cornell | 36 | mine #2 |" in main
+
+
+def test_long_labels_get_distinct_image_files(tmp_path):
+    store = tmp_path / "s"
+    long = "a-very-long-renderer-label-that-runs-past-the-slug-limit-of-sixty-characters"
+    results.append(store, [_ok("r", "M x1", "cornell", 36, "naive", {"k": i}, 1e-3, store, i, label=f"{long}-{i}")
+                           for i in range(2)])
+    html = report.build_report([store], tmp_path / "out").read_text(encoding="utf-8")
+    srcs = re.findall(r'<img src="(images/[^"]+)"', html)
+    assert len(srcs) == 4 and len(set(srcs)) == 4, srcs

@@ -319,3 +319,11 @@ def test_long_labels_get_distinct_image_files(tmp_path):
     html = report.build_report([store], tmp_path / "out").read_text(encoding="utf-8")
     srcs = re.findall(r'<img src="(images/[^"]+)"', html)
     assert len(srcs) == 4 and len(set(srcs)) == 4, srcs
+
+
+def test_cli_report_defaults_to_reports_slash_store_name(tmp_path, monkeypatch):
+    store = tmp_path / "results" / "tiny"
+    results.append(store, [_row("r", "M x1", "cornell", 36, "naive", {}, status="skipped", error="skipped")])
+    monkeypatch.chdir(tmp_path)
+    assert cli_main(["report", "results/tiny"]) == 0
+    assert (tmp_path / "reports" / "tiny" / "index.html").is_file()

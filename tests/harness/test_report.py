@@ -327,3 +327,11 @@ def test_cli_report_defaults_to_reports_slash_store_name(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     assert cli_main(["report", "results/tiny"]) == 0
     assert (tmp_path / "reports" / "tiny" / "index.html").is_file()
+
+
+def test_report_reads_the_checked_in_schema_0_store(tmp_path):
+    old = Path(__file__).resolve().parents[1] / "data" / "old_store"
+    if not (old / "cells.parquet").exists():
+        pytest.skip(f"{old} is not in this checkout")
+    md = report.build_report([old], tmp_path / "out").with_name("README.md").read_text(encoding="utf-8")
+    assert "3 cells (2 ok, 1 skipped)" in md

@@ -229,6 +229,7 @@ def test_html_is_self_contained(one_report):
         assert not re.match(r"[a-z]+:", ref) and not ref.startswith("/"), ref
         assert (index.parent / ref).is_file(), ref
     assert "http://" not in html and "https://" not in html
+    assert "url(" not in html and "<link" not in html and "@import" not in html  # CSS stays inline
     md_refs = re.findall(r"\]\(([^)]+)\)", md) + re.findall(r'<img src="([^"]+)"', md)
     assert any("images/" in r for r in md_refs) and any("charts/" in r for r in md_refs)
     for ref in md_refs:

@@ -280,8 +280,12 @@ def bench_depth(args, out):
             print(f"{depth:>5} {1e3 * t:>13.1f} {1e3 * info.build_s:>9.1f} {c.nodes.mean():>9.1f} "
                   f"{c.tris.mean():>9.1f} {info.extra['duplication']:>8.2f}")
         best = min(rows, key=lambda x: x["render_ms"])
-        print(f"optimum: depth {best['depth']} ({best['render_ms']:.1f} ms)")
-        result[label] = {"triangles": scene.n_triangles, "rows": rows, "optimum_depth": best["depth"]}
+        best_total = min(rows, key=lambda x: x["render_ms"] + x["build_ms"])
+        print(f"optimum: depth {best['depth']} ({best['render_ms']:.1f} ms render); with the build "
+              f"counted (as a one-shot render would): depth {best_total['depth']} "
+              f"({best_total['render_ms'] + best_total['build_ms']:.1f} ms)")
+        result[label] = {"triangles": scene.n_triangles, "rows": rows, "optimum_depth": best["depth"],
+                         "optimum_depth_with_build": best_total["depth"]}
     out["depth"] = result
 
 

@@ -36,14 +36,24 @@ renderers:
   - name: kd-cpu
     params: {split: median, max_depth: [1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15]}
     scenes: [cornell, dragon-tiny, dragon-medium]
+    # Shallow median trees on the 202k dragon are brute force in disguise (~100k triangles a
+    # leaf at depth 1): on a CPU those cells take many minutes each and are recorded as timeout,
+    # the way the paper recorded its hopeless cells as "—".
+    timeout_s: 150
   - name: opencl-kd
     params: {split: median, max_depth: [1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15]}
     scenes: [cornell, dragon-tiny, dragon-medium]
+    # Shallow median trees on the 202k dragon are brute force in disguise (~100k triangles a
+    # leaf at depth 1): on a CPU those cells take many minutes each and are recorded as timeout,
+    # the way the paper recorded its hopeless cells as "—".
+    timeout_s: 150
   # Table 2: the four renderers at their defaults for the paper's method (median split).
   # The paper gave up on naive for the two largest dragons ("—"): same here.
-  - {name: naive, max_triangles: 50000}
+  # naive and brute-force OpenCL on a 2-core CPU: ~45 s per pass on the tiny dragon at 500²,
+  # ~200 s on the small one, so they stop at the tiny one (raise max_triangles on a GPU).
+  - {name: naive, max_triangles: 12000}
   - {name: kd-cpu, params: {split: median}}
-  - {name: opencl}
+  - {name: opencl, max_triangles: 12000}
   - {name: opencl-kd, params: {split: median}}
   # Beyond the paper: SAH trees and the production libraries on the same scenes.
   - {name: kd-cpu, params: {split: sah}}

@@ -42,7 +42,12 @@ Choices and reasons
 - ``max_depth`` None: round(8 + 1.3 log2 N) for SAH (pbrt, Mitsuba); 8 for median (the paper's
   measured optimum, see Table 1).
 - Leaves list their triangle ids in ascending order (deterministic output for equal inputs).
-- The builder is single-threaded numba; the root sort is numpy's.
+- The root's events are sorted by numpy; the top levels are built serially down to a small cut
+  depth, then the subtrees below it are built on all cores (numba with the GIL released, one
+  Python thread each) and stitched into the same depth-first layout: the result is identical
+  to a serial build (tested).
+- Per-node allocations (the children's event arrays, typed-list stack slots) dominate the cost
+  of the many small nodes; scratch buffers are reused where the data does not outlive the node.
 """
 from __future__ import annotations
 

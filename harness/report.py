@@ -121,19 +121,21 @@ def _flat_run(run: dict) -> dict:
 
 
 def _accelerators(run: dict) -> list[str]:
-    """OpenCL devices that are not pocl's CPU device (i.e. GPUs worth naming in a label)."""
-    out = []
+    """GPUs worth naming in a machine label: nvidia-smi's (run.json ``gpus``: 'name, driver,
+    memory'), counted ("8x NVIDIA H100 80GB HBM3"), then OpenCL devices that are neither pocl's
+    CPU device nor one of those GPUs again."""
+    names = [str(g).split(",")[0].strip() for g in (run.get("gpus") or []) if str(g).strip()]
+    counts = dict.fromkeys(names, 0)
+    for name in names:
+        counts[name] += 1
+    out = [f"{n}x {name}" if n > 1 else name for name, n in counts.items()]
     for dev in run.get("opencl_devices") or []:
         dev = str(dev)
         if "portable computing language" in dev.lower() or dev.lower().startswith("pocl"):
             continue
-        out.append(dev.split(": ", 1)[-1])
-    for key in ("gpu", "gpus"):
-        val = run.get(key)
-        if isinstance(val, str) and val:
-            out.append(val)
-        elif isinstance(val, list):
-            out.extend(str(v) for v in val)
+        name = dev.split(": ", 1)[-1].strip()
+        if name not in counts:
+            out.append(name)
     return list(dict.fromkeys(out))
 
 
@@ -707,6 +709,7 @@ def _machines_tables(machines: dict[str, Machine], df: pd.DataFrame) -> tuple[Ta
             if isinstance(suite, dict):
                 suite = suite.get("name", json.dumps(suite))
             rows.append([TCell(m.label, "rowhead"), TCell(m.cpu), TCell(m.cores, "num"),
+                         TCell("; ".join(str(g) for g in r.get("gpus") or []) or "none"),
                          TCell(", ".join(r.get("opencl_devices") or []) or "none"),
                          TCell(str(r.get("os", m.os) or "")), TCell(str(suite)),
                          TCell(str(r.get("suite_hash", ""))[:12]), TCell(str(r.get("git_commit", ""))[:19]),
@@ -715,7 +718,8 @@ def _machines_tables(machines: dict[str, Machine], df: pd.DataFrame) -> tuple[Ta
             for name, ver in (r.get("packages") or {}).items():
                 pkgs.setdefault(name, {})[m.label] = str(ver)
     mt = Table("machines", "Machines and runs",
-               [("", "machine"), ("", "CPU"), ("", "cores"), ("", "OpenCL devices"), ("", "OS"), ("", "suite"),
+               [("", "machine"), ("", "CPU"), ("", "cores"), ("", "GPUs (nvidia-smi)"), ("", "OpenCL devices"),
+                ("", "OS"), ("", "suite"),
                 ("", "suite hash"), ("", "git commit"), ("", "run"), ("", "started")], rows)
     labels = [m.label for m in machines.values()]
     names = sorted(pkgs)

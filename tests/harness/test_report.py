@@ -51,7 +51,7 @@ SCENES = [("cornell", 36), ("dragon_res4", 11_102), ("blob-100000", 100_000)]
 
 def make_store(root: Path, machine: str = "Test CPU x2", run_id: str = "run1", speed: float = 1.0,
                cpu_model: str = "Test CPU 9000", scenes=SCENES, depths=range(1, 16),
-               opencl_devices=()) -> Path:
+               opencl_devices=(), gpus=()) -> Path:
     """A store with every status, a kd-cpu max_depth sweep and a naive renderer whose trace time
     is exactly proportional to N (so its fitted slope is 1)."""
     rows, seed = [], abs(hash((machine, run_id))) % 10_000 * 100
@@ -79,7 +79,7 @@ def make_store(root: Path, machine: str = "Test CPU x2", run_id: str = "run1", s
     results.append(root, rows)
     results.write_run(root, run_id, {"label": machine, "cpu_model": cpu_model, "cores": 2,
                                      "os": "Linux-test", "packages": {"numpy": np.__version__},
-                                     "git_commit": "abc123", "opencl_devices": list(opencl_devices),
+                                     "git_commit": "abc123", "opencl_devices": list(opencl_devices), "gpus": list(gpus),
                                      "suite": "synthetic", "suite_hash": "deadbeef"})
     return root
 
@@ -189,6 +189,17 @@ def test_same_cpu_with_a_gpu_is_another_machine_named_by_its_gpu(tmp_path):
     md = (tmp_path / "out" / "README.md").read_text(encoding="utf-8")
     header = md.split("### Speed, memory and work per ray")[1].split("###")[0].splitlines()[4]
     assert "| Xeon x16 · Mrays/s |" in header and "| Xeon x16 + NVIDIA H100 80GB HBM3 · Mrays/s |" in header
+
+
+def test_gpus_from_nvidia_smi_name_the_machine_once_with_their_count(tmp_path):
+    small = dict(scenes=SCENES[:1], depths=range(1, 2))
+    a = make_store(tmp_path / "a", machine="Xeon x128", run_id="ra",
+                   gpus=["NVIDIA H100 80GB HBM3, 550.54.15, 81559 MiB"] * 8,
+                   opencl_devices=["NVIDIA CUDA: NVIDIA H100 80GB HBM3"] * 8, **small)
+    report.build_report([a], tmp_path / "out")
+    md = (tmp_path / "out" / "README.md").read_text(encoding="utf-8")
+    assert "machine(s): Xeon x128 + 8x NVIDIA H100 80GB HBM3." in md
+    assert "550.54.15" in md  # the machines table keeps nvidia-smi's full line
 
 
 def test_copied_store_with_the_same_run_id_keeps_its_own_run(tmp_path):

@@ -143,13 +143,14 @@ class BuildInfo:
     """What ``build`` made. Fields that do not apply stay None.
 
     build_s : wall seconds of the build as measured by the renderer (the harness also times it)
-    accel_bytes : bytes of the acceleration structure (nodes + index arrays), 0 for brute force
+    accel_bytes : bytes of the acceleration structure (nodes + index arrays), 0 for brute force,
+        None when the backend does not expose it (Embree, Mitsuba): unknown is not zero
     compile_s : one-off JIT/kernel compilation seconds spent inside build, if known
     extra : renderer-specific facts (device name, driver, robust mode ...), JSON-serialisable
     """
 
     build_s: float = 0.0
-    accel_bytes: int = 0
+    accel_bytes: int | None = 0
     nodes: int | None = None
     leaves: int | None = None
     empty_leaves: int | None = None

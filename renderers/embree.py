@@ -31,7 +31,7 @@ Choices and reasons
   fresh tfar array: the caller's rays are never mutated.
 - Rays that cannot hit anything (NaN/inf components, empty interval tmin > tmax) never reach
   Embree; they are misses. Outputs are sanitised so a miss is exactly t=inf, prim=-1, u=v=0.
-- embreex does not report the BVH's size, so ``accel_bytes`` is 0 and
+- embreex does not report the BVH's size, so ``accel_bytes`` is None (unknown) and
   ``extra["accel_bytes_known"]`` is False; no counters (``counters=False``).
 """
 from __future__ import annotations
@@ -134,7 +134,7 @@ class Embree(Renderer):
             self._pool = ThreadPoolExecutor(self._threads, thread_name_prefix="raybench-embree")
         from importlib.metadata import version
 
-        return BuildInfo(build_s=build_s, accel_bytes=0, compile_s=0.0, extra={
+        return BuildInfo(build_s=build_s, accel_bytes=None, compile_s=0.0, extra={
             "robust": bool(self.params["robust"]), "threads": self._threads,
             "embreex": version("embreex"), "accel_bytes_known": False,
             "tmin": "emulated (origin offset)"})

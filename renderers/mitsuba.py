@@ -42,7 +42,7 @@ Choices and reasons
 - libLLVM: found by ``renderers._llvm`` (>= 18 only) and passed in ``DRJIT_LIBLLVM_PATH`` before
   drjit is imported; the system's LLVM 15 would abort the process ("Cannot select fminimum").
 - Mitsuba's (u, v) = ``prim_uv`` are the barycentrics of vertices 1 and 2, the contract's
-  convention. ``accel_bytes`` is not exposed by Mitsuba: 0, ``extra["accel_bytes_known"]=False``.
+  convention. ``accel_bytes`` is not exposed by Mitsuba: None (unknown), ``extra["accel_bytes_known"]=False``.
 - ``Capabilities.device`` is "cpu" (a class attribute, while the variant is chosen per instance);
   the device actually used is in ``extra["device"]``.
 """
@@ -211,7 +211,7 @@ class Mitsuba(Renderer):
                 self.intersect(warm)
                 self.occluded(warm)
             compile_s = time.perf_counter() - t1
-        return BuildInfo(build_s=build_s, accel_bytes=0, compile_s=compile_s, extra={
+        return BuildInfo(build_s=build_s, accel_bytes=None, compile_s=compile_s, extra={
             "variant": self.variant, "device": "gpu" if self.variant.startswith("cuda") else "cpu",
             "robust": bool(self.params["robust"]) if self.variant.startswith("llvm") else None,
             "mitsuba": mi.__version__, "drjit": dr.__version__,

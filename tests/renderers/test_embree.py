@@ -116,6 +116,7 @@ def test_embree_records_robust_mode(robust):
     r = Embree(robust=robust, threads=1)
     info = r.build(_two_planes())
     assert info.extra["robust"] is robust
+    assert info.accel_bytes is None  # embreex does not expose the BVH size: unknown, not 0
     assert r.intersect(RayBatch.make([[0.5, 0.4, 1.0]], [[0.0, 0.0, -1.0]])).prim[0] in (0, 1)
 
 

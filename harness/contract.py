@@ -4,7 +4,8 @@
     intersect(rays) -> Hits          closest hit in [tmin, tmax]   (pbrt-v4 ``Intersect``)
     occluded(rays) -> (N,) bool      any hit in [tmin, tmax]       (pbrt-v4 ``IntersectP``)
 
-plus the class attributes ``name``, ``capabilities``, ``PARAMS`` and ``EXPECTED_FAILURES``.
+plus the class attributes ``name``, ``capabilities``, ``PARAMS`` and ``EXPECTED_FAILURES`` (and,
+optionally, ``capabilities_for(params)`` and ``CONFORMANCE_VARIANTS`` for parameter-dependent modes).
 
 Rules every renderer keeps (each is checked by ``tests/conformance``):
 - ``build`` twice gives the same hits; ``rays`` are never mutated.
@@ -288,9 +289,22 @@ class Renderer:
     PARAMS: ClassVar[dict[str, Param]] = {}
     # {"check_<name>": "reason, issue #n"}: known gaps, run as strict xfails by the conformance suite.
     EXPECTED_FAILURES: ClassVar[dict[str, str]] = {}
+    # Parameter sets the conformance suite runs, each under its own test id (``naive`` adds
+    # ``{"robust": True}``, id ``naive(robust=True)-check_...``); ``{}`` is the default instance.
+    CONFORMANCE_VARIANTS: ClassVar[list[dict[str, Any]]] = [{}]
 
     def __init__(self, **params: Any):
         self.params = validate_params(self.name or type(self).__name__, self.PARAMS, params)
+
+    @classmethod
+    def capabilities_for(cls, params: dict[str, Any]) -> Capabilities:
+        """Capabilities of an instance with these validated params (e.g. a robust mode).
+
+        ``params`` is ``self.params`` (defaults filled in). Default: the class's ``capabilities``;
+        a renderer whose parameters change what it guarantees overrides this, and whoever gates
+        on capabilities (the conformance suite) asks ``type(r).capabilities_for(r.params)``.
+        """
+        return cls.capabilities
 
     @classmethod
     def probe(cls) -> Availability:

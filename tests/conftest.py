@@ -5,10 +5,15 @@ to the renderer names, so ``pytest -k kd-cpu`` selects one renderer everywhere. 
 is unavailable here (its subprocess probe says so, or its module does not import yet) is a skip
 carrying the probe's reason and fix, never a failure: Mitsuba's conftest drops absent backends
 the same way, but through ``globals()`` fixtures that cannot be grepped.
+
+``renderer_variants()`` adds each renderer's ``CONFORMANCE_VARIANTS`` (parameter sets such as
+``{"robust": True}``) for suites that run every mode; ``variant_id`` names them
+``naive(robust=True)``, and the default variant ``{}`` keeps the bare name.
 """
 from __future__ import annotations
 
 import sys
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
@@ -36,6 +41,35 @@ def available_renderer_class(name: str):
         return registry.load(name)
     except Exception as exc:  # the probe imports in a child; a parent-side failure is a skip too
         pytest.skip(f"{name}: import failed ({type(exc).__name__}: {exc})")
+
+
+def variant_id(name: str, params: dict) -> str:
+    """``naive`` for the default parameters, ``naive(robust=True)`` for a variant."""
+    if not params:
+        return name
+    return f"{name}(" + ", ".join(f"{k}={v}" for k, v in params.items()) + ")"
+
+
+def renderer_variants() -> list[tuple[str, dict]]:
+    """(name, params) for every registered renderer and each of its ``CONFORMANCE_VARIANTS``.
+
+    Reading the variants needs the class, and a class is imported only after its subprocess probe
+    says it is available (a backend may abort on import); the probes run concurrently and are
+    cached, so the fixtures reuse them. An unavailable renderer keeps one default entry, which
+    its fixture then skips with the reason."""
+    names = renderer_names()
+    with ThreadPoolExecutor(max_workers=max(1, len(names))) as pool:
+        avail = dict(zip(names, pool.map(registry.probe, names)))
+    out: list[tuple[str, dict]] = []
+    for name in names:
+        variants: list[dict] = [{}]
+        if avail[name].available:
+            try:
+                variants = [dict(v) for v in registry.load(name).CONFORMANCE_VARIANTS] or [{}]
+            except Exception:  # the fixture reports the import failure as a skip
+                pass
+        out += [(name, v) for v in variants]
+    return out
 
 
 @pytest.fixture(params=renderer_names(), ids=renderer_names())

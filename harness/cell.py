@@ -10,7 +10,9 @@ What one cell does, in order, and why:
    cell of this run wrote, so a decimated mesh is built once), resized to the suite's resolution.
    A scene larger than the renderer's ``max_triangles`` ends the cell as ``skipped``.
 2. ``build`` is timed by the harness (wall clock), whatever BuildInfo.build_s says.
-3. Rays: the primary rays of ``harness.pipeline.primary_rays``; the shadow rays are the
+3. Rays: the primary rays of ``harness.pipeline.primary_rays`` (for a hard-case scene,
+   ``generator: "hardcase:NAME"``, the case's own ray set from ``scenes.hardcases``; the image
+   is still rendered from the camera); the shadow rays are the
    reference's (from the per-scene cache), so every renderer traces the very same rays and the
    occlusion counts are comparable. The reference cell computes them from its own hits and
    stores them. Without a reference (unavailable, failed) a renderer uses shadow rays from its
@@ -84,10 +86,13 @@ def get_scene(spec: dict):
     from scenes import library
 
     b = spec["scene"]
-    scene = library.build_scene(name=b["name"], generator=b.get("generator"), file=b.get("file"),
-                                triangles=b.get("triangles"), seed=b.get("seed", 0),
-                                base_dir=b.get("base_dir"), decimate=b.get("decimate"),
-                                width=spec["width"], height=spec["height"], **(b.get("params") or {}))
+    if _hardcase_name(spec) is not None:
+        scene = _hardcase(spec).scene
+    else:
+        scene = library.build_scene(name=b["name"], generator=b.get("generator"), file=b.get("file"),
+                                    triangles=b.get("triangles"), seed=b.get("seed", 0),
+                                    base_dir=b.get("base_dir"), decimate=b.get("decimate"),
+                                    width=spec["width"], height=spec["height"], **(b.get("params") or {}))
     scene = scene.replace(name=b["name"], camera=scene.camera.with_resolution(spec["width"], spec["height"]))
     cache.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{cache.name}.", suffix=".tmp", dir=cache.parent)
@@ -95,6 +100,33 @@ def get_scene(spec: dict):
         pickle.dump(scene, fh, protocol=pickle.HIGHEST_PROTOCOL)
     os.replace(tmp, cache)
     return scene
+
+
+def _hardcase_name(spec: dict) -> str | None:
+    """The hard-case name of a ``generator: "hardcase:NAME"`` scene (configs/hardcases.yaml), else None."""
+    gen = spec["scene"].get("generator") or ""
+    return gen.split(":", 1)[1] if gen.startswith("hardcase:") else None
+
+
+def _hardcase(spec: dict):
+    from harness.errors import UserError
+    from scenes import hardcases
+
+    name = _hardcase_name(spec)
+    if name not in hardcases.HARD_CASES:
+        raise UserError(f"scene {spec['scene'].get('name')}: generator 'hardcase:{name}' names no hard case "
+                        f"(known: {', '.join(hardcases.HARD_CASES)}). Check the name in the suite file.")
+    return hardcases.get_case(name)
+
+
+def cell_rays(spec: dict, scene) -> RayBatch:
+    """The cell's primary rays: a hard case's own ray set, else one camera ray per pixel."""
+    if _hardcase_name(spec) is not None:
+        # Copied: the case's arrays are cached and shared, and a renderer must not see them mutated.
+        return RayBatch(*(np.array(a, copy=True) for a in _hardcase(spec).rays))
+    from harness import pipeline
+
+    return pipeline.primary_rays(scene.camera)
 
 
 # --------------------------------------------------------------------------- reference cache
@@ -178,7 +210,7 @@ def run_cell(spec: dict) -> dict:
     detail = spec.get("probe_detail")
     out["device"] = str(info.extra.get("device") or (f"{caps.device} ({detail})" if detail else caps.device))
 
-    primary = pipeline.primary_rays(scene.camera)
+    primary = cell_rays(spec, scene)
     ref_path = Path(spec["ref_cache"])
     is_ref = spec["role"] == "reference"
     ref = _load_reference(ref_path) if (not is_ref and ref_path.exists()) else None

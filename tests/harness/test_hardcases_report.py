@@ -48,3 +48,26 @@ def test_case_batch_is_a_copy():
     b.origins[0, 0] = 123.0
     assert case.rays.origins[0, 0] != 123.0
     assert np.array_equal(b.directions, case.rays.directions)
+
+
+def test_cell_uses_the_hard_case_scene_and_rays(tmp_path):
+    # The runner integration (harness/cell.py): generator "hardcase:NAME" -> the case's scene and
+    # its own ray set instead of camera rays; an unknown case is a one-line UserError.
+    from harness import cell
+    from harness.errors import UserError
+    from scenes import hardcases as hc
+
+    spec = {"scene": {"name": "edges", "generator": "hardcase:edges_cube"},
+            "scene_cache": str(tmp_path / "edges.pkl"), "width": 16, "height": 8}
+    scene = cell.get_scene(spec)
+    case = hc.get_case("edges_cube")
+    assert scene.name == "edges" and np.array_equal(scene.faces, case.scene.faces)
+    assert (scene.camera.width, scene.camera.height) == (16, 8)
+    rays = cell.cell_rays(spec, scene)
+    assert len(rays) == len(case.rays) and np.array_equal(rays.origins, case.rays.origins)
+    assert rays.origins is not case.rays.origins
+    plain = cell.cell_rays({"scene": {"name": "x", "generator": "cornell"}}, scene)
+    assert len(plain) == 16 * 8
+    with pytest.raises(UserError, match="names no hard case"):
+        cell.get_scene(dict(spec, scene={"name": "y", "generator": "hardcase:nope"},
+                            scene_cache=str(tmp_path / "y.pkl")))

@@ -1,0 +1,52 @@
+# Hard-case suite (issue 6): every renderer on every case of scenes/hardcases.py.
+#
+# Each scene is `generator: "hardcase:NAME"`: the cell takes the case's scene AND its ray set
+# (scenes.hardcases.rays_for) instead of camera rays, so the agreement columns (false_miss =
+# leak rate, false_hit, nan_count, t_rel_*) are the hard-case table against the float64 oracle.
+# The image (camera view of the case scene, 64x64) is rendered as usual.
+#
+# The same table without the runner, including the closed-form checks and the shadow-acne
+# comparison of both offset methods (case 7):
+#     python -m harness.hardcases_report            # all renderers, all cases
+#     python -m harness.hardcases_report --renderer naive --case edges_cube
+suite: hardcases
+repeats: 1
+warmup: 1
+timeout_s: 300
+reference: oracle
+rays:
+  primary: {width: 64, height: 64}
+  shadow: true
+  offset: scale-aware
+scenes:
+  - {name: edges_cube, generator: "hardcase:edges_cube"}   # case 1
+  - {name: edges_sphere, generator: "hardcase:edges_sphere"}   # case 1
+  - {name: needle_fan, generator: "hardcase:needle_fan"}   # case 1
+  - {name: axis_aligned, generator: "hardcase:axis_aligned"}   # case 2
+  - {name: grazing, generator: "hardcase:grazing"}   # case 3
+  - {name: split_plane, generator: "hardcase:split_plane"}   # case 4
+  - {name: flat, generator: "hardcase:flat"}   # case 4
+  - {name: duplicates, generator: "hardcase:duplicates"}   # case 4
+  - {name: degenerate, generator: "hardcase:degenerate"}   # case 5
+  - {name: sphere_t0_s1, generator: "hardcase:sphere_t0_s1"}   # case 6
+  - {name: sphere_t1e3, generator: "hardcase:sphere_t1e3"}   # case 6
+  - {name: sphere_t1e5, generator: "hardcase:sphere_t1e5"}   # case 6
+  - {name: sphere_t1e7, generator: "hardcase:sphere_t1e7"}   # case 6
+  - {name: sphere_s1e-6, generator: "hardcase:sphere_s1e-6"}   # case 6
+  - {name: sphere_s1e6, generator: "hardcase:sphere_s1e6"}   # case 6
+  - {name: shadow_unit, generator: "hardcase:shadow_unit"}   # case 7
+  - {name: shadow_t1e3, generator: "hardcase:shadow_t1e3"}   # case 7
+  - {name: shadow_t5e3, generator: "hardcase:shadow_t5e3"}   # case 7
+  - {name: shadow_t1e4, generator: "hardcase:shadow_t1e4"}   # case 7
+  - {name: shadow_s1e-4, generator: "hardcase:shadow_s1e-4"}   # case 7
+  - {name: shadow_s1e3, generator: "hardcase:shadow_s1e3"}   # case 7
+  - {name: inside_windows, generator: "hardcase:inside_windows"}   # case 8
+renderers:
+  - {name: oracle}
+  - {name: naive}
+  - {name: kd-cpu, label: kd-cpu-sah}
+  - {name: kd-cpu, params: {split: median}, label: kd-cpu-median}
+  - {name: embree}
+  - {name: mitsuba}
+  - {name: opencl}
+  - {name: opencl-kd}

@@ -44,9 +44,12 @@ scenes:
 renderers:
   - {name: oracle}
   - {name: naive}
+  - {name: naive, params: {robust: true}, label: naive-robust}
   - {name: kd-cpu, label: kd-cpu-sah}
   - {name: kd-cpu, params: {split: median}, label: kd-cpu-median}
   - {name: embree}
+  - {name: embree, params: {robust: false}, label: embree-fast}
   - {name: mitsuba}
+  - {name: mitsuba, params: {robust: true}, label: mitsuba-robust}
   - {name: opencl}
   - {name: opencl-kd}

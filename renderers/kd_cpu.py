@@ -27,7 +27,19 @@ Choices and reasons
   (tests/renderers/test_kd_cpu.py shows it). A hit exactly at ``t_enter`` keeps traversing so that
   equal t resolves to the lowest prim id, like the oracle.
 - **Intersection**: float32 Möller–Trumbore from ``renderers._numba_tri`` (like the paper); not
-  watertight, so ``robust_watertight`` is False.
+  watertight, so ``robust_watertight`` is False in the default (fast) mode.
+- **Robust mode** (``robust=True``, ``capabilities_for`` then declares ``robust_watertight``):
+  the watertight test of Woop, Benthin & Wald (``renderers._watertight``, leaf triangles packed
+  as raw vertices, ray shear set up once per ray), and a traversal that never prunes a leaf the
+  ray may touch: the root-box slab distances are widened outward by 2γ₃ on *both* ends (pbrt
+  widens the far one), and at a split the near child keeps the ray up to ``t_split·(1+2γ₃)``,
+  the far child starts at ``t_split·(1−2γ₃)`` (a distance ``(p − o)·(1/d)`` is within γ₃ of the
+  exact one), so a hit on or near a split plane lies in a visited interval. The builder needs no
+  change: a triangle touching a plane is referenced on its own side only, and a ray reaches it
+  there whenever it reaches the plane, which the widened intervals guarantee; an in-plane ray
+  visits both children anyway (tests/renderers/test_robust_modes.py tries both). The same tree
+  serves both modes. The robust branches are compile-time constants in separate kernels, so the
+  fast mode runs exactly the code it ran before.
 - **Counters** (nodes visited, triangles tested) are compiled in only when requested: the counter
   arrays are None otherwise and numba prunes the counting code from that specialisation.
 - **Scheduling**: rays are processed in chunks of 64 (one stack per chunk), and chunks are dealt
@@ -51,9 +63,13 @@ intersection_cost : float, default 2.0
     see renderers/_kdtree.py).
 empty_bonus : float, default 0.5
     SAH discount for a split with one empty side (pbrt's value; Mitsuba uses 0.9).
+robust : bool, default False
+    False: float32 Möller–Trumbore, pbrt's far-end slab widening (fast; leaks through some shared
+    edges and vertices). True: watertight test + conservatively widened slab and split intervals.
 """
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import numba as nb
@@ -62,17 +78,28 @@ import numpy as np
 from harness.contract import BuildInfo, Capabilities, Hits, Param, RayBatch, Renderer
 from renderers._kdtree import FlatKdTree, build_kdtree, default_max_depth
 from renderers._numba_tri import moller_trumbore, pack_triangles
+from renderers._watertight import pack_vertices, ray_setup, watertight_pre
 from scenes.model import Scene
 
 CHUNK = 64
 # 2 * gamma(3) in float32 (pbrt's conservative slab widening)
 _WIDEN = np.float32(1.0 + 2.0 * (3 * 2.0**-24) / (1 - 3 * 2.0**-24))
+# Robust mode: the same factor both ways. A slab or split distance (p - o) * (1 / d) is three
+# float32 roundings away from the exact one, so it lies within a relative gamma(3) of it;
+# multiplying by _WUP / _WDN moves it outward by 2 gamma(3) whatever its sign, and keeps +-inf
+# (from d = 0) infinite rather than NaN, as an additive widening |t| * eps would not.
+_WUP = _WIDEN
+_WDN = np.float32(1.0 - 2.0 * (3 * 2.0**-24) / (1 - 3 * 2.0**-24))
 
 
 @nb.njit(inline="always", error_model="numpy", fastmath=False, cache=True)
 def _trace(ox, oy, oz, dx, dy, dz, tmin, tmax, nodes, splits, ltri, lprim, lo, hi,
-           ro, rd, rinv, st_node, st_t0, st_t1, any_hit, count):
-    """One ray. Returns (prim, t, u, v, nodes_visited, tris_tested); prim = -1 on miss."""
+           ro, rd, rinv, st_node, st_t0, st_t1, any_hit, count, robust):
+    """One ray. Returns (prim, t, u, v, nodes_visited, tris_tested); prim = -1 on miss.
+
+    ``any_hit``, ``count`` and ``robust`` are constants at every call site, so after inlining
+    each kernel keeps only its own branches. ``robust``: ``ltri`` holds raw vertices for the
+    watertight test, and every slab / split distance is widened outward (see _WUP)."""
     ro[0] = ox
     ro[1] = oy
     ro[2] = oz
@@ -83,6 +110,16 @@ def _trace(ox, oy, oz, dx, dy, dz, tmin, tmax, nodes, splits, ltri, lprim, lo, h
     t1 = tmax
     n_nodes = 0
     n_tris = 0
+    kx = 0
+    ky = 1
+    kz = 2
+    sx = np.float32(0.0)
+    sy = np.float32(0.0)
+    sz = np.float32(0.0)
+    if robust:
+        ok, kx, ky, kz, sx, sy, sz = ray_setup(dx, dy, dz)
+        if not ok:  # zero direction: the watertight test hits nothing
+            return -1, np.float32(np.inf), np.float32(0.0), np.float32(0.0), n_nodes, n_tris
     # clip to the root box; d == 0 takes a branch so that (lo - o) * inf never meets 0
     for a in range(3):
         o = ro[a]
@@ -99,7 +136,12 @@ def _trace(ox, oy, oz, dx, dy, dz, tmin, tmax, nodes, splits, ltri, lprim, lo, h
                 tc = ta
                 ta = tb
                 tb = tc
-            tb = tb * _WIDEN
+            if robust:
+                # both ends outward, sign-aware (pbrt widens only the far end, by 1 + 2 gamma(3))
+                ta = ta * (_WDN if ta >= np.float32(0.0) else _WUP)
+                tb = tb * (_WUP if tb >= np.float32(0.0) else _WDN)
+            else:
+                tb = tb * _WIDEN
             if ta > t0:
                 t0 = ta
             if tb < t1:
@@ -164,6 +206,30 @@ def _trace(ox, oy, oz, dx, dy, dz, tmin, tmax, nodes, splits, ltri, lprim, lo, h
             else:
                 first = above
                 second = below
+            if robust:
+                # The plane is crossed somewhere in [tp_lo, tp_hi]: the near child keeps the
+                # ray up to tp_hi, the far child starts at tp_lo, so a hit on (or within
+                # rounding of) the plane is in an interval that is visited. The sign of tp is
+                # exact (o != s here), so "behind the origin" needs no widening.
+                if tp >= np.float32(0.0):
+                    tp_lo = tp * _WDN
+                    tp_hi = tp * _WUP
+                else:
+                    tp_lo = tp * _WUP
+                    tp_hi = tp * _WDN
+                if tp_lo > t1 or tp < np.float32(0.0):
+                    node = first
+                elif tp_hi < t0:
+                    node = second
+                else:
+                    st_node[sp] = second
+                    st_t0[sp] = tp_lo if tp_lo > t0 else t0
+                    st_t1[sp] = t1
+                    sp += 1
+                    node = first
+                    if tp_hi < t1:
+                        t1 = tp_hi
+                continue
             if tp > t1 or tp <= np.float32(0.0):
                 node = first
             elif tp < t0:
@@ -182,7 +248,10 @@ def _trace(ox, oy, oz, dx, dy, dz, tmin, tmax, nodes, splits, ltri, lprim, lo, h
         for j in range(start, start + n):
             if count:
                 n_tris += 1
-            hit, t, u, v = moller_trumbore(ox, oy, oz, dx, dy, dz, tmin, best_t, ltri, j)
+            if robust:
+                hit, t, u, v = watertight_pre(ox, oy, oz, kx, ky, kz, sx, sy, sz, tmin, best_t, ltri, j)
+            else:
+                hit, t, u, v = moller_trumbore(ox, oy, oz, dx, dy, dz, tmin, best_t, ltri, j)
             if hit:
                 p = lprim[j]
                 if any_hit:
@@ -230,7 +299,7 @@ def _intersect_kernel(o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, stac
             p, t, u, v, cn, ct = _trace(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2],
                                          tmin[r], tmax[r], nodes, splits, ltri, lprim, lo, hi,
                                          ro, rd, rinv, st_node, st_t0, st_t1, False,
-                                         out_nodes is not None)
+                                         out_nodes is not None, False)
             out_prim[r] = p
             out_t[r] = t
             out_u[r] = u
@@ -259,7 +328,62 @@ def _occluded_kernel(o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, stack
         for r in range(c * CHUNK, min(n, (c + 1) * CHUNK)):
             p, t, u, v, cn, ct = _trace(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2],
                                          tmin[r], tmax[r], nodes, splits, ltri, lprim, lo, hi,
-                                         ro, rd, rinv, st_node, st_t0, st_t1, True, False)
+                                         ro, rd, rinv, st_node, st_t0, st_t1, True, False, False)
+            out[r] = p >= 0
+
+
+@nb.njit(parallel=True, error_model="numpy", cache=True)
+def _intersect_kernel_wt(o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, stack_size, nt,
+                      out_t, out_prim, out_u, out_v, out_nodes, out_tris):
+    """``_intersect_kernel`` in robust mode (watertight test, widened intervals); ``ltri`` raw vertices."""
+    n = o.shape[0]
+    n_chunks = (n + CHUNK - 1) // CHUNK
+    per = (n_chunks + nt - 1) // nt
+    for i in nb.prange(per * nt):
+        c = (i % per) * nt + i // per  # deal chunks round-robin: thread k gets k, k+nt, ...
+        if c >= n_chunks:
+            continue
+        ro = np.empty(3, np.float32)
+        rd = np.empty(3, np.float32)
+        rinv = np.empty(3, np.float32)
+        st_node = np.empty(stack_size, np.int64)
+        st_t0 = np.empty(stack_size, np.float32)
+        st_t1 = np.empty(stack_size, np.float32)
+        for r in range(c * CHUNK, min(n, (c + 1) * CHUNK)):
+            p, t, u, v, cn, ct = _trace(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2],
+                                         tmin[r], tmax[r], nodes, splits, ltri, lprim, lo, hi,
+                                         ro, rd, rinv, st_node, st_t0, st_t1, False,
+                                         out_nodes is not None, True)
+            out_prim[r] = p
+            out_t[r] = t
+            out_u[r] = u
+            out_v[r] = v
+            if out_nodes is not None:
+                out_nodes[r] = cn
+            if out_tris is not None:
+                out_tris[r] = ct
+
+
+@nb.njit(parallel=True, error_model="numpy", cache=True)
+def _occluded_kernel_wt(o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, stack_size, nt, out):
+    """``_occluded_kernel`` in robust mode."""
+    n = o.shape[0]
+    n_chunks = (n + CHUNK - 1) // CHUNK
+    per = (n_chunks + nt - 1) // nt
+    for i in nb.prange(per * nt):
+        c = (i % per) * nt + i // per
+        if c >= n_chunks:
+            continue
+        ro = np.empty(3, np.float32)
+        rd = np.empty(3, np.float32)
+        rinv = np.empty(3, np.float32)
+        st_node = np.empty(stack_size, np.int64)
+        st_t0 = np.empty(stack_size, np.float32)
+        st_t1 = np.empty(stack_size, np.float32)
+        for r in range(c * CHUNK, min(n, (c + 1) * CHUNK)):
+            p, t, u, v, cn, ct = _trace(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2],
+                                         tmin[r], tmax[r], nodes, splits, ltri, lprim, lo, hi,
+                                         ro, rd, rinv, st_node, st_t0, st_t1, True, False, True)
             out[r] = p >= 0
 
 
@@ -276,7 +400,16 @@ class KdCpu(Renderer):
         "intersection_cost": Param(float, 2.0, "SAH cost of a triangle test", minimum=1e-9),
         "empty_bonus": Param(float, 0.5, "SAH discount for a split with an empty side",
                              minimum=0.0, maximum=1.0),
+        "robust": Param(bool, False, "watertight triangle test and conservatively widened slab / "
+                                     "split intervals: no leaks through shared edges, slower"),
     }
+    CONFORMANCE_VARIANTS = [{}, {"robust": True}]
+
+    @classmethod
+    def capabilities_for(cls, params):
+        if params.get("robust"):
+            return dataclasses.replace(cls.capabilities, robust_watertight=True)
+        return cls.capabilities
 
     def __init__(self, **params):
         super().__init__(**params)
@@ -288,7 +421,8 @@ class KdCpu(Renderer):
         tree = build_kdtree(scene.vertices, scene.faces, split=p["split"], max_depth=p["max_depth"],
                             leaf_size=p["leaf_size"], traversal_cost=p["traversal_cost"],
                             intersection_cost=p["intersection_cost"], empty_bonus=p["empty_bonus"])
-        packed = pack_triangles(scene.vertices, scene.faces)
+        pack = pack_vertices if p["robust"] else pack_triangles
+        packed = pack(scene.vertices, scene.faces)
         self._ltri = np.ascontiguousarray(packed[tree.tri_index]) if tree.tri_refs else np.zeros((1, 9), np.float32)
         self._lprim = tree.tri_index
         self._splits = tree.nodes.view(np.float32)
@@ -301,6 +435,7 @@ class KdCpu(Renderer):
             mean_leaf_tris=tree.mean_leaf_tris, tri_refs=tree.tri_refs,
             extra={
                 "split": p["split"],
+                "robust": p["robust"],
                 "max_depth_limit": default_max_depth(m, p["split"]) if p["max_depth"] is None else p["max_depth"],
                 "duplication": tree.tri_refs / m if m else 0.0,
                 "leaf_tri_bytes": int(self._ltri.nbytes),
@@ -327,7 +462,8 @@ class KdCpu(Renderer):
         cn = np.empty(n, np.int32) if counters else None
         ct = np.empty(n, np.int32) if counters else None
         if n:
-            _intersect_kernel(rays.origins, rays.directions, rays.tmin, rays.tmax, *self._args(),
+            kernel = _intersect_kernel_wt if self.params["robust"] else _intersect_kernel
+            kernel(rays.origins, rays.directions, rays.tmin, rays.tmax, *self._args(),
                               t, prim, u, v, cn, ct)
         return Hits(t, prim, u, v, cn, ct)
 
@@ -335,5 +471,6 @@ class KdCpu(Renderer):
         n = len(rays)
         out = np.empty(n, np.bool_)
         if n:
-            _occluded_kernel(rays.origins, rays.directions, rays.tmin, rays.tmax, *self._args(), out)
+            kernel = _occluded_kernel_wt if self.params["robust"] else _occluded_kernel
+            kernel(rays.origins, rays.directions, rays.tmin, rays.tmax, *self._args(), out)
         return out

@@ -2,6 +2,7 @@
 //
 // The triangle test is also used by `opencl-kd`, which prepends this file with
 // -DRAYBENCH_TRIANGLE_ONLY so that only the shared part below is compiled there.
+// -D ROBUST swaps Möller–Trumbore for the watertight test (triangles then [p0, p1, p2]).
 //
 // Triangles: three float4 per triangle, [p0, e1 = p1 - p0, e2 = p2 - p0] (w unused), so each
 // triangle is three aligned 16-byte loads and no per-test subtraction.
@@ -18,6 +19,61 @@
 #define COUNT(x)
 #endif
 
+#ifdef ROBUST
+// Robust mode (-D ROBUST): the watertight test of Woop, Benthin & Wald (JCGT 2013), the same
+// operations in the same order as renderers/_watertight.py. Triangles are raw vertices
+// [p0, p1, p2] (a precomputed edge is rounded differently in the two triangles sharing it).
+// The ray is sheared so that it becomes the +z axis of its dominant component; a shared vertex
+// goes through identical operations in every triangle, and an edge function evaluated from the
+// other side is exactly its negation, so a ray cannot pass between two triangles. FP_CONTRACT
+// OFF above keeps a*b - c*d from becoming an FMA, which would break that antisymmetry.
+#ifdef cl_khr_fp64
+#pragma OPENCL EXTENSION cl_khr_fp64 : enable
+#endif
+int tri_hit(float ox, float oy, float oz, float dx, float dy, float dz, float tmin, float tmax,
+            __global const float4 *restrict tri, uint i, float *t_out, float *u_out, float *v_out) {
+    const float ax = fabs(dx), ay = fabs(dy), az = fabs(dz);
+    if (!(ax > 0.0f || ay > 0.0f || az > 0.0f)) return 0;  // zero (or NaN) direction
+    int kz = 0;
+    if (ay > ax) { kz = 1; if (az > ay) kz = 2; }
+    else if (az > ax) kz = 2;
+    int kx = kz + 1 == 3 ? 0 : kz + 1;
+    int ky = kx + 1 == 3 ? 0 : kx + 1;
+    const float d[3] = {dx, dy, dz};
+    const float dkz = d[kz];
+    if (dkz < 0.0f) { const int k = kx; kx = ky; ky = k; }  // keep the winding
+    const float sx = d[kx] / dkz, sy = d[ky] / dkz, sz = 1.0f / dkz;
+    const float4 p0 = tri[3 * i], p1 = tri[3 * i + 1], p2 = tri[3 * i + 2];
+    const float a[3] = {p0.x - ox, p0.y - oy, p0.z - oz};
+    const float b[3] = {p1.x - ox, p1.y - oy, p1.z - oz};
+    const float c[3] = {p2.x - ox, p2.y - oy, p2.z - oz};
+    const float akz = a[kz], bkz = b[kz], ckz = c[kz];
+    const float axs = a[kx] - sx * akz, ays = a[ky] - sy * akz;
+    const float bxs = b[kx] - sx * bkz, bys = b[ky] - sy * bkz;
+    const float cxs = c[kx] - sx * ckz, cys = c[ky] - sy * ckz;
+    float U = cxs * bys - cys * bxs;
+    float V = axs * cys - ays * cxs;
+    float W = bxs * ays - bys * axs;
+#ifdef cl_khr_fp64
+    if (U == 0.0f || V == 0.0f || W == 0.0f) {  // products of floats are exact in double
+        U = (float)((double)cxs * (double)bys - (double)cys * (double)bxs);
+        V = (float)((double)axs * (double)cys - (double)ays * (double)cxs);
+        W = (float)((double)bxs * (double)ays - (double)bys * (double)axs);
+    }
+#endif
+    if ((U < 0.0f || V < 0.0f || W < 0.0f) && (U > 0.0f || V > 0.0f || W > 0.0f)) return 0;
+    const float det = U + V + W;
+    if (!(det != 0.0f)) return 0;
+    const float T = U * (sz * akz) + V * (sz * bkz) + W * (sz * ckz);
+    const float inv = 1.0f / det;
+    const float t = T * inv;
+    if (!(t >= tmin && t <= tmax)) return 0;
+    *t_out = t;
+    *u_out = V * inv;
+    *v_out = W * inv;
+    return 1;
+}
+#else
 // Möller–Trumbore, float32. Returns 1 and writes t, u, v on a hit with tmin <= t <= tmax.
 // Every rejection is written `!(lo <= x && x <= hi)`, so a NaN (a determinant that underflows
 // to a subnormal makes 1/det infinite, and 0 * inf is NaN) rejects instead of slipping through.
@@ -53,6 +109,7 @@ int tri_hit(float ox, float oy, float oz, float dx, float dy, float dz, float tm
     *v_out = v;
     return 1;
 }
+#endif  // ROBUST
 
 #ifndef RAYBENCH_TRIANGLE_ONLY
 

@@ -16,18 +16,26 @@ Choices and reasons:
   kernel compile (0 when the program came from the cache); ``self.last_timing`` holds the last
   call's ray upload, kernel (profiling event) and download seconds.
 
+- ``robust=True`` compiles the kernels with ``-D ROBUST``: the watertight test of Woop, Benthin
+  & Wald (the same operations as ``renderers/_watertight.py``, its shear set up per test) on
+  raw vertices [p0, p1, p2]; ``capabilities_for`` then declares ``robust_watertight``. The
+  float64 fallback for an edge function that rounds to 0 needs ``cl_khr_fp64``; without it a
+  0 counts as inside (a double hit on an edge, never a leak).
+
 Parameters:
+    robust : bool, default False — watertight triangle test (no leaks through shared edges), slower.
     device : str, default "auto" — "auto" (first GPU, else the CPU through PoCL), "gpu", "cpu",
         or a case-insensitive substring of the device or platform name.
     work_group_size : int, default 0 — 0 = 64 on GPUs and the driver's choice on CPUs.
 """
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import numpy as np
 
-from harness.contract import BuildInfo, Hits, RayBatch
+from harness.contract import BuildInfo, Hits, Param, RayBatch
 from renderers._opencl import TRI_KERNEL_FILE, OpenCLRenderer, get_kernel, kernel_facts, pack_triangles_float4
 
 KERNEL_FILE = TRI_KERNEL_FILE
@@ -36,27 +44,47 @@ KERNEL_FILE = TRI_KERNEL_FILE
 class OpenCL(OpenCLRenderer):
     __doc__ = __doc__  # the module docstring: `raybench renderers -v` prints it
     name = "opencl"
-    PARAMS = dict(OpenCLRenderer.COMMON_PARAMS)
+    PARAMS = {**OpenCLRenderer.COMMON_PARAMS,
+              "robust": Param(bool, False, "watertight triangle test (-D ROBUST): no leaks through shared "
+                                           "edges, slower")}
+    CONFORMANCE_VARIANTS = [{}, {"robust": True}]
+
+    @classmethod
+    def capabilities_for(cls, params):
+        if params.get("robust"):
+            return dataclasses.replace(cls.capabilities, robust_watertight=True)
+        return cls.capabilities
+
+    def _defines(self, counters: bool = False) -> dict:
+        d = {"COUNTERS": 1} if counters else {}
+        if self.params["robust"]:
+            d["ROBUST"] = 1
+        return d
 
     def build(self, scene) -> BuildInfo:
         t0 = time.perf_counter()
         info = self._open_device()
-        prog, compile_s, cached = self._program(KERNEL_FILE, {})
+        prog, compile_s, cached = self._program(KERNEL_FILE, self._defines())
         self._m = int(scene.n_triangles)
         t_up = time.perf_counter()
-        packed = pack_triangles_float4(np.asarray(scene.vertices, np.float32),
-                                       np.asarray(scene.faces, np.int32))
+        v32 = np.asarray(scene.vertices, np.float32)
+        f32 = np.asarray(scene.faces, np.int32)
+        if self.params["robust"]:
+            packed = np.zeros((len(f32), 3, 4), np.float32)  # raw vertices [p0, p1, p2], w unused
+            packed[:, :, :3] = v32[f32]
+        else:
+            packed = pack_triangles_float4(v32, f32)
         self._tris = self._upload(packed)
         self._queue.finish()
         upload_s = time.perf_counter() - t_up
         self._built = True
-        info.update(upload_s=upload_s, program_cached=cached,
+        info.update(upload_s=upload_s, program_cached=cached, robust=self.params["robust"],
                     kernel=kernel_facts(prog, "intersect_brute", self._dev))
         return BuildInfo(build_s=time.perf_counter() - t0, accel_bytes=0, compile_s=compile_s,
                          extra=info)
 
     def _kernel(self, name: str, counters: bool):
-        prog, _, _ = self._program(KERNEL_FILE, {"COUNTERS": 1} if counters else {})
+        prog, _, _ = self._program(KERNEL_FILE, self._defines(counters))
         return get_kernel(prog, name)
 
     def intersect(self, rays: RayBatch, counters: bool = False) -> Hits:

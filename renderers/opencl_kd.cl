@@ -54,6 +54,13 @@ int kd_traverse(const float3 o, const float3 d, const float tmin, const float tm
         const float3 a = (lo - o) * inv;
         const float3 b = (hi - o) * inv;
         for (uint ax = 0; ax < 3; ++ax) {
+            // d == 0 (either sign) takes a branch: with d = -0.0 and the origin on the lo slab,
+            // (lo - o) * -inf is NaN and (hi - o) * -inf is -inf, which emptied the interval.
+            if (SEL(ax, d) == 0.0f) {
+                const float oa = SEL(ax, o);
+                if (oa < SEL(ax, lo) || oa > SEL(ax, hi)) return -1;
+                continue;
+            }
             float n = SEL(ax, a), f = SEL(ax, b);
             if (n > f) { const float s = n; n = f; f = s; }
             if (n > t0) t0 = n;        // NaN: keep

@@ -342,3 +342,20 @@ def test_last_timing_splits_upload_kernel_download():
     assert lt["rays"] == 10
     assert all(lt[k] >= 0 for k in ("upload_s", "kernel_s", "download_s"))
     assert lt["total_s"] >= lt["upload_s"] + lt["download_s"]
+
+
+def test_kd_negative_zero_direction_from_the_root_box_slab_hits():
+    """Regression: d = -0.0 with the origin on the root box's lo slab made (hi - o) * (1/-0)
+    = -inf and emptied the ray interval, so opencl-kd missed (hard case axis_aligned: 20 %)."""
+    v = np.array([[0, 0, 1], [1, 0, 1], [0, 1, 1], [0, 0, 2], [1, 0, 2], [0, 1, 2]], np.float32)
+    f = np.array([[0, 1, 2], [3, 4, 5]], np.int32)
+    scene = Scene("slab", v, f, (0.5, 0.5, 0.5), Camera(eye=(0.2, 0.2, -3), look_at=(0.2, 0.2, 1)))
+    r = OpenCLKd(device="cpu")
+    r.build(scene)
+    # origins on the box's lo slabs x = 0 and y = 0, directions with -0.0 components
+    o = np.array([[0.0, 0.2, 0.0], [0.2, 0.0, 0.0], [0.0, 0.0, 0.0]], np.float32)
+    d = np.array([[-0.0, -0.0, 1.0], [-0.0, -0.0, 1.0], [-0.0, 0.0, 1.0]], np.float32)
+    hits = r.intersect(RayBatch.make(o, d))
+    np.testing.assert_array_equal(hits.prim, [0, 0, 0])
+    np.testing.assert_allclose(hits.t, [1.0, 1.0, 1.0])
+    assert r.occluded(RayBatch.make(o, d)).all()

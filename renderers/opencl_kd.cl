@@ -6,6 +6,8 @@
 //   STACK_SIZE  entries of the private traversal stack = tree max_depth + 1, set per tree by
 //               the host, which refuses trees deeper than its hard cap before any launch.
 //   COUNTERS    (optional) count nodes visited and triangles tested per ray.
+//   ROBUST      (optional) watertight triangle test on raw vertices [p0, p1, p2] and
+//               conservatively widened slab / split intervals (see KD_WUP below).
 //
 // Node layout (8 bytes, depth-first, root = 0):
 //   interior: x = float bits of the split, y = axis | (above_child << 2), below child = i + 1
@@ -37,6 +39,21 @@
 // so a ray grazing the root box at a face or edge is not lost to rounding.
 #define KD_FAR_WIDEN 1.0000007152557373f
 
+#ifdef ROBUST
+// Robust mode (-D ROBUST, with the watertight tri_hit from opencl.cl): every slab and split
+// distance (p - o) * (1 / d) is within gamma(3) of the exact one, so it is moved outward by
+// 2 gamma(3), sign-aware by multiplication (+-inf stays infinite, NaN stays NaN): the root
+// interval on both ends, the near child up to tp * (1 + 2 gamma(3)), the far child from
+// tp * (1 - 2 gamma(3)). A hit on or near a split plane then lies in a visited interval.
+#define KD_WUP 1.0000007152557373f
+#define KD_WDN 0.9999992847442627f
+#define KD_OUT_HI(x) ((x) >= 0.0f ? (x) * KD_WUP : (x) * KD_WDN)
+#define KD_OUT_LO(x) ((x) >= 0.0f ? (x) * KD_WDN : (x) * KD_WUP)
+// Pending nodes start no earlier than t1 * (1 - 2 gamma(3)) / (1 + 2 gamma(3)); the cube of
+// KD_WDN is below that by far more than the rounding of the product.
+#define KD_EXIT(x) ((x) >= 0.0f ? (x) * KD_WDN * KD_WDN * KD_WDN : (x) * KD_WUP * KD_WUP * KD_WUP)
+#endif
+
 #define SEL(a, v) ((a) == 0u ? (v).x : ((a) == 1u ? (v).y : (v).z))
 
 // Returns the reference index (position in leaf order) of the closest hit, -1 for none, or -2
@@ -63,11 +80,19 @@ int kd_traverse(const float3 o, const float3 d, const float tmin, const float tm
             }
             float n = SEL(ax, a), f = SEL(ax, b);
             if (n > f) { const float s = n; n = f; f = s; }
+#ifdef ROBUST
+            n = KD_OUT_LO(n);
+            f = KD_OUT_HI(f);
+#endif
             if (n > t0) t0 = n;        // NaN: keep
             if (f < tfar) tfar = f;    // NaN: keep
         }
     }
+#ifdef ROBUST
+    float t1 = tfar;  // widened per slab above
+#else
     float t1 = tfar * KD_FAR_WIDEN;
+#endif
     if (!(t1 <= tmax)) t1 = tmax;
     if (!(t0 <= t1)) return -1;
 
@@ -111,8 +136,23 @@ int kd_traverse(const float3 o, const float3 d, const float tmin, const float tm
                 tp = (split - oa) * SEL(kind, inv);
                 near = da > 0.0f ? below : above;
                 far = da > 0.0f ? above : below;
+#ifdef ROBUST
+                const float tp_lo = KD_OUT_LO(tp);
+                const float tp_hi = KD_OUT_HI(tp);
+                if (tp_lo > t1) { node = near; continue; }
+                if (tp_hi < t0) { node = far; continue; }
+                if (sp >= STACK_SIZE) return -2;
+                st_node[sp] = far;
+                st_t0[sp] = tp_lo > t0 ? tp_lo : t0;
+                st_t1[sp] = t1;
+                ++sp;
+                node = near;
+                if (tp_hi < t1) t1 = tp_hi;
+                continue;
+#else
                 if (tp > t1) { node = near; continue; }
                 if (tp < t0) { node = far; continue; }
+#endif
             }
             if (sp >= STACK_SIZE) return -2;
             // An in-plane ray gives both children the same interval, so while such an entry
@@ -149,7 +189,11 @@ int kd_traverse(const float3 o, const float3 d, const float tmin, const float tm
         // The closest hit so far lies within this node: every node still on the stack starts
         // at or beyond this node's far end, so none can hold a closer hit. Strictly before the
         // far end, so that a hit exactly on the next node's plane still meets its ties there.
+#ifdef ROBUST
+        if (best_ref >= 0 && best < KD_EXIT(t1) && n_plane == 0) break;
+#else
         if (best_ref >= 0 && best < t1 && n_plane == 0) break;
+#endif
         if (sp == 0) break;
         --sp;
         node = st_node[sp] & 0x7fffffffu;

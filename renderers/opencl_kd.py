@@ -44,9 +44,14 @@ Parameters:
     leaf_size : int, default 1 — a node with this many triangles or fewer becomes a leaf.
     traversal_cost, intersection_cost, empty_bonus : float, defaults 1.0, 2.0, 0.5 — SAH cost
         model (ignored by "median"); see renderers/kd_cpu.py.
+    robust : bool, default False — ``-D ROBUST``: the watertight triangle test of opencl.cl on raw
+        vertices, root-slab and split-plane intervals widened outward by 2γ₃ (as kd-cpu's robust
+        mode) and the leaf early exit shrunk to match; ``capabilities_for`` then declares
+        ``robust_watertight``.
 """
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import numpy as np
@@ -90,7 +95,16 @@ class OpenCLKd(OpenCLRenderer):
         intersection_cost=Param(float, 2.0, "SAH cost of a triangle test", minimum=1e-9),
         empty_bonus=Param(float, 0.5, "SAH discount for a split with an empty side",
                           minimum=0.0, maximum=1.0),
+        robust=Param(bool, False, "watertight triangle test and widened slab / split intervals "
+                                  "(-D ROBUST): no leaks through shared edges, slower"),
     )
+    CONFORMANCE_VARIANTS = [{}, {"robust": True}]
+
+    @classmethod
+    def capabilities_for(cls, params):
+        if params.get("robust"):
+            return dataclasses.replace(cls.capabilities, robust_watertight=True)
+        return cls.capabilities
 
     def build(self, scene) -> BuildInfo:
         t0 = time.perf_counter()
@@ -114,8 +128,13 @@ class OpenCLKd(OpenCLRenderer):
         t_up = time.perf_counter()
         nodes = np.ascontiguousarray(tree.nodes, np.uint32).reshape(-1, 2)
         tri_index = np.ascontiguousarray(tree.tri_index, np.int32)
-        packed = pack_triangles_float4(np.asarray(scene.vertices, np.float32),
-                                       np.asarray(scene.faces, np.int32))
+        v32 = np.asarray(scene.vertices, np.float32)
+        f32 = np.asarray(scene.faces, np.int32)
+        if self.params["robust"]:
+            packed = np.zeros((len(f32), 12), np.float32)  # raw vertices [p0, p1, p2], w unused
+            packed.reshape(-1, 3, 4)[:, :, :3] = v32[f32]
+        else:
+            packed = pack_triangles_float4(v32, f32)
         leaf_tris = np.ascontiguousarray(packed[tri_index]) if len(tri_index) else packed[:0]
         self._nodes = self._upload(nodes)
         self._index = self._upload(tri_index)
@@ -127,6 +146,7 @@ class OpenCLKd(OpenCLRenderer):
         self._empty = len(tri_index) == 0
         self._built = True
         info.update(upload_s=upload_s, tree_build_s=tree_s, program_cached=cached, stack_size=stack,
+                    robust=self.params["robust"],
                     device_bytes=int(nodes.nbytes + tri_index.nbytes + leaf_tris.nbytes),
                     kernel=kernel_facts(prog, "intersect_kd", self._dev))
         return BuildInfo(
@@ -139,6 +159,8 @@ class OpenCLKd(OpenCLRenderer):
         defines = {"RAYBENCH_TRIANGLE_ONLY": 1, "STACK_SIZE": self._stack}
         if counters:
             defines["COUNTERS"] = 1
+        if self.params["robust"]:
+            defines["ROBUST"] = 1
         source = kernel_source(TRI_KERNEL_FILE) + "\n" + kernel_source(KERNEL_FILE)
         return get_program(self._ctx, source, defines)
 

@@ -10,6 +10,8 @@
   exact t), the robust modes leak nothing, hit nothing they must miss, and agree with the float64
   oracle on t.
 - ``capabilities_for`` declares ``robust_watertight`` exactly for the robust mode.
+- ``opencl`` / ``opencl-kd`` (``-D ROBUST``) run the leak tests too when an OpenCL device is
+  usable (skipped with the probe's reason otherwise).
 """
 from __future__ import annotations
 
@@ -32,6 +34,23 @@ ROBUST = {
     "kd-sah-leaf4": lambda: KdCpu(robust=True, leaf_size=4, max_depth=6),
 }
 FAST = {"naive": lambda: Naive(), "kd-sah": lambda: KdCpu(), "kd-median": lambda: KdCpu(split="median")}
+
+
+def _opencl(name: str, **params):
+    """An OpenCL renderer through the registry, or a skip when no OpenCL device is usable here."""
+    from harness import registry
+
+    avail = registry.probe(name)
+    if not avail.available:
+        pytest.skip(f"{name}: {avail.describe()}")
+    return registry.create(name, params)
+
+
+ROBUST.update({
+    "opencl": lambda: _opencl("opencl", robust=True),
+    "opencl-kd-sah": lambda: _opencl("opencl-kd", robust=True),
+    "opencl-kd-median": lambda: _opencl("opencl-kd", robust=True, split="median"),
+})
 
 
 def _scene(name: str, v: np.ndarray, f: np.ndarray) -> Scene:
@@ -113,13 +132,13 @@ def _split_plane_rays():
     return _scene("two-cells", v, f), sets
 
 
-@pytest.mark.parametrize("variant", [k for k in sorted(ROBUST) if k.startswith("kd")])
+@pytest.mark.parametrize("variant", [k for k in sorted(ROBUST) if "kd" in k])
 def test_robust_kd_finds_hits_on_and_in_split_planes(variant):
     scene, sets = _split_plane_rays()
     r = ROBUST[variant]()
-    r.build(scene)
-    tree = r._need_tree()
     if variant.startswith("kd-median"):
+        r.build(scene)
+        tree = r._need_tree()
         # the scene does what it says: the root splits x at 0, where the walls lie
         assert int(tree.nodes[0, 1]) & 3 == 0 and tree.split_positions[0] == 0.0
     for k, rays in enumerate(sets):
@@ -181,7 +200,9 @@ def test_robust_modes_agree_with_closed_forms_and_the_oracle(case_name):
 
 
 def test_capabilities_follow_the_robust_parameter():
-    for cls in (Naive, KdCpu):
+    from harness import registry
+
+    for cls in (Naive, KdCpu, *(registry.load(n) for n in ("opencl", "opencl-kd") if registry.probe(n).available)):
         assert cls.capabilities_for(cls().params).robust_watertight is False
         assert cls.capabilities_for(cls(robust=True).params).robust_watertight is True
         assert {"robust": True} in cls.CONFORMANCE_VARIANTS and {} in cls.CONFORMANCE_VARIANTS

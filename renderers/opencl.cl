@@ -30,8 +30,10 @@
 #ifdef cl_khr_fp64
 #pragma OPENCL EXTENSION cl_khr_fp64 : enable
 #endif
-int tri_hit(float ox, float oy, float oz, float dx, float dy, float dz, float tmin, float tmax,
-            __global const float4 *restrict tri, uint i, float *t_out, float *u_out, float *v_out) {
+// Per-ray shear constants, computed once per ray (RAY_SETUP below) rather than per test.
+typedef struct { int kx, ky, kz; float sx, sy, sz; } WtRay;
+
+int wt_setup(float dx, float dy, float dz, WtRay *r) {
     const float ax = fabs(dx), ay = fabs(dy), az = fabs(dz);
     if (!(ax > 0.0f || ay > 0.0f || az > 0.0f)) return 0;  // zero (or NaN) direction
     int kz = 0;
@@ -42,7 +44,19 @@ int tri_hit(float ox, float oy, float oz, float dx, float dy, float dz, float tm
     const float d[3] = {dx, dy, dz};
     const float dkz = d[kz];
     if (dkz < 0.0f) { const int k = kx; kx = ky; ky = k; }  // keep the winding
-    const float sx = d[kx] / dkz, sy = d[ky] / dkz, sz = 1.0f / dkz;
+    r->kx = kx;
+    r->ky = ky;
+    r->kz = kz;
+    r->sx = d[kx] / dkz;
+    r->sy = d[ky] / dkz;
+    r->sz = 1.0f / dkz;
+    return 1;
+}
+
+int tri_hit_wt(float ox, float oy, float oz, const WtRay *r, float tmin, float tmax,
+               __global const float4 *restrict tri, uint i, float *t_out, float *u_out, float *v_out) {
+    const int kx = r->kx, ky = r->ky, kz = r->kz;
+    const float sx = r->sx, sy = r->sy, sz = r->sz;
     const float4 p0 = tri[3 * i], p1 = tri[3 * i + 1], p2 = tri[3 * i + 2];
     const float a[3] = {p0.x - ox, p0.y - oy, p0.z - oz};
     const float b[3] = {p1.x - ox, p1.y - oy, p1.z - oz};
@@ -73,6 +87,17 @@ int tri_hit(float ox, float oy, float oz, float dx, float dy, float dz, float tm
     *v_out = W * inv;
     return 1;
 }
+
+// The Möller–Trumbore-shaped call (setup per test), for callers that do not hoist it.
+int tri_hit(float ox, float oy, float oz, float dx, float dy, float dz, float tmin, float tmax,
+            __global const float4 *restrict tri, uint i, float *t_out, float *u_out, float *v_out) {
+    WtRay r;
+    if (!wt_setup(dx, dy, dz, &r)) return 0;
+    return tri_hit_wt(ox, oy, oz, &r, tmin, tmax, tri, i, t_out, u_out, v_out);
+}
+// RAY_SETUP after `o` and `d` are loaded; TRI_TEST(tmax, i) then tests triangle i into t, u, v.
+#define RAY_SETUP WtRay wt_ray; const int wt_ok = wt_setup(d.x, d.y, d.z, &wt_ray);
+#define TRI_TEST(tmax_, i_) (wt_ok && tri_hit_wt(o.x, o.y, o.z, &wt_ray, tmin, (tmax_), tris, (i_), &t, &u, &v))
 #else
 // Möller–Trumbore, float32. Returns 1 and writes t, u, v on a hit with tmin <= t <= tmax.
 // Every rejection is written `!(lo <= x && x <= hi)`, so a NaN (a determinant that underflows
@@ -109,6 +134,8 @@ int tri_hit(float ox, float oy, float oz, float dx, float dy, float dz, float tm
     *v_out = v;
     return 1;
 }
+#define RAY_SETUP
+#define TRI_TEST(tmax_, i_) tri_hit(o.x, o.y, o.z, d.x, d.y, d.z, tmin, (tmax_), tris, (i_), &t, &u, &v)
 #endif  // ROBUST
 
 #ifndef RAYBENCH_TRIANGLE_ONLY
@@ -132,11 +159,11 @@ __kernel void intersect_brute(const uint n, __global const float *restrict org, 
     int prim = -1;
     float bu = 0.0f, bv = 0.0f;
     int ntris = 0;
+    RAY_SETUP
     for (uint i = 0; i < m; ++i) {
         float t, u, v;
         COUNT(ntris);
-        if (tri_hit(o.x, o.y, o.z, d.x, d.y, d.z, tmin, best, tris, i, &t, &u, &v)
-            && (prim < 0 || t < best)) {
+        if (TRI_TEST(best, i) && (prim < 0 || t < best)) {
             best = t;
             prim = (int)i;
             bu = u;
@@ -163,9 +190,10 @@ __kernel void occluded_brute(const uint n, __global const float *restrict org, _
     const float tmin = tmin_a[gid];
     const float tmax = tmax_a[gid];
     uchar occ = 0;
+    RAY_SETUP
     for (uint i = 0; i < m; ++i) {
         float t, u, v;
-        if (tri_hit(o.x, o.y, o.z, d.x, d.y, d.z, tmin, tmax, tris, i, &t, &u, &v)) {
+        if (TRI_TEST(tmax, i)) {
             occ = 1;
             break;
         }

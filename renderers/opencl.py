@@ -17,7 +17,7 @@ Choices and reasons:
   call's ray upload, kernel (profiling event) and download seconds.
 
 - ``robust=True`` compiles the kernels with ``-D ROBUST``: the watertight test of Woop, Benthin
-  & Wald (the same operations as ``renderers/_watertight.py``, its shear set up per test) on
+  & Wald (the same operations as ``renderers/_watertight.py``, its shear set up once per ray) on
   raw vertices [p0, p1, p2]; ``capabilities_for`` then declares ``robust_watertight``. The
   float64 fallback for an edge function that rounds to 0 needs ``cl_khr_fp64``; without it a
   0 counts as inside (a double hit on an edge, never a leak).

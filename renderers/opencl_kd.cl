@@ -65,6 +65,7 @@ int kd_traverse(const float3 o, const float3 d, const float tmin, const float tm
                 const float3 lo, const float3 hi, const int any_hit,
                 float *t_best, float *u_best, float *v_best, int *n_nodes, int *n_tris) {
     const float3 inv = 1.0f / d;
+    RAY_SETUP  // the watertight test's per-ray shear (nothing in fast mode); see opencl.cl
     // Clip [tmin, tmax] to the root box.
     float t0 = tmin, tfar = INFINITY;
     {
@@ -174,7 +175,7 @@ int kd_traverse(const float3 o, const float3 d, const float tmin, const float tm
             float t, u, v;
             COUNT(*n_tris);
             // Equal t keeps the lowest triangle id, like the brute-force oracle.
-            if (tri_hit(o.x, o.y, o.z, d.x, d.y, d.z, tmin, best, tris, j, &t, &u, &v)
+            if (TRI_TEST(best, j)
                 && (best_ref < 0 || t < best || tri_index[j] < tri_index[best_ref])) {
                 best = t;
                 best_ref = (int)j;

@@ -198,7 +198,7 @@ def run_cell(spec: dict) -> dict:
         return out
 
     renderer = registry.create(spec["renderer"], spec["params"])
-    caps = type(renderer).capabilities
+    caps = type(renderer).capabilities_for(renderer.params)  # a robust mode may add guarantees
     t0 = time.perf_counter()
     info = renderer.build(scene)
     out["build_s"] = time.perf_counter() - t0

@@ -9,8 +9,8 @@ import pytest
 from harness.errors import UserError
 from scenes import generators
 
-SPD = Path("/work/shared/spd")
-MESHES = Path("/work/shared/meshes")
+SPD = Path(__file__).resolve().parents[3] / "shared" / "spd"
+MESHES = Path(__file__).resolve().parents[3] / "shared" / "meshes"  # ../shared beside the repo
 
 
 def brute_force_hits(tris: np.ndarray, origins: np.ndarray, dirs: np.ndarray):
@@ -96,7 +96,7 @@ def test_too_few_triangles_is_a_user_error():
         generators.soup(triangles=10.5)
 
 
-@pytest.mark.skipif(not (SPD / "tetra6.nff.gz").exists(), reason="/work/shared/spd absent")
+@pytest.mark.skipif(not (SPD / "tetra6.nff.gz").exists(), reason="../shared/spd absent")
 def test_tetra_sf6_is_spd_tetra6_triangle_for_triangle():
     from scenes import loaders
 
@@ -230,7 +230,7 @@ def test_cornell_box_is_lit_and_the_camera_looks_in_through_the_front():
     assert np.all(prim >= 0)
 
 
-@pytest.mark.skipif(not (MESHES / "cornell_box.obj").exists(), reason="/work/shared/meshes absent")
+@pytest.mark.skipif(not (MESHES / "cornell_box.obj").exists(), reason="../shared/meshes absent")
 def test_cornell_matches_cornell_box_obj_minus_light_quad_and_block_footprints():
     from scenes import loaders
 

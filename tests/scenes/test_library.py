@@ -10,7 +10,7 @@ import trimesh
 from harness.errors import UserError
 from scenes import generators, library
 
-MESHES = Path("/work/shared/meshes")
+MESHES = Path(__file__).resolve().parents[3] / "shared" / "meshes"  # ../shared beside the repo
 
 
 def test_generators_registry_names_every_generator():
@@ -129,7 +129,7 @@ def test_build_scene_decimate_and_file_triangles_mean_the_same(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not (MESHES / "dragon_res2.ply.gz").exists(), reason="/work/shared/meshes absent")
+@pytest.mark.skipif(not (MESHES / "dragon_res2.ply.gz").exists(), reason="../shared/meshes absent")
 def test_dragon_decimates_to_the_papers_sizes():
     dragon = library.build_scene(file=MESHES / "dragon_res2.ply.gz")
     for target in (10000, 50000):

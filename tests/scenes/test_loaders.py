@@ -12,8 +12,8 @@ import trimesh
 from harness.errors import UserError
 from scenes import defaults, loaders, nff
 
-MESHES = Path("/work/shared/meshes")
-SPD = Path("/work/shared/spd")
+MESHES = Path(__file__).resolve().parents[3] / "shared" / "meshes"  # ../shared beside the repo
+SPD = Path(__file__).resolve().parents[3] / "shared" / "spd"
 
 
 def _box() -> trimesh.Trimesh:
@@ -150,7 +150,7 @@ def test_obj_mtl_kd_becomes_per_triangle_albedo(tmp_path):
     np.testing.assert_allclose(scene.albedo, [[0.8, 0.8, 0.8], [1, 0, 0], [0, 0, 1], [0.8, 0.8, 0.8]])
 
 
-@pytest.mark.skipif(not (MESHES / "cornell_box.obj").exists(), reason="/work/shared/meshes absent")
+@pytest.mark.skipif(not (MESHES / "cornell_box.obj").exists(), reason="../shared/meshes absent")
 def test_cornell_box_obj_loads_with_its_true_bounds():
     # trimesh resolves the file's negative indices wrongly (issue #2364) and gets y <= 330.
     scene = loaders.load_mesh(MESHES / "cornell_box.obj")
@@ -375,7 +375,7 @@ def test_nff_errors_are_one_line_user_errors(tmp_path, text, match):
         loaders.load_mesh(path)
 
 
-@pytest.mark.skipif(not (SPD / "tetra6.nff.gz").exists(), reason="/work/shared/spd absent")
+@pytest.mark.skipif(not (SPD / "tetra6.nff.gz").exists(), reason="../shared/spd absent")
 def test_nff_spd_tetra6_loads_with_its_view():
     scene = loaders.load_mesh(SPD / "tetra6.nff.gz")
     assert scene.n_triangles == 4096
@@ -387,7 +387,7 @@ def test_nff_spd_tetra6_loads_with_its_view():
     np.testing.assert_allclose(hi, 1.0)
 
 
-@pytest.mark.skipif(not (SPD / "gears4.nff.gz").exists(), reason="/work/shared/spd absent")
+@pytest.mark.skipif(not (SPD / "gears4.nff.gz").exists(), reason="../shared/spd absent")
 def test_nff_spd_gears_concave_faces_keep_their_area():
     # The 144-vertex gear faces are concave: a vertex fan would overlap itself and spill out.
     import re

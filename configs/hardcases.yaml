@@ -47,9 +47,12 @@ renderers:
   - {name: naive, params: {robust: true}, label: naive-robust}
   - {name: kd-cpu, label: kd-cpu-sah}
   - {name: kd-cpu, params: {split: median}, label: kd-cpu-median}
+  - {name: kd-cpu, params: {robust: true}, label: kd-cpu-robust}
   - {name: embree}
   - {name: embree, params: {robust: false}, label: embree-fast}
   - {name: mitsuba}
   - {name: mitsuba, params: {robust: true}, label: mitsuba-robust}
   - {name: opencl}
+  - {name: opencl, params: {robust: true}, label: opencl-robust}
   - {name: opencl-kd}
+  - {name: opencl-kd, params: {robust: true}, label: opencl-kd-robust}

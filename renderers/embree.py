@@ -43,36 +43,12 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from harness.contract import BuildInfo, Capabilities, Hits, Param, RayBatch, Renderer
+from renderers._tmin import prepare_rays
 from scenes.model import Scene
 
 # Rays per task: large enough that the per-call Python overhead of embreex (array allocation,
 # buffer checks) is negligible, small enough that two threads stay balanced on 512x512 images.
 CHUNK_RAYS = 16384
-
-
-def prepare_rays(o: np.ndarray, d: np.ndarray, tmin: np.ndarray, tmax: np.ndarray):
-    """Emulate tmin for a tracer that starts every ray at t = 0 (see the module docstring).
-
-    o, d : (K, 3) float32; tmin, tmax : (K,) float32. Returns (origins (K, 3) float32 C-contiguous,
-    tfar (K,) float32 fresh array, valid (K,) bool, shifted: whether any origin moved). Rays that
-    cannot hit (non-finite origin/direction/tmin, NaN tmax, tmin > tmax) are ``valid=False``.
-    The common case (all tmin == 0, all finite) costs a few vector passes and no copy of o.
-    (``renderers/mitsuba.py`` keeps the same function; plugins do not import each other.)
-    """
-    with np.errstate(invalid="ignore", over="ignore"):
-        valid = (tmin <= tmax) & np.isfinite(tmin)   # NaN tmax compares False: invalid
-        if not (np.isfinite(o).all() and np.isfinite(d).all()):
-            valid &= np.isfinite(o).all(axis=1) & np.isfinite(d).all(axis=1)
-        move = valid & (tmin != 0)
-        if not move.any():
-            return o, np.where(valid, tmax, np.float32(0)).astype(np.float32), valid, False
-        org = o.copy()
-        org[move] = (o[move].astype(np.float64)
-                     + tmin[move, None].astype(np.float64) * d[move]).astype(np.float32)
-        span = np.where(move, tmax.astype(np.float64) - tmin.astype(np.float64), tmax)
-        # A shifted origin can overflow to inf for absurd tmin: such a ray cannot hit.
-        valid &= ~move | np.isfinite(org).all(axis=1)
-        return org, np.where(valid, span, 0.0).astype(np.float32), valid, True
 
 
 def _embreex():

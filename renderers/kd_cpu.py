@@ -69,7 +69,6 @@ robust : bool, default False
 """
 from __future__ import annotations
 
-import dataclasses
 import time
 
 import numba as nb
@@ -79,6 +78,7 @@ from harness.contract import BuildInfo, Capabilities, Hits, Param, RayBatch, Ren
 from renderers._kdtree import FlatKdTree, build_kdtree, default_max_depth
 from renderers._numba_tri import moller_trumbore, pack_triangles
 from renderers._watertight import pack_vertices, ray_setup, watertight_pre
+from renderers._robust import RobustMode
 from scenes.model import Scene
 
 CHUNK = 64
@@ -387,7 +387,7 @@ def _occluded_kernel_wt(o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, st
             out[r] = p >= 0
 
 
-class KdCpu(Renderer):
+class KdCpu(RobustMode, Renderer):
     __doc__ = __doc__
     name = "kd-cpu"
     capabilities = Capabilities(robust_watertight=False, counters=True, device="cpu")
@@ -403,13 +403,6 @@ class KdCpu(Renderer):
         "robust": Param(bool, False, "watertight triangle test and conservatively widened slab / "
                                      "split intervals: no leaks through shared edges, slower"),
     }
-    CONFORMANCE_VARIANTS = [{}, {"robust": True}]
-
-    @classmethod
-    def capabilities_for(cls, params):
-        if params.get("robust"):
-            return dataclasses.replace(cls.capabilities, robust_watertight=True)
-        return cls.capabilities
 
     def __init__(self, **params):
         super().__init__(**params)

@@ -58,34 +58,12 @@ import numpy as np
 from harness.contract import Availability, BuildInfo, Capabilities, Hits, Param, RayBatch, Renderer
 from harness.errors import UserError
 from renderers import _llvm
+from renderers._tmin import prepare_rays
 from scenes.model import Scene
 
 VARIANTS = ("auto", "llvm_ad_rgb", "cuda_ad_rgb")
 WARMUP_RAYS = 1024
 F32_MAX = float(np.finfo(np.float32).max)
-
-
-def prepare_rays(o: np.ndarray, d: np.ndarray, tmin: np.ndarray, tmax: np.ndarray):
-    """Emulate tmin for a tracer that starts every ray at t = 0 (see the module docstring).
-
-    Same function as ``renderers.embree.prepare_rays`` (plugins do not import each other).
-    o, d : (K, 3) float32; tmin, tmax : (K,) float32. Returns (origins (K, 3) float32, maxt (K,)
-    float32, valid (K,) bool, shifted: whether any origin moved). Rays that cannot hit
-    (non-finite origin/direction/tmin, NaN tmax, tmin > tmax) are ``valid=False``.
-    """
-    with np.errstate(invalid="ignore", over="ignore"):
-        valid = (tmin <= tmax) & np.isfinite(tmin)   # NaN tmax compares False: invalid
-        if not (np.isfinite(o).all() and np.isfinite(d).all()):
-            valid &= np.isfinite(o).all(axis=1) & np.isfinite(d).all(axis=1)
-        move = valid & (tmin != 0)
-        if not move.any():
-            return o, np.where(valid, tmax, np.float32(0)).astype(np.float32), valid, False
-        org = o.copy()
-        org[move] = (o[move].astype(np.float64)
-                     + tmin[move, None].astype(np.float64) * d[move]).astype(np.float32)
-        span = np.where(move, tmax.astype(np.float64) - tmin.astype(np.float64), tmax)
-        valid &= ~move | np.isfinite(org).all(axis=1)
-        return org, np.where(valid, span, 0.0).astype(np.float32), valid, True
 
 
 def cache_dir() -> Path:

@@ -31,7 +31,6 @@ robust : bool, default False
 """
 from __future__ import annotations
 
-import dataclasses
 import time
 
 import numba as nb
@@ -40,6 +39,7 @@ import numpy as np
 from harness.contract import BuildInfo, Capabilities, Hits, Param, RayBatch, Renderer
 from renderers._numba_tri import moller_trumbore, pack_triangles
 from renderers._watertight import pack_vertices, ray_setup, watertight_pre
+from renderers._robust import RobustMode
 from scenes.model import Scene
 
 
@@ -170,7 +170,7 @@ def _occluded_kernel_wt(o, d, tmin, tmax, tri, out, out_tris):
             out_tris[r] = tested
 
 
-class Naive(Renderer):
+class Naive(RobustMode, Renderer):
     __doc__ = __doc__
     name = "naive"
     capabilities = Capabilities(robust_watertight=False, counters=True, device="cpu", float64=False,
@@ -179,13 +179,6 @@ class Naive(Renderer):
         "robust": Param(bool, False, "watertight triangle test (Woop et al. 2013) instead of the "
                                      "paper's Möller–Trumbore: no leaks through shared edges, slower"),
     }
-    CONFORMANCE_VARIANTS = [{}, {"robust": True}]
-
-    @classmethod
-    def capabilities_for(cls, params):
-        if params.get("robust"):
-            return dataclasses.replace(cls.capabilities, robust_watertight=True)
-        return cls.capabilities
 
     def __init__(self, **params):
         super().__init__(**params)

@@ -30,30 +30,23 @@ Parameters:
 """
 from __future__ import annotations
 
-import dataclasses
 import time
 
 import numpy as np
 
 from harness.contract import BuildInfo, Hits, Param, RayBatch
 from renderers._opencl import TRI_KERNEL_FILE, OpenCLRenderer, get_kernel, kernel_facts, pack_triangles_float4
+from renderers._robust import RobustMode
 
 KERNEL_FILE = TRI_KERNEL_FILE
 
 
-class OpenCL(OpenCLRenderer):
+class OpenCL(RobustMode, OpenCLRenderer):
     __doc__ = __doc__  # the module docstring: `raybench renderers -v` prints it
     name = "opencl"
     PARAMS = {**OpenCLRenderer.COMMON_PARAMS,
               "robust": Param(bool, False, "watertight triangle test (-D ROBUST): no leaks through shared "
                                            "edges, slower")}
-    CONFORMANCE_VARIANTS = [{}, {"robust": True}]
-
-    @classmethod
-    def capabilities_for(cls, params):
-        if params.get("robust"):
-            return dataclasses.replace(cls.capabilities, robust_watertight=True)
-        return cls.capabilities
 
     def _defines(self, counters: bool = False) -> dict:
         d = {"COUNTERS": 1} if counters else {}

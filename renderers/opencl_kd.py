@@ -51,7 +51,6 @@ Parameters:
 """
 from __future__ import annotations
 
-import dataclasses
 import time
 
 import numpy as np
@@ -61,6 +60,7 @@ from harness.errors import UserError
 from renderers._kdtree import build_kdtree
 from renderers._opencl import (TRI_KERNEL_FILE, OpenCLRenderer, cl, get_kernel, get_program, kernel_facts,
                                kernel_source, pack_triangles_float4)
+from renderers._robust import RobustMode
 
 KERNEL_FILE = "opencl_kd.cl"
 # Hard cap on the private traversal stack (entries); see the module docstring.
@@ -81,7 +81,7 @@ def stack_size_for(max_depth: int, renderer: str = "opencl-kd") -> int:
     return size
 
 
-class OpenCLKd(OpenCLRenderer):
+class OpenCLKd(RobustMode, OpenCLRenderer):
     __doc__ = __doc__  # the module docstring: `raybench renderers -v` prints it
     name = "opencl-kd"
     PARAMS = dict(
@@ -98,13 +98,6 @@ class OpenCLKd(OpenCLRenderer):
         robust=Param(bool, False, "watertight triangle test and widened slab / split intervals "
                                   "(-D ROBUST): no leaks through shared edges, slower"),
     )
-    CONFORMANCE_VARIANTS = [{}, {"robust": True}]
-
-    @classmethod
-    def capabilities_for(cls, params):
-        if params.get("robust"):
-            return dataclasses.replace(cls.capabilities, robust_watertight=True)
-        return cls.capabilities
 
     def build(self, scene) -> BuildInfo:
         t0 = time.perf_counter()

@@ -9,6 +9,7 @@
 # comparison of both offset methods (case 7):
 #     python -m harness.hardcases_report            # all renderers, all cases
 #     python -m harness.hardcases_report --renderer naive --case edges_cube
+# and the table of this suite's store:  python -m harness.hardcases_report --store results/hardcases
 suite: hardcases
 repeats: 1
 warmup: 1

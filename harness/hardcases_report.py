@@ -196,6 +196,36 @@ def format_table(df) -> str:
     return "\n".join(lines)
 
 
+def store_table(root) -> str:
+    """Case × renderer table (leak / false hit / NaN rays) of a ``configs/hardcases.yaml`` store.
+
+    Reads the results store only (like report and gate): leak = false_miss, the fraction of the
+    case's rays the float64 reference hits and the renderer misses; cells that are not ok show
+    their status.
+    """
+    import pandas as pd
+
+    from harness import results
+
+    df = results.latest(results.load(root))
+    df = df[df["role"] != "reference"] if "role" in df else df
+    if df.empty:
+        return "(no cells)"
+
+    def cell(r) -> str:
+        if r["status"] != "ok":
+            return str(r["status"])
+        nan = int(r["nan_count"]) if pd.notna(r["nan_count"]) else 0
+        return f"{_pct(r['false_miss'])}/{_pct(r['false_hit'])}/{nan}"
+
+    df = df.assign(value=df.apply(cell, axis=1), label=df["label"].fillna(df["renderer"]))
+    order = list(dict.fromkeys(df["scene"]))
+    table = df.pivot_table(index="scene", columns="label", values="value", aggfunc="last", sort=False)
+    table = table.reindex(order)[list(dict.fromkeys(df["label"]))]
+    return ("cells: leak / false hit / NaN rays, vs the suite's reference\n"
+            + table.to_string())
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(prog="python -m harness.hardcases_report", description=__doc__.splitlines()[0])
     ap.add_argument("--renderer", action="append", help="renderer name (repeatable; default all)")
@@ -204,7 +234,11 @@ def main(argv=None) -> None:
     ap.add_argument("--params", default="{}", help=argparse.SUPPRESS)
     ap.add_argument("--json", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--csv", help="also write the rows to this CSV file")
+    ap.add_argument("--store", help="tabulate a results store of configs/hardcases.yaml instead of running")
     args = ap.parse_args(argv)
+    if args.store:
+        print(store_table(args.store))
+        return
     if args.one:
         rows = evaluate_renderer(args.one, json.loads(args.params), args.case)
         print(json.dumps(rows, default=float), flush=True)

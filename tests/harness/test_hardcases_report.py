@@ -71,3 +71,22 @@ def test_cell_uses_the_hard_case_scene_and_rays(tmp_path):
     with pytest.raises(UserError, match="names no hard case"):
         cell.get_scene(dict(spec, scene={"name": "y", "generator": "hardcase:nope"},
                             scene_cache=str(tmp_path / "y.pkl")))
+
+
+def test_store_table_pivots_a_hardcases_store_case_by_renderer(tmp_path):
+    from harness import results
+    from harness.hardcases_report import store_table
+
+    rows = [dict(scene="edges_cube", renderer="oracle", label="oracle", role="reference", status="ok",
+                 cell_id="a", false_miss=0.0, false_hit=0.0, nan_count=0),
+            dict(scene="edges_cube", renderer="naive", label="naive", role="cell", status="ok",
+                 cell_id="b", false_miss=0.034, false_hit=0.0, nan_count=0),
+            dict(scene="edges_cube", renderer="naive", label="naive-robust", role="cell", status="ok",
+                 cell_id="c", false_miss=0.0, false_hit=0.0, nan_count=2),
+            dict(scene="flat", renderer="naive", label="naive", role="cell", status="crashed", cell_id="d")]
+    results.append(tmp_path / "hc", rows)
+    text = store_table(tmp_path / "hc")
+    lines = {ln.split()[0]: ln.split()[1:] for ln in text.splitlines()[2:]}
+    assert text.splitlines()[1].split()[1:] == ["naive", "naive-robust"]  # the reference is not a column
+    assert lines["edges_cube"] == ["3.4%/0/0", "0/0/2"]
+    assert lines["flat"][0] == "crashed"

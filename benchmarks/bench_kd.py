@@ -76,18 +76,22 @@ def timed(fn, repeats):
 # --------------------------------------------------------------------------- throughput
 
 
-def mitsuba_tracer(scene, rays):
-    """A callable that traces ``rays`` with Mitsuba llvm_ad_rgb, or (None, reason)."""
-    try:
-        from renderers import _llvm
+def mitsuba_tracer(scene, rays, variant="llvm_ad_rgb"):
+    """A callable that traces ``rays`` with Mitsuba (rays made on the device once, so each call
+    times the trace alone), and a description; or (None, reason).
 
-        look = _llvm.find_libllvm()
-        if getattr(look, "path", None):
-            os.environ.setdefault(_llvm.ENV, look.path)
+    Also used by benchmarks/bench_opencl.py with ``variant="cuda_ad_rgb"``."""
+    try:
+        if variant.startswith("llvm"):
+            from renderers import _llvm
+
+            look = _llvm.find_libllvm()
+            if getattr(look, "path", None):
+                os.environ.setdefault(_llvm.ENV, look.path)
         import drjit as dr
         import mitsuba as mi
 
-        mi.set_variant("llvm_ad_rgb")
+        mi.set_variant(variant)
     except Exception as exc:  # noqa: BLE001 - report why Mitsuba is absent, keep benchmarking
         return None, f"mitsuba unavailable: {exc}"
     mesh = mi.Mesh("m", vertex_count=len(scene.vertices), face_count=scene.n_triangles,
@@ -108,7 +112,8 @@ def mitsuba_tracer(scene, rays):
         dr.sync_thread()  # LLVM kernels launch asynchronously: wait for the result
         return pi
 
-    return trace, f"mitsuba {mi.__version__} llvm_ad_rgb, {dr.thread_count()} threads"
+    threads = f", {dr.thread_count()} threads" if variant.startswith("llvm") else ""
+    return trace, f"mitsuba {mi.__version__} {variant}{threads}"
 
 
 def bench_throughput(args, out):

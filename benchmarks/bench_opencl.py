@@ -246,6 +246,35 @@ def main(argv=None) -> int:
             except Exception as exc:
                 print(f"opencl-kd counters failed: {exc}", flush=True)
         r.close()
+    if "mitsuba" in names:
+        # Device-resident Mitsuba: the rays are made on the device once and each call times
+        # the trace alone (ray_intersect_preliminary, eval, sync), the counterpart of
+        # opencl-kd's kernel-only time. The "mitsuba" rows above go through numpy both ways.
+        sys.path.insert(0, str(ROOT / "benchmarks"))
+        from bench_kd import mitsuba_tracer
+        variant = "cuda_ad_rgb" if args.device in ("gpu", "auto") else "llvm_ad_rgb"
+        for s in sizes:
+            try:
+                trace, desc = mitsuba_tracer(scene, rays_by_size[s], variant)
+                if trace is None:
+                    raise RuntimeError(desc)
+                trace()
+                trace()
+                walls = []
+                for _ in range(max(args.repeats, 5)):
+                    t0 = time.perf_counter()
+                    trace()
+                    walls.append(time.perf_counter() - t0)
+            except Exception as exc:  # noqa: BLE001 - report and go on
+                out["errors"][f"mitsuba-device@{s}"] = f"{type(exc).__name__}: {exc}"
+                print(f"mitsuba-device @ {s}²: failed: {exc}", flush=True)
+                break
+            wall = statistics.median(walls)
+            row = {"renderer": "mitsuba-device", "size": s, "rays": len(rays_by_size[s]), "intersect_s": wall,
+                   "intersect_min_s": min(walls), "mrays_per_s": len(rays_by_size[s]) / wall / 1e6,
+                   "subset": False, "note": desc + ", rays resident on the device, trace only"}
+            out["rows"].append(row)
+            print(f"mitsuba-device @ {s}²: {row['mrays_per_s']:10.2f} Mrays/s ({wall * 1e3:.2f} ms; {desc})", flush=True)
     if "kd-cpu" in hits_512:
         for name in ("opencl-kd", "opencl-kd-median", "mitsuba"):
             if name in hits_512:
@@ -257,6 +286,14 @@ def main(argv=None) -> int:
         for a, b in (("opencl-kd", "kd-cpu"), ("opencl-kd", "mitsuba"), ("opencl-kd", "opencl")):
             if (a, s) in by and (b, s) in by:
                 ratios[f"{a}/{b}@{s}"] = by[(a, s)] / by[(b, s)]
+    # Traversal against traversal: opencl-kd's kernel-only time against device-resident Mitsuba.
+    kern = {r["size"]: r["kernel_mrays_per_s"] for r in out["rows"]
+            if r["renderer"] == "opencl-kd" and "kernel_mrays_per_s" in r}
+    for s in sizes:
+        if s in kern and ("mitsuba-device", s) in by:
+            ratios[f"opencl-kd kernel/mitsuba-device@{s}"] = kern[s] / by[("mitsuba-device", s)]
+        if s in kern and ("opencl", s) in by:
+            ratios[f"opencl-kd kernel/opencl@{s}"] = kern[s] / by[("opencl", s)]
     out["ratios"] = ratios
     for k, v in ratios.items():
         print(f"ratio {k}: {v:.2f}x", flush=True)

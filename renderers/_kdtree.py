@@ -46,8 +46,11 @@ Choices and reasons
   depth, then the subtrees below it are built on all cores (numba with the GIL released, one
   Python thread each) and stitched into the same depth-first layout: the result is identical
   to a serial build (tested).
-- Per-node allocations (the children's event arrays, typed-list stack slots) dominate the cost
-  of the many small nodes; scratch buffers are reused where the data does not outlive the node.
+- No allocation per node: all pending event lists live in one growing buffer used as a stack,
+  children's events are written in place and scratch is reused. (Measured, serial CPU seconds,
+  1M-triangle blob: this cut 5.8 s to 5.1 s — allocations were not the main cost.)
+- The subtrees below the cut are about 4 per thread, handed out biggest first, so that threads
+  stay busy when the sizes differ (the blob's root split gives halves of 43 % and 57 %).
 """
 from __future__ import annotations
 
@@ -227,11 +230,12 @@ def _grow_u32(a, need):
 
 
 @nb.njit(cache=True)
-def _grow_i32(a, need):
+def _grow_1d(a, need, keep):
+    """``a`` if it holds ``need`` entries, else a bigger copy of its first ``keep`` entries."""
     if need <= a.shape[0]:
         return a
-    b = np.empty(max(need, 2 * a.shape[0]), a.dtype)
-    b[: a.shape[0]] = a
+    b = np.empty(max(need, a.shape[0] + a.shape[0] // 2), a.dtype)
+    b[:keep] = a[:keep]
     return b
 
 
@@ -243,76 +247,41 @@ def _half_area(lo0, lo1, lo2, hi0, hi1, hi2):
     return dx * dy + dy * dz + dz * dx
 
 
-@nb.njit(cache=True)
-def _merge(a, b):
-    out = np.empty(a.shape[0] + b.shape[0], np.uint64)
-    i = 0
-    j = 0
-    k = 0
-    while i < a.shape[0] and j < b.shape[0]:
-        if a[i] <= b[j]:
-            out[k] = a[i]
-            i += 1
-        else:
-            out[k] = b[j]
-            j += 1
-        k += 1
-    while i < a.shape[0]:
-        out[k] = a[i]
-        i += 1
-        k += 1
-    while j < b.shape[0]:
-        out[k] = b[j]
-        j += 1
-        k += 1
-    return out
-
-
-@nb.njit(cache=True)
-def _split_events(evk, side, newl, newr):
-    """Events of one axis for the below/above child: the kept ones in order, merged with the
-    (already sorted) new events of clipped straddling triangles. Exact-size outputs, one
-    allocation each: per-node allocations dominate the build time of the many small nodes."""
-    nl = 0
-    nr = 0
-    for e in range(evk.shape[0]):
-        s_ = side[_key_tri(evk[e])]
-        if s_ == 1:
-            nl += 1
-        elif s_ == 2:
-            nr += 1
-    lk = np.empty(nl + newl.shape[0], np.uint64)
-    rk = np.empty(nr + newr.shape[0], np.uint64)
-    il = 0
-    ir = 0
+@nb.njit(inline="always", cache=True)
+def _split_axis(evk, side, newl, newr, lbuf, lpos, rbuf, rpos):
+    """One axis' events for the below/above child, appended at lbuf[lpos:] / rbuf[rpos:]: the
+    kept events in order, merged with the (sorted) new events of clipped straddling triangles.
+    Returns the new (lpos, rpos)."""
     jl = 0
     jr = 0
+    nl = newl.shape[0]
+    nr = newr.shape[0]
     for e in range(evk.shape[0]):
         key = evk[e]
-        s_ = side[_key_tri(key)]
+        s_ = side[key & np.uint64(_TRI_MASK)]
         if s_ == 1:
-            while jl < newl.shape[0] and newl[jl] < key:
-                lk[il] = newl[jl]
-                il += 1
+            while jl < nl and newl[jl] < key:
+                lbuf[lpos] = newl[jl]
+                lpos += 1
                 jl += 1
-            lk[il] = key
-            il += 1
+            lbuf[lpos] = key
+            lpos += 1
         elif s_ == 2:
-            while jr < newr.shape[0] and newr[jr] < key:
-                rk[ir] = newr[jr]
-                ir += 1
+            while jr < nr and newr[jr] < key:
+                rbuf[rpos] = newr[jr]
+                rpos += 1
                 jr += 1
-            rk[ir] = key
-            ir += 1
-    while jl < newl.shape[0]:
-        lk[il] = newl[jl]
-        il += 1
+            rbuf[rpos] = key
+            rpos += 1
+    while jl < nl:
+        lbuf[lpos] = newl[jl]
+        lpos += 1
         jl += 1
-    while jr < newr.shape[0]:
-        rk[ir] = newr[jr]
-        ir += 1
+    while jr < nr:
+        rbuf[rpos] = newr[jr]
+        rpos += 1
         jr += 1
-    return lk, rk
+    return lpos, rpos
 
 
 @nb.njit(cache=True)
@@ -323,13 +292,21 @@ def _grow_ev(a, need):
 
 
 @nb.njit(cache=True, nogil=True)
-def _build(tri, ev0, ev1, ev2, m_node, root_lo, root_hi, root_depth, root_bad, median, depth_limit,
+def _build(tri, ev, n0, n1, n2, m_node, root_lo, root_hi, root_depth, root_bad, median, depth_limit,
            leaf_size, ct, ci, eb, cut_depth):
-    """Depth-first build straight into the flat layout. Returns (nodes, tri_index, stats, tasks).
+    """Depth-first build straight into the flat layout.
 
-    With ``cut_depth`` >= 0, a node at that depth that would be split becomes a placeholder
-    (nodes[i] = (task id, 0xFFFFFFFF)) and its events, box and (depth, bad, n) are returned in
-    ``tasks`` so that the subtrees can be built in parallel and stitched in (see build_kdtree).
+    ``ev`` holds the node's sorted events of axis 0, 1, 2 back to back (n0, n1, n2 of them).
+    Returns (nodes, tri_index, stats, task_ev, task_meta, task_box): with ``cut_depth`` >= 0, a
+    node at that depth that would be split becomes a placeholder (nodes[i] = (task id,
+    0xFFFFFFFF), ids from 1) whose events are task_ev[o : o + a + b + c] for task_meta[id - 1] =
+    (o, a, b, c, depth, bad refines, triangles) and whose box is task_box[id - 1], so that the
+    subtrees can be built in parallel and stitched in (see build_kdtree).
+
+    No allocation per node: all pending event lists live in one buffer used as a stack (the
+    current node's events on top, the pending "above" siblings below it); a split writes the
+    above child's events to scratch and the below child's after the node's own, then moves both
+    down over the node's (consumed) events. Buffers grow geometrically when needed.
     """
     m = tri.shape[0]
     scratch_f = np.zeros(1, np.float32)
@@ -338,7 +315,6 @@ def _build(tri, ev0, ev1, ev2, m_node, root_lo, root_hi, root_depth, root_bad, m
     tmp = np.empty((16, 3), np.float64)
     cb = np.empty(6, np.float32)
     side = np.zeros(max(m, 1), np.int8)  # 0 both, 1 below only, 2 above only
-    # per-node scratch, reused (grown on demand) rather than allocated per node
     lbox = np.empty(6, np.float32)
     rbox = np.empty(6, np.float32)
     both = np.empty(1024, np.int32)
@@ -346,20 +322,23 @@ def _build(tri, ev0, ev1, ev2, m_node, root_lo, root_hi, root_depth, root_bad, m
     newr = np.empty((3, 1024), np.uint64)
     cntl = np.zeros(3, np.int64)
     cntr = np.zeros(3, np.int64)
-    empty_ev = np.empty(0, np.uint64)
-    nodes = np.empty((max(16, 2 * m), 2), np.uint32)
-    index = np.empty(max(16, 2 * m), np.int32)
+    nodes = np.empty((max(16, 2 * m_node), 2), np.uint32)
+    index = np.empty(max(16, 2 * m_node), np.int32)
     n_nodes = 0
     n_refs = 0
     n_leaves = 0
     n_empty = 0
     deepest = 0
 
-    # Explicit stack of pending "above" children: events, box, depth, bad refines, parent node.
+    n_ev = n0 + n1 + n2
+    buf = np.empty(2 * n_ev + 1024, np.uint64)
+    buf[:n_ev] = ev[:n_ev]
+    rbuf = np.empty(n_ev // 2 + 1024, np.uint64)
+
+    # Explicit stack of pending "above" children: event offset and counts, box, depth, bad
+    # refines, parent node, triangles.
     cap = depth_limit + 2
-    st_ev = nb.typed.List()
-    for _ in range(3 * cap):
-        st_ev.append(np.empty(0, np.uint64))
+    st_ev = np.empty((cap, 4), np.int64)
     st_box = np.empty((cap, 6), np.float32)
     st_depth = np.empty(cap, np.int64)
     st_bad = np.empty(cap, np.int64)
@@ -367,25 +346,29 @@ def _build(tri, ev0, ev1, ev2, m_node, root_lo, root_hi, root_depth, root_bad, m
     st_n = np.empty(cap, np.int64)
     sp = 0
 
-    cur0 = ev0
-    cur1 = ev1
-    cur2 = ev2
+    off = 0
+    c0 = n0
+    c1 = n1
+    c2 = n2
     box = np.empty(6, np.float32)
     box[0:3] = root_lo
     box[3:6] = root_hi
     depth = root_depth
     bad = root_bad
     n = m_node
-    # (a dummy first entry types the lists; task ids start at 1)
-    task_ev = nb.typed.List()
-    task_ev.append(np.empty(0, np.uint64))
-    task_ev.append(np.empty(0, np.uint64))
-    task_ev.append(np.empty(0, np.uint64))
-    task_box = nb.typed.List()
-    task_box.append(np.empty(6, np.float32))
-    task_int = nb.typed.List()
-    task_int.append(np.zeros(3, np.int64))
+    n_tasks = 0
+    task_ev = np.empty(1024, np.uint64)
+    task_meta = np.empty((0, 7), np.int64)
+    task_box = np.empty((0, 6), np.float32)
+    task_top = 0
+    if cut_depth >= 0:
+        n_cut = 1 << max(0, cut_depth - root_depth)
+        task_meta = np.empty((n_cut, 7), np.int64)
+        task_box = np.empty((n_cut, 6), np.float32)
     while True:
+        cur0 = buf[off: off + c0]
+        cur1 = buf[off + c0: off + c0 + c1]
+        cur2 = buf[off + c0 + c1: off + c0 + c1 + c2]
         make_leaf = depth >= depth_limit or n <= leaf_size
         placeholder = depth == cut_depth and not make_leaf
         axis = -1
@@ -410,11 +393,11 @@ def _build(tri, ev0, ev1, ev2, m_node, root_lo, root_hi, root_depth, root_bad, m
                 if total > 0.0:
                     inv_total = 1.0 / total
                     for k in range(3):
-                        ev = cur0 if k == 0 else (cur1 if k == 1 else cur2)
+                        evk = cur0 if k == 0 else (cur1 if k == 1 else cur2)
                         nl = 0
                         nr = n
                         e = 0
-                        ne = ev.shape[0]
+                        ne = evk.shape[0]
                         k1 = (k + 1) % 3
                         k2 = (k + 2) % 3
                         lo_k = box[k]
@@ -422,18 +405,22 @@ def _build(tri, ev0, ev1, ev2, m_node, root_lo, root_hi, root_depth, root_bad, m
                         e1 = np.float64(box[3 + k1]) - np.float64(box[k1])
                         e2 = np.float64(box[3 + k2]) - np.float64(box[k2])
                         while e < ne:
-                            hiw = ev[e] >> np.uint64(32)
+                            hiw = evk[e] >> np.uint64(32)
                             pend = 0
                             pplan = 0
                             pstart = 0
-                            while e < ne and (ev[e] >> np.uint64(32)) == hiw and _key_type(ev[e]) == _END:
-                                pend += 1
-                                e += 1
-                            while e < ne and (ev[e] >> np.uint64(32)) == hiw and _key_type(ev[e]) == _PLANAR:
-                                pplan += 1
-                                e += 1
-                            while e < ne and (ev[e] >> np.uint64(32)) == hiw and _key_type(ev[e]) == _START:
-                                pstart += 1
+                            # events sort by (position, type): count each type at this position
+                            while e < ne:
+                                key = evk[e]
+                                if (key >> np.uint64(32)) != hiw:
+                                    break
+                                typ = _key_type(key)
+                                if typ == _END:
+                                    pend += 1
+                                elif typ == _PLANAR:
+                                    pplan += 1
+                                else:
+                                    pstart += 1
                                 e += 1
                             nr -= pplan + pend
                             p = _key_pos(hiw << np.uint64(32), scratch_f, scratch_u)
@@ -479,21 +466,29 @@ def _build(tri, ev0, ev1, ev2, m_node, root_lo, root_hi, root_depth, root_bad, m
 
         if placeholder:
             nodes = _grow_u32(nodes, n_nodes + 1)
-            nodes[n_nodes, 0] = np.uint32(len(task_box))
+            nodes[n_nodes, 0] = np.uint32(n_tasks + 1)
             nodes[n_nodes, 1] = np.uint32(0xFFFFFFFF)
             n_nodes += 1
-            task_ev.append(cur0)
-            task_ev.append(cur1)
-            task_ev.append(cur2)
-            task_box.append(box.copy())
-            task_int.append(np.array([depth, bad, n], np.int64))
+            nev = c0 + c1 + c2
+            task_ev = _grow_1d(task_ev, task_top + nev, task_top)
+            task_ev[task_top: task_top + nev] = buf[off: off + nev]
+            task_meta[n_tasks, 0] = task_top
+            task_meta[n_tasks, 1] = c0
+            task_meta[n_tasks, 2] = c1
+            task_meta[n_tasks, 3] = c2
+            task_meta[n_tasks, 4] = depth
+            task_meta[n_tasks, 5] = bad
+            task_meta[n_tasks, 6] = n
+            task_box[n_tasks] = box
+            task_top += nev
+            n_tasks += 1
         elif make_leaf:
             nodes = _grow_u32(nodes, n_nodes + 1)
-            index = _grow_i32(index, n_refs + n)
+            index = _grow_1d(index, n_refs + n, n_refs)
             nodes[n_nodes, 0] = np.uint32(n_refs)
             nodes[n_nodes, 1] = np.uint32(LEAF) | (np.uint32(n) << np.uint32(2))
             start = n_refs
-            for e in range(cur0.shape[0]):
+            for e in range(c0):
                 if _key_type(cur0[e]) != _END:
                     index[n_refs] = np.int32(_key_tri(cur0[e]))
                     n_refs += 1
@@ -508,12 +503,10 @@ def _build(tri, ev0, ev1, ev2, m_node, root_lo, root_hi, root_depth, root_bad, m
             if sp == 0:
                 break
             sp -= 1
-            cur0 = st_ev[3 * sp]
-            cur1 = st_ev[3 * sp + 1]
-            cur2 = st_ev[3 * sp + 2]
-            st_ev[3 * sp] = empty_ev
-            st_ev[3 * sp + 1] = empty_ev
-            st_ev[3 * sp + 2] = empty_ev
+            off = st_ev[sp, 0]
+            c0 = st_ev[sp, 1]
+            c1 = st_ev[sp, 2]
+            c2 = st_ev[sp, 3]
             box[:] = st_box[sp]
             depth = st_depth[sp]
             bad = st_bad[sp]
@@ -522,45 +515,49 @@ def _build(tri, ev0, ev1, ev2, m_node, root_lo, root_hi, root_depth, root_bad, m
             nodes[parent, 1] = nodes[parent, 1] | (np.uint32(n_nodes) << np.uint32(2))
             continue
 
-        # ---- classify the node's triangles against the plane (events of the split axis)
-        ev = cur0 if axis == 0 else (cur1 if axis == 1 else cur2)
-        for e in range(ev.shape[0]):
-            side[_key_tri(ev[e])] = 0
+        # ---- classify the node's triangles against the plane with the split axis' events, in
+        # one pass: a triangle's start event precedes its end event, planar ones have one event.
+        # Order bits compare like the positions, so no key is decoded.
+        evk = cur0 if axis == 0 else (cur1 if axis == 1 else cur2)
+        scratch_f[0] = split + np.float32(0.0)
+        sb = np.uint64(scratch_u[0])
+        if sb & np.uint64(0x80000000):
+            sb = (~sb) & np.uint64(0xFFFFFFFF)
+        else:
+            sb = sb | np.uint64(0x80000000)
+        both = _grow_1d(both, n, 0)
         n_both = 0
-        for e in range(ev.shape[0]):
-            key = ev[e]
+        n_below = 0
+        n_above = 0
+        for e in range(evk.shape[0]):
+            key = evk[e]
+            hb = key >> np.uint64(32)
             typ = _key_type(key)
-            t = _key_tri(key)
-            p = _key_pos(key, scratch_f, scratch_u)
-            if typ == _END and p <= split:
-                side[t] = 1
-            elif typ == _START and p >= split:
-                side[t] = 2
-            elif typ == _PLANAR:
-                if p < split or (p == split and planar_below):
+            t = key & np.uint64(_TRI_MASK)
+            if typ == _START:
+                side[t] = 2 if hb >= sb else 0
+            elif typ == _END:
+                if hb <= sb:
                     side[t] = 1
+                    n_below += 1
+                elif side[t] == 0:
+                    both[n_both] = np.int32(t)
+                    n_both += 1
+                else:
+                    n_above += 1
+            else:
+                if hb < sb or (hb == sb and planar_below):
+                    side[t] = 1
+                    n_below += 1
                 else:
                     side[t] = 2
+                    n_above += 1
         # ---- child boxes
         lbox[:] = box
         lbox[3 + axis] = split
         rbox[:] = box
         rbox[axis] = split
-        # ---- straddling triangles (one start or planar event per triangle)
-        both = _grow_i32(both, n)
-        n_below = 0
-        n_above = 0
-        for e in range(ev.shape[0]):
-            key = ev[e]
-            if _key_type(key) != _END:
-                s_ = side[_key_tri(key)]
-                if s_ == 0:
-                    both[n_both] = np.int32(_key_tri(key))
-                    n_both += 1
-                elif s_ == 1:
-                    n_below += 1
-                else:
-                    n_above += 1
+        # ---- straddling triangles: events of the clipped pieces
         newl = _grow_ev(newl, 2 * n_both)
         newr = _grow_ev(newr, 2 * n_both)
         cntl[:] = 0
@@ -590,21 +587,39 @@ def _build(tri, ev0, ev1, ev2, m_node, root_lo, root_hi, root_depth, root_bad, m
                         dst[k, cnt[k]] = _key(cb[k], _START, t, scratch_f, scratch_u)
                         dst[k, cnt[k] + 1] = _key(cb[3 + k], _END, t, scratch_f, scratch_u)
                         cnt[k] += 2
-        # ---- split each axis' events in order, then merge in the sorted new ones
         for k in range(3):
             newl[k, : cntl[k]].sort()
             newr[k, : cntr[k]].sort()
-        l0, r0 = _split_events(cur0, side, newl[0, : cntl[0]], newr[0, : cntr[0]])
-        l1, r1 = _split_events(cur1, side, newl[1, : cntl[1]], newr[1, : cntr[1]])
-        l2, r2 = _split_events(cur2, side, newl[2, : cntl[2]], newr[2, : cntr[2]])
+        # ---- split each axis' events in order: the below child's go right after the node's
+        # own events, the above child's to scratch (each child has <= 2 events per triangle
+        # and axis)
+        nev = c0 + c1 + c2
+        lbase = off + nev
+        buf = _grow_1d(buf, lbase + 6 * (n_below + n_both), lbase)
+        rbuf = _grow_1d(rbuf, 6 * (n_above + n_both), 0)
+        cur0 = buf[off: off + c0]
+        cur1 = buf[off + c0: off + c0 + c1]
+        cur2 = buf[off + c0 + c1: off + nev]
+        lp0, rp0 = _split_axis(cur0, side, newl[0, : cntl[0]], newr[0, : cntr[0]], buf, lbase, rbuf, 0)
+        lp1, rp1 = _split_axis(cur1, side, newl[1, : cntl[1]], newr[1, : cntr[1]], buf, lp0, rbuf, rp0)
+        lp2, rp2 = _split_axis(cur2, side, newl[2, : cntl[2]], newr[2, : cntr[2]], buf, lp1, rbuf, rp1)
+        # ---- move: above child's events to `off` (the node's consumed ones), below child's after
+        n_r = rp2
+        n_l = lp2 - lbase
+        for e in range(n_r):
+            buf[off + e] = rbuf[e]
+        # forward copy: the destination starts below the source
+        for e in range(n_l):
+            buf[off + n_r + e] = buf[lbase + e]
         # ---- emit the interior node; the above child's index is patched when it is started
         nodes = _grow_u32(nodes, n_nodes + 1)
         scratch_f[0] = split
         nodes[n_nodes, 0] = scratch_u[0]
         nodes[n_nodes, 1] = np.uint32(axis)
-        st_ev[3 * sp] = r0
-        st_ev[3 * sp + 1] = r1
-        st_ev[3 * sp + 2] = r2
+        st_ev[sp, 0] = off
+        st_ev[sp, 1] = rp0
+        st_ev[sp, 2] = rp1 - rp0
+        st_ev[sp, 3] = rp2 - rp1
         st_box[sp] = rbox
         st_depth[sp] = depth + 1
         st_bad[sp] = bad
@@ -612,15 +627,17 @@ def _build(tri, ev0, ev1, ev2, m_node, root_lo, root_hi, root_depth, root_bad, m
         st_n[sp] = n_above + n_both
         sp += 1
         n_nodes += 1
-        cur0 = l0
-        cur1 = l1
-        cur2 = l2
+        off = off + n_r
+        c0 = lp0 - lbase
+        c1 = lp1 - lp0
+        c2 = lp2 - lp1
         box[:] = lbox
         depth += 1
         n = n_below + n_both
 
     stats = np.array([n_leaves, n_empty, deepest], np.int64)
-    return nodes[:n_nodes].copy(), index[:n_refs].copy(), stats, task_ev, task_box, task_int
+    return (nodes[:n_nodes].copy(), index[:n_refs].copy(), stats, task_ev[:task_top].copy(),
+            task_meta[:n_tasks].copy(), task_box[:n_tasks].copy())
 
 
 def _root_events(tlo: np.ndarray, thi: np.ndarray, axis: int) -> np.ndarray:
@@ -724,31 +741,38 @@ def build_kdtree(
     if m and not np.all(np.isfinite(tri)):
         bad = int(np.flatnonzero(~np.isfinite(tri).all(axis=(1, 2)))[0])
         raise UserError(f"kd tree: triangle {bad} has a NaN or infinite vertex. Repair the mesh.")
-    tlo = tri.min(axis=1) if m else np.zeros((0, 3), np.float32)
-    thi = tri.max(axis=1) if m else np.zeros((0, 3), np.float32)
+    # per-axis min/max of three (m, 3) rows: numpy's reduce over a length-3 middle axis is slow
+    tlo = np.minimum(np.minimum(tri[:, 0], tri[:, 1]), tri[:, 2]) if m else np.zeros((0, 3), np.float32)
+    thi = np.maximum(np.maximum(tri[:, 0], tri[:, 1]), tri[:, 2]) if m else np.zeros((0, 3), np.float32)
     lo = (tlo.min(axis=0) if m else np.zeros(3)).astype(np.float32)
     hi = (thi.max(axis=0) if m else np.zeros(3)).astype(np.float32)
     evs = [_root_events(tlo, thi, k) for k in range(3)]
+    counts = [len(e) for e in evs]
+    ev = np.concatenate(evs)
+    del evs
     tri32 = np.ascontiguousarray(tri, np.float32)
     costs = (float(traversal_cost), float(intersection_cost), float(empty_bonus))
     median = split == "median"
     threads = _build_threads() if m >= PARALLEL_MIN_TRIANGLES else 1
     # The top levels are built first, down to depth cut; the subtrees below are independent and
     # are built on `threads` threads (the numba builder releases the GIL), then stitched in.
-    cut = -1 if threads == 1 else max(1, int(math.ceil(math.log2(2 * threads))))
-    nodes, index, stats, t_ev, t_box, t_int = _build(
-        tri32, evs[0], evs[1], evs[2], m, lo, hi, 0, 0, median, depth_limit, int(leaf_size),
-        *costs, cut)
-    del evs
-    if len(t_box) > 1:
+    # About 4 subtrees per thread, biggest first, keep the threads busy when the sizes differ.
+    cut = -1 if threads == 1 else max(1, int(math.ceil(math.log2(4 * threads))))
+    nodes, index, stats, t_ev, t_meta, t_box = _build(
+        tri32, ev, *counts, m, lo, hi, 0, 0, median, depth_limit, int(leaf_size), *costs, cut)
+    del ev
+    if len(t_meta):
         def sub(k):
-            d, bad, n = (int(x) for x in t_int[k])
-            return _build(tri32, t_ev[3 * k], t_ev[3 * k + 1], t_ev[3 * k + 2], n, t_box[k][0:3].copy(),
-                          t_box[k][3:6].copy(), d, bad, median, depth_limit, int(leaf_size), *costs, -1)[:3]
+            o, a, b, c, d, bad, n = (int(x) for x in t_meta[k])
+            return _build(tri32, t_ev[o:o + a + b + c], a, b, c, n, t_box[k][0:3].copy(),
+                          t_box[k][3:6].copy(), d, bad, median, depth_limit, int(leaf_size),
+                          *costs, -1)[:3]
 
+        order = sorted(range(len(t_meta)), key=lambda k: -int(t_meta[k][6]))
         with ThreadPoolExecutor(max_workers=threads) as pool:
-            subs = list(pool.map(sub, range(1, len(t_box))))
-        nodes, index, stats = _stitch(nodes, index, stats, subs)
+            done = dict(zip(order, pool.map(sub, order)))
+        del t_ev
+        nodes, index, stats = _stitch(nodes, index, stats, [done[k] for k in range(len(t_meta))])
     n_leaves, n_empty, deepest = (int(x) for x in stats)
     return FlatKdTree(
         nodes=nodes, tri_index=index, lo=lo, hi=hi, max_depth=deepest,

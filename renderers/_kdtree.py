@@ -157,6 +157,23 @@ def _key_tri(key):
 # --------------------------------------------------------------------------- clipping
 
 
+@nb.njit(inline="always", cache=True)
+def _sort_small(a):
+    """In-place ascending sort: insertion sort for the usual handful of entries (numpy's sort
+    has a fixed cost per call that dominated the many small per-node sorts), numpy's beyond."""
+    n = a.shape[0]
+    if n > 24:
+        a.sort()
+        return
+    for i in range(1, n):
+        x = a[i]
+        j = i - 1
+        while j >= 0 and a[j] > x:
+            a[j + 1] = a[j]
+            j -= 1
+        a[j + 1] = x
+
+
 @nb.njit(cache=True)
 def _clip_bounds(tri, t, blo, bhi, poly, tmp, out):
     """Bounds of triangle ``t`` clipped to the box [blo, bhi] (Sutherland–Hodgman, float64).
@@ -173,6 +190,13 @@ def _clip_bounds(tri, t, blo, bhi, poly, tmp, out):
         axis = plane >> 1
         upper = plane & 1
         c = np.float64(bhi[axis]) if upper else np.float64(blo[axis])
+        # a plane with every vertex inside leaves the polygon as it is: skip it (same result)
+        inside = True
+        for i in range(n):
+            if (poly[i, axis] - c > 0.0) if upper else (poly[i, axis] - c < 0.0):
+                inside = False
+        if inside:
+            continue
         m = 0
         for i in range(n):
             j = i + 1 if i + 1 < n else 0
@@ -248,40 +272,41 @@ def _half_area(lo0, lo1, lo2, hi0, hi1, hi2):
 
 
 @nb.njit(inline="always", cache=True)
-def _split_axis(evk, side, newl, newr, lbuf, lpos, rbuf, rpos):
-    """One axis' events for the below/above child, appended at lbuf[lpos:] / rbuf[rpos:]: the
-    kept events in order, merged with the (sorted) new events of clipped straddling triangles.
-    Returns the new (lpos, rpos)."""
-    jl = 0
-    jr = 0
-    nl = newl.shape[0]
-    nr = newr.shape[0]
+def _split_kept(evk, side, kl, a, kr, b):
+    """Append the events of triangles kept whole by the below (side 1) / above (side 2) child to
+    kl[a:] / kr[b:], in order; returns the new (a, b). Sides are in random order, so every key
+    is written to both and only the counts move (kl and kr need one spare entry)."""
     for e in range(evk.shape[0]):
         key = evk[e]
         s_ = side[key & np.uint64(_TRI_MASK)]
-        if s_ == 1:
-            while jl < nl and newl[jl] < key:
-                lbuf[lpos] = newl[jl]
-                lpos += 1
-                jl += 1
-            lbuf[lpos] = key
-            lpos += 1
-        elif s_ == 2:
-            while jr < nr and newr[jr] < key:
-                rbuf[rpos] = newr[jr]
-                rpos += 1
-                jr += 1
-            rbuf[rpos] = key
-            rpos += 1
-    while jl < nl:
-        lbuf[lpos] = newl[jl]
-        lpos += 1
-        jl += 1
-    while jr < nr:
-        rbuf[rpos] = newr[jr]
-        rpos += 1
-        jr += 1
-    return lpos, rpos
+        kl[a] = key
+        kr[b] = key
+        a += np.int64(s_ == 1)
+        b += np.int64(s_ == 2)
+    return a, b
+
+
+@nb.njit(inline="always", cache=True)
+def _merge_into(kept, new, out, o):
+    """Merge the sorted ``kept`` and the (few, sorted) ``new`` events into out[o:]; returns the
+    end."""
+    j = 0
+    nn = new.shape[0]
+    nk = kept.shape[0]
+    i = 0
+    while i < nk and j < nn:
+        key = kept[i]
+        while j < nn and new[j] < key:
+            out[o] = new[j]
+            o += 1
+            j += 1
+        out[o] = key
+        o += 1
+        i += 1
+    out[o: o + nk - i] = kept[i:]
+    o += nk - i
+    out[o: o + nn - j] = new[j:]
+    return o + nn - j
 
 
 @nb.njit(cache=True)
@@ -333,7 +358,8 @@ def _build(tri, ev, n0, n1, n2, m_node, root_lo, root_hi, root_depth, root_bad, 
     n_ev = n0 + n1 + n2
     buf = np.empty(2 * n_ev + 1024, np.uint64)
     buf[:n_ev] = ev[:n_ev]
-    rbuf = np.empty(n_ev // 2 + 1024, np.uint64)
+    kl = np.empty(n_ev + 1, np.uint64)
+    kr = np.empty(n_ev + 1, np.uint64)
 
     # Explicit stack of pending "above" children: event offset and counts, box, depth, bad
     # refines, parent node, triangles.
@@ -405,22 +431,20 @@ def _build(tri, ev, n0, n1, n2, m_node, root_lo, root_hi, root_depth, root_bad, 
                         e1 = np.float64(box[3 + k1]) - np.float64(box[k1])
                         e2 = np.float64(box[3 + k2]) - np.float64(box[k2])
                         while e < ne:
-                            hiw = evk[e] >> np.uint64(32)
-                            pend = 0
-                            pplan = 0
-                            pstart = 0
-                            # events sort by (position, type): count each type at this position
-                            while e < ne:
-                                key = evk[e]
-                                if (key >> np.uint64(32)) != hiw:
-                                    break
-                                typ = _key_type(key)
-                                if typ == _END:
-                                    pend += 1
-                                elif typ == _PLANAR:
-                                    pplan += 1
-                                else:
-                                    pstart += 1
+                            # events sort by (position, type): count each type at this position,
+                            # without branching on the type (end 0, planar 1, start 2)
+                            key = evk[e]
+                            hiw = key >> np.uint64(32)
+                            typ = _key_type(key)
+                            pend = np.int64(typ == _END)
+                            pplan = typ & 1
+                            pstart = typ >> 1
+                            e += 1
+                            while e < ne and (evk[e] >> np.uint64(32)) == hiw:
+                                typ = _key_type(evk[e])
+                                pend += np.int64(typ == _END)
+                                pplan += typ & 1
+                                pstart += typ >> 1
                                 e += 1
                             nr -= pplan + pend
                             p = _key_pos(hiw << np.uint64(32), scratch_f, scratch_u)
@@ -484,15 +508,15 @@ def _build(tri, ev, n0, n1, n2, m_node, root_lo, root_hi, root_depth, root_bad, 
             n_tasks += 1
         elif make_leaf:
             nodes = _grow_u32(nodes, n_nodes + 1)
-            index = _grow_1d(index, n_refs + n, n_refs)
+            index = _grow_1d(index, n_refs + c0 + 1, n_refs)
             nodes[n_nodes, 0] = np.uint32(n_refs)
             nodes[n_nodes, 1] = np.uint32(LEAF) | (np.uint32(n) << np.uint32(2))
             start = n_refs
-            for e in range(c0):
-                if _key_type(cur0[e]) != _END:
-                    index[n_refs] = np.int32(_key_tri(cur0[e]))
-                    n_refs += 1
-            index[start:n_refs].sort()
+            for e in range(c0):  # one start or planar event per triangle; no branch on the type
+                key = cur0[e]
+                index[n_refs] = np.int32(_key_tri(key))
+                n_refs += np.int64(_key_type(key) != _END)
+            _sort_small(index[start:n_refs])
             n_nodes += 1
             n_leaves += 1
             if n == 0:
@@ -525,33 +549,26 @@ def _build(tri, ev, n0, n1, n2, m_node, root_lo, root_hi, root_depth, root_bad, 
             sb = (~sb) & np.uint64(0xFFFFFFFF)
         else:
             sb = sb | np.uint64(0x80000000)
-        both = _grow_1d(both, n, 0)
+        both = _grow_1d(both, n + 1, 0)
         n_both = 0
         n_below = 0
         n_above = 0
+        # event types are in random order: selects and counted flags rather than branches
         for e in range(evk.shape[0]):
             key = evk[e]
             hb = key >> np.uint64(32)
             typ = _key_type(key)
             t = key & np.uint64(_TRI_MASK)
-            if typ == _START:
-                side[t] = 2 if hb >= sb else 0
-            elif typ == _END:
-                if hb <= sb:
-                    side[t] = 1
-                    n_below += 1
-                elif side[t] == 0:
-                    both[n_both] = np.int32(t)
-                    n_both += 1
-                else:
-                    n_above += 1
-            else:
-                if hb < sb or (hb == sb and planar_below):
-                    side[t] = 1
-                    n_below += 1
-                else:
-                    side[t] = 2
-                    n_above += 1
+            v_start = np.int8(2) if hb >= sb else np.int8(0)
+            v_end = np.int8(1) if hb <= sb else side[t]
+            v_plan = np.int8(1) if (hb < sb or (hb == sb and planar_below)) else np.int8(2)
+            v = v_start if typ == _START else (v_end if typ == _END else v_plan)
+            side[t] = v
+            last = np.int64(typ != _START)  # a triangle's last event on this axis: side is final
+            both[n_both] = np.int32(t)
+            n_both += last & np.int64(v == 0)
+            n_below += last & np.int64(v == 1)
+            n_above += last & np.int64(v == 2)
         # ---- child boxes
         lbox[:] = box
         lbox[3 + axis] = split
@@ -588,36 +605,33 @@ def _build(tri, ev, n0, n1, n2, m_node, root_lo, root_hi, root_depth, root_bad, 
                         dst[k, cnt[k] + 1] = _key(cb[3 + k], _END, t, scratch_f, scratch_u)
                         cnt[k] += 2
         for k in range(3):
-            newl[k, : cntl[k]].sort()
-            newr[k, : cntr[k]].sort()
-        # ---- split each axis' events in order: the below child's go right after the node's
-        # own events, the above child's to scratch (each child has <= 2 events per triangle
-        # and axis)
+            _sort_small(newl[k, : cntl[k]])
+            _sort_small(newr[k, : cntr[k]])
+        # ---- split each axis' events in order into scratch, then merge in the new ones while
+        # writing the children over the node's (consumed) events: above child first, so the
+        # below one (built next) is on top of the stack
         nev = c0 + c1 + c2
-        lbase = off + nev
-        buf = _grow_1d(buf, lbase + 6 * (n_below + n_both), lbase)
-        rbuf = _grow_1d(rbuf, 6 * (n_above + n_both), 0)
-        cur0 = buf[off: off + c0]
-        cur1 = buf[off + c0: off + c0 + c1]
-        cur2 = buf[off + c0 + c1: off + nev]
-        lp0, rp0 = _split_axis(cur0, side, newl[0, : cntl[0]], newr[0, : cntr[0]], buf, lbase, rbuf, 0)
-        lp1, rp1 = _split_axis(cur1, side, newl[1, : cntl[1]], newr[1, : cntr[1]], buf, lp0, rbuf, rp0)
-        lp2, rp2 = _split_axis(cur2, side, newl[2, : cntl[2]], newr[2, : cntr[2]], buf, lp1, rbuf, rp1)
-        # ---- move: above child's events to `off` (the node's consumed ones), below child's after
-        n_r = rp2
-        n_l = lp2 - lbase
-        for e in range(n_r):
-            buf[off + e] = rbuf[e]
-        # forward copy: the destination starts below the source
-        for e in range(n_l):
-            buf[off + n_r + e] = buf[lbase + e]
+        kl = _grow_1d(kl, nev + 1, 0)
+        kr = _grow_1d(kr, nev + 1, 0)
+        ka0, kb0 = _split_kept(cur0, side, kl, 0, kr, 0)
+        ka1, kb1 = _split_kept(cur1, side, kl, ka0, kr, kb0)
+        ka2, kb2 = _split_kept(cur2, side, kl, ka1, kr, kb1)
+        n_r = kb2 + cntr[0] + cntr[1] + cntr[2]
+        n_l = ka2 + cntl[0] + cntl[1] + cntl[2]
+        buf = _grow_1d(buf, off + n_r + n_l, off)
+        rp0 = _merge_into(kr[0:kb0], newr[0, : cntr[0]], buf, off)
+        rp1 = _merge_into(kr[kb0:kb1], newr[1, : cntr[1]], buf, rp0)
+        rp2 = _merge_into(kr[kb1:kb2], newr[2, : cntr[2]], buf, rp1)
+        lp0 = _merge_into(kl[0:ka0], newl[0, : cntl[0]], buf, rp2)
+        lp1 = _merge_into(kl[ka0:ka1], newl[1, : cntl[1]], buf, lp0)
+        lp2 = _merge_into(kl[ka1:ka2], newl[2, : cntl[2]], buf, lp1)
         # ---- emit the interior node; the above child's index is patched when it is started
         nodes = _grow_u32(nodes, n_nodes + 1)
         scratch_f[0] = split
         nodes[n_nodes, 0] = scratch_u[0]
         nodes[n_nodes, 1] = np.uint32(axis)
         st_ev[sp, 0] = off
-        st_ev[sp, 1] = rp0
+        st_ev[sp, 1] = rp0 - off
         st_ev[sp, 2] = rp1 - rp0
         st_ev[sp, 3] = rp2 - rp1
         st_box[sp] = rbox
@@ -627,8 +641,8 @@ def _build(tri, ev, n0, n1, n2, m_node, root_lo, root_hi, root_depth, root_bad, 
         st_n[sp] = n_above + n_both
         sp += 1
         n_nodes += 1
-        off = off + n_r
-        c0 = lp0 - lbase
+        off = rp2
+        c0 = lp0 - rp2
         c1 = lp1 - lp0
         c2 = lp2 - lp1
         box[:] = lbox

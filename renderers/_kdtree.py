@@ -42,15 +42,16 @@ Choices and reasons
 - ``max_depth`` None: round(8 + 1.3 log2 N) for SAH (pbrt, Mitsuba); 8 for median (the paper's
   measured optimum, see Table 1).
 - Leaves list their triangle ids in ascending order (deterministic output for equal inputs).
-- The root's events are sorted by numpy; the top levels are built serially down to a small cut
-  depth, then the subtrees below it are built on all cores (numba with the GIL released, one
+- The root's events are sorted by numpy; the top levels are built serially down to a size
+  cut, then the subtrees below it are built on all cores (numba with the GIL released, one
   Python thread each) and stitched into the same depth-first layout: the result is identical
   to a serial build (tested).
 - No allocation per node: all pending event lists live in one growing buffer used as a stack,
   children's events are written in place and scratch is reused. (Measured, serial CPU seconds,
   1M-triangle blob: this cut 5.8 s to 5.1 s — allocations were not the main cost.)
-- The subtrees below the cut are about 4 per thread, handed out biggest first, so that threads
-  stay busy when the sizes differ (the blob's root split gives halves of 43 % and 57 %).
+- The top tree is cut at nodes of at most N / (4 threads) triangles (a depth cut misses the
+  empty-space cuts at the top: it gave the blob 2 subtrees of 43 % and 57 %); the subtrees are
+  handed out biggest first so that the threads stay busy when their sizes differ.
 """
 from __future__ import annotations
 
@@ -245,7 +246,7 @@ def _clip_bounds(tri, t, blo, bhi, poly, tmp, out):
 
 
 @nb.njit(cache=True)
-def _grow_u32(a, need):
+def _grow_u32(a, need):  # any 2-D array: rows
     if need <= a.shape[0]:
         return a
     b = np.empty((max(need, 2 * a.shape[0]), a.shape[1]), a.dtype)
@@ -318,12 +319,12 @@ def _grow_ev(a, need):
 
 @nb.njit(cache=True, nogil=True)
 def _build(tri, ev, n0, n1, n2, m_node, root_lo, root_hi, root_depth, root_bad, median, depth_limit,
-           leaf_size, ct, ci, eb, cut_depth):
+           leaf_size, ct, ci, eb, cut_n):
     """Depth-first build straight into the flat layout.
 
     ``ev`` holds the node's sorted events of axis 0, 1, 2 back to back (n0, n1, n2 of them).
-    Returns (nodes, tri_index, stats, task_ev, task_meta, task_box): with ``cut_depth`` >= 0, a
-    node at that depth that would be split becomes a placeholder (nodes[i] = (task id,
+    Returns (nodes, tri_index, stats, task_ev, task_meta, task_box): with ``cut_n`` >= 0, a node
+    of at most ``cut_n`` triangles that would be split becomes a placeholder (nodes[i] = (task id,
     0xFFFFFFFF), ids from 1) whose events are task_ev[o : o + a + b + c] for task_meta[id - 1] =
     (o, a, b, c, depth, bad refines, triangles) and whose box is task_box[id - 1], so that the
     subtrees can be built in parallel and stitched in (see build_kdtree).
@@ -384,19 +385,15 @@ def _build(tri, ev, n0, n1, n2, m_node, root_lo, root_hi, root_depth, root_bad, 
     n = m_node
     n_tasks = 0
     task_ev = np.empty(1024, np.uint64)
-    task_meta = np.empty((0, 7), np.int64)
-    task_box = np.empty((0, 6), np.float32)
+    task_meta = np.empty((16, 7), np.int64)
+    task_box = np.empty((16, 6), np.float32)
     task_top = 0
-    if cut_depth >= 0:
-        n_cut = 1 << max(0, cut_depth - root_depth)
-        task_meta = np.empty((n_cut, 7), np.int64)
-        task_box = np.empty((n_cut, 6), np.float32)
     while True:
         cur0 = buf[off: off + c0]
         cur1 = buf[off + c0: off + c0 + c1]
         cur2 = buf[off + c0 + c1: off + c0 + c1 + c2]
         make_leaf = depth >= depth_limit or n <= leaf_size
-        placeholder = depth == cut_depth and not make_leaf
+        placeholder = n <= cut_n and not make_leaf
         axis = -1
         split = np.float32(0.0)
         planar_below = False
@@ -496,6 +493,8 @@ def _build(tri, ev, n0, n1, n2, m_node, root_lo, root_hi, root_depth, root_bad, 
             nev = c0 + c1 + c2
             task_ev = _grow_1d(task_ev, task_top + nev, task_top)
             task_ev[task_top: task_top + nev] = buf[off: off + nev]
+            task_meta = _grow_u32(task_meta, n_tasks + 1)
+            task_box = _grow_u32(task_box, n_tasks + 1)
             task_meta[n_tasks, 0] = task_top
             task_meta[n_tasks, 1] = c0
             task_meta[n_tasks, 2] = c1
@@ -768,10 +767,12 @@ def build_kdtree(
     costs = (float(traversal_cost), float(intersection_cost), float(empty_bonus))
     median = split == "median"
     threads = _build_threads() if m >= PARALLEL_MIN_TRIANGLES else 1
-    # The top levels are built first, down to depth cut; the subtrees below are independent and
-    # are built on `threads` threads (the numba builder releases the GIL), then stitched in.
+    # The top levels are built first, down to nodes of at most `cut` triangles; the subtrees
+    # below are independent and are built on `threads` threads (the numba builder releases the
+    # GIL), then stitched in. A size cut rather than a depth cut: the first splits of a compact
+    # mesh are empty-space cuts, so a depth cut gave the blob only 2 subtrees of 43 % and 57 %.
     # About 4 subtrees per thread, biggest first, keep the threads busy when the sizes differ.
-    cut = -1 if threads == 1 else max(1, int(math.ceil(math.log2(4 * threads))))
+    cut = -1 if threads == 1 else max(1, m // (4 * threads))
     nodes, index, stats, t_ev, t_meta, t_box = _build(
         tri32, ev, *counts, m, lo, hi, 0, 0, median, depth_limit, int(leaf_size), *costs, cut)
     del ev

@@ -320,8 +320,8 @@ def _status_cell(row: pd.Series, notes: _Footnotes) -> TCell:
 
 
 def _value_cell(row: pd.Series | None, col: str, notes: _Footnotes, suffix: str = "") -> TCell:
-    if row is None:
-        return TCell("not run", "missing")
+    if row is None:  # no such cell in the stores: not in the suite, or its run was cut short
+        return TCell("not in store", "missing", "no cell for this renderer and scene in the stores")
     if row["status"] != OK:
         return _status_cell(row, notes)
     return TCell(fmt(row.get(col)) + suffix, "num")
@@ -473,7 +473,7 @@ def table2(df: pd.DataFrame, machines: dict[str, Machine], notes: _Footnotes) ->
         row = [TCell(f"{name} (not in these stores)", "rowhead missing"), TCell(paper_row, "paperrow")]
         for kind, what in getters:
             row.append(TCell(fmt(paper_data.TABLE2_MS[paper_row].get(what)), "num paper") if kind == "paper"
-                       else TCell("not run", "missing"))
+                       else TCell("not in store", "missing"))
         rows.append(row)
     caption = ("Ours: render_s (one full pipeline pass, build excluded) in ms; a depth sweep shows its "
                "fastest depth per scene (@d<depth>). Paper: its Table 2 (" + paper_data.MACHINE + "); "
@@ -511,7 +511,7 @@ def _per_cell_table(df: pd.DataFrame, machines: dict[str, Machine], notes: _Foot
                         row.append(_status_cell(r, notes) if i == 0 else TCell("", "status-blank"))
                     else:
                         cell = (_value_cell(r, col, notes) if r is not None
-                                else TCell("not run" if i == 0 else "", "missing"))
+                                else TCell("not in store" if i == 0 else "", "missing"))
                         remark = str(r.get("notes") or "").strip() if r is not None and i == 0 else ""
                         if remark:  # e.g. why agreement columns are empty: say it, don't just blank them
                             cell.footnote = notes.add(f"{r['variant']} on {r['scene']} ({r['machine_key']}): "

@@ -26,8 +26,10 @@ Choices and reasons
   beyond the plane while a nearer triangle waits in the far child
   (tests/renderers/test_kd_cpu.py shows it). A hit exactly at ``t_enter`` keeps traversing so that
   equal t resolves to the lowest prim id, like the oracle.
-- **Intersection**: float32 Möller–Trumbore from ``renderers._numba_tri`` (like the paper); not
-  watertight, so ``robust_watertight`` is False in the default (fast) mode.
+- **Intersection**: float32 Möller–Trumbore from ``renderers._numba_tri`` (like the paper), in
+  its one-branch form ``moller_trumbore_select`` (same results; a leaf's few tests no longer
+  mispredict on each early exit); not watertight, so ``robust_watertight`` is False in the
+  default (fast) mode.
 - **Robust mode** (``robust=True``, ``capabilities_for`` then declares ``robust_watertight``):
   the watertight test of Woop, Benthin & Wald (``renderers._watertight``, leaf triangles packed
   as raw vertices, ray shear set up once per ray), and a traversal that never prunes a leaf the
@@ -40,8 +42,29 @@ Choices and reasons
   visits both children anyway (tests/renderers/test_robust_modes.py tries both). The same tree
   serves both modes. The robust branches are compile-time constants in separate kernels, so the
   fast mode runs exactly the code it ran before.
+- **Packets** (``packets=True``, ``intersect`` only): groups of ``PACKET`` = 16 consecutive rays
+  (camera rays arrive in scanline order, so neighbours) walk the tree together, Wald-style: each
+  lane keeps its own interval and replays ``_trace``'s decisions exactly (the three split cases,
+  pop-time pruning only of entries ``_trace`` would have pushed), the packet visits a node if any
+  lane does, and leaf triangles are tested against all lanes in a branch-free lane loop that LLVM
+  vectorises. A packet whose active lanes disagree on a split's near/far order, or has a lane
+  whose origin lies on a split plane, is handed back to the single-ray path whole, so answers
+  equal the single-ray ones bit for bit (tests/renderers/test_kd_cpu_packets.py). Dragon, 512²
+  camera rays: 45 node steps and 36 (16-wide) leaf-triangle steps per packet instead of 16 × 20
+  nodes and 16 × 5.8 tests; measured 1.4× the single-ray rays/s. Lane state lives in one flat
+  float32 scratch array with compile-time row offsets (so LLVM proves the lane loops free of
+  aliasing and vectorises them; the best prim id is kept there as float32, exact below 2²⁴
+  triangles — above that the single-ray path runs). 16 lanes rather than 8: LLVM fully unrolls
+  8-iteration lane loops into scalar code and refuses runtime alias checks for loops shorter
+  than 16; 8 lanes measured 25 % slower, 4 no better than 8.
 - **Counters** (nodes visited, triangles tested) are compiled in only when requested: the counter
-  arrays are None otherwise and numba prunes the counting code from that specialisation.
+  arrays are None otherwise and numba prunes the counting code from that specialisation. Counting
+  runs the single-ray path (the counts are per ray, as without packets); so does ``occluded``
+  (shadow rays from scattered hit points rarely share a near/far order) and ``robust=True``.
+- **Float32 throughout, no fastmath**: every constant is ``np.float32`` (a Python float would
+  promote the arithmetic to float64); ``fastmath`` ``contract`` (FMA) was measured no faster and
+  changes results in the last bit, and the NaN/inf-dropping flags would break the zero-direction
+  handling.
 - **Scheduling**: rays are processed in chunks of 64 (one stack per chunk), and chunks are dealt
   to threads round-robin, because numba's prange splits its range into one contiguous block per
   thread and image rows differ widely in cost.
@@ -66,6 +89,10 @@ empty_bonus : float, default 0.5
 robust : bool, default False
     False: float32 Möller–Trumbore, pbrt's far-end slab widening (fast; leaks through some shared
     edges and vertices). True: watertight test + conservatively widened slab and split intervals.
+packets : bool, default True
+    ``intersect`` traces 16 consecutive rays at a time (see Packets above; same hits bit for bit,
+    1.4x faster on camera rays). False: one ray at a time. Ignored with ``robust``, counters, and
+    scenes of 2^24 triangles or more.
 """
 from __future__ import annotations
 
@@ -76,12 +103,13 @@ import numpy as np
 
 from harness.contract import BuildInfo, Capabilities, Hits, Param, RayBatch, Renderer
 from renderers._kdtree import FlatKdTree, build_kdtree, default_max_depth
-from renderers._numba_tri import moller_trumbore, pack_triangles
+from renderers._numba_tri import moller_trumbore_select, pack_triangles
 from renderers._watertight import pack_vertices, ray_setup, watertight_pre
 from renderers._robust import RobustMode
 from scenes.model import Scene
 
 CHUNK = 64
+PACKET = 16
 # 2 * gamma(3) in float32 (pbrt's conservative slab widening)
 _WIDEN = np.float32(1.0 + 2.0 * (3 * 2.0**-24) / (1 - 3 * 2.0**-24))
 # Robust mode: the same factor both ways. A slab or split distance (p - o) * (1 / d) is three
@@ -90,24 +118,21 @@ _WIDEN = np.float32(1.0 + 2.0 * (3 * 2.0**-24) / (1 - 3 * 2.0**-24))
 # (from d = 0) infinite rather than NaN, as an additive widening |t| * eps would not.
 _WUP = _WIDEN
 _WDN = np.float32(1.0 - 2.0 * (3 * 2.0**-24) / (1 - 3 * 2.0**-24))
+_F0 = np.float32(0.0)
+_F1 = np.float32(1.0)
 
 
 @nb.njit(inline="always", error_model="numpy", fastmath=False, cache=True)
 def _trace(ox, oy, oz, dx, dy, dz, tmin, tmax, nodes, splits, ltri, lprim, lo, hi,
-           ro, rd, rinv, st_node, st_t0, st_t1, any_hit, count, robust):
+           st_node, st_t0, st_t1, any_hit, count, robust):
     """One ray. Returns (prim, t, u, v, nodes_visited, tris_tested); prim = -1 on miss.
 
+    ``nodes`` / ``splits`` are the flat tree's (n_nodes, 2) arrays raveled (uint32 and its
+    float32 view): one base pointer, node i at 2i. The ray stays in scalars (the axis is picked
+    by a branch, not by indexing a per-ray array: 1.6x faster on the dragon than the array form).
     ``any_hit``, ``count`` and ``robust`` are constants at every call site, so after inlining
     each kernel keeps only its own branches. ``robust``: ``ltri`` holds raw vertices for the
     watertight test, and every slab / split distance is widened outward (see _WUP)."""
-    ro[0] = ox
-    ro[1] = oy
-    ro[2] = oz
-    rd[0] = dx
-    rd[1] = dy
-    rd[2] = dz
-    t0 = tmin
-    t1 = tmax
     n_nodes = 0
     n_tris = 0
     kx = 0
@@ -116,19 +141,33 @@ def _trace(ox, oy, oz, dx, dy, dz, tmin, tmax, nodes, splits, ltri, lprim, lo, h
     sx = np.float32(0.0)
     sy = np.float32(0.0)
     sz = np.float32(0.0)
+    miss_t = np.float32(np.inf)
     if robust:
         ok, kx, ky, kz, sx, sy, sz = ray_setup(dx, dy, dz)
         if not ok:  # zero direction: the watertight test hits nothing
-            return -1, np.float32(np.inf), np.float32(0.0), np.float32(0.0), n_nodes, n_tris
+            return -1, miss_t, _F0, _F0, n_nodes, n_tris
+    ix = _F1 / dx
+    iy = _F1 / dy
+    iz = _F1 / dz
+    t0 = tmin
+    t1 = tmax
     # clip to the root box; d == 0 takes a branch so that (lo - o) * inf never meets 0
     for a in range(3):
-        o = ro[a]
-        d = rd[a]
-        inv = np.float32(1.0) / d
-        rinv[a] = inv
-        if d == np.float32(0.0):
+        if a == 0:
+            o = ox
+            d = dx
+            inv = ix
+        elif a == 1:
+            o = oy
+            d = dy
+            inv = iy
+        else:
+            o = oz
+            d = dz
+            inv = iz
+        if d == _F0:
             if o < lo[a] or o > hi[a]:
-                return -1, np.float32(np.inf), np.float32(0.0), np.float32(0.0), n_nodes, n_tris
+                return -1, miss_t, _F0, _F0, n_nodes, n_tris
         else:
             ta = (lo[a] - o) * inv
             tb = (hi[a] - o) * inv
@@ -138,8 +177,8 @@ def _trace(ox, oy, oz, dx, dy, dz, tmin, tmax, nodes, splits, ltri, lprim, lo, h
                 tb = tc
             if robust:
                 # both ends outward, sign-aware (pbrt widens only the far end, by 1 + 2 gamma(3))
-                ta = ta * (_WDN if ta >= np.float32(0.0) else _WUP)
-                tb = tb * (_WUP if tb >= np.float32(0.0) else _WDN)
+                ta = ta * (_WDN if ta >= _F0 else _WUP)
+                tb = tb * (_WUP if tb >= _F0 else _WDN)
             else:
                 tb = tb * _WIDEN
             if ta > t0:
@@ -147,36 +186,36 @@ def _trace(ox, oy, oz, dx, dy, dz, tmin, tmax, nodes, splits, ltri, lprim, lo, h
             if tb < t1:
                 t1 = tb
     if not (t0 <= t1):
-        return -1, np.float32(np.inf), np.float32(0.0), np.float32(0.0), n_nodes, n_tris
+        return -1, miss_t, _F0, _F0, n_nodes, n_tris
     best_t = tmax
     best_p = -1
-    best_u = np.float32(0.0)
-    best_v = np.float32(0.0)
+    best_u = _F0
+    best_v = _F0
     node = 0
     sp = 0
     while True:
         if count:
             n_nodes += 1
-        info = nodes[node, 1]
+        info = nodes[2 * node + 1]
         axis = info & np.uint32(3)
         if axis != np.uint32(3):
-            s = splits[node, 0]
+            s = splits[2 * node]
             if axis == np.uint32(0):
                 o = ox
                 d = dx
-                inv_a = rinv[0]
+                inv_a = ix
             elif axis == np.uint32(1):
                 o = oy
                 d = dy
-                inv_a = rinv[1]
+                inv_a = iy
             else:
                 o = oz
                 d = dz
-                inv_a = rinv[2]
+                inv_a = iz
             below = node + 1
-            above = np.int64(info >> np.uint32(2))
+            above = np.int32(info >> np.uint32(2))
             if o == s:
-                if d == np.float32(0.0):
+                if d == _F0:
                     # ray lies in the plane: both sides, same interval
                     st_node[sp] = above
                     st_t0[sp] = t0
@@ -186,13 +225,13 @@ def _trace(ox, oy, oz, dx, dy, dz, tmin, tmax, nodes, splits, ltri, lprim, lo, h
                     continue
                 # origin on the plane: only the side the ray enters, except that a hit at
                 # t = 0 on the other side still counts when the interval starts at 0
-                if d < np.float32(0.0):
+                if d < _F0:
                     first = below
                     second = above
                 else:
                     first = above
                     second = below
-                if t0 <= np.float32(0.0):
+                if t0 <= _F0:
                     st_node[sp] = second
                     st_t0[sp] = t0
                     st_t1[sp] = t0
@@ -211,13 +250,13 @@ def _trace(ox, oy, oz, dx, dy, dz, tmin, tmax, nodes, splits, ltri, lprim, lo, h
                 # ray up to tp_hi, the far child starts at tp_lo, so a hit on (or within
                 # rounding of) the plane is in an interval that is visited. The sign of tp is
                 # exact (o != s here), so "behind the origin" needs no widening.
-                if tp >= np.float32(0.0):
+                if tp >= _F0:
                     tp_lo = tp * _WDN
                     tp_hi = tp * _WUP
                 else:
                     tp_lo = tp * _WUP
                     tp_hi = tp * _WDN
-                if tp_lo > t1 or tp < np.float32(0.0):
+                if tp_lo > t1 or tp < _F0:
                     node = first
                 elif tp_hi < t0:
                     node = second
@@ -230,7 +269,7 @@ def _trace(ox, oy, oz, dx, dy, dz, tmin, tmax, nodes, splits, ltri, lprim, lo, h
                     if tp_hi < t1:
                         t1 = tp_hi
                 continue
-            if tp > t1 or tp <= np.float32(0.0):
+            if tp > t1 or tp <= _F0:
                 node = first
             elif tp < t0:
                 node = second
@@ -243,15 +282,15 @@ def _trace(ox, oy, oz, dx, dy, dz, tmin, tmax, nodes, splits, ltri, lprim, lo, h
                 t1 = tp
             continue
         # leaf
-        n = np.int64(info >> np.uint32(2))
-        start = np.int64(nodes[node, 0])
+        n = np.int32(info >> np.uint32(2))
+        start = np.int32(nodes[2 * node])
         for j in range(start, start + n):
             if count:
                 n_tris += 1
             if robust:
                 hit, t, u, v = watertight_pre(ox, oy, oz, kx, ky, kz, sx, sy, sz, tmin, best_t, ltri, j)
             else:
-                hit, t, u, v = moller_trumbore(ox, oy, oz, dx, dy, dz, tmin, best_t, ltri, j)
+                hit, t, u, v = moller_trumbore_select(ox, oy, oz, dx, dy, dz, tmin, best_t, ltri, j)
             if hit:
                 p = lprim[j]
                 if any_hit:
@@ -267,7 +306,7 @@ def _trace(ox, oy, oz, dx, dy, dz, tmin, tmax, nodes, splits, ltri, lprim, lo, h
         while True:
             if sp == 0:
                 if best_p < 0:
-                    return -1, np.float32(np.inf), np.float32(0.0), np.float32(0.0), n_nodes, n_tris
+                    return -1, miss_t, _F0, _F0, n_nodes, n_tris
                 return best_p, best_t, best_u, best_v, n_nodes, n_tris
             sp -= 1
             t0 = st_t0[sp]
@@ -278,10 +317,246 @@ def _trace(ox, oy, oz, dx, dy, dz, tmin, tmax, nodes, splits, ltri, lprim, lo, h
             break
 
 
+# Rows of the packet scratch ``L``: a flat float32 array, row i of lane k at i * PACKET + k. One
+# array with compile-time row offsets lets LLVM prove that a lane loop's loads and stores do not
+# overlap, so it vectorises the loops without runtime alias checks (with one array per quantity,
+# or a 2-D array, it needs such checks and then judges an 8-iteration loop not worth it). The
+# best prim id is kept as a float32 for the same reason: exact while ids < 2**24 (the renderer
+# falls back to single rays above that).
+_OX, _OY, _OZ, _DX, _DY, _DZ, _IX, _IY, _IZ = 0, 1, 2, 3, 4, 5, 6, 7, 8
+_TMIN, _T0, _T1, _BT, _BU, _BV, _BP = 9, 10, 11, 12, 13, 14, 15
+_NT0, _NT1, _FT0, _FT1, _FCK = 16, 17, 18, 19, 20
+_LANE_ROWS = 21
+_NINF = np.float32(-np.inf)
+_PINF = np.float32(np.inf)
+MAX_PACKET_PRIMS = 1 << 24
+
+
+@nb.njit(inline="always", error_model="numpy", fastmath=False, cache=True)
+def _split_lanes(L, RA, SF, spu, s, axis):
+    """Every lane's step at a split, ``_trace``'s three cases without a branch. With
+    c = t_split where it is > 0, else +inf, the near child's interval is [t0, min(t1, c)] and
+    the far child's [max(t0, c), t1]: c > t1 empties the far one, c < t0 the near one, and
+    otherwise both are exactly ``_trace``'s. The near interval replaces the current one (_T0,
+    _T1); the far one goes to stack slot ``spu`` as (t0, t1, pruning bound), the bound being c
+    where ``_trace`` pushes the far child and -inf where it goes straight there (so the caller
+    only moves ``sp``; nothing is copied on a push). Returns counts over the lanes: (active,
+    active with origin below the plane, active with origin on the plane, entering near,
+    entering far)."""
+    n_act = 0
+    n_lt = 0
+    n_eq = 0
+    n_near = 0
+    n_far = 0
+    for k in range(PACKET):
+        oa = RA[axis, k]
+        ia = RA[axis, PACKET + k]
+        t0 = L[_T0 * PACKET + k]
+        t1 = L[_T1 * PACKET + k]
+        tp = (s - oa) * ia
+        c = tp if tp > _F0 else _PINF
+        nt1 = min(t1, c)
+        ft0 = max(t0, c)
+        L[_T1 * PACKET + k] = nt1
+        SF[spu, k] = ft0
+        SF[spu, PACKET + k] = t1
+        SF[spu, 2 * PACKET + k] = c if c >= t0 else _NINF
+        act = t0 <= t1
+        n_act += act
+        n_lt += act & (oa < s)
+        n_eq += act & (oa == s)
+        n_near += t0 <= nt1
+        n_far += ft0 <= t1
+    return n_act, n_lt, n_eq, n_near, n_far
+
+
+@nb.njit(error_model="numpy", fastmath=False, cache=True)
+def _trace_packet(r0, r_end, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, L, RA, st_node, SF,
+                  out_t, out_prim, out_u, out_v):
+    """Closest hits of rays r0 .. min(r0 + PACKET, r_end) - 1 traversed together; False (nothing
+    written) when the lanes disagree on a split's near / far order or a lane's origin lies on a
+    split plane: the caller then traces them one by one with ``_trace``.
+
+    Each lane replays ``_trace``'s decisions exactly — its own interval [t0, t1] (empty: lane
+    inactive at this node), the same three split cases, the same pop-time pruning, applied only
+    to entries ``_trace`` would have pushed (``_FCK`` = the pushed t0, -inf where ``_trace``
+    descends straight into the far child and so never prunes it) — and the packet walks the
+    nodes in the same front-to-back order, so a lane tests exactly ``_trace``'s leaves in its
+    order with the same best_t at each test: results equal bit for bit. What the packet saves is
+    one node fetch and one branch per node for all lanes, and lane loops without branches that
+    LLVM turns into SIMD. ``SF``: the stack's per-lane (t0, t1, prune bound), flat like ``L``."""
+    m = min(PACKET, r_end - r0)
+    alive = 0
+    for k in range(PACKET):
+        t0 = _PINF
+        t1 = _NINF
+        L[_BT * PACKET + k] = _F0
+        if k < m:
+            r = r0 + k
+            ok = True
+            t0 = tmin[r]
+            t1 = tmax[r]
+            L[_TMIN * PACKET + k] = t0
+            L[_BT * PACKET + k] = t1
+            for a in range(3):
+                oa = o[r, a]
+                da = d[r, a]
+                inv = _F1 / da
+                L[(_OX + a) * PACKET + k] = oa
+                RA[a, k] = oa
+                RA[a, PACKET + k] = inv
+                L[(_DX + a) * PACKET + k] = da
+                L[(_IX + a) * PACKET + k] = inv
+                if da == _F0:
+                    if oa < lo[a] or oa > hi[a]:
+                        ok = False
+                else:
+                    ta = (lo[a] - oa) * inv
+                    tb = (hi[a] - oa) * inv
+                    if ta > tb:
+                        tc = ta
+                        ta = tb
+                        tb = tc
+                    tb = tb * _WIDEN
+                    if ta > t0:
+                        t0 = ta
+                    if tb < t1:
+                        t1 = tb
+            if not ok or not (t0 <= t1):
+                t0 = _PINF
+                t1 = _NINF
+            else:
+                alive += 1
+        else:
+            for a in range(_TMIN + 1):
+                L[a * PACKET + k] = _F0
+            for a in range(3):
+                RA[a, k] = _F0
+                RA[a, PACKET + k] = _F0
+        L[_T0 * PACKET + k] = t0
+        L[_T1 * PACKET + k] = t1
+        L[_BU * PACKET + k] = _F0
+        L[_BV * PACKET + k] = _F0
+        L[_BP * PACKET + k] = np.float32(-1.0)
+    node = 0
+    sp = 0 if alive else -1  # -1: straight to the output
+    while sp >= 0:
+        info = nodes[2 * node + 1]
+        axis = info & np.uint32(3)
+        if axis != np.uint32(3):
+            s = splits[2 * node]
+            n_act, n_lt, n_eq, n_near, n_far = _split_lanes(L, RA, SF, np.uint64(sp), s, np.uint64(axis))
+            if n_eq != 0 or (n_lt != 0 and n_lt != n_act):
+                return False
+            below = node + 1
+            above = np.int32(info >> np.uint32(2))
+            if n_lt != 0:
+                first = below
+                second = above
+            else:
+                first = above
+                second = below
+            if n_near != 0:
+                if n_far != 0:
+                    st_node[sp] = second
+                    sp += 1
+                node = first
+            else:
+                # far child only: every active lane descends straight into it, as _trace does
+                spu = np.uint64(sp)  # unsigned: numba adds no negative-index wraparound
+                for k in range(PACKET):
+                    L[_T0 * PACKET + k] = SF[spu, k]
+                    L[_T1 * PACKET + k] = SF[spu, PACKET + k]
+                node = second
+            continue
+        # leaf: every triangle against every lane, inactive lanes masked out of the update
+        nn = np.int32(info >> np.uint32(2))
+        start = np.int32(nodes[2 * node])
+        for j in range(start, start + nn):
+            p = np.float32(lprim[j])
+            p0x = ltri[j, 0]
+            p0y = ltri[j, 1]
+            p0z = ltri[j, 2]
+            e1x = ltri[j, 3]
+            e1y = ltri[j, 4]
+            e1z = ltri[j, 5]
+            e2x = ltri[j, 6]
+            e2y = ltri[j, 7]
+            e2z = ltri[j, 8]
+            for k in range(PACKET):
+                ox = L[_OX * PACKET + k]
+                oy = L[_OY * PACKET + k]
+                oz = L[_OZ * PACKET + k]
+                dx = L[_DX * PACKET + k]
+                dy = L[_DY * PACKET + k]
+                dz = L[_DZ * PACKET + k]
+                best_t = L[_BT * PACKET + k]
+                bu = L[_BU * PACKET + k]
+                bv = L[_BV * PACKET + k]
+                bp = L[_BP * PACKET + k]
+                act = L[_T0 * PACKET + k] <= L[_T1 * PACKET + k]
+                # moller_trumbore_select, operation for operation
+                px = dy * e2z - dz * e2y
+                py = dz * e2x - dx * e2z
+                pz = dx * e2y - dy * e2x
+                det = e1x * px + e1y * py + e1z * pz
+                nonzero = det != _F0
+                inv = _F1 / (det if nonzero else _F1)
+                tx = ox - p0x
+                ty = oy - p0y
+                tz = oz - p0z
+                u = (tx * px + ty * py + tz * pz) * inv
+                qx = ty * e1z - tz * e1y
+                qy = tz * e1x - tx * e1z
+                qz = tx * e1y - ty * e1x
+                v = (dx * qx + dy * qy + dz * qz) * inv
+                t = (e2x * qx + e2y * qy + e2z * qz) * inv
+                upd = (act & nonzero & (u >= _F0) & (u <= _F1) & (v >= _F0) & (u + v <= _F1)
+                       & (t >= L[_TMIN * PACKET + k]) & (t <= best_t)
+                       & ((bp < _F0) | (t < best_t) | (p < bp)))
+                L[_BT * PACKET + k] = t if upd else best_t
+                L[_BU * PACKET + k] = u if upd else bu
+                L[_BV * PACKET + k] = v if upd else bv
+                L[_BP * PACKET + k] = p if upd else bp
+        # pop; a lane skips the entry where _trace would (its closest hit lies before the entry)
+        while True:
+            if sp == 0:
+                sp = -1
+                break
+            sp -= 1
+            spu = np.uint64(sp)  # unsigned: numba adds no negative-index wraparound
+            n_act = 0
+            for k in range(PACKET):
+                t0 = SF[spu, k]
+                t1 = SF[spu, PACKET + k]
+                prune = (L[_BP * PACKET + k] >= _F0) & (L[_BT * PACKET + k] < SF[spu, 2 * PACKET + k])
+                L[_T0 * PACKET + k] = _PINF if prune else t0
+                L[_T1 * PACKET + k] = _NINF if prune else t1
+                n_act += (not prune) & (t0 <= t1)
+            if n_act != 0:
+                node = st_node[sp]
+                break
+    for k in range(m):
+        r = r0 + k
+        bp = L[_BP * PACKET + k]
+        if bp < _F0:
+            out_prim[r] = -1
+            out_t[r] = _PINF
+            out_u[r] = _F0
+            out_v[r] = _F0
+        else:
+            out_prim[r] = np.int32(bp)
+            out_t[r] = L[_BT * PACKET + k]
+            out_u[r] = L[_BU * PACKET + k]
+            out_v[r] = L[_BV * PACKET + k]
+    return True
+
+
 @nb.njit(parallel=True, error_model="numpy", cache=True)
 def _intersect_kernel(o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, stack_size, nt,
-                      out_t, out_prim, out_u, out_v, out_nodes, out_tris):
-    """Closest hit for every ray. ``out_nodes``/``out_tris`` are (N,) int32 or None."""
+                      out_t, out_prim, out_u, out_v, out_nodes, out_tris, packets):
+    """Closest hit for every ray. ``out_nodes``/``out_tris`` are (N,) int32 or None;
+    ``packets``: trace groups of PACKET consecutive rays with ``_trace_packet`` first."""
     n = o.shape[0]
     n_chunks = (n + CHUNK - 1) // CHUNK
     per = (n_chunks + nt - 1) // nt
@@ -289,16 +564,26 @@ def _intersect_kernel(o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, stac
         c = (i % per) * nt + i // per  # deal chunks round-robin: thread k gets k, k+nt, ...
         if c >= n_chunks:
             continue
-        ro = np.empty(3, np.float32)
-        rd = np.empty(3, np.float32)
-        rinv = np.empty(3, np.float32)
-        st_node = np.empty(stack_size, np.int64)
+        st_node = np.empty(stack_size, np.int32)
         st_t0 = np.empty(stack_size, np.float32)
         st_t1 = np.empty(stack_size, np.float32)
-        for r in range(c * CHUNK, min(n, (c + 1) * CHUNK)):
+        if packets:
+            L = np.empty(_LANE_ROWS * PACKET, np.float32)
+            RA = np.empty((3, 2 * PACKET), np.float32)
+            SF = np.empty((stack_size, 3 * PACKET), np.float32)
+        r_end = min(n, (c + 1) * CHUNK)
+        skip = 0
+        for r in range(c * CHUNK, r_end):
+            if packets and (r - c * CHUNK) % PACKET == 0:
+                done = _trace_packet(r, r_end, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi,
+                                     L, RA, st_node, SF, out_t, out_prim, out_u, out_v)
+                if done:
+                    skip = r + PACKET
+            if packets and r < skip:
+                continue
             p, t, u, v, cn, ct = _trace(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2],
                                          tmin[r], tmax[r], nodes, splits, ltri, lprim, lo, hi,
-                                         ro, rd, rinv, st_node, st_t0, st_t1, False,
+                                         st_node, st_t0, st_t1, False,
                                          out_nodes is not None, False)
             out_prim[r] = p
             out_t[r] = t
@@ -319,16 +604,13 @@ def _occluded_kernel(o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, stack
         c = (i % per) * nt + i // per
         if c >= n_chunks:
             continue
-        ro = np.empty(3, np.float32)
-        rd = np.empty(3, np.float32)
-        rinv = np.empty(3, np.float32)
-        st_node = np.empty(stack_size, np.int64)
+        st_node = np.empty(stack_size, np.int32)
         st_t0 = np.empty(stack_size, np.float32)
         st_t1 = np.empty(stack_size, np.float32)
         for r in range(c * CHUNK, min(n, (c + 1) * CHUNK)):
             p, t, u, v, cn, ct = _trace(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2],
                                          tmin[r], tmax[r], nodes, splits, ltri, lprim, lo, hi,
-                                         ro, rd, rinv, st_node, st_t0, st_t1, True, False, False)
+                                         st_node, st_t0, st_t1, True, False, False)
             out[r] = p >= 0
 
 
@@ -343,16 +625,13 @@ def _intersect_kernel_wt(o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, s
         c = (i % per) * nt + i // per  # deal chunks round-robin: thread k gets k, k+nt, ...
         if c >= n_chunks:
             continue
-        ro = np.empty(3, np.float32)
-        rd = np.empty(3, np.float32)
-        rinv = np.empty(3, np.float32)
-        st_node = np.empty(stack_size, np.int64)
+        st_node = np.empty(stack_size, np.int32)
         st_t0 = np.empty(stack_size, np.float32)
         st_t1 = np.empty(stack_size, np.float32)
         for r in range(c * CHUNK, min(n, (c + 1) * CHUNK)):
             p, t, u, v, cn, ct = _trace(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2],
                                          tmin[r], tmax[r], nodes, splits, ltri, lprim, lo, hi,
-                                         ro, rd, rinv, st_node, st_t0, st_t1, False,
+                                         st_node, st_t0, st_t1, False,
                                          out_nodes is not None, True)
             out_prim[r] = p
             out_t[r] = t
@@ -374,16 +653,13 @@ def _occluded_kernel_wt(o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, st
         c = (i % per) * nt + i // per
         if c >= n_chunks:
             continue
-        ro = np.empty(3, np.float32)
-        rd = np.empty(3, np.float32)
-        rinv = np.empty(3, np.float32)
-        st_node = np.empty(stack_size, np.int64)
+        st_node = np.empty(stack_size, np.int32)
         st_t0 = np.empty(stack_size, np.float32)
         st_t1 = np.empty(stack_size, np.float32)
         for r in range(c * CHUNK, min(n, (c + 1) * CHUNK)):
             p, t, u, v, cn, ct = _trace(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2],
                                          tmin[r], tmax[r], nodes, splits, ltri, lprim, lo, hi,
-                                         ro, rd, rinv, st_node, st_t0, st_t1, True, False, True)
+                                         st_node, st_t0, st_t1, True, False, True)
             out[r] = p >= 0
 
 
@@ -402,6 +678,8 @@ class KdCpu(RobustMode, Renderer):
                              minimum=0.0, maximum=1.0),
         "robust": Param(bool, False, "watertight triangle test and conservatively widened slab / "
                                      "split intervals: no leaks through shared edges, slower"),
+        "packets": Param(bool, True, f"intersect: trace {PACKET} consecutive rays together "
+                                     "(same hits bit for bit; not with robust or counters)"),
     }
 
     def __init__(self, **params):
@@ -420,6 +698,7 @@ class KdCpu(RobustMode, Renderer):
         self._lprim = tree.tri_index
         self._splits = tree.nodes.view(np.float32)
         self._tree = tree
+        self._n_triangles = scene.n_triangles
         build_s = time.perf_counter() - t_start
         m = scene.n_triangles
         return BuildInfo(
@@ -443,7 +722,7 @@ class KdCpu(RobustMode, Renderer):
 
     def _args(self):
         tree = self._need_tree()
-        return (tree.nodes, self._splits, self._ltri, self._lprim, tree.lo, tree.hi, tree.max_depth + 2,
+        return (tree.nodes.reshape(-1), self._splits.reshape(-1), self._ltri, self._lprim, tree.lo, tree.hi, tree.max_depth + 2,
                 nb.get_num_threads())
 
     def intersect(self, rays: RayBatch, counters: bool = False) -> Hits:
@@ -455,9 +734,15 @@ class KdCpu(RobustMode, Renderer):
         cn = np.empty(n, np.int32) if counters else None
         ct = np.empty(n, np.int32) if counters else None
         if n:
-            kernel = _intersect_kernel_wt if self.params["robust"] else _intersect_kernel
-            kernel(rays.origins, rays.directions, rays.tmin, rays.tmax, *self._args(),
-                              t, prim, u, v, cn, ct)
+            if self.params["robust"]:
+                _intersect_kernel_wt(rays.origins, rays.directions, rays.tmin, rays.tmax,
+                                     *self._args(), t, prim, u, v, cn, ct)
+            else:
+                # packets keep the best prim id as a float32 (exact below 2**24, see L)
+                packets = (self.params["packets"] and not counters
+                           and self._n_triangles < MAX_PACKET_PRIMS)
+                _intersect_kernel(rays.origins, rays.directions, rays.tmin, rays.tmax, *self._args(),
+                                  t, prim, u, v, cn, ct, packets)
         return Hits(t, prim, u, v, cn, ct)
 
     def occluded(self, rays: RayBatch) -> np.ndarray:

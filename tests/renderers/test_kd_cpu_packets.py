@@ -1,0 +1,133 @@
+"""kd-cpu packet traversal (``packets=True``, the default) against its single-ray path
+(``packets=False``): the answers must be equal bit for bit — t, prim, u, v — on coherent camera
+rays, on incoherent random rays (packets whose lanes disagree fall back to single rays), on rays
+that start on split planes or lie in them, with tmin / tmax cuts, zero direction components and
+partial packets, and on every hard case of ``scenes.hardcases``.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from harness.contract import RayBatch
+from harness.pipeline import primary_rays
+from renderers._kdtree import LEAF
+from renderers.kd_cpu import PACKET, KdCpu
+from scenes import hardcases
+from scenes.library import from_spec
+
+DRAGON = Path(__file__).resolve().parents[3] / "shared" / "meshes" / "dragon_res3.ply.gz"
+
+
+def pair(scene, **params):
+    out = []
+    for packets in (True, False):
+        r = KdCpu(packets=packets, **params)
+        r.build(scene)
+        out.append(r)
+    return out
+
+
+def assert_bitwise_equal(rays, packet, single, label=""):
+    a = packet.intersect(rays)
+    b = single.intersect(rays)
+    for name in ("t", "prim", "u", "v"):
+        x, y = getattr(a, name), getattr(b, name)
+        diff = np.flatnonzero(x.view(np.uint32) != y.view(np.uint32)) if x.dtype == np.float32 \
+            else np.flatnonzero(x != y)
+        assert diff.size == 0, (f"{label}: packet {name} differs from single-ray on {diff.size} of "
+                                f"{len(rays)} rays (first: ray {diff[0]}: {x[diff[0]]} vs {y[diff[0]]})")
+    return a
+
+
+@pytest.fixture(scope="module")
+def blob():
+    return from_spec("blob:20000")
+
+
+def test_kd_packets_equal_single_rays_on_camera_rays(blob):
+    packet, single = pair(blob)
+    rays = primary_rays(blob.camera.with_resolution(96, 96))
+    hits = assert_bitwise_equal(rays, packet, single, "blob camera")
+    assert 0.05 < hits.hit.mean() < 0.95  # the test sees hits and misses
+
+
+@pytest.mark.skipif(not DRAGON.exists(), reason=f"{DRAGON} not present (real meshes are optional)")
+def test_kd_packets_equal_single_rays_on_dragon():
+    scene = from_spec(str(DRAGON))
+    packet, single = pair(scene)
+    assert_bitwise_equal(primary_rays(scene.camera.with_resolution(128, 128)), packet, single, "dragon")
+
+
+def random_rays(n, lo, hi, seed):
+    rng = np.random.default_rng(seed)
+    o = rng.uniform(lo - 0.3 * (hi - lo), hi + 0.3 * (hi - lo), (n, 3))
+    d = rng.normal(size=(n, 3))
+    d[::5, 0] = 0.0
+    d[::7, 1] = -0.0
+    d[::11, 2] = 0.0
+    tmin = np.where(rng.random(n) < 0.2, rng.random(n), 0.0)
+    tmax = np.where(rng.random(n) < 0.3, rng.random(n) * 3.0, np.inf)
+    return RayBatch.make(o, d, tmin, tmax)
+
+
+def test_kd_packets_equal_single_rays_on_incoherent_rays(blob):
+    packet, single = pair(blob)
+    lo, hi = blob.bounds()
+    # 1001: the last packet is partial
+    assert_bitwise_equal(random_rays(1001, lo, hi, 3), packet, single, "random")
+    # coherent packets with a per-lane tmin / tmax cut: lanes leave the packet at different nodes
+    rays = primary_rays(blob.camera.with_resolution(64, 64))
+    rng = np.random.default_rng(5)
+    cut = RayBatch.make(rays.origins, rays.directions, rng.random(len(rays)) * 2.0,
+                        np.where(rng.random(len(rays)) < 0.5, rng.random(len(rays)) * 4.0 + 2.0, np.inf))
+    assert_bitwise_equal(cut, packet, single, "tmin/tmax cuts")
+
+
+def test_kd_packets_equal_single_rays_on_split_planes(blob):
+    """Origins exactly on split planes (some lanes of a packet, or all) and rays lying in them:
+    the cases where the packet hands its rays back to the single-ray path."""
+    packet, single = pair(blob)
+    tree = packet._tree
+    interior = np.flatnonzero((tree.nodes[:, 1] & 3) != LEAF)[:64]
+    axes = tree.nodes[interior, 1] & 3
+    splits = tree.nodes[interior, 0].view(np.float32)
+    lo, hi = blob.bounds()
+    rng = np.random.default_rng(11)
+    n = len(interior) * PACKET
+    o = rng.uniform(lo, hi, (n, 3)).astype(np.float32)
+    d = rng.normal(size=(n, 3)).astype(np.float32)
+    for i, (a, s) in enumerate(zip(axes, splits)):
+        rows = slice(i * PACKET, (i + 1) * PACKET)
+        if i % 3 == 0:
+            o[rows, a] = s              # whole packet on the plane
+        elif i % 3 == 1:
+            o[i * PACKET, a] = s        # one lane on the plane
+        else:
+            o[rows, a] = s              # in the plane
+            d[rows, a] = 0.0 if i % 2 else -0.0
+    assert_bitwise_equal(RayBatch.make(o, d), packet, single, "split planes")
+
+
+@pytest.mark.parametrize("name", sorted(hardcases.HARD_CASES))
+def test_kd_packets_equal_single_rays_on_hard_cases(name):
+    case = hardcases.HARD_CASES[name]()
+    packet, single = pair(case.scene)
+    assert_bitwise_equal(RayBatch(*(np.array(a, copy=True) for a in case.rays)), packet, single, name)
+
+
+def test_kd_packets_off_for_counters_and_robust(blob):
+    """Counters and robust mode take the single-ray kernels; their hits match the packet's."""
+    packet, single = pair(blob)
+    rays = primary_rays(blob.camera.with_resolution(48, 48))
+    a = packet.intersect(rays)
+    c = packet.intersect(rays, counters=True)
+    s = single.intersect(rays, counters=True)
+    assert np.array_equal(a.prim, c.prim) and np.array_equal(a.t, c.t)
+    assert np.array_equal(c.nodes, s.nodes) and np.array_equal(c.tris, s.tris)
+    assert c.nodes[a.hit].min() >= 1 and c.tris[a.hit].min() >= 1
+    robust = KdCpu(robust=True)
+    robust.build(blob)
+    assert robust.intersect(rays).hit.mean() > 0

@@ -462,18 +462,20 @@ def _build(tri, ev, n0, n1, n2, m_node, root_lo, root_hi, root_depth, root_bad, 
                                     axis = k
                                     split = p
                                     planar_below = True
-                                # planar triangles above
-                                nb_ = nl
-                                na_ = nr + pplan
-                                c = pb * nb_ + pa * na_
-                                if nb_ == 0 or na_ == 0:
-                                    c *= 1.0 - eb
-                                c = ct + ci * c
-                                if c < best:
-                                    best = c
-                                    axis = k
-                                    split = p
-                                    planar_below = False
+                                # planar triangles above (without any, this is the same cost
+                                # again, which cannot win: skip it)
+                                if pplan:
+                                    nb_ = nl
+                                    na_ = nr + pplan
+                                    c = pb * nb_ + pa * na_
+                                    if nb_ == 0 or na_ == 0:
+                                        c *= 1.0 - eb
+                                    c = ct + ci * c
+                                    if c < best:
+                                        best = c
+                                        axis = k
+                                        split = p
+                                        planar_below = False
                             nl += pstart + pplan
                 leaf_cost = ci * n
                 if axis >= 0 and best >= leaf_cost:

@@ -340,14 +340,14 @@ def _split_lanes(L, RA, SF, spu, s, axis):
     otherwise both are exactly ``_trace``'s. The near interval replaces the current one (_T0,
     _T1); the far one goes to stack slot ``spu`` as (t0, t1, pruning bound), the bound being c
     where ``_trace`` pushes the far child and -inf where it goes straight there (so the caller
-    only moves ``sp``; nothing is copied on a push). Returns counts over the lanes: (active,
-    active with origin below the plane, active with origin on the plane, entering near,
-    entering far)."""
-    n_act = 0
-    n_lt = 0
-    n_eq = 0
-    n_near = 0
-    n_far = 0
+    only moves ``sp``; nothing is copied on a push). Returns "some active lane" flags: (origin
+    below the plane, origin on or above it, origin on it, entering near, entering far)."""
+    # "any" reductions in booleans: integer counts (int64 in numba) halve the vector width
+    any_lt = False
+    any_ge = False
+    any_eq = False
+    any_near = False
+    any_far = False
     for k in range(PACKET):
         oa = RA[axis, k]
         ia = RA[axis, PACKET + k]
@@ -362,12 +362,12 @@ def _split_lanes(L, RA, SF, spu, s, axis):
         SF[spu, PACKET + k] = t1
         SF[spu, 2 * PACKET + k] = c if c >= t0 else _NINF
         act = t0 <= t1
-        n_act += act
-        n_lt += act & (oa < s)
-        n_eq += act & (oa == s)
-        n_near += t0 <= nt1
-        n_far += ft0 <= t1
-    return n_act, n_lt, n_eq, n_near, n_far
+        any_lt |= act & (oa < s)
+        any_ge |= act & (oa >= s)
+        any_eq |= act & (oa == s)
+        any_near |= t0 <= nt1
+        any_far |= ft0 <= t1
+    return any_lt, any_ge, any_eq, any_near, any_far
 
 
 @nb.njit(error_model="numpy", fastmath=False, cache=True)
@@ -445,19 +445,20 @@ def _trace_packet(r0, r_end, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, h
         axis = info & np.uint32(3)
         if axis != np.uint32(3):
             s = splits[2 * node]
-            n_act, n_lt, n_eq, n_near, n_far = _split_lanes(L, RA, SF, np.uint64(sp), s, np.uint64(axis))
-            if n_eq != 0 or (n_lt != 0 and n_lt != n_act):
+            any_lt, any_ge, any_eq, any_near, any_far = _split_lanes(L, RA, SF, np.uint64(sp), s,
+                                                                     np.uint64(axis))
+            if any_eq or (any_lt and any_ge):
                 return False
             below = node + 1
             above = np.int32(info >> np.uint32(2))
-            if n_lt != 0:
+            if any_lt:
                 first = below
                 second = above
             else:
                 first = above
                 second = below
-            if n_near != 0:
-                if n_far != 0:
+            if any_near:
+                if any_far:
                     st_node[sp] = second
                     sp += 1
                 node = first
@@ -525,15 +526,15 @@ def _trace_packet(r0, r_end, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, h
                 break
             sp -= 1
             spu = np.uint64(sp)  # unsigned: numba adds no negative-index wraparound
-            n_act = 0
+            any_act = False
             for k in range(PACKET):
                 t0 = SF[spu, k]
                 t1 = SF[spu, PACKET + k]
                 prune = (L[_BP * PACKET + k] >= _F0) & (L[_BT * PACKET + k] < SF[spu, 2 * PACKET + k])
                 L[_T0 * PACKET + k] = _PINF if prune else t0
                 L[_T1 * PACKET + k] = _NINF if prune else t1
-                n_act += (not prune) & (t0 <= t1)
-            if n_act != 0:
+                any_act |= (not prune) & (t0 <= t1)
+            if any_act:
                 node = st_node[sp]
                 break
     for k in range(m):

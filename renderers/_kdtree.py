@@ -42,22 +42,22 @@ Choices and reasons
 - ``max_depth`` None: round(8 + 1.3 log2 N) for SAH (pbrt, Mitsuba); 8 for median (the paper's
   measured optimum, see Table 1).
 - Leaves list their triangle ids in ascending order (deterministic output for equal inputs).
-- The root's events are sorted by numpy; the top levels are built serially down to a size
-  cut, then the subtrees below it are built on all cores (numba with the GIL released, one
-  Python thread each) and stitched into the same depth-first layout: the result is identical
-  to a serial build (tested).
+- The root's events are sorted by numpy; subtrees are built on all cores (numba with the GIL
+  released, one Python thread each) and stitched into the same depth-first layout: the result is
+  identical to a serial build (tested).
 - No allocation per node: all pending event lists live in one growing buffer used as a stack,
   children's events are written in place and scratch is reused. (Measured, serial CPU seconds,
   1M-triangle blob: this cut 5.8 s to 5.1 s — allocations were not the main cost.)
-- The top tree is cut at nodes of at most N / (4 threads) triangles (a depth cut misses the
-  empty-space cuts at the top: it gave the blob 2 subtrees of 43 % and 57 %); the subtrees are
-  handed out biggest first so that the threads stay busy when their sizes differ.
+- Subtrees are built as a tree of tasks on all cores, biggest first (see ``_build_parallel``):
+  each task stops at nodes of half its size, down to about 4 tasks per thread, so the serial
+  part is only the first real split (and the empty-space cuts above it).
 """
 from __future__ import annotations
 
 import math
 import os
-from concurrent.futures import ThreadPoolExecutor
+import heapq
+from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 from dataclasses import dataclass
 
 import numba as nb
@@ -722,6 +722,57 @@ def _stitch(top_nodes, top_index, top_stats, subs):
             np.array([leaves, empty, deepest], np.int64))
 
 
+def _build_parallel(tri32, ev, counts, m, lo, hi, args, threads):
+    """The serial tree, built as a tree of tasks on ``threads`` threads and stitched together.
+
+    A task builds its node's subtree down to nodes of at most half its triangles, which it
+    returns as placeholders with their events (see ``_build``); those become tasks in turn, down
+    to about 4 per thread (N / (4 threads) triangles), below which a task builds its whole
+    subtree. So the threads share the work right after the first real split instead of waiting
+    for a serial top tree (the first splits of a compact mesh are empty-space cuts, which is
+    also why the cut is by size, not depth: a depth cut gave the blob 2 uneven subtrees). Ready
+    tasks run biggest first, so that the threads stay busy when the sizes differ.
+    """
+    final_cut = max(1, m // (4 * threads))
+    ready = []  # heap of (-triangles, task id, build arguments)
+    results = {}  # task id -> (nodes, tri_index, stats, child task ids in placeholder order)
+    next_id = [1]
+
+    def push(n, build_args):
+        heapq.heappush(ready, (-n, next_id[0], build_args))
+        next_id[0] += 1
+        return next_id[0] - 1
+
+    def run(tid, build_args):
+        return tid, _build(*build_args)
+
+    push(m, (tri32, ev, *counts, m, lo, hi, 0, 0, *args, m // 2 if m > final_cut else -1))
+    with ThreadPoolExecutor(max_workers=threads) as pool:
+        running = set()
+        while ready or running:
+            while ready and len(running) < threads:
+                _, tid, build_args = heapq.heappop(ready)
+                running.add(pool.submit(run, tid, build_args))
+            done, running = wait(running, return_when=FIRST_COMPLETED)
+            for fut in done:
+                tid, (nodes, index, stats, t_ev, t_meta, t_box) = fut.result()
+                kids = []
+                for k in range(len(t_meta)):
+                    o, a, b, c, d, bad, n = (int(x) for x in t_meta[k])
+                    kids.append(push(n, (tri32, t_ev[o:o + a + b + c], a, b, c, n,
+                                         t_box[k][0:3].copy(), t_box[k][3:6].copy(), d, bad,
+                                         *args, n // 2 if n > final_cut else -1)))
+                results[tid] = (nodes, index, stats, kids)
+
+    def assemble(tid):
+        nodes, index, stats, kids = results.pop(tid)
+        if not kids:
+            return nodes, index, stats
+        return _stitch(nodes, index, stats, [assemble(k) for k in kids])
+
+    return assemble(1)
+
+
 def build_kdtree(
     vertices: np.ndarray,
     faces: np.ndarray,
@@ -769,27 +820,12 @@ def build_kdtree(
     costs = (float(traversal_cost), float(intersection_cost), float(empty_bonus))
     median = split == "median"
     threads = _build_threads() if m >= PARALLEL_MIN_TRIANGLES else 1
-    # The top levels are built first, down to nodes of at most `cut` triangles; the subtrees
-    # below are independent and are built on `threads` threads (the numba builder releases the
-    # GIL), then stitched in. A size cut rather than a depth cut: the first splits of a compact
-    # mesh are empty-space cuts, so a depth cut gave the blob only 2 subtrees of 43 % and 57 %.
-    # About 4 subtrees per thread, biggest first, keep the threads busy when the sizes differ.
-    cut = -1 if threads == 1 else max(1, m // (4 * threads))
-    nodes, index, stats, t_ev, t_meta, t_box = _build(
-        tri32, ev, *counts, m, lo, hi, 0, 0, median, depth_limit, int(leaf_size), *costs, cut)
+    args = (median, depth_limit, int(leaf_size), *costs)
+    if threads == 1:
+        nodes, index, stats = _build(tri32, ev, *counts, m, lo, hi, 0, 0, *args, -1)[:3]
+    else:
+        nodes, index, stats = _build_parallel(tri32, ev, counts, m, lo, hi, args, threads)
     del ev
-    if len(t_meta):
-        def sub(k):
-            o, a, b, c, d, bad, n = (int(x) for x in t_meta[k])
-            return _build(tri32, t_ev[o:o + a + b + c], a, b, c, n, t_box[k][0:3].copy(),
-                          t_box[k][3:6].copy(), d, bad, median, depth_limit, int(leaf_size),
-                          *costs, -1)[:3]
-
-        order = sorted(range(len(t_meta)), key=lambda k: -int(t_meta[k][6]))
-        with ThreadPoolExecutor(max_workers=threads) as pool:
-            done = dict(zip(order, pool.map(sub, order)))
-        del t_ev
-        nodes, index, stats = _stitch(nodes, index, stats, [done[k] for k in range(len(t_meta))])
     n_leaves, n_empty, deepest = (int(x) for x in stats)
     return FlatKdTree(
         nodes=nodes, tri_index=index, lo=lo, hi=hi, max_depth=deepest,

@@ -370,7 +370,7 @@ def _split_lanes(L, RA, SF, spu, s, axis):
     return any_lt, any_ge, any_eq, any_near, any_far
 
 
-@nb.njit(error_model="numpy", fastmath=False, cache=True)
+@nb.njit(inline="always", error_model="numpy", fastmath=False, cache=True)
 def _trace_packet(r0, r_end, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, L, RA, st_node, SF,
                   out_t, out_prim, out_u, out_v):
     """Closest hits of rays r0 .. min(r0 + PACKET, r_end) - 1 traversed together; False (nothing

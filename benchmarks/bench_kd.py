@@ -16,6 +16,8 @@ Choices and reasons:
 - Timing: a warm-up call first (numba/Dr.Jit compilation excluded), then ``--repeats`` calls;
   kd-cpu and Mitsuba alternate call by call in one process so that load from other processes on
   this shared 2-core machine hits both alike. Median and best are printed; ratios use medians.
+- kd-cpu runs with its defaults (16-ray packets in ``intersect``); ``--with-single`` adds the
+  single-ray path (``packets=False``) to the same alternation, for the packets' speedup.
 - Mitsuba is measured raw: ``scene.ray_intersect_preliminary`` on Dr.Jit arrays made once,
   ``dr.eval`` of t and prim index then ``dr.sync_thread()`` (LLVM kernels run asynchronously;
   without the sync the timing is of the launch only), variant llvm_ad_rgb (all cores).
@@ -123,7 +125,12 @@ def bench_throughput(args, out):
     n = len(rays)
     print(f"## throughput: {scene.name}, {scene.n_triangles} triangles, {n} primary rays")
     renderers = {}
-    for label, params in (("kd-cpu sah", {"split": "sah", **json.loads(args.kd_params)}),) + ((("kd-cpu median", {"split": "median"}),) if args.with_median else ()):
+    configs = [("kd-cpu sah", {"split": "sah", **json.loads(args.kd_params)})]
+    if args.with_single:
+        configs.append(("kd-cpu 1-ray", {"split": "sah", **json.loads(args.kd_params), "packets": False}))
+    if args.with_median:
+        configs.append(("kd-cpu median", {"split": "median"}))
+    for label, params in configs:
         r = KdCpu(**params)
         info = r.build(scene)
         r.intersect(rays)
@@ -305,6 +312,8 @@ def main(argv=None):
     ap.add_argument("--build-repeats", type=int, default=1)
     ap.add_argument("--depth-repeats", type=int, default=3)
     ap.add_argument("--with-median", action="store_true", help="throughput: also the paper's median tree")
+    ap.add_argument("--with-single", action="store_true",
+                    help="throughput: also kd-cpu with packets=False (one ray at a time)")
     ap.add_argument("--kd-params", default="{}", help="throughput: JSON of extra kd-cpu parameters")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)

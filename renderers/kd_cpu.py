@@ -51,12 +51,16 @@ Choices and reasons
   whose origin lies on a split plane, is handed back to the single-ray path whole, so answers
   equal the single-ray ones bit for bit (tests/renderers/test_kd_cpu_packets.py). Dragon, 512²
   camera rays: 45 node steps and 36 (16-wide) leaf-triangle steps per packet instead of 16 × 20
-  nodes and 16 × 5.8 tests; measured 1.4× the single-ray rays/s. Lane state lives in one flat
-  float32 scratch array with compile-time row offsets (so LLVM proves the lane loops free of
+  nodes and 16 × 5.8 tests; 1.7–2.2× the rays/s of ``packets=False`` (``benchmarks/bench_kd.py
+  throughput --with-single``: 5.1 vs 2.9 Mrays/s on the loaded 2-core machine; one thread,
+  CPU time: 0.042 vs 0.095 s). Lane state lives in one flat float32 scratch array with compile-time row offsets (so LLVM proves the lane loops free of
   aliasing and vectorises them; the best prim id is kept there as float32, exact below 2²⁴
   triangles — above that the single-ray path runs). 16 lanes rather than 8: LLVM fully unrolls
   8-iteration lane loops into scalar code and refuses runtime alias checks for loops shorter
-  than 16; 8 lanes measured 25 % slower, 4 no better than 8.
+  than 16; 8 lanes measured 18 % slower, 32 lanes 20 % slower (less coherence). Branch-free
+  lane loops matter as much: ternaries on intervals stayed branches until written as min / max,
+  and the "any lane" flags are boolean reductions (numba's int64 counts halved the vector
+  width; fixing that alone took the packets from 1.45× to 1.9× over single rays).
 - **Counters** (nodes visited, triangles tested) are compiled in only when requested: the counter
   arrays are None otherwise and numba prunes the counting code from that specialisation. Counting
   runs the single-ray path (the counts are per ray, as without packets); so does ``occluded``
@@ -91,7 +95,7 @@ robust : bool, default False
     edges and vertices). True: watertight test + conservatively widened slab and split intervals.
 packets : bool, default True
     ``intersect`` traces 16 consecutive rays at a time (see Packets above; same hits bit for bit,
-    1.4x faster on camera rays). False: one ray at a time. Ignored with ``robust``, counters, and
+    about 2x faster on camera rays). False: one ray at a time. Ignored with ``robust``, counters, and
     scenes of 2^24 triangles or more.
 """
 from __future__ import annotations

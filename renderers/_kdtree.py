@@ -46,8 +46,12 @@ Choices and reasons
   released, one Python thread each) and stitched into the same depth-first layout: the result is
   identical to a serial build (tested).
 - No allocation per node: all pending event lists live in one growing buffer used as a stack,
-  children's events are written in place and scratch is reused. (Measured, serial CPU seconds,
-  1M-triangle blob: this cut 5.8 s to 5.1 s — allocations were not the main cost.)
+  children's events are written in place and scratch is reused. Passes over events do not
+  branch on the event type or the triangle's side (random, so mispredicted), and the small
+  per-node sorts are insertion sorts (numpy's sort has a fixed cost per call that dominated).
+  Measured on the 1M-triangle blob, serial CPU: removing allocations gave -12 %, the rest
+  together another -25 %; the task tree below then keeps both cores of this machine busy
+  (``benchmarks/bench_kd.py build``; figures in the commit log).
 - Subtrees are built as a tree of tasks on all cores, biggest first (see ``_build_parallel``):
   each task stops at nodes of half its size, down to about 4 tasks per thread, so the serial
   part is only the first real split (and the empty-space cuts above it).

@@ -49,9 +49,11 @@ Choices and reasons
   children's events are written in place and scratch is reused. Passes over events do not
   branch on the event type or the triangle's side (random, so mispredicted), and the small
   per-node sorts are insertion sorts (numpy's sort has a fixed cost per call that dominated).
-  Measured on the 1M-triangle blob, serial CPU: removing allocations gave -12 %, the rest
-  together another -25 %; the task tree below then keeps both cores of this machine busy
-  (``benchmarks/bench_kd.py build``; figures in the commit log).
+  Measured (300k-triangle blob, serial ``_build`` CPU s, best of 4, alternating in one
+  process on this 2-core machine): previous builder 2.98, without per-node allocation 2.41,
+  with the rest 1.88 (1.6x); allocations were not the main cost. Whole build of the 1M blob
+  (``benchmarks/bench_kd.py build``, best of 3, alternating): wall 3.12 -> 2.38 s, CPU 5.25
+  -> 4.03 s; the same tree, bit for bit.
 - Subtrees are built as a tree of tasks on all cores, biggest first (see ``_build_parallel``):
   each task stops at nodes of half its size, down to about 4 tasks per thread, so the serial
   part is only the first real split (and the empty-space cuts above it).

@@ -818,14 +818,18 @@ def build_kdtree(
     thi = np.maximum(np.maximum(tri[:, 0], tri[:, 1]), tri[:, 2]) if m else np.zeros((0, 3), np.float32)
     lo = (tlo.min(axis=0) if m else np.zeros(3)).astype(np.float32)
     hi = (thi.max(axis=0) if m else np.zeros(3)).astype(np.float32)
-    evs = [_root_events(tlo, thi, k) for k in range(3)]
+    threads = _build_threads() if m >= PARALLEL_MIN_TRIANGLES else 1
+    if threads > 1:  # numpy's sort releases the GIL: the three axes' sorts overlap
+        with ThreadPoolExecutor(max_workers=min(3, threads)) as pool:
+            evs = list(pool.map(lambda k: _root_events(tlo, thi, k), range(3)))
+    else:
+        evs = [_root_events(tlo, thi, k) for k in range(3)]
     counts = [len(e) for e in evs]
     ev = np.concatenate(evs)
     del evs
     tri32 = np.ascontiguousarray(tri, np.float32)
     costs = (float(traversal_cost), float(intersection_cost), float(empty_bonus))
     median = split == "median"
-    threads = _build_threads() if m >= PARALLEL_MIN_TRIANGLES else 1
     args = (median, depth_limit, int(leaf_size), *costs)
     if threads == 1:
         nodes, index, stats = _build(tri32, ev, *counts, m, lo, hi, 0, 0, *args, -1)[:3]

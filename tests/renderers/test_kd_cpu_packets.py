@@ -17,6 +17,7 @@ from renderers._kdtree import LEAF
 from renderers.kd_cpu import PACKET, KdCpu
 from scenes import hardcases
 from scenes.library import from_spec
+from scenes.model import Camera, Scene
 
 DRAGON = Path(__file__).resolve().parents[3] / "shared" / "meshes" / "dragon_res3.ply.gz"
 
@@ -131,3 +132,21 @@ def test_kd_packets_off_for_counters_and_robust(blob):
     robust = KdCpu(robust=True)
     robust.build(blob)
     assert robust.intersect(rays).hit.mean() > 0
+
+
+def test_kd_packets_equal_t_across_leaves_keeps_lowest_prim():
+    """Triangle 1 (x <= 0) and triangle 0 (x >= 0) share the edge x = 0, which is the median
+    split: each is referenced by its own leaf only. A packet coming from x < 0 meets triangle 1
+    first and triangle 0 in the far leaf at the very same t (1.0, exact): the far entry must not
+    be pruned (t_hit == t_split) and the tie must go to the lower id, as in the oracle."""
+    v = np.array([[0, -1, 0], [2, -1, 0], [0, 1, 0], [-2, -1, 0]], np.float32)
+    f = np.array([[0, 1, 2], [3, 0, 2]], np.int32)
+    scene = Scene(name="shared-edge", vertices=v, faces=f, albedo=np.full(3, 0.8, np.float32),
+                  camera=Camera(eye=[0.0, 0.0, 10.0], look_at=[0.0, 0.0, 0.0]))
+    packet, single = pair(scene, split="median", max_depth=1)
+    assert list(packet._tree.tri_index) == [1, 0]  # below leaf: triangle 1, above leaf: 0
+    y = np.linspace(-0.5, 0.5, 2 * PACKET)
+    o = np.stack([np.full_like(y, -1.0), y, np.full_like(y, 5.0)], 1)
+    d = np.tile([1.0, 0.0, -5.0], (len(y), 1))
+    hits = assert_bitwise_equal(RayBatch.make(o, d), packet, single, "shared edge")
+    assert np.all(hits.t == 1.0) and np.all(hits.prim == 0)

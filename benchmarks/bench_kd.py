@@ -13,11 +13,14 @@ a plain checkout with PYTHONPATH=<repo root>.
 Choices and reasons:
 - Rays: ``harness.pipeline.primary_rays`` of the scene's default camera (bounding sphere, 45°
   fov), 512×512 unless said otherwise; every renderer traces the same rays.
-- Timing: a warm-up call first (numba/Dr.Jit compilation excluded), then ``--repeats`` calls;
-  kd-cpu and Mitsuba alternate call by call in one process so that load from other processes on
-  this shared 2-core machine hits both alike. Median and best are printed; ratios use medians.
+- Timing: a warm-up call first (numba/Dr.Jit compilation excluded), then rounds of short blocks:
+  each renderer in turn gets a ``--settle`` pause, one untimed call and ``--repeats``/3 timed
+  calls, three rounds, so that load from other processes on this shared 2-core machine hits
+  all renderers alike. Not call-by-call alternation: each thread pool spins after its parallel
+  region and slowed the other renderer's next call by 1.5-1.8x (see bench_throughput). Median
+  and best are printed; ratios use medians.
 - kd-cpu runs with its defaults (16-ray packets in ``intersect``); ``--with-single`` adds the
-  single-ray path (``packets=False``) to the same alternation, for the packets' speedup.
+  single-ray path (``packets=False``) to the same rounds, for the packets' speedup.
 - Mitsuba is measured raw: ``scene.ray_intersect_preliminary`` on Dr.Jit arrays made once,
   ``dr.eval`` of t and prim index then ``dr.sync_thread()`` (LLVM kernels run asynchronously;
   without the sync the timing is of the launch only), variant llvm_ad_rgb (all cores).
@@ -147,11 +150,21 @@ def bench_throughput(args, out):
         mhit = np.isfinite(np.array(pi.t))
         print(f"# {mi_desc}; hit/miss mismatch vs kd-cpu: {(mhit != ref.hit).sum()} of {n}")
     times = {k: [] for k in list(renderers) + (["mitsuba"] if trace_mi else [])}
-    for _ in range(args.repeats):
-        for label, r in renderers.items():
-            times[label] += timed(lambda: r.intersect(rays), 1)
-        if trace_mi:
-            times["mitsuba"] += timed(trace_mi, 1)
+    calls = {label: (lambda r=r: r.intersect(rays)) for label, r in renderers.items()}
+    if trace_mi:
+        calls["mitsuba"] = trace_mi
+    # Rounds of short blocks, not call-by-call alternation: both thread pools (numba's OpenMP
+    # and Dr.Jit's) keep spinning for a while after a parallel region, so a call made right
+    # after the other renderer's ran on cores still busy with its spinning workers. Measured
+    # here (quiet machine): alternating call by call, kd-cpu 11.0 and Mitsuba 29.6 Mrays/s; in
+    # blocks, 19.5 and 44.8. A pause lets the other pool go to sleep, one untimed call warms
+    # this one's, and the rounds still share any outside load between the renderers.
+    rounds = max(1, args.repeats // 3)
+    for _ in range(rounds):
+        for label, fn in calls.items():
+            time.sleep(args.settle)
+            fn()
+            times[label] += timed(fn, max(1, args.repeats // rounds))
     rows = {}
     for label, ts in times.items():
         med = statistics.median(ts)
@@ -306,7 +319,9 @@ def main(argv=None):
     ap.add_argument("what", choices=["throughput", "naive", "build", "depth", "all"])
     ap.add_argument("--mesh", default=str(MESHES / "dragon_res2.ply.gz"))
     ap.add_argument("--size", type=int, default=None, help="image side in pixels")
-    ap.add_argument("--repeats", type=int, default=7)
+    ap.add_argument("--repeats", type=int, default=9)
+    ap.add_argument("--settle", type=float, default=0.3,
+                    help="throughput: seconds of pause before each renderer's block (thread pools go idle)")
     ap.add_argument("--naive-rays", type=int, default=1024)
     ap.add_argument("--sizes", default="10000,30000,100000,300000,1000000")
     ap.add_argument("--build-repeats", type=int, default=1)

@@ -435,7 +435,7 @@ def test_kd_parallel_subtree_build_equals_serial(monkeypatch):
         monkeypatch.setattr(kdtree, "PARALLEL_MIN_TRIANGLES", 10**9)
         serial = build_kdtree(scene.vertices, scene.faces, split=split)
         monkeypatch.setattr(kdtree, "PARALLEL_MIN_TRIANGLES", 0)
-        monkeypatch.setattr(kdtree, "_build_threads", lambda: 3)  # 3 → cut at depth 3: 8 subtrees
+        monkeypatch.setattr(kdtree, "_build_threads", lambda: 3)  # 3 threads: the top tree is cut into ~12 subtree tasks
         parallel = build_kdtree(scene.vertices, scene.faces, split=split)
         np.testing.assert_array_equal(serial.nodes, parallel.nodes)
         np.testing.assert_array_equal(serial.tri_index, parallel.tri_index)

@@ -1,0 +1,61 @@
+"""The GPU benchmark script, run on PoCL at toy size, so that it is known to work before a
+scarce device call spends minutes on it (device time is budgeted per session).
+
+Checks what the GPU run's write-up is made of: a row per renderer and size, opencl-kd's kernel
+time, the device-resident Mitsuba row when Mitsuba is available here, agreement of opencl-kd
+with kd-cpu on every ray, and the ratios the issue-8 targets are read from.
+"""
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+from harness import registry
+from scenes.generators import blob
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _write_obj(path: Path, scene) -> None:
+    lines = [f"v {x:.9g} {y:.9g} {z:.9g}" for x, y, z in scene.vertices]
+    lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in scene.faces]
+    path.write_text("\n".join(lines) + "\n")
+
+
+def test_bench_opencl_smoke_on_pocl(tmp_path):
+    if not registry.probe("opencl-kd").available:
+        pytest.skip(f"opencl-kd: {registry.probe('opencl-kd').describe()}")
+    with_mitsuba = registry.probe("mitsuba").available
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        import bench_opencl
+    finally:
+        sys.path.remove(str(ROOT / "benchmarks"))
+    mesh = tmp_path / "blob.obj"
+    _write_obj(mesh, blob(2000, seed=3))
+    out = tmp_path / "bench.json"
+    names = "opencl-kd,opencl,kd-cpu" + (",mitsuba" if with_mitsuba else "")
+    rc = bench_opencl.main(["--mesh", str(mesh), "--sizes", "24,32", "--cpu-sizes", "24",
+                            "--renderers", names, "--device", "cpu", "--repeats", "1",
+                            "--brute-rays", "128", "--wg-sweep", "16",
+                            "--json", str(out), "--markdown", str(tmp_path / "bench.md")])
+    assert rc == 0
+    res = json.loads(out.read_text())
+    assert res["errors"] == {}, res["errors"]
+    got = {(r["renderer"], r["size"]) for r in res["rows"]}
+    assert {("opencl-kd", 24), ("opencl-kd", 32), ("opencl", 24), ("kd-cpu", 24)} <= got
+    assert all(r["mrays_per_s"] > 0 for r in res["rows"])
+    assert all("kernel_mrays_per_s" in r for r in res["rows"] if r["renderer"] == "opencl-kd")
+    agree = res["agreement"]["opencl-kd vs kd-cpu"]
+    assert agree["rays"] == 24 * 24 and agree["hit_mismatch"] == 0 and agree["nan_count"] == 0
+    assert "opencl-kd/opencl@24" in res["ratios"]
+    assert res["wg_sweep"][0]["work_group_size"] == 16
+    if with_mitsuba:
+        assert {("mitsuba", 24), ("mitsuba-device", 24), ("mitsuba-device", 32)} <= got
+        assert "opencl-kd kernel/mitsuba-device@32" in res["ratios"]
+        assert res["agreement"]["mitsuba vs kd-cpu"]["hit_mismatch"] <= 2  # float32 edge cases
+    md = (tmp_path / "bench.md").read_text()
+    assert "| opencl-kd @ 32² |" in md and "Ratios:" in md

@@ -270,6 +270,16 @@ def _grow_1d(a, need, keep):
     return b
 
 
+@nb.njit(inline="always", cache=True)
+def _sah_cost(pb, pa, n_below, n_above, ct, ci, eb):
+    """SAH cost of a split: traversal + intersection cost of the children weighted by their
+    hit probabilities ``pb``, ``pa``, discounted by ``eb`` when one side is empty."""
+    c = pb * n_below + pa * n_above
+    if n_below == 0 or n_above == 0:
+        c *= 1.0 - eb
+    return ct + ci * c
+
+
 @nb.njit(cache=True)
 def _half_area(lo0, lo1, lo2, hi0, hi1, hi2):
     dx = hi0 - lo0
@@ -457,12 +467,7 @@ def _build(tri, ev, n0, n1, n2, m_node, root_lo, root_hi, root_depth, root_bad, 
                                 pb = (e1 * e2 + (e1 + e2) * db) * inv_total
                                 pa = (e1 * e2 + (e1 + e2) * da) * inv_total
                                 # planar triangles below
-                                nb_ = nl + pplan
-                                na_ = nr
-                                c = pb * nb_ + pa * na_
-                                if nb_ == 0 or na_ == 0:
-                                    c *= 1.0 - eb
-                                c = ct + ci * c
+                                c = _sah_cost(pb, pa, nl + pplan, nr, ct, ci, eb)
                                 if c < best:
                                     best = c
                                     axis = k
@@ -471,12 +476,7 @@ def _build(tri, ev, n0, n1, n2, m_node, root_lo, root_hi, root_depth, root_bad, 
                                 # planar triangles above (without any, this is the same cost
                                 # again, which cannot win: skip it)
                                 if pplan:
-                                    nb_ = nl
-                                    na_ = nr + pplan
-                                    c = pb * nb_ + pa * na_
-                                    if nb_ == 0 or na_ == 0:
-                                        c *= 1.0 - eb
-                                    c = ct + ci * c
+                                    c = _sah_cost(pb, pa, nl, nr + pplan, ct, ci, eb)
                                     if c < best:
                                         best = c
                                         axis = k

@@ -69,25 +69,11 @@ def moller_trumbore(ox, oy, oz, dx, dy, dz, tmin, tmax, tri, i):
 
 
 @nb.njit(inline="always", fastmath=False, cache=True)
-def moller_trumbore_select(ox, oy, oz, dx, dy, dz, tmin, tmax, tri, i):
-    """``moller_trumbore`` with one branch instead of four: every quantity is computed and the
-    rejection tests are combined with ``&``, so that a leaf's short loop of tests does not
-    mispredict on each early exit (measured on the dragon in kd-cpu: 5 % fewer seconds per ray).
-
-    Same arguments and results, bit for bit: a hit computes t, u, v with the same operations in
-    the same order, and a miss returns (False, inf, 0, 0). ``det == 0`` divides by 1 instead (the
-    hit is rejected anyway), so no caller's error model sees a division by zero; a NaN anywhere
-    fails its comparison and rejects.
-    """
-    p0x = tri[i, 0]
-    p0y = tri[i, 1]
-    p0z = tri[i, 2]
-    e1x = tri[i, 3]
-    e1y = tri[i, 4]
-    e1z = tri[i, 5]
-    e2x = tri[i, 6]
-    e2y = tri[i, 7]
-    e2z = tri[i, 8]
+def mt_candidate(ox, oy, oz, dx, dy, dz, p0x, p0y, p0z, e1x, e1y, e1z, e2x, e2y, e2z):
+    """The branch-free core of ``moller_trumbore_select`` on one triangle's loaded rows:
+    (inside, t, u, v), ``inside`` = det != 0 and (u, v) in the triangle; the caller adds its t
+    window. Kept apart so that kd-cpu's 16-lane packet loop (where the triangle is loaded once
+    for all lanes and the window is per lane) runs the very same operations."""
     px = dy * e2z - dz * e2y
     py = dz * e2x - dx * e2z
     pz = dx * e2y - dy * e2x
@@ -103,8 +89,24 @@ def moller_trumbore_select(ox, oy, oz, dx, dy, dz, tmin, tmax, tri, i):
     qz = tx * e1y - ty * e1x
     v = (dx * qx + dy * qy + dz * qz) * inv
     t = (e2x * qx + e2y * qy + e2z * qz) * inv
-    ok = (nonzero & (u >= np.float32(0.0)) & (u <= np.float32(1.0)) & (v >= np.float32(0.0))
-          & (u + v <= np.float32(1.0)) & (t >= tmin) & (t <= tmax))
-    if ok:
+    inside = (nonzero & (u >= np.float32(0.0)) & (u <= np.float32(1.0)) & (v >= np.float32(0.0))
+              & (u + v <= np.float32(1.0)))
+    return inside, t, u, v
+
+
+@nb.njit(inline="always", fastmath=False, cache=True)
+def moller_trumbore_select(ox, oy, oz, dx, dy, dz, tmin, tmax, tri, i):
+    """``moller_trumbore`` with one branch instead of four: every quantity is computed and the
+    rejection tests are combined with ``&``, so that a leaf's short loop of tests does not
+    mispredict on each early exit (measured on the dragon in kd-cpu: 5 % fewer seconds per ray).
+
+    Same arguments and results, bit for bit: a hit computes t, u, v with the same operations in
+    the same order, and a miss returns (False, inf, 0, 0). ``det == 0`` divides by 1 instead (the
+    hit is rejected anyway), so no caller's error model sees a division by zero; a NaN anywhere
+    fails its comparison and rejects.
+    """
+    inside, t, u, v = mt_candidate(ox, oy, oz, dx, dy, dz, tri[i, 0], tri[i, 1], tri[i, 2],
+                                   tri[i, 3], tri[i, 4], tri[i, 5], tri[i, 6], tri[i, 7], tri[i, 8])
+    if inside & (t >= tmin) & (t <= tmax):
         return True, t, u, v
     return False, np.float32(np.inf), np.float32(0.0), np.float32(0.0)

@@ -107,7 +107,7 @@ import numpy as np
 
 from harness.contract import BuildInfo, Capabilities, Hits, Param, RayBatch, Renderer
 from renderers._kdtree import FlatKdTree, build_kdtree, default_max_depth
-from renderers._numba_tri import moller_trumbore_select, pack_triangles
+from renderers._numba_tri import moller_trumbore_select, mt_candidate, pack_triangles
 from renderers._watertight import pack_vertices, ray_setup, watertight_pre
 from renderers._robust import RobustMode
 from scenes.model import Scene
@@ -500,24 +500,9 @@ def _trace_packet(r0, r_end, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, h
                 bv = L[_BV * PACKET + k]
                 bp = L[_BP * PACKET + k]
                 act = L[_T0 * PACKET + k] <= L[_T1 * PACKET + k]
-                # moller_trumbore_select, operation for operation
-                px = dy * e2z - dz * e2y
-                py = dz * e2x - dx * e2z
-                pz = dx * e2y - dy * e2x
-                det = e1x * px + e1y * py + e1z * pz
-                nonzero = det != _F0
-                inv = _F1 / (det if nonzero else _F1)
-                tx = ox - p0x
-                ty = oy - p0y
-                tz = oz - p0z
-                u = (tx * px + ty * py + tz * pz) * inv
-                qx = ty * e1z - tz * e1y
-                qy = tz * e1x - tx * e1z
-                qz = tx * e1y - ty * e1x
-                v = (dx * qx + dy * qy + dz * qz) * inv
-                t = (e2x * qx + e2y * qy + e2z * qz) * inv
-                upd = (act & nonzero & (u >= _F0) & (u <= _F1) & (v >= _F0) & (u + v <= _F1)
-                       & (t >= L[_TMIN * PACKET + k]) & (t <= best_t)
+                inside, t, u, v = mt_candidate(ox, oy, oz, dx, dy, dz, p0x, p0y, p0z,
+                                               e1x, e1y, e1z, e2x, e2y, e2z)
+                upd = (act & inside & (t >= L[_TMIN * PACKET + k]) & (t <= best_t)
                        & ((bp < _F0) | (t < best_t) | (p < bp)))
                 L[_BT * PACKET + k] = t if upd else best_t
                 L[_BU * PACKET + k] = u if upd else bu

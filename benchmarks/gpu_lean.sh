@@ -2,7 +2,9 @@
 # The GPU run for a small device budget: benchmarks/gpu_run.sh first (the issue-8 figures:
 # opencl-kd, opencl, Mitsuba cuda_ad_rgb, kd-cpu on the dragon), then configs/gpu.yaml through
 # the runner only with the time left of TOTAL seconds (0: no suite). Everything lands in $OUT
-# as with gpu_all.sh; the log is written as it goes, so a run cut short still returns it.
+# (gpu_results.json/.md, gpu_store.tar.gz without the .npy images, gpu_cells.csv). Print what you
+# want kept into a log under $OUT as it goes: a run cut short still returns what is there.
+# benchmarks/gpu_all.sh is this script with the whole per-call budget.
 #
 #   TOTAL=330 bash benchmarks/gpu_lean.sh            # from the repo root, .whl/ and .gpu/ carried
 #   SIZES=1024,2048 CPU_SIZES=1024 TOTAL=0 bash benchmarks/gpu_lean.sh   # the targets only
@@ -20,8 +22,9 @@ export PYTHONPATH=/tmp/site PATH=/tmp/site/bin:$PATH PYTHONUNBUFFERED=1
 mkdir -p ../shared/meshes && cp -n .gpu/*.ply.gz ../shared/meshes/ 2>/dev/null
 echo "commit $(git rev-parse --short HEAD 2>/dev/null || cat COMMIT 2>/dev/null || echo unknown)"
 nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv
+raybench renderers
 SIZES=${SIZES:-512,1024,2048} CPU_SIZES=${CPU_SIZES:-512} WG_SWEEP=${WG_SWEEP:-64,128} \
-  timeout 240 bash benchmarks/gpu_run.sh .gpu/dragon_res2.ply.gz
+  timeout "${BENCH_TIMEOUT:-240}" bash benchmarks/gpu_run.sh .gpu/dragon_res2.ply.gz
 left=$((TOTAL - SECONDS))
 echo "== $SECONDS s used, $left s left for the suite"
 if [ "$left" -gt 60 ]; then

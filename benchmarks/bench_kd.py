@@ -19,8 +19,12 @@ Choices and reasons:
   all renderers alike. Not call-by-call alternation: each thread pool spins after its parallel
   region and slowed the other renderer's next call by 1.5-1.8x (see bench_throughput). Median
   and best are printed; ratios use medians.
-- kd-cpu runs with its defaults (16-ray packets in ``intersect``); ``--with-single`` adds the
-  single-ray path (``packets=False``) to the same rounds, for the packets' speedup.
+- kd-cpu runs with its defaults (16-ray packets in ``intersect``, 4×4 pixel tiles since camera
+  rays carry their image width); ``--with-single`` adds the single-ray path (``packets=False``)
+  to the same rounds, for the packets' speedup. ``--with-orders`` adds kd-cpu on the same rays
+  without the width hint (16×1 packets) and Mitsuba on the rays reordered into 4×4 tiles: the
+  ratio is then taken against the faster of Mitsuba's two orders, so the tiles' coherence is
+  not a gift to kd-cpu alone.
 - Mitsuba is measured raw: ``scene.ray_intersect_preliminary`` on Dr.Jit arrays made once,
   ``dr.eval`` of t and prim index then ``dr.sync_thread()`` (LLVM kernels run asynchronously;
   without the sync the timing is of the launch only), variant llvm_ad_rgb (all cores).
@@ -54,6 +58,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from harness.contract import RayBatch  # noqa: E402
 from harness.pipeline import primary_rays, shadow_rays  # noqa: E402
 from renderers._kdtree import build_kdtree  # noqa: E402
 from renderers.kd_cpu import KdCpu  # noqa: E402
@@ -121,6 +126,13 @@ def mitsuba_tracer(scene, rays, variant="llvm_ad_rgb"):
     return trace, f"mitsuba {mi.__version__} {variant}{threads}"
 
 
+def tile_order(width, height, tile=4):
+    """Ray indices of a row-major ``width`` × ``height`` image in tile×tile tiles, tiles and the
+    pixels inside each in row-major order (sides must be multiples of ``tile``)."""
+    idx = np.arange(width * height).reshape(height // tile, tile, width // tile, tile)
+    return idx.transpose(0, 2, 1, 3).reshape(-1)
+
+
 def bench_throughput(args, out):
     scene = scene_or_blob(Path(args.mesh), 200_000)
     cam = scene.camera.with_resolution(args.size, args.size)
@@ -143,16 +155,23 @@ def bench_throughput(args, out):
               f"refs/tri {info.extra['duplication']:.2f}, nodes/ray {c.nodes.mean():.1f}, "
               f"tris/ray {c.tris.mean():.1f}, hit {c.hit.mean():.3f}")
     trace_mi, mi_desc = mitsuba_tracer(scene, rays)
+    calls = {label: (lambda r=r: r.intersect(rays)) for label, r in renderers.items()}
+    if args.with_orders:
+        # the same rays, no layout hint (16 consecutive rays a packet), and for Mitsuba the same
+        # rays permuted into 4x4 tiles (its answer per ray does not depend on the order)
+        linear = RayBatch(rays.origins, rays.directions, rays.tmin, rays.tmax)
+        calls["kd-cpu 16x1"] = lambda r=renderers["kd-cpu sah"]: r.intersect(linear)
+        if trace_mi is not None:
+            calls["mitsuba 4x4"] = mitsuba_tracer(scene, rays.subset(tile_order(cam.width, cam.height)))[0]
     if trace_mi is not None:
         ref = renderers["kd-cpu sah"].intersect(rays)
         pi = trace_mi()
         mprim = np.array(pi.prim_index).astype(np.int64)
         mhit = np.isfinite(np.array(pi.t))
         print(f"# {mi_desc}; hit/miss mismatch vs kd-cpu: {(mhit != ref.hit).sum()} of {n}")
-    times = {k: [] for k in list(renderers) + (["mitsuba"] if trace_mi else [])}
-    calls = {label: (lambda r=r: r.intersect(rays)) for label, r in renderers.items()}
     if trace_mi:
         calls["mitsuba"] = trace_mi
+    times = {k: [] for k in calls}
     # Rounds of short blocks, not call-by-call alternation: both thread pools (numba's OpenMP
     # and Dr.Jit's) keep spinning for a while after a parallel region, so a call made right
     # after the other renderer's ran on cores still busy with its spinning workers. Measured
@@ -172,8 +191,9 @@ def bench_throughput(args, out):
                        "best_mrays_per_s": n / min(ts) / 1e6}
         print(f"{label:>15}: {n / med / 1e6:7.2f} Mrays/s median, {n / min(ts) / 1e6:7.2f} best")
     if "mitsuba" in rows:
-        ratio = rows["kd-cpu sah"]["mrays_per_s"] / rows["mitsuba"]["mrays_per_s"]
-        print(f"kd-cpu sah / mitsuba = {ratio:.2f} (target >= 0.5)")
+        best_mi = max(rows[k]["mrays_per_s"] for k in ("mitsuba", "mitsuba 4x4") if k in rows)
+        ratio = rows["kd-cpu sah"]["mrays_per_s"] / best_mi
+        print(f"kd-cpu sah / mitsuba = {ratio:.2f} (target >= 0.5; Mitsuba's faster ray order)")
         rows["ratio_sah_to_mitsuba"] = ratio
         del mprim
     out["throughput"] = {"scene": scene.name, "triangles": scene.n_triangles, "rays": n, **rows}
@@ -327,6 +347,8 @@ def main(argv=None):
     ap.add_argument("--build-repeats", type=int, default=1)
     ap.add_argument("--depth-repeats", type=int, default=3)
     ap.add_argument("--with-median", action="store_true", help="throughput: also the paper's median tree")
+    ap.add_argument("--with-orders", action="store_true",
+                    help="throughput: add kd-cpu without the image-width hint and Mitsuba on 4x4-tile-ordered rays")
     ap.add_argument("--with-single", action="store_true",
                     help="throughput: also kd-cpu with packets=False (one ray at a time)")
     ap.add_argument("--kd-params", default="{}", help="throughput: JSON of extra kd-cpu parameters")

@@ -49,12 +49,18 @@ class RayBatch:
     origins : (N, 3) float32, world units
     directions : (N, 3) float32, need not be normalised; t is measured in units of |direction|
     tmin, tmax : (N,) float32, the valid parametric interval [tmin, tmax]
+    width : int, a layout hint, 0 (none) by default. ``width > 0`` says that the rays are the
+        pixels of a row-major image ``width`` pixels wide (ray r is pixel (r // width,
+        r % width); N is a multiple of width), as camera rays are. A renderer may use it to
+        group rays that are neighbours on screen (kd-cpu's 4×4 packets); answers must not
+        depend on it. ``subset`` drops it (the picked rays form no image).
     """
 
     origins: np.ndarray
     directions: np.ndarray
     tmin: np.ndarray
     tmax: np.ndarray
+    width: int = 0
 
     def __post_init__(self):
         n = self.origins.shape[0] if self.origins.ndim == 2 else None
@@ -62,6 +68,10 @@ class RayBatch:
         _check("RayBatch", "directions", self.directions, (n, 3), (np.float32,))
         _check("RayBatch", "tmin", self.tmin, (n,), (np.float32,))
         _check("RayBatch", "tmax", self.tmax, (n,), (np.float32,))
+        w = self.width
+        if not isinstance(w, (int, np.integer)) or isinstance(w, bool) or w < 0 or (w and len(self) % w):
+            raise ValueError(f"RayBatch.width: expected 0 or a positive divisor of the ray count "
+                             f"{len(self)}, got {w!r}")
 
     @classmethod
     def make(cls, origins, directions, tmin=0.0, tmax=np.inf) -> "RayBatch":
@@ -84,7 +94,8 @@ class RayBatch:
         return RayBatch(pick(self.origins), pick(self.directions), pick(self.tmin), pick(self.tmax))
 
     def copy(self) -> "RayBatch":
-        return RayBatch(self.origins.copy(), self.directions.copy(), self.tmin.copy(), self.tmax.copy())
+        return RayBatch(self.origins.copy(), self.directions.copy(), self.tmin.copy(), self.tmax.copy(),
+                        self.width)
 
 
 @dataclass(frozen=True)

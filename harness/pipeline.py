@@ -44,7 +44,8 @@ SHADOW_TMAX_SCALE = 1.0 - 1e-4
 def primary_rays(camera: Camera) -> RayBatch:
     """One ray per pixel centre, row-major from the top-left pixel, unit directions, t in [0, inf].
 
-    Returns a RayBatch of width * height rays; pixel (row, col) is ray row * width + col.
+    Returns a RayBatch of width * height rays; pixel (row, col) is ray row * width + col, and
+    the batch says so (``RayBatch.width``).
     """
     w, h = camera.width, camera.height
     right, up, fwd = camera.basis()
@@ -58,7 +59,7 @@ def primary_rays(camera: Camera) -> RayBatch:
     n = w * h
     return RayBatch(np.ascontiguousarray(np.broadcast_to(camera.eye.astype(np.float32), (n, 3))),
                     np.ascontiguousarray(d, dtype=np.float32),
-                    np.zeros(n, np.float32), np.full(n, np.inf, np.float32))
+                    np.zeros(n, np.float32), np.full(n, np.inf, np.float32), width=w)
 
 
 def geometric_normals(scene: Scene, prim: np.ndarray) -> np.ndarray:

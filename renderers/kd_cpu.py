@@ -42,8 +42,12 @@ Choices and reasons
   visits both children anyway (tests/renderers/test_robust_modes.py tries both). The same tree
   serves both modes. The robust branches are compile-time constants in separate kernels, so the
   fast mode runs exactly the code it ran before.
-- **Packets** (``packets=True``, ``intersect`` only): groups of ``PACKET`` = 16 consecutive rays
-  (camera rays arrive in scanline order, so neighbours) walk the tree together, Wald-style: each
+- **Packets** (``packets=True``, ``intersect`` only): groups of ``PACKET`` = 16 rays walk the
+  tree together. Camera rays say they are a row-major image (``RayBatch.width``), and a packet is
+  then a 4×4 pixel tile; other batches give 16 consecutive rays. A square tile spreads over fewer
+  nodes than a 16×1 row segment: dragon, 512², one process, 15.3 vs 12.0 Mrays/s (4×4 vs
+  linear; 2×8 and 8×2 tiles measured between the two), while Mitsuba's rate does not move when
+  its rays are reordered into the same tiles (28.4 vs 28.1). Wald-style: each
   lane keeps its own interval and replays ``_trace``'s decisions exactly (the three split cases,
   pop-time pruning only of entries ``_trace`` would have pushed), the packet visits a node if any
   lane does, and leaf triangles are tested against all lanes in a branch-free lane loop that LLVM
@@ -94,7 +98,7 @@ robust : bool, default False
     False: float32 Möller–Trumbore, pbrt's far-end slab widening (fast; leaks through some shared
     edges and vertices). True: watertight test + conservatively widened slab and split intervals.
 packets : bool, default True
-    ``intersect`` traces 16 consecutive rays at a time (see Packets above; same hits bit for bit,
+    ``intersect`` traces 16 rays at a time, 4×4 pixel tiles of camera rays (see Packets above; same hits bit for bit,
     about 2x faster on camera rays). False: one ray at a time. Ignored with ``robust``, counters, and
     scenes of 2^24 triangles or more.
 """
@@ -114,6 +118,7 @@ from scenes.model import Scene
 
 CHUNK = 64
 PACKET = 16
+TILE = 4  # packets of image rays are TILE x TILE pixel tiles (TILE * TILE == PACKET)
 # 2 * gamma(3) in float32 (pbrt's conservative slab widening)
 _WIDEN = np.float32(1.0 + 2.0 * (3 * 2.0**-24) / (1 - 3 * 2.0**-24))
 # Robust mode: the same factor both ways. A slab or split distance (p - o) * (1 / d) is three
@@ -375,11 +380,11 @@ def _split_lanes(L, RA, SF, spu, s, axis):
 
 
 @nb.njit(inline="always", error_model="numpy", fastmath=False, cache=True)
-def _trace_packet(r0, r_end, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, L, RA, st_node, SF,
+def _trace_packet(lane, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, L, RA, st_node, SF,
                   out_t, out_prim, out_u, out_v):
-    """Closest hits of rays r0 .. min(r0 + PACKET, r_end) - 1 traversed together; False (nothing
-    written) when the lanes disagree on a split's near / far order or a lane's origin lies on a
-    split plane: the caller then traces them one by one with ``_trace``.
+    """Closest hits of rays ``lane[k]`` (k < PACKET; -1: no ray in that lane) traversed
+    together; False (nothing written) when the lanes disagree on a split's near / far order or a
+    lane's origin lies on a split plane: the caller then traces them one by one with ``_trace``.
 
     Each lane replays ``_trace``'s decisions exactly — its own interval [t0, t1] (empty: lane
     inactive at this node), the same three split cases, the same pop-time pruning, applied only
@@ -389,14 +394,13 @@ def _trace_packet(r0, r_end, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, h
     order with the same best_t at each test: results equal bit for bit. What the packet saves is
     one node fetch and one branch per node for all lanes, and lane loops without branches that
     LLVM turns into SIMD. ``SF``: the stack's per-lane (t0, t1, prune bound), flat like ``L``."""
-    m = min(PACKET, r_end - r0)
     alive = 0
     for k in range(PACKET):
         t0 = _PINF
         t1 = _NINF
         L[_BT * PACKET + k] = _F0
-        if k < m:
-            r = r0 + k
+        r = lane[k]
+        if r >= 0:
             ok = True
             t0 = tmin[r]
             t1 = tmax[r]
@@ -526,8 +530,10 @@ def _trace_packet(r0, r_end, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, h
             if any_act:
                 node = st_node[sp]
                 break
-    for k in range(m):
-        r = r0 + k
+    for k in range(PACKET):
+        r = lane[k]
+        if r < 0:
+            continue
         bp = L[_BP * PACKET + k]
         if bp < _F0:
             out_prim[r] = -1
@@ -542,13 +548,41 @@ def _trace_packet(r0, r_end, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, h
     return True
 
 
+@nb.njit(inline="always", error_model="numpy", cache=True)
+def _packet_lanes(q, n, width, tiles_x, height, lane):
+    """Fill ``lane`` with the rays of packet ``q`` (-1 where none). ``width`` 0: PACKET
+    consecutive rays. Else the rays are a row-major image ``width`` pixels wide, and packet q is
+    the TILE×TILE tile (q // tiles_x, q % tiles_x), lane k its pixel (k // TILE, k % TILE),
+    clipped at the image's right and bottom edges."""
+    if width == 0:
+        for k in range(PACKET):
+            r = q * PACKET + k
+            lane[k] = r if r < n else -1
+    else:
+        row0 = (q // tiles_x) * TILE
+        col0 = (q % tiles_x) * TILE
+        for k in range(PACKET):
+            row = row0 + k // TILE
+            col = col0 + k % TILE
+            lane[k] = row * width + col if (row < height and col < width) else -1
+
+
 @nb.njit(parallel=True, error_model="numpy", cache=True)
 def _intersect_kernel(o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, stack_size, nt,
-                      out_t, out_prim, out_u, out_v, out_nodes, out_tris, packets):
+                      out_t, out_prim, out_u, out_v, out_nodes, out_tris, packets, width):
     """Closest hit for every ray. ``out_nodes``/``out_tris`` are (N,) int32 or None;
-    ``packets``: trace groups of PACKET consecutive rays with ``_trace_packet`` first."""
+    ``packets``: trace packets of PACKET rays with ``_trace_packet`` first, and where a packet's
+    lanes disagree, its rays one by one; ``width`` (packets only): the rays' image width
+    (``RayBatch.width``; 0 = unknown), packets are then TILE×TILE tiles of the image."""
     n = o.shape[0]
-    n_chunks = (n + CHUNK - 1) // CHUNK
+    if packets:
+        height = n // width if width else 0
+        tiles_x = (width + TILE - 1) // TILE
+        n_packets = tiles_x * ((height + TILE - 1) // TILE) if width else (n + PACKET - 1) // PACKET
+        per_chunk = CHUNK // PACKET
+        n_chunks = (n_packets + per_chunk - 1) // per_chunk
+    else:
+        n_chunks = (n + CHUNK - 1) // CHUNK
     per = (n_chunks + nt - 1) // nt
     for i in nb.prange(per * nt):
         c = (i % per) * nt + i // per  # deal chunks round-robin: thread k gets k, k+nt, ...
@@ -561,16 +595,24 @@ def _intersect_kernel(o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, stac
             L = np.empty(_LANE_ROWS * PACKET, np.float32)
             RA = np.empty((3, 2 * PACKET), np.float32)
             SF = np.empty((stack_size, 3 * PACKET), np.float32)
-        r_end = min(n, (c + 1) * CHUNK)
-        skip = 0
-        for r in range(c * CHUNK, r_end):
-            if packets and (r - c * CHUNK) % PACKET == 0:
-                done = _trace_packet(r, r_end, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi,
-                                     L, RA, st_node, SF, out_t, out_prim, out_u, out_v)
-                if done:
-                    skip = r + PACKET
-            if packets and r < skip:
-                continue
+            lane = np.empty(PACKET, np.int64)
+            for q in range(c * per_chunk, min(n_packets, (c + 1) * per_chunk)):
+                _packet_lanes(q, n, width, tiles_x, height, lane)
+                if _trace_packet(lane, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi,
+                                 L, RA, st_node, SF, out_t, out_prim, out_u, out_v):
+                    continue
+                for k in range(PACKET):
+                    r = lane[k]
+                    if r >= 0:
+                        p, t, u, v, cn, ct = _trace(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2],
+                                                     tmin[r], tmax[r], nodes, splits, ltri, lprim, lo, hi,
+                                                     st_node, st_t0, st_t1, False, False, False)
+                        out_prim[r] = p
+                        out_t[r] = t
+                        out_u[r] = u
+                        out_v[r] = v
+            continue
+        for r in range(c * CHUNK, min(n, (c + 1) * CHUNK)):
             p, t, u, v, cn, ct = _trace(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2],
                                          tmin[r], tmax[r], nodes, splits, ltri, lprim, lo, hi,
                                          st_node, st_t0, st_t1, False,
@@ -732,7 +774,7 @@ class KdCpu(RobustMode, Renderer):
                 packets = (self.params["packets"] and not counters
                            and self._n_triangles < MAX_PACKET_PRIMS)
                 _intersect_kernel(rays.origins, rays.directions, rays.tmin, rays.tmax, *self._args(),
-                                  t, prim, u, v, cn, ct, packets)
+                                  t, prim, u, v, cn, ct, packets, int(rays.width))
         return Hits(t, prim, u, v, cn, ct)
 
     def occluded(self, rays: RayBatch) -> np.ndarray:

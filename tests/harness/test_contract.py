@@ -135,3 +135,17 @@ def test_availability_describe_reads_reason_then_fix():
 
 def test_user_error_is_one_line():
     assert str(UserError("a\n  b   c")) == "a b c"
+
+
+def test_raybatch_width_is_a_checked_layout_hint():
+    """``width`` says the rays are a row-major image; it must divide the ray count, survives a
+    copy and is dropped by ``subset`` (the picked rays form no image)."""
+    o = np.zeros((6, 3), np.float32)
+    d = np.tile(np.float32([0, 0, 1]), (6, 1))
+    t0, t1 = np.zeros(6, np.float32), np.ones(6, np.float32)
+    assert RayBatch(o, d, t0, t1).width == 0
+    b = RayBatch(o, d, t0, t1, width=3)
+    assert b.copy().width == 3 and b.subset(slice(0, 3)).width == 0
+    for bad in (4, -1, 2.0, True):
+        with pytest.raises(ValueError, match="RayBatch.width: expected 0 or a positive divisor of the ray count 6"):
+            RayBatch(o, d, t0, t1, width=bad)

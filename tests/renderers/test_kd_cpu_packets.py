@@ -14,7 +14,7 @@ import pytest
 from harness.contract import RayBatch
 from harness.pipeline import primary_rays
 from renderers._kdtree import LEAF
-from renderers.kd_cpu import PACKET, KdCpu
+from renderers.kd_cpu import PACKET, TILE, KdCpu, _packet_lanes
 from scenes import hardcases
 from scenes.library import from_spec
 from scenes.model import Camera, Scene
@@ -62,6 +62,45 @@ def test_kd_packets_equal_single_rays_on_dragon():
     assert_bitwise_equal(primary_rays(scene.camera.with_resolution(128, 128)), packet, single, "dragon")
 
 
+@pytest.mark.parametrize("w,h", [(30, 22), (3, 7), (1, 5), (17, 1), (4, 4), (64, 8)])
+def test_kd_packets_equal_single_rays_in_tiles_with_ragged_edges(blob, w, h):
+    """Camera rays carry their image width, so packets are 4×4 tiles; images whose sides are no
+    multiple of 4 have partial tiles at the right and bottom edges (and a 1- or 3-pixel-wide image
+    has nothing but partial tiles). The same rays without the width hint take linear packets."""
+    packet, single = pair(blob)
+    rays = primary_rays(blob.camera.with_resolution(w, h))
+    assert rays.width == w
+    assert_bitwise_equal(rays, packet, single, f"tiles {w}x{h}")
+    flat = RayBatch(rays.origins, rays.directions, rays.tmin, rays.tmax)
+    assert_bitwise_equal(flat, packet, single, f"linear {w}x{h}")
+
+
+@pytest.mark.parametrize("n,width", [(30 * 22, 30), (21, 3), (5, 1), (17, 17), (1000, 0), (16, 0)])
+def test_kd_packet_lanes_cover_every_ray_once_in_compact_tiles(n, width):
+    """The lane map itself: every ray in exactly one lane; with a width, a packet's rays lie in
+    one TILE×TILE block of the image (what makes them coherent), without one they are PACKET
+    consecutive rays."""
+    assert TILE * TILE == PACKET
+    height = n // width if width else 0
+    tiles_x = (width + TILE - 1) // TILE
+    n_packets = tiles_x * ((height + TILE - 1) // TILE) if width else (n + PACKET - 1) // PACKET
+    lane = np.empty(PACKET, np.int64)
+    seen = []
+    for q in range(n_packets):
+        _packet_lanes(q, n, width, tiles_x, height, lane)
+        rays = lane[lane >= 0]
+        assert rays.size, f"packet {q} is empty"
+        if width:
+            rows, cols = rays // width, rays % width
+            assert rows.max() - rows.min() < TILE and cols.max() - cols.min() < TILE
+            assert rows.min() % TILE == 0 and cols.min() % TILE == 0
+        else:
+            assert np.array_equal(rays, np.arange(q * PACKET, min(n, (q + 1) * PACKET)))
+        seen.append(rays)
+    seen = np.concatenate(seen)
+    assert np.array_equal(np.sort(seen), np.arange(n))
+
+
 def random_rays(n, lo, hi, seed):
     rng = np.random.default_rng(seed)
     o = rng.uniform(lo - 0.3 * (hi - lo), hi + 0.3 * (hi - lo), (n, 3))
@@ -78,7 +117,11 @@ def test_kd_packets_equal_single_rays_on_incoherent_rays(blob):
     packet, single = pair(blob)
     lo, hi = blob.bounds()
     # 1001: the last packet is partial
-    assert_bitwise_equal(random_rays(1001, lo, hi, 3), packet, single, "random")
+    rays = random_rays(1001, lo, hi, 3)
+    assert_bitwise_equal(rays, packet, single, "random")
+    # incoherent rays that claim an image layout (7 × 143): tiles of unrelated rays
+    tiled = RayBatch(rays.origins, rays.directions, rays.tmin, rays.tmax, width=7)
+    assert_bitwise_equal(tiled, packet, single, "random, tiled")
     # coherent packets with a per-lane tmin / tmax cut: lanes leave the packet at different nodes
     rays = primary_rays(blob.camera.with_resolution(64, 64))
     rng = np.random.default_rng(5)

@@ -95,6 +95,9 @@ def make_renderer(name: str, device: str):
     if name == "opencl-kd":
         from renderers.opencl_kd import OpenCLKd
         return OpenCLKd(device=device)
+    if name == "opencl-kd-rows":  # tiles off: one ray per work-item in scanline order
+        from renderers.opencl_kd import OpenCLKd
+        return OpenCLKd(device=device, tiles=False)
     if name == "opencl-kd-median":
         from renderers.opencl_kd import OpenCLKd
         return OpenCLKd(device=device, split="median")
@@ -276,14 +279,15 @@ def main(argv=None) -> int:
             out["rows"].append(row)
             print(f"mitsuba-device @ {s}²: {row['mrays_per_s']:10.2f} Mrays/s ({wall * 1e3:.2f} ms; {desc})", flush=True)
     if "kd-cpu" in hits_512:
-        for name in ("opencl-kd", "opencl-kd-median", "mitsuba"):
+        for name in ("opencl-kd", "opencl-kd-rows", "opencl-kd-median", "mitsuba"):
             if name in hits_512:
                 out["agreement"][f"{name} vs kd-cpu"] = a = agreement(hits_512["kd-cpu"], hits_512[name])
                 print(f"agreement {name} vs kd-cpu @ {agree_size}²: {a}", flush=True)
     by = {(r["renderer"], r["size"]): r["mrays_per_s"] for r in out["rows"]}
     ratios = {}
     for s in sizes:
-        for a, b in (("opencl-kd", "kd-cpu"), ("opencl-kd", "mitsuba"), ("opencl-kd", "opencl")):
+        for a, b in (("opencl-kd", "kd-cpu"), ("opencl-kd", "mitsuba"), ("opencl-kd", "opencl"),
+                     ("opencl-kd", "opencl-kd-rows")):
             if (a, s) in by and (b, s) in by:
                 ratios[f"{a}/{b}@{s}"] = by[(a, s)] / by[(b, s)]
     # Traversal against traversal: opencl-kd's kernel-only time against device-resident Mitsuba.

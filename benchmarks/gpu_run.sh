@@ -2,7 +2,8 @@
 # GPU run of the OpenCL renderers: device facts, then Mrays/s of opencl-kd, opencl (brute force,
 # on a ray subset) and Mitsuba cuda_ad_rgb on the same primary rays of the dragon (202k
 # triangles, default camera) at 512², 1024², 2048², plus kd-cpu at 512² as the agreement
-# reference (opencl-kd vs kd-cpu hit/prim mismatch).
+# reference (opencl-kd vs kd-cpu hit/prim mismatch). opencl-kd-rows is opencl-kd with tiles off
+# (one ray per work-item in scanline order instead of 8x4 pixel tiles per warp).
 #
 #   benchmarks/gpu_run.sh [MESH]        # from the repo root; MESH defaults to the dragon
 #
@@ -44,7 +45,7 @@ for p, d in ocl.all_devices():
 print("auto picks:", ocl.probe_device("auto").describe())
 EOF
 
-renderers=${RENDERERS:-opencl-kd,opencl,mitsuba,kd-cpu}
+renderers=${RENDERERS:-opencl-kd,opencl-kd-rows,opencl,mitsuba,kd-cpu}
 if [ ! -f renderers/mitsuba.py ]; then renderers=${renderers//mitsuba,/}; fi
 json_args=()
 if [ -n "${OUT:-}" ]; then

@@ -208,18 +208,35 @@ int kd_traverse(const float3 o, const float3 d, const float tmin, const float tm
     return best_ref;
 }
 
+// The ray work-item gid traces. width == 0: ray gid. Else the rays are a row-major image of that
+// width (RayBatch.width) whose sides are multiples of TILE_W x TILE_H (the host passes 0
+// otherwise), and each run of TILE_W * TILE_H work-items (one 32-wide warp) takes one
+// TILE_W x TILE_H pixel tile: neighbours on screen walk nearly the same nodes, so a warp
+// diverges less than along a 32-pixel row segment. A bijection on [0, n).
+#ifndef TILE_W
+#define TILE_W 8
+#define TILE_H 4
+#endif
+inline uint ray_of(const uint gid, const uint width) {
+    if (width == 0u) return gid;
+    const uint tile = gid / (TILE_W * TILE_H), k = gid % (TILE_W * TILE_H);
+    const uint tiles_x = width / TILE_W;
+    return ((tile / tiles_x) * TILE_H + k / TILE_W) * width + (tile % tiles_x) * TILE_W + k % TILE_W;
+}
+
 __kernel void intersect_kd(const uint n, __global const float *restrict org, __global const float *restrict dir,
                            __global const float *restrict tmin_a, __global const float *restrict tmax_a,
                            __global const uint2 *restrict nodes, __global const float4 *restrict tris,
                            __global const int *restrict tri_index, const float4 lo, const float4 hi,
+                           const uint width,
                            __global float *t_out, __global int *prim_out,
                            __global float *u_out, __global float *v_out
 #ifdef COUNTERS
                            , __global int *nodes_out, __global int *tris_out
 #endif
 ) {
-    const uint gid = get_global_id(0);
-    if (gid >= n) return;
+    if (get_global_id(0) >= n) return;
+    const uint gid = ray_of(get_global_id(0), width);
     float t = INFINITY, u = 0.0f, v = 0.0f;
     int n_nodes = 0, n_tris = 0;
     const int ref = kd_traverse(vload3(gid, org), vload3(gid, dir), tmin_a[gid], tmax_a[gid],

@@ -28,6 +28,11 @@ Choices and reasons:
   [p0, e1, e2] each), so a leaf's tests read one contiguous run without an indirection;
   ``tri_index`` is read for the final hit and on exact ties in t. Costs ``tri_refs × 48`` bytes of
   device memory (``BuildInfo.extra["device_bytes"]``).
+- Camera rays (``RayBatch.width`` set, both image sides multiples of 8 and 4) are traced in
+  8×4 pixel tiles, one per 32 consecutive work-items (``ray_of`` in the kernel; parameter
+  ``tiles``): a warp's rays are then screen neighbours that walk nearly the same nodes, where a
+  32-pixel row segment spreads wider. The work-item → ray map is a bijection, so answers do not
+  change; shadow rays and other batches keep one ray per work-item in order.
 - Counters (``Hits.nodes``: nodes visited, ``Hits.tris``: triangle tests) exist only in a
   program compiled with ``-D COUNTERS``, used only for ``intersect(rays, counters=True)``.
 - Timing: ``BuildInfo.extra`` has ``tree_build_s`` (host build) and ``upload_s`` (nodes, index,
@@ -44,6 +49,7 @@ Parameters:
     leaf_size : int, default 1 — a node with this many triangles or fewer becomes a leaf.
     traversal_cost, intersection_cost, empty_bonus : float, defaults 1.0, 2.0, 0.5 — SAH cost
         model (ignored by "median"); see renderers/kd_cpu.py.
+    tiles : bool, default True — camera rays in 8×4 pixel tiles per 32 work-items (see above).
     robust : bool, default False — ``-D ROBUST``: the watertight triangle test of opencl.cl on raw
         vertices, root-slab and split-plane intervals widened outward by 2γ₃ (as kd-cpu's robust
         mode) and the leaf early exit shrunk to match; ``capabilities_for`` then declares
@@ -63,6 +69,8 @@ from renderers._opencl import (TRI_KERNEL_FILE, OpenCLRenderer, cl, get_kernel, 
 from renderers._robust import RobustMode
 
 KERNEL_FILE = "opencl_kd.cl"
+# Work-item -> pixel tiles for camera rays (ray_of in the kernel): one 32-wide warp per tile.
+TILE_W, TILE_H = 8, 4
 # Hard cap on the private traversal stack (entries); see the module docstring.
 MAX_STACK = 64
 
@@ -97,6 +105,8 @@ class OpenCLKd(RobustMode, OpenCLRenderer):
                           minimum=0.0, maximum=1.0),
         robust=Param(bool, False, "watertight triangle test and widened slab / split intervals "
                                   "(-D ROBUST): no leaks through shared edges, slower"),
+        tiles=Param(bool, True, f"intersect: each {TILE_W * TILE_H} work-items trace a {TILE_W}x{TILE_H} "
+                                "pixel tile of camera rays (less warp divergence; same hits)"),
     )
 
     def build(self, scene) -> BuildInfo:
@@ -160,6 +170,14 @@ class OpenCLKd(RobustMode, OpenCLRenderer):
     def _scene_args(self) -> list:
         return [self._nodes, self._tris, self._index, self._lo, self._hi]
 
+    def _tile_width(self, rays: RayBatch) -> int:
+        """The width ``ray_of`` tiles by: the image width when ``tiles`` is on and both image
+        sides are multiples of the tile's, else 0 (one ray per work-item in order)."""
+        w = rays.width
+        if not self.params["tiles"] or not w or w % TILE_W or (len(rays) // w) % TILE_H:
+            return 0
+        return int(w)
+
     def intersect(self, rays: RayBatch, counters: bool = False) -> Hits:
         self._require_built()
         n = len(rays)
@@ -172,7 +190,8 @@ class OpenCLKd(RobustMode, OpenCLRenderer):
         if counters:
             outs += [("nodes", np.int32), ("tris", np.int32)]
         prog, _, _ = self._program_for(counters)
-        res = self._run(get_kernel(prog, "intersect_kd"), rays, self._scene_args(), outs)
+        res = self._run(get_kernel(prog, "intersect_kd"), rays,
+                        self._scene_args() + [np.uint32(self._tile_width(rays))], outs)
         if np.any(res[1] == -2):
             raise RuntimeError(f"{self.name}: traversal stack overflow (STACK_SIZE={self._stack}) "
                                f"on {int(np.sum(res[1] == -2))} rays: the tree is deeper than its max_depth")

@@ -333,6 +333,28 @@ def test_explicit_work_group_size_gives_the_same_hits():
     assert np.array_equal(a.intersect(rays).prim, b.intersect(rays).prim)
 
 
+@pytest.mark.parametrize("w,h,tiled", [(64, 32, True), (16, 12, True), (30, 22, False), (8, 3, False)])
+def test_kd_tiles_trace_every_ray_once_with_the_same_hits(w, h, tiled):
+    """Camera rays are traced 8×4 pixel tiles per 32 work-items when both sides allow it (else
+    in order): hits, barycentrics and counters equal the untiled kernel's ray for ray; with a
+    wrong work-item -> ray map, rays would be traced twice and others never (their outputs left
+    as whatever the buffer held)."""
+    from harness.pipeline import primary_rays
+    from scenes.library import from_spec
+
+    scene = from_spec("blob:3000")
+    rays = primary_rays(scene.camera.with_resolution(w, h))
+    a, b = OpenCLKd(device="cpu"), OpenCLKd(device="cpu", tiles=False)
+    a.build(scene)
+    b.build(scene)
+    assert (a._tile_width(rays) == w) is tiled and b._tile_width(rays) == 0
+    for counters in (False, True):
+        x, y = a.intersect(rays, counters=counters), b.intersect(rays, counters=counters)
+        for f in ("t", "prim", "u", "v") + (("nodes", "tris") if counters else ()):
+            assert np.array_equal(getattr(x, f), getattr(y, f)), f
+    assert 0.05 < x.hit.mean() < 0.95
+
+
 def test_last_timing_splits_upload_kernel_download():
     scene = soup(30)
     r = OpenCL(device="cpu")

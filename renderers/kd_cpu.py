@@ -54,10 +54,11 @@ Choices and reasons
   vectorises. A packet whose active lanes disagree on a split's near/far order, or has a lane
   whose origin lies on a split plane, is handed back to the single-ray path whole, so answers
   equal the single-ray ones bit for bit (tests/renderers/test_kd_cpu_packets.py). Dragon, 512²
-  camera rays: 45 node steps and 36 (16-wide) leaf-triangle steps per packet instead of 16 × 20
-  nodes and 16 × 5.8 tests; 1.7–2.2× the rays/s of ``packets=False`` (``benchmarks/bench_kd.py
-  throughput --with-single``: 18.6 vs 9.1 Mrays/s on the quiet 2-core machine, 5.1 vs 2.9
-  when loaded; one thread, CPU time: 0.042 vs 0.095 s). Lane state lives in one flat float32 scratch array with compile-time row offsets (so LLVM proves the lane loops free of
+  camera rays, 16×1 packets: 45 node steps and 36 (16-wide) leaf-triangle steps per packet
+  instead of 16 × 20 nodes and 16 × 5.8 tests. ``benchmarks/bench_kd.py throughput
+  --with-single --with-orders`` (2-core machine, one process): 4×4 tiles 14–16, 16×1 packets
+  11.5–12, single rays 6.6–7.0 Mrays/s (an earlier, quieter day: 16×1 18.6, single 9.1).
+  Lane state lives in one flat float32 scratch array with compile-time row offsets (so LLVM proves the lane loops free of
   aliasing and vectorises them; the best prim id is kept there as float32, exact below 2²⁴
   triangles — above that the single-ray path runs). 16 lanes rather than 8: LLVM fully unrolls
   8-iteration lane loops into scalar code and refuses runtime alias checks for loops shorter

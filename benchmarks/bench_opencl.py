@@ -98,12 +98,18 @@ def make_renderer(name: str, device: str):
     if name == "opencl-kd-rows":  # tiles off: one ray per work-item in scanline order
         from renderers.opencl_kd import OpenCLKd
         return OpenCLKd(device=device, tiles=False)
+    if name == "opencl-kd-1ray":  # the one-ray kernel where auto would pick packets (CPU devices)
+        from renderers.opencl_kd import OpenCLKd
+        return OpenCLKd(device=device, packets="off")
     if name == "opencl-kd-median":
         from renderers.opencl_kd import OpenCLKd
         return OpenCLKd(device=device, split="median")
     if name == "kd-cpu":
         from renderers.kd_cpu import KdCpu
         return KdCpu()
+    if name == "kd-cpu-1ray":  # kd-cpu's single-ray path: one ray at a time, as a work-item is
+        from renderers.kd_cpu import KdCpu
+        return KdCpu(packets=False)
     if name == "mitsuba":
         from renderers.mitsuba import Mitsuba
         return Mitsuba(variant="cuda_ad_rgb" if device in ("gpu", "auto") else "llvm_ad_rgb")
@@ -204,7 +210,7 @@ def main(argv=None) -> int:
         print(f"{name}: build {build_wall:.2f} s (compile {b.get('compile_s')}, upload {ex.get('upload_s')}, "
               f"depth {b.get('max_depth')}, nodes {b.get('nodes')}) on {ex.get('device', ex.get('variant', 'cpu'))}",
               flush=True)
-        for s in (cpu_sizes if name in ("kd-cpu", "embree") else sizes):
+        for s in (cpu_sizes if name in ("kd-cpu", "kd-cpu-1ray", "embree") else sizes):
             rays = rays_by_size[s]
             subset = False
             if name == "opencl" and len(rays) > args.brute_rays:
@@ -279,7 +285,7 @@ def main(argv=None) -> int:
             out["rows"].append(row)
             print(f"mitsuba-device @ {s}²: {row['mrays_per_s']:10.2f} Mrays/s ({wall * 1e3:.2f} ms; {desc})", flush=True)
     if "kd-cpu" in hits_512:
-        for name in ("opencl-kd", "opencl-kd-rows", "opencl-kd-median", "mitsuba"):
+        for name in ("opencl-kd", "opencl-kd-rows", "opencl-kd-1ray", "opencl-kd-median", "mitsuba"):
             if name in hits_512:
                 out["agreement"][f"{name} vs kd-cpu"] = a = agreement(hits_512["kd-cpu"], hits_512[name])
                 print(f"agreement {name} vs kd-cpu @ {agree_size}²: {a}", flush=True)
@@ -287,7 +293,8 @@ def main(argv=None) -> int:
     ratios = {}
     for s in sizes:
         for a, b in (("opencl-kd", "kd-cpu"), ("opencl-kd", "mitsuba"), ("opencl-kd", "opencl"),
-                     ("opencl-kd", "opencl-kd-rows")):
+                     ("opencl-kd", "opencl-kd-rows"), ("opencl-kd", "opencl-kd-1ray"),
+                     ("opencl-kd", "kd-cpu-1ray")):
             if (a, s) in by and (b, s) in by:
                 ratios[f"{a}/{b}@{s}"] = by[(a, s)] / by[(b, s)]
     # Traversal against traversal: opencl-kd's kernel-only time against device-resident Mitsuba.

@@ -459,10 +459,12 @@ class OpenCLRenderer(Renderer):
         pad = self._local or _PAD
         return -(-n // pad) * pad
 
-    def _run(self, kernel: cl.Kernel, rays: RayBatch, scene_args: list, outputs: list[tuple[str, np.dtype]]):
+    def _run(self, kernel: cl.Kernel, rays: RayBatch, scene_args: list, outputs: list[tuple[str, np.dtype]],
+             work_items: int | None = None):
         """Upload ``rays``, run ``kernel`` over them, download ``outputs``; fill ``last_timing``.
 
         Kernel arguments: (uint n, origins, directions, tmin, tmax, *scene_args, *outputs).
+        ``work_items``: the launch size when it is not one work-item per ray (packets).
         Returns the downloaded output arrays in ``outputs`` order.
         """
         n = len(rays)
@@ -478,7 +480,7 @@ class OpenCLRenderer(Renderer):
         cl.wait_for_events(evs)
         t1 = time.perf_counter()
         kernel.set_args(np.uint32(n), *bufs, *scene_args, *out_bufs)
-        ev = cl.enqueue_nd_range_kernel(q, kernel, (self._global_size(n),),
+        ev = cl.enqueue_nd_range_kernel(q, kernel, (self._global_size(n if work_items is None else work_items),),
                                         None if self._local is None else (self._local,))
         ev.wait()
         t2 = time.perf_counter()

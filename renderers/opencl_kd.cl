@@ -265,3 +265,193 @@ __kernel void occluded_kd(const uint n, __global const float *restrict org, __gl
                                 nodes, tris, tri_index, lo.xyz, hi.xyz, 1, &t, &u, &v, &n_nodes, &n_tris);
     occ_out[gid] = ref >= 0 ? 1 : (ref == -2 ? 2 : 0);
 }
+
+#ifdef PACKETS
+// ---------------------------------------------------------------------------------------------
+// CPU packet kernel (-D PACKETS; parameter `packets`, on by default for CPU devices): one
+// work-item traces 16 rays together in float16 vectors, which PoCL maps onto the CPU's SIMD
+// registers (it does not vectorise the divergent one-ray-per-work-item kernel across
+// work-items). The same algorithm, operation for operation, as kd-cpu's _trace_packet
+// (renderers/kd_cpu.py, where the reasons are written down): lanes keep their own intervals, the
+// packet visits a node if any lane does, a leaf's triangles are tested against all 16 lanes,
+// and a packet whose active lanes disagree on a split's near / far order (or has an origin on a
+// split plane) is traced lane by lane with kd_traverse instead. Packets are 4 x 4 pixel tiles
+// of camera rays (width > 0, ragged at the right and bottom edges), else 16 consecutive rays.
+#define PK_TILE 4
+
+// 1: done, hits in *bt.. ; 0: lanes disagree (nothing decided); -2: stack overflow.
+int kd_packet(const int *lane, __global const float *restrict org, __global const float *restrict dir,
+              __global const float *restrict tmin_a, __global const float *restrict tmax_a,
+              __global const uint2 *restrict nodes, __global const float4 *restrict tris,
+              __global const int *restrict tri_index, const float3 lo, const float3 hi,
+              float16 *bt_out, float16 *bu_out, float16 *bv_out, int16 *bp_out) {
+    float a_o[3][16], a_d[3][16], a_i[3][16], a_t0[16], a_t1[16], a_tmin[16], a_bt[16];
+    int alive = 0;
+    for (int k = 0; k < 16; ++k) {
+        float t0 = INFINITY, t1 = -INFINITY, bt0 = 0.0f, tmn = 0.0f;
+        const int r = lane[k];
+        for (int a = 0; a < 3; ++a) { a_o[a][k] = 0.0f; a_d[a][k] = 0.0f; a_i[a][k] = 0.0f; }
+        if (r >= 0) {
+            int ok = 1;
+            t0 = tmin_a[r];
+            t1 = tmax_a[r];
+            tmn = t0;
+            bt0 = t1;
+            for (int a = 0; a < 3; ++a) {
+                const float oa = org[3 * r + a], da = dir[3 * r + a], inv = 1.0f / da;
+                const float la = a == 0 ? lo.x : (a == 1 ? lo.y : lo.z);
+                const float ha = a == 0 ? hi.x : (a == 1 ? hi.y : hi.z);
+                a_o[a][k] = oa; a_d[a][k] = da; a_i[a][k] = inv;
+                if (da == 0.0f) {
+                    if (oa < la || oa > ha) ok = 0;
+                } else {
+                    float ta = (la - oa) * inv, tb = (ha - oa) * inv;
+                    if (ta > tb) { const float tc = ta; ta = tb; tb = tc; }
+                    tb = tb * KD_FAR_WIDEN;
+                    if (ta > t0) t0 = ta;
+                    if (tb < t1) t1 = tb;
+                }
+            }
+            if (!ok || !(t0 <= t1)) { t0 = INFINITY; t1 = -INFINITY; } else ++alive;
+        }
+        a_t0[k] = t0; a_t1[k] = t1; a_tmin[k] = tmn; a_bt[k] = bt0;
+    }
+    const float16 ox = vload16(0, a_o[0]), oy = vload16(0, a_o[1]), oz = vload16(0, a_o[2]);
+    const float16 dx = vload16(0, a_d[0]), dy = vload16(0, a_d[1]), dz = vload16(0, a_d[2]);
+    const float16 ix = vload16(0, a_i[0]), iy = vload16(0, a_i[1]), iz = vload16(0, a_i[2]);
+    const float16 tmn = vload16(0, a_tmin);
+    float16 t0 = vload16(0, a_t0), t1 = vload16(0, a_t1), bt = vload16(0, a_bt);
+    float16 bu = (float16)(0.0f), bv = (float16)(0.0f);
+    int16 bp = (int16)(-1);
+    const float16 PINF = (float16)(INFINITY), NINF = (float16)(-INFINITY);
+    uint st_node[STACK_SIZE];
+    float16 st_a[STACK_SIZE], st_b[STACK_SIZE], st_c[STACK_SIZE];
+    uint node = 0;
+    int sp = alive ? 0 : -1;   // -1: straight to the output
+    while (sp >= 0) {
+        const uint2 nd = nodes[node];
+        const uint ax = nd.y & 3u;
+        if (ax != KD_LEAF) {
+            const float s = as_float(nd.x);
+            const float16 oa = ax == 0u ? ox : (ax == 1u ? oy : oz);
+            const float16 ia = ax == 0u ? ix : (ax == 1u ? iy : iz);
+            const float16 tp = (s - oa) * ia;
+            const float16 c = select(PINF, tp, tp > 0.0f);
+            const float16 nt1 = select(t1, c, c < t1);    // min(t1, c)
+            const float16 ft0 = select(t0, c, c > t0);    // max(t0, c)
+            const int16 act = t0 <= t1;
+            const int any_lt = any(act & (oa < s)), any_ge = any(act & (oa >= s));
+            if (any(act & (oa == s)) || (any_lt && any_ge)) return 0;
+            const int any_near = any(t0 <= nt1), any_far = any(ft0 <= t1);
+            const uint below = node + 1u, above = nd.y >> 2;
+            const uint first = any_lt ? below : above, second = any_lt ? above : below;
+            if (any_near) {
+                if (any_far) {
+                    if (sp >= STACK_SIZE) return -2;
+                    st_node[sp] = second;
+                    st_a[sp] = ft0;
+                    st_b[sp] = t1;
+                    st_c[sp] = select(NINF, c, c >= t0);   // pruning bound (-inf: never)
+                    ++sp;
+                }
+                t1 = nt1;
+                node = first;
+            } else {
+                t0 = ft0;   // far child only: every active lane descends straight into it
+                node = second;
+            }
+            continue;
+        }
+        const int16 act = t0 <= t1;
+        const uint start = nd.x, count = nd.y >> 2;
+        for (uint j = start; j < start + count; ++j) {
+            const float4 p0 = tris[3 * j], e1 = tris[3 * j + 1], e2 = tris[3 * j + 2];
+            const int p = tri_index[j];
+            const float16 px = dy * e2.z - dz * e2.y;
+            const float16 py = dz * e2.x - dx * e2.z;
+            const float16 pz = dx * e2.y - dy * e2.x;
+            const float16 det = e1.x * px + e1.y * py + e1.z * pz;
+            const int16 nonzero = det != 0.0f;
+            const float16 inv = 1.0f / select((float16)(1.0f), det, nonzero);
+            const float16 tx = ox - p0.x, ty = oy - p0.y, tz = oz - p0.z;
+            const float16 u = (tx * px + ty * py + tz * pz) * inv;
+            const float16 qx = ty * e1.z - tz * e1.y;
+            const float16 qy = tz * e1.x - tx * e1.z;
+            const float16 qz = tx * e1.y - ty * e1.x;
+            const float16 v = (dx * qx + dy * qy + dz * qz) * inv;
+            const float16 t = (e2.x * qx + e2.y * qy + e2.z * qz) * inv;
+            const int16 upd = act & nonzero & (u >= 0.0f) & (u <= 1.0f) & (v >= 0.0f) & (u + v <= 1.0f)
+                              & (t >= tmn) & (t <= bt) & ((bp < 0) | (t < bt) | ((int16)(p) < bp));
+            bt = select(bt, t, upd);
+            bu = select(bu, u, upd);
+            bv = select(bv, v, upd);
+            bp = select(bp, (int16)(p), upd);
+        }
+        // pop; a lane skips the entry where the single-ray path would
+        while (1) {
+            if (sp == 0) { sp = -1; break; }
+            --sp;
+            const float16 a = st_a[sp], b = st_b[sp];
+            const int16 prune = (bp >= 0) & (bt < st_c[sp]);
+            t0 = select(a, PINF, prune);
+            t1 = select(b, NINF, prune);
+            if (any(~prune & (a <= b))) { node = st_node[sp]; break; }
+        }
+    }
+    *bt_out = bt; *bu_out = bu; *bv_out = bv; *bp_out = bp;
+    return 1;
+}
+
+__kernel void intersect_kd_packet(const uint n, __global const float *restrict org, __global const float *restrict dir,
+                                  __global const float *restrict tmin_a, __global const float *restrict tmax_a,
+                                  __global const uint2 *restrict nodes, __global const float4 *restrict tris,
+                                  __global const int *restrict tri_index, const float4 lo, const float4 hi,
+                                  const uint width, const uint n_packets,
+                                  __global float *t_out, __global int *prim_out,
+                                  __global float *u_out, __global float *v_out) {
+    const uint q = get_global_id(0);
+    if (q >= n_packets) return;
+    int lane[16];
+    if (width == 0u) {
+        for (int k = 0; k < 16; ++k) lane[k] = q * 16u + k < n ? (int)(q * 16u + k) : -1;
+    } else {
+        const uint height = n / width, tiles_x = (width + PK_TILE - 1) / PK_TILE;
+        const uint row0 = (q / tiles_x) * PK_TILE, col0 = (q % tiles_x) * PK_TILE;
+        for (int k = 0; k < 16; ++k) {
+            const uint row = row0 + k / PK_TILE, col = col0 + k % PK_TILE;
+            lane[k] = (row < height && col < width) ? (int)(row * width + col) : -1;
+        }
+    }
+    float16 bt, bu, bv;
+    int16 bp;
+    const int res = kd_packet(lane, org, dir, tmin_a, tmax_a, nodes, tris, tri_index, lo.xyz, hi.xyz,
+                              &bt, &bu, &bv, &bp);
+    float a_t[16], a_u[16], a_v[16];
+    int a_p[16];
+    if (res == 1) {
+        vstore16(bt, 0, a_t); vstore16(bu, 0, a_u); vstore16(bv, 0, a_v); vstore16(bp, 0, a_p);
+    }
+    for (int k = 0; k < 16; ++k) {
+        const int r = lane[k];
+        if (r < 0) continue;
+        if (res == 1) {
+            const int hit = a_p[k] >= 0;
+            t_out[r] = hit ? a_t[k] : INFINITY;
+            prim_out[r] = hit ? a_p[k] : -1;
+            u_out[r] = hit ? a_u[k] : 0.0f;
+            v_out[r] = hit ? a_v[k] : 0.0f;
+        } else if (res == -2) {
+            prim_out[r] = -2;   // stack overflow: the host raises
+        } else {
+            float t = INFINITY, u = 0.0f, v = 0.0f;
+            int n_nodes = 0, n_tris = 0;
+            const int ref = kd_traverse(vload3(r, org), vload3(r, dir), tmin_a[r], tmax_a[r],
+                                        nodes, tris, tri_index, lo.xyz, hi.xyz, 0, &t, &u, &v, &n_nodes, &n_tris);
+            t_out[r] = ref >= 0 ? t : INFINITY;
+            prim_out[r] = ref >= 0 ? tri_index[ref] : ref;
+            u_out[r] = ref >= 0 ? u : 0.0f;
+            v_out[r] = ref >= 0 ? v : 0.0f;
+        }
+    }
+}
+#endif  // PACKETS

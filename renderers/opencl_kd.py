@@ -28,6 +28,14 @@ Choices and reasons:
   [p0, e1, e2] each), so a leaf's tests read one contiguous run without an indirection;
   ``tri_index`` is read for the final hit and on exact ties in t. Costs ``tri_refs × 48`` bytes of
   device memory (``BuildInfo.extra["device_bytes"]``).
+- **CPU packets** (``packets``: auto = on for CPU devices): PoCL runs the one-ray kernel one
+  work-item at a time per core (a divergent traversal loop does not vectorise across
+  work-items), so on a CPU one work-item traces 16 rays in ``float16`` vectors instead
+  (``intersect_kd_packet``, ``-D PACKETS``): kd-cpu's packet algorithm operation for operation,
+  4×4 pixel tiles of camera rays, lane-by-lane ``kd_traverse`` where lanes disagree. Same hits
+  bit for bit as the one-ray kernel (and as kd-cpu). Dragon 512² on PoCL (2 cores): kernel
+  13.8 vs 7.5 Mrays/s, end to end 9.6 vs 6.6. Not used for counters or robust mode, nor by
+  default on GPUs, where a work-item per ray is the right shape.
 - Camera rays (``RayBatch.width`` set, both image sides multiples of 8 and 4) are traced in
   8×4 pixel tiles, one per 32 consecutive work-items (``ray_of`` in the kernel; parameter
   ``tiles``): a warp's rays are then screen neighbours that walk nearly the same nodes, where a
@@ -49,7 +57,10 @@ Parameters:
     leaf_size : int, default 1 — a node with this many triangles or fewer becomes a leaf.
     traversal_cost, intersection_cost, empty_bonus : float, defaults 1.0, 2.0, 0.5 — SAH cost
         model (ignored by "median"); see renderers/kd_cpu.py.
-    tiles : bool, default True — camera rays in 8×4 pixel tiles per 32 work-items (see above).
+    packets : str, default "auto" — "on", "off", or "auto" (on for CPU devices): the 16-ray
+        packet kernel for ``intersect`` (see CPU packets above).
+    tiles : bool, default True — camera rays in 8×4 pixel tiles per 32 work-items (see above;
+        one-ray kernel).
     robust : bool, default False — ``-D ROBUST``: the watertight triangle test of opencl.cl on raw
         vertices, root-slab and split-plane intervals widened outward by 2γ₃ (as kd-cpu's robust
         mode) and the leaf early exit shrunk to match; ``capabilities_for`` then declares
@@ -71,6 +82,8 @@ from renderers._robust import RobustMode
 KERNEL_FILE = "opencl_kd.cl"
 # Work-item -> pixel tiles for camera rays (ray_of in the kernel): one 32-wide warp per tile.
 TILE_W, TILE_H = 8, 4
+# The CPU packet kernel (-D PACKETS): PK_LANES rays per work-item, PK_TILE x PK_TILE pixel tiles.
+PK_LANES, PK_TILE = 16, 4
 # Hard cap on the private traversal stack (entries); see the module docstring.
 MAX_STACK = 64
 
@@ -92,6 +105,8 @@ def stack_size_for(max_depth: int, renderer: str = "opencl-kd") -> int:
 class OpenCLKd(RobustMode, OpenCLRenderer):
     __doc__ = __doc__  # the module docstring: `raybench renderers -v` prints it
     name = "opencl-kd"
+    # The one-ray kernel (what a GPU runs) is checked on PoCL too, not only the CPU packet kernel.
+    CONFORMANCE_VARIANTS = [{}, {"packets": "off"}, {"robust": True}]
     PARAMS = dict(
         OpenCLRenderer.COMMON_PARAMS,
         # The same parameters, ranges and defaults as kd-cpu: both use one builder.
@@ -105,6 +120,9 @@ class OpenCLKd(RobustMode, OpenCLRenderer):
                           minimum=0.0, maximum=1.0),
         robust=Param(bool, False, "watertight triangle test and widened slab / split intervals "
                                   "(-D ROBUST): no leaks through shared edges, slower"),
+        packets=Param(str, "auto", "intersect: one work-item traces 16 rays in float16 vectors (-D PACKETS; "
+                                   "same hits); auto = on for CPU devices, off for GPUs",
+                      choices=("auto", "on", "off")),
         tiles=Param(bool, True, f"intersect: each {TILE_W * TILE_H} work-items trace a {TILE_W}x{TILE_H} "
                                 "pixel tile of camera rays (less warp divergence; same hits)"),
     )
@@ -158,10 +176,12 @@ class OpenCLKd(RobustMode, OpenCLRenderer):
             max_depth=int(tree.max_depth), mean_leaf_tris=float(tree.mean_leaf_tris),
             tri_refs=int(tree.tri_refs), compile_s=compile_s, extra=info)
 
-    def _program_for(self, counters: bool):
+    def _program_for(self, counters: bool, packets: bool = False):
         defines = {"RAYBENCH_TRIANGLE_ONLY": 1, "STACK_SIZE": self._stack}
         if counters:
             defines["COUNTERS"] = 1
+        if packets:
+            defines["PACKETS"] = 1
         if self.params["robust"]:
             defines["ROBUST"] = 1
         source = kernel_source(TRI_KERNEL_FILE) + "\n" + kernel_source(KERNEL_FILE)
@@ -169,6 +189,14 @@ class OpenCLKd(RobustMode, OpenCLRenderer):
 
     def _scene_args(self) -> list:
         return [self._nodes, self._tris, self._index, self._lo, self._hi]
+
+    def _use_packets(self, counters: bool) -> bool:
+        """The packet kernel: ``packets`` on, or auto on a CPU device; never for counters (they
+        are per ray, from the one-ray kernel) or robust mode."""
+        mode = self.params["packets"]
+        if counters or self.params["robust"] or mode == "off":
+            return False
+        return mode == "on" or not self._is_gpu
 
     def _tile_width(self, rays: RayBatch) -> int:
         """The width ``ray_of`` tiles by: the image width when ``tiles`` is on and both image
@@ -189,9 +217,17 @@ class OpenCLKd(RobustMode, OpenCLRenderer):
         outs = [("t", np.float32), ("prim", np.int32), ("u", np.float32), ("v", np.float32)]
         if counters:
             outs += [("nodes", np.int32), ("tris", np.int32)]
-        prog, _, _ = self._program_for(counters)
-        res = self._run(get_kernel(prog, "intersect_kd"), rays,
-                        self._scene_args() + [np.uint32(self._tile_width(rays))], outs)
+        if self._use_packets(counters):
+            w = int(rays.width)
+            n_packets = (-(-w // PK_TILE) * -(-(n // w) // PK_TILE)) if w else -(-n // PK_LANES)
+            prog, _, _ = self._program_for(False, packets=True)
+            res = self._run(get_kernel(prog, "intersect_kd_packet"), rays,
+                            self._scene_args() + [np.uint32(w), np.uint32(n_packets)], outs,
+                            work_items=n_packets)
+        else:
+            prog, _, _ = self._program_for(counters)
+            res = self._run(get_kernel(prog, "intersect_kd"), rays,
+                            self._scene_args() + [np.uint32(self._tile_width(rays))], outs)
         if np.any(res[1] == -2):
             raise RuntimeError(f"{self.name}: traversal stack overflow (STACK_SIZE={self._stack}) "
                                f"on {int(np.sum(res[1] == -2))} rays: the tree is deeper than its max_depth")

@@ -344,7 +344,8 @@ def test_kd_tiles_trace_every_ray_once_with_the_same_hits(w, h, tiled):
 
     scene = from_spec("blob:3000")
     rays = primary_rays(scene.camera.with_resolution(w, h))
-    a, b = OpenCLKd(device="cpu"), OpenCLKd(device="cpu", tiles=False)
+    # the one-ray kernel (the GPU's); on a CPU device the default is the packet kernel
+    a, b = OpenCLKd(device="cpu", packets="off"), OpenCLKd(device="cpu", packets="off", tiles=False)
     a.build(scene)
     b.build(scene)
     assert (a._tile_width(rays) == w) is tiled and b._tile_width(rays) == 0
@@ -353,6 +354,42 @@ def test_kd_tiles_trace_every_ray_once_with_the_same_hits(w, h, tiled):
         for f in ("t", "prim", "u", "v") + (("nodes", "tris") if counters else ()):
             assert np.array_equal(getattr(x, f), getattr(y, f)), f
     assert 0.05 < x.hit.mean() < 0.95
+
+
+def _assert_same_hits(x, y, label):
+    for f in ("t", "prim", "u", "v"):
+        a, b = getattr(x, f), getattr(y, f)
+        bad = np.flatnonzero(a != b) if f == "prim" else np.flatnonzero(a.view(np.uint32) != b.view(np.uint32))
+        assert bad.size == 0, f"{label}: {f} differs on {bad.size} rays (first {bad[0]}: {a[bad[0]]} vs {b[bad[0]]})"
+
+
+def test_kd_packets_are_on_for_cpu_devices_and_match_the_one_ray_kernel_bit_for_bit():
+    """The CPU packet kernel (-D PACKETS, 16 rays a work-item in float16) against the one-ray
+    kernel: coherent camera rays in 4×4 tiles (ragged edges too) and without the width hint,
+    incoherent random rays with zero direction components and origins on or in split planes
+    (packets that fall back lane by lane), and tmin / tmax cuts."""
+    from harness.pipeline import primary_rays
+    from scenes.library import from_spec
+
+    scene = from_spec("blob:5000")
+    auto, off = OpenCLKd(device="cpu"), OpenCLKd(device="cpu", packets="off")
+    auto.build(scene)
+    off.build(scene)
+    assert auto._use_packets(False) and not auto._use_packets(True) and not off._use_packets(False)
+    for w, h in ((64, 48), (30, 22), (3, 7)):
+        rays = primary_rays(scene.camera.with_resolution(w, h))
+        flat = RayBatch(rays.origins, rays.directions, rays.tmin, rays.tmax)
+        ref = off.intersect(rays)
+        _assert_same_hits(auto.intersect(rays), ref, f"tiles {w}x{h}")
+        _assert_same_hits(auto.intersect(flat), ref, f"linear {w}x{h}")
+    assert 0.05 < ref.hit.mean() < 0.95
+    hard = hard_rays(scene, build_kdtree(scene.vertices, scene.faces), 1001)
+    _assert_same_hits(auto.intersect(hard), off.intersect(hard), "hard rays")
+    rng = np.random.default_rng(3)
+    rays = primary_rays(scene.camera.with_resolution(40, 40))
+    cut = RayBatch.make(rays.origins, rays.directions, rng.random(len(rays)) * 2.0,
+                        np.where(rng.random(len(rays)) < 0.5, rng.random(len(rays)) * 4.0 + 2.0, np.inf))
+    _assert_same_hits(auto.intersect(cut), off.intersect(cut), "tmin/tmax cuts")
 
 
 def test_last_timing_splits_upload_kernel_download():

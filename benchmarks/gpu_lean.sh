@@ -20,7 +20,8 @@ TOTAL=${TOTAL:-330}
 python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --target /tmp/site .whl/*.whl || exit 1
 export PYTHONPATH=/tmp/site PATH=/tmp/site/bin:$PATH PYTHONUNBUFFERED=1
 mkdir -p ../shared/meshes && cp -n .gpu/*.ply.gz ../shared/meshes/ 2>/dev/null
-echo "commit $(git rev-parse --short HEAD 2>/dev/null || cat COMMIT 2>/dev/null || echo unknown)"
+# a snapshot's COMMIT file first: inside a carried folder, git answers for the enclosing checkout
+echo "commit $(cat COMMIT 2>/dev/null || git rev-parse --short HEAD 2>/dev/null || echo unknown)"
 nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv
 raybench renderers
 SIZES=${SIZES:-512,1024,2048} CPU_SIZES=${CPU_SIZES:-512} WG_SWEEP=${WG_SWEEP:-64,128} \

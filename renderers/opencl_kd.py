@@ -33,9 +33,11 @@ Choices and reasons:
   work-items), so on a CPU one work-item traces 16 rays in ``float16`` vectors instead
   (``intersect_kd_packet``, ``-D PACKETS``): kd-cpu's packet algorithm operation for operation,
   4×4 pixel tiles of camera rays, lane-by-lane ``kd_traverse`` where lanes disagree. Same hits
-  bit for bit as the one-ray kernel (and as kd-cpu). Dragon 512² on PoCL (2 cores): kernel
-  13.8 vs 7.5 Mrays/s, end to end 9.6 vs 6.6. Not used for counters or robust mode, nor by
-  default on GPUs, where a work-item per ray is the right shape.
+  bit for bit as the one-ray kernel (and as kd-cpu). Dragon 512² on PoCL (2 cores,
+  ``benchmarks/bench_opencl.py --device cpu``): kernel 14.0 / 11.8 vs 7.9 / 7.2 Mrays/s, end
+  to end 11.9 / 10.2 vs 7.1 / 6.5 (two runs), 0.58–0.59× kd-cpu. Not used for counters or
+  robust mode, nor by default on GPUs, where a work-item per ray is the right shape: forced on
+  an H100 it gave the same hits 5.6–5.9× slower (reports/gpu/GPU_RUN.md).
 - Camera rays (``RayBatch.width`` set, both image sides multiples of 8 and 4) are traced in
   8×4 pixel tiles, one per 32 consecutive work-items (``ray_of`` in the kernel; parameter
   ``tiles``): a warp's rays are then screen neighbours that walk nearly the same nodes, where a

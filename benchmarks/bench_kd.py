@@ -161,7 +161,7 @@ def bench_throughput(args, out):
         # rays permuted into 4x4 tiles (its answer per ray does not depend on the order)
         linear = RayBatch(rays.origins, rays.directions, rays.tmin, rays.tmax)
         calls["kd-cpu 16x1"] = lambda r=renderers["kd-cpu sah"]: r.intersect(linear)
-        if trace_mi is not None:
+        if trace_mi is not None and cam.width % 4 == 0 and cam.height % 4 == 0:
             calls["mitsuba 4x4"] = mitsuba_tracer(scene, rays.subset(tile_order(cam.width, cam.height)))[0]
     if trace_mi is not None:
         ref = renderers["kd-cpu sah"].intersect(rays)

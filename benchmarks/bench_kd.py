@@ -92,16 +92,11 @@ def mitsuba_tracer(scene, rays, variant="llvm_ad_rgb"):
 
     Also used by benchmarks/bench_opencl.py with ``variant="cuda_ad_rgb"``."""
     try:
-        if variant.startswith("llvm"):
-            from renderers import _llvm
+        # the renderer's own import: libLLVM located, Dr.Jit's kernel cache under raybench's
+        # cache folder (DRJIT_CACHE_DIR is read once, at drjit's import), variant selected
+        from renderers.mitsuba import _import_mitsuba
 
-            look = _llvm.find_libllvm()
-            if getattr(look, "path", None):
-                os.environ.setdefault(_llvm.ENV, look.path)
-        import drjit as dr
-        import mitsuba as mi
-
-        mi.set_variant(variant)
+        dr, mi = _import_mitsuba(variant)
     except Exception as exc:  # noqa: BLE001 - report why Mitsuba is absent, keep benchmarking
         return None, f"mitsuba unavailable: {exc}"
     mesh = mi.Mesh("m", vertex_count=len(scene.vertices), face_count=scene.n_triangles,

@@ -568,6 +568,24 @@ def _packet_lanes(q, n, width, tiles_x, height, lane):
             lane[k] = row * width + col if (row < height and col < width) else -1
 
 
+@nb.njit(inline="always", error_model="numpy", cache=True)
+def _trace_into(r, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, st_node, st_t0, st_t1,
+                out_t, out_prim, out_u, out_v, out_nodes, out_tris, robust):
+    """Closest hit of ray ``r`` with ``_trace``, written to the outputs (counters where they are
+    arrays, not None): the one-ray step of every intersect kernel."""
+    p, t, u, v, cn, ct = _trace(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2],
+                                 tmin[r], tmax[r], nodes, splits, ltri, lprim, lo, hi,
+                                 st_node, st_t0, st_t1, False, out_nodes is not None, robust)
+    out_prim[r] = p
+    out_t[r] = t
+    out_u[r] = u
+    out_v[r] = v
+    if out_nodes is not None:
+        out_nodes[r] = cn
+    if out_tris is not None:
+        out_tris[r] = ct
+
+
 @nb.njit(parallel=True, error_model="numpy", cache=True)
 def _intersect_kernel(o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, stack_size, nt,
                       out_t, out_prim, out_u, out_v, out_nodes, out_tris, packets, width):
@@ -603,29 +621,14 @@ def _intersect_kernel(o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, stac
                                  L, RA, st_node, SF, out_t, out_prim, out_u, out_v):
                     continue
                 for k in range(PACKET):
-                    r = lane[k]
-                    if r >= 0:
-                        p, t, u, v, cn, ct = _trace(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2],
-                                                     tmin[r], tmax[r], nodes, splits, ltri, lprim, lo, hi,
-                                                     st_node, st_t0, st_t1, False, False, False)
-                        out_prim[r] = p
-                        out_t[r] = t
-                        out_u[r] = u
-                        out_v[r] = v
+                    if lane[k] >= 0:
+                        _trace_into(lane[k], o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi,
+                                    st_node, st_t0, st_t1, out_t, out_prim, out_u, out_v,
+                                    out_nodes, out_tris, False)
             continue
         for r in range(c * CHUNK, min(n, (c + 1) * CHUNK)):
-            p, t, u, v, cn, ct = _trace(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2],
-                                         tmin[r], tmax[r], nodes, splits, ltri, lprim, lo, hi,
-                                         st_node, st_t0, st_t1, False,
-                                         out_nodes is not None, False)
-            out_prim[r] = p
-            out_t[r] = t
-            out_u[r] = u
-            out_v[r] = v
-            if out_nodes is not None:
-                out_nodes[r] = cn
-            if out_tris is not None:
-                out_tris[r] = ct
+            _trace_into(r, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, st_node, st_t0, st_t1,
+                        out_t, out_prim, out_u, out_v, out_nodes, out_tris, False)
 
 
 @nb.njit(parallel=True, error_model="numpy", cache=True)
@@ -662,18 +665,8 @@ def _intersect_kernel_wt(o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, s
         st_t0 = np.empty(stack_size, np.float32)
         st_t1 = np.empty(stack_size, np.float32)
         for r in range(c * CHUNK, min(n, (c + 1) * CHUNK)):
-            p, t, u, v, cn, ct = _trace(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2],
-                                         tmin[r], tmax[r], nodes, splits, ltri, lprim, lo, hi,
-                                         st_node, st_t0, st_t1, False,
-                                         out_nodes is not None, True)
-            out_prim[r] = p
-            out_t[r] = t
-            out_u[r] = u
-            out_v[r] = v
-            if out_nodes is not None:
-                out_nodes[r] = cn
-            if out_tris is not None:
-                out_tris[r] = ct
+            _trace_into(r, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, st_node, st_t0, st_t1,
+                        out_t, out_prim, out_u, out_v, out_nodes, out_tris, True)
 
 
 @nb.njit(parallel=True, error_model="numpy", cache=True)

@@ -229,6 +229,18 @@ def _assert_same_hits(renderer: Renderer, a: Hits, b: Hits, what: str, fix: str)
                         f"t={a.t[i]} prim={a.prim[i]} vs t={b.t[i]} prim={b.prim[i]}). {fix}")
 
 
+def assert_hits_bitwise_equal(a: Hits, b: Hits, label: str = "") -> None:
+    """t, prim, u, v equal bit for bit (float32 compared as uint32, so -0.0 and +0.0 differ):
+    for two code paths of one renderer that must give identical answers (packets and single
+    rays, the packet and one-ray OpenCL kernels), stricter than ``_assert_same_hits``."""
+    for name in ("t", "prim", "u", "v"):
+        x, y = getattr(a, name), getattr(b, name)
+        diff = np.flatnonzero(x.view(np.uint32) != y.view(np.uint32)) if x.dtype == np.float32 \
+            else np.flatnonzero(x != y)
+        assert diff.size == 0, (f"{label}: {name} differs on {diff.size} of {len(x)} rays "
+                                f"(first: ray {diff[0]}: {x[diff[0]]} vs {y[diff[0]]})")
+
+
 def _compare_with_oracle(renderer: Renderer, scene: Scene, rays: RayBatch, ref: Hits, hits: Hits,
                          label: str) -> None:
     n = len(rays)

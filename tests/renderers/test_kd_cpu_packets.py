@@ -16,6 +16,7 @@ from harness.pipeline import primary_rays
 from renderers._kdtree import LEAF
 from renderers.kd_cpu import PACKET, TILE, KdCpu, _packet_lanes
 from scenes import hardcases
+from tests.conformance.checks import assert_hits_bitwise_equal
 from scenes.library import from_spec
 from scenes.model import Camera, Scene
 
@@ -33,13 +34,7 @@ def pair(scene, **params):
 
 def assert_bitwise_equal(rays, packet, single, label=""):
     a = packet.intersect(rays)
-    b = single.intersect(rays)
-    for name in ("t", "prim", "u", "v"):
-        x, y = getattr(a, name), getattr(b, name)
-        diff = np.flatnonzero(x.view(np.uint32) != y.view(np.uint32)) if x.dtype == np.float32 \
-            else np.flatnonzero(x != y)
-        assert diff.size == 0, (f"{label}: packet {name} differs from single-ray on {diff.size} of "
-                                f"{len(rays)} rays (first: ray {diff[0]}: {x[diff[0]]} vs {y[diff[0]]})")
+    assert_hits_bitwise_equal(a, single.intersect(rays), f"{label}: packets vs single rays")
     return a
 
 

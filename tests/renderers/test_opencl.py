@@ -19,6 +19,7 @@ from renderers._kdtree import build_kdtree  # noqa: E402
 from renderers.opencl import OpenCL  # noqa: E402
 from renderers.opencl_kd import MAX_STACK, OpenCLKd, stack_size_for  # noqa: E402
 from scenes.model import Camera, Scene  # noqa: E402
+from tests.conformance.checks import assert_hits_bitwise_equal  # noqa: E402
 
 pytestmark = pytest.mark.skipif(not ocl.all_devices(), reason="no OpenCL platform (pip install pocl-binary-distribution)")
 
@@ -356,13 +357,6 @@ def test_kd_tiles_trace_every_ray_once_with_the_same_hits(w, h, tiled):
     assert 0.05 < x.hit.mean() < 0.95
 
 
-def _assert_same_hits(x, y, label):
-    for f in ("t", "prim", "u", "v"):
-        a, b = getattr(x, f), getattr(y, f)
-        bad = np.flatnonzero(a != b) if f == "prim" else np.flatnonzero(a.view(np.uint32) != b.view(np.uint32))
-        assert bad.size == 0, f"{label}: {f} differs on {bad.size} rays (first {bad[0]}: {a[bad[0]]} vs {b[bad[0]]})"
-
-
 def test_kd_packets_are_on_for_cpu_devices_and_match_the_one_ray_kernel_bit_for_bit():
     """The CPU packet kernel (-D PACKETS, 16 rays a work-item in float16) against the one-ray
     kernel: coherent camera rays in 4×4 tiles (ragged edges too) and without the width hint,
@@ -380,16 +374,16 @@ def test_kd_packets_are_on_for_cpu_devices_and_match_the_one_ray_kernel_bit_for_
         rays = primary_rays(scene.camera.with_resolution(w, h))
         flat = RayBatch(rays.origins, rays.directions, rays.tmin, rays.tmax)
         ref = off.intersect(rays)
-        _assert_same_hits(auto.intersect(rays), ref, f"tiles {w}x{h}")
-        _assert_same_hits(auto.intersect(flat), ref, f"linear {w}x{h}")
+        assert_hits_bitwise_equal(auto.intersect(rays), ref, f"tiles {w}x{h}")
+        assert_hits_bitwise_equal(auto.intersect(flat), ref, f"linear {w}x{h}")
     assert 0.05 < ref.hit.mean() < 0.95
     hard = hard_rays(scene, build_kdtree(scene.vertices, scene.faces), 1001)
-    _assert_same_hits(auto.intersect(hard), off.intersect(hard), "hard rays")
+    assert_hits_bitwise_equal(auto.intersect(hard), off.intersect(hard), "hard rays")
     rng = np.random.default_rng(3)
     rays = primary_rays(scene.camera.with_resolution(40, 40))
     cut = RayBatch.make(rays.origins, rays.directions, rng.random(len(rays)) * 2.0,
                         np.where(rng.random(len(rays)) < 0.5, rng.random(len(rays)) * 4.0 + 2.0, np.inf))
-    _assert_same_hits(auto.intersect(cut), off.intersect(cut), "tmin/tmax cuts")
+    assert_hits_bitwise_equal(auto.intersect(cut), off.intersect(cut), "tmin/tmax cuts")
 
 
 def test_last_timing_splits_upload_kernel_download():

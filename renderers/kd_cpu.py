@@ -56,8 +56,10 @@ Choices and reasons
   equal the single-ray ones bit for bit (tests/renderers/test_kd_cpu_packets.py). Dragon, 512²
   camera rays, 16×1 packets: 45 node steps and 36 (16-wide) leaf-triangle steps per packet
   instead of 16 × 20 nodes and 16 × 5.8 tests. ``benchmarks/bench_kd.py throughput
-  --with-single --with-orders`` (2-core machine, one process): 4×4 tiles 14–16, 16×1 packets
-  11.5–12, single rays 6.6–7.0 Mrays/s (an earlier, quieter day: 16×1 18.6, single 9.1).
+  --with-single --with-orders --repeats 15`` (2-core machine, one process, two runs): 4×4
+  tiles 19.2 / 19.1, 16×1 packets 13.8 / 16.1, single rays 7.3 / 8.0 Mrays/s; in a noisier
+  hour with ``--repeats 9``: 13.7–16.0, 11.2–11.9, 6.3–7.0 (an earlier, quieter day: 16×1
+  18.6, single 9.1).
   Lane state lives in one flat float32 scratch array with compile-time row offsets (so LLVM proves the lane loops free of
   aliasing and vectorises them; the best prim id is kept there as float32, exact below 2²⁴
   triangles — above that the single-ray path runs). 16 lanes rather than 8: LLVM fully unrolls

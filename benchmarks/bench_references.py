@@ -10,7 +10,7 @@ What it measures
   (``scenes.loaders.load_mesh``: bounding sphere, 45° fov). One warm-up call, then the median of
   ``--repeats`` timed calls; build time and Mitsuba's compile time (``BuildInfo.compile_s``) are
   printed separately.
-- Agreement with the float64 watertight ``oracle`` (``harness.metrics.ray_agreement``) on
+- Agreement with the float64 watertight ``oracle`` (``harness.analyze.metrics.ray_agreement``) on
   (a) the primary rays; (b) "vertex" rays, eye -> a sample of mesh vertices, and "edge" rays,
   eye -> midpoints of shared edges (``--edge-rays`` each, seeded); the false-miss and
   prim-mismatch rates there are the "mismatch at edges/vertices" figures; (c) the closed
@@ -42,7 +42,7 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from harness.contract import RayBatch  # noqa: E402
-from harness.metrics import occlusion_agreement, ray_agreement  # noqa: E402
+from harness.analyze.metrics import occlusion_agreement, ray_agreement  # noqa: E402
 from harness.pipeline import primary_rays, shadow_rays  # noqa: E402
 
 DEFAULT_MESH = ROOT.parent / "shared" / "meshes" / "dragon_res2.ply.gz"

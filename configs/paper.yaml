@@ -4,7 +4,7 @@
 #            both kd-cpu and opencl-kd are swept).
 #   Table 2: naive / KD-tree / GPU / GPU + KD-tree on the Cornell box and four dragon sizes.
 # The dragons are the Stanford dragon's official resolutions (the scene mapping of
-# harness/paper_data.py). Without /work/shared/meshes each one is replaced by a procedural blob
+# harness/publish/paper_data.py). Without /work/shared/meshes each one is replaced by a procedural blob
 # of the same triangle count; the row's scene_source says which was used. The full-resolution
 # dragon (871k triangles, "large") is not shipped: put dragon_vrip.ply.gz beside the others to
 # use it. The paper's figure 2 is 500x500, so that is the resolution. Keys: configs/README.md.

@@ -6,7 +6,7 @@
     >>> everything = load_results("results/quick")          # every run of the store
 
 ``run_suite`` returns only the rows of the run it made (typed like the store); use
-``load_results`` for the whole append-only history, and ``harness.results.latest`` for one row
+``load_results`` for the whole append-only history, and ``harness.store.results.latest`` for one row
 per cell.
 """
 from __future__ import annotations
@@ -16,7 +16,8 @@ from typing import Any, Callable
 
 import pandas as pd
 
-from harness import config, results, runner
+from harness.run import config, runner
+from harness.store import results
 
 
 def run_suite(path_or_dict: str | Path | dict[str, Any], output: str | Path | None = None,

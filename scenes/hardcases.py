@@ -4,7 +4,7 @@ Each case is a ``HardCase``: a named ``Scene``, the rays to shoot at it (``CaseR
 float32 arrays: ``scenes/`` may not import ``harness``, so the harness wraps them as
 ``RayBatch(*case.rays)``), and what is known about the answer *in closed form* (``expect``).
 Ground truth for everything else is the float64 ``oracle`` renderer, run by the harness
-(``harness.hardcases_report``) — this module never imports a renderer.
+(``harness.run.hardcases``) — this module never imports a renderer.
 
 ``expect`` keys (all (N,) arrays over the case's rays, present only where they say something):
 

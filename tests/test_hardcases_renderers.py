@@ -15,8 +15,9 @@ import functools
 import numpy as np
 import pytest
 
-from harness import metrics, registry
-from harness.hardcases_report import case_batch
+from harness.analyze import metrics
+from harness import registry
+from harness.run.hardcases import case_batch
 from scenes import hardcases as hc
 
 CASES = list(hc.HARD_CASES)

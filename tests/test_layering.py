@@ -10,8 +10,12 @@ The rules (brief "Module boundaries"; STYLE.md):
   never the runner, results, config, pipeline, metrics or CLI (renderers do not shade, time
   themselves or write files).
 - ``harness/`` never imports ``renderers.*``: it reaches renderers only through the registry.
-- Inside the harness, stages meet through stored data: ``metrics`` is pure (no other harness
-  stage), and the store readers (report, charts, gate, cli_report) never import the runner.
+- Inside the harness, packages are stacked by stage and each imports only those below it
+  (``HARNESS_ORDER``): the base (contract, registry, pipeline, errors, probe), then ``store``,
+  ``analyze``, ``run``, ``publish``, and ``cli`` / ``api`` on top. ``run`` and ``publish`` sit
+  side by side: a report is made from stored data and never imports the runner (asv's
+  ``publish`` reads ``results``, never ``runner``). ``analyze.metrics`` is pure: it imports
+  only the contract.
 
 Imports inside functions count too: a lazy import is still a dependency.
 """
@@ -25,9 +29,26 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 RENDERER_ALLOWED_HARNESS = {"harness.contract", "harness.errors"}
-HARNESS_STAGES = {"runner", "cell", "results", "config", "pipeline", "metrics", "cli", "cli_run", "cli_report",
-                  "report", "charts", "gate", "api", "registry", "probe", "machine", "hardcases_report"}
-STORE_READERS = {"report", "charts", "gate", "cli_report"}
+BASE = {"errors", "contract", "registry", "pipeline", "probe"}
+# stage -> the stages it may import (besides itself and the base). The base imports only the base.
+HARNESS_ORDER = {
+    "base": set(),
+    "store": set(),
+    "analyze": {"store"},
+    "run": {"store", "analyze"},
+    "publish": {"store", "analyze"},
+    "cli": {"store", "analyze", "run", "publish"},
+    "api": {"store", "analyze", "run", "publish"},
+    "hardcases_report": {"run"},  # the kept ``python -m harness.hardcases_report`` name
+}
+
+
+def stage_of(module: str) -> str | None:
+    """The stage of a dotted ``harness.*`` module name (``harness.run.cell`` -> ``run``)."""
+    parts = module.split(".")
+    if parts[0] != "harness" or len(parts) == 1:
+        return None
+    return "base" if parts[1] in BASE else parts[1]
 
 
 def imports_of(source: str, module: str) -> list[tuple[int, str]]:
@@ -44,10 +65,11 @@ def imports_of(source: str, module: str) -> list[tuple[int, str]]:
                 target = ".".join(base + ([node.module] if node.module else []))
             else:
                 target = node.module or ""
-            if "." in target or not node.names or node.names[0].name == "*":
+            if not node.names or node.names[0].name == "*":
                 out.append((node.lineno, target))
             else:
-                # ``from harness import runner`` imports the module harness.runner.
+                # ``from harness import registry`` imports the module harness.registry, and
+                # ``from harness.run import runner`` harness.run.runner: name the most specific one.
                 out += [(node.lineno, f"{target}.{a.name}") for a in node.names]
     return out
 
@@ -59,7 +81,7 @@ def _under(name: str, prefix: str) -> bool:
 def violations_of(path: str, source: str) -> list[str]:
     """The layering violations of one file, as ``path:line imports X; <rule>`` strings.
 
-    ``path`` is relative to the repository root (``harness/report.py``)."""
+    ``path`` is relative to the repository root (``harness/publish/report.py``)."""
     parts = Path(path).with_suffix("").parts
     module = ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
     layer, stem = parts[0], parts[-1]
@@ -79,13 +101,15 @@ def violations_of(path: str, source: str) -> list[str]:
                 if not sub.startswith("_"):
                     why = "a renderer imports only renderers._* helper modules, not another plugin"
         elif layer == "harness":
+            own, other = stage_of(module), stage_of(name)
             if _under(name, "renderers"):
                 why = "the harness reaches renderers only through the registry"
-            elif stem == "metrics" and _under(name, "harness") and name.count(".") >= 1 \
-                    and name.split(".")[1] in HARNESS_STAGES:
-                why = "metrics are pure functions and import no other harness stage"
-            elif stem in STORE_READERS and (_under(name, "harness.runner") or _under(name, "harness.cell")):
-                why = "report, charts and gate read the results store and never import the runner"
+            elif module == "harness.analyze.metrics" and other is not None and not _under(name, "harness.contract"):
+                why = "metrics are pure functions and import only the contract"
+            elif other is not None and other != own and other != "base" \
+                    and other not in HARNESS_ORDER.get(own, set()):
+                why = (f"harness.{own} imports only " +
+                       ", ".join(sorted(HARNESS_ORDER.get(own, set()) | {"the base"})) + " (package order)")
         if why:
             found.append(f"{path}:{line} imports {name}; {why}")
     return found
@@ -103,20 +127,26 @@ def test_module_respects_layer_boundaries(path):
 
 
 @pytest.mark.parametrize("path, source, expected", [
-    ("harness/report.py", "import numpy\nfrom renderers import kd_cpu\n",
-     "harness/report.py:2 imports renderers.kd_cpu; the harness reaches renderers only through the registry"),
-    ("harness/report.py", "def f():\n    from harness import runner\n",
-     "harness/report.py:2 imports harness.runner; report, charts and gate read the results store"),
-    ("harness/metrics.py", "from harness.results import load\n",
-     "harness/metrics.py:1 imports harness.results; metrics are pure functions"),
+    ("harness/publish/report.py", "import numpy\nfrom renderers import kd_cpu\n",
+     "harness/publish/report.py:2 imports renderers.kd_cpu; the harness reaches renderers only through the registry"),
+    ("harness/publish/report.py", "def f():\n    from harness.run import runner\n",
+     "harness/publish/report.py:2 imports harness.run.runner; harness.publish imports only analyze, store, the base"),
+    ("harness/analyze/gate.py", "from harness.run import cell\n",
+     "harness/analyze/gate.py:1 imports harness.run.cell; harness.analyze imports only store, the base"),
+    ("harness/store/results.py", "from harness.analyze import metrics\n",
+     "harness/store/results.py:1 imports harness.analyze.metrics; harness.store imports only the base"),
+    ("harness/pipeline.py", "from harness.store import results\n",
+     "harness/pipeline.py:1 imports harness.store.results; harness.base imports only the base"),
+    ("harness/analyze/metrics.py", "from harness.store.results import load\n",
+     "harness/analyze/metrics.py:1 imports harness.store.results.load; metrics are pure functions"),
     ("renderers/kd_cpu.py", "from harness import pipeline\n",
      "renderers/kd_cpu.py:1 imports harness.pipeline; a renderer imports only harness.contract"),
     ("renderers/opencl_kd.py", "from .opencl import pack\n",
-     "renderers/opencl_kd.py:1 imports renderers.opencl; a renderer imports only renderers._* helper modules"),
+     "renderers/opencl_kd.py:1 imports renderers.opencl.pack; a renderer imports only renderers._* helper modules"),
     ("scenes/library.py", "import renderers.oracle\n",
      "scenes/library.py:1 imports renderers.oracle; scenes/ knows no renderer"),
     ("scenes/loaders.py", "from harness.registry import load\n",
-     "scenes/loaders.py:1 imports harness.registry; scenes/ imports no harness module"),
+     "scenes/loaders.py:1 imports harness.registry.load; scenes/ imports no harness module"),
 ])
 def test_layering_reports_a_violation_with_file_and_line(path, source, expected):
     found = violations_of(path, source)
@@ -127,8 +157,9 @@ def test_layering_reports_a_violation_with_file_and_line(path, source, expected)
     ("renderers/kd_cpu.py", "from harness.contract import Hits\nfrom renderers._kdtree import build_kdtree\n"
                             "from scenes.model import Scene\nimport numba\n"),
     ("scenes/loaders.py", "from harness.errors import UserError\nfrom scenes import defaults\n"),
-    ("harness/report.py", "from harness import results, charts\n"),
-    ("harness/runner.py", "from harness import registry, results\n"),
+    ("harness/publish/report.py", "from harness.store import results\nfrom harness.publish import charts\n"),
+    ("harness/run/runner.py", "from harness import registry\nfrom harness.store import results\n"),
+    ("harness/cli/run.py", "from harness.run import runner\nfrom harness.publish import report\n"),
 ])
 def test_layering_allows_the_documented_imports(path, source):
     assert violations_of(path, source) == []

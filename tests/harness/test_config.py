@@ -4,7 +4,8 @@ from pathlib import Path
 
 import pytest
 
-from harness import config, registry
+from harness.run import config
+from harness import registry
 from harness.errors import UserError
 
 PLUGINS = {"crashes": "tests.harness.plugins:Crashes", "hangs": "tests.harness.plugins:Hangs",
@@ -180,7 +181,7 @@ def test_quick_suite_runs_every_registered_renderer():
 
 
 def test_paper_suite_works_without_shared_meshes(tmp_path):
-    from harness import runner
+    from harness.run import runner
 
     # From a folder with no ../../shared beside it, every dragon falls back to a blob of its size.
     suite = config.load_suite(CONFIGS / "paper.yaml", base_dir=tmp_path / "a" / "configs")
@@ -193,7 +194,7 @@ def test_paper_suite_works_without_shared_meshes(tmp_path):
 
 
 def test_paper_suite_uses_real_dragons_when_present():
-    from harness import runner
+    from harness.run import runner
 
     shared = CONFIGS.parent.parent / "shared" / "meshes" / "dragon_res4.ply.gz"
     if not shared.exists():

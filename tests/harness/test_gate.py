@@ -1,7 +1,8 @@
-"""harness/gate.py: regressions in speed, error or status fail the gate; noise within bounds does not."""
+"""harness/analyze/gate.py: regressions in speed, error or status fail the gate; noise within bounds does not."""
 import pytest
 
-from harness import gate, results
+from harness.analyze import gate
+from harness.store import results
 from harness.errors import UserError
 
 

@@ -1,4 +1,4 @@
-"""Tests for harness/metrics.py: hand-built Hits with known mismatch fractions, known images."""
+"""Tests for harness/analyze/metrics.py: hand-built Hits with known mismatch fractions, known images."""
 from __future__ import annotations
 
 import math
@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from harness import metrics
+from harness.analyze import metrics
 from harness.contract import Hits, RayBatch
 from scenes.model import Camera, Scene
 

@@ -1,5 +1,5 @@
-"""Tests of harness/report.py, harness/charts.py, harness/paper_data.py and the report CLI, on
-small synthetic stores written through harness.results (the runner's own writer)."""
+"""Tests of harness/publish/ (report, charts, paper_data) and the report CLI, on
+small synthetic stores written through harness.store.results (the runner's own writer)."""
 from __future__ import annotations
 
 import json
@@ -9,7 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from harness import charts, paper_data, report, results
+from harness.publish import charts, paper_data, report
+from harness.store import results
 from harness.cli import main as cli_main
 from harness.errors import UserError
 

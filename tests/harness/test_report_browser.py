@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from harness import report
+from harness.publish import report
 
 _CANDIDATES = ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable")
 

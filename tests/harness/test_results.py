@@ -4,7 +4,7 @@ from pathlib import Path
 import pyarrow.parquet as pq
 import pytest
 
-from harness import results
+from harness.store import results
 from harness.errors import UserError
 
 OLD_STORE = Path(__file__).resolve().parents[1] / "data" / "old_store"

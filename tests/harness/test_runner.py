@@ -14,7 +14,9 @@ from pathlib import Path
 
 import pytest
 
-from harness import config, registry, results, runner
+from harness.run import config, runner
+from harness import registry
+from harness.store import results
 from harness.errors import UserError
 
 ROOT = Path(__file__).resolve().parents[2]

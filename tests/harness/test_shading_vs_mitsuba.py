@@ -35,7 +35,7 @@ this pixel's triangle plane.
 Metrics and thresholds (measured, then given margin)
 - On the unmasked lit pixels (pixels black in both images, background and full shadow, are
   left out: they agree trivially and would dilute the figures): mean FLIP (``flip_evaluator``,
-  LDR, via ``harness.metrics``; the FLIP map is computed on the whole image, so its spatial
+  LDR, via ``harness.analyze.metrics``; the FLIP map is computed on the whole image, so its spatial
   filter spreads edge errors a pixel or two, which is why the mask is dilated twice) and PSNR
   of the clamped sRGB images. Thresholds (``THRESHOLDS``) are the measured values with a margin
   of about 2x in FLIP and 6-8 dB in PSNR, so Monte Carlo noise at ``SPP`` and sub-pixel shading
@@ -174,7 +174,7 @@ def edge_mask(scene, result, crease_deg: float = CREASE_DEG) -> np.ndarray:
 
 def masked_agreement(ref: np.ndarray, img: np.ndarray, mask: np.ndarray) -> tuple[dict, np.ndarray]:
     """Mean FLIP and PSNR of ``img`` vs ``ref`` over pixels where ``mask`` is False."""
-    from harness import metrics
+    from harness.analyze import metrics
 
     _, fmap = metrics.image_agreement(ref, img)
     # Background pixels (black in both) would only dilute the figures: score lit geometry.
@@ -216,7 +216,7 @@ def compare(name: str, tmp_path: Path | None = None, res: int = RES, spp: int = 
 
 
 def _evidence(tmp_path: Path, name: str, ours, theirs, mask, fmap) -> str:
-    from harness.metrics import save_flip_map
+    from harness.analyze.metrics import save_flip_map
     from harness.pipeline import save_image
 
     paths = [save_image(tmp_path / f"{name}_raybench.png", ours)[0],

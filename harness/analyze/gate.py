@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from harness import results
+from harness.store import results
 from harness.errors import UserError
 
 KEY = ["scene", "triangles", "renderer", "params", "width", "height"]

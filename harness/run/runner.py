@@ -8,7 +8,7 @@ Choices and reasons:
   scene loads it, so all renderers trace the same rays and are compared against the same answer.
   If the reference renderer is not listed among the suite's renderers with default parameters,
   a reference cell is added (and stored like any other, with ``role = reference``).
-- One subprocess per cell (``python -m harness.cell``), started in its own session so that
+- One subprocess per cell (``python -m harness.run.cell``), started in its own session so that
   Ctrl-C reaches only the runner and a timeout kills the cell's whole process group. The child's
   ``PYTHONPATH`` carries the runner's ``sys.path``: a cell imports exactly what the runner could
   (plugins registered from a test folder included).
@@ -16,7 +16,7 @@ Choices and reasons:
   died without a result: signal or exit code); ``timeout`` (killed after ``timeout_s``);
   ``skipped`` (scene larger than the renderer's ``max_triangles``); ``unavailable`` (the
   registry's probe said no, once per renderer per run). Every status is a row.
-- Rows are appended one cell at a time (``harness.results.append`` is atomic), so killing the
+- Rows are appended one cell at a time (``harness.store.results.append`` is atomic), so killing the
   run loses at most the cell in flight. ``resume=True`` skips every cell whose ``cell_id``
   already has a row, whatever its status; delete the rows (or the store) to retry failures.
 - Ctrl-C or SIGTERM: the cell in flight is killed and not recorded, ``runs/<run_id>.json`` is
@@ -43,7 +43,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
-from harness import config as cfg
+from harness.run import config as cfg
 from harness.errors import UserError
 
 STDERR_TAIL_LINES = 30
@@ -232,13 +232,13 @@ def _kill_group(proc: subprocess.Popen) -> None:
 
 
 def run_cell_process(spec: dict, timeout_s: float) -> dict:
-    """Run ``python -m harness.cell`` for ``spec``; returns its result dict plus status fields."""
+    """Run ``python -m harness.run.cell`` for ``spec``; returns its result dict plus status fields."""
     with tempfile.TemporaryDirectory(prefix="raybench-cell-") as tmp:
         spec_path, result_path, log_path = Path(tmp, "spec.json"), Path(tmp, "result.json"), Path(tmp, "log")
         spec_path.write_text(json.dumps(spec, default=str))
         with open(log_path, "wb") as log:
             t0 = time.perf_counter()
-            proc = subprocess.Popen([sys.executable, "-m", "harness.cell", str(spec_path), str(result_path)],
+            proc = subprocess.Popen([sys.executable, "-m", "harness.run.cell", str(spec_path), str(result_path)],
                                     stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
                                     env=_child_env(), start_new_session=True)
             timed_out = False
@@ -305,7 +305,9 @@ def run(suite: cfg.Suite, output: str | Path | None = None, resume: bool = False
     resume : skip cells whose cell_id already has a row in the store
     only : optional filter; cells it rejects are neither run nor recorded
     """
-    from harness import machine, registry, results
+    from harness.run import machine
+    from harness import registry
+    from harness.store import results
 
     progress = progress or Progress()
     plan = expand(suite)

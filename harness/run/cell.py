@@ -1,4 +1,4 @@
-"""``python -m harness.cell SPEC.json RESULT.json``: run one timed cell in its own process.
+"""``python -m harness.run.cell SPEC.json RESULT.json``: run one timed cell in its own process.
 
 The runner starts one such process per cell, so a renderer that aborts (LLVM, an OpenCL
 driver), segfaults or hangs takes only its own cell down. The parent writes the cell's
@@ -23,7 +23,7 @@ What one cell does, in order, and why:
 5. One timed pass of the full shared pipeline (``render_s``) gives the image, saved as PNG +
    linear .npy; counters (nodes/triangles per primary ray) come from a separate untimed
    ``intersect(counters=True)`` call so they never slow the timed ones.
-6. Agreement against the reference through ``harness.metrics``.
+6. Agreement against the reference through ``harness.analyze.metrics``.
 7. Peak RSS of this process (``ru_maxrss``) and the structure's bytes from BuildInfo.
 """
 from __future__ import annotations
@@ -165,7 +165,7 @@ def _no_shadows():
 
 def agreement(scene, rays, ref_hits, hits, ref_occ, occ, ref_img, img):
     """Agreement columns against the reference, and the FLIP map (or None)."""
-    from harness import metrics
+    from harness.analyze import metrics
 
     out = dict(metrics.ray_agreement(scene, rays, ref_hits, hits))
     out.update(metrics.occlusion_agreement(ref_occ, occ))
@@ -285,7 +285,7 @@ def run_cell(spec: dict) -> dict:
         cols, flip_map = agreement(scene, primary, ref[0], hits, ref[2], occ, ref[3], image)
         out.update(cols)
         if flip_map is not None:
-            from harness import metrics
+            from harness.analyze import metrics
 
             flip_png = metrics.save_flip_map(images / f"{spec['cell_id']}_flip.png", flip_map)
             np.save(flip_png.with_suffix(".npy"), np.asarray(flip_map, np.float32))

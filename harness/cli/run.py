@@ -111,7 +111,8 @@ class _Rich:
 
 
 def cmd_run(args) -> int:
-    from harness import config, results, runner
+    from harness.run import config, runner
+    from harness.store import results
 
     suite = config.load_suite(args.config)
     only = None
@@ -140,7 +141,7 @@ def cmd_list(args) -> int:
     from rich.markup import escape
     from rich.table import Table
 
-    from harness import config, runner
+    from harness.run import config, runner
 
     suite = config.load_suite(args.config)
     plan = runner.expand(suite)
@@ -166,7 +167,7 @@ def cmd_list(args) -> int:
 
 
 def cmd_show(args) -> int:
-    from harness import results
+    from harness.store import results
     from harness.errors import UserError
 
     df = results.load(args.results)

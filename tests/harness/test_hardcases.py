@@ -1,10 +1,10 @@
-"""Tests for harness/hardcases_report.py: rows, closed-form columns and the printed table."""
+"""Tests for harness/run/hardcases.py: rows, closed-form columns and the printed table."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from harness import hardcases_report as hr
+from harness.run import hardcases as hr
 from harness import registry
 
 
@@ -51,9 +51,9 @@ def test_case_batch_is_a_copy():
 
 
 def test_cell_uses_the_hard_case_scene_and_rays(tmp_path):
-    # The runner integration (harness/cell.py): generator "hardcase:NAME" -> the case's scene and
+    # The runner integration (harness/run/cell.py): generator "hardcase:NAME" -> the case's scene and
     # its own ray set instead of camera rays; an unknown case is a one-line UserError.
-    from harness import cell
+    from harness.run import cell
     from harness.errors import UserError
     from scenes import hardcases as hc
 
@@ -74,8 +74,8 @@ def test_cell_uses_the_hard_case_scene_and_rays(tmp_path):
 
 
 def test_store_table_pivots_a_hardcases_store_case_by_renderer(tmp_path):
-    from harness import results
-    from harness.hardcases_report import store_table
+    from harness.store import results
+    from harness.run.hardcases import store_table
 
     rows = [dict(scene="edges_cube", renderer="oracle", label="oracle", role="reference", status="ok",
                  cell_id="a", false_miss=0.0, false_hit=0.0, nan_count=0),

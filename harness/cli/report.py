@@ -1,11 +1,11 @@
-"""``raybench report RESULTS... -o reports/<name>``: the report subcommand (see harness.report)."""
+"""``raybench report RESULTS... -o reports/<name>``: the report subcommand (see harness.publish.report)."""
 from __future__ import annotations
 
 from pathlib import Path
 
 
 def cmd_report(args) -> int:
-    from harness import report
+    from harness.publish import report
 
     out = args.output or Path("reports") / Path(args.results[0]).name
     index = report.build_report(args.results, out, title=args.title)

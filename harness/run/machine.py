@@ -75,7 +75,7 @@ def packages() -> dict[str, str]:
 
 
 def git_commit() -> str:
-    repo = Path(__file__).resolve().parent.parent
+    repo = Path(__file__).resolve().parents[2]
     try:
         head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=repo, capture_output=True, text=True,
                               timeout=10)

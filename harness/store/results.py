@@ -100,8 +100,8 @@ COLUMNS: dict[str, tuple[pa.DataType, str]] = {
     # counters (primary rays, untimed call)
     "nodes_per_ray": (_F, "mean nodes visited per primary ray (renderers with counters)"),
     "tris_per_ray": (_F, "mean triangles tested per primary ray (renderers with counters)"),
-    # agreement with the reference (harness.metrics)
-    "n_rays": (_I, "primary rays compared (harness.metrics.ray_agreement)"),
+    # agreement with the reference (harness.analyze.metrics)
+    "n_rays": (_I, "primary rays compared (harness.analyze.metrics.ray_agreement)"),
     "hit_mismatch": (_F, "fraction of primary rays whose hit/miss differs from the reference"),
     "false_miss": (_F, "fraction of primary rays: reference hit, renderer missed"),
     "false_hit": (_F, "fraction of primary rays: reference missed, renderer hit"),

@@ -7,7 +7,7 @@ Output folder: ``index.html`` (Jinja2, autoescaped), ``README.md`` (GitHub Markd
 from the file system, on GitHub and when copied elsewhere.
 
 Choices and reasons:
-- The report reads stores through ``harness.results`` (``load``, ``load_runs``) and never imports
+- The report reads stores through ``harness.store.results`` (``load``, ``load_runs``) and never imports
   the runner: stages meet through stored data (asv's ``publish`` reads ``results``, not ``runner``).
 - One row per cell and machine: several runs of the same cell on the same machine keep the most
   recent row (``results.latest`` order); the number of older rows dropped is printed in the notes.
@@ -16,7 +16,7 @@ Choices and reasons:
   device its run found (``runs/*.json``): the same CPU with an H100 is another machine.
 - Several suites (or resolutions) with the same scene name are told apart in the scene label
   (``cornell (paper)``, ``cornell @500x500``) instead of one hiding the other.
-- Scenes are matched to the paper's by ``harness.paper_data.paper_scene``; a scene whose mesh
+- Scenes are matched to the paper's by ``harness.publish.paper_data.paper_scene``; a scene whose mesh
   file was absent and replaced by a generator is labelled ``[stand-in: blob]``.
 - Cells that are not ``ok`` stay in every table as their status (hover or footnote: the error),
   and all of them are listed again in "Cells that did not run ok", with error and stderr tail.
@@ -45,8 +45,8 @@ from typing import Any, Iterable
 import numpy as np
 import pandas as pd
 
-from harness import charts, paper_data
-from harness import results as store_io
+from harness.publish import charts, paper_data
+from harness.store import results as store_io
 from harness.errors import UserError
 
 OK = "ok"
@@ -112,7 +112,7 @@ def _strip_sweep(label: str) -> str:
 
 
 def _flat_run(run: dict) -> dict:
-    """runs/<id>.json nests the machine description under "machine" (harness.machine.FIELDS);
+    """runs/<id>.json nests the machine description under "machine" (harness.run.machine.FIELDS);
     lift it beside the run's own keys (suite, suite_hash, started_at, ...)."""
     inner = run.get("machine")
     if isinstance(inner, dict):
@@ -804,7 +804,7 @@ def build_report(paths: list[str | Path], out_dir: str | Path, title: str | None
         "footnotes": footnotes.items,
         "generated": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
     }
-    env = jinja2.Environment(loader=jinja2.PackageLoader("harness", "templates"),
+    env = jinja2.Environment(loader=jinja2.PackageLoader("harness.publish", "templates"),
                              autoescape=True, undefined=jinja2.StrictUndefined,
                              trim_blocks=True, lstrip_blocks=True)
     index = out / "index.html"

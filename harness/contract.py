@@ -15,7 +15,26 @@ Rules every renderer keeps (each is checked by ``tests/conformance``):
 - No NaN in any output, whatever the input rays (zero direction components included).
 
 Renderers never shade, never time themselves and never write files: the harness does that once
-for all of them. This module imports only numpy and ``scenes``.
+for all of them. This module imports numpy, ``scenes`` and ``harness.errors``.
+
+Phases (optional, for renderers that keep rays and results in memory of their own — Dr.Jit
+arrays, OpenCL buffers, device memory). The harness times each phase apart, so a figure says
+what it measures:
+
+    prepare(rays, slot) -> P          transfer in: numpy -> the renderer's memory   (transfer_s)
+    intersect_prepared(P) -> R        closest hit of prepared rays, results left in
+                                      the renderer's memory; returns once they are
+                                      complete (devices synchronised)               (traverse_s)
+    occluded_prepared(P) -> R         any hit, likewise                             (traverse_s)
+    fetch_hits(R) -> Hits             transfer out: results -> numpy               (transfer_s)
+    fetch_occluded(R) -> (N,) bool    likewise                                      (transfer_s)
+
+``intersect(rays)`` must equal ``fetch_hits(intersect_prepared(prepare(rays)))`` bit for bit,
+and ``occluded`` likewise (a conformance check). A renderer that works on numpy arrays directly
+(numba, Embree) implements none of them: the defaults pass the batch through, and the harness
+then records ``transfer_s = 0`` and ``traverse_s = trace_s``. ``slot`` names the batch (the
+harness prepares ``"primary"`` and ``"shadow"`` rays): a renderer may reuse the memory of an
+earlier batch of the same slot, never of another slot, so two prepared batches coexist.
 """
 from __future__ import annotations
 
@@ -330,6 +349,33 @@ class Renderer:
 
     def occluded(self, rays: RayBatch) -> np.ndarray:
         raise NotImplementedError
+
+    # ---- phases (see the module docstring); the defaults suit renderers that trace numpy arrays
+
+    def prepare(self, rays: RayBatch, slot: str = "rays") -> Any:
+        """Transfer ``rays`` into the renderer's own memory; the result goes to ``*_prepared``."""
+        return rays
+
+    def intersect_prepared(self, prepared: Any, counters: bool = False) -> Any:
+        """Closest hits of prepared rays, left in the renderer's memory, complete on return."""
+        return self.intersect(prepared, counters)
+
+    def occluded_prepared(self, prepared: Any) -> Any:
+        """Any-hit answers of prepared rays, left in the renderer's memory, complete on return."""
+        return self.occluded(prepared)
+
+    def fetch_hits(self, result: Any) -> Hits:
+        """``intersect_prepared``'s result as Hits in host memory."""
+        return result
+
+    def fetch_occluded(self, result: Any) -> np.ndarray:
+        """``occluded_prepared``'s result as an (N,) bool array in host memory."""
+        return np.asarray(result, bool)
+
+    @classmethod
+    def has_phases(cls) -> bool:
+        """True when the renderer keeps rays in memory of its own (it overrides ``prepare``)."""
+        return cls.prepare is not Renderer.prepare
 
     def close(self) -> None:
         """Release backend resources (devices, contexts). Optional."""

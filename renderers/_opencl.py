@@ -32,6 +32,8 @@ Choices and reasons:
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import functools
 import glob
 import hashlib
@@ -388,6 +390,24 @@ def program_cache_size() -> int:
 # --------------------------------------------------------------------------- renderer base
 
 
+@dataclass(frozen=True)
+class _DeviceRays:
+    """A ray batch in device buffers (origins, directions, tmin, tmax) of one slot."""
+
+    rays: RayBatch
+    bufs: list
+    slot: str
+
+
+@dataclass(frozen=True)
+class _Launched:
+    """A finished kernel's outputs, still in device buffers."""
+
+    prepared: _DeviceRays
+    outputs: list
+    bufs: list
+
+
 class OpenCLRenderer(Renderer):
     """Common device handling, buffers and launch/timing code of the OpenCL renderers.
 
@@ -459,45 +479,98 @@ class OpenCLRenderer(Renderer):
         pad = self._local or _PAD
         return -(-n // pad) * pad
 
-    def _run(self, kernel: cl.Kernel, rays: RayBatch, scene_args: list, outputs: list[tuple[str, np.dtype]],
-             work_items: int | None = None):
-        """Upload ``rays``, run ``kernel`` over them, download ``outputs``; fill ``last_timing``.
+    # ---- phases (harness.contract): rays uploaded once per slot, kernels launched on device
+    # buffers, results downloaded only by fetch_*. A subclass says what to launch through
+    # ``_intersect_launch`` / ``_occluded_launch`` and how to read the arrays back through
+    # ``_intersect_result`` / ``_occluded_result``; intersect/occluded are the phases in a row.
 
-        Kernel arguments: (uint n, origins, directions, tmin, tmax, *scene_args, *outputs).
-        ``work_items``: the launch size when it is not one work-item per ray (packets).
-        Returns the downloaded output arrays in ``outputs`` order.
-        """
+    def prepare(self, rays: RayBatch, slot: str = "rays") -> "_DeviceRays":
+        self._require_built()
         n = len(rays)
-        q = self._queue
         t0 = time.perf_counter()
-        bufs = []
-        evs = []
+        bufs, evs = [], []
         for key, arr in (("o", rays.origins), ("d", rays.directions), ("tmin", rays.tmin), ("tmax", rays.tmax)):
-            b = self._buffer(key, arr.nbytes)
-            evs.append(cl.enqueue_copy(q, b, arr, is_blocking=False))
+            b = self._buffer(f"{slot}:{key}", arr.nbytes)
+            if n:
+                evs.append(cl.enqueue_copy(self._queue, b, arr, is_blocking=False))
             bufs.append(b)
-        out_bufs = [self._buffer("out_" + name, n * np.dtype(dt).itemsize) for name, dt in outputs]
-        cl.wait_for_events(evs)
+        if evs:
+            cl.wait_for_events(evs)
+        self.last_timing = {"rays": n, "upload_s": time.perf_counter() - t0}
+        return _DeviceRays(rays, bufs, slot)
+
+    def _launch(self, prepared: "_DeviceRays", plan) -> "_Launched":
+        """Run ``plan = (kernel, scene_args, outputs, work_items)`` over prepared rays; the
+        outputs stay in device buffers of the rays' slot."""
+        kernel, scene_args, outputs, work_items = plan
+        n = len(prepared.rays)
+        out_bufs = [self._buffer(f"{prepared.slot}:out_{name}", n * np.dtype(dt).itemsize) for name, dt in outputs]
         t1 = time.perf_counter()
-        kernel.set_args(np.uint32(n), *bufs, *scene_args, *out_bufs)
-        ev = cl.enqueue_nd_range_kernel(q, kernel, (self._global_size(n if work_items is None else work_items),),
+        kernel.set_args(np.uint32(n), *prepared.bufs, *scene_args, *out_bufs)
+        ev = cl.enqueue_nd_range_kernel(self._queue, kernel,
+                                        (self._global_size(n if work_items is None else work_items),),
                                         None if self._local is None else (self._local,))
         ev.wait()
-        t2 = time.perf_counter()
-        results, evs = [], []
-        for (name, dt), b in zip(outputs, out_bufs):
-            host = np.empty(n, dt)
-            evs.append(cl.enqueue_copy(q, host, b, is_blocking=False))  # one sync for all
-            results.append(host)
-        cl.wait_for_events(evs)
-        t3 = time.perf_counter()
+        wall = time.perf_counter() - t1
         try:
             kernel_event_s = (ev.profile.end - ev.profile.start) * 1e-9
         except cl.Error:
-            kernel_event_s = t2 - t1
-        self.last_timing = {"rays": n, "upload_s": t1 - t0, "kernel_s": kernel_event_s,
-                            "kernel_wall_s": t2 - t1, "download_s": t3 - t2, "total_s": t3 - t0}
+            kernel_event_s = wall
+        self.last_timing.update(kernel_s=kernel_event_s, kernel_wall_s=wall)
+        return _Launched(prepared, outputs, out_bufs)
+
+    def _download(self, launched: "_Launched") -> list[np.ndarray]:
+        t2 = time.perf_counter()
+        n = len(launched.prepared.rays)
+        results, evs = [], []
+        for (name, dt), b in zip(launched.outputs, launched.bufs):
+            host = np.empty(n, dt)
+            evs.append(cl.enqueue_copy(self._queue, host, b, is_blocking=False))  # one sync for all
+            results.append(host)
+        if evs and n:
+            cl.wait_for_events(evs)
+        self.last_timing["download_s"] = time.perf_counter() - t2
+        self.last_timing["total_s"] = sum(self.last_timing.get(k, 0.0)
+                                          for k in ("upload_s", "kernel_wall_s", "download_s"))
         return results
+
+    def intersect_prepared(self, prepared: "_DeviceRays", counters: bool = False):
+        plan = self._intersect_launch(prepared.rays, counters)
+        return (prepared, counters, None if plan is None else self._launch(prepared, plan))
+
+    def fetch_hits(self, result) -> Hits:
+        prepared, counters, launched = result
+        arrays = None if launched is None else self._download(launched)
+        return self._intersect_result(prepared.rays, counters, arrays)
+
+    def occluded_prepared(self, prepared: "_DeviceRays"):
+        plan = self._occluded_launch(prepared.rays)
+        return (prepared, None if plan is None else self._launch(prepared, plan))
+
+    def fetch_occluded(self, result) -> np.ndarray:
+        prepared, launched = result
+        arrays = None if launched is None else self._download(launched)
+        return self._occluded_result(prepared.rays, arrays)
+
+    def intersect(self, rays: RayBatch, counters: bool = False) -> Hits:
+        return self.fetch_hits(self.intersect_prepared(self.prepare(rays), counters))
+
+    def occluded(self, rays: RayBatch) -> np.ndarray:
+        return self.fetch_occluded(self.occluded_prepared(self.prepare(rays)))
+
+    # Subclasses: a launch plan (kernel, scene_args, outputs, work_items), or None when no kernel
+    # is needed (no rays, no triangles); and the result from the downloaded arrays (None then).
+    def _intersect_launch(self, rays: RayBatch, counters: bool):
+        raise NotImplementedError
+
+    def _intersect_result(self, rays: RayBatch, counters: bool, arrays) -> Hits:
+        raise NotImplementedError
+
+    def _occluded_launch(self, rays: RayBatch):
+        raise NotImplementedError
+
+    def _occluded_result(self, rays: RayBatch, arrays) -> np.ndarray:
+        raise NotImplementedError
 
     def _hits(self, t, prim, u, v, nodes=None, tris=None) -> Hits:
         miss = prim < 0

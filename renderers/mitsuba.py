@@ -48,6 +48,8 @@ Choices and reasons
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import os
 import sys
 import time
@@ -106,6 +108,17 @@ def _import_mitsuba(variant: str):
         mi.set_variant(variant)
     mi.set_log_level(mi.LogLevel.Warn)
     return dr, mi
+
+
+@dataclass(frozen=True)
+class _Prepared:
+    """Rays in Dr.Jit arrays: ``ray`` (None when no ray can hit), the numpy batch they came from,
+    the valid rays' indices (None = all) and whether tmin is emulated by shifted origins."""
+
+    rays: RayBatch
+    idx: np.ndarray | None
+    ray: object
+    shifted: bool
 
 
 class Mitsuba(Renderer):
@@ -222,25 +235,44 @@ class Mitsuba(Renderer):
         idx = np.flatnonzero(valid)
         return idx, org[idx], d[idx], maxt[idx], shifted
 
-    def intersect(self, rays: RayBatch, counters: bool = False) -> Hits:
+    # Phases: ``prepare`` marshals numpy rays into evaluated Dr.Jit arrays (the tmin emulation
+    # and zero-direction masking included), the ``*_prepared`` calls trace them and evaluate the
+    # results on the device, ``fetch_*`` bring them back to numpy and apply the contract's miss
+    # convention. ``intersect``/``occluded`` are exactly the three in a row.
+
+    def prepare(self, rays: RayBatch, slot: str = "rays"):
         n = len(rays)
-        out = Hits.misses(n)
         if self._empty or n == 0:
-            return out
+            return _Prepared(rays, None, None, False)
         idx, org, d, maxt, shifted = self._select(rays)
         if len(org) == 0:
-            return out
-        dr, mi, ray = self._rays(org, d, maxt)
-        pi = self._scene.ray_intersect_preliminary(ray)
+            return _Prepared(rays, idx, None, shifted)
+        _, _, ray = self._rays(org, d, maxt)
+        return _Prepared(rays, idx, ray, shifted)
+
+    def intersect_prepared(self, prepared, counters: bool = False):
+        if prepared.ray is None:
+            return (prepared, None)
+        dr, _ = _import_mitsuba(self.variant)
+        pi = self._scene.ray_intersect_preliminary(prepared.ray)
         ok = pi.is_valid()
         dr.eval(pi.t, pi.prim_index, pi.prim_uv, ok)
         dr.sync_thread()
+        return (prepared, (pi, ok))
+
+    def fetch_hits(self, result) -> Hits:
+        prepared, res = result
+        rays, idx = prepared.rays, prepared.idx
+        out = Hits.misses(len(rays))
+        if res is None:
+            return out
+        pi, ok = res
         hit = ok.numpy().astype(bool)
         t = pi.t.numpy()
         uv = pi.prim_uv.numpy()  # (2, K)
         u, v = uv[0], uv[1]
         prim = pi.prim_index.numpy()
-        if shifted:
+        if prepared.shifted:
             tmin = rays.tmin if idx is None else rays.tmin[idx]
             tmax = rays.tmax if idx is None else rays.tmax[idx]
             t = np.clip(t.astype(np.float64) + tmin, tmin, tmax)
@@ -256,24 +288,32 @@ class Mitsuba(Renderer):
         out.t[idx], out.prim[idx], out.u[idx], out.v[idx] = t, prim, u, v
         return out
 
-    def occluded(self, rays: RayBatch) -> np.ndarray:
-        n = len(rays)
-        out = np.zeros(n, bool)
-        if self._empty or n == 0:
-            return out
-        idx, org, d, maxt, _ = self._select(rays)
-        if len(org) == 0:
-            return out
-        dr, mi, ray = self._rays(org, d, maxt)
-        occ = self._scene.ray_test(ray)
+    def occluded_prepared(self, prepared):
+        if prepared.ray is None:
+            return (prepared, None)
+        dr, _ = _import_mitsuba(self.variant)
+        occ = self._scene.ray_test(prepared.ray)
         dr.eval(occ)
         dr.sync_thread()
+        return (prepared, occ)
+
+    def fetch_occluded(self, result) -> np.ndarray:
+        prepared, occ = result
+        out = np.zeros(len(prepared.rays), bool)
+        if occ is None:
+            return out
         got = occ.numpy().astype(bool)
-        if idx is None:
+        if prepared.idx is None:
             out[:] = got
         else:
-            out[idx] = got
+            out[prepared.idx] = got
         return out
+
+    def intersect(self, rays: RayBatch, counters: bool = False) -> Hits:
+        return self.fetch_hits(self.intersect_prepared(self.prepare(rays)))
+
+    def occluded(self, rays: RayBatch) -> np.ndarray:
+        return self.fetch_occluded(self.occluded_prepared(self.prepare(rays)))
 
     def close(self) -> None:
         self._scene = None

@@ -80,26 +80,29 @@ class OpenCL(RobustMode, OpenCLRenderer):
         prog, _, _ = self._program(KERNEL_FILE, self._defines(counters))
         return get_kernel(prog, name)
 
-    def intersect(self, rays: RayBatch, counters: bool = False) -> Hits:
-        self._require_built()
+    def _intersect_launch(self, rays: RayBatch, counters: bool):
+        if len(rays) == 0 or self._m == 0:
+            return None
+        outs = [("t", np.float32), ("prim", np.int32), ("u", np.float32), ("v", np.float32)]
+        if counters:
+            outs += [("tris", np.int32)]
+        return self._kernel("intersect_brute", counters), [self._tris, np.uint32(self._m)], outs, None
+
+    def _intersect_result(self, rays: RayBatch, counters: bool, res) -> Hits:
         n = len(rays)
-        if n == 0 or self._m == 0:
+        if res is None:
             hits = Hits.misses(n)
             if counters:
                 hits = Hits(hits.t, hits.prim, hits.u, hits.v, None, np.full(n, self._m, np.int32))
             return hits
-        outs = [("t", np.float32), ("prim", np.int32), ("u", np.float32), ("v", np.float32)]
-        if counters:
-            outs += [("tris", np.int32)]
-        res = self._run(self._kernel("intersect_brute", counters), rays,
-                        [self._tris, np.uint32(self._m)], outs)
         return self._hits(*res[:4], None, res[4] if counters else None)
 
-    def occluded(self, rays: RayBatch) -> np.ndarray:
-        self._require_built()
-        n = len(rays)
-        if n == 0 or self._m == 0:
-            return np.zeros(n, bool)
-        (occ,) = self._run(self._kernel("occluded_brute", False), rays,
-                           [self._tris, np.uint32(self._m)], [("occ", np.uint8)])
-        return occ.astype(bool)
+    def _occluded_launch(self, rays: RayBatch):
+        if len(rays) == 0 or self._m == 0:
+            return None
+        return self._kernel("occluded_brute", False), [self._tris, np.uint32(self._m)], [("occ", np.uint8)], None
+
+    def _occluded_result(self, rays: RayBatch, res) -> np.ndarray:
+        if res is None:
+            return np.zeros(len(rays), bool)
+        return res[0].astype(bool)

@@ -208,14 +208,10 @@ class OpenCLKd(RobustMode, OpenCLRenderer):
             return 0
         return int(w)
 
-    def intersect(self, rays: RayBatch, counters: bool = False) -> Hits:
-        self._require_built()
+    def _intersect_launch(self, rays: RayBatch, counters: bool):
         n = len(rays)
         if n == 0 or self._empty:
-            hits = Hits.misses(n)
-            if counters:
-                hits = Hits(hits.t, hits.prim, hits.u, hits.v, np.zeros(n, np.int32), np.zeros(n, np.int32))
-            return hits
+            return None
         outs = [("t", np.float32), ("prim", np.int32), ("u", np.float32), ("v", np.float32)]
         if counters:
             outs += [("nodes", np.int32), ("tris", np.int32)]
@@ -223,25 +219,33 @@ class OpenCLKd(RobustMode, OpenCLRenderer):
             w = int(rays.width)
             n_packets = (-(-w // PK_TILE) * -(-(n // w) // PK_TILE)) if w else -(-n // PK_LANES)
             prog, _, _ = self._program_for(False, packets=True)
-            res = self._run(get_kernel(prog, "intersect_kd_packet"), rays,
-                            self._scene_args() + [np.uint32(w), np.uint32(n_packets)], outs,
-                            work_items=n_packets)
-        else:
-            prog, _, _ = self._program_for(counters)
-            res = self._run(get_kernel(prog, "intersect_kd"), rays,
-                            self._scene_args() + [np.uint32(self._tile_width(rays))], outs)
+            return (get_kernel(prog, "intersect_kd_packet"),
+                    self._scene_args() + [np.uint32(w), np.uint32(n_packets)], outs, n_packets)
+        prog, _, _ = self._program_for(counters)
+        return get_kernel(prog, "intersect_kd"), self._scene_args() + [np.uint32(self._tile_width(rays))], outs, None
+
+    def _intersect_result(self, rays: RayBatch, counters: bool, res) -> Hits:
+        n = len(rays)
+        if res is None:
+            hits = Hits.misses(n)
+            if counters:
+                hits = Hits(hits.t, hits.prim, hits.u, hits.v, np.zeros(n, np.int32), np.zeros(n, np.int32))
+            return hits
         if np.any(res[1] == -2):
             raise RuntimeError(f"{self.name}: traversal stack overflow (STACK_SIZE={self._stack}) "
                                f"on {int(np.sum(res[1] == -2))} rays: the tree is deeper than its max_depth")
         return self._hits(*res)
 
-    def occluded(self, rays: RayBatch) -> np.ndarray:
-        self._require_built()
-        n = len(rays)
-        if n == 0 or self._empty:
-            return np.zeros(n, bool)
+    def _occluded_launch(self, rays: RayBatch):
+        if len(rays) == 0 or self._empty:
+            return None
         prog, _, _ = self._program_for(False)
-        (occ,) = self._run(get_kernel(prog, "occluded_kd"), rays, self._scene_args(), [("occ", np.uint8)])
+        return get_kernel(prog, "occluded_kd"), self._scene_args(), [("occ", np.uint8)], None
+
+    def _occluded_result(self, rays: RayBatch, res) -> np.ndarray:
+        if res is None:
+            return np.zeros(len(rays), bool)
+        (occ,) = res
         if np.any(occ == 2):
             raise RuntimeError(f"{self.name}: traversal stack overflow (STACK_SIZE={self._stack}) "
                                f"on {int(np.sum(occ == 2))} rays: the tree is deeper than its max_depth")

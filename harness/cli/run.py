@@ -13,7 +13,8 @@ import sys
 import time
 from pathlib import Path
 
-SHOW_COLUMNS = ["scene", "triangles", "label", "status", "build_s", "trace_s", "mrays_per_s", "compile_s",
+SHOW_COLUMNS = ["scene", "triangles", "label", "status", "build_s", "build_compile_s", "trace_s", "traverse_s",
+                "transfer_s", "mrays_per_s", "traverse_mrays_per_s", "compile_s",
                 "nodes_per_ray", "tris_per_ray", "hit_mismatch", "occ_mismatch", "psnr", "error"]
 STATUS_STYLE = {"ok": "green", "failed": "red", "crashed": "red", "timeout": "magenta", "skipped": "dim",
                 "unavailable": "yellow"}
@@ -46,7 +47,7 @@ def _cell_line(i: int, n: int, row: dict) -> str:
     parts = [f"[{i}/{n}]", f"{row['scene']} / {row['label']}", row["status"]]
     if row["status"] == "ok":
         parts.append(f"trace {row.get('trace_s', 0):.4g} s, {row.get('mrays_per_s') or 0:.3g} Mrays/s, "
-                     f"build {row.get('build_s', 0):.3g} s")
+                     f"traverse {row.get('traverse_mrays_per_s') or 0:.3g} Mrays/s, build {row.get('build_s', 0):.3g} s")
         if row.get("hit_mismatch") is not None:
             parts.append(f"hit_mismatch {row['hit_mismatch']:.3g}")
     elif row.get("error"):
@@ -63,9 +64,10 @@ class _Quiet:
         print(f"{plan.suite.suite}: {todo} cells to run ({len(plan.cells)} in the matrix)", flush=True)
 
     def cell_started(self, cell):
-        self.i += 1
+        pass
 
     def cell_done(self, cell, row):
+        self.i += 1  # cells measured in rounds end in their own order, not the order they started
         print(_cell_line(self.i, self.n, row), flush=True)
 
     def finish(self):

@@ -1,30 +1,40 @@
-"""``python -m harness.run.cell SPEC.json RESULT.json``: run one timed cell in its own process.
+"""A cell's process: one renderer on one scene, driven by the runner in three steps.
 
-The runner starts one such process per cell, so a renderer that aborts (LLVM, an OpenCL
-driver), segfaults or hangs takes only its own cell down. The parent writes the cell's
-definition to SPEC.json; this process writes its measurements to RESULT.json (atomically, so a
-crash leaves no half result) and the parent turns the absence of a result into ``crashed``.
+``python -m harness.run.cell --serve`` is a worker: it reads one JSON request a line on stdin
+(``setup`` with the cell's spec, ``repeat`` any number of times, ``finish``) and answers each
+with one JSON line on the stdout it was started with (everything else the process prints goes
+to stderr). The runner keeps several such workers alive, built and warm, and takes their timed
+repeats in interleaved rounds (``measure: rounds``), or drives one worker at a time
+(``measure: cells``). ``python -m harness.run.cell SPEC.json RESULT.json`` runs all three steps
+at once and writes the result atomically (kept for scripts).
 
-What one cell does, in order, and why:
-1. The scene: built through ``scenes.library`` (or read from the per-scene cache a previous
-   cell of this run wrote, so a decimated mesh is built once), resized to the suite's resolution.
-   A scene larger than the renderer's ``max_triangles`` ends the cell as ``skipped``.
-2. ``build`` is timed by the harness (wall clock), whatever BuildInfo.build_s says.
-3. Rays: the primary rays of ``harness.pipeline.primary_rays`` (for a hard-case scene,
-   ``generator: "hardcase:NAME"``, the case's own ray set from ``scenes.hardcases``; the image
-   is still rendered from the camera); the shadow rays are the
-   reference's (from the per-scene cache), so every renderer traces the very same rays and the
-   occlusion counts are comparable. The reference cell computes them from its own hits and
-   stores them. Without a reference (unavailable, failed) a renderer uses shadow rays from its
-   own hits and the agreement columns stay null, with the reason in ``notes``.
-4. Warmup calls (the first one timed: ``compile_s`` = first - median warm trace, plus any
-   BuildInfo.compile_s, is the JIT/kernel compile cost), then ``repeats`` timed repetitions of
-   intersect(primary) + occluded(shadow): median, min and IQR.
-5. One timed pass of the full shared pipeline (``render_s``) gives the image, saved as PNG +
-   linear .npy; counters (nodes/triangles per primary ray) come from a separate untimed
-   ``intersect(counters=True)`` call so they never slow the timed ones.
-6. Agreement against the reference through ``harness.analyze.metrics``.
-7. Peak RSS of this process (``ru_maxrss``) and the structure's bytes from BuildInfo.
+One process per cell, so a renderer that aborts (LLVM, an OpenCL driver), segfaults or hangs
+takes only its own cell down; the runner turns a worker that dies without an answer into
+``crashed`` and one that overruns its budget into ``timeout``.
+
+What the steps do, and why:
+1. ``setup``. The scene: built through ``scenes.library`` (or read from the per-scene cache a
+   previous cell of this run wrote, so a decimated mesh is built once), resized to the suite's
+   resolution. A scene larger than the renderer's ``max_triangles`` ends the cell as
+   ``skipped``. ``build`` is timed by the harness ``build_repeats`` times: the first build pays
+   any JIT or kernel compilation, so ``build_s`` is the median of the later ones and
+   ``build_compile_s`` the first one's extra cost (warming a builder on a tiny scene was
+   rejected: a compiled specialisation for one scene's sizes need not be the one the next
+   scene takes). Rays: the primary rays of ``harness.pipeline.primary_rays`` (for a hard-case
+   scene, the case's own ray set); the shadow rays are the reference's (from the per-scene
+   cache), so every renderer traces the very same rays. The reference cell computes them from
+   its own hits. Then ``warmup`` calls (the first one timed: ``compile_s`` = first - median warm
+   trace, plus any BuildInfo.compile_s).
+2. ``repeat``. One timed trace through the phases of the contract: ``prepare`` (transfer in),
+   ``intersect_prepared`` / ``occluded_prepared`` (traversal, results left in the renderer's
+   memory), ``fetch_*`` (transfer out). ``trace`` = the whole of it (end to end, numpy in and
+   out), ``traverse`` = the two traversal calls, ``transfer`` = the rest. A renderer without
+   phases (numpy in, numpy out) has ``transfer = 0`` and ``traverse = trace``.
+3. ``finish``. Medians, minima and IQRs of the samples (the raw samples are stored too); one
+   timed pass of the full shared pipeline (``render_s``, and ``pipeline_s`` = its shading part:
+   shadow-ray generation and shading) gives the image; counters (nodes/triangles per primary
+   ray) come from a separate untimed ``intersect(counters=True)``; agreement against the
+   reference through ``harness.analyze.metrics``; peak RSS and the structure's bytes.
 """
 from __future__ import annotations
 
@@ -183,116 +193,209 @@ def _stats(samples: list[float]) -> tuple[float, float, float]:
     return float(np.median(a)), float(a.min()), float(q3 - q1)
 
 
-def run_cell(spec: dict) -> dict:
-    from harness import pipeline, registry
+# A timed call longer than this is not measurably disturbed by another process's spinning
+# thread pool or by the caches it left behind, so a round's untimed warm call is skipped for it
+# (it would only double the time of slow cells such as brute force on large scenes).
+WARM_SKIP_S = 0.25
 
-    images = Path(spec["store"]) / "images"
-    out: dict = {"status": "ok", "error": "", "notes": ""}
-    notes: list[str] = []
-    scene = get_scene(spec)
-    out["triangles"] = scene.n_triangles
-    limit = spec.get("max_triangles")
-    if limit is not None and scene.n_triangles > limit:
-        out.update(status="skipped",
-                   error=f"{scene.n_triangles} triangles > max_triangles {limit} for this renderer")
+SAMPLE_KEYS = ("trace", "traverse", "transfer", "intersect", "occluded")
+
+
+class CellRun:
+    """One cell's state across ``setup``, ``repeat`` (any number of times), ``finish`` (see the module docstring)."""
+
+    def __init__(self, spec: dict):
+        self.spec = spec
+        self.out: dict = {"status": "ok", "error": "", "notes": ""}
+        self.notes: list[str] = []
+        self.samples: dict[str, list[float]] = {k: [] for k in SAMPLE_KEYS}
+        self.renderer = None
+        self.hits = None
+        self.occ = None
+        self.first = None
+
+    # ---- 1. setup
+
+    def setup(self) -> dict:
+        """Scene, timed builds, rays, warmup. Returns ``{"status": ...}`` (``skipped`` ends it)."""
+        from harness import registry
+
+        spec, out = self.spec, self.out
+        scene = self.scene = get_scene(spec)
+        out["triangles"] = scene.n_triangles
+        limit = spec.get("max_triangles")
+        if limit is not None and scene.n_triangles > limit:
+            out.update(status="skipped",
+                       error=f"{scene.n_triangles} triangles > max_triangles {limit} for this renderer")
+            return {"status": "skipped"}
+
+        renderer = self.renderer = registry.create(spec["renderer"], spec["params"])
+        self.caps = type(renderer).capabilities_for(renderer.params)  # a robust mode may add guarantees
+        self.phases = type(renderer).has_phases()
+        builds = []
+        for _ in range(max(1, int(spec.get("build_repeats", 1)))):
+            t0 = time.perf_counter()
+            info = renderer.build(scene)
+            builds.append(time.perf_counter() - t0)
+        self.info = info
+        out["build_samples_s"] = builds
+        if len(builds) > 1:
+            out["build_s"] = float(np.median(builds[1:]))
+            out["build_compile_s"] = max(0.0, builds[0] - out["build_s"])
+        else:
+            out["build_s"] = builds[0]
+        for key in ("accel_bytes", "nodes", "leaves", "empty_leaves", "max_depth", "mean_leaf_tris", "tri_refs"):
+            out[key] = getattr(info, key)
+        out["build_extra"] = json.dumps(info.extra, default=_json_default, sort_keys=True)
+        # The renderer's own word on its device wins; else its declared kind plus the probe's detail
+        # (e.g. "opencl (pthread-Intel(R) Xeon(R) ...)").
+        detail = spec.get("probe_detail")
+        out["device"] = str(info.extra.get("device") or (f"{self.caps.device} ({detail})" if detail
+                                                          else self.caps.device))
+
+        self.primary = cell_rays(spec, scene)
+        self.ref_path = Path(spec["ref_cache"])
+        self.is_ref = spec["role"] == "reference"
+        self.ref = _load_reference(self.ref_path) if (not self.is_ref and self.ref_path.exists()) else None
+        if not self.is_ref and self.ref is None:
+            self.notes.append(f"no reference data ({spec.get('reference_note') or 'reference cell did not finish ok'}): "
+                              "agreement columns are null and shadow rays come from this renderer's own hits")
+        self.shadows = self.ref[1] if self.ref is not None else None
+        for i in range(spec["warmup"]):
+            sample = self._trace()
+            if i == 0:
+                self.first = sample["trace"]
+        if self.shadows is None:  # no warmup: derive the shadow rays before the timed calls
+            self._trace()
+        return {"status": "ok"}
+
+    def _trace(self) -> dict[str, float]:
+        """One end-to-end trace of the primary and shadow rays, timed phase by phase."""
+        from harness import pipeline
+
+        r = self.renderer
+        t0 = time.perf_counter()
+        prepared = r.prepare(self.primary, "primary")
+        t1 = time.perf_counter()
+        resident = r.intersect_prepared(prepared)
+        t2 = time.perf_counter()
+        hits = r.fetch_hits(resident)
+        t3 = time.perf_counter()
+        if self.shadows is None:  # the reference (or a cell without one) derives them from its first hits
+            self.shadows = (pipeline.shadow_rays(self.scene, self.primary, hits, self.spec["offset"])
+                            if self.spec["shadow"] else _no_shadows())
+        t4 = time.perf_counter()
+        if len(self.shadows):
+            prepared = r.prepare(self.shadows.batch, "shadow")
+            t5 = time.perf_counter()
+            resident = r.occluded_prepared(prepared)
+            t6 = time.perf_counter()
+            occ = np.asarray(r.fetch_occluded(resident), bool)
+        else:
+            t5 = t6 = t4
+            occ = np.zeros(0, bool)
+        t7 = time.perf_counter()
+        self.hits, self.occ = hits, occ
+        intersect_s, occluded_s = t3 - t0, t7 - t4
+        trace = intersect_s + occluded_s
+        if self.phases:
+            traverse = (t2 - t1) + (t6 - t5)
+            transfer = trace - traverse
+        else:
+            traverse, transfer = trace, 0.0
+        return {"trace": trace, "traverse": traverse, "transfer": transfer,
+                "intersect": intersect_s, "occluded": occluded_s}
+
+    # ---- 2. repeat
+
+    def repeat(self, n: int = 1, warm: int = 0) -> list[float]:
+        """``warm`` untimed calls (skipped for slow cells, see WARM_SKIP_S), then ``n`` timed ones.
+        Returns the trace seconds of the timed calls."""
+        last = self.samples["trace"][-1] if self.samples["trace"] else 0.0
+        for _ in range(warm if last < WARM_SKIP_S else 0):
+            self._trace()
+        got = []
+        for _ in range(n):
+            sample = self._trace()
+            for k in SAMPLE_KEYS:
+                self.samples[k].append(sample[k])
+            got.append(sample["trace"])
+        return got
+
+    # ---- 3. finish
+
+    def finish(self) -> dict:
+        from harness import pipeline
+
+        spec, out, s = self.spec, self.out, self.samples
+        if not s["trace"]:
+            self.repeat(max(1, spec["repeats"]))
+        images = Path(spec["store"]) / "images"
+        out["trace_s"], out["trace_min_s"], out["trace_iqr_s"] = _stats(s["trace"])
+        out["intersect_s"] = float(np.median(s["intersect"]))
+        out["occluded_s"] = float(np.median(s["occluded"]))
+        out["traverse_s"] = float(np.median(s["traverse"]))
+        out["transfer_s"] = float(np.median(s["transfer"]))
+        out["trace_samples_s"] = list(s["trace"])
+        out["traverse_samples_s"] = list(s["traverse"])
+        primary, shadows, hits, occ = self.primary, self.shadows, self.hits, self.occ
+        n_rays = len(primary) + len(shadows)
+        out["mrays_per_s"] = n_rays / out["trace_s"] / 1e6 if out["trace_s"] > 0 else None
+        out["traverse_mrays_per_s"] = n_rays / out["traverse_s"] / 1e6 if out["traverse_s"] > 0 else None
+        compile_parts = []
+        if self.first is not None:
+            compile_parts.append(max(0.0, self.first - out["trace_s"]))
+        if self.info.compile_s is not None:
+            compile_parts.append(float(self.info.compile_s))
+        out["compile_s"] = sum(compile_parts) if compile_parts else None
+        out["rays"] = len(primary)
+        out["hits"] = int(np.count_nonzero(hits.prim >= 0))
+        out["shadow_rays"] = len(shadows)
+        out["occluded"] = int(np.count_nonzero(occ))
+
+        renderer, scene = self.renderer, self.scene
+        t0 = time.perf_counter()
+        rendered = pipeline.render(scene, renderer, offset=spec["offset"])
+        out["render_s"] = time.perf_counter() - t0
+        timings = getattr(rendered, "timings", None) or {}
+        if "shadow_rays_s" in timings and "shade_s" in timings:
+            out["pipeline_s"] = float(timings["shadow_rays_s"] + timings["shade_s"])
+        image = rendered.image
+        png, _ = pipeline.save_image(images / f"{spec['cell_id']}.png", image)
+        out["image"] = str(png.relative_to(spec["store"]))
+
+        if self.caps.counters:
+            counted = renderer.intersect(primary, counters=True)
+            if counted.nodes is not None:
+                out["nodes_per_ray"] = float(np.mean(counted.nodes)) if len(counted) else 0.0
+            if counted.tris is not None:
+                out["tris_per_ray"] = float(np.mean(counted.tris)) if len(counted) else 0.0
+
+        ref = self.ref
+        if self.is_ref:
+            _save_reference(self.ref_path, hits, shadows, occ, image)
+            ref = (hits, shadows, occ, image)
+        if ref is not None:
+            cols, flip_map = agreement(scene, primary, ref[0], hits, ref[2], occ, ref[3], image)
+            out.update(cols)
+            if flip_map is not None:
+                from harness.analyze import metrics
+
+                flip_png = metrics.save_flip_map(images / f"{spec['cell_id']}_flip.png", flip_map)
+                np.save(flip_png.with_suffix(".npy"), np.asarray(flip_map, np.float32))
+                out["flip_map"] = str(flip_png.relative_to(spec["store"]))
+        renderer.close()
+        out["notes"] = "; ".join(self.notes)
         return out
 
-    renderer = registry.create(spec["renderer"], spec["params"])
-    caps = type(renderer).capabilities_for(renderer.params)  # a robust mode may add guarantees
-    t0 = time.perf_counter()
-    info = renderer.build(scene)
-    out["build_s"] = time.perf_counter() - t0
-    for key in ("accel_bytes", "nodes", "leaves", "empty_leaves", "max_depth", "mean_leaf_tris", "tri_refs"):
-        out[key] = getattr(info, key)
-    out["build_extra"] = json.dumps(info.extra, default=_json_default, sort_keys=True)
-    # The renderer's own word on its device wins; else its declared kind plus the probe's detail
-    # (e.g. "opencl (pthread-Intel(R) Xeon(R) ...)").
-    detail = spec.get("probe_detail")
-    out["device"] = str(info.extra.get("device") or (f"{caps.device} ({detail})" if detail else caps.device))
 
-    primary = cell_rays(spec, scene)
-    ref_path = Path(spec["ref_cache"])
-    is_ref = spec["role"] == "reference"
-    ref = _load_reference(ref_path) if (not is_ref and ref_path.exists()) else None
-    if not is_ref and ref is None:
-        notes.append(f"no reference data ({spec.get('reference_note') or 'reference cell did not finish ok'}): "
-                     "agreement columns are null and shadow rays come from this renderer's own hits")
-    shadows = ref[1] if ref is not None else None
-
-    def trace() -> tuple[float, float, Hits, np.ndarray]:
-        nonlocal shadows
-        t_a = time.perf_counter()
-        hits = renderer.intersect(primary)
-        t_b = time.perf_counter()
-        if shadows is None:  # the reference (or a cell without one) derives them from its first hits
-            shadows = (pipeline.shadow_rays(scene, primary, hits, spec["offset"]) if spec["shadow"]
-                       else _no_shadows())
-            t_b2 = time.perf_counter()
-        else:
-            t_b2 = t_b
-        if len(shadows):
-            occ = np.asarray(renderer.occluded(shadows.batch), bool)
-        else:
-            occ = np.zeros(0, bool)
-        t_c = time.perf_counter()
-        return t_b - t_a, t_c - t_b2, hits, occ
-
-    first = None
-    for i in range(spec["warmup"]):
-        ti, to, _, _ = trace()
-        if i == 0:
-            first = ti + to
-    samples_i, samples_o = [], []
-    for _ in range(spec["repeats"]):
-        ti, to, hits, occ = trace()
-        samples_i.append(ti)
-        samples_o.append(to)
-    trace_samples = [a + b for a, b in zip(samples_i, samples_o)]
-    out["trace_s"], out["trace_min_s"], out["trace_iqr_s"] = _stats(trace_samples)
-    out["intersect_s"] = float(np.median(samples_i))
-    out["occluded_s"] = float(np.median(samples_o))
-    n_rays = len(primary) + len(shadows)
-    out["mrays_per_s"] = n_rays / out["trace_s"] / 1e6 if out["trace_s"] > 0 else None
-    compile_parts = []
-    if first is not None:
-        compile_parts.append(max(0.0, first - out["trace_s"]))
-    if info.compile_s is not None:
-        compile_parts.append(float(info.compile_s))
-    out["compile_s"] = sum(compile_parts) if compile_parts else None
-    out["rays"] = len(primary)
-    out["hits"] = int(np.count_nonzero(hits.prim >= 0))
-    out["shadow_rays"] = len(shadows)
-    out["occluded"] = int(np.count_nonzero(occ))
-
-    t0 = time.perf_counter()
-    rendered = pipeline.render(scene, renderer, offset=spec["offset"])
-    out["render_s"] = time.perf_counter() - t0
-    image = rendered.image
-    png, _ = pipeline.save_image(images / f"{spec['cell_id']}.png", image)
-    out["image"] = str(png.relative_to(spec["store"]))
-
-    if caps.counters:
-        counted = renderer.intersect(primary, counters=True)
-        if counted.nodes is not None:
-            out["nodes_per_ray"] = float(np.mean(counted.nodes)) if len(counted) else 0.0
-        if counted.tris is not None:
-            out["tris_per_ray"] = float(np.mean(counted.tris)) if len(counted) else 0.0
-
-    if is_ref:
-        _save_reference(ref_path, hits, shadows, occ, image)
-        ref = (hits, shadows, occ, image)
-    if ref is not None:
-        cols, flip_map = agreement(scene, primary, ref[0], hits, ref[2], occ, ref[3], image)
-        out.update(cols)
-        if flip_map is not None:
-            from harness.analyze import metrics
-
-            flip_png = metrics.save_flip_map(images / f"{spec['cell_id']}_flip.png", flip_map)
-            np.save(flip_png.with_suffix(".npy"), np.asarray(flip_map, np.float32))
-            out["flip_map"] = str(flip_png.relative_to(spec["store"]))
-    renderer.close()
-    out["notes"] = "; ".join(notes)
-    return out
+def run_cell(spec: dict) -> dict:
+    """All three steps at once: setup, ``repeats`` timed calls, finish."""
+    run = CellRun(spec)
+    if run.setup()["status"] != "ok":
+        return run.out
+    run.repeat(spec["repeats"])
+    return run.finish()
 
 
 def _die_with_parent(parent_pid: int | None) -> None:
@@ -312,7 +415,73 @@ def _die_with_parent(parent_pid: int | None) -> None:
         os._exit(1)
 
 
+def _failure(exc: BaseException) -> dict:
+    from harness.errors import UserError
+
+    msg = str(exc) if isinstance(exc, UserError) else f"{type(exc).__name__}: {exc}"
+    return {"status": "failed", "error": " ".join(msg.split())[:2000]}
+
+
+def serve(requests, answer) -> int:
+    """The worker loop: one request dict in, one answer dict out, until ``finish`` or a failure.
+
+    Answers: ``{"ok": true, ...}``; a cell that is over (skipped, finished or failed) answers
+    with its ``result`` and the loop ends.
+    """
+    run = None
+    for line in requests:
+        if not line.strip():
+            continue
+        req = json.loads(line)
+        cmd = req.get("cmd")
+        try:
+            if cmd == "setup":
+                _die_with_parent(req["spec"].get("parent_pid"))
+                run = CellRun(req["spec"])
+                status = run.setup()["status"]
+                if status != "ok":
+                    run.out["peak_rss_bytes"] = _peak_rss_bytes()
+                    answer({"ok": True, "done": True, "result": run.out})
+                    return 0
+                answer({"ok": True, "done": False, "status": status})
+            elif cmd == "repeat":
+                got = run.repeat(int(req.get("n", 1)), int(req.get("warm", 0)))
+                answer({"ok": True, "done": False, "samples": got})
+            elif cmd == "finish":
+                out = run.finish()
+                out["peak_rss_bytes"] = _peak_rss_bytes()
+                answer({"ok": True, "done": True, "result": out})
+                return 0
+            else:
+                raise ValueError(f"unknown worker request {cmd!r}")
+        except Exception as exc:
+            traceback.print_exc()
+            out = _failure(exc)
+            if run is not None:
+                out = {**{k: v for k, v in run.out.items() if k not in ("status", "error")}, **out}
+            out["peak_rss_bytes"] = _peak_rss_bytes()
+            answer({"ok": False, "done": True, "result": out})
+            return 1
+    return 0
+
+
+def _serve_stdio() -> int:
+    # The protocol keeps the stdout the process was started with; anything a renderer or a
+    # library prints goes to stderr instead, so it can never corrupt an answer.
+    proto = os.fdopen(os.dup(1), "w", buffering=1)
+    os.dup2(2, 1)
+    sys.stdout = sys.stderr
+
+    def answer(msg: dict) -> None:
+        proto.write(json.dumps(msg, default=_json_default) + "\n")
+        proto.flush()
+
+    return serve(sys.stdin, answer)
+
+
 def main(argv: list[str]) -> int:
+    if argv and argv[0] == "--serve":
+        return _serve_stdio()
     spec_path, result_path = Path(argv[0]), Path(argv[1])
     spec = json.loads(spec_path.read_text())
     _die_with_parent(spec.get("parent_pid"))
@@ -321,10 +490,7 @@ def main(argv: list[str]) -> int:
         code = 0
     except Exception as exc:
         traceback.print_exc()
-        from harness.errors import UserError
-
-        msg = str(exc) if isinstance(exc, UserError) else f"{type(exc).__name__}: {exc}"
-        out = {"status": "failed", "error": " ".join(msg.split())[:2000]}
+        out = _failure(exc)
         code = 1
     out["peak_rss_bytes"] = _peak_rss_bytes()
     _write_json_atomic(result_path, out)

@@ -111,6 +111,10 @@ class Suite(_Model):
     repeats: int = Field(default=5, ge=1)
     warmup: int = Field(default=1, ge=0)
     timeout_s: float = Field(default=600.0, gt=0)
+    build_repeats: int = Field(default=3, ge=1)
+    measure: Literal["rounds", "cells"] = "rounds"
+    settle_s: float = Field(default=0.1, ge=0)
+    round_warmup: int = Field(default=1, ge=0)
     reference: str | None = "oracle"
     scenes: list[SceneSpec] = Field(min_length=1)
     rays: RaySpec = Field(default_factory=RaySpec)

@@ -8,15 +8,26 @@ Choices and reasons:
   scene loads it, so all renderers trace the same rays and are compared against the same answer.
   If the reference renderer is not listed among the suite's renderers with default parameters,
   a reference cell is added (and stored like any other, with ``role = reference``).
-- One subprocess per cell (``python -m harness.run.cell``), started in its own session so that
-  Ctrl-C reaches only the runner and a timeout kills the cell's whole process group. The child's
-  ``PYTHONPATH`` carries the runner's ``sys.path``: a cell imports exactly what the runner could
-  (plugins registered from a test folder included).
+- One worker process per cell (``python -m harness.run.cell --serve``), started in its own
+  session so that Ctrl-C reaches only the runner and a timeout kills the cell's whole process
+  group. The child's ``PYTHONPATH`` carries the runner's ``sys.path``: a cell imports exactly
+  what the runner could (plugins registered from a test folder included).
+- ``measure: rounds`` (the default): the cells of one scene after its reference (at most
+  ``MAX_GROUP`` at a time) are set up one after the other (scene, builds, warmup — never two
+  builds at once), then their timed repeats are taken in interleaved rounds, A B C A B C …,
+  each worker after a ``settle_s`` pause and one untimed warm call. A ratio between two
+  renderers of one run then shares every drift of the machine, as a benchmark script's does;
+  the pause lets the previous worker's thread pool stop spinning (numba's, Dr.Jit's and
+  Embree's pools spin for a while after a parallel region, and a call made meanwhile runs on
+  busy cores). ``measure: cells`` drives one worker at a time, all its repeats in a row.
+  The reference cell always runs alone and first: every other cell needs its shadow rays.
+- A cell's ``timeout_s`` bounds the time its worker spends answering (setup, its repeats,
+  finish), not the time it waits for the other workers of its round.
 - Status: ``ok``; ``failed`` (the cell raised; error = the exception); ``crashed`` (the process
   died without a result: signal or exit code); ``timeout`` (killed after ``timeout_s``);
   ``skipped`` (scene larger than the renderer's ``max_triangles``); ``unavailable`` (the
   registry's probe said no, once per renderer per run). Every status is a row.
-- Rows are appended one cell at a time (``harness.store.results.append`` is atomic), so killing the
+- Rows are appended one cell at a time, as each cell ends (``harness.store.results.append`` is atomic), so killing the
   run loses at most the cell in flight. ``resume=True`` skips every cell whose ``cell_id``
   already has a row, whatever its status; delete the rows (or the store) to retry failures.
 - Ctrl-C or SIGTERM: the cell in flight is killed and not recorded, ``runs/<run_id>.json`` is
@@ -27,6 +38,7 @@ The runner knows no renderer: names come from the suite and go to the registry.
 """
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import hashlib
 import itertools
@@ -48,6 +60,9 @@ from harness.errors import UserError
 
 STDERR_TAIL_LINES = 30
 STDERR_TAIL_CHARS = 4000
+# Workers measured together in rounds. Each holds its scene and structure in memory and a
+# thread pool; the cap keeps a 15-point depth sweep on a large mesh within a small machine.
+MAX_GROUP = 8
 
 
 @dataclass(frozen=True)
@@ -232,37 +247,102 @@ def _kill_group(proc: subprocess.Popen) -> None:
 
 
 def run_cell_process(spec: dict, timeout_s: float) -> dict:
-    """Run ``python -m harness.run.cell`` for ``spec``; returns its result dict plus status fields."""
-    with tempfile.TemporaryDirectory(prefix="raybench-cell-") as tmp:
-        spec_path, result_path, log_path = Path(tmp, "spec.json"), Path(tmp, "result.json"), Path(tmp, "log")
-        spec_path.write_text(json.dumps(spec, default=str))
-        with open(log_path, "wb") as log:
-            t0 = time.perf_counter()
-            proc = subprocess.Popen([sys.executable, "-m", "harness.run.cell", str(spec_path), str(result_path)],
-                                    stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
-                                    env=_child_env(), start_new_session=True)
-            timed_out = False
-            try:
-                proc.wait(timeout=timeout_s)
-            except subprocess.TimeoutExpired:
-                timed_out = True
-                _kill_group(proc)
-            except BaseException:  # Ctrl-C: the cell in flight dies with the run
-                _kill_group(proc)
-                raise
-            wall = time.perf_counter() - t0
-        stderr = log_path.read_text(errors="replace")
-        if timed_out:
-            out = {"status": "timeout", "error": f"cell ran past timeout_s = {timeout_s:g} s and was killed"}
-        elif result_path.exists():
-            out = json.loads(result_path.read_text())
-        elif proc.returncode < 0:
-            out = {"status": "crashed", "error": f"cell process killed by {_signal_name(proc.returncode)}"}
-        else:
-            out = {"status": "crashed",
-                   "error": f"cell process exited with status {proc.returncode} without a result"}
-        out["wall_s"] = wall
-        out["stderr_tail"] = _tail(stderr)
+    """Run one cell in a worker process, all steps in a row; its result dict plus status fields."""
+    worker = Worker(spec, timeout_s)
+    try:
+        out = worker.request({"cmd": "setup", "spec": spec})
+        if not out.get("done"):
+            worker.request({"cmd": "repeat", "n": spec["repeats"]})
+            out = worker.request({"cmd": "finish"})
+        return worker.close(out["result"])
+    except CellOver as over:
+        return worker.close(over.result)
+    except BaseException:
+        worker.kill()
+        raise
+
+
+class CellOver(Exception):
+    """A worker that will answer no more: its cell's final result (failed, crashed, timeout)."""
+
+    def __init__(self, result: dict):
+        super().__init__(result.get("error", ""))
+        self.result = result
+
+
+class Worker:
+    """One cell's worker process and its request/answer pipe (see ``harness.run.cell``).
+
+    ``budget_s`` bounds the seconds the worker may spend answering, summed over its requests;
+    past it the worker's process group is killed and the cell is ``timeout``.
+    """
+
+    def __init__(self, spec: dict, budget_s: float):
+        import queue
+
+        self.budget_s, self.used_s = float(budget_s), 0.0
+        self.log = tempfile.TemporaryFile()
+        self.t0 = time.perf_counter()
+        self.proc = subprocess.Popen([sys.executable, "-m", "harness.run.cell", "--serve"],
+                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self.log,
+                                     env=_child_env(), start_new_session=True, text=True, bufsize=1)
+        self.answers: "queue.Queue[str | None]" = queue.Queue()
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self) -> None:
+        for line in self.proc.stdout:
+            self.answers.put(line)
+        self.answers.put(None)
+
+    def request(self, msg: dict) -> dict:
+        """Send one request; its answer. Raises CellOver when the cell ended otherwise than ok."""
+        import queue
+
+        t0 = time.perf_counter()
+        try:
+            self.proc.stdin.write(json.dumps(msg, default=str) + "\n")
+            self.proc.stdin.flush()
+        except (BrokenPipeError, OSError):
+            pass  # the worker died: its end of file below says how
+        try:
+            line = self.answers.get(timeout=max(0.0, self.budget_s - self.used_s))
+        except queue.Empty:
+            self.kill()
+            raise CellOver({"status": "timeout",
+                            "error": f"cell ran past timeout_s = {self.budget_s:g} s and was killed"}) from None
+        finally:
+            self.used_s += time.perf_counter() - t0
+        if line is None:
+            code = self.proc.wait()
+            if code < 0:
+                err = f"cell process killed by {_signal_name(code)}"
+            else:
+                err = f"cell process exited with status {code} without a result"
+            raise CellOver({"status": "crashed", "error": err})
+        answer = json.loads(line)
+        if not answer.get("ok"):
+            raise CellOver(answer["result"])
+        return answer
+
+    def kill(self) -> None:
+        _kill_group(self.proc)
+
+    def close(self, result: dict) -> dict:
+        """End the worker; ``result`` with the cell's wall time and stderr tail added."""
+        try:
+            self.proc.stdin.close()
+        except OSError:
+            pass
+        try:
+            self.proc.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            pass
+        self.kill()
+        self.log.seek(0)
+        out = dict(result)
+        out["wall_s"] = time.perf_counter() - self.t0
+        out["stderr_tail"] = _tail(self.log.read().decode(errors="replace"))
+        self.log.close()
         return out
 
 
@@ -342,18 +422,20 @@ def run(suite: cfg.Suite, output: str | Path | None = None, resume: bool = False
     status = "finished"
     previous_term = _term_as_interrupt()
     try:
-        for cell in todo:
-            progress.cell_started(cell)
-            row = _run_one(cell, suite, store, run_id, mach["label"], avail_cache, triangles, registry)
-            if cell.role == "reference" and row["status"] != "ok":
-                # Never let later cells compare against reference data of an earlier run.
-                _ref_cache(store, cell, suite).unlink(missing_ok=True)
-            results.append(store, [row])
-            rows.append(row)
-            counts[row["status"]] = counts.get(row["status"], 0) + 1
-            if row.get("triangles") is not None:
-                triangles.setdefault(cell.scene.name, int(row["triangles"]))
-            progress.cell_done(cell, row)
+        for group in _groups(todo, suite):
+            ended = _run_group(group, suite, store, run_id, mach["label"], avail_cache, triangles,
+                               registry, progress)
+            with contextlib.closing(ended):  # closed on Ctrl-C too: its workers are killed
+                for cell, row in ended:
+                    if cell.role == "reference" and row["status"] != "ok":
+                        # Never let later cells compare against reference data of an earlier run.
+                        _ref_cache(store, cell, suite).unlink(missing_ok=True)
+                    results.append(store, [row])
+                    rows.append(row)
+                    counts[row["status"]] = counts.get(row["status"], 0) + 1
+                    if row.get("triangles") is not None:
+                        triangles.setdefault(cell.scene.name, int(row["triangles"]))
+                    progress.cell_done(cell, row)
     except KeyboardInterrupt:
         status = "interrupted"
         raise
@@ -382,14 +464,80 @@ def _term_as_interrupt():
     return signal.signal(signal.SIGTERM, handler)
 
 
-def _run_one(cell: Cell, suite: cfg.Suite, store: Path, run_id: str, machine_label: str,
-             avail_cache: dict, triangles: dict, registry) -> dict:
+def _groups(cells: list[Cell], suite: cfg.Suite) -> list[list[Cell]]:
+    """Cells measured together: per scene, the reference alone, then the others in chunks of
+    ``MAX_GROUP`` (``measure: rounds``), or every cell alone (``measure: cells``)."""
+    if suite.measure == "cells":
+        return [[c] for c in cells]
+    groups: list[list[Cell]] = []
+    for cell in cells:
+        last = groups[-1] if groups else None
+        if (cell.role == "reference" or last is None or last[0].role == "reference"
+                or last[0].scene.key != cell.scene.key or len(last) >= MAX_GROUP):
+            groups.append([cell])
+        else:
+            last.append(cell)
+    return groups
+
+
+def _run_group(group: list[Cell], suite: cfg.Suite, store: Path, run_id: str, machine_label: str,
+               avail_cache: dict, triangles: dict, registry, progress: "Progress"):
+    """Run the cells of one group; yields (cell, row) as each cell ends (see the module docstring)."""
+    live: list[tuple[Cell, dict, Worker]] = []
+    try:
+        for cell in group:
+            progress.cell_started(cell)
+            row, spec = _prepare_one(cell, suite, store, run_id, machine_label, avail_cache, triangles, registry)
+            if spec is None:
+                yield cell, row
+                continue
+            worker = Worker(spec, cell.timeout_s or suite.timeout_s)
+            try:
+                answer = worker.request({"cmd": "setup", "spec": spec})
+            except CellOver as over:
+                yield cell, {**row, **worker.close(over.result)}
+                continue
+            if answer.get("done"):  # skipped once the scene was built
+                yield cell, {**row, **worker.close(answer["result"])}
+                continue
+            live.append((cell, row, worker))
+        if len(live) == 1 or suite.measure == "cells":
+            plan = [(entry, suite.repeats, 0) for entry in list(live)]
+        else:
+            plan = [(entry, 1, suite.round_warmup) for _ in range(suite.repeats) for entry in list(live)]
+        for entry, n, warm in plan:
+            if not any(e is entry for e in live):  # ended in an earlier round
+                continue
+            if len(live) > 1 and suite.settle_s:
+                time.sleep(suite.settle_s)
+            cell, row, worker = entry
+            try:
+                worker.request({"cmd": "repeat", "n": n, "warm": warm})
+            except CellOver as over:
+                live[:] = [e for e in live if e is not entry]
+                yield cell, {**row, **worker.close(over.result)}
+        while live:
+            cell, row, worker = live.pop(0)
+            try:
+                result = worker.request({"cmd": "finish"})["result"]
+            except CellOver as over:
+                result = over.result
+            yield cell, {**row, **worker.close(result)}
+    finally:  # Ctrl-C or an error: the cells in flight die with the run and are not recorded
+        for _, _, worker in live:
+            worker.kill()
+
+
+def _prepare_one(cell: Cell, suite: cfg.Suite, store: Path, run_id: str, machine_label: str,
+                 avail_cache: dict, triangles: dict, registry) -> tuple[dict, dict | None]:
+    """The cell's row so far and its worker spec; spec None when the row is already final."""
     row: dict[str, Any] = {
         "suite": suite.suite, "scene": cell.scene.name, "scene_source": cell.scene.source,
         "renderer": cell.renderer, "label": cell.label, "params": json.dumps(cell.params, sort_keys=True),
         "role": cell.role, "cell_id": cell.cell_id, "run_id": run_id, "machine": machine_label,
         "started_at": _now(), "width": suite.rays.primary.width, "height": suite.rays.primary.height,
-        "repeats": suite.repeats, "warmup": suite.warmup, "error": "", "notes": "",
+        "repeats": suite.repeats, "warmup": suite.warmup, "build_repeats": suite.build_repeats,
+        "measure": suite.measure, "error": "", "notes": "",
     }
     if cell.renderer not in avail_cache:
         avail_cache[cell.renderer] = registry.probe(cell.renderer)
@@ -399,11 +547,11 @@ def _run_one(cell: Cell, suite: cfg.Suite, store: Path, run_id: str, machine_lab
         row["triangles"] = known
     if not avail.available:
         row.update(status="unavailable", error=f"{cell.renderer}: {avail.describe()}")
-        return row
+        return row, None
     if cell.max_triangles is not None and known is not None and known > cell.max_triangles:
         row.update(status="skipped", error=f"{known} triangles > max_triangles {cell.max_triangles} "
                                            "for this renderer")
-        return row
+        return row, None
     cache = store / "cache" / cell.scene.key
     ref_note = None
     if cell.role != "reference" and suite.reference is not None:
@@ -419,12 +567,11 @@ def _run_one(cell: Cell, suite: cfg.Suite, store: Path, run_id: str, machine_lab
         "width": suite.rays.primary.width, "height": suite.rays.primary.height,
         "shadow": suite.rays.shadow, "offset": suite.rays.offset,
         "renderer": cell.renderer, "params": cell.params, "repeats": suite.repeats, "warmup": suite.warmup,
+        "build_repeats": suite.build_repeats,
         "max_triangles": cell.max_triangles, "probe_detail": avail.detail, "reference_note": ref_note,
         "parent_pid": os.getpid(),
     }
-    out = run_cell_process(spec, cell.timeout_s or suite.timeout_s)
-    row.update(out)
-    return row
+    return row, spec
 
 
 def _ref_cache(store: Path, cell: Cell, suite: cfg.Suite) -> Path:

@@ -41,12 +41,13 @@ import pyarrow.parquet as pq
 
 from harness.errors import UserError
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 META_KEY = b"raybench.schema_version"
 CELLS = "cells.parquet"
 STATUSES = ("ok", "failed", "crashed", "timeout", "skipped", "unavailable")
 
 _S, _F, _I, _B = pa.string(), pa.float64(), pa.int64(), pa.bool_()
+_L = pa.list_(pa.float64())
 
 COLUMNS: dict[str, tuple[pa.DataType, str]] = {
     # identity
@@ -76,14 +77,33 @@ COLUMNS: dict[str, tuple[pa.DataType, str]] = {
     "shadow_rays": (_I, "shadow rays traced (the reference's set, shared by every renderer)"),
     "occluded": (_I, "shadow rays blocked"),
     # timing (seconds)
-    "build_s": (_F, "acceleration-structure build, wall seconds measured by the harness"),
-    "trace_s": (_F, "median over repeats of intersect(primary) + occluded(shadow)"),
+    "build_s": (_F, "acceleration-structure build, wall seconds measured by the harness: the median "
+                    "of builds 2..build_repeats (the first pays JIT/kernel compilation), or the one "
+                    "build when build_repeats is 1"),
+    "build_compile_s": (_F, "the first build's extra cost over build_s (JIT/kernel compilation, cold "
+                            "caches); null when build_repeats is 1"),
+    "build_samples_s": (_L, "every build's wall seconds, in order (the first one included)"),
+    "build_repeats": (_I, "builds per cell (YAML build_repeats)"),
+    "measure": (_S, "how repeats were taken: 'rounds' (interleaved with the scene's other cells) or "
+                    "'cells' (one cell at a time)"),
+    "trace_s": (_F, "median over repeats of intersect(primary) + occluded(shadow), end to end: numpy "
+                    "rays in, numpy results out"),
+    "traverse_s": (_F, "median over repeats of the traversal alone: intersect + occluded on rays already "
+                       "in the renderer's memory, results left there (equals trace_s for renderers "
+                       "that trace numpy arrays)"),
+    "transfer_s": (_F, "median over repeats of trace minus traverse: rays into the renderer's memory "
+                       "and results back (0 for renderers that trace numpy arrays)"),
+    "trace_samples_s": (_L, "every timed repeat's trace seconds, in order"),
+    "traverse_samples_s": (_L, "every timed repeat's traverse seconds, in order"),
     "intersect_s": (_F, "median intersect(primary) seconds"),
     "occluded_s": (_F, "median occluded(shadow) seconds"),
     "trace_min_s": (_F, "fastest repeat of trace"),
     "trace_iqr_s": (_F, "interquartile range of trace over repeats"),
     "render_s": (_F, "one full pass of the shared pipeline (intersect, shadow rays, occluded, shade)"),
-    "mrays_per_s": (_F, "(rays + shadow_rays) / trace_s / 1e6"),
+    "mrays_per_s": (_F, "(rays + shadow_rays) / trace_s / 1e6, end to end"),
+    "traverse_mrays_per_s": (_F, "(rays + shadow_rays) / traverse_s / 1e6: the structure's own speed"),
+    "pipeline_s": (_F, "the shared pipeline's own work in the render pass: shadow-ray generation + "
+                       "shading (render_s minus the renderer's calls and image assembly)"),
     "compile_s": (_F, "first call minus median warm trace (JIT/kernel compile), + BuildInfo.compile_s"),
     "repeats": (_I, "timed repetitions after warmup"),
     "warmup": (_I, "untimed warmup calls"),
@@ -146,8 +166,19 @@ def _migrate_0_to_1(df: pd.DataFrame) -> pd.DataFrame:
     return df
 
 
+def _migrate_1_to_2(df: pd.DataFrame) -> pd.DataFrame:
+    """Schema 1 had no phase columns: its trace was end to end and one build was timed, so
+    ``measure`` is 'cells' and ``build_repeats`` 1; traverse/transfer stay unknown (null)."""
+    df = df.copy()
+    if "measure" not in df:
+        df["measure"] = "cells"
+    if "build_repeats" not in df:
+        df["build_repeats"] = 1
+    return df
+
+
 # version -> function upgrading a DataFrame of that version to version + 1.
-MIGRATIONS = {0: _migrate_0_to_1}
+MIGRATIONS = {0: _migrate_0_to_1, 1: _migrate_1_to_2}
 
 
 def migrate(df: pd.DataFrame, version: int) -> pd.DataFrame:
@@ -188,6 +219,9 @@ def _cast(s: pd.Series, typ: pa.DataType) -> pd.Series:
         return pd.to_numeric(s, errors="coerce").astype("Int64")
     if typ == _F:
         return pd.to_numeric(s, errors="coerce").astype("float64")
+    if typ == _L:
+        return s.astype(object).map(lambda v: None if v is None or (not hasattr(v, "__len__") and pd.isna(v))
+                                    else [float(x) for x in v])
     return s
 
 
@@ -258,6 +292,10 @@ def append(root: str | Path, rows: list[dict[str, Any]]) -> None:
     for row in rows:
         if row.get("status") not in STATUSES:
             raise ValueError(f"row status {row.get('status')!r} is not one of {STATUSES}")
+        unknown = sorted(set(row) - set(COLUMNS))
+        if unknown:  # a typo would otherwise become a new column of every later store
+            raise ValueError(f"row column {unknown[0]!r} is not in the store's schema (COLUMNS); "
+                             "document a new column there")
     new = _conform(pd.DataFrame(rows))
     # Two runs appending to one store must not lose each other's rows (read-modify-write):
     # an advisory lock serialises appends; readers never need it (os.replace is atomic).

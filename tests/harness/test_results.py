@@ -37,11 +37,32 @@ def test_append_is_append_only(tmp_path):
     assert results.finished_cell_ids(tmp_path) == {"a", "b"}
 
 
-def test_undocumented_columns_are_kept(tmp_path):
-    results.append(tmp_path, [row("a", new_metric=1.5)])
+def test_undocumented_columns_are_refused(tmp_path):
+    # A misspelt column would silently become a new column of the store.
+    with pytest.raises(ValueError, match="row column 'trace_sec' is not in the store's schema"):
+        results.append(tmp_path, [row("a", trace_sec=1.5)])
+    assert not (tmp_path / results.CELLS).exists()
+
+
+def test_list_columns_round_trip(tmp_path):
+    results.append(tmp_path, [row("a", trace_samples_s=[0.5, 0.25, 0.75], build_samples_s=[2.0, 1.0])])
     results.append(tmp_path, [row("b")])
     df = results.load(tmp_path)
-    assert df.new_metric.tolist()[0] == 1.5 and df.new_metric.isna().tolist()[1]
+    assert df.trace_samples_s.tolist() == [[0.5, 0.25, 0.75], None]
+    assert df.build_samples_s.tolist()[0] == [2.0, 1.0]
+
+
+def test_schema_1_store_reads_as_measured_one_cell_at_a_time(tmp_path):
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    table = pa.table({"suite": ["s"], "scene": ["c"], "renderer": ["oracle"], "status": ["ok"],
+                      "cell_id": ["x"], "trace_s": [0.5]})
+    table = table.replace_schema_metadata({results.META_KEY: b"1"})
+    pq.write_table(table, tmp_path / results.CELLS)
+    df = results.load(tmp_path)
+    assert df.measure.tolist() == ["cells"] and df.build_repeats.tolist() == [1]
+    assert df.traverse_s.isna().all() and df.trace_s.tolist() == [0.5]
 
 
 def test_bad_status_is_a_bug(tmp_path):

@@ -59,3 +59,38 @@ class Raises(_Builds):
 
     def intersect(self, rays, counters=False):
         raise RuntimeError(self.params["message"])
+
+
+class Logs(_Builds):
+    """Appends ``<tag> <time>`` to $RAYBENCH_TEST_CALLLOG at every intersect: the order in which
+    the runner's workers traced. Misses everything."""
+
+    name = "logs"
+    PARAMS = {"tag": Param(str, "a", "the name written to the log")}
+
+    def intersect(self, rays, counters=False):
+        with open(os.environ["RAYBENCH_TEST_CALLLOG"], "a") as fh:
+            fh.write(f"{self.params['tag']} {time.time():.6f}\n")
+        return _misses(len(rays))
+
+
+class HangsLater(_Builds):
+    """Traces its warmup and first repeats, then never returns (a kernel that hangs on the
+    ``after``-th call)."""
+
+    name = "hangs-later"
+    PARAMS = {"after": Param(int, 2, "calls that return before the one that hangs", minimum=0)}
+
+    def intersect(self, rays, counters=False):
+        self.calls = getattr(self, "calls", 0) + 1
+        if self.calls > self.params["after"]:
+            _note_pid()
+            while True:
+                time.sleep(3600)
+        return _misses(len(rays))
+
+
+def _misses(n):
+    from harness.contract import Hits
+
+    return Hits.misses(n)

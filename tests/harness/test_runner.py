@@ -21,7 +21,8 @@ from harness.errors import UserError
 
 ROOT = Path(__file__).resolve().parents[2]
 PLUGINS = {"crashes": "tests.harness.plugins:Crashes", "hangs": "tests.harness.plugins:Hangs",
-           "raises": "tests.harness.plugins:Raises"}
+           "raises": "tests.harness.plugins:Raises", "logs": "tests.harness.plugins:Logs",
+           "hangs-later": "tests.harness.plugins:HangsLater"}
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -342,3 +343,60 @@ def test_sigkill_of_the_runner_takes_the_cell_in_flight_with_it(tmp_path):
     assert _wait_for(lambda: not os.path.exists(f"/proc/{child}"), timeout=10), "orphaned cell still runs"
     df = results.load(store)
     assert list(df.renderer) == ["oracle"] and list(df.status) == ["ok"]
+
+
+# --------------------------------------------------------------------------- measuring in rounds
+
+
+def _call_order(tmp_path, measure):
+    log = tmp_path / f"calls-{measure}.log"
+    suite = config.load_suite(suite_dict(
+        measure=measure, repeats=3, warmup=1, settle_s=0, round_warmup=0,
+        renderers=[{"name": "oracle"}, {"name": "logs", "params": {"tag": "a"}},
+                   {"name": "logs", "params": {"tag": "b"}}]))
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("RAYBENCH_TEST_CALLLOG", str(log))
+        rows = runner.run(suite, output=tmp_path / measure)
+    assert [r["status"] for r in rows] == ["ok"] * 3
+    # Each worker: one warmup call at setup, then the timed repeats, then the render pass.
+    tags = [line.split()[0] for line in log.read_text().splitlines()]
+    return tags, rows
+
+
+def test_rounds_interleave_the_repeats_of_a_scene(tmp_path):
+    tags, rows = _call_order(tmp_path, "rounds")
+    # setup a, setup b (warmup), three rounds a b, then each finish renders once.
+    assert tags == ["a", "b", "a", "b", "a", "b", "a", "b", "a", "b"]
+    for r in rows[1:]:
+        assert r["measure"] == "rounds" and len(r["trace_samples_s"]) == 3
+        assert len(r["traverse_samples_s"]) == 3 and r["transfer_s"] == 0.0
+        assert r["traverse_s"] == r["trace_s"]
+
+
+def test_cells_measure_takes_one_cell_at_a_time(tmp_path):
+    tags, rows = _call_order(tmp_path, "cells")
+    assert tags == ["a"] * 5 + ["b"] * 5
+    assert all(r["measure"] == "cells" for r in rows)
+
+
+def test_build_repeats_median_and_compile_share(tmp_path):
+    suite = config.load_suite(suite_dict(build_repeats=4, renderers=[{"name": "oracle"}]))
+    (row,) = runner.run(suite, output=tmp_path)
+    builds = row["build_samples_s"]
+    assert len(builds) == 4 and row["build_repeats"] == 4
+    assert row["build_s"] == pytest.approx(sorted(builds[1:])[1])
+    assert row["build_compile_s"] == pytest.approx(max(0.0, builds[0] - row["build_s"]))
+
+
+def test_a_cell_that_hangs_mid_round_times_out_alone(tmp_path):
+    suite = config.load_suite(suite_dict(
+        repeats=4, warmup=1, settle_s=0,
+        renderers=[{"name": "oracle"}, {"name": "hangs-later", "params": {"after": 2}, "timeout_s": 4},
+                   {"name": "oracle", "params": {"brute": True}}]))
+    rows = by_label(runner.run(suite, output=tmp_path))
+    assert rows[("c", "hangs-later[after=2]")]["status"] == "timeout"
+    assert "timeout_s = 4 s" in rows[("c", "hangs-later[after=2]")]["error"]
+    other = rows[("c", "oracle[brute=True]")]
+    assert other["status"] == "ok" and len(other["trace_samples_s"]) == 4
+    df = results.load(tmp_path)
+    assert len(df) == 3 and df["cell_id"].is_unique

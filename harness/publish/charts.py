@@ -246,17 +246,27 @@ _ERROR_LABELS = {"hit_mismatch": "hit mismatch (fraction of rays)",
                  "flip_mean": "mean FLIP error against the reference"}
 
 
+# Throughput axes show the structure's own speed (traversal on rays already in the renderer's
+# memory); stores from before the phases were timed apart have only the end-to-end figure.
+_SPEED_LABEL = {"speed_mrays": "traverse Mrays/s (log scale)", "mrays_per_s": "Mrays/s (log scale)"}
+
+
+def _speed_column(df: pd.DataFrame) -> str:
+    return "speed_mrays" if "speed_mrays" in df.columns else "mrays_per_s"
+
+
 def speed_vs_error(df: pd.DataFrame, out_dir: Path, variants_order: list[str], error: str) -> Chart:
     """Mrays/s against an error column, one panel per scene, Pareto front highlighted."""
+    speed = _speed_column(df)
     chart = Chart(f"speed_vs_{error}", f"Speed against error ({error})",
                   "Each panel is one scene; ringed points joined by the line are its Pareto front "
                   "(no other renderer is both faster and more accurate).")
     if error not in df.columns:
         chart.note = f"Skipped: the store has no {error} column."
         return chart
-    data = df[df["mrays_per_s"].notna() & df[error].notna()]
+    data = df[df[speed].notna() & df[error].notna()]
     if data.empty:
-        chart.note = f"Skipped: no ok cell has both mrays_per_s and {error}."
+        chart.note = f"Skipped: no ok cell has both a throughput and {error}."
         return chart
     scenes = list(dict.fromkeys(data.sort_values("triangles")["scene"]))
     ncols = 2 if len(scenes) == 4 else min(3, len(scenes))
@@ -270,10 +280,10 @@ def speed_vs_error(df: pd.DataFrame, out_dir: Path, variants_order: list[str], e
     seen: dict[str, object] = {}
     for ax, scene in zip(axes.flat, scenes):
         pts = data[data["scene"] == scene]
-        front = pareto_front(pts["mrays_per_s"], pts[error])
+        front = pareto_front(pts[speed], pts[error])
         for (_, row), on_front in zip(pts.iterrows(), front):
             tag = _tag(row["variant"], row["machine_label"], several)
-            ax.scatter(row[error], row["mrays_per_s"], color=styles.colour.get(row["variant"], "#333"),
+            ax.scatter(row[error], row[speed], color=styles.colour.get(row["variant"], "#333"),
                        marker=styles.marker(machines.index(row["machine_label"])), s=45, zorder=3,
                        edgecolors="black" if on_front else "none", linewidths=1.5)
             # Legend proxies carry no front ring, whichever point of a renderer came first.
@@ -281,11 +291,11 @@ def speed_vs_error(df: pd.DataFrame, out_dir: Path, variants_order: list[str], e
             seen.setdefault(tag, plt.Line2D([], [], linestyle="", marker=marker, markersize=7,
                                             color=styles.colour.get(row["variant"], "#333")))
         fp = pts[front].sort_values(error)
-        ax.plot(fp[error], fp["mrays_per_s"], color="black", linewidth=1, alpha=0.6, zorder=2)
+        ax.plot(fp[error], fp[speed], color="black", linewidth=1, alpha=0.6, zorder=2)
         _log(ax, "y")
         ax.set_title(f"{scene} ({int(pts['triangles'].iloc[0]):,} triangles)", fontsize=11)
         ax.set_xlabel(_ERROR_LABELS.get(error, error))
-        ax.set_ylabel("Mrays/s (log scale)")
+        ax.set_ylabel(_SPEED_LABEL[speed])
         ax.ticklabel_format(axis="x", style="sci", scilimits=(-3, 3))
         # Errors are ≥ 0: never show a negative error axis, even when every point is at 0.
         xmax = float(pts[error].max())
@@ -309,10 +319,11 @@ def speed_vs_error(df: pd.DataFrame, out_dir: Path, variants_order: list[str], e
 def throughput_bars(df: pd.DataFrame, out_dir: Path, variants_order: list[str]) -> Chart:
     """Grouped bars: Mrays/s per scene, one bar per renderer; one panel per machine (same y
     scale), so labels stay short and machines compare panel against panel."""
+    speed = _speed_column(df)
     chart = Chart("throughput", "Throughput per scene", "Higher is better; log scale; one panel per machine.")
-    data = df[df["mrays_per_s"].notna() & (df["mrays_per_s"] > 0)]
+    data = df[df[speed].notna() & (df[speed] > 0)]
     if data.empty:
-        chart.note = "Skipped: no ok cell has mrays_per_s."
+        chart.note = "Skipped: no ok cell has a throughput."
         return chart
     scenes = list(dict.fromkeys(data.sort_values("triangles")["scene"]))
     machines = _machines(data)
@@ -326,7 +337,7 @@ def throughput_bars(df: pd.DataFrame, out_dir: Path, variants_order: list[str]) 
         mdata = data[data["machine_label"] == machine]
         for k, variant in enumerate(variants):
             grp = mdata[mdata["variant"] == variant]
-            vals = [grp.loc[grp["scene"] == s, "mrays_per_s"].max() if (grp["scene"] == s).any() else np.nan
+            vals = [grp.loc[grp["scene"] == s, speed].max() if (grp["scene"] == s).any() else np.nan
                     for s in scenes]
             xs = np.arange(len(scenes)) - 0.4 + width * (k + 0.5)
             ax.bar(xs, vals, width=width, color=styles.colour.get(variant, "#333"), edgecolor="white",
@@ -334,7 +345,7 @@ def throughput_bars(df: pd.DataFrame, out_dir: Path, variants_order: list[str]) 
         ax.set_xticks(np.arange(len(scenes)))
         ax.set_xticklabels(scenes, rotation=15, ha="right")
         _log(ax, "y")
-        ax.set_ylabel("Mrays/s (log scale)")
+        ax.set_ylabel(_SPEED_LABEL[speed])
         ax.set_title(machine if len(machines) > 1 else chart.title, fontsize=11 if len(machines) > 1 else 13)
     axes[-1, 0].set_xlabel("scene (by triangle count)")
     axes[0, 0].legend(loc="upper left", bbox_to_anchor=(1.02, 1.0))

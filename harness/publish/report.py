@@ -21,8 +21,13 @@ Choices and reasons:
 - Cells that are not ``ok`` stay in every table as their status (hover or footnote: the error),
   and all of them are listed again in "Cells that did not run ok", with error and stderr tail.
 - Times in the paper's tables are ``render_s`` (one full pass of the shared pipeline: primary
-  rays, shadow rays, shading), in ms, because the paper times whole renders. Build time is not
-  included (the paper does not say whether its numbers include it; it is its own column).
+  rays, shadow rays, shading), in ms, because the paper times whole renders, and beside each the
+  traversal alone (``traverse_s``: intersect + occluded on rays already in the renderer's
+  memory), because render time on a fast structure is mostly the shared pipeline's and
+  transfers, and the structure's own cost is what the comparison is about. Build time is not
+  included in either (the paper does not say whether its numbers include it; it is its own
+  column). Throughput columns and charts use ``traverse_mrays_per_s``; a store written before
+  traversal was timed apart falls back to the end-to-end ``mrays_per_s``.
 - A renderer run over ``max_depth`` with ≥ 3 values is a depth sweep: it feeds Table 1 and the
   depth chart; elsewhere (Table 2, charts, image grid) it is represented per scene by its fastest
   depth, marked ``@d<depth>``, which is how the paper's Table 2 reads against its Table 1.
@@ -218,6 +223,9 @@ def prepare(frames: list[pd.DataFrame], runs: dict[str, dict]) -> tuple[pd.DataF
     ok = df["status"] == OK
     num = lambda c: pd.to_numeric(df[c], errors="coerce") if c in df else pd.Series(np.nan, index=df.index)
     df["time_ms"] = (num("render_s") * 1000).where(ok)
+    df["traverse_ms"] = (num("traverse_s") * 1000).where(ok)
+    # The structure's own speed; stores from before the phases were timed have only end to end.
+    df["speed_mrays"] = num("traverse_mrays_per_s").fillna(num("mrays_per_s")).where(ok)
     total_rays = num("rays").fillna(0) + num("shadow_rays").fillna(0)
     df["us_per_ray"] = (num("trace_s") / total_rays.replace(0, np.nan) * 1e6).where(ok)
     df["bytes_per_tri"] = (num("accel_bytes") / num("triangles").replace(0, np.nan)).where(ok)
@@ -374,8 +382,11 @@ def table1(df: pd.DataFrame, machines: dict[str, Machine], notes: _Footnotes) ->
                 columns.append((group, "paper ms"))
                 getters.append(("paper", ps))
             for m in mkeys:
-                columns.append((group, f"{machines[m].label} ms" if len(mkeys) > 1 else "ours ms"))
-                getters.append(("ours", (scene, m)))
+                who = f"{machines[m].label} " if len(mkeys) > 1 else "ours "
+                columns.append((group, who + "ms"))
+                getters.append(("ours", (scene, m, "time_ms")))
+                columns.append((group, who + "traverse ms"))
+                getters.append(("ours", (scene, m, "traverse_ms")))
         for ps in paper_data.TABLE1_SCENES:
             if ps not in matched:
                 columns.append((f"{ps} (paper only)", "paper ms"))
@@ -388,15 +399,16 @@ def table1(df: pd.DataFrame, machines: dict[str, Machine], notes: _Footnotes) ->
                 if kind == "paper":
                     row.append(TCell(fmt(paper_data.TABLE1_MS.get(d, {}).get(what)), "num paper"))
                 else:
-                    scene, m = what
+                    scene, m, col = what
                     hit = rows_df[(rows_df["scene"] == scene) & (rows_df["machine_key"] == m)
                                   & (rows_df["max_depth_param"] == d)]
-                    row.append(_value_cell(hit.iloc[-1] if len(hit) else None, "time_ms", notes))
+                    row.append(_value_cell(hit.iloc[-1] if len(hit) else None, col, notes))
             rows.append(row)
         title = (f"Table 1: render time by KD-tree max depth — {base}" if base
                  else "Table 1: render time by KD-tree max depth — the paper only")
         caption = ("Ours: render_s of one full pipeline pass (primary + shadow rays + shading) in ms, "
-                   "build excluded. Paper: its Table 1 ("
+                   "build excluded, and beside it the traversal alone (traverse_s: intersect + occluded "
+                   "on rays already in the renderer's memory). Paper: its Table 1 ("
                    + paper_data.MACHINE + "). The paper does not name Table 1's renderer; its numbers "
                    "match its GPU + KD-tree row of Table 2.")
         t = Table(f"table1-{_slug(base or 'paper')}", title, columns, rows, caption)
@@ -440,8 +452,11 @@ def table2(df: pd.DataFrame, machines: dict[str, Machine], notes: _Footnotes) ->
             getters.append(("paper", ps))
         for m in mkeys:
             if (t2["machine_key"] == m).any():
-                columns.append((group, f"{machines[m].label} ms" if len(mkeys) > 1 else "ours ms"))
-                getters.append(("ours", (scene, m)))
+                who = f"{machines[m].label} " if len(mkeys) > 1 else "ours "
+                columns.append((group, who + "ms"))
+                getters.append(("ours", (scene, m, "time_ms")))
+                columns.append((group, who + "traverse ms"))
+                getters.append(("ours", (scene, m, "traverse_ms")))
     for ps in paper_data.SCENES:
         if ps not in matched:
             columns.append((f"{ps} (paper only)", "paper ms"))
@@ -457,10 +472,11 @@ def table2(df: pd.DataFrame, machines: dict[str, Machine], notes: _Footnotes) ->
                 val = paper_data.TABLE2_MS[paper_row].get(what) if paper_row else None
                 row.append(TCell(fmt(val) if paper_row else "", "num paper"))
             else:
-                scene, m = what
+                scene, m, col = what
                 hit = vrows[(vrows["scene"] == scene) & (vrows["machine_key"] == m)]
-                cell = _value_cell(hit.iloc[-1] if len(hit) else None, "time_ms", notes)
-                if len(hit) and hit.iloc[-1]["status"] == OK and pd.notna(hit.iloc[-1].get("best_depth", np.nan)):
+                cell = _value_cell(hit.iloc[-1] if len(hit) else None, col, notes)
+                if (col == "time_ms" and len(hit) and hit.iloc[-1]["status"] == OK
+                        and pd.notna(hit.iloc[-1].get("best_depth", np.nan))):
                     cell.text += f" @d{int(hit.iloc[-1]['best_depth'])}"
                 row.append(cell)
         rows.append(row)
@@ -475,13 +491,15 @@ def table2(df: pd.DataFrame, machines: dict[str, Machine], notes: _Footnotes) ->
             row.append(TCell(fmt(paper_data.TABLE2_MS[paper_row].get(what)), "num paper") if kind == "paper"
                        else TCell("not in store", "missing"))
         rows.append(row)
-    caption = ("Ours: render_s (one full pipeline pass, build excluded) in ms; a depth sweep shows its "
-               "fastest depth per scene (@d<depth>). Paper: its Table 2 (" + paper_data.MACHINE + "); "
+    caption = ("Ours: render_s (one full pipeline pass, build excluded) in ms, and the traversal alone "
+               "(traverse_s); a depth sweep shows its fastest depth per scene (@d<depth>). Paper: its Table 2 (" + paper_data.MACHINE + "); "
                "'—' where the paper did not run the naive renderer.")
     return Table("table2", "Table 2: render time by renderer and scene", columns, rows, caption)
 
 
-MAIN_COLUMNS = [("mrays_per_s", "Mrays/s"), ("build_ms", "build ms"), ("trace_ms", "trace ms"),
+MAIN_COLUMNS = [("speed_mrays", "traverse Mrays/s"), ("mrays_per_s", "end-to-end Mrays/s"),
+                ("traverse_ms", "traverse ms"), ("transfer_ms", "transfer ms"), ("pipeline_ms", "pipeline ms"),
+                ("build_ms", "build ms"), ("build_compile_ms", "build compile ms"),
                 ("bytes_per_tri", "B/tri"), ("nodes_per_ray", "nodes/ray"), ("tris_per_ray", "tris/ray")]
 AGREE_COLUMNS = [("hit_mismatch", "hit mismatch"), ("t_rel_p99", "t rel p99"), ("occ_mismatch", "occ mismatch"),
                  ("psnr", "PSNR dB"), ("flip_mean", "FLIP mean")]
@@ -541,12 +559,17 @@ def devices_table(df: pd.DataFrame, machines: dict[str, Machine]) -> Table:
 
 def main_table(df, machines, notes) -> Table:
     d = df.copy()
-    d["build_ms"] = pd.to_numeric(d["build_s"], errors="coerce") * 1000
-    d["trace_ms"] = pd.to_numeric(d["trace_s"], errors="coerce") * 1000
+    for col in ("build", "trace", "transfer", "pipeline", "build_compile"):
+        src = f"{col}_s"
+        d[f"{col}_ms"] = pd.to_numeric(d[src], errors="coerce") * 1000 if src in d else np.nan
     return _per_cell_table(
         d, machines, notes, MAIN_COLUMNS, "main", "Speed, memory and work per ray",
-        "Mrays/s = (primary + shadow rays) / trace_s (median of repeats). build ms: the harness's wall "
-        "time of build(). B/tri: acceleration-structure bytes per triangle. nodes/ray, tris/ray: "
+        "traverse Mrays/s = (primary + shadow rays) / traverse_s: the structure's own speed, rays "
+        "already in the renderer's memory (equal to end to end for renderers that trace numpy "
+        "arrays); end-to-end Mrays/s divides by trace_s, numpy in and out (medians of repeats). "
+        "transfer ms: rays in and results out; pipeline ms: the shared shading pipeline's own work "
+        "in one render pass. build ms: the median of the builds after the first; build compile ms: "
+        "the first build's extra cost (JIT compilation). B/tri: acceleration-structure bytes per triangle. nodes/ray, tris/ray: "
         "traversal counters on primary rays (renderers that count).")
 
 

@@ -173,9 +173,10 @@ def test_merged_stores_from_two_machines_get_one_column_group_each(tmp_path):
     md = (tmp_path / "out" / "README.md").read_text(encoding="utf-8")
     main = md.split("### Speed, memory and work per ray")[1].split("###")[0]
     header = main.splitlines()[4]
-    assert header.count("Alpha CPU x2 · Mrays/s") == 1 and header.count("Beta CPU x64 · Mrays/s") == 1
-    assert re.search(r'<th colspan="6" class="group">Alpha CPU x2</th>', html)
-    assert re.search(r'<th colspan="6" class="group">Beta CPU x64</th>', html)
+    assert header.count("Alpha CPU x2 · traverse Mrays/s") == 1 and header.count("Beta CPU x64 · traverse Mrays/s") == 1
+    n = len(report.MAIN_COLUMNS)
+    assert re.search(rf'<th colspan="{n}" class="group">Alpha CPU x2</th>', html)
+    assert re.search(rf'<th colspan="{n}" class="group">Beta CPU x64</th>', html)
     assert "Alpha CPU" in md and "Beta CPU" in md
 
 
@@ -189,7 +190,7 @@ def test_same_cpu_with_a_gpu_is_another_machine_named_by_its_gpu(tmp_path):
     report.build_report([a, b], tmp_path / "out")
     md = (tmp_path / "out" / "README.md").read_text(encoding="utf-8")
     header = md.split("### Speed, memory and work per ray")[1].split("###")[0].splitlines()[4]
-    assert "| Xeon x16 · Mrays/s |" in header and "| Xeon x16 + NVIDIA H100 80GB HBM3 · Mrays/s |" in header
+    assert "| Xeon x16 · traverse Mrays/s |" in header and "| Xeon x16 + NVIDIA H100 80GB HBM3 · traverse Mrays/s |" in header
 
 
 def test_gpus_from_nvidia_smi_name_the_machine_once_with_their_count(tmp_path):
@@ -211,7 +212,7 @@ def test_copied_store_with_the_same_run_id_keeps_its_own_run(tmp_path):
     report.build_report([str(a) + "/", b], tmp_path / "out")
     md = (tmp_path / "out" / "README.md").read_text(encoding="utf-8")
     header = md.split("### Speed, memory and work per ray")[1].split("###")[0].splitlines()[4]
-    assert "| Xeon x16 · Mrays/s |" in header and "| Xeon x16 + NVIDIA H100 80GB HBM3 · Mrays/s |" in header
+    assert "| Xeon x16 · traverse Mrays/s |" in header and "| Xeon x16 + NVIDIA H100 80GB HBM3 · traverse Mrays/s |" in header
 
 
 def test_missing_store_is_a_one_line_user_error(tmp_path):

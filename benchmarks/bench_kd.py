@@ -151,6 +151,15 @@ def bench_throughput(args, out):
               f"tris/ray {c.tris.mean():.1f}, hit {c.hit.mean():.3f}")
     trace_mi, mi_desc = mitsuba_tracer(scene, rays)
     calls = {label: (lambda r=r: r.intersect(rays)) for label, r in renderers.items()}
+    if args.with_embree:
+        # Embree traces numpy arrays directly: its figure is the anchor that the suite's
+        # Mitsuba/Embree traversal ratio is checked against (configs/throughput.yaml).
+        from renderers.embree import Embree
+
+        em = Embree()
+        em.build(scene)
+        em.intersect(rays)
+        calls["embree"] = lambda: em.intersect(rays)
     if args.with_orders:
         # the same rays, no layout hint (16 consecutive rays a packet), and for Mitsuba the same
         # rays permuted into 4x4 tiles (its answer per ray does not depend on the order)
@@ -190,6 +199,9 @@ def bench_throughput(args, out):
         ratio = rows["kd-cpu sah"]["mrays_per_s"] / best_mi
         print(f"kd-cpu sah / mitsuba = {ratio:.2f} (target >= 0.5; Mitsuba's faster ray order)")
         rows["ratio_sah_to_mitsuba"] = ratio
+        if "embree" in rows:
+            rows["ratio_mitsuba_to_embree"] = best_mi / rows["embree"]["mrays_per_s"]
+            print(f"mitsuba / embree = {rows['ratio_mitsuba_to_embree']:.2f} (resident Dr.Jit rays)")
         del mprim
     out["throughput"] = {"scene": scene.name, "triangles": scene.n_triangles, "rays": n, **rows}
 
@@ -344,6 +356,8 @@ def main(argv=None):
     ap.add_argument("--with-median", action="store_true", help="throughput: also the paper's median tree")
     ap.add_argument("--with-orders", action="store_true",
                     help="throughput: add kd-cpu without the image-width hint and Mitsuba on 4x4-tile-ordered rays")
+    ap.add_argument("--with-embree", action="store_true",
+                    help="throughput: Embree in the same rounds (the anchor of configs/throughput.yaml)")
     ap.add_argument("--with-single", action="store_true",
                     help="throughput: also kd-cpu with packets=False (one ray at a time)")
     ap.add_argument("--kd-params", default="{}", help="throughput: JSON of extra kd-cpu parameters")

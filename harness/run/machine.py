@@ -75,17 +75,20 @@ def packages() -> dict[str, str]:
 
 
 def git_commit() -> str:
+    """The checkout's commit; outside a git checkout (an installed wheel, a copied tree) the
+    RAYBENCH_COMMIT environment variable, else "unknown"."""
     repo = Path(__file__).resolve().parents[2]
+    fallback = os.environ.get("RAYBENCH_COMMIT", "").strip() or "unknown"
     try:
         head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=repo, capture_output=True, text=True,
                               timeout=10)
         if head.returncode != 0:
-            return "unknown"
+            return fallback
         dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=repo,
                                capture_output=True, text=True, timeout=10)
         return head.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
     except (OSError, subprocess.TimeoutExpired):
-        return "unknown"
+        return fallback
 
 
 def opencl_devices(timeout_s: float = 60.0) -> list[str]:

@@ -1,4 +1,4 @@
-"""kd-cpu benchmarks for issue 3: throughput against Mitsuba (Embree inside), speedup over
+"""kd-cpu benchmarks: throughput against Mitsuba (Embree inside), speedup over
 ``naive``, SAH build time scaling, and the paper's Table 1 depth sweep with the median split.
 
     python benchmarks/bench_kd.py throughput [--mesh ../shared/meshes/dragon_res2.ply.gz]
@@ -9,6 +9,14 @@
 
 Not collected by pytest (testpaths is tests/). Imports renderer classes directly, so it runs from
 a plain checkout with PYTHONPATH=<repo root>.
+
+The suites measure the same quantities through the runner and the store: configs/throughput.yaml
+(traversal throughput, packets against single rays, Embree, Mitsuba), configs/scaling.yaml
+(build time against triangle count) and configs/paper.yaml (the depth sweep). This script stays
+for what a suite cannot express: Mitsuba on the same rays reordered into tiles (a suite gives
+every renderer the same rays in the same order), depth sweeps in single-thread CPU seconds, and
+a Mitsuba figure on rays made once in Dr.Jit arrays outside the renderer, which cross-checks the
+suite's split of traversal from transfer.
 
 Choices and reasons:
 - Rays: ``harness.pipeline.primary_rays`` of the scene's default camera (bounding sphere, 45°

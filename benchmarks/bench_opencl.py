@@ -7,6 +7,10 @@ Mitsuba) on one mesh, primary rays from the default camera, at several square re
 Imports the renderer classes directly (no registry, no entry points), so it runs from a plain
 checkout with ``PYTHONPATH=<repo root>`` (the offline GPU machine, see benchmarks/gpu_run.sh).
 
+configs/gpu_throughput.yaml measures these renderers through the runner at one resolution; this
+script stays for several image sizes in one run (a suite has one resolution) and for the kernel
+time of OpenCL's profiling events beside the wall time the suite's ``traverse_s`` records.
+
 Choices and reasons:
 - Rays: ``harness.pipeline.primary_rays`` of the mesh's default camera (bounding sphere, 45°
   fov) at each size; every renderer traces the same RayBatch.

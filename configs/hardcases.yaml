@@ -1,4 +1,4 @@
-# Hard-case suite (issue 6): every renderer on every case of scenes/hardcases.py.
+# Hard-case suite: every renderer on every case of scenes/hardcases.py.
 #
 # Each scene is `generator: "hardcase:NAME"`: the cell takes the case's scene AND its ray set
 # (scenes.hardcases.rays_for) instead of camera rays, so the agreement columns (false_miss =

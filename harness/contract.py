@@ -317,7 +317,7 @@ class Renderer:
     name: ClassVar[str] = ""
     capabilities: ClassVar[Capabilities] = Capabilities()
     PARAMS: ClassVar[dict[str, Param]] = {}
-    # {"check_<name>": "reason, issue #n"}: known gaps, run as strict xfails by the conformance suite.
+    # {"check_<name>": "reason"}: known gaps, run as strict xfails by the conformance suite.
     EXPECTED_FAILURES: ClassVar[dict[str, str]] = {}
     # Parameter sets the conformance suite runs, each under its own test id (``naive`` adds
     # ``{"robust": True}``, id ``naive(robust=True)-check_...``); ``{}`` is the default instance.

@@ -10,7 +10,7 @@ Model (the paper's: recursion depth 2, primary + shadow rays):
 with two-sided geometric normals (faced towards the incoming ray), V = 1 when the shadow ray
 from the hit point to the light is unblocked, and black for primary misses. ``albedo / pi`` is
 the Lambertian BRDF, so the same scene rendered by Mitsuba's ``diffuse`` BSDF lit by a
-``point`` emitter gives the same radiance (the independent check of issue 4).
+``point`` emitter gives the same radiance.
 
 Shadow-ray origins: the hit point o + t·d is first projected back onto its triangle's plane
 (in float64, so the float32 error of t, which grows with distance, does not leave the point

@@ -400,3 +400,19 @@ def test_a_cell_that_hangs_mid_round_times_out_alone(tmp_path):
     assert other["status"] == "ok" and len(other["trace_samples_s"]) == 4
     df = results.load(tmp_path)
     assert len(df) == 3 and df["cell_id"].is_unique
+
+
+@pytest.mark.slow
+def test_cold_jit_cache_is_compile_not_build(tmp_path):
+    # A fresh clone or CI runner has no numba cache: the first build compiles the KD builder.
+    # That cost must land in build_compile_s, never in build_s.
+    suite = config.load_suite(suite_dict(
+        reference=None, repeats=1, warmup=1, rays={"primary": {"width": 16, "height": 16}, "shadow": False},
+        renderers=[{"name": "kd-cpu", "params": {"split": "median"}}]))
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("NUMBA_CACHE_DIR", str(tmp_path / "empty-numba-cache"))
+        (row,) = runner.run(suite, output=tmp_path / "store")
+    assert row["status"] == "ok", row.get("error")
+    assert row["build_s"] < 0.5, row["build_samples_s"]
+    assert row["build_compile_s"] > 1.0 and row["build_samples_s"][0] > 10 * row["build_s"]
+    assert any((tmp_path / "empty-numba-cache").rglob("*.nbi")), "numba wrote no cache there"

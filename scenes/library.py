@@ -31,7 +31,12 @@ GENERATORS = {
 
 decimate = _decimate  # public name: library.decimate(scene, target)
 
-__all__ = ["GENERATORS", "build_scene", "from_spec", "decimate", "generator_params"]
+# ``generator: "hardcase:NAME"`` names a case of ``scenes.hardcases`` (configs/hardcases.yaml):
+# its scene, and to the harness its own ray set. Parsed here only (``hardcase_name``).
+HARDCASE_PREFIX = "hardcase:"
+
+__all__ = ["GENERATORS", "HARDCASE_PREFIX", "build_scene", "check_generator", "decimate", "from_spec",
+           "generator_params", "hardcase_name"]
 
 
 def generator_params(name: str) -> list[str]:
@@ -39,7 +44,28 @@ def generator_params(name: str) -> list[str]:
     return list(inspect.signature(GENERATORS[name]).parameters)
 
 
-def _call_generator(name: str, params: dict) -> Scene:
+def hardcase_name(generator: str | None) -> str | None:
+    """NAME of a ``"hardcase:NAME"`` generator, else None."""
+    g = generator or ""
+    return g[len(HARDCASE_PREFIX):] if g.startswith(HARDCASE_PREFIX) else None
+
+
+def check_generator(name: str, params: dict | None = None, triangles: int | None = None) -> None:
+    """Raise a one-line UserError when generator ``name`` does not exist or does not take
+    ``params`` / ``triangles``; builds nothing (a suite checks every scene before any cell runs)."""
+    params = dict(params or {})
+    case = hardcase_name(name)
+    if case is not None:
+        from scenes import hardcases
+
+        if case not in hardcases.HARD_CASES:
+            raise UserError(f"scene generator '{name}' names no hard case (known: "
+                            f"{', '.join(HARDCASE_PREFIX + k for k in hardcases.HARD_CASES)}). Check the name.")
+        extra = sorted(params) + (["triangles"] if triangles is not None else [])
+        if extra:
+            raise UserError(f"scene generator '{name}': a hard case takes no parameters (got "
+                            f"{', '.join(extra)}). Remove them.")
+        return
     if name not in GENERATORS:
         raise UserError(f"scene generator '{name}' is unknown (known: {', '.join(GENERATORS)}). "
                         f"Check the name, or give a mesh file instead.")
@@ -49,6 +75,22 @@ def _call_generator(name: str, params: dict) -> Scene:
         shown = ", ".join(p for p in accepted if p not in ("width", "height"))
         raise UserError(f"scene generator '{name}': unknown parameter(s) {', '.join(unknown)} "
                         f"(accepted: {shown}). Check the spelling.")
+    if triangles is not None and "triangles" not in accepted:
+        raise UserError(f"scene generator '{name}' has a fixed size and takes no "
+                        f"'triangles' (got {triangles}). Remove it, or use 'decimate'.")
+
+
+def _call_generator(name: str, params: dict) -> Scene:
+    case = hardcase_name(name)
+    check_generator(name, {k: v for k, v in params.items() if case is None or k not in ("width", "height")})
+    if case is not None:
+        from scenes import hardcases
+
+        scene = hardcases.get_case(case).scene
+        w, h = params.get("width"), params.get("height")
+        if w is not None and h is not None:
+            scene = scene.replace(camera=scene.camera.with_resolution(w, h))
+        return scene
     return GENERATORS[name](**params)
 
 
@@ -71,18 +113,16 @@ def build_scene(name: str | None = None, generator: str | None = None, file: str
         raise UserError(f"scene{f' {name!r}' if name else ''}: give exactly one of 'generator' or "
                         f"'file' (got generator={generator!r}, file={file!r}).")
     if generator is not None:
+        check_generator(generator, params, triangles)
         kw = dict(params)
-        kw["seed"] = seed
-        if triangles is not None:
-            kw["triangles"] = triangles
+        if hardcase_name(generator) is None:
+            kw["seed"] = seed
+            if triangles is not None:
+                kw["triangles"] = triangles
         if width is not None:
             kw["width"] = width
         if height is not None:
             kw["height"] = height
-        if (triangles is not None and generator in GENERATORS
-                and "triangles" not in generator_params(generator)):
-            raise UserError(f"scene generator '{generator}' has a fixed size and takes no "
-                            f"'triangles' (got {triangles}). Remove it, or use 'decimate'.")
         scene = _call_generator(generator, kw)
     else:
         if params:

@@ -96,13 +96,10 @@ def get_scene(spec: dict):
     from scenes import library
 
     b = spec["scene"]
-    if _hardcase_name(spec) is not None:
-        scene = _hardcase(spec).scene
-    else:
-        scene = library.build_scene(name=b["name"], generator=b.get("generator"), file=b.get("file"),
-                                    triangles=b.get("triangles"), seed=b.get("seed", 0),
-                                    base_dir=b.get("base_dir"), decimate=b.get("decimate"),
-                                    width=spec["width"], height=spec["height"], **(b.get("params") or {}))
+    scene = library.build_scene(name=b["name"], generator=b.get("generator"), file=b.get("file"),
+                                triangles=b.get("triangles"), seed=b.get("seed", 0),
+                                base_dir=b.get("base_dir"), decimate=b.get("decimate"),
+                                width=spec["width"], height=spec["height"], **(b.get("params") or {}))
     scene = scene.replace(name=b["name"], camera=scene.camera.with_resolution(spec["width"], spec["height"]))
     cache.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{cache.name}.", suffix=".tmp", dir=cache.parent)
@@ -114,19 +111,16 @@ def get_scene(spec: dict):
 
 def _hardcase_name(spec: dict) -> str | None:
     """The hard-case name of a ``generator: "hardcase:NAME"`` scene (configs/hardcases.yaml), else None."""
-    gen = spec["scene"].get("generator") or ""
-    return gen.split(":", 1)[1] if gen.startswith("hardcase:") else None
+    from scenes import library
+
+    return library.hardcase_name(spec["scene"].get("generator"))
 
 
 def _hardcase(spec: dict):
-    from harness.errors import UserError
-    from scenes import hardcases
+    from scenes import hardcases, library
 
-    name = _hardcase_name(spec)
-    if name not in hardcases.HARD_CASES:
-        raise UserError(f"scene {spec['scene'].get('name')}: generator 'hardcase:{name}' names no hard case "
-                        f"(known: {', '.join(hardcases.HARD_CASES)}). Check the name in the suite file.")
-    return hardcases.get_case(name)
+    library.check_generator(spec["scene"].get("generator"))
+    return hardcases.get_case(_hardcase_name(spec))
 
 
 def cell_rays(spec: dict, scene) -> RayBatch:

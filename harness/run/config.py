@@ -284,8 +284,28 @@ def load_suite(source: str | Path | dict, base_dir: str | Path | None = None) ->
             raise UserError(registry.unknown_message(suite.reference, where=f"{src}: reference"))
     for i, r in enumerate(suite.renderers):
         _validate_renderer_params(src, i, r)
+    _check_generators(suite)
     _check_files(suite)
     return suite
+
+
+def _check_generators(suite: Suite) -> None:
+    """Every generator name and its parameters, checked before any cell runs (a misspelt
+    generator would otherwise fail every cell of its scene and the run exit 0)."""
+    from scenes import library
+
+    for i, s in enumerate(suite.scenes):
+        checks = []
+        if s.generator is not None:
+            checks.append((f"scenes[{i}].generator", s.generator, s.params, s.triangles))
+        if s.fallback is not None:
+            fb = s.fallback
+            checks.append((f"scenes[{i}].fallback.generator", fb.generator, fb.params, fb.triangles))
+        for where, name, params, triangles in checks:
+            try:
+                library.check_generator(name, params, triangles)
+            except UserError as exc:
+                raise UserError(f"{suite.source}: {where}: {exc}") from None
 
 
 def resolve_scene_file(suite: Suite, file: str) -> Path:

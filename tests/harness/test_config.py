@@ -202,3 +202,27 @@ def test_paper_suite_uses_real_dragons_when_present():
     plans = {p.name: p for p in runner.expand(config.load_suite(CONFIGS / "paper.yaml")).scenes}
     assert plans["dragon-tiny"].source == "file:../../shared/meshes/dragon_res4.ply.gz"
     assert plans["dragon-tiny"].build["file"] == str(shared.resolve())
+
+
+@pytest.mark.parametrize("scene, message", [
+    ({"name": "x", "generator": "blb"}, r"scenes\[0\]\.generator: scene generator 'blb' is unknown \(known: cornell"),
+    ({"name": "x", "generator": "blob", "params": {"amplitud": 1}},
+     r"scenes\[0\]\.generator: scene generator 'blob': unknown parameter\(s\) amplitud"),
+    ({"name": "x", "generator": "hardcase:edges_cubes"}, r"names no hard case \(known: hardcase:edges_cube"),
+    ({"name": "x", "file": "gone.ply", "fallback": {"generator": "blobby"}},
+     r"scenes\[0\]\.fallback\.generator: scene generator 'blobby' is unknown"),
+])
+def test_generators_are_checked_before_anything_runs(scene, message):
+    with pytest.raises(UserError, match=message):
+        config.load_suite({"suite": "s", "scenes": [scene], "renderers": [{"name": "oracle"}]})
+
+
+def test_misspelt_generator_is_one_line_exit_2_and_writes_nothing(tmp_path, capsys):
+    from harness import cli
+
+    suite = tmp_path / "s.yaml"
+    suite.write_text("suite: s\nscenes: [{name: a, generator: cornel}]\nrenderers: [{name: oracle}]\n")
+    assert cli.main(["run", str(suite), "-q", "-o", str(tmp_path / "store")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "scene generator 'cornel' is unknown" in err
+    assert not (tmp_path / "store").exists()

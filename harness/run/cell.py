@@ -38,6 +38,7 @@ What the steps do, and why:
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import pickle
@@ -46,11 +47,51 @@ import sys
 import tempfile
 import time
 import traceback
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from harness.contract import Hits, RayBatch
+
+
+@dataclass(frozen=True)
+class CellSpec:
+    """Everything a cell's worker needs, sent by the runner as JSON (``as_dict``/``from_dict``).
+
+    A typed boundary: a key the worker does not know is an error, not a silently ignored typo.
+    """
+
+    cell_id: str
+    role: str  # "reference" (its hits and shadow rays define the scene's reference) | "cell"
+    renderer: str
+    params: dict  # the full validated renderer parameters
+    scene: dict  # scenes.library.build_scene keyword arguments, "name" included
+    scene_cache: str  # per-scene pickle shared by the run's cells
+    store: str = ""  # the results store folder (images are written under it)
+    ref_cache: str = ""  # the reference data of the scene (.npz)
+    width: int = 512
+    height: int = 512
+    shadow: bool = True
+    offset: str = "scale-aware"
+    repeats: int = 1
+    warmup: int = 0
+    build_repeats: int = 1
+    max_triangles: int | None = None
+    probe_detail: str = ""
+    reference_note: str | None = None
+    parent_pid: int | None = None
+
+    def as_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "CellSpec":
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"cell spec: unknown key {unknown[0]!r} (known: {', '.join(sorted(known))})")
+        return cls(**data)
 
 
 def _write_json_atomic(path: Path, data: dict) -> None:
@@ -84,9 +125,9 @@ def _peak_rss_bytes() -> int:
 # --------------------------------------------------------------------------- scene
 
 
-def get_scene(spec: dict):
+def get_scene(spec: CellSpec):
     """The cell's scene, from the per-scene cache when a previous cell built it."""
-    cache = Path(spec["scene_cache"])
+    cache = Path(spec.scene_cache)
     if cache.exists():
         try:
             with open(cache, "rb") as fh:
@@ -95,12 +136,12 @@ def get_scene(spec: dict):
             cache.unlink(missing_ok=True)
     from scenes import library
 
-    b = spec["scene"]
+    b = spec.scene
     scene = library.build_scene(name=b["name"], generator=b.get("generator"), file=b.get("file"),
                                 triangles=b.get("triangles"), seed=b.get("seed", 0),
                                 base_dir=b.get("base_dir"), decimate=b.get("decimate"),
-                                width=spec["width"], height=spec["height"], **(b.get("params") or {}))
-    scene = scene.replace(name=b["name"], camera=scene.camera.with_resolution(spec["width"], spec["height"]))
+                                width=spec.width, height=spec.height, **(b.get("params") or {}))
+    scene = scene.replace(name=b["name"], camera=scene.camera.with_resolution(spec.width, spec.height))
     cache.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{cache.name}.", suffix=".tmp", dir=cache.parent)
     with os.fdopen(fd, "wb") as fh:
@@ -109,21 +150,21 @@ def get_scene(spec: dict):
     return scene
 
 
-def _hardcase_name(spec: dict) -> str | None:
+def _hardcase_name(spec: CellSpec) -> str | None:
     """The hard-case name of a ``generator: "hardcase:NAME"`` scene (configs/hardcases.yaml), else None."""
     from scenes import library
 
-    return library.hardcase_name(spec["scene"].get("generator"))
+    return library.hardcase_name(spec.scene.get("generator"))
 
 
-def _hardcase(spec: dict):
+def _hardcase(spec: CellSpec):
     from scenes import hardcases, library
 
-    library.check_generator(spec["scene"].get("generator"))
+    library.check_generator(spec.scene.get("generator"))
     return hardcases.get_case(_hardcase_name(spec))
 
 
-def cell_rays(spec: dict, scene) -> RayBatch:
+def cell_rays(spec: CellSpec, scene) -> RayBatch:
     """The cell's primary rays: a hard case's own ray set, else one camera ray per pixel."""
     if _hardcase_name(spec) is not None:
         # Copied: the case's arrays are cached and shared, and a renderer must not see them mutated.
@@ -198,7 +239,7 @@ SAMPLE_KEYS = ("trace", "traverse", "transfer", "intersect", "occluded")
 class CellRun:
     """One cell's state across ``setup``, ``repeat`` (any number of times), ``finish`` (see the module docstring)."""
 
-    def __init__(self, spec: dict):
+    def __init__(self, spec: CellSpec):
         self.spec = spec
         self.out: dict = {"status": "ok", "error": "", "notes": ""}
         self.notes: list[str] = []
@@ -217,17 +258,17 @@ class CellRun:
         spec, out = self.spec, self.out
         scene = self.scene = get_scene(spec)
         out["triangles"] = scene.n_triangles
-        limit = spec.get("max_triangles")
+        limit = spec.max_triangles
         if limit is not None and scene.n_triangles > limit:
             out.update(status="skipped",
                        error=f"{scene.n_triangles} triangles > max_triangles {limit} for this renderer")
             return {"status": "skipped"}
 
-        renderer = self.renderer = registry.create(spec["renderer"], spec["params"])
+        renderer = self.renderer = registry.create(spec.renderer, spec.params)
         self.caps = type(renderer).capabilities_for(renderer.params)  # a robust mode may add guarantees
         self.phases = type(renderer).has_phases()
         builds = []
-        for _ in range(max(1, int(spec.get("build_repeats", 1)))):
+        for _ in range(max(1, int(spec.build_repeats))):
             t0 = time.perf_counter()
             info = renderer.build(scene)
             builds.append(time.perf_counter() - t0)
@@ -243,19 +284,19 @@ class CellRun:
         out["build_extra"] = json.dumps(info.extra, default=_json_default, sort_keys=True)
         # The renderer's own word on its device wins; else its declared kind plus the probe's detail
         # (e.g. "opencl (pthread-Intel(R) Xeon(R) ...)").
-        detail = spec.get("probe_detail")
+        detail = spec.probe_detail
         out["device"] = str(info.extra.get("device") or (f"{self.caps.device} ({detail})" if detail
                                                           else self.caps.device))
 
         self.primary = cell_rays(spec, scene)
-        self.ref_path = Path(spec["ref_cache"])
-        self.is_ref = spec["role"] == "reference"
+        self.ref_path = Path(spec.ref_cache)
+        self.is_ref = spec.role == "reference"
         self.ref = _load_reference(self.ref_path) if (not self.is_ref and self.ref_path.exists()) else None
         if not self.is_ref and self.ref is None:
-            self.notes.append(f"no reference data ({spec.get('reference_note') or 'reference cell did not finish ok'}): "
+            self.notes.append(f"no reference data ({spec.reference_note or 'reference cell did not finish ok'}): "
                               "agreement columns are null and shadow rays come from this renderer's own hits")
         self.shadows = self.ref[1] if self.ref is not None else None
-        for i in range(spec["warmup"]):
+        for i in range(spec.warmup):
             sample = self._trace()
             if i == 0:
                 self.first = sample["trace"]
@@ -276,8 +317,8 @@ class CellRun:
         hits = r.fetch_hits(resident)
         t3 = time.perf_counter()
         if self.shadows is None:  # the reference (or a cell without one) derives them from its first hits
-            self.shadows = (pipeline.shadow_rays(self.scene, self.primary, hits, self.spec["offset"])
-                            if self.spec["shadow"] else _no_shadows())
+            self.shadows = (pipeline.shadow_rays(self.scene, self.primary, hits, self.spec.offset)
+                            if self.spec.shadow else _no_shadows())
         t4 = time.perf_counter()
         if len(self.shadows):
             prepared = r.prepare(self.shadows.batch, "shadow")
@@ -323,8 +364,8 @@ class CellRun:
 
         spec, out, s = self.spec, self.out, self.samples
         if not s["trace"]:
-            self.repeat(max(1, spec["repeats"]))
-        images = Path(spec["store"]) / "images"
+            self.repeat(max(1, spec.repeats))
+        images = Path(spec.store) / "images"
         out["trace_s"], out["trace_min_s"], out["trace_iqr_s"] = _stats(s["trace"])
         out["intersect_s"] = float(np.median(s["intersect"]))
         out["occluded_s"] = float(np.median(s["occluded"]))
@@ -349,14 +390,14 @@ class CellRun:
 
         renderer, scene = self.renderer, self.scene
         t0 = time.perf_counter()
-        rendered = pipeline.render(scene, renderer, offset=spec["offset"])
+        rendered = pipeline.render(scene, renderer, offset=spec.offset)
         out["render_s"] = time.perf_counter() - t0
         timings = getattr(rendered, "timings", None) or {}
         if "shadow_rays_s" in timings and "shade_s" in timings:
             out["pipeline_s"] = float(timings["shadow_rays_s"] + timings["shade_s"])
         image = rendered.image
-        png, _ = pipeline.save_image(images / f"{spec['cell_id']}.png", image)
-        out["image"] = str(png.relative_to(spec["store"]))
+        png, _ = pipeline.save_image(images / f"{spec.cell_id}.png", image)
+        out["image"] = str(png.relative_to(spec.store))
 
         if self.caps.counters:
             counted = renderer.intersect(primary, counters=True)
@@ -375,20 +416,20 @@ class CellRun:
             if flip_map is not None:
                 from harness.analyze import metrics
 
-                flip_png = metrics.save_flip_map(images / f"{spec['cell_id']}_flip.png", flip_map)
+                flip_png = metrics.save_flip_map(images / f"{spec.cell_id}_flip.png", flip_map)
                 np.save(flip_png.with_suffix(".npy"), np.asarray(flip_map, np.float32))
-                out["flip_map"] = str(flip_png.relative_to(spec["store"]))
+                out["flip_map"] = str(flip_png.relative_to(spec.store))
         renderer.close()
         out["notes"] = "; ".join(self.notes)
         return out
 
 
-def run_cell(spec: dict) -> dict:
+def run_cell(spec: CellSpec) -> dict:
     """All three steps at once: setup, ``repeats`` timed calls, finish."""
     run = CellRun(spec)
     if run.setup()["status"] != "ok":
         return run.out
-    run.repeat(spec["repeats"])
+    run.repeat(spec.repeats)
     return run.finish()
 
 
@@ -430,8 +471,9 @@ def serve(requests, answer) -> int:
         cmd = req.get("cmd")
         try:
             if cmd == "setup":
-                _die_with_parent(req["spec"].get("parent_pid"))
-                run = CellRun(req["spec"])
+                spec = CellSpec.from_dict(req["spec"])
+                _die_with_parent(spec.parent_pid)
+                run = CellRun(spec)
                 status = run.setup()["status"]
                 if status != "ok":
                     run.out["peak_rss_bytes"] = _peak_rss_bytes()
@@ -477,8 +519,8 @@ def main(argv: list[str]) -> int:
     if argv and argv[0] == "--serve":
         return _serve_stdio()
     spec_path, result_path = Path(argv[0]), Path(argv[1])
-    spec = json.loads(spec_path.read_text())
-    _die_with_parent(spec.get("parent_pid"))
+    spec = CellSpec.from_dict(json.loads(spec_path.read_text()))
+    _die_with_parent(spec.parent_pid)
     try:
         out = run_cell(spec)
         code = 0

@@ -56,6 +56,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from harness.run import config as cfg
+from harness.run.cell import CellSpec
 from harness.errors import UserError
 
 STDERR_TAIL_LINES = 30
@@ -226,6 +227,12 @@ def _child_env() -> dict[str, str]:
     return env
 
 
+def _json_default(x):
+    if isinstance(x, CellSpec):
+        return x.as_dict()
+    return str(x)
+
+
 def _tail(text: str) -> str:
     lines = text.strip().splitlines()[-STDERR_TAIL_LINES:]
     return "\n".join(lines)[-STDERR_TAIL_CHARS:]
@@ -246,13 +253,13 @@ def _kill_group(proc: subprocess.Popen) -> None:
     proc.wait()
 
 
-def run_cell_process(spec: dict, timeout_s: float) -> dict:
+def run_cell_process(spec: CellSpec, timeout_s: float) -> dict:
     """Run one cell in a worker process, all steps in a row; its result dict plus status fields."""
     worker = Worker(spec, timeout_s)
     try:
         out = worker.request({"cmd": "setup", "spec": spec})
         if not out.get("done"):
-            worker.request({"cmd": "repeat", "n": spec["repeats"]})
+            worker.request({"cmd": "repeat", "n": spec.repeats})
             out = worker.request({"cmd": "finish"})
         return worker.close(out["result"])
     except CellOver as over:
@@ -277,7 +284,7 @@ class Worker:
     past it the worker's process group is killed and the cell is ``timeout``.
     """
 
-    def __init__(self, spec: dict, budget_s: float):
+    def __init__(self, spec: CellSpec, budget_s: float):
         import queue
 
         self.budget_s, self.used_s = float(budget_s), 0.0
@@ -300,7 +307,7 @@ class Worker:
 
         t0 = time.perf_counter()
         try:
-            self.proc.stdin.write(json.dumps(msg, default=str) + "\n")
+            self.proc.stdin.write(json.dumps(msg, default=_json_default) + "\n")
             self.proc.stdin.flush()
         except (BrokenPipeError, OSError):
             pass  # the worker died: its end of file below says how
@@ -529,7 +536,7 @@ def _run_group(group: list[Cell], suite: cfg.Suite, store: Path, run_id: str, ma
 
 
 def _prepare_one(cell: Cell, suite: cfg.Suite, store: Path, run_id: str, machine_label: str,
-                 avail_cache: dict, triangles: dict, registry) -> tuple[dict, dict | None]:
+                 avail_cache: dict, triangles: dict, registry) -> tuple[dict, "CellSpec | None"]:
     """The cell's row so far and its worker spec; spec None when the row is already final."""
     row: dict[str, Any] = {
         "suite": suite.suite, "scene": cell.scene.name, "scene_source": cell.scene.source,
@@ -560,17 +567,15 @@ def _prepare_one(cell: Cell, suite: cfg.Suite, store: Path, run_id: str, machine
             ref_note = f"reference {suite.reference} {ref_avail.describe()}"
     elif suite.reference is None:
         ref_note = "the suite sets no reference"
-    spec = {
-        "cell_id": cell.cell_id, "role": cell.role, "store": str(store.resolve()),
-        "scene": cell.scene.build, "scene_cache": str((cache / "scene.pkl").resolve()),
-        "ref_cache": str(_ref_cache(store, cell, suite)),
-        "width": suite.rays.primary.width, "height": suite.rays.primary.height,
-        "shadow": suite.rays.shadow, "offset": suite.rays.offset,
-        "renderer": cell.renderer, "params": cell.params, "repeats": suite.repeats, "warmup": suite.warmup,
-        "build_repeats": suite.build_repeats,
-        "max_triangles": cell.max_triangles, "probe_detail": avail.detail, "reference_note": ref_note,
-        "parent_pid": os.getpid(),
-    }
+    spec = CellSpec(
+        cell_id=cell.cell_id, role=cell.role, store=str(store.resolve()),
+        scene=cell.scene.build, scene_cache=str((cache / "scene.pkl").resolve()),
+        ref_cache=str(_ref_cache(store, cell, suite)),
+        width=suite.rays.primary.width, height=suite.rays.primary.height,
+        shadow=suite.rays.shadow, offset=suite.rays.offset,
+        renderer=cell.renderer, params=cell.params, repeats=suite.repeats, warmup=suite.warmup,
+        build_repeats=suite.build_repeats, max_triangles=cell.max_triangles, probe_detail=avail.detail or "",
+        reference_note=ref_note, parent_pid=os.getpid())
     return row, spec
 
 

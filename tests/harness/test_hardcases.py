@@ -1,6 +1,8 @@
 """Tests for harness/run/hardcases.py: rows, closed-form columns and the printed table."""
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -57,8 +59,9 @@ def test_cell_uses_the_hard_case_scene_and_rays(tmp_path):
     from harness.errors import UserError
     from scenes import hardcases as hc
 
-    spec = {"scene": {"name": "edges", "generator": "hardcase:edges_cube"},
-            "scene_cache": str(tmp_path / "edges.pkl"), "width": 16, "height": 8}
+    spec = cell.CellSpec(cell_id="x", role="cell", renderer="oracle", params={},
+                         scene={"name": "edges", "generator": "hardcase:edges_cube"},
+                         scene_cache=str(tmp_path / "edges.pkl"), width=16, height=8)
     scene = cell.get_scene(spec)
     case = hc.get_case("edges_cube")
     assert scene.name == "edges" and np.array_equal(scene.faces, case.scene.faces)
@@ -66,11 +69,12 @@ def test_cell_uses_the_hard_case_scene_and_rays(tmp_path):
     rays = cell.cell_rays(spec, scene)
     assert len(rays) == len(case.rays) and np.array_equal(rays.origins, case.rays.origins)
     assert rays.origins is not case.rays.origins
-    plain = cell.cell_rays({"scene": {"name": "x", "generator": "cornell"}}, scene)
+    plain = cell.cell_rays(cell.CellSpec(cell_id="y", role="cell", renderer="oracle", params={},
+                                         scene={"name": "x", "generator": "cornell"}, scene_cache=""), scene)
     assert len(plain) == 16 * 8
     with pytest.raises(UserError, match="names no hard case"):
-        cell.get_scene(dict(spec, scene={"name": "y", "generator": "hardcase:nope"},
-                            scene_cache=str(tmp_path / "y.pkl")))
+        cell.get_scene(dataclasses.replace(spec, scene={"name": "y", "generator": "hardcase:nope"},
+                                           scene_cache=str(tmp_path / "y.pkl")))
 
 
 def test_store_table_pivots_a_hardcases_store_case_by_renderer(tmp_path):

@@ -416,3 +416,12 @@ def test_cold_jit_cache_is_compile_not_build(tmp_path):
     assert row["build_s"] < 0.5, row["build_samples_s"]
     assert row["build_compile_s"] > 1.0 and row["build_samples_s"][0] > 10 * row["build_s"]
     assert any((tmp_path / "empty-numba-cache").rglob("*.nbi")), "numba wrote no cache there"
+
+
+def test_cell_spec_is_a_typed_boundary():
+    from harness.run.cell import CellSpec
+
+    spec = CellSpec(cell_id="x", role="cell", renderer="oracle", params={}, scene={"name": "c"}, scene_cache="")
+    assert CellSpec.from_dict(spec.as_dict()) == spec
+    with pytest.raises(ValueError, match="cell spec: unknown key 'repeat'"):
+        CellSpec.from_dict(dict(spec.as_dict(), repeat=3))

@@ -1,0 +1,55 @@
+"""Image grids of a report: each scene's images side by side with their FLIP maps, copied
+beside the HTML."""
+from __future__ import annotations
+
+import hashlib
+import math
+import shutil
+from pathlib import Path
+
+import pandas as pd
+
+from harness.publish.paper import _scene_title, _table2_rows
+from harness.publish.tables import OK, Machine, _order_scenes, _order_variants, _slug, fmt
+
+
+def image_grids(df: pd.DataFrame, machines: dict[str, Machine], out_dir: Path) -> list[dict]:
+    """Per scene: one tile per (variant, machine) with its image and FLIP map, copied to images/."""
+    t2 = _table2_rows(df)
+    img_dir = out_dir / "images"
+    grids = []
+    several = len(machines) > 1
+    for scene in _order_scenes(t2):
+        sdf = t2[t2["scene"] == scene]
+        refs = set(sdf.loc[sdf["role"] == "reference", "variant"]) if "role" in sdf else set()
+        tiles = []
+        # The reference first: every FLIP map in the row is measured against it.
+        for v in sorted(_order_variants(sdf), key=lambda v: v not in refs):
+            for m in machines:
+                hit = sdf[(sdf["variant"] == v) & (sdf["machine_key"] == m)]
+                if hit.empty:
+                    continue
+                r = hit.iloc[-1]
+                tile = {"label": v + (f" @ {m}" if several else ""), "status": r["status"],
+                        "error": str(r.get("error") or ""), "image": None, "flip": None, "missing": [],
+                        "reference": r.get("role") == "reference",
+                        "stats": (f"PSNR {fmt(r.get('psnr'))} dB · FLIP {fmt(r.get('flip_mean'))}"
+                                  if r["status"] == OK else "")}
+                for key, col in (("image", "image"), ("flip", "flip_map")):
+                    rel = r.get(col)
+                    if rel is None or (isinstance(rel, float) and math.isnan(rel)) or not str(rel):
+                        continue
+                    src = Path(r["store_dir"]) / str(rel)
+                    if not src.is_file():
+                        tile["missing"].append(f"{col} {rel} not found in {r['store']}")
+                        continue
+                    img_dir.mkdir(parents=True, exist_ok=True)
+                    full = f"{m}_{scene}_{v}"
+                    # Slugs are cut for readability; the hash keeps long labels from colliding.
+                    digest = hashlib.sha1(full.encode()).hexdigest()[:8]
+                    name = f"{_slug(full)[:60]}-{digest}_{key}{src.suffix}"
+                    shutil.copyfile(src, img_dir / name)
+                    tile[key] = f"images/{name}"
+                tiles.append(tile)
+        grids.append({"scene": scene, "title": _scene_title(scene, df), "tiles": tiles})
+    return grids

@@ -15,7 +15,8 @@ The rules (brief "Module boundaries"; STYLE.md):
   ``analyze``, ``run``, ``publish``, and ``cli`` / ``api`` on top. ``run`` and ``publish`` sit
   side by side: a report is made from stored data and never imports the runner (asv's
   ``publish`` reads ``results``, never ``runner``). ``analyze.metrics`` is pure: it imports
-  only the contract.
+  only the contract. ``testing`` (the conformance kit, shipped so third parties can check their
+  plugins) imports the base and ``analyze`` only: it runs renderers, never the runner or a store.
 
 Imports inside functions count too: a lazy import is still a dependency.
 """
@@ -37,7 +38,8 @@ HARNESS_ORDER = {
     "analyze": {"store"},
     "run": {"store", "analyze"},
     "publish": {"store", "analyze"},
-    "cli": {"store", "analyze", "run", "publish"},
+    "testing": {"analyze"},
+    "cli": {"store", "analyze", "run", "publish", "testing"},
     "api": {"store", "analyze", "run", "publish"},
     "hardcases_report": {"run"},  # the kept ``python -m harness.hardcases_report`` name
 }
@@ -133,6 +135,10 @@ def test_module_respects_layer_boundaries(path):
      "harness/publish/report.py:2 imports harness.run.runner; harness.publish imports only analyze, store, the base"),
     ("harness/analyze/gate.py", "from harness.run import cell\n",
      "harness/analyze/gate.py:1 imports harness.run.cell; harness.analyze imports only store, the base"),
+    ("harness/testing/checks.py", "from harness.run import runner\n",
+     "harness/testing/checks.py:1 imports harness.run.runner; harness.testing imports only analyze, the base"),
+    ("harness/testing/broken.py", "from renderers.oracle import Oracle\n",
+     "harness/testing/broken.py:1 imports renderers.oracle.Oracle; the harness reaches renderers only through the registry"),
     ("harness/store/results.py", "from harness.analyze import metrics\n",
      "harness/store/results.py:1 imports harness.analyze.metrics; harness.store imports only the base"),
     ("harness/pipeline.py", "from harness.store import results\n",
@@ -160,6 +166,8 @@ def test_layering_reports_a_violation_with_file_and_line(path, source, expected)
     ("harness/publish/report.py", "from harness.store import results\nfrom harness.publish import charts\n"),
     ("harness/run/runner.py", "from harness import registry\nfrom harness.store import results\n"),
     ("harness/cli/run.py", "from harness.run import runner\nfrom harness.publish import report\n"),
+    ("harness/testing/checks.py", "from harness import registry, pipeline\nfrom harness.analyze import metrics\n"),
+    ("harness/cli/check.py", "from harness.testing import suite\n"),
 ])
 def test_layering_allows_the_documented_imports(path, source):
     assert violations_of(path, source) == []

@@ -1,83 +1,101 @@
-"""The conformance suite's own tests: each check fails on the broken renderer made for it, with
-the expected message, and passes on the oracle (naive for counters; scikit-learn ``test_estimator_checks.py``)."""
+"""The conformance kit's own tests: every check variant and every failure branch (rule id) fails
+on a broken renderer made for it, and the checks pass on the correct references (scikit-learn
+``sklearn/utils/tests/test_estimator_checks.py``)."""
 from __future__ import annotations
 
-import functools
+import ast
+import inspect
+import re
 
 import pytest
 
-from renderers.naive import Naive
-from renderers.oracle import Oracle
-from tests.conformance import broken, checks
+from harness import registry
+from harness.testing import broken, check_renderer, checks, run_check, scenes, suite
 
-p = functools.partial
-
-# (broken renderer, check, regex its AssertionError must match)
-CASES = [
-    (broken.MutatesRays, checks.check_rays_not_mutated,
-     r"^mutates-rays: intersect\(\) modifies rays\.tmax \(\d+ of 1500 rays changed, first: ray \d+\)\. "
-     r"Copy the arrays before writing\.$"),
-    (broken.StaleBuild, checks.check_build_is_idempotent,
-     r"^stale-build: building another scene after the first changes the hits of \d+ of 576 rays"),
-    (broken.DependsOnBatchSize, p(checks.check_hits_invariant_to_batch_split, batch=1),
-     r"^depends-on-batch-size: splitting 300 rays into batches of 1 changes the hits of \d+ of 300 rays"),
-    (broken.DependsOnBatchSize, p(checks.check_hits_invariant_to_batch_split, batch=7),
-     r"batches of 7 changes the hits"),
-    (broken.DependsOnBatchSize, p(checks.check_hits_invariant_to_batch_split, batch=1000),
-     r"batches of 1000 changes the hits"),
-    (broken.DependsOnRayOrder, checks.check_hits_invariant_to_ray_order,
-     r"^depends-on-ray-order: permuting the rays changes the hits of \d+ of 1500 rays .*"
-     r"Rays must be independent of their order\.$"),
-    (broken.WrongMissConvention, checks.check_miss_convention,
-     r"^wrong-miss-convention: \d+ of 1500 random rays miss without the miss convention t=inf, prim=-1, u=v=0"),
-    (broken.OccludedIgnoresTmax, p(checks.check_occluded_agrees_with_intersect, tmax="inf"),
-     r"^occluded-ignores-tmax: occluded\(\) blocks \d+ of 1500 rays where intersect\(\) finds no hit within "
-     r"tmax \(first: ray \d+\)\.$"),
-    (broken.OccludedIgnoresTmax, p(checks.check_occluded_agrees_with_intersect, tmax="below"),
-     r"occluded\(\) blocks \d+ of 1500 rays where intersect\(\) finds no hit within tmax"),
-    (broken.OccludedIgnoresTmax, p(checks.check_occluded_agrees_with_intersect, tmax="half"),
-     r"occluded\(\) blocks \d+ of 1500 rays"),
-    (broken.IgnoresTmin, checks.check_tmin_tmax_window,
-     r"^ignores-tmin: with t in \[1\.5, inf\] 64 of 64 rays do not hit layer z=2 at t=2"),
-    (broken.ReturnsNaN, checks.check_no_nan_outputs,
-     r"^returns-nan: intersect\(\) returns NaN or non-finite t/u/v for \d+ of \d+ degenerate rays on grid-cube"),
-    (broken.DropsTriangles, checks.check_matches_oracle_on_stairs,
-     r"^drops-triangles: misses \d+ of 2304 stairs rays that the oracle hits away from any edge .*Evidence: "),
-    (broken.DropsTriangles, checks.check_matches_oracle_on_cornell, r"^drops-triangles: misses \d+ of 4096 cornell"),
-    (broken.DropsTriangles, checks.check_matches_oracle_on_procedural, r"^drops-triangles: .* of 4096 \S*blob"),
-    (broken.LeaksEdges, checks.check_edges_and_vertices_watertight,
-     r"^leaks-edges: \d+ of \d+ rays aimed at shared edges and vertices of a closed cube \(exactly, or within "
-     r"an ULP from inside\) miss "
-     r"\(first: ray \d+, .*\); the renderer declares robust_watertight=True\.$"),
-    (broken.NaiveClaimsWatertight, checks.check_edges_and_vertices_watertight,
-     r"^naive-claims-watertight: \d+ of \d+ rays aimed at shared edges and vertices of a closed cube"),
-    (broken.CountersMissing, checks.check_counters_shape,
-     r"^counters-missing: intersect\(counters=True\) returns neither Hits\.nodes nor Hits\.tris"),
-]
+PROOFS = broken.PROOFS
 
 
-@pytest.mark.parametrize("cls, check, message", CASES,
-                         ids=[f"{c.name}-{checks.check_id(k)}" for c, k, _ in CASES])
-def test_check_fails_on_its_broken_renderer(cls, check, message, tmp_path, monkeypatch):
+@pytest.mark.parametrize("cls, check, rule", PROOFS,
+                         ids=[f"{c.name}-{checks.check_id(k)}-{r}" for c, k, r in PROOFS])
+def test_check_fails_on_its_broken_renderer(cls, check, rule, tmp_path, monkeypatch):
     monkeypatch.setenv("RAYBENCH_EVIDENCE_DIR", str(tmp_path))
-    with pytest.raises(AssertionError, match=message):
-        check(cls())
+    if check is checks.check_matches_oracle_on_real_mesh and scenes.real_mesh_path() is None:
+        pytest.skip(f"no real mesh: {scenes.MESHES / 'bunny.ply'} is absent")
+    r = cls()
+    try:
+        with pytest.raises(checks.CheckFailure) as info:
+            check(r)
+    finally:
+        r.close()
+    assert rule in info.value.rules, f"{cls.name} broke {info.value.rules}, not {rule}: {info.value}"
+    msg = str(info.value)
+    assert msg.startswith(f"{cls.name}: ") and msg.endswith("]") and rule in msg.rsplit("[", 1)[1]
 
 
-@pytest.mark.parametrize("check", sorted({c for _, c, _ in CASES}, key=checks.check_id), ids=checks.check_id)
-def test_check_passes_on_the_oracle(check):
-    correct = Oracle()
-    if not all(getattr(correct.capabilities, cap) for cap in checks.requirements(check)):
-        correct = Naive()  # the oracle has no counters; naive is the simplest correct counting renderer
-    check(correct)
+@pytest.mark.parametrize("check", checks.all_checks(), ids=checks.check_id)
+def test_check_passes_on_a_correct_renderer(check):
+    correct = registry.create("oracle")
+    caps = checks.capabilities_of(correct)
+    if not all(getattr(caps, cap) for cap in checks.requirements(check)):
+        correct = registry.create("naive")  # the oracle has no counters; naive is the simplest correct counting one
+    res = run_check(correct, check)
+    assert res.verdict in ("pass", "skip") and (res.verdict == "pass" or "real mesh" in res.reason), res
 
 
-def test_every_check_has_a_broken_renderer():
-    """A check that nothing can make fail is a check that cannot fail."""
-    covered = {checks.check_base_name(c) for _, c, _ in CASES}
-    missing = {checks.check_base_name(c) for c in checks.all_checks()} - covered
-    # The real-mesh check shares its machinery (_check_against_oracle) with the three scene checks.
-    assert missing <= {"check_matches_oracle_on_real_mesh"}, f"checks without a broken renderer: {sorted(missing)}"
+def _rules_in_source() -> set[str]:
+    """Rule ids written literally in the checks module's ``_fail`` calls and problem tuples."""
+    tree = ast.parse(inspect.getsource(checks))
+    found = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Constant) and isinstance(node.value, str) and node.value in checks.RULES:
+            found.add(node.value)
+        elif isinstance(node, ast.Constant) and isinstance(node.value, str) \
+                and re.fullmatch(r"[a-z]+\.[a-z-]+", node.value) and node.value.split(".")[0] in \
+                {r.split(".")[0] for r in checks.RULES}:
+            found.add(node.value)
+    return found
+
+
+def test_every_rule_is_declared_and_raised_somewhere():
+    """A rule id in the code must be in RULES, and every declared rule must be used."""
+    in_source = _rules_in_source()
+    assert in_source - set(checks.RULES) == set(), f"undeclared rule ids: {sorted(in_source - set(checks.RULES))}"
+    assert set(checks.RULES) - in_source == set(), f"declared but never raised: {sorted(set(checks.RULES) - in_source)}"
+
+
+def test_every_check_variant_and_every_rule_has_a_broken_renderer():
+    """A check (or a branch of one) that nothing can make fail is a check that cannot fail:
+    every variant of all_checks() and every rule id of RULES is proven by a broken renderer."""
+    variants = {checks.check_id(c) for c in checks.all_checks()}
+    proven_variants = {checks.check_id(c) for _, c, _ in PROOFS}
+    assert variants - proven_variants == set(), f"variants without a broken renderer: {sorted(variants - proven_variants)}"
+    proven_rules = {r for _, _, r in PROOFS}
+    assert set(checks.RULES) - proven_rules == set(), f"rules without a broken renderer: {sorted(set(checks.RULES) - proven_rules)}"
+    assert proven_variants <= variants and proven_rules <= set(checks.RULES)
+
+
+@pytest.mark.parametrize("label, fn, size", [("stairs", scenes.stairs, 48), ("cornell", scenes.cornell, 64),
+                                             ("blob", scenes.blob, 64)])
+def test_scene_checks_have_real_occluders(label, fn, size):
+    """The probe rays of each scene check are blocked often and passed often (a renderer that
+    never occludes, or always does, fails there even where the lights' shadow rays are all free)."""
+    occ, total = checks.reference_occlusion_counts(fn, size, size)["probe"]
+    assert 0.2 * total <= occ, f"{label}: only {occ} of {total} probe rays are occluded"
+    assert occ <= 0.95 * total, f"{label}: {occ} of {total} probe rays are occluded"
+
+
+def test_near_origin_rays_hit_near_their_origin():
+    """Most near-origin rays hit within 3 % of the scene's size, on both scenes (the oracle says)."""
+    for kind in ("closed", "open"):
+        scene, rays = checks.near_origin_rays(kind)
+        o = registry.create("oracle")
+        o.build(scene)
+        h = o.intersect(rays)
+        lo, hi = scene.bounds()
+        import numpy as np
+        dist = np.asarray(h.t, np.float64) * np.linalg.norm(rays.directions.astype(np.float64), axis=1)
+        near = h.hit & (dist < 0.03 * float(np.linalg.norm(np.asarray(hi) - np.asarray(lo))))
+        assert near.mean() > 0.6, (kind, near.mean())
 
 
 def test_capability_gating_reads_the_declared_capabilities():
@@ -92,30 +110,59 @@ def test_check_ids_name_the_variant():
     ids = [checks.check_id(c) for c in checks.all_checks()]
     assert "check_hits_invariant_to_batch_split(batch=1)" in ids
     assert "check_occluded_agrees_with_intersect(tmax=below)" in ids
+    assert "check_near_origin_hits(scene=open)" in ids
     assert len(ids) == len(set(ids))
 
 
 class _KnownGap(broken.WrongMissConvention):
-    EXPECTED_FAILURES = {"check_miss_convention": "misses report FLT_MAX, issue #0"}
+    EXPECTED_FAILURES = {"check_miss_convention": "misses report FLT_MAX"}
 
 
-class _FixedGap(Oracle):
+class _FixedGap(broken.Wrapped):
     name = "fixed-gap"
-    EXPECTED_FAILURES = {"check_miss_convention": "was broken once, issue #0"}
+    EXPECTED_FAILURES = {"check_miss_convention": "was broken once"}
 
 
 def test_expected_failure_is_a_strict_xfail():
-    from tests.conformance.test_conformance import run_check
+    from tests.conformance.test_conformance import run_check as pytest_run_check
 
-    with pytest.raises(pytest.xfail.Exception, match=r"misses report FLT_MAX, issue #0 — wrong-miss-convention: "):
-        run_check(_KnownGap(), checks.check_miss_convention)
-    with pytest.raises(pytest.fail.Exception, match=r"^fixed-gap: check_miss_convention now passes but is listed in "
-                                                     r"EXPECTED_FAILURES \(was broken once, issue #0\)\. Remove the entry\.$"):
-        run_check(_FixedGap(), checks.check_miss_convention)
+    with pytest.raises(pytest.xfail.Exception, match=r"misses report FLT_MAX — wrong-miss-convention: "):
+        pytest_run_check(_KnownGap(), checks.check_miss_convention)
+    with pytest.raises(pytest.fail.Exception, match=r"^fixed-gap: check_miss_convention now passes but is listed as "
+                                                     r"an expected failure \(was broken once\)\. Remove the entry\.$"):
+        pytest_run_check(_FixedGap(), checks.check_miss_convention)
+
+
+def test_expected_failures_given_at_call_time():
+    """check_renderer(expected_failed_checks=...) adds to the class's EXPECTED_FAILURES, strictly."""
+    only = [checks.check_miss_convention, checks.check_tmin_tmax_window]
+    res = check_renderer(broken.WrongMissConvention, checks=only, on_fail=None)
+    assert [r.verdict for r in res] == ["fail", "pass"] and res[0].rules == ("miss.sentinel",)
+    res = check_renderer(broken.WrongMissConvention, checks=only,
+                         expected_failed_checks={"check_miss_convention": "FLT_MAX misses"})
+    assert [r.verdict for r in res] == ["xfail", "pass"] and res[0].reason.startswith("FLT_MAX misses — ")
+    with pytest.raises(AssertionError, match=r"check_tmin_tmax_window: xpass: .*listed as an expected failure"):
+        check_renderer(broken.WrongMissConvention, checks=only,
+                       expected_failed_checks={"check_miss_convention": "a", "check_tmin_tmax_window": "b"})
+    with pytest.raises(AssertionError, match=r"^wrong-miss-convention: 1 of 2 conformance checks failed:\n"
+                                             r"  check_miss_convention: fail: .*\[miss\.sentinel\]$"):
+        check_renderer(broken.WrongMissConvention(), checks=only)
+
+
+def test_check_renderer_accepts_a_name_and_validates_params():
+    from harness.errors import UserError
+
+    res = check_renderer("oracle", {"brute": True}, checks=[checks.check_tmin_tmax_window])
+    assert [r.verdict for r in res] == ["pass"]
+    with pytest.raises(UserError, match=r"oracle: unknown parameter 'bogus'"):
+        check_renderer("oracle", {"bogus": 1})
+    with pytest.raises(UserError, match=r"renderer 'no-such' is not registered"):
+        check_renderer("no-such")
 
 
 def test_capability_gated_check_is_skipped_with_the_reason():
-    from tests.conformance.test_conformance import run_check
+    from tests.conformance.test_conformance import run_check as pytest_run_check
 
     with pytest.raises(pytest.skip.Exception, match=r"^declares-nothing: capabilities\.robust_watertight is False$"):
-        run_check(broken.DeclaresNothing(), checks.check_edges_and_vertices_watertight)
+        pytest_run_check(broken.DeclaresNothing(), checks.check_edges_and_vertices_watertight)
+    assert suite.run_check(broken.DeclaresNothing(), checks.check_counters_shape).verdict == "skip"

@@ -1,10 +1,12 @@
-"""Every conformance check (``checks.all_checks()``) on every available registered renderer.
+"""Every conformance check (``harness.testing.checks.all_checks()``) on every available registered renderer.
 
 Test ids read ``<renderer>-<check id>``, e.g. ``kd-cpu-check_hits_invariant_to_batch_split(batch=1)``,
 so ``pytest -k occluded`` selects one family and ``pytest -k naive`` one renderer. A check whose
-``requires`` names a capability the renderer does not declare is skipped with that reason; an
+``requires`` names a capability the instance does not declare is skipped with that reason; an
 entry of the renderer's ``EXPECTED_FAILURES`` (keyed by the check's name, or by its full id for
-one variant) makes that check a strict xfail, so a fixed gap shows up as XPASS -> failure.
+one variant) makes that check a strict xfail, so a fixed gap shows up as XPASS -> failure. The
+rules themselves live in ``harness.testing.suite.run_check``; this module maps its verdicts
+onto pytest outcomes.
 
 Each renderer runs once per entry of its ``CONFORMANCE_VARIANTS`` (default ``[{}]``), and the
 capabilities that gate checks are those of the instance, ``type(r).capabilities_for(r.params)``:
@@ -14,7 +16,7 @@ from __future__ import annotations
 
 import pytest
 
-from tests.conformance import checks
+from harness.testing import checks, suite
 from tests.conftest import available_renderer_class, renderer_variants, variant_id
 
 CHECKS = checks.all_checks()
@@ -37,25 +39,15 @@ def renderer(request):
     r.close()
 
 
-def run_check(renderer, check) -> None:
-    """Run one check on one renderer with the suite's capability gating and strict xfails."""
-    caps = type(renderer).capabilities_for(renderer.params)
-    for cap in checks.requirements(check):
-        if not getattr(caps, cap):
-            pytest.skip(f"{renderer.name}: capabilities.{cap} is False")
-    expected = renderer.EXPECTED_FAILURES
-    reason = expected.get(checks.check_id(check), expected.get(checks.check_base_name(check)))
-    if reason is None:
-        check(renderer)
-        return
-    # A strict xfail, spelled out: a marker added at run time does not turn an unexpected pass
-    # into a failure in every pytest version, and a fixed gap must not go unnoticed.
-    try:
-        check(renderer)
-    except AssertionError as exc:
-        pytest.xfail(f"{reason} — {exc}")
-    pytest.fail(f"{renderer.name}: {checks.check_id(check)} now passes but is listed in EXPECTED_FAILURES "
-                f"({reason}). Remove the entry.")
+def run_check(renderer, check, expected_failed_checks: dict | None = None) -> None:
+    """Run one check with the kit's capability gating and strict xfails, as pytest outcomes."""
+    res = suite.run_check(renderer, check, expected_failed_checks)
+    if res.verdict == "skip":
+        pytest.skip(res.reason)
+    if res.verdict == "xfail":
+        pytest.xfail(res.reason)
+    if res.verdict in ("fail", "xpass"):
+        pytest.fail(res.reason, pytrace=False)
 
 
 @pytest.mark.parametrize("check", CHECKS, ids=[checks.check_id(c) for c in CHECKS])

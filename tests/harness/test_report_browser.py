@@ -1,6 +1,8 @@
 """The HTML report in a real browser: headless Chromium loads index.html from the file system,
 runs the report's own check script (every <img> complete with naturalWidth > 0) and the dumped
-DOM must carry its verdict and the tables. Skipped, with the reason, where Chromium is absent."""
+DOM must carry its verdict and the tables. Skipped, with the reason, where Chromium is absent —
+except under CI (``CI=true``, which ``.ci/run`` exports), where ``.ci/setup --test`` installs it and a
+missing browser is a failure: otherwise CI would go green without ever opening the report."""
 from __future__ import annotations
 
 import importlib.util
@@ -29,8 +31,16 @@ def _chromium() -> str | None:
 
 
 CHROMIUM = _chromium()
-pytestmark = pytest.mark.skipif(
-    CHROMIUM is None, reason="Chromium is not installed (apt-get install -y chromium, or set RAYBENCH_CHROMIUM)")
+_MISSING = "Chromium is not installed (apt-get install -y chromium, or set RAYBENCH_CHROMIUM)"
+IN_CI = os.environ.get("CI", "").lower() == "true"
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _needs_chromium():
+    if CHROMIUM is None:
+        if IN_CI:
+            pytest.fail(f"CI=true but {_MISSING}; .ci/setup --test installs it.", pytrace=False)
+        pytest.skip(_MISSING)
 
 
 def _make_store():

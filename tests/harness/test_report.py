@@ -123,10 +123,25 @@ def test_report_shows_cell_notes_and_devices(one_report):
     assert re.search(r"^\| embree \| embreex 4\.4 \|", devices, re.M), devices
 
 
+def _md_table(md: str, heading: str) -> dict[str, dict[str, str]]:
+    """The first Markdown table after ``heading``: {first cell: {column header: cell}}."""
+    lines = [ln for ln in md.split(heading, 1)[1].split("\n### ", 1)[0].splitlines() if ln.startswith("|")]
+    cells = [[c.strip() for c in ln.strip().strip("|").split("|")] for ln in lines]
+    header, body = cells[0], cells[2:]
+    return {row[0]: dict(zip(header, row)) for row in body}
+
+
 def test_report_puts_paper_numbers_beside_ours(one_report):
     _, html, md = one_report
-    # Table 1 (Tiny Dragon, depth 7 = 143 ms) and Table 2 (Naive on Small Dragon: 2,832,750 ms).
-    assert "143" in md and "2,832,750" in md and "1,115,250" in md
+    # The paper's numbers in their own cells: Table 1, Tiny Dragon at depth 7 = 143 ms; Table 2,
+    # Naive on the Small Dragon 2,832,750 ms and KD-tree on the Large Dragon 1,115,250 ms.
+    t1 = _md_table(md, "### Table 1")
+    assert t1["7"]["dragon_res4 (11,102 tris) ≙ Tiny Dragon · paper ms"] == "143", t1["7"]
+    assert t1["15"]["Medium Dragon (paper only) · paper ms"] == "12,923", t1["15"]
+    t2 = _md_table(md, "### Table 2")
+    assert t2["naive"]["Small Dragon (paper only) · paper ms"] == "2,832,750", t2["naive"]
+    assert t2["kd-cpu best max_depth"]["Large Dragon (paper only) · paper ms"] == "1,115,250"
+    assert t2["naive"]["paper's row"] == "Naive" and t2["opencl-kd"]["paper's row"] == "GPU + KD-tree"
     assert "dragon_res4 (11,102 tris) ≙ Tiny Dragon" in md
     assert "Medium Dragon (paper only)" in md
     assert "Table 1: render time by KD-tree max depth — kd-cpu" in md

@@ -219,12 +219,17 @@ def test_kd_zero_direction_components_no_nan():
 def test_kd_agrees_with_brute_force_on_random_soup():
     scene = soup(1500)
     rays = random_rays(5000, -2.0, 12.0)
-    results = {}
+    shapes = {}
     for params in ({"split": "median"}, {"split": "median", "max_depth": 12, "leaf_size": 0},
                    {"split": "sah"}, {"split": "sah", "intersection_cost": 20.0, "empty_bonus": 0.9}):
-        ref = assert_same_hits(scene, rays, kd(scene, **params), str(params))
-        results[str(params)] = kd(scene, **params).intersect(rays).prim
+        r = KdCpu(**params)
+        info = r.build(scene)
+        ref = assert_same_hits(scene, rays, r, str(params))
+        shapes[str(params)] = (info.nodes, info.leaves, info.max_depth, info.tri_refs)
     assert (ref.prim >= 0).mean() > 0.2  # enough hits for the comparison to mean something
+    # Four different trees, all equal to brute force: otherwise the parameters were not applied
+    # and the loop compared one tree four times.
+    assert len(set(shapes.values())) == 4, shapes
 
 
 def test_kd_ray_starting_inside_the_scene():

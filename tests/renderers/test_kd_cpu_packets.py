@@ -16,7 +16,7 @@ from harness.pipeline import primary_rays
 from renderers._kdtree import LEAF
 from renderers.kd_cpu import PACKET, TILE, KdCpu, _packet_lanes
 from scenes import hardcases
-from tests.conformance.checks import assert_hits_bitwise_equal
+from harness.testing.checks import assert_hits_bitwise_equal
 from scenes.library import from_spec
 from scenes.model import Camera, Scene
 
@@ -167,9 +167,17 @@ def test_kd_packets_off_for_counters_and_robust(blob):
     assert np.array_equal(a.prim, c.prim) and np.array_equal(a.t, c.t)
     assert np.array_equal(c.nodes, s.nodes) and np.array_equal(c.tris, s.tris)
     assert c.nodes[a.hit].min() >= 1 and c.tris[a.hit].min() >= 1
-    robust = KdCpu(robust=True)
+    # Robust mode with packets=True takes the single-ray robust kernel: bit for bit what
+    # packets=False gives, and the same triangles as the (non-robust) packet path, whose t it
+    # matches to float32 rounding (the watertight test computes t by another formula).
+    robust, robust_single = KdCpu(robust=True), KdCpu(robust=True, packets=False)
     robust.build(blob)
-    assert robust.intersect(rays).hit.mean() > 0
+    robust_single.build(blob)
+    r = robust.intersect(rays)
+    assert_hits_bitwise_equal(r, robust_single.intersect(rays), "robust: packets=True vs packets=False")
+    np.testing.assert_array_equal(r.prim, a.prim)
+    assert a.hit.mean() > 0.3
+    np.testing.assert_allclose(r.t[a.hit], a.t[a.hit], rtol=1e-5)
 
 
 def test_kd_packets_equal_t_across_leaves_keeps_lowest_prim():

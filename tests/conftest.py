@@ -84,3 +84,9 @@ def renderer(renderer_cls):
     r = renderer_cls()
     yield r
     r.close()
+
+
+def pytest_configure(config):
+    # Registered here rather than in pyproject.toml so that the marker travels with its tests.
+    config.addinivalue_line("markers", "plugin: the example third-party plugin (examples/grid-plugin), "
+                                       "installed by .ci/run; about a minute")

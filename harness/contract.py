@@ -7,7 +7,7 @@
 plus the class attributes ``name``, ``capabilities``, ``PARAMS`` and ``EXPECTED_FAILURES`` (and,
 optionally, ``capabilities_for(params)`` and ``CONFORMANCE_VARIANTS`` for parameter-dependent modes).
 
-Rules every renderer keeps (each is checked by ``tests/conformance``):
+Rules every renderer keeps (each is checked by the conformance kit, ``harness.testing``):
 - ``build`` twice gives the same hits; ``rays`` are never mutated.
 - A miss is ``t = inf``, ``prim = -1``, ``u = v = 0``.
 - Results do not depend on batch size or ray order (rays are independent).

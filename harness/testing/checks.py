@@ -581,18 +581,23 @@ def check_build_is_idempotent(renderer: Renderer):
              (S.soup(), soup_rays, "a second build() of the same scene"),
              (S.stairs(), stairs_rays, "building another scene after the first"),
              (S.soup(), soup_rays, "building the first scene again after another")]
+    expected = {}  # scene name -> (hits, occluded) of a fresh instance built with that scene only
+    for scene, rays, _ in steps:
+        if scene.name not in expected:
+            fresh = _fresh(renderer)
+            try:
+                fresh.build(scene)
+                expected[scene.name] = (fresh.intersect(rays), np.asarray(fresh.occluded(rays)))
+            finally:
+                fresh.close()
     for scene, rays, what in steps:
         renderer.build(scene)
-        fresh = _fresh(renderer)
-        try:
-            fresh.build(scene)
-            _assert_same_hits(renderer, fresh.intersect(rays), renderer.intersect(rays), what,
-                              "build() must replace, not add to, the previous structure.",
-                              "build.hits-depend-on-history")
-            _assert_same_occ(renderer, fresh.occluded(rays), renderer.occluded(rays), f"after {what}",
-                             "build.occluded-depends-on-history")
-        finally:
-            fresh.close()
+        hits, occ = expected[scene.name]
+        _assert_same_hits(renderer, hits, renderer.intersect(rays), what,
+                          "build() must replace, not add to, the previous structure.",
+                          "build.hits-depend-on-history")
+        _assert_same_occ(renderer, occ, renderer.occluded(rays), f"after {what}",
+                         "build.occluded-depends-on-history")
 
 
 def check_hits_invariant_to_batch_split(renderer: Renderer, batch: int = 7):

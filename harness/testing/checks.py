@@ -53,6 +53,10 @@ rounding decides, i.e. within a few ULPs of a triangle edge or at exactly tied d
   seeded point on a sphere around the scene, so that many pass through the object itself.
   ``occluded`` disagreements follow the hit/miss rule: ``floor(1e-4 · K)`` plus those whose
   blocking hit (the oracle's or the renderer's) lies within ``edge_tol`` of an edge.
+- **Near the origin** (``check_near_origin_hits``): rays from 1e-4 to 2e-2 of the scene's scale off
+  a surface, aimed back at it, on a closed cube and the open stairs, with tmin 0 and a small
+  positive tmin; and rays starting on a surface with tmin = 1e-3 of the scale. The same
+  comparison with the oracle applies: a renderer with a large fixed self-hit epsilon fails it.
 - **NaN**: none, anywhere, ever (``t`` is finite or +inf, ``u``/``v`` finite).
 
 A failing agreement check writes its evidence (the disagreeing rays, both answers) to

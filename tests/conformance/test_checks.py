@@ -7,6 +7,7 @@ import ast
 import inspect
 import re
 
+import numpy as np
 import pytest
 
 from harness import registry
@@ -43,17 +44,14 @@ def test_check_passes_on_a_correct_renderer(check):
 
 
 def _rules_in_source() -> set[str]:
-    """Rule ids written literally in the checks module's ``_fail`` calls and problem tuples."""
-    tree = ast.parse(inspect.getsource(checks))
-    found = set()
-    for node in ast.walk(tree):
-        if isinstance(node, ast.Constant) and isinstance(node.value, str) and node.value in checks.RULES:
-            found.add(node.value)
-        elif isinstance(node, ast.Constant) and isinstance(node.value, str) \
-                and re.fullmatch(r"[a-z]+\.[a-z-]+", node.value) and node.value.split(".")[0] in \
-                {r.split(".")[0] for r in checks.RULES}:
-            found.add(node.value)
-    return found
+    """Every string literal of the checks module shaped like a rule id (``family.name``, with a
+    family that RULES uses): the ids its failure branches raise, typos included."""
+    families = {r.split(".")[0] for r in checks.RULES}
+    body = [stmt for stmt in ast.parse(inspect.getsource(checks)).body  # the RULES table itself aside
+            if not (isinstance(stmt, ast.AnnAssign) and getattr(stmt.target, "id", "") == "RULES")]
+    return {node.value for stmt in body for node in ast.walk(stmt)
+            if isinstance(node, ast.Constant) and isinstance(node.value, str)
+            and re.fullmatch(r"[a-z]+\.[a-z-]+", node.value) and node.value.split(".")[0] in families}
 
 
 def test_every_rule_is_declared_and_raised_somewhere():
@@ -92,7 +90,6 @@ def test_near_origin_rays_hit_near_their_origin():
         o.build(scene)
         h = o.intersect(rays)
         lo, hi = scene.bounds()
-        import numpy as np
         dist = np.asarray(h.t, np.float64) * np.linalg.norm(rays.directions.astype(np.float64), axis=1)
         near = h.hit & (dist < 0.03 * float(np.linalg.norm(np.asarray(hi) - np.asarray(lo))))
         assert near.mean() > 0.6, (kind, near.mean())

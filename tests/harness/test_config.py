@@ -174,9 +174,12 @@ CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 
 
 def test_quick_suite_runs_every_registered_renderer():
+    """Every renderer raybench ships (its entry point in ``renderers/``); an installed third-party
+    plugin (CI installs examples/grid-plugin) is not the bundled suite's business."""
     suite = config.load_suite(CONFIGS / "quick.yaml")
     listed = {r.name for r in suite.renderers}
-    assert listed == set(registry.names()) - set(PLUGINS)
+    shipped = {n for n in registry.names() if registry._entry_points()[n].value.startswith("renderers.")}
+    assert listed == shipped - set(PLUGINS)
     assert all(s.generator is not None for s in suite.scenes), "quick.yaml: procedural scenes only"
 
 

@@ -1,10 +1,11 @@
 """Run the conformance checks on one renderer: ``check_renderer`` and ``run_check``.
 
-``run_check`` runs one check variant on a fresh instance with the suite's rules: a check whose
+``run_check`` runs one check variant on an instance with the suite's rules: a check whose
 ``requires`` names a capability that ``type(r).capabilities_for(r.params)`` lacks is skipped
 with that reason; a check listed as an expected failure (the class's ``EXPECTED_FAILURES`` or
 the caller's, keyed by the check's name or by its full variant id) is a strict xfail, so a gap
 that got fixed shows up as ``xpass`` and counts as a failure (a stale entry must be removed).
+A renderer that raises (anything but an AssertionError) fails that check, and the others still run.
 
 ``check_renderer`` runs them all (scikit-learn's ``check_estimator``, with its
 ``expected_failed_checks`` at call time) and returns one ``CheckResult`` per check variant;
@@ -87,6 +88,10 @@ def run_check(renderer: Renderer, check, expected_failed_checks: dict | None = N
         if reason is not None:
             return CheckResult(cid, "xfail", _one_line(f"{reason} — {exc}"), rules)
         return CheckResult(cid, "fail", _one_line(exc), rules)
+    except Exception as exc:  # the renderer raised: a failure of this check, the others still run
+        text = f"{renderer.name}: {cid} raised {type(exc).__name__}: {exc}"
+        return CheckResult(cid, "xfail" if reason is not None else "fail",
+                           _one_line(f"{reason} — {text}" if reason is not None else text))
     if reason is not None:
         return CheckResult(cid, "xpass", f"{renderer.name}: {cid} now passes but is listed as an expected "
                                          f"failure ({reason}). Remove the entry.")

@@ -146,6 +146,19 @@ def test_expected_failures_given_at_call_time():
         check_renderer(broken.WrongMissConvention(), checks=only)
 
 
+class _Raises(broken.Wrapped):
+    name = "raises-in-occluded"
+
+    def occluded(self, rays):
+        raise RuntimeError("kernel launch failed")
+
+
+def test_a_renderer_that_raises_fails_that_check_and_the_rest_still_run():
+    res = check_renderer(_Raises, checks=[checks.check_miss_convention, checks.check_counters_shape], on_fail=None)
+    assert [(r.verdict, r.rules) for r in res] == [("fail", ()), ("skip", ())]
+    assert res[0].reason == ("raises-in-occluded: check_miss_convention raised RuntimeError: kernel launch failed")
+
+
 def test_check_renderer_accepts_a_name_and_validates_params():
     from harness.errors import UserError
 

@@ -70,9 +70,12 @@ def _one_line(text: str) -> str:
     return " ".join(str(text).split())
 
 
-def run_check(renderer: Renderer, check, expected_failed_checks: dict | None = None) -> CheckResult:
+def run_check(renderer: Renderer, check, expected_failed_checks: dict | None = None, *,
+              raise_errors: bool = False) -> CheckResult:
     """Run ``check`` on ``renderer`` (an instance it may build and rebuild) with capability
-    gating and strict expected failures; never raises for a check's own failure."""
+    gating and strict expected failures; never raises for a check's own failure.
+    ``raise_errors``: let an exception of the renderer (not an AssertionError) propagate with
+    its traceback, as a test runner wants, instead of recording it as a failure."""
     cid = C.check_id(check)
     caps = C.capabilities_of(renderer)
     for cap in C.requirements(check):
@@ -89,6 +92,8 @@ def run_check(renderer: Renderer, check, expected_failed_checks: dict | None = N
             return CheckResult(cid, "xfail", _one_line(f"{reason} — {exc}"), rules)
         return CheckResult(cid, "fail", _one_line(exc), rules)
     except Exception as exc:  # the renderer raised: a failure of this check, the others still run
+        if raise_errors and reason is None:
+            raise
         text = f"{renderer.name}: {cid} raised {type(exc).__name__}: {exc}"
         return CheckResult(cid, "xfail" if reason is not None else "fail",
                            _one_line(f"{reason} — {text}" if reason is not None else text))

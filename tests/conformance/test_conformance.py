@@ -41,7 +41,7 @@ def renderer(request):
 
 def run_check(renderer, check, expected_failed_checks: dict | None = None) -> None:
     """Run one check with the kit's capability gating and strict xfails, as pytest outcomes."""
-    res = suite.run_check(renderer, check, expected_failed_checks)
+    res = suite.run_check(renderer, check, expected_failed_checks, raise_errors=True)  # tracebacks kept
     if res.verdict == "skip":
         pytest.skip(res.reason)
     if res.verdict == "xfail":

@@ -162,6 +162,49 @@ class OccludedDependsOnBatchSize(Wrapped):
         return occ
 
 
+class PhasesSkipLastRay(Wrapped):
+    """A resident path whose kernel launch is one ray short (a rounding of the global size)."""
+
+    name = "phases-skip-last-ray"
+
+    def prepare(self, rays, slot="rays"):
+        return rays
+
+    def intersect_prepared(self, prepared, counters=False):
+        h = self._inner.intersect(prepared, counters)
+        if len(h):
+            h.t[-1], h.prim[-1], h.u[-1], h.v[-1] = np.inf, -1, 0.0, 0.0
+        return h
+
+
+class OccludedPhasesInvert(Wrapped):
+    """A resident any-hit path that returns the device's 'lit' flags instead of 'blocked'."""
+
+    name = "occluded-phases-invert"
+
+    def prepare(self, rays, slot="rays"):
+        return rays
+
+    def occluded_prepared(self, prepared):
+        return ~np.asarray(self._inner.occluded(prepared), bool)
+
+
+class SlotsShareMemory(Wrapped):
+    """Prepares every batch into the same device buffer, whatever its slot."""
+
+    name = "slots-share-memory"
+
+    def prepare(self, rays, slot="rays"):
+        self._buffer = rays.copy()
+        return "buffer"
+
+    def intersect_prepared(self, prepared, counters=False):
+        return self._inner.intersect(self._buffer, counters)
+
+    def occluded_prepared(self, prepared):
+        return self._inner.occluded(self._buffer)
+
+
 class DependsOnRayOrder(Wrapped):
     """Sorts rays by direction for coherence and forgets to scatter the hits back."""
 
@@ -558,6 +601,9 @@ def _p(check, **kw):
 # (broken renderer, check variant, the rule its failure must name). Every check variant of
 # ``checks.all_checks()`` and every rule of ``checks.RULES`` appears at least once.
 PROOFS = [
+    (PhasesSkipLastRay, _p(C.check_phases_match_intersect), "phases.hits"),
+    (OccludedPhasesInvert, _p(C.check_phases_match_intersect), "phases.occluded"),
+    (SlotsShareMemory, _p(C.check_phases_match_intersect), "phases.slots"),
     (MutatesRays, _p(C.check_rays_not_mutated), "rays.mutated-by-intersect"),
     (OccludedMutatesRays, _p(C.check_rays_not_mutated), "rays.mutated-by-occluded"),
     (CountersMutateRays, _p(C.check_rays_not_mutated), "rays.mutated-by-counters"),

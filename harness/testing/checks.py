@@ -130,6 +130,9 @@ RULES: dict[str, str] = {
     "counters.negative": "a counter is negative",
     "counters.zero": "a counter is 0 for a ray that hits",
     "counters.changes-hits": "counters=True changes the hits",
+    "phases.hits": "fetch_hits(intersect_prepared(prepare(rays))) differs from intersect(rays)",
+    "phases.occluded": "fetch_occluded(occluded_prepared(prepare(rays))) differs from occluded(rays)",
+    "phases.slots": "preparing a batch in one slot changes a batch prepared in another",
 }
 
 
@@ -641,6 +644,31 @@ def check_hits_invariant_to_ray_order(renderer: Renderer):
     _assert_same_occ(renderer, occ, occ_back, "when the batch is permuted", "order.occluded")
 
 
+def check_phases_match_intersect(renderer: Renderer):
+    """The timed phases give the very answers of ``intersect``/``occluded`` (the harness times
+    traversal on prepared rays, so a difference would time another computation), bit for bit;
+    a batch prepared in one slot survives preparing another (primary and shadow rays coexist)."""
+    renderer.build(S.soup())
+    rays = _soup_rays()
+    rng = np.random.default_rng(17)
+    other = RayBatch.make(rng.normal(size=(257, 3)) * 0.2, rng.normal(size=(257, 3)),
+                          tmin=rng.uniform(0, 0.05, 257), tmax=rng.uniform(0.3, 4.0, 257))
+    want_hits, want_occ = renderer.intersect(rays), np.asarray(renderer.occluded(other))
+    got = renderer.fetch_hits(renderer.intersect_prepared(renderer.prepare(rays, "primary")))
+    _assert_same_hits(renderer, want_hits, got, "through prepare / intersect_prepared / fetch_hits",
+                      "The phases must compute exactly what intersect() does.", "phases.hits")
+    occ = np.asarray(renderer.fetch_occluded(renderer.occluded_prepared(renderer.prepare(other, "shadow"))))
+    _assert_same_occ(renderer, want_occ, occ, "through prepare / occluded_prepared / fetch_occluded",
+                     "phases.occluded")
+    first = renderer.prepare(rays, "primary")
+    renderer.prepare(other, "shadow")
+    again = renderer.fetch_hits(renderer.intersect_prepared(first))
+    if len(again) != len(want_hits) or not all(
+            np.array_equal(getattr(again, f), getattr(want_hits, f)) for f in ("t", "prim", "u", "v")):
+        _fail(renderer, "phases.slots", "rays prepared in slot 'primary' give other hits after a batch was "
+                                        "prepared in slot 'shadow'. Keep each slot's memory apart.")
+
+
 def check_miss_convention(renderer: Renderer):
     """A miss is t = +inf, prim = -1, u = v = 0; a hit has finite t in [tmin, tmax], a valid prim."""
     scene = S.soup()
@@ -1021,6 +1049,7 @@ def all_checks() -> list:
         p(check_hits_invariant_to_batch_split, batch=7),
         p(check_hits_invariant_to_batch_split, batch=1000),
         check_hits_invariant_to_ray_order,
+        check_phases_match_intersect,
         check_miss_convention,
         p(check_occluded_agrees_with_intersect, tmax="inf"),
         p(check_occluded_agrees_with_intersect, tmax="below"),

@@ -26,9 +26,11 @@ available as ``offset="epsilon"`` for the hard-case comparison.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
+import numba as nb
 import numpy as np
 
 from harness.contract import Hits, RayBatch, Renderer
@@ -102,6 +104,8 @@ class ShadowRays:
     ray_index : (K,) int64 index of the primary ray each one belongs to
     light_index : (K,) int64 index into scene.lights
     cos_theta, dist2 : (K,) float64 the shading terms, so shading needs no recomputation
+
+    Order: all rays of light 0 (by increasing ray_index), then all of light 1, and so on.
     """
 
     batch: RayBatch
@@ -111,7 +115,193 @@ class ShadowRays:
     dist2: np.ndarray
 
     def __len__(self) -> int:
-        return len(self.batch)
+        return int(len(self.batch))
+
+
+# --------------------------------------------------------------------------- compiled kernels
+#
+# Both kernels deal fixed chunks of rays (pixels) to the threads round-robin, as kd-cpu's
+# traversal does: numba's prange gives each thread one contiguous block, and a mesh that fills
+# only part of the image would leave one thread with most of the hits.
+#
+# Bit-for-bit agreement with the array formulation the kernels replace (kept as the reference
+# in tests/harness/test_pipeline_numba.py): every quantity is computed with the same float64
+# operations in the same order, no fastmath (no FMA contraction, no reassociation), and the
+# 3-vector dot products add their terms as numpy's ``einsum("ij,ij->i")`` does, (x0·y0 + x2·y2)
+# + x1·y1 (its SIMD kernel loads the three lanes as one partial vector and folds it in halves),
+# while the normal's length adds them in order, as ``np.linalg.norm`` does. error_model="numpy":
+# a float division by zero gives inf/nan instead of raising, and the divisions carry no checks.
+
+_CHUNK = 1024  # primary rays per scheduling chunk
+_TINY32 = float(np.finfo(np.float32).tiny)  # the smallest normal float32, as a float64
+_STEP = 2.0 ** -15  # the scale-aware offset: 256 float32 ULPs (2^-23 each) per unit magnitude
+
+
+@nb.njit(inline="always", error_model="numpy", fastmath=False, cache=True)
+def _dot3(x0, x1, x2, y0, y1, y2):
+    return (x0 * y0 + x2 * y2) + x1 * y1
+
+
+@nb.njit(parallel=True, error_model="numpy", fastmath=False, cache=True)
+def _shadow_slots(o, d, t, prim, verts, faces, lpos, epsilon, nt,
+                  s_org, s_dir, s_tmax, s_cos, s_d2, s_ri, counts):
+    """Shadow rays of every hit, written per (light, chunk) into scratch slots.
+
+    Chunk c of the primary rays writes the rays it keeps for light l, in ray order, to slots
+    l·N + c·_CHUNK onwards (at most _CHUNK of them) and their number to ``counts[l, c]``.
+    o, d : (N, 3) float32 primary rays; t : (N,) hit distances; prim : (N,) int32 (-1 = miss);
+    verts, faces : the scene's; lpos : (L, 3) float64 light positions; epsilon : use the fixed
+    offset instead of the scale-aware one; nt : threads.
+    """
+    n = prim.shape[0]
+    n_lights = lpos.shape[0]
+    n_chunks = (n + _CHUNK - 1) // _CHUNK
+    per = (n_chunks + nt - 1) // nt
+    eps32 = np.float32(EPSILON)
+    for q in nb.prange(per * nt):
+        c = (q % per) * nt + q // per  # deal chunks round-robin: thread k gets k, k+nt, ...
+        if c >= n_chunks:
+            continue
+        cnt = np.zeros(n_lights, np.int64)
+        for i in range(c * _CHUNK, min(n, (c + 1) * _CHUNK)):
+            f = prim[i]
+            if f < 0:
+                continue
+            ti = np.float64(t[i])
+            d0, d1, d2 = np.float64(d[i, 0]), np.float64(d[i, 1]), np.float64(d[i, 2])
+            p0 = np.float64(o[i, 0]) + ti * d0
+            p1 = np.float64(o[i, 1]) + ti * d1
+            p2 = np.float64(o[i, 2]) + ti * d2
+            a, b, e = faces[f, 0], faces[f, 1], faces[f, 2]
+            a0, a1, a2 = np.float64(verts[a, 0]), np.float64(verts[a, 1]), np.float64(verts[a, 2])
+            b0, b1, b2 = np.float64(verts[b, 0]), np.float64(verts[b, 1]), np.float64(verts[b, 2])
+            c0, c1, c2 = np.float64(verts[e, 0]), np.float64(verts[e, 1]), np.float64(verts[e, 2])
+            scale = max(abs(a0), abs(a1), abs(a2), abs(b0), abs(b1), abs(b2), abs(c0), abs(c1), abs(c2))
+            u0, u1, u2 = b0 - a0, b1 - a1, b2 - a2
+            v0, v1, v2 = c0 - a0, c1 - a1, c2 - a2
+            n0 = u1 * v2 - u2 * v1
+            n1 = u2 * v0 - u0 * v2
+            n2 = u0 * v1 - u1 * v0
+            length = np.sqrt((n0 * n0 + n1 * n1) + n2 * n2)
+            if length > 0:
+                n0, n1, n2 = n0 / length, n1 / length, n2 / length
+            else:
+                n0, n1, n2 = 0.0, 0.0, 0.0
+            # back onto the triangle's plane (see the module docstring)
+            h = _dot3(p0 - a0, p1 - a1, p2 - a2, n0, n1, n2)
+            p0, p1, p2 = p0 - h * n0, p1 - h * n1, p2 - h * n2
+            if _dot3(n0, n1, n2, d0, d1, d2) > 0:  # face the side the primary ray came from
+                n0, n1, n2 = -n0, -n1, -n2
+            if epsilon:
+                g0 = np.float32(p0) + eps32 * np.float32(n0)
+                g1 = np.float32(p1) + eps32 * np.float32(n1)
+                g2 = np.float32(p2) + eps32 * np.float32(n2)
+            else:
+                mag = max(max(abs(p0), abs(p1), abs(p2)), scale)
+                delta = _STEP * max(mag, _TINY32)
+                g0 = np.float32(p0 + delta * n0)
+                g1 = np.float32(p1 + delta * n1)
+                g2 = np.float32(p2 + delta * n2)
+            for li in range(n_lights):
+                x, y, z = lpos[li, 0], lpos[li, 1], lpos[li, 2]
+                # shading terms from the surface point itself; the ray from the offset origin
+                s0, s1, s2 = x - p0, y - p1, z - p2
+                dist2 = _dot3(s0, s1, s2, s0, s1, s2)
+                cos = _dot3(s0, s1, s2, n0, n1, n2) / np.sqrt(dist2 if dist2 > 0 else 1.0)
+                w0, w1, w2 = x - np.float64(g0), y - np.float64(g1), z - np.float64(g2)
+                dist = np.sqrt(_dot3(w0, w1, w2, w0, w1, w2))
+                if cos > 0 and dist > 0 and dist2 > 0:
+                    k = li * n + c * _CHUNK + cnt[li]
+                    cnt[li] += 1
+                    s_org[k, 0], s_org[k, 1], s_org[k, 2] = g0, g1, g2
+                    s_dir[k, 0] = np.float32(w0 / dist)
+                    s_dir[k, 1] = np.float32(w1 / dist)
+                    s_dir[k, 2] = np.float32(w2 / dist)
+                    s_tmax[k] = np.float32(dist * SHADOW_TMAX_SCALE)
+                    s_cos[k] = cos
+                    s_d2[k] = dist2
+                    s_ri[k] = i
+        for li in range(n_lights):
+            counts[li, c] = cnt[li]
+
+
+@nb.njit(parallel=True, error_model="numpy", fastmath=False, cache=True)
+def _shadow_gather(counts, starts, n, s_org, s_dir, s_tmax, s_cos, s_d2, s_ri,
+                   org, dirs, tmax, cos, dist2, ray_index, light_index):
+    """Copy each (light, chunk)'s ``counts`` slots of ``_shadow_slots`` to ``starts`` onwards."""
+    n_lights, n_chunks = counts.shape
+    for q in nb.prange(n_lights * n_chunks):
+        li, c = q // n_chunks, q % n_chunks
+        src, dst = li * n + c * _CHUNK, starts[li, c]
+        for j in range(counts[li, c]):
+            for a in range(3):
+                org[dst + j, a] = s_org[src + j, a]
+                dirs[dst + j, a] = s_dir[src + j, a]
+            tmax[dst + j] = s_tmax[src + j]
+            cos[dst + j] = s_cos[src + j]
+            dist2[dst + j] = s_d2[src + j]
+            ray_index[dst + j] = s_ri[src + j]
+            light_index[dst + j] = li
+
+
+@nb.njit(error_model="numpy", cache=True)
+def _runs(ray_index, light_index, n, n_lights):
+    """Starts of the maximal non-decreasing runs of ``ray_index`` (plus its length at the end),
+    and the first shadow ray whose ray or light index is out of range (-1: none)."""
+    k = ray_index.shape[0]
+    starts = [0]
+    bad = -1
+    for s in range(k):
+        if bad < 0 and not (0 <= ray_index[s] < n and 0 <= light_index[s] < n_lights):
+            bad = s
+        if s > 0 and ray_index[s] < ray_index[s - 1]:
+            starts.append(s)
+    starts.append(k)
+    return np.array(starts, np.int64), bad
+
+
+@nb.njit(parallel=True, error_model="numpy", fastmath=False, cache=True)
+def _shade_kernel(prim, albedo, ambient, intensity, ray_index, light_index, cos, dist2, occluded,
+                  runs, chunk, nt, out):
+    """Radiance of pixels ``chunk`` at a time; each chunk finds its shadow rays in every run of
+    ``ray_index`` by bisection and adds them in shadow-ray order (np.add.at's order)."""
+    n = prim.shape[0]
+    n_alb = albedo.shape[0]
+    n_chunks = (n + chunk - 1) // chunk
+    per = (n_chunks + nt - 1) // nt
+    for q in nb.prange(per * nt):
+        c = (q % per) * nt + q // per
+        if c >= n_chunks:
+            continue
+        lo, hi = c * chunk, min(n, (c + 1) * chunk)
+        acc = np.zeros((hi - lo, 3), np.float64)
+        for i in range(lo, hi):
+            f = prim[i]
+            if f >= 0:
+                for a in range(3):
+                    acc[i - lo, a] = np.float64(albedo[f, a]) * np.float64(ambient[a])
+        for r in range(runs.shape[0] - 1):
+            seg = ray_index[runs[r]:runs[r + 1]]
+            s0 = runs[r] + np.searchsorted(seg, lo)
+            s1 = runs[r] + np.searchsorted(seg, hi)
+            for s in range(s0, s1):
+                i = ray_index[s]
+                f = prim[i]
+                if f < 0:  # (a shadow ray of a miss: numpy's negative index, as np.add.at did)
+                    f += n_alb
+                w = cos[s] / (np.pi * dist2[s])
+                lit = 0.0 if occluded[s] else 1.0
+                for a in range(3):
+                    acc[i - lo, a] += intensity[light_index[s], a] * w * lit * np.float64(albedo[f, a])
+        for i in range(lo, hi):
+            for a in range(3):
+                out[i, a] = np.float32(acc[i - lo, a])
+
+
+def _no_shadow_rays() -> ShadowRays:
+    empty = np.zeros((0, 3), np.float32)
+    return ShadowRays(RayBatch(empty, empty.copy(), np.zeros(0, np.float32), np.zeros(0, np.float32)),
+                      np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0), np.zeros(0))
 
 
 def shadow_rays(scene: Scene, rays: RayBatch, hits: Hits, offset: str = "scale-aware") -> ShadowRays:
@@ -119,80 +309,114 @@ def shadow_rays(scene: Scene, rays: RayBatch, hits: Hits, offset: str = "scale-a
 
     Hit points are o + t d in float64 projected onto the hit triangle's plane (independent of
     each renderer's barycentric convention); the normal is the geometric one, flipped to the side
-    the primary ray came from, and the origin is offset to that side (see the module docstring). A light behind the surface gets no ray (it contributes 0).
+    the primary ray came from, and the origin is offset to that side (see the module docstring).
+    A light behind the surface gets no ray (it contributes 0). The origins are those of
+    ``offset_origins(p, n, offset, scale=max |vertex coordinate|)``.
+
+    Compiled (``_shadow_slots`` then ``_shadow_gather``): one parallel pass computes every hit's
+    rays into per-chunk scratch slots and counts them, a prefix sum over (light, chunk) places
+    each chunk's rays, and a second pass copies them there, so the order is the array
+    formulation's (light by light, ray order within a light) without a sequential pass.
     """
-    idx = np.flatnonzero(hits.prim >= 0)
-    o = rays.origins[idx].astype(np.float64)
-    d = rays.directions[idx].astype(np.float64)
-    p = o + hits.t[idx].astype(np.float64)[:, None] * d
-    n = geometric_normals(scene, hits.prim[idx])
-    tri = scene.vertices[scene.faces[hits.prim[idx]]].astype(np.float64)
-    # Back onto the triangle's plane: the error of a float32 t moves p along the ray, and any
-    # part of that below the surface would make the shadow ray hit its own triangle.
-    p -= np.einsum("ij,ij->i", p - tri[:, 0], n)[:, None] * n
-    n = np.where((np.einsum("ij,ij->i", n, d) > 0)[:, None], -n, n)
-    scale = np.abs(tri).max(axis=(1, 2)) if len(tri) else np.zeros(0)
-    origin = offset_origins(p, n, offset, scale=scale)
-    parts = []
-    for li, light in enumerate(scene.lights):
-        # Shading terms from the surface point itself; the ray from the offset origin.
-        surf = light.position[None, :] - p
-        dist2 = np.einsum("ij,ij->i", surf, surf)
-        cos = np.einsum("ij,ij->i", surf, n) / np.sqrt(np.where(dist2 > 0, dist2, 1.0))
-        to_l = light.position[None, :] - origin.astype(np.float64)
-        dist = np.sqrt(np.einsum("ij,ij->i", to_l, to_l))
-        ldir = np.divide(to_l, dist[:, None], out=np.zeros_like(to_l), where=dist[:, None] > 0)
-        keep = (cos > 0) & (dist > 0) & (dist2 > 0)
-        parts.append((idx[keep], np.full(int(keep.sum()), li), origin[keep], ldir[keep], dist[keep],
-                      cos[keep], dist2[keep]))
-    if not parts:
-        empty = np.zeros((0, 3), np.float32)
-        return ShadowRays(RayBatch(empty, empty.copy(), np.zeros(0, np.float32), np.zeros(0, np.float32)),
-                          np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0), np.zeros(0))
-    cat = lambda k: np.concatenate([pt[k] for pt in parts])  # noqa: E731
-    dist = cat(4)
-    batch = RayBatch(np.ascontiguousarray(cat(2), np.float32), np.ascontiguousarray(cat(3), np.float32),
-                     np.zeros(len(dist), np.float32),
-                     np.ascontiguousarray(dist * SHADOW_TMAX_SCALE, np.float32))
-    return ShadowRays(batch, cat(0).astype(np.int64), cat(1).astype(np.int64), cat(5), cat(6))
+    if offset not in OFFSET_METHODS:
+        raise ValueError(f"offset method: expected one of {OFFSET_METHODS}, got {offset!r}")
+    n = len(hits)
+    if len(rays) != n:
+        raise ValueError(f"shadow_rays: {len(rays)} rays but {n} hits; pass the hits of these rays")
+    lpos = np.array([lt.position for lt in scene.lights], np.float64).reshape(-1, 3)
+    n_lights = len(lpos)
+    if n_lights == 0:
+        return _no_shadow_rays()
+    n_chunks = (n + _CHUNK - 1) // _CHUNK
+    slots = n_lights * n
+    s_org = np.empty((slots, 3), np.float32)
+    s_dir = np.empty((slots, 3), np.float32)
+    s_tmax = np.empty(slots, np.float32)
+    s_cos = np.empty(slots, np.float64)
+    s_d2 = np.empty(slots, np.float64)
+    s_ri = np.empty(slots, np.int64)
+    counts = np.zeros((n_lights, n_chunks), np.int64)
+    _shadow_slots(rays.origins, rays.directions, hits.t, hits.prim, scene.vertices, scene.faces, lpos,
+                  offset == "epsilon", nb.get_num_threads(), s_org, s_dir, s_tmax, s_cos, s_d2, s_ri,
+                  counts)
+    flat = counts.ravel()
+    starts = (np.cumsum(flat) - flat).reshape(counts.shape)
+    k = int(flat.sum())
+    org = np.empty((k, 3), np.float32)
+    dirs = np.empty((k, 3), np.float32)
+    tmax = np.empty(k, np.float32)
+    cos = np.empty(k, np.float64)
+    dist2 = np.empty(k, np.float64)
+    ray_index = np.empty(k, np.int64)
+    light_index = np.empty(k, np.int64)
+    _shadow_gather(counts, starts, n, s_org, s_dir, s_tmax, s_cos, s_d2, s_ri,
+                   org, dirs, tmax, cos, dist2, ray_index, light_index)
+    batch = RayBatch(org, dirs, np.zeros(k, np.float32), tmax)
+    return ShadowRays(batch, ray_index, light_index, cos, dist2)
 
 
 def shade(scene: Scene, hits: Hits, shadows: ShadowRays, occluded: np.ndarray) -> np.ndarray:
-    """(N, 3) float32 linear radiance per primary ray (see the module docstring for the model)."""
+    """(N, 3) float32 linear radiance per primary ray (see the module docstring for the model).
+
+    hits : the primary hits (N rays); shadows : their shadow rays (any order); occluded : (K,)
+    bool, ``renderer.occluded(shadows.batch)``. Per pixel, the ambient term comes first and the
+    light terms are added in shadow-ray order, in float64, rounded to float32 once at the end.
+    """
     n = len(hits)
-    out = np.zeros((n, 3), np.float64)
-    hit = hits.prim >= 0
-    albedo = scene.albedo[hits.prim[hit]].astype(np.float64)
-    out[hit] = albedo * scene.ambient.astype(np.float64)
-    if len(shadows):
-        lit = ~np.asarray(occluded, bool)
-        intensity = np.array([lt.intensity for lt in scene.lights], np.float64)[shadows.light_index]
-        contrib = intensity * (shadows.cos_theta / (np.pi * shadows.dist2))[:, None] * lit[:, None]
-        contrib *= scene.albedo[hits.prim[shadows.ray_index]].astype(np.float64)
-        np.add.at(out, shadows.ray_index, contrib)
-    return out.astype(np.float32)
+    k = len(shadows)
+    occ = np.ascontiguousarray(occluded, bool).reshape(-1)
+    if len(occ) != k:
+        raise ValueError(f"shade: occluded has {len(occ)} entries for {k} shadow rays")
+    ray_index = np.ascontiguousarray(shadows.ray_index, np.int64)
+    light_index = np.ascontiguousarray(shadows.light_index, np.int64)
+    intensity = np.array([lt.intensity for lt in scene.lights], np.float64).reshape(-1, 3)
+    runs, bad = _runs(ray_index, light_index, n, len(intensity))
+    if bad >= 0:
+        raise ValueError(f"shade: shadow ray {bad} refers to primary ray {ray_index[bad]} and light "
+                         f"{light_index[bad]}, outside {n} rays and {len(intensity)} lights")
+    # Chunks find their shadow rays by bisection in each run; shadow rays in many runs (not in
+    # shadow_rays' order) would cost every chunk a search per run, so they are added in one chunk.
+    chunk = _CHUNK if len(runs) <= 65 else max(n, 1)
+    out = np.empty((n, 3), np.float32)
+    _shade_kernel(hits.prim, scene.albedo, scene.ambient, intensity, ray_index, light_index,
+                  np.ascontiguousarray(shadows.cos_theta, np.float64),
+                  np.ascontiguousarray(shadows.dist2, np.float64), occ, runs, chunk,
+                  nb.get_num_threads(), out)
+    return out
 
 
 @dataclass(frozen=True)
 class Render:
-    """Everything one pass of the pipeline produced."""
+    """Everything one pass of the pipeline produced.
+
+    timings : seconds (time.perf_counter) of the pass's phases: ``intersect_s`` and
+    ``occluded_s`` (the renderer), ``shadow_rays_s`` and ``shade_s`` (this pipeline).
+    """
 
     image: np.ndarray  # (H, W, 3) float32 linear radiance
     primary: RayBatch
     hits: Hits
     shadows: ShadowRays
     occluded: np.ndarray
+    timings: dict = field(default_factory=dict)
 
 
 def render(scene: Scene, renderer: Renderer, offset: str = "scale-aware") -> Render:
     """Render ``scene`` with an already built ``renderer`` through the shared pipeline."""
     cam = scene.camera
     primary = primary_rays(cam)
+    t0 = time.perf_counter()
     hits = renderer.intersect(primary)
+    t1 = time.perf_counter()
     shadows = shadow_rays(scene, primary, hits, offset)
+    t2 = time.perf_counter()
     occ = renderer.occluded(shadows.batch) if len(shadows) else np.zeros(0, bool)
+    t3 = time.perf_counter()
     radiance = shade(scene, hits, shadows, occ)
-    return Render(radiance.reshape(cam.height, cam.width, 3), primary, hits, shadows, np.asarray(occ, bool))
+    t4 = time.perf_counter()
+    timings = {"intersect_s": t1 - t0, "shadow_rays_s": t2 - t1, "occluded_s": t3 - t2, "shade_s": t4 - t3}
+    return Render(radiance.reshape(cam.height, cam.width, 3), primary, hits, shadows, np.asarray(occ, bool),
+                  timings)
 
 
 def to_srgb8(image: np.ndarray) -> np.ndarray:

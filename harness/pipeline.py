@@ -143,21 +143,31 @@ def _dot3(x0, x1, x2, y0, y1, y2):
 
 
 @nb.njit(parallel=True, error_model="numpy", fastmath=False, cache=True)
-def _shadow_slots(o, d, t, prim, verts, faces, lpos, epsilon, nt,
-                  s_org, s_dir, s_tmax, s_cos, s_d2, s_ri, counts):
-    """Shadow rays of every hit, written per (light, chunk) into scratch slots.
+def _shadow_kernel(o, d, t, prim, verts, faces, lpos, epsilon, nt):
+    """Shadow rays of every hit: (origins, directions, tmax, cos θ, r², ray index, light index).
 
-    Chunk c of the primary rays writes the rays it keeps for light l, in ray order, to slots
-    l·N + c·_CHUNK onwards (at most _CHUNK of them) and their number to ``counts[l, c]``.
     o, d : (N, 3) float32 primary rays; t : (N,) hit distances; prim : (N,) int32 (-1 = miss);
-    verts, faces : the scene's; lpos : (L, 3) float64 light positions; epsilon : use the fixed
+    verts, faces : the scene's; lpos : (L, 3) float64 light positions; epsilon : the fixed
     offset instead of the scale-aware one; nt : threads.
+
+    A parallel pass over chunks of the primary rays: chunk c writes the rays it keeps for light
+    l, in ray order, to scratch slots l·N + c·_CHUNK onwards and their number to
+    ``counts[l, c]``. Then, on one thread, the (light, chunk) blocks are copied one after the
+    other into the result: light by light, ray order within a light.
     """
     n = prim.shape[0]
     n_lights = lpos.shape[0]
     n_chunks = (n + _CHUNK - 1) // _CHUNK
-    per = (n_chunks + nt - 1) // nt
+    slots = n_lights * n
+    s_org = np.empty((slots, 3), np.float32)
+    s_dir = np.empty((slots, 3), np.float32)
+    s_tmax = np.empty(slots, np.float32)
+    s_cos = np.empty(slots, np.float64)
+    s_d2 = np.empty(slots, np.float64)
+    s_ri = np.empty(slots, np.int64)
+    counts = np.zeros((n_lights, n_chunks), np.int64)
     eps32 = np.float32(EPSILON)
+    per = (n_chunks + nt - 1) // nt
     for q in nb.prange(per * nt):
         c = (q % per) * nt + q // per  # deal chunks round-robin: thread k gets k, k+nt, ...
         if c >= n_chunks:
@@ -223,25 +233,33 @@ def _shadow_slots(o, d, t, prim, verts, faces, lpos, epsilon, nt,
                     s_ri[k] = i
         for li in range(n_lights):
             counts[li, c] = cnt[li]
-
-
-@nb.njit(parallel=True, error_model="numpy", fastmath=False, cache=True)
-def _shadow_gather(counts, starts, n, s_org, s_dir, s_tmax, s_cos, s_d2, s_ri,
-                   org, dirs, tmax, cos, dist2, ray_index, light_index):
-    """Copy each (light, chunk)'s ``counts`` slots of ``_shadow_slots`` to ``starts`` onwards."""
-    n_lights, n_chunks = counts.shape
-    for q in nb.prange(n_lights * n_chunks):
-        li, c = q // n_chunks, q % n_chunks
-        src, dst = li * n + c * _CHUNK, starts[li, c]
-        for j in range(counts[li, c]):
-            for a in range(3):
-                org[dst + j, a] = s_org[src + j, a]
-                dirs[dst + j, a] = s_dir[src + j, a]
-            tmax[dst + j] = s_tmax[src + j]
-            cos[dst + j] = s_cos[src + j]
-            dist2[dst + j] = s_d2[src + j]
-            ray_index[dst + j] = s_ri[src + j]
-            light_index[dst + j] = li
+    # A second parallel region for the copy would cost more than it saves: on a busy machine a
+    # region waits for every worker to be scheduled, and the copy is a few bytes per ray.
+    k = 0
+    for li in range(n_lights):
+        for c in range(n_chunks):
+            k += counts[li, c]
+    org = np.empty((k, 3), np.float32)
+    dirs = np.empty((k, 3), np.float32)
+    tmax = np.empty(k, np.float32)
+    cos = np.empty(k, np.float64)
+    dist2 = np.empty(k, np.float64)
+    ray_index = np.empty(k, np.int64)
+    light_index = np.empty(k, np.int64)
+    dst = 0
+    for li in range(n_lights):
+        for c in range(n_chunks):
+            src = li * n + c * _CHUNK
+            m = counts[li, c]
+            org[dst:dst + m] = s_org[src:src + m]
+            dirs[dst:dst + m] = s_dir[src:src + m]
+            tmax[dst:dst + m] = s_tmax[src:src + m]
+            cos[dst:dst + m] = s_cos[src:src + m]
+            dist2[dst:dst + m] = s_d2[src:src + m]
+            ray_index[dst:dst + m] = s_ri[src:src + m]
+            light_index[dst:dst + m] = li
+            dst += m
+    return org, dirs, tmax, cos, dist2, ray_index, light_index
 
 
 @nb.njit(error_model="numpy", cache=True)
@@ -298,12 +316,6 @@ def _shade_kernel(prim, albedo, ambient, intensity, ray_index, light_index, cos,
                 out[i, a] = np.float32(acc[i - lo, a])
 
 
-def _no_shadow_rays() -> ShadowRays:
-    empty = np.zeros((0, 3), np.float32)
-    return ShadowRays(RayBatch(empty, empty.copy(), np.zeros(0, np.float32), np.zeros(0, np.float32)),
-                      np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0), np.zeros(0))
-
-
 def shadow_rays(scene: Scene, rays: RayBatch, hits: Hits, offset: str = "scale-aware") -> ShadowRays:
     """Shadow rays from every primary hit to every light that faces it.
 
@@ -313,10 +325,9 @@ def shadow_rays(scene: Scene, rays: RayBatch, hits: Hits, offset: str = "scale-a
     A light behind the surface gets no ray (it contributes 0). The origins are those of
     ``offset_origins(p, n, offset, scale=max |vertex coordinate|)``.
 
-    Compiled (``_shadow_slots`` then ``_shadow_gather``): one parallel pass computes every hit's
-    rays into per-chunk scratch slots and counts them, a prefix sum over (light, chunk) places
-    each chunk's rays, and a second pass copies them there, so the order is the array
-    formulation's (light by light, ray order within a light) without a sequential pass.
+    Compiled (``_shadow_kernel``): a parallel pass computes every hit's rays into per-chunk
+    scratch slots and counts them; the blocks are then copied into place in (light, chunk)
+    order, which is the array formulation's order (light by light, ray order within a light).
     """
     if offset not in OFFSET_METHODS:
         raise ValueError(f"offset method: expected one of {OFFSET_METHODS}, got {offset!r}")
@@ -324,34 +335,10 @@ def shadow_rays(scene: Scene, rays: RayBatch, hits: Hits, offset: str = "scale-a
     if len(rays) != n:
         raise ValueError(f"shadow_rays: {len(rays)} rays but {n} hits; pass the hits of these rays")
     lpos = np.array([lt.position for lt in scene.lights], np.float64).reshape(-1, 3)
-    n_lights = len(lpos)
-    if n_lights == 0:
-        return _no_shadow_rays()
-    n_chunks = (n + _CHUNK - 1) // _CHUNK
-    slots = n_lights * n
-    s_org = np.empty((slots, 3), np.float32)
-    s_dir = np.empty((slots, 3), np.float32)
-    s_tmax = np.empty(slots, np.float32)
-    s_cos = np.empty(slots, np.float64)
-    s_d2 = np.empty(slots, np.float64)
-    s_ri = np.empty(slots, np.int64)
-    counts = np.zeros((n_lights, n_chunks), np.int64)
-    _shadow_slots(rays.origins, rays.directions, hits.t, hits.prim, scene.vertices, scene.faces, lpos,
-                  offset == "epsilon", nb.get_num_threads(), s_org, s_dir, s_tmax, s_cos, s_d2, s_ri,
-                  counts)
-    flat = counts.ravel()
-    starts = (np.cumsum(flat) - flat).reshape(counts.shape)
-    k = int(flat.sum())
-    org = np.empty((k, 3), np.float32)
-    dirs = np.empty((k, 3), np.float32)
-    tmax = np.empty(k, np.float32)
-    cos = np.empty(k, np.float64)
-    dist2 = np.empty(k, np.float64)
-    ray_index = np.empty(k, np.int64)
-    light_index = np.empty(k, np.int64)
-    _shadow_gather(counts, starts, n, s_org, s_dir, s_tmax, s_cos, s_d2, s_ri,
-                   org, dirs, tmax, cos, dist2, ray_index, light_index)
-    batch = RayBatch(org, dirs, np.zeros(k, np.float32), tmax)
+    org, dirs, tmax, cos, dist2, ray_index, light_index = _shadow_kernel(
+        rays.origins, rays.directions, hits.t, hits.prim, scene.vertices, scene.faces, lpos,
+        offset == "epsilon", nb.get_num_threads())
+    batch = RayBatch(org, dirs, np.zeros(len(tmax), np.float32), tmax)
     return ShadowRays(batch, ray_index, light_index, cos, dist2)
 
 

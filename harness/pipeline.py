@@ -23,6 +23,20 @@ a float32 intersector's error there scales with the triangle's coordinates (~555
 with the point's. A fixed epsilon is either too small far from the origin (self-shadowing
 "acne" at 1e5) or too large near it (light leaking through thin walls at 1e-6); it stays
 available as ``offset="epsilon"`` for the hard-case comparison.
+
+Compiled, in parallel: ``shadow_rays`` and ``shade`` are numba kernels (``parallel=True``,
+``cache=True``, no fastmath) that reproduce the numpy array formulation they replaced bit for
+bit (that formulation is kept as the reference in ``tests/harness/test_pipeline_numba.py``).
+Why numba: it is already the CPU renderers' compiler, so the kernels run on the same OpenMP
+thread pool as kd-cpu's traversal (a second pool spinning beside it slows both), and one pass
+per ray replaces numpy's dozen passes over (K, 3) temporaries on one core. What was tried:
+a second parallel region for the compaction of the shadow rays (on a busy 2-core machine a
+region waits until every worker is scheduled, which cost more than the copy: it runs on one
+thread); scratch arrays allocated inside the kernel (they miss numpy's huge-page advice and
+their page faults cost more than the kernel: the caller allocates them); dynamic scheduling
+(``numba.set_parallel_chunksize``) was no faster than dealing chunks round-robin, and its
+``with`` form inside a kernel cannot be cached; fastmath would change results (FMA contraction,
+reassociation). The first call compiles the kernels, or loads them from numba's cache.
 """
 from __future__ import annotations
 
@@ -143,29 +157,19 @@ def _dot3(x0, x1, x2, y0, y1, y2):
 
 
 @nb.njit(parallel=True, error_model="numpy", fastmath=False, cache=True)
-def _shadow_kernel(o, d, t, prim, verts, faces, lpos, epsilon, nt):
-    """Shadow rays of every hit: (origins, directions, tmax, cos θ, r², ray index, light index).
+def _shadow_slots(o, d, t, prim, verts, faces, lpos, epsilon, nt,
+                  s_org, s_dir, s_tmax, s_cos, s_d2, s_ri, counts):
+    """Shadow rays of every hit, into scratch slots, in parallel over chunks of the primary rays.
 
     o, d : (N, 3) float32 primary rays; t : (N,) hit distances; prim : (N,) int32 (-1 = miss);
     verts, faces : the scene's; lpos : (L, 3) float64 light positions; epsilon : the fixed
-    offset instead of the scale-aware one; nt : threads.
-
-    A parallel pass over chunks of the primary rays: chunk c writes the rays it keeps for light
-    l, in ray order, to scratch slots l·N + c·_CHUNK onwards and their number to
-    ``counts[l, c]``. Then, on one thread, the (light, chunk) blocks are copied one after the
-    other into the result: light by light, ray order within a light.
+    offset instead of the scale-aware one; nt : threads. Chunk c writes the rays it keeps for
+    light l, in ray order, to slots l·N + c·_CHUNK onwards of the ``s_*`` arrays (L·N rows) and
+    their number to ``counts[l, c]``.
     """
     n = prim.shape[0]
     n_lights = lpos.shape[0]
     n_chunks = (n + _CHUNK - 1) // _CHUNK
-    slots = n_lights * n
-    s_org = np.empty((slots, 3), np.float32)
-    s_dir = np.empty((slots, 3), np.float32)
-    s_tmax = np.empty(slots, np.float32)
-    s_cos = np.empty(slots, np.float64)
-    s_d2 = np.empty(slots, np.float64)
-    s_ri = np.empty(slots, np.int64)
-    counts = np.zeros((n_lights, n_chunks), np.int64)
     eps32 = np.float32(EPSILON)
     per = (n_chunks + nt - 1) // nt
     for q in nb.prange(per * nt):
@@ -233,33 +237,30 @@ def _shadow_kernel(o, d, t, prim, verts, faces, lpos, epsilon, nt):
                     s_ri[k] = i
         for li in range(n_lights):
             counts[li, c] = cnt[li]
-    # A second parallel region for the copy would cost more than it saves: on a busy machine a
-    # region waits for every worker to be scheduled, and the copy is a few bytes per ray.
-    k = 0
-    for li in range(n_lights):
-        for c in range(n_chunks):
-            k += counts[li, c]
-    org = np.empty((k, 3), np.float32)
-    dirs = np.empty((k, 3), np.float32)
-    tmax = np.empty(k, np.float32)
-    cos = np.empty(k, np.float64)
-    dist2 = np.empty(k, np.float64)
-    ray_index = np.empty(k, np.int64)
-    light_index = np.empty(k, np.int64)
+
+
+@nb.njit(error_model="numpy", cache=True)
+def _shadow_compact(counts, n, s_org, s_dir, s_tmax, s_cos, s_d2, s_ri,
+                    org, dirs, tmax, cos, dist2, ray_index, light_index):
+    """Copy the (light, chunk) blocks of ``_shadow_slots`` one after the other into the result:
+    light by light, ray order within a light. On one thread: a second parallel region would
+    cost more than it saves (on a busy machine a region waits until every worker is scheduled,
+    and the copy is a few dozen bytes per ray)."""
+    n_lights, n_chunks = counts.shape
     dst = 0
     for li in range(n_lights):
         for c in range(n_chunks):
             src = li * n + c * _CHUNK
-            m = counts[li, c]
-            org[dst:dst + m] = s_org[src:src + m]
-            dirs[dst:dst + m] = s_dir[src:src + m]
-            tmax[dst:dst + m] = s_tmax[src:src + m]
-            cos[dst:dst + m] = s_cos[src:src + m]
-            dist2[dst:dst + m] = s_d2[src:src + m]
-            ray_index[dst:dst + m] = s_ri[src:src + m]
-            light_index[dst:dst + m] = li
-            dst += m
-    return org, dirs, tmax, cos, dist2, ray_index, light_index
+            for j in range(counts[li, c]):
+                for a in range(3):
+                    org[dst, a] = s_org[src + j, a]
+                    dirs[dst, a] = s_dir[src + j, a]
+                tmax[dst] = s_tmax[src + j]
+                cos[dst] = s_cos[src + j]
+                dist2[dst] = s_d2[src + j]
+                ray_index[dst] = s_ri[src + j]
+                light_index[dst] = li
+                dst += 1
 
 
 @nb.njit(error_model="numpy", cache=True)
@@ -281,8 +282,13 @@ def _runs(ray_index, light_index, n, n_lights):
 @nb.njit(parallel=True, error_model="numpy", fastmath=False, cache=True)
 def _shade_kernel(prim, albedo, ambient, intensity, ray_index, light_index, cos, dist2, occluded,
                   runs, chunk, nt, out):
-    """Radiance of pixels ``chunk`` at a time; each chunk finds its shadow rays in every run of
-    ``ray_index`` by bisection and adds them in shadow-ray order (np.add.at's order)."""
+    """Radiance (N, 3) float32 into ``out``, pixels ``chunk`` at a time, in parallel.
+
+    ``runs`` are the starts of the non-decreasing runs of ``ray_index`` (``_runs``): one per
+    light for ``shadow_rays``' order. A chunk finds its shadow rays in every run by bisection
+    and adds them, run after run, to its float64 accumulators, which hold the ambient term
+    first: per pixel, the order in which np.add.at added them, so the sums are the same.
+    """
     n = prim.shape[0]
     n_alb = albedo.shape[0]
     n_chunks = (n + chunk - 1) // chunk
@@ -325,9 +331,10 @@ def shadow_rays(scene: Scene, rays: RayBatch, hits: Hits, offset: str = "scale-a
     A light behind the surface gets no ray (it contributes 0). The origins are those of
     ``offset_origins(p, n, offset, scale=max |vertex coordinate|)``.
 
-    Compiled (``_shadow_kernel``): a parallel pass computes every hit's rays into per-chunk
-    scratch slots and counts them; the blocks are then copied into place in (light, chunk)
-    order, which is the array formulation's order (light by light, ray order within a light).
+    Compiled: a parallel pass (``_shadow_slots``) computes every hit's rays into per-chunk
+    scratch slots and counts them; ``_shadow_compact`` copies the blocks into place in (light,
+    chunk) order, which is the array formulation's order (light by light, ray order within a
+    light).
     """
     if offset not in OFFSET_METHODS:
         raise ValueError(f"offset method: expected one of {OFFSET_METHODS}, got {offset!r}")
@@ -335,9 +342,20 @@ def shadow_rays(scene: Scene, rays: RayBatch, hits: Hits, offset: str = "scale-a
     if len(rays) != n:
         raise ValueError(f"shadow_rays: {len(rays)} rays but {n} hits; pass the hits of these rays")
     lpos = np.array([lt.position for lt in scene.lights], np.float64).reshape(-1, 3)
-    org, dirs, tmax, cos, dist2, ray_index, light_index = _shadow_kernel(
-        rays.origins, rays.directions, hits.t, hits.prim, scene.vertices, scene.faces, lpos,
-        offset == "epsilon", nb.get_num_threads())
+    n_lights = len(lpos)
+    # Scratch and results are numpy arrays: numpy asks for huge pages for large blocks, and the
+    # page faults of the same blocks allocated inside the kernel cost more than the kernel itself.
+    slots = n_lights * n
+    scratch = (np.empty((slots, 3), np.float32), np.empty((slots, 3), np.float32), np.empty(slots, np.float32),
+               np.empty(slots, np.float64), np.empty(slots, np.float64), np.empty(slots, np.int64))
+    counts = np.zeros((n_lights, (n + _CHUNK - 1) // _CHUNK), np.int64)
+    _shadow_slots(rays.origins, rays.directions, hits.t, hits.prim, scene.vertices, scene.faces, lpos,
+                  offset == "epsilon", nb.get_num_threads(), *scratch, counts)
+    k = int(counts.sum())
+    org, dirs = np.empty((k, 3), np.float32), np.empty((k, 3), np.float32)
+    tmax, cos, dist2 = np.empty(k, np.float32), np.empty(k, np.float64), np.empty(k, np.float64)
+    ray_index, light_index = np.empty(k, np.int64), np.empty(k, np.int64)
+    _shadow_compact(counts, n, *scratch, org, dirs, tmax, cos, dist2, ray_index, light_index)
     batch = RayBatch(org, dirs, np.zeros(len(tmax), np.float32), tmax)
     return ShadowRays(batch, ray_index, light_index, cos, dist2)
 

@@ -156,13 +156,47 @@ def _dot3(x0, x1, x2, y0, y1, y2):
     return (x0 * y0 + x2 * y2) + x1 * y1
 
 
+@nb.njit(inline="always", error_model="numpy", fastmath=False, cache=True)
+def _tri_frame(verts, faces, f):
+    """Triangle ``f``'s first vertex, unit geometric normal (zero if degenerate) and largest
+    |vertex coordinate|, in float64."""
+    a, b, e = faces[f, 0], faces[f, 1], faces[f, 2]
+    a0, a1, a2 = np.float64(verts[a, 0]), np.float64(verts[a, 1]), np.float64(verts[a, 2])
+    b0, b1, b2 = np.float64(verts[b, 0]), np.float64(verts[b, 1]), np.float64(verts[b, 2])
+    c0, c1, c2 = np.float64(verts[e, 0]), np.float64(verts[e, 1]), np.float64(verts[e, 2])
+    scale = max(abs(a0), abs(a1), abs(a2), abs(b0), abs(b1), abs(b2), abs(c0), abs(c1), abs(c2))
+    u0, u1, u2 = b0 - a0, b1 - a1, b2 - a2
+    v0, v1, v2 = c0 - a0, c1 - a1, c2 - a2
+    n0 = u1 * v2 - u2 * v1
+    n1 = u2 * v0 - u0 * v2
+    n2 = u0 * v1 - u1 * v0
+    length = np.sqrt((n0 * n0 + n1 * n1) + n2 * n2)
+    if length > 0:
+        n0, n1, n2 = n0 / length, n1 / length, n2 / length
+    else:
+        n0, n1, n2 = 0.0, 0.0, 0.0
+    return a0, a1, a2, n0, n1, n2, scale
+
+
+@nb.njit(error_model="numpy", fastmath=False, cache=True)
+def _tri_frames(verts, faces):
+    """(T, 7) float64: ``_tri_frame`` of every triangle, for scenes with far fewer triangles than
+    hits (the Cornell box), where computing each triangle's frame once beats once per hit."""
+    out = np.empty((faces.shape[0], 7), np.float64)
+    for f in range(faces.shape[0]):
+        a0, a1, a2, n0, n1, n2, scale = _tri_frame(verts, faces, f)
+        out[f, 0], out[f, 1], out[f, 2], out[f, 3], out[f, 4], out[f, 5], out[f, 6] = a0, a1, a2, n0, n1, n2, scale
+    return out
+
+
 @nb.njit(parallel=True, error_model="numpy", fastmath=False, cache=True)
-def _shadow_slots(o, d, t, prim, verts, faces, lpos, epsilon, nt,
+def _shadow_slots(o, d, t, prim, verts, faces, frames, lpos, epsilon, nt,
                   s_org, s_dir, s_tmax, s_cos, s_d2, s_ri, counts):
     """Shadow rays of every hit, into scratch slots, in parallel over chunks of the primary rays.
 
     o, d : (N, 3) float32 primary rays; t : (N,) hit distances; prim : (N,) int32 (-1 = miss);
-    verts, faces : the scene's; lpos : (L, 3) float64 light positions; epsilon : the fixed
+    verts, faces : the scene's; frames : ``_tri_frames`` of the scene, or (0, 7) to compute each
+    hit's triangle frame in place; lpos : (L, 3) float64 light positions; epsilon : the fixed
     offset instead of the scale-aware one; nt : threads. Chunk c writes the rays it keeps for
     light l, in ray order, to slots l·N + c·_CHUNK onwards of the ``s_*`` arrays (L·N rows) and
     their number to ``counts[l, c]``.
@@ -186,21 +220,11 @@ def _shadow_slots(o, d, t, prim, verts, faces, lpos, epsilon, nt,
             p0 = np.float64(o[i, 0]) + ti * d0
             p1 = np.float64(o[i, 1]) + ti * d1
             p2 = np.float64(o[i, 2]) + ti * d2
-            a, b, e = faces[f, 0], faces[f, 1], faces[f, 2]
-            a0, a1, a2 = np.float64(verts[a, 0]), np.float64(verts[a, 1]), np.float64(verts[a, 2])
-            b0, b1, b2 = np.float64(verts[b, 0]), np.float64(verts[b, 1]), np.float64(verts[b, 2])
-            c0, c1, c2 = np.float64(verts[e, 0]), np.float64(verts[e, 1]), np.float64(verts[e, 2])
-            scale = max(abs(a0), abs(a1), abs(a2), abs(b0), abs(b1), abs(b2), abs(c0), abs(c1), abs(c2))
-            u0, u1, u2 = b0 - a0, b1 - a1, b2 - a2
-            v0, v1, v2 = c0 - a0, c1 - a1, c2 - a2
-            n0 = u1 * v2 - u2 * v1
-            n1 = u2 * v0 - u0 * v2
-            n2 = u0 * v1 - u1 * v0
-            length = np.sqrt((n0 * n0 + n1 * n1) + n2 * n2)
-            if length > 0:
-                n0, n1, n2 = n0 / length, n1 / length, n2 / length
+            if frames.shape[0]:
+                a0, a1, a2, n0, n1, n2, scale = (frames[f, 0], frames[f, 1], frames[f, 2], frames[f, 3],
+                                                 frames[f, 4], frames[f, 5], frames[f, 6])
             else:
-                n0, n1, n2 = 0.0, 0.0, 0.0
+                a0, a1, a2, n0, n1, n2, scale = _tri_frame(verts, faces, f)
             # back onto the triangle's plane (see the module docstring)
             h = _dot3(p0 - a0, p1 - a1, p2 - a2, n0, n1, n2)
             p0, p1, p2 = p0 - h * n0, p1 - h * n1, p2 - h * n2
@@ -349,8 +373,10 @@ def shadow_rays(scene: Scene, rays: RayBatch, hits: Hits, offset: str = "scale-a
     scratch = (np.empty((slots, 3), np.float32), np.empty((slots, 3), np.float32), np.empty(slots, np.float32),
                np.empty(slots, np.float64), np.empty(slots, np.float64), np.empty(slots, np.int64))
     counts = np.zeros((n_lights, (n + _CHUNK - 1) // _CHUNK), np.int64)
-    _shadow_slots(rays.origins, rays.directions, hits.t, hits.prim, scene.vertices, scene.faces, lpos,
-                  offset == "epsilon", nb.get_num_threads(), *scratch, counts)
+    frames = (_tri_frames(scene.vertices, scene.faces) if 16 * scene.n_triangles <= n
+              else np.zeros((0, 7), np.float64))
+    _shadow_slots(rays.origins, rays.directions, hits.t, hits.prim, scene.vertices, scene.faces, frames,
+                  lpos, offset == "epsilon", nb.get_num_threads(), *scratch, counts)
     k = int(counts.sum())
     org, dirs = np.empty((k, 3), np.float32), np.empty((k, 3), np.float32)
     tmax, cos, dist2 = np.empty(k, np.float32), np.empty(k, np.float64), np.empty(k, np.float64)

@@ -175,6 +175,17 @@ def test_blob_with_misses_matches_reference(offset):
     check_against_reference(scene, rays, hits, offset)
 
 
+@pytest.mark.parametrize("side", [16, 128])
+def test_cornell_matches_reference_with_per_hit_and_per_triangle_frames(side):
+    # The kernel takes each triangle's frame from a table when 16 T <= N (128² rays, 30
+    # triangles) and computes it per hit otherwise (16²): both must give the reference's bits.
+    scene = library.build_scene(generator="cornell", width=side, height=side)
+    assert (16 * scene.n_triangles <= side * side) == (side == 128)
+    _, rays, hits = _kd_hits(scene)
+    for offset in pipeline.OFFSET_METHODS:
+        check_against_reference(scene, rays, hits, offset)
+
+
 def test_several_lights_in_front_and_behind_match_reference():
     # Lights around the blob: each lights part of it, so per light a different subset of hits
     # gets a ray, and pixels get zero to four light terms added in light order.

@@ -13,6 +13,9 @@ hits, all-miss and empty batches, no lights, and ``offset="epsilon"``.
 """
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -292,3 +295,45 @@ def test_dragon_at_512_matches_reference():
     sh = pipeline.shadow_rays(scene, rays, hits)
     check_against_reference(scene, rays, hits, occluded=r.occluded(sh.batch))
     check_against_reference(scene, rays, hits, "epsilon")
+
+
+@pytest.mark.slow
+def test_first_call_on_an_empty_batch_compiles_and_caches(tmp_path):
+    """In a fresh process with an empty numba cache, the first calls, on K = 0 shadow rays,
+    compile the kernels and write them to the cache; a second process loads them from there and
+    shades the Cornell box (kd-cpu hits made here) as the reference does."""
+    scene = library.build_scene(generator="cornell", width=24, height=24)
+    _, rays, hits = _kd_hits(scene)
+    np.savez(tmp_path / "hits.npz", t=hits.t, prim=hits.prim, u=hits.u, v=hits.v)
+    script = tmp_path / "first.py"
+    script.write_text(
+        "import sys, numpy as np\n"
+        "from harness import pipeline\n"
+        "from harness.contract import Hits, RayBatch\n"
+        "from scenes import library\n"
+        "scene = library.build_scene(generator='cornell', width=24, height=24)\n"
+        "if sys.argv[1] == 'empty':\n"
+        "    rays, hits = RayBatch.make(np.zeros((0, 3)), np.zeros((0, 3))), Hits.misses(0)\n"
+        "else:\n"
+        "    rays, h = pipeline.primary_rays(scene.camera), np.load(sys.argv[2])\n"
+        "    hits = Hits(h['t'], h['prim'], h['u'], h['v'])\n"
+        "sh = pipeline.shadow_rays(scene, rays, hits)\n"
+        "occ = np.random.default_rng(12345).random(len(sh)) < 0.3\n"
+        "img = pipeline.shade(scene, hits, sh, occ)\n"
+        "np.savez(sys.argv[-1], img=img, ray_index=sh.ray_index, origins=sh.batch.origins)\n")
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache")}
+    empty = tmp_path / "empty.npz"
+    subprocess.run([sys.executable, str(script), "empty", str(empty)], env=env, check=True, timeout=600)
+    assert np.load(empty)["img"].shape == (0, 3) and len(np.load(empty)["ray_index"]) == 0
+    cached = {q.name.split("-")[0] for q in (tmp_path / "cache").rglob("*.nbi")}
+    assert {"pipeline._shadow_slots", "pipeline._shadow_compact", "pipeline._shade_kernel"} <= cached, cached
+    out = tmp_path / "out.npz"
+    subprocess.run([sys.executable, str(script), "hits", str(tmp_path / "hits.npz"), str(out)], env=env,
+                   check=True, timeout=600)
+    got = np.load(out)
+    sh = ref_shadow_rays(scene, rays, hits)
+    ref = ref_shade(scene, hits, sh, np.random.default_rng(12345).random(len(sh)) < 0.3)
+    assert len(sh) > 0
+    for name, a, b in (("image", got["img"], ref), ("ray_index", got["ray_index"], sh.ray_index),
+                       ("origins", got["origins"], sh.batch.origins)):
+        assert (d := _first_diff(a, b)) is None, f"{name}: {d}"

@@ -129,24 +129,27 @@ class ShadowRays:
     dist2: np.ndarray
 
     def __len__(self) -> int:
-        return int(len(self.batch))
+        return len(self.batch)
 
 
 # --------------------------------------------------------------------------- compiled kernels
 #
-# Both kernels deal fixed chunks of rays (pixels) to the threads round-robin, as kd-cpu's
-# traversal does: numba's prange gives each thread one contiguous block, and a mesh that fills
-# only part of the image would leave one thread with most of the hits.
+# The parallel kernels deal fixed chunks of rays (pixels) to the threads round-robin, as
+# kd-cpu's traversal does: numba's prange gives each thread one contiguous block, and a mesh that
+# fills only part of the image would leave one thread with most of the hits.
 #
 # Bit-for-bit agreement with the array formulation the kernels replace (kept as the reference
 # in tests/harness/test_pipeline_numba.py): every quantity is computed with the same float64
-# operations in the same order, no fastmath (no FMA contraction, no reassociation), and the
-# 3-vector dot products add their terms as numpy's ``einsum("ij,ij->i")`` does, (x0·y0 + x2·y2)
-# + x1·y1 (its SIMD kernel loads the three lanes as one partial vector and folds it in halves),
-# while the normal's length adds them in order, as ``np.linalg.norm`` does. error_model="numpy":
-# a float division by zero gives inf/nan instead of raising, and the divisions carry no checks.
+# operations in the same order, no fastmath (no FMA contraction, no reassociation). A 3-vector
+# dot product is (x0·y0 + x2·y2) + x1·y1, the order in which numpy's ``einsum("ij,ij->i")``
+# adds three terms (in-order sums differ in the last bit for about a third of random inputs),
+# and the normal's length adds in order, as ``np.linalg.norm`` does. error_model="numpy": a
+# float division by zero gives inf/nan instead of raising, and the divisions carry no checks.
 
 _CHUNK = 1024  # primary rays per scheduling chunk
+# shade: more runs of ray_index than this (shadow rays not in shadow_rays' order) are added on
+# one thread, since each chunk would search every run
+_MAX_RUNS = 64
 _TINY32 = float(np.finfo(np.float32).tiny)  # the smallest normal float32, as a float64
 _STEP = 2.0 ** -15  # the scale-aware offset: 256 float32 ULPs (2^-23 each) per unit magnitude
 
@@ -405,9 +408,7 @@ def shade(scene: Scene, hits: Hits, shadows: ShadowRays, occluded: np.ndarray) -
     if bad >= 0:
         raise ValueError(f"shade: shadow ray {bad} refers to primary ray {ray_index[bad]} and light "
                          f"{light_index[bad]}, outside {n} rays and {len(intensity)} lights")
-    # Chunks find their shadow rays by bisection in each run; shadow rays in many runs (not in
-    # shadow_rays' order) would cost every chunk a search per run, so they are added in one chunk.
-    chunk = _CHUNK if len(runs) <= 65 else max(n, 1)
+    chunk = _CHUNK if len(runs) - 1 <= _MAX_RUNS else max(n, 1)
     out = np.empty((n, 3), np.float32)
     _shade_kernel(hits.prim, scene.albedo, scene.ambient, intensity, ray_index, light_index,
                   np.ascontiguousarray(shadows.cos_theta, np.float64),

@@ -434,7 +434,12 @@ class Render:
 
 
 def render(scene: Scene, renderer: Renderer, offset: str = "scale-aware") -> Render:
-    """Render ``scene`` with an already built ``renderer`` through the shared pipeline."""
+    """Render ``scene`` with an already built ``renderer`` through the shared pipeline.
+
+    ``Render.timings`` has each phase's wall seconds (time.perf_counter): the renderer's
+    ``intersect_s`` and ``occluded_s``, the pipeline's ``shadow_rays_s`` and ``shade_s`` (their
+    sum is the pipeline's cost of the pass). Camera rays are made before the clock starts.
+    """
     cam = scene.camera
     primary = primary_rays(cam)
     t0 = time.perf_counter()

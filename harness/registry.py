@@ -88,7 +88,8 @@ def probe_in_process(name: str) -> Availability:
         raise
     except Exception as exc:  # an import failure is the renderer's unavailability, not ours
         return Availability(False, f"import failed ({type(exc).__name__}: {exc})",
-                            "reinstall raybench with its dependencies (pip install -e .)")
+                            "reinstall raybench with its dependencies (pip install raybench; "
+                            "in a checkout: bash .ci/setup)")
     try:
         return cls.probe()
     except Exception as exc:

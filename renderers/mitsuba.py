@@ -72,6 +72,16 @@ def cache_dir() -> Path:
     return Path(base) / "drjit"
 
 
+EXTRA_FIX = "pip install 'raybench[mitsuba]'"
+
+
+def missing_modules() -> list[str]:
+    """Which of ``drjit``, ``mitsuba`` cannot be found (``find_spec``: nothing is imported)."""
+    import importlib.util
+
+    return [m for m in ("drjit", "mitsuba") if importlib.util.find_spec(m) is None]
+
+
 def resolve_variant(requested: str) -> tuple[str | None, str, str]:
     """(variant, reason, fix): the Mitsuba variant to use, or None with why not and the fix."""
     if requested not in VARIANTS:
@@ -121,6 +131,10 @@ class Mitsuba(Renderer):
 
     def __init__(self, **params):
         super().__init__(**params)
+        missing = missing_modules()
+        if missing:
+            raise UserError(f"mitsuba: unavailable: the mitsuba extra is not installed "
+                            f"(no module {missing[0]!r}) — {EXTRA_FIX}")
         variant, reason, fix = resolve_variant(self.params["variant"])
         if variant is None:
             raise UserError(f"mitsuba: unavailable: {reason} — {fix}")
@@ -130,6 +144,11 @@ class Mitsuba(Renderer):
 
     @classmethod
     def probe(cls) -> Availability:
+        # The optional extra first: without it the libLLVM checks below would blame the system.
+        missing = missing_modules()
+        if missing:
+            return Availability(False, f"the mitsuba extra is not installed (no module {missing[0]!r})",
+                                EXTRA_FIX)
         variant, reason, fix = resolve_variant(cls.PARAMS["variant"].default)
         if variant is None:
             return Availability(False, reason, fix)

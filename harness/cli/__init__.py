@@ -2,6 +2,10 @@
 
     raybench renderers                     every registered renderer and whether it can run here
     raybench render --scene S --renderer R -o out.png [--width W --height H] [--param k=v ...]
+    raybench --version
+
+The stage commands (run, list, show, suites, warmup, report, gate) are registered by their
+modules, listed in ``_load_extra_commands``.
 
 A ``UserError`` prints one line (``raybench: <message>``) and exits 2; no traceback.
 Subcommands live in their own functions below; each stage module is imported lazily so that
@@ -75,8 +79,19 @@ def cmd_render(args) -> int:
     return 0
 
 
+def _version() -> str:
+    """The installed distribution's version (pyproject.toml's ``version``)."""
+    from importlib import metadata
+
+    try:
+        return metadata.version("raybench")
+    except metadata.PackageNotFoundError:
+        return "unknown (not installed: pip install -e . in the checkout)"
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="raybench", description=__doc__.split("\n")[0])
+    p.add_argument("--version", action="version", version=f"raybench {_version()}")
     sub = p.add_subparsers(dest="command", required=True)
 
     s = sub.add_parser("renderers", help="list registered renderers and their availability")
@@ -107,7 +122,8 @@ _EXTRA_COMMANDS: list = []
 def _load_extra_commands() -> None:
     import importlib
 
-    for mod in ("harness.cli.run", "harness.cli.report", "harness.analyze.gate"):
+    for mod in ("harness.cli.run", "harness.cli.suites", "harness.cli.warmup", "harness.cli.report",
+                "harness.analyze.gate"):
         try:
             m = importlib.import_module(mod)
         except ModuleNotFoundError as exc:

@@ -1,8 +1,11 @@
 """``raybench run | list | show``: the main job and its two companions.
 
-    raybench run [CONFIG] [-o OUT] [--resume] [-q] [--strict] [--scene S] [--renderer R]
-    raybench list CONFIG                       the expanded cell matrix and its size, nothing run
+    raybench run [SUITE] [-o OUT] [--resume] [-q] [--strict] [--scene S] [--renderer R] [--meshes DIR]
+    raybench list SUITE                        the expanded cell matrix and its size, nothing run
     raybench show RESULTS [--format table|csv|json] [--all] [--columns a,b,...]
+
+SUITE is a YAML path or a bundled suite's name (``quick``, ``paper``, ...; ``raybench suites``);
+``run`` without one runs ``quick``, wherever it is started.
 
 ``run`` shows a rich progress bar (cell name, ETA, live status counts); ``-q`` prints one plain
 line per cell instead, for CI logs. ``show`` prints the latest row per cell unless ``--all``.
@@ -114,7 +117,7 @@ def cmd_run(args) -> int:
     from harness.run import config, runner
     from harness.store import results
 
-    suite = config.load_suite(args.config)
+    suite = config.load_suite(args.config, meshes=args.meshes)
     only = None
     if args.scene or args.renderer:
         def only(cell):
@@ -143,7 +146,7 @@ def cmd_list(args) -> int:
 
     from harness.run import config, runner
 
-    suite = config.load_suite(args.config)
+    suite = config.load_suite(args.config, meshes=args.meshes)
     plan = runner.expand(suite)
     cells = runner.list_cells(plan)
     if args.format == "json":
@@ -213,10 +216,15 @@ def _quiet_broken_pipe(func):
     return wrapper
 
 
+MESHES_HELP = ("folder searched first, by file name, for the mesh files a suite names (default: "
+               "$RAYBENCH_MESHES); the bundled suites' real meshes, e.g. dragon_res2.ply.gz")
+
+
 def register(subparsers) -> None:
     s = subparsers.add_parser("run", help="run a suite: every cell in its own process, rows to the store")
-    s.add_argument("config", type=Path, nargs="?", default=Path("configs/quick.yaml"),
-                   help="suite YAML (default: configs/quick.yaml, the main job)")
+    s.add_argument("config", metavar="SUITE", nargs="?", default="quick",
+                   help="suite YAML path or bundled suite name (default: quick, the main job; "
+                        "`raybench suites` lists the bundled ones)")
     s.add_argument("-o", "--output", help="store folder (default: the suite's output, else results/<suite>)")
     s.add_argument("--resume", action="store_true", help="skip cells that already have a row in the store")
     s.add_argument("-q", "--quiet", action="store_true", help="one plain line per cell (CI logs)")
@@ -225,11 +233,13 @@ def register(subparsers) -> None:
     s.add_argument("--scene", action="append", help="run only this scene (repeatable)")
     s.add_argument("--renderer", action="append",
                    help="run only this renderer (repeatable; the reference cells still run)")
+    s.add_argument("--meshes", metavar="DIR", help=MESHES_HELP)
     s.set_defaults(func=cmd_run)
 
     s = subparsers.add_parser("list", help="show a suite's expanded cell matrix without running it")
-    s.add_argument("config", type=Path)
+    s.add_argument("config", metavar="SUITE", help="suite YAML path or bundled suite name")
     s.add_argument("--format", choices=["table", "json"], default="table")
+    s.add_argument("--meshes", metavar="DIR", help=MESHES_HELP)
     s.set_defaults(func=_quiet_broken_pipe(cmd_list))
 
     s = subparsers.add_parser("show", help="print the cells of a results store")

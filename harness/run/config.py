@@ -14,11 +14,22 @@ Choices and reasons:
 - A scene file may name a ``fallback`` generator used when the file is absent, so a suite that
   prefers a real mesh still runs without it; the row's ``scene_source`` says which was used.
   Without a fallback a missing file is an error before anything runs.
+- A suite is a path or the name of a bundled suite (``quick``, ``paper``, ...: the YAML files of
+  the package ``harness.suites``, which is the checkout's configs/ folder; see
+  ``configs/__init__.py``). An existing file wins over a name, so a local ``quick`` file is
+  never shadowed; anything else is an error listing the bundled names, never a guess.
+- A meshes folder (``--meshes DIR`` or ``RAYBENCH_MESHES``) is where a relative scene file is
+  looked for first, by its file name: the bundled suites name the real meshes relative to the
+  checkout (``../../shared/meshes/...``), which means nothing inside site-packages. Looking the
+  name up in one folder was chosen over rewriting paths by prefix, which would tie the rule to
+  this checkout's layout.
 
 Every key is documented in ``configs/README.md``.
 """
 from __future__ import annotations
 
+import os
+from importlib import resources
 from pathlib import Path
 from typing import Any, Literal
 
@@ -28,6 +39,9 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from harness.errors import UserError
 
 NAME_RE = r"^[A-Za-z0-9][A-Za-z0-9_.@+-]*$"
+SUITES_PACKAGE = "harness.suites"  # the package data of configs/ (pyproject.toml maps it)
+MESHES_ENV = "RAYBENCH_MESHES"
+DEFAULT_SUITE = "quick"
 
 
 class _Model(BaseModel):
@@ -118,6 +132,7 @@ class Suite(_Model):
     # Not YAML keys: filled by load_suite.
     base_dir: str = Field(default=".", exclude=True)
     source: str = Field(default="<dict>", exclude=True)
+    meshes_dir: str | None = Field(default=None, exclude=True)
 
     @model_validator(mode="after")
     def _unique_scene_names(self):
@@ -196,11 +211,55 @@ def _first_error(exc: ValidationError) -> tuple[str, str]:
 # --------------------------------------------------------------------------- loading
 
 
+def bundled_suites() -> dict[str, Path]:
+    """Bundled suite name (the file stem: ``quick``, ``gpu_depth``) -> its YAML file, sorted."""
+    root = resources.files(SUITES_PACKAGE)
+    return {Path(p.name).stem: Path(os.fspath(p))
+            for p in sorted(root.iterdir(), key=lambda p: p.name) if p.name.endswith(".yaml")}
+
+
+def resolve_suite(spec: str | Path) -> Path:
+    """The YAML file of ``spec``: an existing file, else a bundled suite of that name.
+
+    ``quick`` and ``quick.yaml`` name the bundled file; ``gpu-depth`` (its ``suite:`` key) names
+    ``gpu_depth.yaml``. Raises UserError listing the bundled names when neither matches.
+    """
+    path = Path(spec)
+    if path.is_file():
+        return path
+    bundled = bundled_suites()
+    name = path.name.removesuffix(".yaml").removesuffix(".yml") if path.parent == Path(".") else None
+    if name is not None:
+        if name in bundled:
+            return bundled[name]
+        if name.replace("-", "_") in bundled:
+            return bundled[name.replace("-", "_")]
+    names = ", ".join(bundled) or "none"
+    raise UserError(f"{spec}: suite file not found, and not a bundled suite (bundled: {names}). "
+                    "Give the path of a suite YAML, or one of those names (`raybench suites` lists them).")
+
+
+def meshes_folder(meshes: str | Path | None = None, environ=None) -> Path | None:
+    """The meshes folder: ``meshes`` (``--meshes``), else ``$RAYBENCH_MESHES``, else None."""
+    environ = os.environ if environ is None else environ
+    where = "--meshes"
+    if meshes is None:
+        meshes, where = environ.get(MESHES_ENV) or None, MESHES_ENV
+    if meshes is None:
+        return None
+    folder = Path(meshes).expanduser()
+    if not folder.is_dir():
+        raise UserError(f"{where}={meshes}: not a folder. Point it at the folder that holds the mesh "
+                        "files the suite names (e.g. dragon_res2.ply.gz), or unset it.")
+    return folder.resolve()
+
+
 def _read_yaml(path: Path) -> Any:
     try:
         text = path.read_text()
     except FileNotFoundError:
-        raise UserError(f"{path}: suite file not found. Check the path (bundled suites are in configs/).") from None
+        raise UserError(f"{path}: suite file not found. Check the path, or give the name of a bundled "
+                        "suite (`raybench suites` lists them).") from None
     try:
         return yaml.safe_load(text)
     except yaml.YAMLError as exc:
@@ -243,31 +302,37 @@ def _check_files(suite: Suite) -> None:
     for i, s in enumerate(suite.scenes):
         if s.file is None or s.fallback is not None:
             continue
-        path = (base / s.file).resolve() if not Path(s.file).is_absolute() else Path(s.file)
+        path = resolve_scene_file(suite, s.file)
         if not path.exists():
+            also = f" or in the meshes folder {suite.meshes_dir}" if suite.meshes_dir else ""
             raise UserError(
                 f"{suite.source}: scenes[{i}].file: {path} not found (relative paths are resolved from "
-                f"the YAML file's folder {base.resolve()}). Fix the path, or add a 'fallback' generator.")
+                f"the YAML file's folder {base.resolve()}{also}). Fix the path, pass --meshes DIR "
+                "(or set RAYBENCH_MESHES), or add a 'fallback' generator.")
 
 
-def load_suite(source: str | Path | dict, base_dir: str | Path | None = None) -> Suite:
-    """Validate a suite from a YAML path or an already parsed dict.
+def load_suite(source: str | Path | dict, base_dir: str | Path | None = None,
+               meshes: str | Path | None = None) -> Suite:
+    """Validate a suite from a YAML path, a bundled suite name or an already parsed dict.
 
     ``base_dir`` (default: the YAML file's folder, or the working directory for a dict) is where
-    relative scene file paths are resolved from. Raises UserError with one line on any mistake.
+    relative scene file paths are resolved from; ``meshes`` (default ``$RAYBENCH_MESHES``) is a
+    folder searched first for them by file name. Raises UserError with one line on any mistake.
     """
+    meshes_dir = meshes_folder(meshes)
     if isinstance(source, dict):
         data, src = source, "<suite dict>"
         base = Path(base_dir) if base_dir is not None else Path.cwd()
     else:
-        path = Path(source)
+        path = resolve_suite(source)
         data, src = _read_yaml(path), str(path)
         base = Path(base_dir) if base_dir is not None else path.parent
     if not isinstance(data, dict):
         raise UserError(f"{src}: expected a mapping with keys suite, scenes, renderers, ..., got "
                         f"{type(data).__name__}. See configs/README.md.")
     try:
-        suite = Suite(**data, base_dir=str(base), source=src)
+        suite = Suite(**data, base_dir=str(base), source=src,
+                      meshes_dir=None if meshes_dir is None else str(meshes_dir))
     except ValidationError as exc:
         loc, msg = _first_error(exc)
         raise UserError(f"{src}: {loc}: {msg}" if loc else f"{src}: {msg}") from None
@@ -285,6 +350,12 @@ def load_suite(source: str | Path | dict, base_dir: str | Path | None = None) ->
 
 
 def resolve_scene_file(suite: Suite, file: str) -> Path:
+    """Absolute path of scene ``file``: as given if absolute, else ``meshes_dir/<file name>`` when
+    that exists, else relative to the suite's ``base_dir`` (which may not exist: fallbacks)."""
     p = Path(file)
-    return p if p.is_absolute() else (Path(suite.base_dir) / p).resolve()
+    if p.is_absolute():
+        return p
+    if suite.meshes_dir is not None and (Path(suite.meshes_dir) / p.name).is_file():
+        return Path(suite.meshes_dir) / p.name
+    return (Path(suite.base_dir) / p).resolve()
 

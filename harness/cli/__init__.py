@@ -38,6 +38,14 @@ def cmd_renderers(args) -> int:
 
     from harness import registry
 
+    if args.format == "json":
+        import dataclasses
+        import json
+
+        eps = registry._entry_points()
+        print(json.dumps([dict(name=name, module=eps[name].value, **dataclasses.asdict(registry.probe(name)))
+                          for name in registry.names()], indent=1))
+        return 0
     table = Table(title="raybench renderers", show_lines=False)
     table.add_column("renderer", style="bold")
     table.add_column("status")
@@ -96,6 +104,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("renderers", help="list registered renderers and their availability")
     s.add_argument("-v", "--verbose", action="store_true", help="also print each renderer's docstring")
+    s.add_argument("--format", choices=["table", "json"], default="table",
+                   help="json: name, module, available, reason, fix, detail per renderer")
     s.set_defaults(func=cmd_renderers)
 
     s = sub.add_parser("render", help="render one scene with one renderer to a PNG (+ linear .npy)")

@@ -37,7 +37,7 @@ def cmd_warmup(args) -> int:
         raise UserError(f"--renderer {unknown[0]}: not a renderer of suite {suite.suite} (its renderers: {names}).")
     scene = library.build_scene(generator="cornell", width=WARMUP_SIZE, height=WARMUP_SIZE)
     n, t_all, failed = len(configs), time.perf_counter(), 0
-    print(f"warmup: {n} renderer configurations of {suite.suite} on {scene.name} "
+    print(f"warmup: {n} renderer configuration{'' if n == 1 else 's'} of {suite.suite} on {scene.name} "
           f"({scene.n_triangles} triangles, {WARMUP_SIZE}x{WARMUP_SIZE})", flush=True)
     for i, (label, (name, params)) in enumerate(configs.items(), 1):
         avail = registry.probe(name)

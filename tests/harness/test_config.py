@@ -202,3 +202,75 @@ def test_paper_suite_uses_real_dragons_when_present():
     plans = {p.name: p for p in runner.expand(config.load_suite(CONFIGS / "paper.yaml")).scenes}
     assert plans["dragon-tiny"].source == "file:../../shared/meshes/dragon_res4.ply.gz"
     assert plans["dragon-tiny"].build["file"] == str(shared.resolve())
+
+
+# --------------------------------------------------------------------------- bundled suites, meshes
+
+
+def test_bundled_suites_are_the_configs_files():
+    assert set(config.bundled_suites()) == {p.stem for p in CONFIGS.glob("*.yaml")}
+
+
+@pytest.mark.parametrize("spec, stem", [("quick", "quick"), ("quick.yaml", "quick"), ("gpu-depth", "gpu_depth"),
+                                        ("gpu_depth", "gpu_depth")])
+def test_bundled_suite_is_found_by_name_from_any_folder(tmp_path, monkeypatch, spec, stem):
+    monkeypatch.chdir(tmp_path)
+    suite = config.load_suite(spec)
+    assert Path(suite.source).read_text() == (CONFIGS / f"{stem}.yaml").read_text()
+
+
+def test_an_existing_file_wins_over_a_bundled_name(tmp_path, monkeypatch):
+    write(tmp_path, GOOD, name="quick")
+    monkeypatch.chdir(tmp_path)
+    assert config.load_suite("quick").suite == "t"
+
+
+def test_unknown_suite_lists_the_bundled_names(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    names = ", ".join(sorted(p.stem for p in CONFIGS.glob("*.yaml")))
+    for spec in ("nope", "configs/quick.yaml"):
+        msg = error_of(spec)
+        assert msg.startswith(f"{spec}: suite file not found, and not a bundled suite (bundled: {names}).")
+        assert "`raybench suites`" in msg
+
+
+def _paper_plans(tmp_path, **kw):
+    from harness.run import runner
+
+    suite = config.load_suite(CONFIGS / "paper.yaml", base_dir=tmp_path / "a" / "configs", **kw)
+    return {p.name: p for p in runner.expand(suite).scenes}
+
+
+def test_meshes_folder_is_searched_by_file_name(tmp_path, monkeypatch):
+    monkeypatch.delenv(config.MESHES_ENV, raising=False)
+    meshes = tmp_path / "meshes"
+    meshes.mkdir()
+    (meshes / "dragon_res4.ply.gz").write_bytes(b"")  # planning checks existence; nothing is read
+    plans = _paper_plans(tmp_path, meshes=meshes)
+    assert plans["dragon-tiny"].source == "file:../../shared/meshes/dragon_res4.ply.gz"
+    assert plans["dragon-tiny"].build["file"] == str(meshes.resolve() / "dragon_res4.ply.gz")
+    assert plans["dragon-small"].source == "fallback:blob"  # not in the folder: the stand-in, as before
+    monkeypatch.setenv(config.MESHES_ENV, str(meshes))
+    assert _paper_plans(tmp_path)["dragon-tiny"].build["file"] == str(meshes.resolve() / "dragon_res4.ply.gz")
+
+
+def test_meshes_folder_that_does_not_exist_is_an_error(tmp_path, monkeypatch):
+    monkeypatch.delenv(config.MESHES_ENV, raising=False)
+    assert error_of(CONFIGS / "quick.yaml", meshes=tmp_path / "nope").startswith(
+        f"--meshes={tmp_path / 'nope'}: not a folder.")
+    monkeypatch.setenv(config.MESHES_ENV, str(tmp_path / "nope"))
+    assert error_of(CONFIGS / "quick.yaml").startswith(f"RAYBENCH_MESHES={tmp_path / 'nope'}: not a folder.")
+
+
+def test_missing_file_without_fallback_mentions_the_meshes_folder(tmp_path, monkeypatch):
+    monkeypatch.delenv(config.MESHES_ENV, raising=False)
+    path = write(tmp_path, """\
+        suite: t
+        reference: null
+        scenes:
+          - {name: m, file: ../meshes/bunny.ply}
+        renderers:
+          - {name: raises}
+        """)
+    msg = error_of(path, meshes=tmp_path)
+    assert f"or in the meshes folder {tmp_path.resolve()}" in msg and "--meshes DIR" in msg

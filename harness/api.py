@@ -25,8 +25,8 @@ def run_suite(path_or_dict: str | Path | dict[str, Any], output: str | Path | No
               only: Callable[[runner.Cell], bool] | None = None) -> pd.DataFrame:
     """Validate and run a suite; returns this run's cells as a DataFrame.
 
-    path_or_dict : a suite YAML path, or a dict of the same keys (scene paths then resolve from
-        ``base_dir``, default the working directory)
+    path_or_dict : a suite YAML path, a bundled suite's name (``"quick"``), or a dict of the same
+        keys (scene paths then resolve from ``base_dir``, default the working directory)
     output : store folder (default: the suite's ``output``, else results/<suite>)
     resume : skip cells already in the store
     only : optional predicate on ``runner.Cell``; cells it rejects are not run

@@ -41,7 +41,6 @@ from harness.errors import UserError
 NAME_RE = r"^[A-Za-z0-9][A-Za-z0-9_.@+-]*$"
 SUITES_PACKAGE = "harness.suites"  # the package data of configs/ (pyproject.toml maps it)
 MESHES_ENV = "RAYBENCH_MESHES"
-DEFAULT_SUITE = "quick"
 
 
 class _Model(BaseModel):

@@ -14,8 +14,9 @@ naming the package, where it came from and the fix:
   have the hash recorded in raybench's RECORD.
 
 Without an installed raybench distribution (a bare source tree on ``sys.path``) nothing is
-checked. The check reads raybench's own metadata only (milliseconds); scanning every installed
-distribution for the same top-level names was rejected: a fifth of a second in each cell process.
+checked. The check reads raybench's own metadata only; asking every installed distribution
+which top-level names it provides (``packages_distributions``) was rejected: it reads all of
+their metadata, in every cell and probe process.
 From the ``raybench`` command the line goes to stderr with exit status 2; from Python it is an
 ``ImportError`` with the same message.
 """

@@ -2,6 +2,10 @@
 
     raybench renderers                     every registered renderer and whether it can run here
     raybench render --scene S --renderer R -o out.png [--width W --height H] [--param k=v ...]
+    raybench --version
+
+The stage commands (run, list, show, suites, warmup, report, gate) are registered by their
+modules, listed in ``_load_extra_commands``.
 
 A ``UserError`` prints one line (``raybench: <message>``) and exits 2; no traceback.
 Subcommands live in their own functions below; each stage module is imported lazily so that
@@ -34,6 +38,14 @@ def cmd_renderers(args) -> int:
 
     from harness import registry
 
+    if args.format == "json":
+        import dataclasses
+        import json
+
+        eps = registry._entry_points()
+        print(json.dumps([dict(name=name, module=eps[name].value, **dataclasses.asdict(registry.probe(name)))
+                          for name in registry.names()], indent=1))
+        return 0
     table = Table(title="raybench renderers", show_lines=False)
     table.add_column("renderer", style="bold")
     table.add_column("status")
@@ -75,12 +87,25 @@ def cmd_render(args) -> int:
     return 0
 
 
+def _version() -> str:
+    """The installed distribution's version (pyproject.toml's ``version``)."""
+    from importlib import metadata
+
+    try:
+        return metadata.version("raybench")
+    except metadata.PackageNotFoundError:
+        return "unknown (not installed: pip install -e . in the checkout)"
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="raybench", description=__doc__.split("\n")[0])
+    p.add_argument("--version", action="version", version=f"raybench {_version()}")
     sub = p.add_subparsers(dest="command", required=True)
 
     s = sub.add_parser("renderers", help="list registered renderers and their availability")
     s.add_argument("-v", "--verbose", action="store_true", help="also print each renderer's docstring")
+    s.add_argument("--format", choices=["table", "json"], default="table",
+                   help="json: name, module, available, reason, fix, detail per renderer")
     s.set_defaults(func=cmd_renderers)
 
     s = sub.add_parser("render", help="render one scene with one renderer to a PNG (+ linear .npy)")
@@ -107,7 +132,8 @@ _EXTRA_COMMANDS: list = []
 def _load_extra_commands() -> None:
     import importlib
 
-    for mod in ("harness.cli.run", "harness.cli.report", "harness.analyze.gate", "harness.cli.check"):
+    for mod in ("harness.cli.run", "harness.cli.suites", "harness.cli.warmup", "harness.cli.report",
+                "harness.analyze.gate", "harness.cli.check"):
         try:
             m = importlib.import_module(mod)
         except ModuleNotFoundError as exc:

@@ -58,20 +58,30 @@ def install_problem() -> str | None:
         return None
     home = Path(dist.locate_file("")).resolve()
     record = {str(f): f.hash for f in (dist.files or [])}
+
+    def matches_record(name: str, root: Path) -> bool:
+        want = record.get(f"{name}/__init__.py")
+        if want is None or want.mode != "sha256":
+            return True
+        got = base64.urlsafe_b64encode(hashlib.sha256((root / name / "__init__.py").read_bytes())
+                                       .digest()).rstrip(b"=").decode()
+        return got == want.value
+
+    # The three from one folder other than the install (a raybench checkout on sys.path, e.g.
+    # ``python -m`` run inside the clone it was installed from) are raybench's own when their
+    # files are the installed ones; a foreign package of one of the names is not.
+    elsewhere = {r for r in roots.values() if r != home}
+    checkout = len(set(roots.values())) == 1 and elsewhere and all(matches_record(n, r) for n, r in roots.items())
     for name, root in roots.items():
-        if root != home:
+        if root != home and not checkout:
             return (f"raybench: the package {name!r} is imported from {root / name}, not from raybench's "
                     f"install in {home}: another project's {name!r} package shadows it. Run from a folder "
                     f"without a {name}/ package, or install raybench in its own virtual environment.")
-        want = record.get(f"{name}/__init__.py")
-        if want is not None and want.mode == "sha256":
-            got = base64.urlsafe_b64encode(hashlib.sha256((root / name / "__init__.py").read_bytes())
-                                           .digest()).rstrip(b"=").decode()
-            if got != want.value:
-                return (f"raybench: {root / name / '__init__.py'} is not the file raybench installed: another "
-                        f"distribution with a top-level {name!r} package overwrote it. Install raybench in "
-                        "its own virtual environment (python -m venv), or reinstall it "
-                        "(pip install --force-reinstall raybench).")
+        if root == home and not matches_record(name, root):
+            return (f"raybench: {root / name / '__init__.py'} is not the file raybench installed: another "
+                    f"distribution with a top-level {name!r} package overwrote it. Install raybench in "
+                    "its own virtual environment (python -m venv), or reinstall it "
+                    "(pip install --force-reinstall raybench).")
     return None
 
 

@@ -135,3 +135,17 @@ def test_clash_check_names_an_overwritten_package(wheel_install):
     msg = harness.install_problem()
     assert msg.startswith(f"raybench: {(site / 'harness' / '__init__.py').resolve()} is not the file raybench installed")
     assert "pip install --force-reinstall raybench" in msg and "\n" not in msg
+
+
+def test_clash_check_accepts_raybench_s_own_checkout_beside_a_wheel_install(wheel_install, tmp_path):
+    # ``python -m harness.cli`` inside the clone the wheel was built from imports the clone's three
+    # packages: the same files as the installed ones, so they are raybench's, not a clash.
+    site, origins = wheel_install
+    for name in harness.PACKAGES:
+        init = tmp_path / "clone" / name / "__init__.py"
+        init.parent.mkdir(parents=True)
+        init.write_bytes(origins[name].read_bytes())
+        origins[name] = init
+    assert harness.install_problem() is None
+    origins["scenes"].write_text("# another project's scenes\n")
+    assert "another project's 'scenes' package shadows it" in harness.install_problem()

@@ -72,7 +72,10 @@ def install_problem() -> str | None:
     # files are the installed ones; a foreign package of one of the names is not.
     elsewhere = {r for r in roots.values() if r != home}
     checkout = len(set(roots.values())) == 1 and elsewhere and all(matches_record(n, r) for n, r in roots.items())
-    for name, root in roots.items():
+    # Name the culprit first: a package whose file is not raybench's.
+    order = sorted(roots, key=lambda n: (roots[n] == home, matches_record(n, roots[n])))
+    for name in order:
+        root = roots[name]
         if root != home and not checkout:
             return (f"raybench: the package {name!r} is imported from {root / name}, not from raybench's "
                     f"install in {home}: another project's {name!r} package shadows it. Run from a folder "

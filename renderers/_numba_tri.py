@@ -25,6 +25,13 @@ def pack_triangles(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return out
 
 
+@nb.njit(inline="always", cache=True)
+def load_triangle(tri, i):
+    """Row ``i`` of a packed triangle array as nine scalars (p0x, p0y, p0z, e1x, ..., e2z)."""
+    return (tri[i, 0], tri[i, 1], tri[i, 2], tri[i, 3], tri[i, 4], tri[i, 5],
+            tri[i, 6], tri[i, 7], tri[i, 8])
+
+
 @nb.njit(inline="always", fastmath=False, cache=True)
 def moller_trumbore(ox, oy, oz, dx, dy, dz, tmin, tmax, tri, i):
     """Intersect one ray with packed triangle ``i``.
@@ -32,15 +39,7 @@ def moller_trumbore(ox, oy, oz, dx, dy, dz, tmin, tmax, tri, i):
     Returns (hit, t, u, v) as (bool, float32, float32, float32); a hit requires
     tmin <= t <= tmax. Parallel rays (det == 0) miss.
     """
-    p0x = tri[i, 0]
-    p0y = tri[i, 1]
-    p0z = tri[i, 2]
-    e1x = tri[i, 3]
-    e1y = tri[i, 4]
-    e1z = tri[i, 5]
-    e2x = tri[i, 6]
-    e2y = tri[i, 7]
-    e2z = tri[i, 8]
+    p0x, p0y, p0z, e1x, e1y, e1z, e2x, e2y, e2z = load_triangle(tri, i)
     # pvec = d x e2
     px = dy * e2z - dz * e2y
     py = dz * e2x - dx * e2z
@@ -105,8 +104,8 @@ def moller_trumbore_select(ox, oy, oz, dx, dy, dz, tmin, tmax, tri, i):
     hit is rejected anyway), so no caller's error model sees a division by zero; a NaN anywhere
     fails its comparison and rejects.
     """
-    inside, t, u, v = mt_candidate(ox, oy, oz, dx, dy, dz, tri[i, 0], tri[i, 1], tri[i, 2],
-                                   tri[i, 3], tri[i, 4], tri[i, 5], tri[i, 6], tri[i, 7], tri[i, 8])
+    p0x, p0y, p0z, e1x, e1y, e1z, e2x, e2y, e2z = load_triangle(tri, i)
+    inside, t, u, v = mt_candidate(ox, oy, oz, dx, dy, dz, p0x, p0y, p0z, e1x, e1y, e1z, e2x, e2y, e2z)
     if inside & (t >= tmin) & (t <= tmax):
         return True, t, u, v
     return False, np.float32(np.inf), np.float32(0.0), np.float32(0.0)

@@ -137,77 +137,37 @@ def watertight(ox, oy, oz, dx, dy, dz, tmin, tmax, tri, i):
     return watertight_pre(ox, oy, oz, kx, ky, kz, sx, sy, sz, tmin, tmax, tri, i)
 
 
-# --------------------------------------------------------------------------- brute-force loops
-
-
-@nb.njit(parallel=True, cache=True)
-def brute_intersect_watertight(o, d, tmin, tmax, tri, out_t, out_prim, out_u, out_v):
-    """Closest hit of every ray against every raw-vertex triangle (lowest prim id wins ties)."""
-    for r in nb.prange(o.shape[0]):
-        ox, oy, oz = o[r, 0], o[r, 1], o[r, 2]
-        ok, kx, ky, kz, sx, sy, sz = ray_setup(d[r, 0], d[r, 1], d[r, 2])
-        best_t = _MISS_T
-        best_p = -1
-        best_u = _F0
-        best_v = _F0
-        if ok:
-            hi = tmax[r]
-            for i in range(tri.shape[0]):
-                hit, t, u, v = watertight_pre(ox, oy, oz, kx, ky, kz, sx, sy, sz, tmin[r], hi, tri, i)
-                if hit and t < best_t:
-                    best_t, best_p, best_u, best_v = t, i, u, v
-        out_t[r] = best_t
-        out_prim[r] = best_p
-        out_u[r] = best_u
-        out_v[r] = best_v
+@nb.njit(inline="always", cache=True)
+def ray_prepare(dx, dy, dz, robust):
+    """Once per ray, the constants of the mode's triangle test: with ``robust``, ``ray_setup``'s
+    (ok, kx, ky, kz, sx, sy, sz) for ``watertight_pre``; without, (True, 0, 1, 2, dx, dy, dz),
+    the direction as ``moller_trumbore`` takes it. ``robust`` is a compile-time constant at
+    every call site, so the fast mode keeps none of the setup."""
+    if robust:
+        return ray_setup(dx, dy, dz)
+    return True, 0, 1, 2, dx, dy, dz
 
 
 def _benchmark() -> None:  # pragma: no cover - a developer tool, run by hand
+    """``naive`` in its two modes on ``edges_sphere``: what the watertight test costs against
+    ``moller_trumbore`` when both run the same brute-force loop."""
     import time
 
-    from renderers._numba_tri import moller_trumbore, pack_triangles
-
-    @nb.njit(parallel=True)
-    def mt_loop(o, d, tmin, tmax, tri, out_t):
-        for r in nb.prange(o.shape[0]):
-            best = _MISS_T
-            for i in range(tri.shape[0]):
-                hit, t, u, v = moller_trumbore(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2],
-                                               tmin[r], tmax[r], tri, i)
-                if hit and t < best:
-                    best = t
-            out_t[r] = best
-
-    @nb.njit(parallel=True)
-    def wt_loop_percall(o, d, tmin, tmax, tri, out_t):
-        for r in nb.prange(o.shape[0]):
-            best = _MISS_T
-            for i in range(tri.shape[0]):
-                hit, t, u, v = watertight(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2],
-                                          tmin[r], tmax[r], tri, i)
-                if hit and t < best:
-                    best = t
-            out_t[r] = best
-
+    from harness.contract import RayBatch
+    from renderers.naive import Naive
     from scenes.hardcases import get_case
 
     case = get_case("edges_sphere")
-    v, f = case.scene.vertices, case.scene.faces
-    o, d, lo, hi = case.rays
-    packed = pack_triangles(v, f)
-    raw = pack_vertices(v, f)
-    n = len(o)
-    out = np.empty(n, np.float32)
-    outs = (np.empty(n, np.float32), np.empty(n, np.int32), np.empty(n, np.float32), np.empty(n, np.float32))
-    runs = {
-        "moller_trumbore (packed edges)": lambda: mt_loop(o, d, lo, hi, packed, out),
-        "watertight, setup per call": lambda: wt_loop_percall(o, d, lo, hi, raw, out),
-        "watertight, setup hoisted": lambda: brute_intersect_watertight(o, d, lo, hi, raw, *outs),
-    }
-    tests = n * len(f)
+    rays = RayBatch(*case.rays)
+    runs = {}
+    for label, robust in (("moller_trumbore (packed edges)", False), ("watertight, setup per ray", True)):
+        renderer = Naive(robust=robust)
+        renderer.build(case.scene)
+        runs[label] = lambda renderer=renderer: renderer.intersect(rays)
+    tests = len(rays) * case.scene.n_triangles
     rounds = 15
-    print(f"{n} rays x {len(f)} triangles = {tests / 1e6:.1f} M ray/triangle tests, "
-          f"{nb.get_num_threads()} threads, best of {rounds} interleaved rounds")
+    print(f"{len(rays)} rays x {case.scene.n_triangles} triangles = {tests / 1e6:.1f} M ray/triangle "
+          f"tests, {nb.get_num_threads()} threads, best of {rounds} interleaved rounds")
     for fn in runs.values():
         fn()  # compile
     # Interleaved rounds, best of each: on a shared machine load comes and goes, and a

@@ -1,84 +1,70 @@
-"""``kd-cpu``: the paper's CPU KD-tree renderer, made correct and fast — numba traversal of the
-shared flat KD-tree (``renderers._kdtree``), parallel over rays.
+"""``kd-cpu``: the paper's CPU KD-tree renderer, made correct and fast.
+
+A numba traversal, parallel over rays, of the flat KD-tree that ``renderers._kdtree`` builds (the
+arrays ``opencl-kd`` uploads, traversed as they are). ``intersect`` finds the closest hit, by
+default in packets of 16 rays that walk the tree together and return exactly the single-ray
+answers; ``occluded`` finds any hit, one ray at a time. ``robust=True`` swaps in the watertight
+triangle test and conservatively widened intervals, so no ray leaks through a shared edge or vertex.
 
 Choices and reasons
-- **Tree**: ``renderers._kdtree.build_kdtree`` (spatial median as in the paper, or SAH built in
-  O(N log N)); the flat 8-byte-node layout is traversed as-is, the same arrays ``opencl-kd``
-  uploads.
-- **Packed leaf triangles**: triangles are copied in ``tri_index`` order as ``[p0, e1, e2]``
-  rows, so a leaf's triangles are contiguous in memory and a test needs no indirection. Costs
-  36 bytes per reference, reported as ``extra["leaf_tri_bytes"]`` (not in ``accel_bytes``, which
-  is the shared layout: nodes + tri_index).
-- **Traversal** (pbrt-v3/v4 ``KdTreeAggregate::Intersect`` style, written anew): the ray is first
-  clipped to the root box with a slab test where a zero direction component is handled by a branch
-  (no 0 * inf = NaN when the origin lies on a slab) and the far distance is widened by 2γ₃ against
-  rounding. Then iterative with an explicit stack sized from the tree's ``max_depth`` (a fixed
-  size is unsafe for deep trees), near child first, the interval [tmin, tmax] cut at
-  ``t_split = (split - o) * inv_d``. Ties follow pbrt's ``belowFirst``: origin exactly on the plane
-  goes to the side its direction points to; a ray lying *in* the plane (d = 0, o = split) visits
-  both children with the same interval, so triangles touching the plane from either side are
-  found.
-- **Early exit only when the closest hit lies before every pending node**: pending nodes with
-  ``t_enter > t_hit`` are skipped, and traversal ends when the stack is empty. (Skipped, not
-  "stop at the first one": the in-plane and on-plane cases push nodes that start before nodes
-  pushed later, so the stack is not sorted by ``t_enter``.) The paper's Algorithm 1 returns the
-  first hit found in the near child, which is wrong when a triangle straddling the plane is hit
-  beyond the plane while a nearer triangle waits in the far child
-  (tests/renderers/test_kd_cpu.py shows it). A hit exactly at ``t_enter`` keeps traversing so that
-  equal t resolves to the lowest prim id, like the oracle.
-- **Intersection**: float32 Möller–Trumbore from ``renderers._numba_tri`` (like the paper), in
-  its one-branch form ``moller_trumbore_select`` (same results; a leaf's few tests no longer
-  mispredict on each early exit); not watertight, so ``robust_watertight`` is False in the
-  default (fast) mode.
-- **Robust mode** (``robust=True``, ``capabilities_for`` then declares ``robust_watertight``):
-  the watertight test of Woop, Benthin & Wald (``renderers._watertight``, leaf triangles packed
-  as raw vertices, ray shear set up once per ray), and a traversal that never prunes a leaf the
-  ray may touch: the root-box slab distances are widened outward by 2γ₃ on *both* ends (pbrt
-  widens the far one), and at a split the near child keeps the ray up to ``t_split·(1+2γ₃)``,
-  the far child starts at ``t_split·(1−2γ₃)`` (a distance ``(p − o)·(1/d)`` is within γ₃ of the
-  exact one), so a hit on or near a split plane lies in a visited interval. The builder needs no
-  change: a triangle touching a plane is referenced on its own side only, and a ray reaches it
-  there whenever it reaches the plane, which the widened intervals guarantee; an in-plane ray
-  visits both children anyway (tests/renderers/test_robust_modes.py tries both). The same tree
-  serves both modes. The robust branches are compile-time constants in separate kernels, so the
-  fast mode runs exactly the code it ran before.
-- **Packets** (``packets=True``, ``intersect`` only): groups of ``PACKET`` = 16 rays walk the
-  tree together. Camera rays say they are a row-major image (``RayBatch.width``), and a packet is
-  then a 4×4 pixel tile; other batches give 16 consecutive rays. A square tile spreads over fewer
-  nodes than a 16×1 row segment: dragon, 512², one process, 15.3 vs 12.0 Mrays/s (4×4 vs
-  linear; 2×8 and 8×2 tiles measured between the two), while Mitsuba's rate does not move when
-  its rays are reordered into the same tiles (28.4 vs 28.1). Wald-style: each
-  lane keeps its own interval and replays ``_trace``'s decisions exactly (the three split cases,
-  pop-time pruning only of entries ``_trace`` would have pushed), the packet visits a node if any
-  lane does, and leaf triangles are tested against all lanes in a branch-free lane loop that LLVM
-  vectorises. A packet whose active lanes disagree on a split's near/far order, or has a lane
-  whose origin lies on a split plane, is handed back to the single-ray path whole, so answers
-  equal the single-ray ones bit for bit (tests/renderers/test_kd_cpu_packets.py). Dragon, 512²
-  camera rays, 16×1 packets: 45 node steps and 36 (16-wide) leaf-triangle steps per packet
-  instead of 16 × 20 nodes and 16 × 5.8 tests. ``benchmarks/bench_kd.py throughput
-  --with-single --with-orders --repeats 15`` (2-core machine, one process, two runs): 4×4
-  tiles 19.2 / 19.1, 16×1 packets 13.8 / 16.1, single rays 7.3 / 8.0 Mrays/s; in a noisier
-  hour with ``--repeats 9``: 13.7–16.0, 11.2–11.9, 6.3–7.0 (an earlier, quieter day: 16×1
-  18.6, single 9.1).
-  Lane state lives in one flat float32 scratch array with compile-time row offsets (so LLVM proves the lane loops free of
-  aliasing and vectorises them; the best prim id is kept there as float32, exact below 2²⁴
-  triangles — above that the single-ray path runs). 16 lanes rather than 8: LLVM fully unrolls
-  8-iteration lane loops into scalar code and refuses runtime alias checks for loops shorter
-  than 16; 8 lanes measured 18 % slower, 32 lanes 20 % slower (less coherence). Branch-free
-  lane loops matter as much: ternaries on intervals stayed branches until written as min / max,
-  and the "any lane" flags are boolean reductions (numba's int64 counts halved the vector
-  width; fixing that alone took the packets from 1.45× to 1.9× over single rays).
+- **Tree**: spatial median (the paper's) or SAH, built by ``renderers._kdtree``; its flat
+  8-byte-node layout is shared with ``opencl-kd``, so both renderers run one tree.
+- **Packed leaf triangles**: triangles are copied in leaf order as ``[p0, e1, e2]`` rows, so a
+  leaf's tests read one contiguous run without an indirection. They are reported as
+  ``extra["leaf_tri_bytes"]``; ``accel_bytes`` is the shared layout (nodes + tri_index) alone.
+- **Traversal** (pbrt's ``KdTreeAggregate::Intersect``, written anew): the ray is clipped to the
+  root box by a slab test in which a zero direction component takes a branch (no 0 · inf = NaN
+  when the origin lies on a slab), the far distance widened by 2γ₃ against rounding; then
+  iterative, near child first, with a stack sized from the tree's ``max_depth`` (a fixed size is
+  unsafe for deep trees). Split ties follow pbrt's ``belowFirst``: an origin on the plane goes to
+  the side its direction points to, and a ray lying in the plane visits both children with the
+  same interval, so triangles touching the plane from either side are found.
+- **Closest hit**: pending nodes that start beyond the closest hit are skipped, and traversal ends
+  when the stack is empty. The paper's Algorithm 1 (return the first hit found) was rejected: it
+  is wrong when a triangle straddling the plane is hit beyond it while a nearer one waits in the
+  far child (tests/renderers/test_kd_cpu.py). Stopping at the first such node was rejected too:
+  the in-plane and on-plane cases leave the stack unsorted by entry distance. A hit exactly at a
+  node's entry keeps traversing, so equal t resolves to the lowest prim id, like the oracle.
+- **Triangle test**: float32 Möller–Trumbore (the paper's), in the one-branch form
+  ``moller_trumbore_select``, which gives the same results without a mispredicted branch at each
+  early exit of a leaf's short loop. It is not watertight, so the default mode does not declare
+  ``robust_watertight``.
+- **Robust mode**: the watertight test of Woop, Benthin & Wald (``renderers._watertight``) on
+  leaf triangles packed as raw vertices, the ray shear set up once per ray; the root-slab
+  distances are widened outward on both ends (pbrt widens the far one), and at a split the near
+  child keeps the ray up to ``t_split·(1+2γ₃)`` and the far child starts at ``t_split·(1−2γ₃)``,
+  so a hit on or near a plane lies in a visited interval. The tree needs no change: a triangle
+  touching a plane is referenced on its own side, which the widened intervals always reach
+  (tests/renderers/test_robust_modes.py).
+- **One kernel per traversal**: closest hit and any hit are one kernel source each, built per
+  mode by a factory that makes ``robust`` a closure constant, so numba folds the other mode's
+  branches away and caches both on disk. ``numba.literally`` was rejected because it re-types
+  the kernel on every call, a triangle-test function argument because it defeats the cache.
+- **Packets** (``intersect``, fast mode): camera rays (``RayBatch.width`` set) are grouped into
+  4×4 pixel tiles, other batches into 16 consecutive rays; a square tile spreads over fewer nodes
+  than the 16×1, 2×8 and 8×2 shapes, which were slower. Wald-style, each lane keeps its own
+  interval and replays the single-ray decisions exactly, the packet visits a node if any lane
+  does, and a leaf's triangles are tested against all lanes in a branch-free loop that LLVM
+  vectorises. A packet whose active lanes disagree on a split's near/far order, or that has a
+  lane whose origin lies on a split plane, is traced one ray at a time, so hits equal the
+  single-ray ones bit for bit (tests/renderers/test_kd_cpu_packets.py).
+- **Packet lane state** lives in one flat float32 array with compile-time row offsets, so LLVM
+  proves the lane loops free of aliasing; one array per quantity, or a 2-D array, needed runtime
+  alias checks that LLVM judged not worth it. The best prim id is kept there as a float32, exact
+  below 2²⁴ triangles (larger scenes run single rays). 16 lanes, because LLVM unrolls 8-lane
+  loops into scalar code and 32 lanes lose coherence; both were slower. The lane loops are
+  branch-free (min / max rather than ternaries, which stayed branches) and the "any lane" flags
+  are boolean reductions (integer counts halved the vector width).
 - **Counters** (nodes visited, triangles tested) are compiled in only when requested: the counter
-  arrays are None otherwise and numba prunes the counting code from that specialisation. Counting
-  runs the single-ray path (the counts are per ray, as without packets); so does ``occluded``
-  (shadow rays from scattered hit points rarely share a near/far order) and ``robust=True``.
+  arrays are None otherwise and numba prunes the counting code from that specialisation.
+  Counting runs the single-ray path, so the counts are per ray; so do ``occluded`` (shadow rays
+  from scattered hit points rarely share a near/far order) and robust mode.
 - **Float32 throughout, no fastmath**: every constant is ``np.float32`` (a Python float would
-  promote the arithmetic to float64); ``fastmath`` ``contract`` (FMA) was measured no faster and
-  changes results in the last bit, and the NaN/inf-dropping flags would break the zero-direction
-  handling.
-- **Scheduling**: rays are processed in chunks of 64 (one stack per chunk), and chunks are dealt
-  to threads round-robin, because numba's prange splits its range into one contiguous block per
-  thread and image rows differ widely in cost.
+  promote the arithmetic to float64); ``fastmath`` contraction (FMA) was no faster and changes
+  last bits, and its NaN/inf flags would break the zero-direction handling.
+- **Scheduling**: rays are traced in chunks of 64 (one stack per chunk), dealt to threads
+  round-robin, because numba's ``prange`` gives each thread one contiguous block and image rows
+  differ widely in cost.
 
 Parameters
 ----------
@@ -101,8 +87,8 @@ robust : bool, default False
     False: float32 Möller–Trumbore, pbrt's far-end slab widening (fast; leaks through some shared
     edges and vertices). True: watertight test + conservatively widened slab and split intervals.
 packets : bool, default True
-    ``intersect`` traces 16 rays at a time, 4×4 pixel tiles of camera rays (see Packets above; same hits bit for bit,
-    about 2x faster on camera rays). False: one ray at a time. Ignored with ``robust``, counters, and
+    ``intersect`` traces 16 rays together: 4×4 pixel tiles of camera rays, else 16 consecutive
+    rays (same hits bit for bit). False: one ray at a time. Ignored with ``robust``, counters, and
     scenes of 2^24 triangles or more.
 """
 from __future__ import annotations
@@ -114,8 +100,8 @@ import numpy as np
 
 from harness.contract import BuildInfo, Capabilities, Hits, Param, RayBatch, Renderer
 from renderers._kdtree import FlatKdTree, build_kdtree, default_max_depth
-from renderers._numba_tri import moller_trumbore_select, mt_candidate, pack_triangles
-from renderers._watertight import pack_vertices, ray_setup, watertight_pre
+from renderers._numba_tri import load_triangle, moller_trumbore_select, mt_candidate, pack_triangles
+from renderers._watertight import pack_vertices, ray_prepare, watertight_pre
 from renderers._robust import RobustMode
 from scenes.model import Scene
 
@@ -135,35 +121,63 @@ _F1 = np.float32(1.0)
 
 
 @nb.njit(inline="always", error_model="numpy", fastmath=False, cache=True)
+def _clip_slab(o, d, inv, lo, hi, t0, t1, robust):
+    """Clip the interval [t0, t1] to the root box's slab [lo, hi] on one axis, for a ray with
+    origin ``o``, direction ``d`` and ``inv = 1 / d`` on that axis: (inside, t0, t1), inside
+    False when the ray runs parallel to the slab outside it. ``d == 0`` takes a branch so that
+    (lo - o) * inf never meets 0; a NaN distance leaves the interval as it is."""
+    if d == _F0:
+        return not (o < lo or o > hi), t0, t1
+    ta = (lo - o) * inv
+    tb = (hi - o) * inv
+    if ta > tb:
+        tc = ta
+        ta = tb
+        tb = tc
+    if robust:
+        # both ends outward, sign-aware (pbrt widens only the far end, by 1 + 2 gamma(3))
+        ta = ta * (_WDN if ta >= _F0 else _WUP)
+        tb = tb * (_WUP if tb >= _F0 else _WDN)
+    else:
+        tb = tb * _WIDEN
+    if ta > t0:
+        t0 = ta
+    if tb < t1:
+        t1 = tb
+    return True, t0, t1
+
+
+@nb.njit(inline="always", error_model="numpy", cache=True)
+def _push(st_node, st_t0, st_t1, sp, node, t0, t1):
+    """Push pending ``node`` with its interval [t0, t1]; returns the new stack size."""
+    st_node[sp] = node
+    st_t0[sp] = t0
+    st_t1[sp] = t1
+    return sp + 1
+
+
+@nb.njit(inline="always", error_model="numpy", fastmath=False, cache=True)
 def _trace(ox, oy, oz, dx, dy, dz, tmin, tmax, nodes, splits, ltri, lprim, lo, hi,
            st_node, st_t0, st_t1, any_hit, count, robust):
     """One ray. Returns (prim, t, u, v, nodes_visited, tris_tested); prim = -1 on miss.
 
     ``nodes`` / ``splits`` are the flat tree's (n_nodes, 2) arrays raveled (uint32 and its
-    float32 view): one base pointer, node i at 2i. The ray stays in scalars (the axis is picked
-    by a branch, not by indexing a per-ray array: 1.6x faster on the dragon than the array form).
+    float32 view): one base pointer, node i at 2i. The ray stays in scalars and the axis is
+    picked by a branch (indexing a per-ray array instead was markedly slower).
     ``any_hit``, ``count`` and ``robust`` are constants at every call site, so after inlining
     each kernel keeps only its own branches. ``robust``: ``ltri`` holds raw vertices for the
     watertight test, and every slab / split distance is widened outward (see _WUP)."""
     n_nodes = 0
     n_tris = 0
-    kx = 0
-    ky = 1
-    kz = 2
-    sx = np.float32(0.0)
-    sy = np.float32(0.0)
-    sz = np.float32(0.0)
     miss_t = np.float32(np.inf)
-    if robust:
-        ok, kx, ky, kz, sx, sy, sz = ray_setup(dx, dy, dz)
-        if not ok:  # zero direction: the watertight test hits nothing
-            return -1, miss_t, _F0, _F0, n_nodes, n_tris
+    ok, kx, ky, kz, sx, sy, sz = ray_prepare(dx, dy, dz, robust)
+    if not ok:  # zero direction: the watertight test hits nothing
+        return -1, miss_t, _F0, _F0, n_nodes, n_tris
     ix = _F1 / dx
     iy = _F1 / dy
     iz = _F1 / dz
     t0 = tmin
     t1 = tmax
-    # clip to the root box; d == 0 takes a branch so that (lo - o) * inf never meets 0
     for a in range(3):
         if a == 0:
             o = ox
@@ -177,26 +191,9 @@ def _trace(ox, oy, oz, dx, dy, dz, tmin, tmax, nodes, splits, ltri, lprim, lo, h
             o = oz
             d = dz
             inv = iz
-        if d == _F0:
-            if o < lo[a] or o > hi[a]:
-                return -1, miss_t, _F0, _F0, n_nodes, n_tris
-        else:
-            ta = (lo[a] - o) * inv
-            tb = (hi[a] - o) * inv
-            if ta > tb:
-                tc = ta
-                ta = tb
-                tb = tc
-            if robust:
-                # both ends outward, sign-aware (pbrt widens only the far end, by 1 + 2 gamma(3))
-                ta = ta * (_WDN if ta >= _F0 else _WUP)
-                tb = tb * (_WUP if tb >= _F0 else _WDN)
-            else:
-                tb = tb * _WIDEN
-            if ta > t0:
-                t0 = ta
-            if tb < t1:
-                t1 = tb
+        inside, t0, t1 = _clip_slab(o, d, inv, lo[a], hi[a], t0, t1, robust)
+        if not inside:
+            return -1, miss_t, _F0, _F0, n_nodes, n_tris
     if not (t0 <= t1):
         return -1, miss_t, _F0, _F0, n_nodes, n_tris
     best_t = tmax
@@ -229,10 +226,7 @@ def _trace(ox, oy, oz, dx, dy, dz, tmin, tmax, nodes, splits, ltri, lprim, lo, h
             if o == s:
                 if d == _F0:
                     # ray lies in the plane: both sides, same interval
-                    st_node[sp] = above
-                    st_t0[sp] = t0
-                    st_t1[sp] = t1
-                    sp += 1
+                    sp = _push(st_node, st_t0, st_t1, sp, above, t0, t1)
                     node = below
                     continue
                 # origin on the plane: only the side the ray enters, except that a hit at
@@ -244,10 +238,7 @@ def _trace(ox, oy, oz, dx, dy, dz, tmin, tmax, nodes, splits, ltri, lprim, lo, h
                     first = above
                     second = below
                 if t0 <= _F0:
-                    st_node[sp] = second
-                    st_t0[sp] = t0
-                    st_t1[sp] = t0
-                    sp += 1
+                    sp = _push(st_node, st_t0, st_t1, sp, second, t0, t0)
                 node = first
                 continue
             tp = (s - o) * inv_a
@@ -273,10 +264,7 @@ def _trace(ox, oy, oz, dx, dy, dz, tmin, tmax, nodes, splits, ltri, lprim, lo, h
                 elif tp_hi < t0:
                     node = second
                 else:
-                    st_node[sp] = second
-                    st_t0[sp] = tp_lo if tp_lo > t0 else t0
-                    st_t1[sp] = t1
-                    sp += 1
+                    sp = _push(st_node, st_t0, st_t1, sp, second, tp_lo if tp_lo > t0 else t0, t1)
                     node = first
                     if tp_hi < t1:
                         t1 = tp_hi
@@ -286,10 +274,7 @@ def _trace(ox, oy, oz, dx, dy, dz, tmin, tmax, nodes, splits, ltri, lprim, lo, h
             elif tp < t0:
                 node = second
             else:
-                st_node[sp] = second
-                st_t0[sp] = tp
-                st_t1[sp] = t1
-                sp += 1
+                sp = _push(st_node, st_t0, st_t1, sp, second, tp, t1)
                 node = first
                 t1 = tp
             continue
@@ -418,21 +403,8 @@ def _trace_packet(lane, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, L,
                 RA[a, PACKET + k] = inv
                 L[(_DX + a) * PACKET + k] = da
                 L[(_IX + a) * PACKET + k] = inv
-                if da == _F0:
-                    if oa < lo[a] or oa > hi[a]:
-                        ok = False
-                else:
-                    ta = (lo[a] - oa) * inv
-                    tb = (hi[a] - oa) * inv
-                    if ta > tb:
-                        tc = ta
-                        ta = tb
-                        tb = tc
-                    tb = tb * _WIDEN
-                    if ta > t0:
-                        t0 = ta
-                    if tb < t1:
-                        t1 = tb
+                inside, t0, t1 = _clip_slab(oa, da, inv, lo[a], hi[a], t0, t1, False)
+                ok &= inside
             if not ok or not (t0 <= t1):
                 t0 = _PINF
                 t1 = _NINF
@@ -486,15 +458,7 @@ def _trace_packet(lane, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, L,
         start = np.int32(nodes[2 * node])
         for j in range(start, start + nn):
             p = np.float32(lprim[j])
-            p0x = ltri[j, 0]
-            p0y = ltri[j, 1]
-            p0z = ltri[j, 2]
-            e1x = ltri[j, 3]
-            e1y = ltri[j, 4]
-            e1z = ltri[j, 5]
-            e2x = ltri[j, 6]
-            e2y = ltri[j, 7]
-            e2z = ltri[j, 8]
+            p0x, p0y, p0z, e1x, e1y, e1z, e2x, e2y, e2z = load_triangle(ltri, j)
             for k in range(PACKET):
                 ox = L[_OX * PACKET + k]
                 oy = L[_OY * PACKET + k]
@@ -588,107 +552,97 @@ def _trace_into(r, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, st_node
         out_tris[r] = ct
 
 
-@nb.njit(parallel=True, error_model="numpy", cache=True)
-def _intersect_kernel(o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, stack_size, nt,
-                      out_t, out_prim, out_u, out_v, out_nodes, out_tris, packets, width):
-    """Closest hit for every ray. ``out_nodes``/``out_tris`` are (N,) int32 or None;
-    ``packets``: trace packets of PACKET rays with ``_trace_packet`` first, and where a packet's
-    lanes disagree, its rays one by one; ``width`` (packets only): the rays' image width
-    (``RayBatch.width``; 0 = unknown), packets are then TILE×TILE tiles of the image."""
-    n = o.shape[0]
-    if packets:
-        height = n // width if width else 0
-        tiles_x = (width + TILE - 1) // TILE
-        n_packets = tiles_x * ((height + TILE - 1) // TILE) if width else (n + PACKET - 1) // PACKET
-        per_chunk = CHUNK // PACKET
-        n_chunks = (n_packets + per_chunk - 1) // per_chunk
-    else:
-        n_chunks = (n + CHUNK - 1) // CHUNK
-    per = (n_chunks + nt - 1) // nt
-    for i in nb.prange(per * nt):
-        c = (i % per) * nt + i // per  # deal chunks round-robin: thread k gets k, k+nt, ...
-        if c >= n_chunks:
-            continue
-        st_node = np.empty(stack_size, np.int32)
-        st_t0 = np.empty(stack_size, np.float32)
-        st_t1 = np.empty(stack_size, np.float32)
+@nb.njit(inline="always", error_model="numpy", cache=True)
+def _deal(n_items, size, nt):
+    """Rounds of the kernels' ``prange(rounds * nt)``: the items (rays, or packets) form chunks
+    of ``size``, dealt round-robin to ``nt`` threads (numba's prange gives each thread one
+    contiguous block, and image rows differ widely in cost)."""
+    n_chunks = (n_items + size - 1) // size
+    return (n_chunks + nt - 1) // nt
+
+
+@nb.njit(inline="always", error_model="numpy", cache=True)
+def _chunk(i, rounds, nt, n_items, size):
+    """Items [first, end) of prange step ``i``: thread k gets chunks k, k + nt, ... (empty past
+    the last chunk)."""
+    c = (i % rounds) * nt + i // rounds
+    return min(n_items, c * size), min(n_items, (c + 1) * size)
+
+
+@nb.njit(inline="always", error_model="numpy", cache=True)
+def _stacks(stack_size):
+    """One traversal stack (node, t0, t1) per chunk."""
+    return (np.empty(stack_size, np.int32), np.empty(stack_size, np.float32),
+            np.empty(stack_size, np.float32))
+
+
+# Each traversal is one kernel source, built once per mode by a factory with ``robust`` as a
+# closure constant (see renderers/naive.py for why not ``numba.literally`` or a function
+# argument): the fast kernel holds no robust code, and both stay in numba's on-disk cache.
+def _closest_hit_kernel(robust: bool):
+    @nb.njit(parallel=True, error_model="numpy", cache=True)
+    def closest_hit(o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, stack_size, nt,
+                    out_t, out_prim, out_u, out_v, out_nodes, out_tris, packets, width):
+        """Closest hit for every ray. ``out_nodes``/``out_tris`` are (N,) int32 or None;
+        ``packets`` (fast mode only): trace packets of PACKET rays with ``_trace_packet`` first,
+        and where a packet's lanes disagree, its rays one by one; ``width`` (packets only): the
+        rays' image width (``RayBatch.width``; 0 = unknown), packets are then TILE×TILE tiles."""
+        n = o.shape[0]
+        packets = packets and not robust
         if packets:
-            L = np.empty(_LANE_ROWS * PACKET, np.float32)
-            RA = np.empty((3, 2 * PACKET), np.float32)
-            SF = np.empty((stack_size, 3 * PACKET), np.float32)
-            lane = np.empty(PACKET, np.int64)
-            for q in range(c * per_chunk, min(n_packets, (c + 1) * per_chunk)):
-                _packet_lanes(q, n, width, tiles_x, height, lane)
-                if _trace_packet(lane, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi,
-                                 L, RA, st_node, SF, out_t, out_prim, out_u, out_v):
-                    continue
-                for k in range(PACKET):
-                    if lane[k] >= 0:
-                        _trace_into(lane[k], o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi,
-                                    st_node, st_t0, st_t1, out_t, out_prim, out_u, out_v,
-                                    out_nodes, out_tris, False)
-            continue
-        for r in range(c * CHUNK, min(n, (c + 1) * CHUNK)):
-            _trace_into(r, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, st_node, st_t0, st_t1,
-                        out_t, out_prim, out_u, out_v, out_nodes, out_tris, False)
+            height = n // width if width else 0
+            tiles_x = (width + TILE - 1) // TILE
+            n_items = tiles_x * ((height + TILE - 1) // TILE) if width else (n + PACKET - 1) // PACKET
+            size = CHUNK // PACKET
+        else:
+            n_items = n
+            size = CHUNK
+        rounds = _deal(n_items, size, nt)
+        for i in nb.prange(rounds * nt):
+            first, end = _chunk(i, rounds, nt, n_items, size)
+            st_node, st_t0, st_t1 = _stacks(stack_size)
+            if packets:
+                L = np.empty(_LANE_ROWS * PACKET, np.float32)
+                RA = np.empty((3, 2 * PACKET), np.float32)
+                SF = np.empty((stack_size, 3 * PACKET), np.float32)
+                lane = np.empty(PACKET, np.int64)
+                for q in range(first, end):
+                    _packet_lanes(q, n, width, tiles_x, height, lane)
+                    if _trace_packet(lane, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi,
+                                     L, RA, st_node, SF, out_t, out_prim, out_u, out_v):
+                        continue
+                    for k in range(PACKET):
+                        if lane[k] >= 0:
+                            _trace_into(lane[k], o, d, tmin, tmax, nodes, splits, ltri, lprim, lo,
+                                        hi, st_node, st_t0, st_t1, out_t, out_prim, out_u, out_v,
+                                        out_nodes, out_tris, robust)
+                continue
+            for r in range(first, end):
+                _trace_into(r, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, st_node, st_t0,
+                            st_t1, out_t, out_prim, out_u, out_v, out_nodes, out_tris, robust)
+
+    return closest_hit
 
 
-@nb.njit(parallel=True, error_model="numpy", cache=True)
-def _occluded_kernel(o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, stack_size, nt, out):
-    n = o.shape[0]
-    n_chunks = (n + CHUNK - 1) // CHUNK
-    per = (n_chunks + nt - 1) // nt
-    for i in nb.prange(per * nt):
-        c = (i % per) * nt + i // per
-        if c >= n_chunks:
-            continue
-        st_node = np.empty(stack_size, np.int32)
-        st_t0 = np.empty(stack_size, np.float32)
-        st_t1 = np.empty(stack_size, np.float32)
-        for r in range(c * CHUNK, min(n, (c + 1) * CHUNK)):
-            p, t, u, v, cn, ct = _trace(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2],
-                                         tmin[r], tmax[r], nodes, splits, ltri, lprim, lo, hi,
-                                         st_node, st_t0, st_t1, True, False, False)
-            out[r] = p >= 0
+def _any_hit_kernel(robust: bool):
+    @nb.njit(parallel=True, error_model="numpy", cache=True)
+    def any_hit(o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, stack_size, nt, out):
+        """``out[r]``: ray r hits something in [tmin, tmax] (``_trace`` exits at the first hit)."""
+        n = o.shape[0]
+        rounds = _deal(n, CHUNK, nt)
+        for i in nb.prange(rounds * nt):
+            first, end = _chunk(i, rounds, nt, n, CHUNK)
+            st_node, st_t0, st_t1 = _stacks(stack_size)
+            for r in range(first, end):
+                p, t, u, v, cn, ct = _trace(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2],
+                                             tmin[r], tmax[r], nodes, splits, ltri, lprim, lo, hi,
+                                             st_node, st_t0, st_t1, True, False, robust)
+                out[r] = p >= 0
+
+    return any_hit
 
 
-@nb.njit(parallel=True, error_model="numpy", cache=True)
-def _intersect_kernel_wt(o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, stack_size, nt,
-                      out_t, out_prim, out_u, out_v, out_nodes, out_tris):
-    """``_intersect_kernel`` in robust mode (watertight test, widened intervals); ``ltri`` raw vertices."""
-    n = o.shape[0]
-    n_chunks = (n + CHUNK - 1) // CHUNK
-    per = (n_chunks + nt - 1) // nt
-    for i in nb.prange(per * nt):
-        c = (i % per) * nt + i // per  # deal chunks round-robin: thread k gets k, k+nt, ...
-        if c >= n_chunks:
-            continue
-        st_node = np.empty(stack_size, np.int32)
-        st_t0 = np.empty(stack_size, np.float32)
-        st_t1 = np.empty(stack_size, np.float32)
-        for r in range(c * CHUNK, min(n, (c + 1) * CHUNK)):
-            _trace_into(r, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, st_node, st_t0, st_t1,
-                        out_t, out_prim, out_u, out_v, out_nodes, out_tris, True)
-
-
-@nb.njit(parallel=True, error_model="numpy", cache=True)
-def _occluded_kernel_wt(o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, stack_size, nt, out):
-    """``_occluded_kernel`` in robust mode."""
-    n = o.shape[0]
-    n_chunks = (n + CHUNK - 1) // CHUNK
-    per = (n_chunks + nt - 1) // nt
-    for i in nb.prange(per * nt):
-        c = (i % per) * nt + i // per
-        if c >= n_chunks:
-            continue
-        st_node = np.empty(stack_size, np.int32)
-        st_t0 = np.empty(stack_size, np.float32)
-        st_t1 = np.empty(stack_size, np.float32)
-        for r in range(c * CHUNK, min(n, (c + 1) * CHUNK)):
-            p, t, u, v, cn, ct = _trace(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2],
-                                         tmin[r], tmax[r], nodes, splits, ltri, lprim, lo, hi,
-                                         st_node, st_t0, st_t1, True, False, True)
-            out[r] = p >= 0
+_KERNELS = {robust: (_closest_hit_kernel(robust), _any_hit_kernel(robust)) for robust in (False, True)}
 
 
 class KdCpu(RobustMode, Renderer):
@@ -706,8 +660,9 @@ class KdCpu(RobustMode, Renderer):
                              minimum=0.0, maximum=1.0),
         "robust": Param(bool, False, "watertight triangle test and conservatively widened slab / "
                                      "split intervals: no leaks through shared edges, slower"),
-        "packets": Param(bool, True, f"intersect: trace {PACKET} consecutive rays together "
-                                     "(same hits bit for bit; not with robust or counters)"),
+        "packets": Param(bool, True, f"intersect: trace {PACKET} rays together, {TILE}x{TILE} pixel "
+                                     "tiles of camera rays (same hits bit for bit; not with robust "
+                                     "or counters)"),
     }
 
     def __init__(self, **params):
@@ -762,21 +717,17 @@ class KdCpu(RobustMode, Renderer):
         cn = np.empty(n, np.int32) if counters else None
         ct = np.empty(n, np.int32) if counters else None
         if n:
-            if self.params["robust"]:
-                _intersect_kernel_wt(rays.origins, rays.directions, rays.tmin, rays.tmax,
-                                     *self._args(), t, prim, u, v, cn, ct)
-            else:
-                # packets keep the best prim id as a float32 (exact below 2**24, see L)
-                packets = (self.params["packets"] and not counters
-                           and self._n_triangles < MAX_PACKET_PRIMS)
-                _intersect_kernel(rays.origins, rays.directions, rays.tmin, rays.tmax, *self._args(),
-                                  t, prim, u, v, cn, ct, packets, int(rays.width))
+            # packets keep the best prim id as a float32 (exact below 2**24, see L)
+            packets = self.params["packets"] and not counters and self._n_triangles < MAX_PACKET_PRIMS
+            _KERNELS[self.params["robust"]][0](rays.origins, rays.directions, rays.tmin, rays.tmax,
+                                               *self._args(), t, prim, u, v, cn, ct, packets,
+                                               int(rays.width))
         return Hits(t, prim, u, v, cn, ct)
 
     def occluded(self, rays: RayBatch) -> np.ndarray:
         n = len(rays)
         out = np.empty(n, np.bool_)
         if n:
-            kernel = _occluded_kernel_wt if self.params["robust"] else _occluded_kernel
-            kernel(rays.origins, rays.directions, rays.tmin, rays.tmax, *self._args(), out)
+            _KERNELS[self.params["robust"]][1](rays.origins, rays.directions, rays.tmin, rays.tmax,
+                                               *self._args(), out)
         return out

@@ -5,18 +5,18 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from harness.contract import RayBatch
 from renderers import _watertight as wt
+from renderers.naive import Naive
 from scenes import hardcases as hc
 
 
 def _run(case):
-    o, d, lo, hi = case.rays
-    tri = wt.pack_vertices(case.scene.vertices, case.scene.faces)
-    n = len(o)
-    t, p = np.empty(n, np.float32), np.empty(n, np.int32)
-    u, v = np.empty(n, np.float32), np.empty(n, np.float32)
-    wt.brute_intersect_watertight(o, d, lo, hi, tri, t, p, u, v)
-    return t, p, u, v
+    """Every ray against every triangle with the watertight test: naive's robust mode."""
+    renderer = Naive(robust=True)
+    renderer.build(case.scene)
+    hits = renderer.intersect(RayBatch(*case.rays))
+    return hits.t, hits.prim, hits.u, hits.v
 
 
 @pytest.mark.parametrize("name", ["edges_cube", "edges_sphere", "needle_fan", "axis_aligned", "flat",

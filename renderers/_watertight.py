@@ -2,8 +2,8 @@
 
 A drop-in alternative to ``renderers._numba_tri.moller_trumbore`` for renderers that want to stop
 leaking through shared edges and vertices (hard cases ``edges_cube``, ``edges_sphere``,
-``needle_fan``: float32 Möller–Trumbore misses 3-18 % of rays aimed at them from inside closed
-meshes). Not a plugin: ``naive`` / ``kd-cpu`` may call it behind a parameter.
+``needle_fan``, where float32 Möller–Trumbore lets rays from inside closed meshes escape). Not a
+plugin: ``naive`` and ``kd-cpu`` call it in their ``robust`` mode.
 
 Inputs differ from ``moller_trumbore`` in one way: triangles are **raw vertices**, rows
 ``[p0, p1, p2]`` of ``pack_vertices(vertices, faces) -> (m, 9) float32``, because watertightness
@@ -35,13 +35,13 @@ Functions
 ---------
 pack_vertices(vertices, faces) -> (m, 9) float32 rows [p0, p1, p2]
 ray_setup(dx, dy, dz) -> (ok, kx, ky, kz, sx, sy, sz): once per ray
+ray_prepare(dx, dy, dz, robust) -> the same tuple: ``ray_setup`` when ``robust`` (a compile-time
+    constant), else (True, 0, 1, 2, dx, dy, dz), so one kernel serves both triangle tests
 watertight_pre(ox, oy, oz, kx, ky, kz, sx, sy, sz, tmin, tmax, tri, i) -> (hit, t, u, v)
 watertight(ox, oy, oz, dx, dy, dz, tmin, tmax, tri, i) -> (hit, t, u, v): same call shape as
     ``moller_trumbore`` (does the setup per call; hoist ``ray_setup`` out of triangle loops)
 All float arguments float32; (hit, t, u, v) = (bool, float32, float32, float32) with
 u, v the barycentric weights of p1, p2 (the contract's convention); a hit needs tmin <= t <= tmax.
-
-``python -m renderers._watertight`` runs a micro-benchmark against ``moller_trumbore``.
 """
 from __future__ import annotations
 
@@ -146,46 +146,3 @@ def ray_prepare(dx, dy, dz, robust):
     if robust:
         return ray_setup(dx, dy, dz)
     return True, 0, 1, 2, dx, dy, dz
-
-
-def _benchmark() -> None:  # pragma: no cover - a developer tool, run by hand
-    """``naive`` in its two modes on ``edges_sphere``: what the watertight test costs against
-    ``moller_trumbore`` when both run the same brute-force loop."""
-    import time
-
-    from harness.contract import RayBatch
-    from renderers.naive import Naive
-    from scenes.hardcases import get_case
-
-    case = get_case("edges_sphere")
-    rays = RayBatch(*case.rays)
-    runs = {}
-    for label, robust in (("moller_trumbore (packed edges)", False), ("watertight, setup per ray", True)):
-        renderer = Naive(robust=robust)
-        renderer.build(case.scene)
-        runs[label] = lambda renderer=renderer: renderer.intersect(rays)
-    tests = len(rays) * case.scene.n_triangles
-    rounds = 15
-    print(f"{len(rays)} rays x {case.scene.n_triangles} triangles = {tests / 1e6:.1f} M ray/triangle "
-          f"tests, {nb.get_num_threads()} threads, best of {rounds} interleaved rounds")
-    for fn in runs.values():
-        fn()  # compile
-    # Interleaved rounds, best of each: on a shared machine load comes and goes, and a
-    # back-to-back series would hand one variant all the quiet seconds.
-    best = {name: np.inf for name in runs}
-    for _ in range(rounds):
-        for name, fn in runs.items():
-            best[name] = min(best[name], _timed(fn, time))
-    base = best[next(iter(runs))]
-    for name, b in best.items():
-        print(f"  {name:32s} {b * 1e3:8.2f} ms  {tests / b / 1e6:8.1f} M tests/s  x{b / base:.2f}")
-
-
-def _timed(fn, time) -> float:
-    t0 = time.perf_counter()
-    fn()
-    return time.perf_counter() - t0
-
-
-if __name__ == "__main__":  # pragma: no cover
-    _benchmark()

@@ -29,16 +29,14 @@ Choices and reasons
 - Median: the paper's spatial median of the node box's longest axis, stopping only at
   ``max_depth`` (or ``leaf_size``, or a zero-extent box), so leaves may be big and empty — that is
   the behaviour the paper's Table 1 depth sweep measures.
-- Defaults: ``traversal_cost = 1``, ``intersection_cost = 2``, ``empty_bonus = 0.5``. Measured
-  on the dragon (202k triangles, 512² primary rays; ``benchmarks/bench_kd.py throughput
-  --kd-params '{"empty_bonus": 0.3}'`` and the like):
-  with the pbrt depth limit the tree is depth-limited, so ``intersection_cost`` 1…10 changes
-  neither the tree (±7 % nodes) nor the throughput (within noise). ``empty_bonus`` 0.5 (pbrt's)
-  spends many levels on empty-space cuts; 0.2–0.3 cut triangle tests per ray from 5.8 to 1.5
-  but grow the tree from 21 to 55–63 bytes per triangle (target: ≤ 40) for only 10–20 % more
-  rays/s, so 0.5 stays. pbrt-v3's 1:80 and pbrt-v4's 1:5 ratios assume a costlier triangle
-  test relative to a node step than our packed float32 Möller–Trumbore; Mitsuba's 15:20 with
-  bonus 0.9 assumes SIMD leaf tests.
+- Defaults: ``traversal_cost = 1``, ``intersection_cost = 2``, ``empty_bonus = 0.5``, chosen on
+  the dragon's primary rays (``benchmarks/bench_kd.py throughput --kd-params ...``). With the
+  pbrt depth limit the tree is depth-limited, so ``intersection_cost`` from 1 to 10 changes
+  neither the tree nor the throughput beyond noise. A lower ``empty_bonus`` (0.2–0.3) cuts
+  triangle tests per ray sharply but grows the tree well past the target of 40 bytes per
+  triangle for a small gain in rays/s, so pbrt's 0.5 stays. pbrt-v3's 1:80 and pbrt-v4's 1:5
+  ratios assume a costlier triangle test relative to a node step than our packed float32
+  Möller–Trumbore; Mitsuba's 15:20 with bonus 0.9 assumes SIMD leaf tests.
 - ``max_depth`` None: round(8 + 1.3 log2 N) for SAH (pbrt, Mitsuba); 8 for median (the paper's
   measured optimum, see Table 1).
 - Leaves list their triangle ids in ascending order (deterministic output for equal inputs).
@@ -49,11 +47,8 @@ Choices and reasons
   children's events are written in place and scratch is reused. Passes over events do not
   branch on the event type or the triangle's side (random, so mispredicted), and the small
   per-node sorts are insertion sorts (numpy's sort has a fixed cost per call that dominated).
-  Measured (300k-triangle blob, serial ``_build`` CPU s, best of 4, alternating in one
-  process on this 2-core machine): previous builder 2.98, without per-node allocation 2.41,
-  with the rest 1.88 (1.6x); allocations were not the main cost. Whole build of the 1M blob
-  (``benchmarks/bench_kd.py build``, best of 3, alternating): wall 3.12 -> 2.38 s, CPU 5.25
-  -> 4.03 s; the same tree, bit for bit.
+  Removing the per-node allocation alone gained less than the branch-free passes and the
+  insertion sorts; the tree is the same, bit for bit.
 - Subtrees are built as a tree of tasks on all cores, biggest first (see ``_build_parallel``):
   each task stops at nodes of half its size, down to about 4 tasks per thread, so the serial
   part is only the first real split (and the empty-space cuts above it).

@@ -97,7 +97,7 @@ def mt_candidate(ox, oy, oz, dx, dy, dz, p0x, p0y, p0z, e1x, e1y, e1z, e2x, e2y,
 def moller_trumbore_select(ox, oy, oz, dx, dy, dz, tmin, tmax, tri, i):
     """``moller_trumbore`` with one branch instead of four: every quantity is computed and the
     rejection tests are combined with ``&``, so that a leaf's short loop of tests does not
-    mispredict on each early exit (measured on the dragon in kd-cpu: 5 % fewer seconds per ray).
+    mispredict on each early exit (kd-cpu on the dragon spends less time per ray with it).
 
     Same arguments and results, bit for bit: a hit computes t, u, v with the same operations in
     the same order, and a miss returns (False, inf, 0, 0). ``det == 0`` divides by 1 instead (the

@@ -1,38 +1,38 @@
 """``embree``: Intel Embree 4 through ``embreex``, the production CPU reference.
 
-Parameters
-----------
-threads : int, default 0
-    Worker threads tracing ray chunks; 0 = ``os.cpu_count()``. embreex calls ``rtcIntersect1`` /
-    ``rtcOccluded1`` once per ray in a serial loop, but releases the GIL while it does, so a
-    thread pool over ray chunks gives a fair all-core Embree figure. ``threads=1`` traces in the
-    calling thread and gives the single-thread figure.
-robust : bool, default True
-    Build the scene with ``RTC_SCENE_FLAG_ROBUST`` (embreex 4's own default). Robust mode avoids
-    optimisations that lose accuracy, but Embree's maintainers say rays through exact shared
-    vertices can still miss, so ``Capabilities.robust_watertight`` stays False: the conformance
-    suite and the benchmark measure the edge/vertex miss rate instead of assuming zero.
-    ``BuildInfo.extra["robust"]`` records the mode used. Measured with
-    ``benchmarks/bench_references.py``: robust mode lets none of 12 386 rays from inside closed
-    meshes aimed at shared edges and vertices (hard cases edges_cube, edges_sphere, needle_fan)
-    escape; robust=False lets 10 %, 5.6 % and 16 % of them through. On rays from the camera
-    exactly at the dragon's vertices, 0.15 % miss where the oracle hits (silhouette grazes).
+The scene goes into one Embree BVH in ``build``; ``intersect`` and ``occluded`` hand ray chunks to
+a thread pool whose workers call embreex's one-ray queries (``rtcIntersect1`` / ``rtcOccluded1``),
+and the answers are mapped onto the contract (tmin, miss values, barycentrics).
 
 Choices and reasons
-- tmin is emulated: embreex fixes ``tnear = 0``. A ray with tmin > 0 is traced from
+- **A thread pool over ray chunks**: embreex loops over rays serially but releases the GIL while
+  it does, so threads give a fair all-core Embree figure; ``threads=1`` traces in the calling
+  thread for the single-thread one.
+- **Robust by default** (``RTC_SCENE_FLAG_ROBUST``, embreex 4's own default): it avoids
+  optimisations that lose accuracy, and ``benchmarks/bench_references.py`` finds it lets no ray
+  escape on the edge and vertex hard cases where ``robust=False`` leaks. Embree's maintainers say
+  rays through exact shared vertices can still miss, so ``Capabilities.robust_watertight`` stays
+  False and the suite measures the miss rate instead of assuming zero.
+- **tmin is emulated**: embreex fixes ``tnear = 0``. A ray with tmin > 0 is traced from
   ``o + tmin * d`` (computed in float64, rounded to float32) with ``tfar = tmax - tmin``, and
-  ``tmin`` is added back to the returned t; the result is clamped into [tmin, tmax] so rounding of
-  the shifted origin cannot report a t outside the ray's interval. The rounding of the shifted
-  origin means hits within about one float32 ULP of tmin may be kept or lost, hence
-  ``exact_tmin=False``. Rays with tmin == 0 are traced unchanged.
-- Embree's (u, v) are the barycentric weights of vertices 1 and 2, which is already the contract's
-  convention (point = (1-u-v) p0 + u p1 + v p2): no remapping.
+  ``tmin`` is added back to the returned t, clamped into [tmin, tmax] so the rounded origin cannot
+  report a t outside the ray's interval. Hits within about one float32 ULP of tmin may be kept or
+  lost, hence ``exact_tmin=False``. Rays with tmin == 0 are traced unchanged.
+- Embree's (u, v) are the barycentric weights of vertices 1 and 2, the contract's convention
+  (point = (1-u-v) p0 + u p1 + v p2): no remapping.
 - embreex overwrites the ``dists`` array it is given with the hit distances, so every call gets a
   fresh tfar array: the caller's rays are never mutated.
 - Rays that cannot hit anything (NaN/inf components, empty interval tmin > tmax) never reach
   Embree; they are misses. Outputs are sanitised so a miss is exactly t=inf, prim=-1, u=v=0.
 - embreex does not report the BVH's size, so ``accel_bytes`` is None (unknown) and
   ``extra["accel_bytes_known"]`` is False; no counters (``counters=False``).
+
+Parameters
+----------
+threads : int, default 0
+    Worker threads tracing ray chunks; 0 = ``os.cpu_count()``, 1 = the calling thread only.
+robust : bool, default True
+    Build the scene with ``RTC_SCENE_FLAG_ROBUST``; ``BuildInfo.extra["robust"]`` records the mode.
 """
 from __future__ import annotations
 

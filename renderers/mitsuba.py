@@ -1,5 +1,41 @@
 """``mitsuba``: Mitsuba 3 (Dr.Jit) scene ray queries, the second production reference.
 
+The mesh is loaded into a Mitsuba scene in ``build``; ``intersect`` and ``occluded`` pass the
+whole ray batch as Dr.Jit arrays to ``ray_intersect_preliminary`` / ``ray_test``, on the CPU
+(Dr.Jit's LLVM backend over Mitsuba's bundled Embree 3) or on the GPU (OptiX), and map the
+answers onto the contract.
+
+Choices and reasons
+- **No files**: the mesh is one ``mi.Mesh(name, vertex_count, face_count)`` filled through
+  ``mi.traverse`` from the scene's arrays, inside ``mi.load_dict({"type": "scene", ...})``.
+- **Whole arrays in and out**: one contiguous ``mi.Float`` per (N, 3) array, de-interleaved on the
+  device with ``dr.unravel``; results come out with ``.numpy()`` and are masked with whole-array
+  selects, so nothing is converted per element. On a GPU the host-side numpy preparation and
+  the transfers, not the trace, dominate ``intersect``, so its rays/s is an end-to-end figure,
+  like every renderer's in the harness.
+- **tmin is emulated** as in ``embree``: Mitsuba 3 rays have ``maxt`` but no ``mint``, so a ray is
+  traced from ``o + tmin * d`` rounded to float32 with ``maxt = tmax - tmin``, tmin is added back
+  and the result clamped into [tmin, tmax]; hence ``exact_tmin=False``. An infinite tmax becomes
+  the largest float32.
+- **Evaluation is forced** (``dr.eval`` + ``dr.sync_thread``) before ``intersect`` / ``occluded``
+  return, so the harness times the trace, not a lazy graph.
+- **JIT compilation in build**: ``build`` traces a warm-up batch (intersect and occlusion, three
+  times) and reports that time as ``BuildInfo.compile_s``. Dr.Jit passes array sizes as launch
+  parameters, so kernels do not depend on the batch size, but ``dr.kernel_history()`` shows the
+  same query's IR in a few equivalent variants between calls; each compiles once, the warm-up
+  rounds catch most of them, and a remaining first-call compile lands in the first timing
+  repeat, which the harness's median over repeats discards.
+- **Kernel cache** in ``$RAYBENCH_CACHE/drjit`` (default ``~/.cache/raybench/drjit``) through
+  ``DRJIT_CACHE_DIR``, set before drjit is imported, so Dr.Jit never writes into an unexpected
+  folder of the user's home; a warm disk cache makes ``compile_s`` small on later runs.
+- **libLLVM** is found by ``renderers._llvm`` (>= 18 only) and passed in ``DRJIT_LIBLLVM_PATH``
+  before drjit is imported; the system's LLVM 15 aborts the process ("Cannot select fminimum").
+- Mitsuba's (u, v) = ``prim_uv`` are the barycentrics of vertices 1 and 2, the contract's
+  convention. ``accel_bytes`` is not exposed by Mitsuba: None (unknown),
+  ``extra["accel_bytes_known"]=False``.
+- ``Capabilities.device`` is "cpu" (a class attribute, while the variant is chosen per instance);
+  the device actually used is in ``extra["device"]``.
+
 Parameters
 ----------
 variant : str, default "auto"
@@ -9,42 +45,9 @@ variant : str, default "auto"
     ``BuildInfo.extra["variant"]``.
 robust : bool, default False
     The scene's ``embree_use_robust_intersections`` (Mitsuba's own default is False). Only the
-    llvm variant uses Embree; OptiX ignores it (recorded in ``extra``). Measured with
-    ``benchmarks/bench_references.py`` on rays from inside closed meshes aimed exactly at shared
-    edges/vertices: llvm with robust=False lets 10 %, 5.6 % and 16 % escape (edges_cube,
-    edges_sphere, needle_fan), with robust=True none; cuda_ad_rgb (OptiX, H100) none.
-
-Choices and reasons
-- The mesh is one ``mi.Mesh(name, vertex_count, face_count)`` filled through ``mi.traverse``
-  from the scene's arrays (no files), inside ``mi.load_dict({"type": "scene", ...})``.
-- Rays go in as whole arrays (one contiguous ``mi.Float`` per (N, 3) array, de-interleaved on
-  the device with ``dr.unravel``), results come out with ``.numpy()`` and are masked with
-  whole-array selects; nothing is converted per element. On an H100 the OptiX trace of 4.2M
-  primary rays of the dragon takes 1.4 ms; the host-side numpy preparation (validity, tmin)
-  and the transfers dominate ``intersect`` (about 160 ms), so the Mrays/s figure is a
-  numpy-bound end-to-end number, like every renderer's in the harness.
-- Mitsuba 3 rays have ``maxt`` but no ``mint``: tmin is emulated as in ``embree`` (trace from
-  ``o + tmin * d`` rounded to float32 with ``maxt = tmax - tmin``, add tmin back, clamp into
-  [tmin, tmax]); hence ``exact_tmin=False``. An infinite tmax becomes the largest float32.
-- ``intersect``/``occluded`` force evaluation (``dr.eval`` + ``dr.sync_thread``) before
-  returning, so the harness times the trace, not a lazy graph.
-- JIT compilation: ``build`` traces a warm-up batch (intersect and occlusion, three times) and
-  reports that time as ``BuildInfo.compile_s``. Dr.Jit passes array sizes to its kernels as
-  launch parameters, so kernels do not depend on the batch size, but measured with
-  ``dr.kernel_history()`` the same query's IR comes out in a few equivalent variants between
-  calls (hashes cycle among about three per query, 10-70 ms of LLVM codegen each the first
-  time). Each variant compiles once and is then reused from memory or disk; the three warm-up
-  rounds catch most of them, and a remaining first-call compile lands in the first timing
-  repeat, which the harness's median over repeats discards. Kernels are cached on disk in
-  ``$RAYBENCH_CACHE/drjit`` (default ``~/.cache/raybench/drjit``) through ``DRJIT_CACHE_DIR``,
-  set before drjit is imported, so Dr.Jit never writes into an unexpected folder of the user's
-  home; a warm disk cache makes ``compile_s`` small on later runs.
-- libLLVM: found by ``renderers._llvm`` (>= 18 only) and passed in ``DRJIT_LIBLLVM_PATH`` before
-  drjit is imported; the system's LLVM 15 would abort the process ("Cannot select fminimum").
-- Mitsuba's (u, v) = ``prim_uv`` are the barycentrics of vertices 1 and 2, the contract's
-  convention. ``accel_bytes`` is not exposed by Mitsuba: None (unknown), ``extra["accel_bytes_known"]=False``.
-- ``Capabilities.device`` is "cpu" (a class attribute, while the variant is chosen per instance);
-  the device actually used is in ``extra["device"]``.
+    llvm variant uses Embree; OptiX ignores it (recorded in ``extra``). On the edge and vertex
+    hard cases (``benchmarks/bench_references.py``) llvm with robust=False lets rays escape,
+    with robust=True none do.
 """
 from __future__ import annotations
 

@@ -5,28 +5,32 @@ Every ray tests every triangle (float32 Möller–Trumbore, the same NaN-safe re
 the KD-tree buys on the same device. Kernels: ``renderers/opencl.cl`` (``intersect_brute``,
 ``occluded_brute``), built once per device and cached for the process (``renderers/_opencl.py``).
 
-Choices and reasons:
-- Triangles are uploaded once in ``build`` as three float4 per triangle [p0, e1, e2]: aligned
+Choices and reasons
+- **Triangles uploaded once** in ``build`` as three float4 per triangle [p0, e1, e2]: aligned
   16-byte loads, no per-test subtraction.
-- Closest-hit ties in t keep the lowest triangle index; the any-hit kernel stops at the first hit.
-- Counters (``Hits.tris`` = triangles tested; ``Hits.nodes`` is None: there are no nodes, as
-  in ``naive``) come from a second program
-  compiled with ``-D COUNTERS``, only when ``intersect(rays, counters=True)`` asks for them.
-- Timing: ``BuildInfo.extra["upload_s"]`` is the triangle upload; ``BuildInfo.compile_s`` the
-  kernel compile (0 when the program came from the cache); ``self.last_timing`` holds the last
-  call's ray upload, kernel (profiling event) and download seconds.
-
-- ``robust=True`` compiles the kernels with ``-D ROBUST``: the watertight test of Woop, Benthin
+- **Ties**: closest-hit ties in t keep the lowest triangle index; the any-hit kernel stops at the
+  first hit.
+- **Counters** (``Hits.tris`` = triangles tested; ``Hits.nodes`` is None: there are no nodes, as
+  in ``naive``) come from a second program compiled with ``-D COUNTERS``, used only when
+  ``intersect(rays, counters=True)`` asks, so the timed program counts nothing.
+- **Robust mode** compiles the kernels with ``-D ROBUST``: the watertight test of Woop, Benthin
   & Wald (the same operations as ``renderers/_watertight.py``, its shear set up once per ray) on
   raw vertices [p0, p1, p2]; ``capabilities_for`` then declares ``robust_watertight``. The
   float64 fallback for an edge function that rounds to 0 needs ``cl_khr_fp64``; without it a
   0 counts as inside (a double hit on an edge, never a leak).
+- **Timing**: ``BuildInfo.extra["upload_s"]`` is the triangle upload; ``BuildInfo.compile_s`` the
+  kernel compile (0 when the program came from the cache); ``self.last_timing`` holds the last
+  call's ray upload, kernel (profiling event) and download seconds.
 
-Parameters:
-    robust : bool, default False — watertight triangle test (no leaks through shared edges), slower.
-    device : str, default "auto" — "auto" (first GPU, else the CPU through PoCL), "gpu", "cpu",
-        or a case-insensitive substring of the device or platform name.
-    work_group_size : int, default 0 — 0 = 64 on GPUs and the driver's choice on CPUs.
+Parameters
+----------
+robust : bool, default False
+    Watertight triangle test (no leaks through shared edges), slower.
+device : str, default "auto"
+    "auto" (first GPU, else the CPU through PoCL), "gpu", "cpu", or a case-insensitive substring
+    of the device or platform name.
+work_group_size : int, default 0
+    0 = 64 on GPUs and the driver's choice on CPUs.
 """
 from __future__ import annotations
 

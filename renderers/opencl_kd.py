@@ -3,10 +3,11 @@
 The tree is the one ``kd-cpu`` uses: ``renderers._kdtree.build_kdtree`` builds it on the host
 (same parameters as ``kd-cpu``) and its flat arrays are uploaded as they are; there is no
 second builder. Kernels: ``renderers/opencl_kd.cl`` (``intersect_kd``, ``occluded_kd``) on top
-of the triangle test in ``renderers/opencl.cl``.
+of the triangle test in ``renderers/opencl.cl``, one work-item per ray on GPUs and 16-ray packets
+per work-item on CPUs.
 
-Choices and reasons:
-- Iterative traversal, near child first, the interval clipped at each split plane, with a
+Choices and reasons
+- **Iterative traversal**, near child first, the interval clipped at each split plane, with a
   fixed-size stack in private memory whose size is a compile-time define, ``STACK_SIZE =
   tree.max_depth + 1`` (one pending far child per level, plus one spare). One program per stack
   size, cached. A tree deeper than ``MAX_STACK - 1`` is a UserError in ``build``, before any
@@ -14,17 +15,17 @@ Choices and reasons:
   so a wrong depth can never overflow silently. The cap bounds the per-ray stack (12 bytes an
   entry: node, t_enter, t_exit) to 768 bytes of private memory, which on a GPU lives in
   L1-cached local memory and costs occupancy as it grows.
-- Closest hit: after a leaf, stop only if the closest hit so far lies strictly before the
+- **Closest hit**: after a leaf, stop only if the closest hit so far lies strictly before the
   leaf's far end (every pending node starts there or later), and skip popped nodes that start
-  beyond it; this keeps the result the true closest hit (the paper's Algorithm 1 stops at the
-  first leaf with a hit, which can be a farther triangle that straddles into a nearer leaf).
-  Equal t keeps the lowest triangle id, like the oracle and kd-cpu. Any hit (``occluded``):
-  stops at the first hit in [tmin, tmax].
-- Split-plane ties follow pbrt: the near child is the one the ray enters first (for t >= 0 the
+  beyond it, so the result is the true closest hit; the paper's Algorithm 1 was rejected because
+  it stops at the first leaf with a hit, which can be a farther triangle that straddles into a
+  nearer leaf. Equal t keeps the lowest triangle id, like the oracle and kd-cpu. Any hit
+  (``occluded``) stops at the first hit in [tmin, tmax].
+- **Split-plane ties** follow pbrt: the near child is the one the ray enters first (for t >= 0 the
   same as pbrt's belowFirst rule); a plane hit exactly at an end of the interval visits both
   children; a ray lying in a split plane visits both with its whole interval, and the early
   exit waits until both are done (such stack entries carry a flag).
-- Triangles are uploaded in leaf order (``tris[j]`` is triangle ``tri_index[j]``, three float4
+- **Triangles in leaf order** (``tris[j]`` is triangle ``tri_index[j]``, three float4
   [p0, e1, e2] each), so a leaf's tests read one contiguous run without an indirection;
   ``tri_index`` is read for the final hit and on exact ties in t. Costs ``tri_refs × 48`` bytes of
   device memory (``BuildInfo.extra["device_bytes"]``).
@@ -32,41 +33,46 @@ Choices and reasons:
   work-item at a time per core (a divergent traversal loop does not vectorise across
   work-items), so on a CPU one work-item traces 16 rays in ``float16`` vectors instead
   (``intersect_kd_packet``, ``-D PACKETS``): kd-cpu's packet algorithm operation for operation,
-  4×4 pixel tiles of camera rays, lane-by-lane ``kd_traverse`` where lanes disagree. Same hits
-  bit for bit as the one-ray kernel (and as kd-cpu). Dragon 512² on PoCL (2 cores,
-  ``benchmarks/bench_opencl.py --device cpu``): kernel 14.0 / 11.8 vs 7.9 / 7.2 Mrays/s, end
-  to end 11.9 / 10.2 vs 7.1 / 6.5 (two runs), 0.58–0.59× kd-cpu. Not used for counters or
-  robust mode, nor by default on GPUs, where a work-item per ray is the right shape: forced on
-  an H100 it gave the same hits 5.6–5.9× slower (reports/gpu/GPU_RUN.md).
-- Camera rays (``RayBatch.width`` set, both image sides multiples of 8 and 4) are traced in
-  8×4 pixel tiles, one per 32 consecutive work-items (``ray_of`` in the kernel; parameter
+  4×4 pixel tiles of camera rays, lane-by-lane ``kd_traverse`` where lanes disagree, so the hits
+  equal the one-ray kernel's (and kd-cpu's) bit for bit. Not used for counters or robust mode,
+  nor by default on GPUs, where a work-item per ray is the right shape: forced on a GPU it gave
+  the same hits far slower (reports/gpu/GPU_RUN.md).
+- **Camera rays in 8×4 pixel tiles** (``RayBatch.width`` set, both image sides multiples of 8
+  and 4), one tile per 32 consecutive work-items (``ray_of`` in the kernel; parameter
   ``tiles``): a warp's rays are then screen neighbours that walk nearly the same nodes, where a
   32-pixel row segment spreads wider. The work-item → ray map is a bijection, so answers do not
   change; shadow rays and other batches keep one ray per work-item in order.
-- Counters (``Hits.nodes``: nodes visited, ``Hits.tris``: triangle tests) exist only in a
+- **Counters** (``Hits.nodes``: nodes visited, ``Hits.tris``: triangle tests) exist only in a
   program compiled with ``-D COUNTERS``, used only for ``intersect(rays, counters=True)``.
-- Timing: ``BuildInfo.extra`` has ``tree_build_s`` (host build) and ``upload_s`` (nodes, index,
-  triangles); ``BuildInfo.compile_s`` the kernel compile (0 if cached); ``self.last_timing`` the
-  last call's ray upload, kernel (profiling event) and download seconds.
+- **Timing**: ``BuildInfo.extra`` has ``tree_build_s`` (host build) and ``upload_s`` (nodes,
+  index, triangles); ``BuildInfo.compile_s`` the kernel compile (0 if cached); ``self.last_timing``
+  the last call's ray upload, kernel (profiling event) and download seconds.
 
-Parameters:
-    device : str, default "auto" — "auto" (first GPU, else the CPU through PoCL), "gpu", "cpu",
-        or a case-insensitive substring of the device or platform name.
-    work_group_size : int, default 0 — 0 = 64 on GPUs and the driver's choice on CPUs.
-    split : str, default "sah" — "sah" or "median" (the paper's spatial median), as kd-cpu.
-    max_depth : int or null, default null — deepest leaf; null = the builder's default
-        (round(8 + 1.3 log2 N) for SAH, 8 for median). Trees deeper than 63 are refused.
-    leaf_size : int, default 1 — a node with this many triangles or fewer becomes a leaf.
-    traversal_cost, intersection_cost, empty_bonus : float, defaults 1.0, 2.0, 0.5 — SAH cost
-        model (ignored by "median"); see renderers/kd_cpu.py.
-    packets : str, default "auto" — "on", "off", or "auto" (on for CPU devices): the 16-ray
-        packet kernel for ``intersect`` (see CPU packets above).
-    tiles : bool, default True — camera rays in 8×4 pixel tiles per 32 work-items (see above;
-        one-ray kernel).
-    robust : bool, default False — ``-D ROBUST``: the watertight triangle test of opencl.cl on raw
-        vertices, root-slab and split-plane intervals widened outward by 2γ₃ (as kd-cpu's robust
-        mode) and the leaf early exit shrunk to match; ``capabilities_for`` then declares
-        ``robust_watertight``.
+Parameters
+----------
+device : str, default "auto"
+    "auto" (first GPU, else the CPU through PoCL), "gpu", "cpu", or a case-insensitive substring
+    of the device or platform name.
+work_group_size : int, default 0
+    0 = 64 on GPUs and the driver's choice on CPUs.
+split : str, default "sah"
+    "sah" or "median" (the paper's spatial median), as kd-cpu.
+max_depth : int or null, default null
+    Deepest leaf; null = the builder's default (round(8 + 1.3 log2 N) for SAH, 8 for median).
+    Trees deeper than 63 are refused.
+leaf_size : int, default 1
+    A node with this many triangles or fewer becomes a leaf.
+traversal_cost, intersection_cost, empty_bonus : float, defaults 1.0, 2.0, 0.5
+    SAH cost model (ignored by "median"); see renderers/kd_cpu.py.
+packets : str, default "auto"
+    "on", "off", or "auto" (on for CPU devices): the 16-ray packet kernel for ``intersect`` (see
+    CPU packets above).
+tiles : bool, default True
+    Camera rays in 8×4 pixel tiles per 32 work-items (see above; one-ray kernel).
+robust : bool, default False
+    ``-D ROBUST``: the watertight triangle test of opencl.cl on raw vertices, root-slab and
+    split-plane intervals widened outward by 2γ₃ (as kd-cpu's robust mode) and the leaf early
+    exit shrunk to match; ``capabilities_for`` then declares ``robust_watertight``.
 """
 from __future__ import annotations
 

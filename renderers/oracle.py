@@ -1,7 +1,11 @@
 """``oracle``: the float64 watertight reference renderer that decides disputes.
 
-Every other renderer is checked against this one, so its choices favour being right over
-being fast:
+Every other renderer is checked against this one, so its choices favour being right over being
+fast: a float64 watertight ray/triangle test, reached through a conservative BVH that never
+prunes a true hit (or by brute force). Hits carry float64 t, u, v; counters are not provided
+(``capabilities.counters`` is False).
+
+Choices and reasons
 
 - **Watertight ray/triangle test** (Woop, Benthin & Wald, "Watertight Ray/Triangle
   Intersection", JCGT 2013). The ray's dominant axis becomes z, the other two are permuted so
@@ -42,8 +46,6 @@ brute : bool, default False
     Test every ray against every triangle (no BVH). Slow; for cross-checking the BVH.
 leaf_size : int ≥ 1, default 4
     Maximum triangles per BVH leaf (ignored when brute).
-
-Hits carry float64 t, u, v. Counters are not provided (``capabilities.counters`` is False).
 """
 from __future__ import annotations
 

@@ -100,6 +100,20 @@ def _ray_setup(ox, oy, oz, dx, dy, dz):
 
 
 @nb.njit(inline="always", cache=True, error_model="numpy")
+def _ray(o, d, r):
+    """Ray ``r`` in float64 (exact from float32) with its ``_ray_setup``:
+    (valid, ox, oy, oz, dx, dy, dz, kx, ky, kz, Sx, Sy, Sz)."""
+    ox = np.float64(o[r, 0])
+    oy = np.float64(o[r, 1])
+    oz = np.float64(o[r, 2])
+    dx = np.float64(d[r, 0])
+    dy = np.float64(d[r, 1])
+    dz = np.float64(d[r, 2])
+    ok, kx, ky, kz, sx, sy, sz = _ray_setup(ox, oy, oz, dx, dy, dz)
+    return ok, ox, oy, oz, dx, dy, dz, kx, ky, kz, sx, sy, sz
+
+
+@nb.njit(inline="always", cache=True, error_model="numpy")
 def _watertight(ox, oy, oz, kx, ky, kz, sx, sy, sz, tri, i):
     """(hit, t, u, v) of float64 triangle row ``tri[i] = [p0, p1, p2]``; t unbounded."""
     a = (tri[i, 0] - ox, tri[i, 1] - oy, tri[i, 2] - oz)
@@ -137,11 +151,7 @@ def _brute_intersect(o, d, tmin, tmax, tri, out_t, out_prim, out_u, out_v):
     n = o.shape[0]
     m = tri.shape[0]
     for r in nb.prange(n):
-        ox = np.float64(o[r, 0])
-        oy = np.float64(o[r, 1])
-        oz = np.float64(o[r, 2])
-        ok, kx, ky, kz, sx, sy, sz = _ray_setup(ox, oy, oz, np.float64(d[r, 0]),
-                                                np.float64(d[r, 1]), np.float64(d[r, 2]))
+        ok, ox, oy, oz, dx, dy, dz, kx, ky, kz, sx, sy, sz = _ray(o, d, r)
         best_t = np.inf
         best_p = -1
         best_u = 0.0
@@ -168,11 +178,7 @@ def _brute_occluded(o, d, tmin, tmax, tri, out):
     n = o.shape[0]
     m = tri.shape[0]
     for r in nb.prange(n):
-        ox = np.float64(o[r, 0])
-        oy = np.float64(o[r, 1])
-        oz = np.float64(o[r, 2])
-        ok, kx, ky, kz, sx, sy, sz = _ray_setup(ox, oy, oz, np.float64(d[r, 0]),
-                                                np.float64(d[r, 1]), np.float64(d[r, 2]))
+        ok, ox, oy, oz, dx, dy, dz, kx, ky, kz, sx, sy, sz = _ray(o, d, r)
         found = False
         if ok:
             lo = np.float64(tmin[r])
@@ -317,13 +323,7 @@ def _bvh_trace(o, d, tmin, tmax, tri, box_lo, box_hi, first, count, order, scale
     n = o.shape[0]
     for r in nb.prange(n):
         stack = np.empty(_STACK, np.int64)
-        ox = np.float64(o[r, 0])
-        oy = np.float64(o[r, 1])
-        oz = np.float64(o[r, 2])
-        dx = np.float64(d[r, 0])
-        dy = np.float64(d[r, 1])
-        dz = np.float64(d[r, 2])
-        ok, kx, ky, kz, sx, sy, sz = _ray_setup(ox, oy, oz, dx, dy, dz)
+        ok, ox, oy, oz, dx, dy, dz, kx, ky, kz, sx, sy, sz = _ray(o, d, r)
         best_t = np.inf
         best_p = -1
         best_u = 0.0

@@ -3,8 +3,9 @@
 A numba traversal, parallel over rays, of the flat KD-tree that ``renderers._kdtree`` builds (the
 arrays ``opencl-kd`` uploads, traversed as they are). ``intersect`` finds the closest hit, by
 default in packets of 16 rays that walk the tree together and return exactly the single-ray
-answers; ``occluded`` finds any hit, one ray at a time. ``robust=True`` swaps in the watertight
-triangle test and conservatively widened intervals, so no ray leaks through a shared edge or vertex.
+answers; ``occluded`` finds any hit, in packets of 16 consecutive rays. ``robust=True`` swaps in
+the watertight triangle test and conservatively widened intervals, so no ray leaks through a
+shared edge or vertex.
 
 Choices and reasons
 - **Tree**: spatial median (the paper's) or SAH, built by ``renderers._kdtree``; its flat
@@ -48,6 +49,12 @@ Choices and reasons
   vectorises. A packet whose active lanes disagree on a split's near/far order, or that has a
   lane whose origin lies on a split plane, is traced one ray at a time, so hits equal the
   single-ray ones bit for bit (tests/renderers/test_kd_cpu_packets.py).
+- **Any-hit packets** (``occluded``, fast mode): 16 consecutive rays, because shadow rays come
+  from neighbouring hit points in pixel order and share a light. Whether a ray is occluded
+  depends only on which leaves it reaches, not on their order, so lanes that disagree on a
+  split's near/far order stay in the packet with their intervals swapped; a lane stops at its
+  first hit and the packet when every lane has. Answers equal the single-ray any hit (same
+  tests); only an origin on a split plane sends the packet to single rays.
 - **Packet lane state** lives in one flat float32 array with compile-time row offsets, so LLVM
   proves the lane loops free of aliasing; one array per quantity, or a 2-D array, needed runtime
   alias checks that LLVM judged not worth it. The best prim id is kept there as a float32, exact
@@ -57,8 +64,7 @@ Choices and reasons
   are boolean reductions (integer counts halved the vector width).
 - **Counters** (nodes visited, triangles tested) are compiled in only when requested: the counter
   arrays are None otherwise and numba prunes the counting code from that specialisation.
-  Counting runs the single-ray path, so the counts are per ray; so do ``occluded`` (shadow rays
-  from scattered hit points rarely share a near/far order) and robust mode.
+  Counting runs the single-ray path, so the counts are per ray; so does robust mode.
 - **Float32 throughout, no fastmath**: every constant is ``np.float32`` (a Python float would
   promote the arithmetic to float64); ``fastmath`` contraction (FMA) was no faster and changes
   last bits, and its NaN/inf flags would break the zero-direction handling.
@@ -88,8 +94,9 @@ robust : bool, default False
     edges and vertices). True: watertight test + conservatively widened slab and split intervals.
 packets : bool, default True
     ``intersect`` traces 16 rays together: 4×4 pixel tiles of camera rays, else 16 consecutive
-    rays (same hits bit for bit). False: one ray at a time. Ignored with ``robust``, counters, and
-    scenes of 2^24 triangles or more.
+    rays (same hits bit for bit; not with counters, nor for scenes of 2^24 triangles or more);
+    ``occluded`` 16 consecutive rays (same answers). False: one ray at a time. Ignored with
+    ``robust``.
 """
 from __future__ import annotations
 
@@ -322,8 +329,8 @@ def _trace(ox, oy, oz, dx, dy, dz, tmin, tmax, nodes, splits, ltri, lprim, lo, h
 # falls back to single rays above that).
 _OX, _OY, _OZ, _DX, _DY, _DZ, _IX, _IY, _IZ = 0, 1, 2, 3, 4, 5, 6, 7, 8
 _TMIN, _T0, _T1, _BT, _BU, _BV, _BP = 9, 10, 11, 12, 13, 14, 15
-_NT0, _NT1, _FT0, _FT1, _FCK = 16, 17, 18, 19, 20
-_LANE_ROWS = 21
+_HIT = 16  # any-hit packets: -1 no ray or missed the root box, 0 searching, 1 occluded
+_LANE_ROWS = 17
 _NINF = np.float32(-np.inf)
 _PINF = np.float32(np.inf)
 MAX_PACKET_PRIMS = 1 << 24
@@ -368,20 +375,50 @@ def _split_lanes(L, RA, SF, spu, s, axis):
 
 
 @nb.njit(inline="always", error_model="numpy", fastmath=False, cache=True)
+def _swap_lanes(L, RA, SF, spu, s, axis):
+    """Any-hit packets at a split whose lanes disagree on the near / far order: after
+    ``_split_lanes`` the packet goes into the child below the plane first, so a lane whose origin
+    is on or above the plane swaps its near interval (current) with its far one (stack slot
+    ``spu``). Returns (some lane active in the child below, some lane active in the one above)."""
+    any_below = False
+    any_above = False
+    for k in range(PACKET):
+        swap = RA[axis, k] >= s
+        t0 = L[_T0 * PACKET + k]
+        t1 = L[_T1 * PACKET + k]
+        f0 = SF[spu, k]
+        f1 = SF[spu, PACKET + k]
+        L[_T0 * PACKET + k] = f0 if swap else t0
+        L[_T1 * PACKET + k] = f1 if swap else t1
+        SF[spu, k] = t0 if swap else f0
+        SF[spu, PACKET + k] = t1 if swap else f1
+        any_below |= (f0 <= f1) if swap else (t0 <= t1)
+        any_above |= (t0 <= t1) if swap else (f0 <= f1)
+    return any_below, any_above
+
+
+@nb.njit(inline="always", error_model="numpy", fastmath=False, cache=True)
 def _trace_packet(lane, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, L, RA, st_node, SF,
-                  out_t, out_prim, out_u, out_v):
-    """Closest hits of rays ``lane[k]`` (k < PACKET; -1: no ray in that lane) traversed
-    together; False (nothing written) when the lanes disagree on a split's near / far order or a
-    lane's origin lies on a split plane: the caller then traces them one by one with ``_trace``.
+                  any_hit):
+    """Rays ``lane[k]`` (k < PACKET; -1: no ray in that lane) traversed together, their answers
+    left in ``L`` (``_store_hits`` writes closest hits out; ``_HIT`` holds any-hit answers).
+    False when a lane's origin lies on a split plane, or (closest hit) when the lanes disagree
+    on a split's near / far order: the caller then traces them one by one with ``_trace``.
 
     Each lane replays ``_trace``'s decisions exactly — its own interval [t0, t1] (empty: lane
     inactive at this node), the same three split cases, the same pop-time pruning, applied only
-    to entries ``_trace`` would have pushed (``_FCK`` = the pushed t0, -inf where ``_trace``
+    to entries ``_trace`` would have pushed (the prune bound is the pushed t0, -inf where ``_trace``
     descends straight into the far child and so never prunes it) — and the packet walks the
     nodes in the same front-to-back order, so a lane tests exactly ``_trace``'s leaves in its
     order with the same best_t at each test: results equal bit for bit. What the packet saves is
     one node fetch and one branch per node for all lanes, and lane loops without branches that
-    LLVM turns into SIMD. ``SF``: the stack's per-lane (t0, t1, prune bound), flat like ``L``."""
+    LLVM turns into SIMD. ``SF``: the stack's per-lane (t0, t1, prune bound), flat like ``L``.
+
+    ``any_hit`` (a compile-time constant): whether a lane is occluded depends only on which
+    leaves its intervals reach, not on their order, so lanes that disagree on the near / far
+    order stay in the packet (``_swap_lanes``); a lane stops at its first hit in [tmin, tmax],
+    is never pruned otherwise, and the packet ends when every lane has stopped. The answers are
+    ``_trace``'s any-hit answers exactly."""
     alive = 0
     for k in range(PACKET):
         t0 = _PINF
@@ -410,7 +447,11 @@ def _trace_packet(lane, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, L,
                 t1 = _NINF
             else:
                 alive += 1
+            if any_hit:
+                L[_HIT * PACKET + k] = _F0 if t0 <= t1 else np.float32(-1.0)
         else:
+            if any_hit:
+                L[_HIT * PACKET + k] = np.float32(-1.0)
             for a in range(_TMIN + 1):
                 L[a * PACKET + k] = _F0
             for a in range(3):
@@ -430,8 +471,12 @@ def _trace_packet(lane, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, L,
             s = splits[2 * node]
             any_lt, any_ge, any_eq, any_near, any_far = _split_lanes(L, RA, SF, np.uint64(sp), s,
                                                                      np.uint64(axis))
-            if any_eq or (any_lt and any_ge):
+            if any_eq:
                 return False
+            if any_lt and any_ge:
+                if not any_hit:
+                    return False
+                any_near, any_far = _swap_lanes(L, RA, SF, np.uint64(sp), s, np.uint64(axis))
             below = node + 1
             above = np.int32(info >> np.uint32(2))
             if any_lt:
@@ -473,13 +518,26 @@ def _trace_packet(lane, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, L,
                 act = L[_T0 * PACKET + k] <= L[_T1 * PACKET + k]
                 inside, t, u, v = mt_candidate(ox, oy, oz, dx, dy, dz, p0x, p0y, p0z,
                                                e1x, e1y, e1z, e2x, e2y, e2z)
+                if any_hit:
+                    # best_t stays tmax; an occluded lane leaves the packet's later tests
+                    hit = act & inside & (t >= L[_TMIN * PACKET + k]) & (t <= best_t)
+                    L[_HIT * PACKET + k] = _F1 if hit else L[_HIT * PACKET + k]
+                    L[_T0 * PACKET + k] = _PINF if hit else L[_T0 * PACKET + k]
+                    continue
                 upd = (act & inside & (t >= L[_TMIN * PACKET + k]) & (t <= best_t)
                        & ((bp < _F0) | (t < best_t) | (p < bp)))
                 L[_BT * PACKET + k] = t if upd else best_t
                 L[_BU * PACKET + k] = u if upd else bu
                 L[_BV * PACKET + k] = v if upd else bv
                 L[_BP * PACKET + k] = p if upd else bp
-        # pop; a lane skips the entry where _trace would (its closest hit lies before the entry)
+        if any_hit:
+            searching = False
+            for k in range(PACKET):
+                searching |= L[_HIT * PACKET + k] == _F0
+            if not searching:
+                break
+        # pop; a lane skips the entry where _trace would (its closest hit lies before the entry);
+        # any hit: an occluded lane skips every entry
         while True:
             if sp == 0:
                 sp = -1
@@ -490,13 +548,22 @@ def _trace_packet(lane, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, L,
             for k in range(PACKET):
                 t0 = SF[spu, k]
                 t1 = SF[spu, PACKET + k]
-                prune = (L[_BP * PACKET + k] >= _F0) & (L[_BT * PACKET + k] < SF[spu, 2 * PACKET + k])
+                if any_hit:
+                    prune = L[_HIT * PACKET + k] != _F0
+                else:
+                    prune = (L[_BP * PACKET + k] >= _F0) & (L[_BT * PACKET + k] < SF[spu, 2 * PACKET + k])
                 L[_T0 * PACKET + k] = _PINF if prune else t0
                 L[_T1 * PACKET + k] = _NINF if prune else t1
                 any_act |= (not prune) & (t0 <= t1)
             if any_act:
                 node = st_node[sp]
                 break
+    return True
+
+
+@nb.njit(inline="always", error_model="numpy", cache=True)
+def _store_hits(lane, L, out_t, out_prim, out_u, out_v):
+    """Write the closest hits a ``_trace_packet`` left in ``L`` to the outputs."""
     for k in range(PACKET):
         r = lane[k]
         if r < 0:
@@ -512,7 +579,14 @@ def _trace_packet(lane, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, L,
             out_t[r] = L[_BT * PACKET + k]
             out_u[r] = L[_BU * PACKET + k]
             out_v[r] = L[_BV * PACKET + k]
-    return True
+
+
+@nb.njit(inline="always", error_model="numpy", cache=True)
+def _packet_scratch(stack_size):
+    """A chunk's packet state: lane rows ``L``, per-axis origins and reciprocals ``RA``, per-lane
+    stack intervals ``SF`` and the lanes' ray ids."""
+    return (np.empty(_LANE_ROWS * PACKET, np.float32), np.empty((3, 2 * PACKET), np.float32),
+            np.empty((stack_size, 3 * PACKET), np.float32), np.empty(PACKET, np.int64))
 
 
 @nb.njit(inline="always", error_model="numpy", cache=True)
@@ -553,6 +627,16 @@ def _trace_into(r, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, st_node
 
 
 @nb.njit(inline="always", error_model="numpy", cache=True)
+def _occluded_one(r, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, st_node, st_t0, st_t1,
+                  robust):
+    """Whether ray ``r`` hits anything in [tmin, tmax] (``_trace``, exit at the first hit)."""
+    p, t, u, v, cn, ct = _trace(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r], tmax[r],
+                                 nodes, splits, ltri, lprim, lo, hi, st_node, st_t0, st_t1, True,
+                                 False, robust)
+    return p >= 0
+
+
+@nb.njit(inline="always", error_model="numpy", cache=True)
 def _deal(n_items, size, nt):
     """Rounds of the kernels' ``prange(rounds * nt)``: the items (rays, or packets) form chunks
     of ``size``, dealt round-robin to ``nt`` threads (numba's prange gives each thread one
@@ -579,19 +663,72 @@ def _stacks(stack_size):
 # Each traversal is one kernel source, built once per mode by a factory with ``robust`` as a
 # closure constant (see renderers/naive.py for why not ``numba.literally`` or a function
 # argument): the fast kernel holds no robust code, and both stay in numba's on-disk cache.
+@nb.njit(inline="always", error_model="numpy", cache=True)
+def _closest_hit_chunk(first, end, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi,
+                       stack_size, out_t, out_prim, out_u, out_v, out_nodes, out_tris, packets,
+                       width, tiles_x, height, robust):
+    """Closest hits of items [first, end): rays, or with ``packets`` packets of PACKET rays
+    traced with ``_trace_packet`` first and, where its lanes disagree, one by one."""
+    st_node, st_t0, st_t1 = _stacks(stack_size)
+    if packets:
+        L, RA, SF, lane = _packet_scratch(stack_size)
+        for q in range(first, end):
+            _packet_lanes(q, o.shape[0], width, tiles_x, height, lane)
+            if _trace_packet(lane, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi,
+                             L, RA, st_node, SF, False):
+                _store_hits(lane, L, out_t, out_prim, out_u, out_v)
+                continue
+            for k in range(PACKET):
+                if lane[k] >= 0:
+                    _trace_into(lane[k], o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi,
+                                st_node, st_t0, st_t1, out_t, out_prim, out_u, out_v, out_nodes,
+                                out_tris, robust)
+        return
+    for r in range(first, end):
+        _trace_into(r, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, st_node, st_t0,
+                    st_t1, out_t, out_prim, out_u, out_v, out_nodes, out_tris, robust)
+
+
+@nb.njit(inline="always", error_model="numpy", cache=True)
+def _any_hit_chunk(first, end, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, stack_size,
+                   out, packets, robust):
+    """``out[r]`` for items [first, end): rays, or with ``packets`` packets of PACKET
+    consecutive rays (shadow rays of neighbouring pixels are neighbours in the batch) traced
+    with ``_trace_packet``, one by one where a lane's origin lies on a split plane."""
+    st_node, st_t0, st_t1 = _stacks(stack_size)
+    if packets:
+        L, RA, SF, lane = _packet_scratch(stack_size)
+        for q in range(first, end):
+            _packet_lanes(q, o.shape[0], 0, 0, 0, lane)
+            together = _trace_packet(lane, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi,
+                                     L, RA, st_node, SF, True)
+            for k in range(PACKET):
+                r = lane[k]
+                if r < 0:
+                    continue
+                if together:
+                    out[r] = L[_HIT * PACKET + k] > _F0
+                else:
+                    out[r] = _occluded_one(r, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi,
+                                           st_node, st_t0, st_t1, robust)
+        return
+    for r in range(first, end):
+        out[r] = _occluded_one(r, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, st_node,
+                               st_t0, st_t1, robust)
+
+
 def _closest_hit_kernel(robust: bool):
     @nb.njit(parallel=True, error_model="numpy", cache=True)
     def closest_hit(o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, stack_size, nt,
                     out_t, out_prim, out_u, out_v, out_nodes, out_tris, packets, width):
         """Closest hit for every ray. ``out_nodes``/``out_tris`` are (N,) int32 or None;
-        ``packets`` (fast mode only): trace packets of PACKET rays with ``_trace_packet`` first,
-        and where a packet's lanes disagree, its rays one by one; ``width`` (packets only): the
+        ``packets`` (fast mode only): packets of PACKET rays; ``width`` (packets only): the
         rays' image width (``RayBatch.width``; 0 = unknown), packets are then TILE×TILE tiles."""
         n = o.shape[0]
         packets = packets and not robust
+        height = n // width if width else 0
+        tiles_x = (width + TILE - 1) // TILE
         if packets:
-            height = n // width if width else 0
-            tiles_x = (width + TILE - 1) // TILE
             n_items = tiles_x * ((height + TILE - 1) // TILE) if width else (n + PACKET - 1) // PACKET
             size = CHUNK // PACKET
         else:
@@ -600,44 +737,26 @@ def _closest_hit_kernel(robust: bool):
         rounds = _deal(n_items, size, nt)
         for i in nb.prange(rounds * nt):
             first, end = _chunk(i, rounds, nt, n_items, size)
-            st_node, st_t0, st_t1 = _stacks(stack_size)
-            if packets:
-                L = np.empty(_LANE_ROWS * PACKET, np.float32)
-                RA = np.empty((3, 2 * PACKET), np.float32)
-                SF = np.empty((stack_size, 3 * PACKET), np.float32)
-                lane = np.empty(PACKET, np.int64)
-                for q in range(first, end):
-                    _packet_lanes(q, n, width, tiles_x, height, lane)
-                    if _trace_packet(lane, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi,
-                                     L, RA, st_node, SF, out_t, out_prim, out_u, out_v):
-                        continue
-                    for k in range(PACKET):
-                        if lane[k] >= 0:
-                            _trace_into(lane[k], o, d, tmin, tmax, nodes, splits, ltri, lprim, lo,
-                                        hi, st_node, st_t0, st_t1, out_t, out_prim, out_u, out_v,
-                                        out_nodes, out_tris, robust)
-                continue
-            for r in range(first, end):
-                _trace_into(r, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, st_node, st_t0,
-                            st_t1, out_t, out_prim, out_u, out_v, out_nodes, out_tris, robust)
+            _closest_hit_chunk(first, end, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi,
+                               stack_size, out_t, out_prim, out_u, out_v, out_nodes, out_tris,
+                               packets, width, tiles_x, height, robust)
 
     return closest_hit
 
 
 def _any_hit_kernel(robust: bool):
     @nb.njit(parallel=True, error_model="numpy", cache=True)
-    def any_hit(o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, stack_size, nt, out):
-        """``out[r]``: ray r hits something in [tmin, tmax] (``_trace`` exits at the first hit)."""
-        n = o.shape[0]
-        rounds = _deal(n, CHUNK, nt)
+    def any_hit(o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, stack_size, nt, out, packets):
+        """``out[r]``: ray r hits something in [tmin, tmax]. ``packets`` (fast mode only):
+        packets of PACKET consecutive rays."""
+        packets = packets and not robust
+        n_items = (o.shape[0] + PACKET - 1) // PACKET if packets else o.shape[0]
+        size = CHUNK // PACKET if packets else CHUNK
+        rounds = _deal(n_items, size, nt)
         for i in nb.prange(rounds * nt):
-            first, end = _chunk(i, rounds, nt, n, CHUNK)
-            st_node, st_t0, st_t1 = _stacks(stack_size)
-            for r in range(first, end):
-                p, t, u, v, cn, ct = _trace(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2],
-                                             tmin[r], tmax[r], nodes, splits, ltri, lprim, lo, hi,
-                                             st_node, st_t0, st_t1, True, False, robust)
-                out[r] = p >= 0
+            first, end = _chunk(i, rounds, nt, n_items, size)
+            _any_hit_chunk(first, end, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi,
+                           stack_size, out, packets, robust)
 
     return any_hit
 
@@ -660,9 +779,9 @@ class KdCpu(RobustMode, Renderer):
                              minimum=0.0, maximum=1.0),
         "robust": Param(bool, False, "watertight triangle test and conservatively widened slab / "
                                      "split intervals: no leaks through shared edges, slower"),
-        "packets": Param(bool, True, f"intersect: trace {PACKET} rays together, {TILE}x{TILE} pixel "
-                                     "tiles of camera rays (same hits bit for bit; not with robust "
-                                     "or counters)"),
+        "packets": Param(bool, True, f"trace {PACKET} rays together: {TILE}x{TILE} pixel tiles of "
+                                     "camera rays in intersect, consecutive rays in occluded (same "
+                                     "answers; not with robust, nor intersect with counters)"),
     }
 
     def __init__(self, **params):
@@ -729,5 +848,5 @@ class KdCpu(RobustMode, Renderer):
         out = np.empty(n, np.bool_)
         if n:
             _KERNELS[self.params["robust"]][1](rays.origins, rays.directions, rays.tmin, rays.tmax,
-                                               *self._args(), out)
+                                               *self._args(), out, self.params["packets"])
         return out

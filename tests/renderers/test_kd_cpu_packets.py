@@ -1,8 +1,9 @@
 """kd-cpu packet traversal (``packets=True``, the default) against its single-ray path
-(``packets=False``): the answers must be equal bit for bit — t, prim, u, v — on coherent camera
-rays, on incoherent random rays (packets whose lanes disagree fall back to single rays), on rays
-that start on split planes or lie in them, with tmin / tmax cuts, zero direction components and
-partial packets, and on every hard case of ``scenes.hardcases``.
+(``packets=False``): the answers must be equal bit for bit — t, prim, u, v, and the ``occluded``
+booleans of the any-hit packets — on coherent camera rays and shadow rays, on incoherent random
+rays (closest-hit packets whose lanes disagree fall back to single rays, any-hit packets keep
+them), on rays that start on split planes or lie in them, with tmin / tmax cuts, zero direction
+components and partial packets, and on every hard case of ``scenes.hardcases``.
 """
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ import numpy as np
 import pytest
 
 from harness.contract import RayBatch
-from harness.pipeline import primary_rays
+from harness.pipeline import primary_rays, shadow_rays
 from renderers._kdtree import LEAF
 from renderers.kd_cpu import PACKET, TILE, KdCpu, _packet_lanes
 from scenes import hardcases
@@ -33,9 +34,21 @@ def pair(scene, **params):
 
 
 def assert_bitwise_equal(rays, packet, single, label=""):
+    """Closest hits equal bit for bit, and ``occluded`` (any-hit packets of consecutive rays)
+    gives the single-ray answer for every ray."""
     a = packet.intersect(rays)
     assert_hits_bitwise_equal(a, single.intersect(rays), f"{label}: packets vs single rays")
+    assert_occluded_equal(rays, packet, single, label)
     return a
+
+
+def assert_occluded_equal(rays, packet, single, label=""):
+    got, want = packet.occluded(rays), single.occluded(rays)
+    bad = np.flatnonzero(got != want)
+    assert bad.size == 0, (f"{label}: occluded() with packets differs from single rays on "
+                           f"{bad.size} of {len(rays)} rays (first: ray {bad[0]}, packets say "
+                           f"{got[bad[0]]})")
+    return got
 
 
 @pytest.fixture(scope="module")
@@ -55,6 +68,28 @@ def test_kd_packets_equal_single_rays_on_dragon():
     scene = from_spec(str(DRAGON))
     packet, single = pair(scene)
     assert_bitwise_equal(primary_rays(scene.camera.with_resolution(128, 128)), packet, single, "dragon")
+
+
+@pytest.mark.parametrize("spec", ["soup:5000", "mount:triangles=20000", "cornell"])
+def test_kd_any_hit_packets_equal_single_rays_on_shadow_rays(spec):
+    """The rays any-hit packets are for: shadow rays from the camera's hit points to the
+    lights, consecutive in pixel order; some of them must be blocked and some not."""
+    scene = from_spec(spec)
+    packet, single = pair(scene)
+    rays = primary_rays(scene.camera.with_resolution(96, 96))
+    shadows = shadow_rays(scene, rays, single.intersect(rays)).batch
+    occ = assert_occluded_equal(shadows, packet, single, f"{spec} shadow rays")
+    assert 0.01 < occ.mean() < 0.99
+
+
+@pytest.mark.skipif(not DRAGON.exists(), reason=f"{DRAGON} not present (real meshes are optional)")
+def test_kd_any_hit_packets_equal_single_rays_on_dragon_shadow_rays():
+    scene = from_spec(str(DRAGON))
+    packet, single = pair(scene)
+    rays = primary_rays(scene.camera.with_resolution(128, 128))
+    shadows = shadow_rays(scene, rays, single.intersect(rays)).batch
+    occ = assert_occluded_equal(shadows, packet, single, "dragon shadow rays")
+    assert occ.any() and not occ.all()
 
 
 @pytest.mark.parametrize("w,h", [(30, 22), (3, 7), (1, 5), (17, 1), (4, 4), (64, 8)])

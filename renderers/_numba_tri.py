@@ -25,6 +25,13 @@ def pack_triangles(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return out
 
 
+@nb.njit(inline="always", cache=True)
+def load_triangle(tri, i):
+    """Row ``i`` of a packed triangle array as nine scalars (p0x, p0y, p0z, e1x, ..., e2z)."""
+    return (tri[i, 0], tri[i, 1], tri[i, 2], tri[i, 3], tri[i, 4], tri[i, 5],
+            tri[i, 6], tri[i, 7], tri[i, 8])
+
+
 @nb.njit(inline="always", fastmath=False, cache=True)
 def moller_trumbore(ox, oy, oz, dx, dy, dz, tmin, tmax, tri, i):
     """Intersect one ray with packed triangle ``i``.
@@ -32,15 +39,7 @@ def moller_trumbore(ox, oy, oz, dx, dy, dz, tmin, tmax, tri, i):
     Returns (hit, t, u, v) as (bool, float32, float32, float32); a hit requires
     tmin <= t <= tmax. Parallel rays (det == 0) miss.
     """
-    p0x = tri[i, 0]
-    p0y = tri[i, 1]
-    p0z = tri[i, 2]
-    e1x = tri[i, 3]
-    e1y = tri[i, 4]
-    e1z = tri[i, 5]
-    e2x = tri[i, 6]
-    e2y = tri[i, 7]
-    e2z = tri[i, 8]
+    p0x, p0y, p0z, e1x, e1y, e1z, e2x, e2y, e2z = load_triangle(tri, i)
     # pvec = d x e2
     px = dy * e2z - dz * e2y
     py = dz * e2x - dx * e2z
@@ -98,15 +97,15 @@ def mt_candidate(ox, oy, oz, dx, dy, dz, p0x, p0y, p0z, e1x, e1y, e1z, e2x, e2y,
 def moller_trumbore_select(ox, oy, oz, dx, dy, dz, tmin, tmax, tri, i):
     """``moller_trumbore`` with one branch instead of four: every quantity is computed and the
     rejection tests are combined with ``&``, so that a leaf's short loop of tests does not
-    mispredict on each early exit (measured on the dragon in kd-cpu: 5 % fewer seconds per ray).
+    mispredict on each early exit (kd-cpu on the dragon spends less time per ray with it).
 
     Same arguments and results, bit for bit: a hit computes t, u, v with the same operations in
     the same order, and a miss returns (False, inf, 0, 0). ``det == 0`` divides by 1 instead (the
     hit is rejected anyway), so no caller's error model sees a division by zero; a NaN anywhere
     fails its comparison and rejects.
     """
-    inside, t, u, v = mt_candidate(ox, oy, oz, dx, dy, dz, tri[i, 0], tri[i, 1], tri[i, 2],
-                                   tri[i, 3], tri[i, 4], tri[i, 5], tri[i, 6], tri[i, 7], tri[i, 8])
+    p0x, p0y, p0z, e1x, e1y, e1z, e2x, e2y, e2z = load_triangle(tri, i)
+    inside, t, u, v = mt_candidate(ox, oy, oz, dx, dy, dz, p0x, p0y, p0z, e1x, e1y, e1z, e2x, e2y, e2z)
     if inside & (t >= tmin) & (t <= tmax):
         return True, t, u, v
     return False, np.float32(np.inf), np.float32(0.0), np.float32(0.0)

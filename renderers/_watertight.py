@@ -2,8 +2,8 @@
 
 A drop-in alternative to ``renderers._numba_tri.moller_trumbore`` for renderers that want to stop
 leaking through shared edges and vertices (hard cases ``edges_cube``, ``edges_sphere``,
-``needle_fan``: float32 Möller–Trumbore misses 3-18 % of rays aimed at them from inside closed
-meshes). Not a plugin: ``naive`` / ``kd-cpu`` may call it behind a parameter.
+``needle_fan``, where float32 Möller–Trumbore lets rays from inside closed meshes escape). Not a
+plugin: ``naive`` and ``kd-cpu`` call it in their ``robust`` mode.
 
 Inputs differ from ``moller_trumbore`` in one way: triangles are **raw vertices**, rows
 ``[p0, p1, p2]`` of ``pack_vertices(vertices, faces) -> (m, 9) float32``, because watertightness
@@ -35,13 +35,13 @@ Functions
 ---------
 pack_vertices(vertices, faces) -> (m, 9) float32 rows [p0, p1, p2]
 ray_setup(dx, dy, dz) -> (ok, kx, ky, kz, sx, sy, sz): once per ray
+ray_prepare(dx, dy, dz, robust) -> the same tuple: ``ray_setup`` when ``robust`` (a compile-time
+    constant), else (True, 0, 1, 2, dx, dy, dz), so one kernel serves both triangle tests
 watertight_pre(ox, oy, oz, kx, ky, kz, sx, sy, sz, tmin, tmax, tri, i) -> (hit, t, u, v)
 watertight(ox, oy, oz, dx, dy, dz, tmin, tmax, tri, i) -> (hit, t, u, v): same call shape as
     ``moller_trumbore`` (does the setup per call; hoist ``ray_setup`` out of triangle loops)
 All float arguments float32; (hit, t, u, v) = (bool, float32, float32, float32) with
 u, v the barycentric weights of p1, p2 (the contract's convention); a hit needs tmin <= t <= tmax.
-
-``python -m renderers._watertight`` runs a micro-benchmark against ``moller_trumbore``.
 """
 from __future__ import annotations
 
@@ -137,95 +137,12 @@ def watertight(ox, oy, oz, dx, dy, dz, tmin, tmax, tri, i):
     return watertight_pre(ox, oy, oz, kx, ky, kz, sx, sy, sz, tmin, tmax, tri, i)
 
 
-# --------------------------------------------------------------------------- brute-force loops
-
-
-@nb.njit(parallel=True, cache=True)
-def brute_intersect_watertight(o, d, tmin, tmax, tri, out_t, out_prim, out_u, out_v):
-    """Closest hit of every ray against every raw-vertex triangle (lowest prim id wins ties)."""
-    for r in nb.prange(o.shape[0]):
-        ox, oy, oz = o[r, 0], o[r, 1], o[r, 2]
-        ok, kx, ky, kz, sx, sy, sz = ray_setup(d[r, 0], d[r, 1], d[r, 2])
-        best_t = _MISS_T
-        best_p = -1
-        best_u = _F0
-        best_v = _F0
-        if ok:
-            hi = tmax[r]
-            for i in range(tri.shape[0]):
-                hit, t, u, v = watertight_pre(ox, oy, oz, kx, ky, kz, sx, sy, sz, tmin[r], hi, tri, i)
-                if hit and t < best_t:
-                    best_t, best_p, best_u, best_v = t, i, u, v
-        out_t[r] = best_t
-        out_prim[r] = best_p
-        out_u[r] = best_u
-        out_v[r] = best_v
-
-
-def _benchmark() -> None:  # pragma: no cover - a developer tool, run by hand
-    import time
-
-    from renderers._numba_tri import moller_trumbore, pack_triangles
-
-    @nb.njit(parallel=True)
-    def mt_loop(o, d, tmin, tmax, tri, out_t):
-        for r in nb.prange(o.shape[0]):
-            best = _MISS_T
-            for i in range(tri.shape[0]):
-                hit, t, u, v = moller_trumbore(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2],
-                                               tmin[r], tmax[r], tri, i)
-                if hit and t < best:
-                    best = t
-            out_t[r] = best
-
-    @nb.njit(parallel=True)
-    def wt_loop_percall(o, d, tmin, tmax, tri, out_t):
-        for r in nb.prange(o.shape[0]):
-            best = _MISS_T
-            for i in range(tri.shape[0]):
-                hit, t, u, v = watertight(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2],
-                                          tmin[r], tmax[r], tri, i)
-                if hit and t < best:
-                    best = t
-            out_t[r] = best
-
-    from scenes.hardcases import get_case
-
-    case = get_case("edges_sphere")
-    v, f = case.scene.vertices, case.scene.faces
-    o, d, lo, hi = case.rays
-    packed = pack_triangles(v, f)
-    raw = pack_vertices(v, f)
-    n = len(o)
-    out = np.empty(n, np.float32)
-    outs = (np.empty(n, np.float32), np.empty(n, np.int32), np.empty(n, np.float32), np.empty(n, np.float32))
-    runs = {
-        "moller_trumbore (packed edges)": lambda: mt_loop(o, d, lo, hi, packed, out),
-        "watertight, setup per call": lambda: wt_loop_percall(o, d, lo, hi, raw, out),
-        "watertight, setup hoisted": lambda: brute_intersect_watertight(o, d, lo, hi, raw, *outs),
-    }
-    tests = n * len(f)
-    rounds = 15
-    print(f"{n} rays x {len(f)} triangles = {tests / 1e6:.1f} M ray/triangle tests, "
-          f"{nb.get_num_threads()} threads, best of {rounds} interleaved rounds")
-    for fn in runs.values():
-        fn()  # compile
-    # Interleaved rounds, best of each: on a shared machine load comes and goes, and a
-    # back-to-back series would hand one variant all the quiet seconds.
-    best = {name: np.inf for name in runs}
-    for _ in range(rounds):
-        for name, fn in runs.items():
-            best[name] = min(best[name], _timed(fn, time))
-    base = best[next(iter(runs))]
-    for name, b in best.items():
-        print(f"  {name:32s} {b * 1e3:8.2f} ms  {tests / b / 1e6:8.1f} M tests/s  x{b / base:.2f}")
-
-
-def _timed(fn, time) -> float:
-    t0 = time.perf_counter()
-    fn()
-    return time.perf_counter() - t0
-
-
-if __name__ == "__main__":  # pragma: no cover
-    _benchmark()
+@nb.njit(inline="always", cache=True)
+def ray_prepare(dx, dy, dz, robust):
+    """Once per ray, the constants of the mode's triangle test: with ``robust``, ``ray_setup``'s
+    (ok, kx, ky, kz, sx, sy, sz) for ``watertight_pre``; without, (True, 0, 1, 2, dx, dy, dz),
+    the direction as ``moller_trumbore`` takes it. ``robust`` is a compile-time constant at
+    every call site, so the fast mode keeps none of the setup."""
+    if robust:
+        return ray_setup(dx, dy, dz)
+    return True, 0, 1, 2, dx, dy, dz

@@ -664,32 +664,6 @@ def _stacks(stack_size):
 # closure constant (see renderers/naive.py for why not ``numba.literally`` or a function
 # argument): the fast kernel holds no robust code, and both stay in numba's on-disk cache.
 @nb.njit(inline="always", error_model="numpy", cache=True)
-def _closest_hit_chunk(first, end, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi,
-                       stack_size, out_t, out_prim, out_u, out_v, out_nodes, out_tris, packets,
-                       width, tiles_x, height, robust):
-    """Closest hits of items [first, end): rays, or with ``packets`` packets of PACKET rays
-    traced with ``_trace_packet`` first and, where its lanes disagree, one by one."""
-    st_node, st_t0, st_t1 = _stacks(stack_size)
-    if packets:
-        L, RA, SF, lane = _packet_scratch(stack_size)
-        for q in range(first, end):
-            _packet_lanes(q, o.shape[0], width, tiles_x, height, lane)
-            if _trace_packet(lane, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi,
-                             L, RA, st_node, SF, False):
-                _store_hits(lane, L, out_t, out_prim, out_u, out_v)
-                continue
-            for k in range(PACKET):
-                if lane[k] >= 0:
-                    _trace_into(lane[k], o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi,
-                                st_node, st_t0, st_t1, out_t, out_prim, out_u, out_v, out_nodes,
-                                out_tris, robust)
-        return
-    for r in range(first, end):
-        _trace_into(r, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, st_node, st_t0,
-                    st_t1, out_t, out_prim, out_u, out_v, out_nodes, out_tris, robust)
-
-
-@nb.njit(inline="always", error_model="numpy", cache=True)
 def _any_hit_chunk(first, end, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, stack_size,
                    out, packets, robust):
     """``out[r]`` for items [first, end): rays, or with ``packets`` packets of PACKET
@@ -722,7 +696,8 @@ def _closest_hit_kernel(robust: bool):
     def closest_hit(o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, stack_size, nt,
                     out_t, out_prim, out_u, out_v, out_nodes, out_tris, packets, width):
         """Closest hit for every ray. ``out_nodes``/``out_tris`` are (N,) int32 or None;
-        ``packets`` (fast mode only): packets of PACKET rays; ``width`` (packets only): the
+        ``packets`` (fast mode only): trace packets of PACKET rays with ``_trace_packet`` first,
+        and where a packet's lanes disagree, its rays one by one; ``width`` (packets only): the
         rays' image width (``RayBatch.width``; 0 = unknown), packets are then TILE×TILE tiles."""
         n = o.shape[0]
         packets = packets and not robust
@@ -735,11 +710,31 @@ def _closest_hit_kernel(robust: bool):
             n_items = n
             size = CHUNK
         rounds = _deal(n_items, size, nt)
+        # The chunk's work stays in the kernel: moved into an inline function like
+        # ``_any_hit_chunk``, the packet path ran measurably slower.
         for i in nb.prange(rounds * nt):
             first, end = _chunk(i, rounds, nt, n_items, size)
-            _closest_hit_chunk(first, end, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi,
-                               stack_size, out_t, out_prim, out_u, out_v, out_nodes, out_tris,
-                               packets, width, tiles_x, height, robust)
+            st_node, st_t0, st_t1 = _stacks(stack_size)
+            if packets:
+                L = np.empty(_LANE_ROWS * PACKET, np.float32)
+                RA = np.empty((3, 2 * PACKET), np.float32)
+                SF = np.empty((stack_size, 3 * PACKET), np.float32)
+                lane = np.empty(PACKET, np.int64)
+                for q in range(first, end):
+                    _packet_lanes(q, n, width, tiles_x, height, lane)
+                    if _trace_packet(lane, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi,
+                                     L, RA, st_node, SF, False):
+                        _store_hits(lane, L, out_t, out_prim, out_u, out_v)
+                        continue
+                    for k in range(PACKET):
+                        if lane[k] >= 0:
+                            _trace_into(lane[k], o, d, tmin, tmax, nodes, splits, ltri, lprim, lo,
+                                        hi, st_node, st_t0, st_t1, out_t, out_prim, out_u, out_v,
+                                        out_nodes, out_tris, robust)
+                continue
+            for r in range(first, end):
+                _trace_into(r, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, st_node, st_t0,
+                            st_t1, out_t, out_prim, out_u, out_v, out_nodes, out_tris, robust)
 
     return closest_hit
 

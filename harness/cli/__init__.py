@@ -59,11 +59,9 @@ def cmd_renderers(args) -> int:
         style = "green" if avail.available else "yellow"
         table.add_row(name, f"[{style}]{avail.describe()}[/{style}]", target)
         if args.verbose:
-            try:
-                doc = (registry.load(name).__doc__ or "").strip()
-            except Exception as exc:  # an unimportable plugin still gets listed
-                doc = f"(import failed: {exc})"
-            table.add_row("", doc, "")
+            from rich.markup import escape
+
+            table.add_row("", escape(_summary_and_params(registry, name)), "")
     Console(width=200 if not sys.stdout.isatty() else None).print(table)
     return 0
 
@@ -95,6 +93,21 @@ def _version() -> str:
         return metadata.version("raybench")
     except metadata.PackageNotFoundError:
         return "unknown (not installed: pip install -e . in the checkout)"
+
+
+def _summary_and_params(registry, name: str) -> str:
+    """A renderer's one-paragraph summary (its docstring's first paragraph) and its parameters,
+    one line each: ``name (type, default ...): doc``."""
+    try:
+        cls = registry.load(name)
+    except Exception as exc:  # an unimportable plugin still gets listed
+        return f"(import failed: {exc})"
+    doc = (cls.__doc__ or "").strip()
+    summary = " ".join(doc.split("\n\n", 1)[0].split())
+    lines = [summary]
+    for key, prm in cls.PARAMS.items():
+        lines.append(f"  {key} ({prm.describe_expected()}, default {prm.default!r}): {' '.join(prm.doc.split())}")
+    return "\n".join(lines)
 
 
 def build_parser() -> argparse.ArgumentParser:

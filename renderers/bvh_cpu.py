@@ -79,6 +79,7 @@ import numba as nb
 import numpy as np
 
 from harness.contract import BuildInfo, Capabilities, Hits, Param, RayBatch, Renderer
+from renderers._bvh_sched import fetch_add
 from renderers._bvh import LEAF_AXIS, FlatBvh, WideBvh, build_bvh, collapse_wide, stack_size
 from renderers._numba_tri import moller_trumbore_select, mt_candidate, pack_triangles
 from renderers._robust import RobustMode
@@ -130,14 +131,10 @@ def _span(b0, b1, b2, b3, b4, b5, ox, oy, oz, ix, iy, iz, nx, ny, nz):
     t1y = (hy - oy) * iy
     t0z = (lz - oz) * iz
     t1z = (hz - oz) * iz
-    near = _NINF
-    far = _PINF
-    near = t0x if t0x > near else near
-    near = t0y if t0y > near else near
-    near = t0z if t0z > near else near
-    far = t1x if t1x < far else far
-    far = t1y if t1y < far else far
-    far = t1z if t1z < far else far
+    # numba's max(a, b) / min(a, b) return a unless b compares greater / smaller: a NaN
+    # second argument is ignored, and the results compile to selects, not branches
+    near = max(max(max(_NINF, t0x), t0y), t0z)
+    far = min(min(min(_PINF, t1x), t1y), t1z)
     return near, far
 
 
@@ -234,101 +231,6 @@ def _trace2(ox, oy, oz, dx, dy, dz, tmin, tmax, nodes, nodes_u, ltri, lprim, sta
     return best_p, best_t, best_u, best_v, n_nodes, n_tris
 
 
-@nb.njit(inline="always", error_model="numpy", cache=True)
-def _tracew(ox, oy, oz, dx, dy, dz, tmin, tmax, boxes, child, cnt, ltri, lprim, st_node, st_cnt,
-            st_t, s_near, s_hit, s_ord, any_hit, count, robust):
-    """One ray through the wide BVH. ``s_near`` (W,) float32, ``s_hit`` (W,) bool, ``s_ord`` (W,)
-    int64 are per-thread scratch. Returns (prim, t, u, v, nodes_visited, tris_tested)."""
-    W = boxes.shape[2]
-    n_nodes = 0
-    n_tris = 0
-    kx = 0
-    ky = 1
-    kz = 2
-    sx = _F0
-    sy = _F0
-    sz = _F0
-    if robust:
-        ok, kx, ky, kz, sx, sy, sz = ray_setup(dx, dy, dz)
-        if not ok:
-            return -1, _PINF, _F0, _F0, n_nodes, n_tris
-    ix = _F1 / dx
-    iy = _F1 / dy
-    iz = _F1 / dz
-    nx = ix < _F0  # d = -0 gives 1/d = -inf: negative, as it must be
-    ny = iy < _F0
-    nz = iz < _F0
-    # rows of the near / far planes per axis (boxes rows: lo x, y, z, hi x, y, z)
-    rnx = 3 if nx else 0
-    rny = 4 if ny else 1
-    rnz = 5 if nz else 2
-    best_t = tmax
-    best_p = -1
-    best_u = _F0
-    best_v = _F0
-    st_node[0] = 0
-    st_cnt[0] = 0
-    st_t[0] = tmin
-    sp = 1
-    while sp > 0:
-        sp -= 1
-        if st_t[sp] > best_t:
-            continue
-        node = st_node[sp]
-        c = st_cnt[sp]
-        if c > 0:
-            if count:
-                n_tris += c
-            best_t, best_p, best_u, best_v, done = _leaf(
-                ox, oy, oz, dx, dy, dz, kx, ky, kz, sx, sy, sz, tmin, node, c, ltri, lprim,
-                best_t, best_p, best_u, best_v, any_hit, robust)
-            if done:
-                return best_p, best_t, best_u, best_v, n_nodes, n_tris
-            continue
-        if count:
-            n_nodes += 1
-        # every slot in one branch-free loop (LLVM vectorises it)
-        for k in range(W):
-            t0x = (boxes[node, rnx, k] - ox) * ix
-            t1x = (boxes[node, 3 - rnx, k] - ox) * ix
-            t0y = (boxes[node, rny, k] - oy) * iy
-            t1y = (boxes[node, 5 - rny, k] - oy) * iy
-            t0z = (boxes[node, rnz, k] - oz) * iz
-            t1z = (boxes[node, 7 - rnz, k] - oz) * iz
-            near = _NINF
-            far = _PINF
-            near = t0x if t0x > near else near
-            near = t0y if t0y > near else near
-            near = t0z if t0z > near else near
-            far = t1x if t1x < far else far
-            far = t1y if t1y < far else far
-            far = t1z if t1z < far else far
-            near, far = _widen(near, far, robust)
-            near = near if near > tmin else tmin
-            far = far if far < best_t else best_t
-            s_near[k] = near
-            s_hit[k] = near <= far
-        # hit slots sorted by entry distance, pushed far to near so the nearest is popped next
-        nh = 0
-        for k in range(W):
-            if s_hit[k]:
-                j = nh
-                while j > 0 and s_near[s_ord[j - 1]] < s_near[k]:
-                    s_ord[j] = s_ord[j - 1]
-                    j -= 1
-                s_ord[j] = k
-                nh += 1
-        for j in range(nh):
-            k = s_ord[j]
-            st_node[sp] = child[node, k]
-            st_cnt[sp] = cnt[node, k]
-            st_t[sp] = s_near[k]
-            sp += 1
-    if best_p < 0:
-        return -1, _PINF, _F0, _F0, n_nodes, n_tris
-    return best_p, best_t, best_u, best_v, n_nodes, n_tris
-
-
 # --------------------------------------------------------------------------- packets (BVH2)
 
 # rows of the packet's lane state L (flat float32, row r of lane k at r * PACKET + k)
@@ -337,10 +239,12 @@ _LANE_ROWS = 15
 
 
 @nb.njit(inline="always", error_model="numpy", cache=True)
-def _trace_packet(lane, o, d, tmin, tmax, nodes, nodes_u, ltri, lprim, L, stack,
-                  out_t, out_prim, out_u, out_v):
-    """Closest hits of the PACKET rays ``lane`` (-1: no ray) through the BVH2, written to the
-    outputs. Each lane prunes and updates as ``_trace2`` does (see the module docstring)."""
+def _packet_load(lane, o, d, tmin, tmax, L):
+    """Load the rays ``lane`` (-1: none) into L; returns the majority direction sign per axis
+    (True: negative), which orders the packet's children. ``1/d`` of a zero component is stored
+    as +inf whatever the zero's sign: the lane slab test takes min / max of the two plane
+    distances (no per-lane plane select), and with +inf a NaN from ``0 · inf`` then lands where
+    it is ignored, giving the same box decisions as ``_span`` (accept iff lo <= o <= hi)."""
     neg_x = 0
     neg_y = 0
     neg_z = 0
@@ -353,9 +257,9 @@ def _trace_packet(lane, o, d, tmin, tmax, nodes, nodes_u, ltri, lprim, L, stack,
             L[_DX * PACKET + k] = d[r, 0]
             L[_DY * PACKET + k] = d[r, 1]
             L[_DZ * PACKET + k] = d[r, 2]
-            ix = _F1 / d[r, 0]
-            iy = _F1 / d[r, 1]
-            iz = _F1 / d[r, 2]
+            ix = _F1 / d[r, 0] if d[r, 0] != _F0 else _PINF
+            iy = _F1 / d[r, 1] if d[r, 1] != _F0 else _PINF
+            iz = _F1 / d[r, 2] if d[r, 2] != _F0 else _PINF
             L[_IX * PACKET + k] = ix
             L[_IY * PACKET + k] = iy
             L[_IZ * PACKET + k] = iz
@@ -373,34 +277,54 @@ def _trace_packet(lane, o, d, tmin, tmax, nodes, nodes_u, ltri, lprim, L, stack,
         L[_BV * PACKET + k] = _F0
         L[_BP * PACKET + k] = np.float32(-1.0)
     half = PACKET // 2
-    mneg_x = neg_x > half
-    mneg_y = neg_y > half
-    mneg_z = neg_z > half
+    return neg_x > half, neg_y > half, neg_z > half
+
+
+@nb.njit(inline="always", error_model="numpy", cache=True)
+def _packet_box(L, nodes, cur):
+    """Slab test of node ``cur`` against every lane's [tmin, best t]: sets row _ACT (1 / 0) and
+    returns whether any lane is active. Branch-free min / max only, so the loop vectorises."""
+    b0 = nodes[cur, 0]
+    b1 = nodes[cur, 1]
+    b2 = nodes[cur, 2]
+    b3 = nodes[cur, 3]
+    b4 = nodes[cur, 4]
+    b5 = nodes[cur, 5]
+    any_act = False
+    for k in range(PACKET):
+        ox = L[_OX * PACKET + k]
+        oy = L[_OY * PACKET + k]
+        oz = L[_OZ * PACKET + k]
+        ix = L[_IX * PACKET + k]
+        iy = L[_IY * PACKET + k]
+        iz = L[_IZ * PACKET + k]
+        ax = (b0 - ox) * ix
+        bx = (b3 - ox) * ix
+        ay = (b1 - oy) * iy
+        by = (b4 - oy) * iy
+        az = (b2 - oz) * iz
+        bz = (b5 - oz) * iz
+        # min(lo, hi) is NaN only when the lo distance is (origin on lo, 1/d = +inf): ignored
+        # by the outer max; max(hi, lo) likewise for the far end (see _packet_load)
+        near = max(max(max(L[_TMIN * PACKET + k], min(ax, bx)), min(ay, by)), min(az, bz))
+        far = min(min(min(_PINF, max(bx, ax)), max(by, ay)), max(bz, az)) * _WUP
+        far = min(far, L[_BT * PACKET + k])
+        act = near <= far
+        L[_ACT * PACKET + k] = _F1 if act else _F0
+        any_act |= act
+    return any_act
+
+
+@nb.njit(inline="always", error_model="numpy", cache=True)
+def _trace_packet(lane, o, d, tmin, tmax, nodes, nodes_u, ltri, lprim, L, stack,
+                  out_t, out_prim, out_u, out_v):
+    """Closest hits of the PACKET rays ``lane`` (-1: no ray) through the BVH2, written to the
+    outputs. Each lane prunes and updates as ``_trace2`` does (see the module docstring)."""
+    mneg_x, mneg_y, mneg_z = _packet_load(lane, o, d, tmin, tmax, L)
     cur = 0
     sp = 0
     while True:
-        b0 = nodes[cur, 0]
-        b1 = nodes[cur, 1]
-        b2 = nodes[cur, 2]
-        b3 = nodes[cur, 3]
-        b4 = nodes[cur, 4]
-        b5 = nodes[cur, 5]
-        any_act = False
-        for k in range(PACKET):
-            ix = L[_IX * PACKET + k]
-            iy = L[_IY * PACKET + k]
-            iz = L[_IZ * PACKET + k]
-            near, far = _span(b0, b1, b2, b3, b4, b5, L[_OX * PACKET + k], L[_OY * PACKET + k],
-                              L[_OZ * PACKET + k], ix, iy, iz, ix < _F0, iy < _F0, iz < _F0)
-            far = far * _WUP
-            tlo = L[_TMIN * PACKET + k]
-            thi = L[_BT * PACKET + k]
-            near = near if near > tlo else tlo
-            far = far if far < thi else thi
-            act = near <= far
-            L[_ACT * PACKET + k] = _F1 if act else _F0
-            any_act |= act
-        if any_act:
+        if _packet_box(L, nodes, cur):
             w7 = nodes_u[cur, 7]
             if (w7 >> _U16) == _LEAF:
                 first = np.int32(nodes_u[cur, 6])
@@ -462,6 +386,72 @@ def _trace_packet(lane, o, d, tmin, tmax, nodes, nodes_u, ltri, lprim, L, stack,
 
 
 @nb.njit(inline="always", error_model="numpy", cache=True)
+def _occlude_packet(lane, o, d, tmin, tmax, nodes, nodes_u, ltri, lprim, L, stack, out):
+    """Any hit of the PACKET rays ``lane`` through the BVH2. A lane that finds a hit is retired
+    (its interval emptied), and the packet stops when every lane is retired; the answer per ray
+    does not depend on the visiting order, since the box tests use the fixed [tmin, tmax]."""
+    mneg_x, mneg_y, mneg_z = _packet_load(lane, o, d, tmin, tmax, L)
+    for k in range(PACKET):
+        L[_BP * PACKET + k] = _F0  # 1: occluded
+    live = 0
+    for k in range(PACKET):
+        live += lane[k] >= 0
+    cur = 0
+    sp = 0
+    while True:
+        if _packet_box(L, nodes, cur):
+            w7 = nodes_u[cur, 7]
+            if (w7 >> _U16) == _LEAF:
+                first = np.int32(nodes_u[cur, 6])
+                for j in range(first, first + np.int32(w7 & _MASK16)):
+                    p0x = ltri[j, 0]
+                    p0y = ltri[j, 1]
+                    p0z = ltri[j, 2]
+                    e1x = ltri[j, 3]
+                    e1y = ltri[j, 4]
+                    e1z = ltri[j, 5]
+                    e2x = ltri[j, 6]
+                    e2y = ltri[j, 7]
+                    e2z = ltri[j, 8]
+                    for k in range(PACKET):
+                        inside, t, u, v = mt_candidate(
+                            L[_OX * PACKET + k], L[_OY * PACKET + k], L[_OZ * PACKET + k],
+                            L[_DX * PACKET + k], L[_DY * PACKET + k], L[_DZ * PACKET + k],
+                            p0x, p0y, p0z, e1x, e1y, e1z, e2x, e2y, e2z)
+                        hit = ((L[_ACT * PACKET + k] > _F0) & inside & (t >= L[_TMIN * PACKET + k])
+                               & (t <= L[_BT * PACKET + k]))
+                        L[_BP * PACKET + k] = _F1 if hit else L[_BP * PACKET + k]
+                        L[_ACT * PACKET + k] = _F0 if hit else L[_ACT * PACKET + k]
+                done = 0
+                for k in range(PACKET):
+                    occ = L[_BP * PACKET + k] > _F0
+                    done += occ
+                    L[_TMIN * PACKET + k] = _PINF if occ else L[_TMIN * PACKET + k]
+                if done >= live:
+                    break
+            else:
+                axis = w7 >> _U16
+                neg = mneg_x if axis == np.uint32(0) else (mneg_y if axis == np.uint32(1) else mneg_z)
+                second = np.int32(nodes_u[cur, 6])
+                if neg:
+                    stack[sp] = cur + 1
+                    cur = second
+                else:
+                    stack[sp] = second
+                    cur = cur + 1
+                sp += 1
+                continue
+        if sp == 0:
+            break
+        sp -= 1
+        cur = stack[sp]
+    for k in range(PACKET):
+        r = lane[k]
+        if r >= 0:
+            out[r] = L[_BP * PACKET + k] > _F0
+
+
+@nb.njit(inline="always", error_model="numpy", cache=True)
 def _packet_lanes(q, n, width, tiles_x, height, lane):
     """Rays of packet ``q`` into ``lane`` (-1 where none): PACKET consecutive rays (``width`` 0),
     or the TILE×TILE tile (q // tiles_x, q % tiles_x) of a row-major image ``width`` wide,
@@ -495,12 +485,6 @@ def _store(r, res, out_t, out_prim, out_u, out_v, out_nodes, out_tris):
         out_tris[r] = ct
 
 
-@nb.njit(inline="always", error_model="numpy", cache=True)
-def _deal(i, per, nt):
-    """Chunk of prange iteration i when chunks are dealt round-robin (thread k: k, k+nt, ...)."""
-    return (i % per) * nt + i // per
-
-
 @nb.njit(parallel=True, error_model="numpy", cache=True)
 def _intersect2(o, d, tmin, tmax, nodes, nodes_u, ltri, lprim, ssize, nt,
                 out_t, out_prim, out_u, out_v, out_nodes, out_tris, packets, width):
@@ -518,24 +502,25 @@ def _intersect2(o, d, tmin, tmax, nodes, nodes_u, ltri, lprim, ssize, nt,
         n_units = n
         per_chunk = CHUNK
     n_chunks = (n_units + per_chunk - 1) // per_chunk
-    per = (n_chunks + nt - 1) // nt
-    for i in nb.prange(per * nt):
-        c = _deal(i, per, nt)
-        if c >= n_chunks:
-            continue
+    next_chunk = np.zeros(1, np.int64)
+    for _ in nb.prange(nt):  # nt workers taking chunks from one counter (renderers._bvh_sched)
         stack = np.empty(ssize, np.int32)
-        if packets:
-            L = np.empty(_LANE_ROWS * PACKET, np.float32)
-            lane = np.empty(PACKET, np.int64)
-            for q in range(c * per_chunk, min(n_units, (c + 1) * per_chunk)):
-                _packet_lanes(q, n, width, tiles_x, height, lane)
-                _trace_packet(lane, o, d, tmin, tmax, nodes, nodes_u, ltri, lprim, L, stack,
-                              out_t, out_prim, out_u, out_v)
-            continue
-        for r in range(c * CHUNK, min(n, (c + 1) * CHUNK)):
-            res = _trace2(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r], tmax[r],
-                          nodes, nodes_u, ltri, lprim, stack, False, out_nodes is not None, False)
-            _store(r, res, out_t, out_prim, out_u, out_v, out_nodes, out_tris)
+        L = np.empty(_LANE_ROWS * PACKET if packets else 0, np.float32)
+        lane = np.empty(PACKET, np.int64)
+        while True:
+            c = fetch_add(next_chunk, 0, np.int64(1))
+            if c >= n_chunks:
+                break
+            if packets:
+                for q in range(c * per_chunk, min(n_units, (c + 1) * per_chunk)):
+                    _packet_lanes(q, n, width, tiles_x, height, lane)
+                    _trace_packet(lane, o, d, tmin, tmax, nodes, nodes_u, ltri, lprim, L, stack,
+                                  out_t, out_prim, out_u, out_v)
+                continue
+            for r in range(c * CHUNK, min(n, (c + 1) * CHUNK)):
+                res = _trace2(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r], tmax[r],
+                              nodes, nodes_u, ltri, lprim, stack, False, out_nodes is not None, False)
+                _store(r, res, out_t, out_prim, out_u, out_v, out_nodes, out_tris)
 
 
 @nb.njit(parallel=True, error_model="numpy", cache=True)
@@ -544,97 +529,224 @@ def _intersect2_wt(o, d, tmin, tmax, nodes, nodes_u, ltri, lprim, ssize, nt,
     """``_intersect2`` in robust mode (watertight test, conservative slabs), single rays."""
     n = o.shape[0]
     n_chunks = (n + CHUNK - 1) // CHUNK
-    per = (n_chunks + nt - 1) // nt
-    for i in nb.prange(per * nt):
-        c = _deal(i, per, nt)
-        if c >= n_chunks:
-            continue
+    next_chunk = np.zeros(1, np.int64)
+    for _ in nb.prange(nt):  # nt workers taking chunks from one counter (renderers._bvh_sched)
         stack = np.empty(ssize, np.int32)
-        for r in range(c * CHUNK, min(n, (c + 1) * CHUNK)):
-            res = _trace2(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r], tmax[r],
-                          nodes, nodes_u, ltri, lprim, stack, False, out_nodes is not None, True)
-            _store(r, res, out_t, out_prim, out_u, out_v, out_nodes, out_tris)
+        while True:
+            c = fetch_add(next_chunk, 0, np.int64(1))
+            if c >= n_chunks:
+                break
+            for r in range(c * CHUNK, min(n, (c + 1) * CHUNK)):
+                res = _trace2(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r], tmax[r],
+                              nodes, nodes_u, ltri, lprim, stack, False, out_nodes is not None, True)
+                _store(r, res, out_t, out_prim, out_u, out_v, out_nodes, out_tris)
 
 
 @nb.njit(parallel=True, error_model="numpy", cache=True)
-def _occluded2(o, d, tmin, tmax, nodes, nodes_u, ltri, lprim, ssize, nt, out, robust):
-    """Any hit through the BVH2; ``robust`` picks the kernel's mode (both compiled, one branch
-    per ray: occlusion ends at its first hit, so the mode test is not in a hot loop)."""
+def _occluded2(o, d, tmin, tmax, nodes, nodes_u, ltri, lprim, ssize, nt, out, robust, packets):
+    """Any hit through the BVH2; ``packets`` (fast mode only): PACKET consecutive rays at a time
+    (shadow rays of neighbouring pixels toward one light are coherent). ``robust`` picks the
+    single-ray mode (both compiled, one branch per ray, outside the hot loops)."""
     n = o.shape[0]
-    n_chunks = (n + CHUNK - 1) // CHUNK
-    per = (n_chunks + nt - 1) // nt
-    for i in nb.prange(per * nt):
-        c = _deal(i, per, nt)
-        if c >= n_chunks:
-            continue
+    per_chunk = CHUNK // PACKET if packets else CHUNK
+    n_units = (n + PACKET - 1) // PACKET if packets else n
+    n_chunks = (n_units + per_chunk - 1) // per_chunk
+    next_chunk = np.zeros(1, np.int64)
+    for _ in nb.prange(nt):  # nt workers taking chunks from one counter (renderers._bvh_sched)
         stack = np.empty(ssize, np.int32)
-        for r in range(c * CHUNK, min(n, (c + 1) * CHUNK)):
-            if robust:
-                res = _trace2(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r], tmax[r],
-                              nodes, nodes_u, ltri, lprim, stack, True, False, True)
-            else:
-                res = _trace2(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r], tmax[r],
-                              nodes, nodes_u, ltri, lprim, stack, True, False, False)
-            out[r] = res[0] >= 0
+        L = np.empty(_LANE_ROWS * PACKET if packets else 0, np.float32)
+        lane = np.empty(PACKET, np.int64)
+        while True:
+            c = fetch_add(next_chunk, 0, np.int64(1))
+            if c >= n_chunks:
+                break
+            if packets:
+                for q in range(c * per_chunk, min(n_units, (c + 1) * per_chunk)):
+                    _packet_lanes(q, n, 0, 0, 0, lane)
+                    _occlude_packet(lane, o, d, tmin, tmax, nodes, nodes_u, ltri, lprim, L, stack, out)
+                continue
+            for r in range(c * CHUNK, min(n, (c + 1) * CHUNK)):
+                if robust:
+                    res = _trace2(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r], tmax[r],
+                                  nodes, nodes_u, ltri, lprim, stack, True, False, True)
+                else:
+                    res = _trace2(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r], tmax[r],
+                                  nodes, nodes_u, ltri, lprim, stack, True, False, False)
+                out[r] = res[0] >= 0
 
 
-@nb.njit(parallel=True, error_model="numpy", cache=True)
-def _intersectw(o, d, tmin, tmax, boxes, child, cnt, ltri, lprim, ssize, nt,
-                out_t, out_prim, out_u, out_v, out_nodes, out_tris, robust):
-    """Closest hits through the wide BVH (fast or robust mode, single rays)."""
-    n = o.shape[0]
-    W = boxes.shape[2]
-    n_chunks = (n + CHUNK - 1) // CHUNK
-    per = (n_chunks + nt - 1) // nt
-    for i in nb.prange(per * nt):
-        c = _deal(i, per, nt)
-        if c >= n_chunks:
-            continue
-        st_node = np.empty(ssize, np.int32)
-        st_cnt = np.empty(ssize, np.int32)
-        st_t = np.empty(ssize, np.float32)
-        s_near = np.empty(W, np.float32)
-        s_hit = np.empty(W, np.bool_)
-        s_ord = np.empty(W, np.int64)
-        for r in range(c * CHUNK, min(n, (c + 1) * CHUNK)):
-            if robust:
-                res = _tracew(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r], tmax[r],
-                              boxes, child, cnt, ltri, lprim, st_node, st_cnt, st_t, s_near, s_hit,
-                              s_ord, False, out_nodes is not None, True)
-            else:
-                res = _tracew(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r], tmax[r],
-                              boxes, child, cnt, ltri, lprim, st_node, st_cnt, st_t, s_near, s_hit,
-                              s_ord, False, out_nodes is not None, False)
-            _store(r, res, out_t, out_prim, out_u, out_v, out_nodes, out_tris)
+# --------------------------------------------------------------------------- wide nodes
 
 
-@nb.njit(parallel=True, error_model="numpy", cache=True)
-def _occludedw(o, d, tmin, tmax, boxes, child, cnt, ltri, lprim, ssize, nt, out, robust):
-    """Any hit through the wide BVH."""
-    n = o.shape[0]
-    W = boxes.shape[2]
-    n_chunks = (n + CHUNK - 1) // CHUNK
-    per = (n_chunks + nt - 1) // nt
-    for i in nb.prange(per * nt):
-        c = _deal(i, per, nt)
-        if c >= n_chunks:
-            continue
-        st_node = np.empty(ssize, np.int32)
-        st_cnt = np.empty(ssize, np.int32)
-        st_t = np.empty(ssize, np.float32)
-        s_near = np.empty(W, np.float32)
-        s_hit = np.empty(W, np.bool_)
-        s_ord = np.empty(W, np.int64)
-        for r in range(c * CHUNK, min(n, (c + 1) * CHUNK)):
-            if robust:
-                res = _tracew(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r], tmax[r],
-                              boxes, child, cnt, ltri, lprim, st_node, st_cnt, st_t, s_near, s_hit,
-                              s_ord, True, False, True)
-            else:
-                res = _tracew(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r], tmax[r],
-                              boxes, child, cnt, ltri, lprim, st_node, st_cnt, st_t, s_near, s_hit,
-                              s_ord, True, False, False)
-            out[r] = res[0] >= 0
+def _wide_kernels(W):
+    """(intersect, occluded) kernels for wide nodes of ``W`` slots. Made per width so that ``W``
+    is a compile-time constant: the slot loop then has a known trip count and LLVM vectorises it
+    without a remainder loop (a run-time ``boxes.shape[2]`` left a scalar loop in its place)."""
+    row = W  # boxes rows, raveled: node base + row * W + slot
+    node_words = 6 * W
+
+    @nb.njit(inline="always", error_model="numpy", cache=True)
+    def slab(boxes, base, onx, ofx, ony, ofy, onz, ofz, k, ox, oy, oz, ix, iy, iz, tmin, best_t,
+             robust):
+        """(near, far) of slot ``k``'s box clipped to [tmin, best_t]; hit when near <= far."""
+        uk = np.uint64(k)
+        t0x = (boxes[base + onx + uk] - ox) * ix
+        t1x = (boxes[base + ofx + uk] - ox) * ix
+        t0y = (boxes[base + ony + uk] - oy) * iy
+        t1y = (boxes[base + ofy + uk] - oy) * iy
+        t0z = (boxes[base + onz + uk] - oz) * iz
+        t1z = (boxes[base + ofz + uk] - oz) * iz
+        # numba's max(a, b) / min(a, b) return a unless b compares greater / smaller: a NaN
+        # second argument is ignored, and the results compile to selects, not branches
+        near = max(max(max(_NINF, t0x), t0y), t0z)
+        far = min(min(min(_PINF, t1x), t1y), t1z)
+        near, far = _widen(near, far, robust)
+        return max(near, tmin), min(far, best_t)
+
+    @nb.njit(inline="always", error_model="numpy", cache=True)
+    def trace(ox, oy, oz, dx, dy, dz, tmin, tmax, boxes, child, cnt, ltri, lprim, st_node, st_cnt,
+              st_t, s_near, s_hit, any_hit, count, robust):
+        """One ray through the wide BVH; ``boxes`` raveled (K · 6 · W,), ``child`` / ``cnt``
+        raveled (K · W,); ``s_near`` (W,) float32 and ``s_hit`` (W,) bool scratch. Returns
+        (prim, t, u, v, nodes_visited, tris_tested)."""
+        n_nodes = 0
+        n_tris = 0
+        kx = 0
+        ky = 1
+        kz = 2
+        sx = _F0
+        sy = _F0
+        sz = _F0
+        if robust:
+            ok, kx, ky, kz, sx, sy, sz = ray_setup(dx, dy, dz)
+            if not ok:
+                return -1, _PINF, _F0, _F0, n_nodes, n_tris
+        ix = _F1 / dx
+        iy = _F1 / dy
+        iz = _F1 / dz
+        # offsets of the near / far plane rows per axis (rows: lo x, y, z, hi x, y, z); unsigned
+        # so that numba adds no negative-index wraparound to the slot loop
+        onx = np.uint64(3 * row if ix < _F0 else 0)
+        ofx = np.uint64(0 if ix < _F0 else 3 * row)
+        ony = np.uint64(4 * row if iy < _F0 else row)
+        ofy = np.uint64(row if iy < _F0 else 4 * row)
+        onz = np.uint64(5 * row if iz < _F0 else 2 * row)
+        ofz = np.uint64(2 * row if iz < _F0 else 5 * row)
+        best_t = tmax
+        best_p = -1
+        best_u = _F0
+        best_v = _F0
+        st_node[0] = 0
+        st_cnt[0] = 0
+        st_t[0] = tmin
+        sp = 1
+        while sp > 0:
+            sp -= 1
+            if st_t[sp] > best_t:
+                continue
+            node = st_node[sp]
+            c = st_cnt[sp]
+            if c > 0:
+                if count:
+                    n_tris += c
+                best_t, best_p, best_u, best_v, done = _leaf(
+                    ox, oy, oz, dx, dy, dz, kx, ky, kz, sx, sy, sz, tmin, node, c, ltri, lprim,
+                    best_t, best_p, best_u, best_v, any_hit, robust)
+                if done:
+                    return best_p, best_t, best_u, best_v, n_nodes, n_tris
+                continue
+            if count:
+                n_nodes += 1
+            base = np.uint64(node) * np.uint64(node_words)
+            hits = np.uint32(0)
+            for k in range(W):  # every slot in one branch-free loop, no stores (vectorised)
+                near, far = slab(boxes, base, onx, ofx, ony, ofy, onz, ofz, k, ox, oy, oz,
+                                 ix, iy, iz, tmin, best_t, robust)
+                hits |= np.uint32(near <= far) << np.uint32(k)
+            # hit slots go on the stack sorted far to near (insertion sort of at most W entries;
+            # a hit slot's entry distance is recomputed, which keeps the loop above store-free),
+            # so the nearest child is popped next
+            cbase = np.uint64(node) * np.uint64(W)
+            first = sp
+            for k in range(W):
+                if hits & (np.uint32(1) << np.uint32(k)):
+                    t, _ = slab(boxes, base, onx, ofx, ony, ofy, onz, ofz, k, ox, oy, oz,
+                                ix, iy, iz, tmin, best_t, robust)
+                    ch = child[cbase + np.uint64(k)]
+                    cc = cnt[cbase + np.uint64(k)]
+                    j = sp
+                    while j > first and st_t[j - 1] < t:
+                        st_t[j] = st_t[j - 1]
+                        st_node[j] = st_node[j - 1]
+                        st_cnt[j] = st_cnt[j - 1]
+                        j -= 1
+                    st_t[j] = t
+                    st_node[j] = ch
+                    st_cnt[j] = cc
+                    sp += 1
+        if best_p < 0:
+            return -1, _PINF, _F0, _F0, n_nodes, n_tris
+        return best_p, best_t, best_u, best_v, n_nodes, n_tris
+
+    @nb.njit(parallel=True, error_model="numpy", cache=True)
+    def intersect(o, d, tmin, tmax, boxes, child, cnt, ltri, lprim, ssize, nt,
+                  out_t, out_prim, out_u, out_v, out_nodes, out_tris, robust):
+        """Closest hits through the wide BVH (fast or robust mode, single rays)."""
+        n = o.shape[0]
+        n_chunks = (n + CHUNK - 1) // CHUNK
+        next_chunk = np.zeros(1, np.int64)
+        for _ in nb.prange(nt):  # nt workers taking chunks from one counter (renderers._bvh_sched)
+            st_node = np.empty(ssize, np.int32)
+            st_cnt = np.empty(ssize, np.int32)
+            st_t = np.empty(ssize, np.float32)
+            s_near = np.empty(W, np.float32)
+            s_hit = np.empty(W, np.bool_)
+            while True:
+                c = fetch_add(next_chunk, 0, np.int64(1))
+                if c >= n_chunks:
+                    break
+                for r in range(c * CHUNK, min(n, (c + 1) * CHUNK)):
+                    if robust:
+                        res = trace(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r], tmax[r],
+                                    boxes, child, cnt, ltri, lprim, st_node, st_cnt, st_t, s_near, s_hit,
+                                    False, out_nodes is not None, True)
+                    else:
+                        res = trace(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r], tmax[r],
+                                    boxes, child, cnt, ltri, lprim, st_node, st_cnt, st_t, s_near, s_hit,
+                                    False, out_nodes is not None, False)
+                    _store(r, res, out_t, out_prim, out_u, out_v, out_nodes, out_tris)
+
+    @nb.njit(parallel=True, error_model="numpy", cache=True)
+    def occluded(o, d, tmin, tmax, boxes, child, cnt, ltri, lprim, ssize, nt, out, robust):
+        """Any hit through the wide BVH."""
+        n = o.shape[0]
+        n_chunks = (n + CHUNK - 1) // CHUNK
+        next_chunk = np.zeros(1, np.int64)
+        for _ in nb.prange(nt):
+            st_node = np.empty(ssize, np.int32)
+            st_cnt = np.empty(ssize, np.int32)
+            st_t = np.empty(ssize, np.float32)
+            s_near = np.empty(W, np.float32)
+            s_hit = np.empty(W, np.bool_)
+            while True:
+                c = fetch_add(next_chunk, 0, np.int64(1))
+                if c >= n_chunks:
+                    break
+                for r in range(c * CHUNK, min(n, (c + 1) * CHUNK)):
+                    if robust:
+                        res = trace(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r], tmax[r],
+                                    boxes, child, cnt, ltri, lprim, st_node, st_cnt, st_t, s_near, s_hit,
+                                    True, False, True)
+                    else:
+                        res = trace(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r], tmax[r],
+                                    boxes, child, cnt, ltri, lprim, st_node, st_cnt, st_t, s_near, s_hit,
+                                    True, False, False)
+                    out[r] = res[0] >= 0
+
+    return intersect, occluded
+
+
+_WIDE = {w: _wide_kernels(w) for w in (4, 8)}
 
 
 # --------------------------------------------------------------------------- the renderer
@@ -648,8 +760,8 @@ class BvhCpu(RobustMode, Renderer):
     PARAMS = {
         "width": Param(int, 2, "children per node: 2 (BVH2), 4 or 8 (wide nodes)", choices=(2, 4, 8)),
         "bins": Param(int, 16, "SAH bins per node", minimum=12, maximum=32),
-        "max_leaf": Param(int, 8, "largest leaf the SAH may choose", minimum=1, maximum=255),
-        "traversal_cost": Param(float, 0.5, "SAH cost of a node step relative to a triangle test",
+        "max_leaf": Param(int, 16, "largest leaf the SAH may choose", minimum=1, maximum=255),
+        "traversal_cost": Param(float, 4.0, "SAH cost of a node step relative to a triangle test",
                                 minimum=0.0),
         "robust": Param(bool, False, "watertight triangle test and conservative slab test: no leaks "
                                      "through shared edges, slower"),
@@ -705,8 +817,8 @@ class BvhCpu(RobustMode, Renderer):
         nt = nb.get_num_threads()
         if self._wide is not None:
             w = self._wide
-            return (w.boxes, w.child, w.count, self._ltri, self._lprim,
-                    stack_size(w.max_depth, w.width), nt)
+            return (w.boxes.reshape(-1), w.child.reshape(-1), w.count.reshape(-1), self._ltri,
+                    self._lprim, stack_size(w.max_depth, w.width), nt)
         return (bvh.nodes, bvh.nodes_u32, self._ltri, self._lprim, bvh.max_depth + 2, nt)
 
     def intersect(self, rays: RayBatch, counters: bool = False) -> Hits:
@@ -721,7 +833,7 @@ class BvhCpu(RobustMode, Renderer):
             ray_args = (rays.origins, rays.directions, rays.tmin, rays.tmax)
             robust = self.params["robust"]
             if self._wide is not None:
-                _intersectw(*ray_args, *self._args(), t, prim, u, v, cn, ct, robust)
+                _WIDE[self._wide.width][0](*ray_args, *self._args(), t, prim, u, v, cn, ct, robust)
             elif robust:
                 _intersect2_wt(*ray_args, *self._args(), t, prim, u, v, cn, ct)
             else:
@@ -734,7 +846,10 @@ class BvhCpu(RobustMode, Renderer):
         n = len(rays)
         out = np.empty(n, np.bool_)
         if n:
-            kernel = _occludedw if self._wide is not None else _occluded2
-            kernel(rays.origins, rays.directions, rays.tmin, rays.tmax, *self._args(), out,
-                   self.params["robust"])
+            ray_args = (rays.origins, rays.directions, rays.tmin, rays.tmax)
+            robust = self.params["robust"]
+            if self._wide is not None:
+                _WIDE[self._wide.width][1](*ray_args, *self._args(), out, robust)
+            else:
+                _occluded2(*ray_args, *self._args(), out, robust, self.params["packets"] and not robust)
         return out

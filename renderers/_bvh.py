@@ -13,10 +13,11 @@ Choices and reasons
   the axis where the centroid box is widest, ``bins`` (12–32) equal-width bins, and the split
   goes between two bins. Cost model (pbrt-v4's): a leaf costs ``n`` (one unit per triangle test),
   a split costs ``traversal_cost + (n_L·A_L + n_R·A_R) / A`` (A: surface areas of the child and
-  node boxes; pbrt-v4's traversal cost is 1/2). A node becomes a leaf when it holds at most
+  node boxes; pbrt-v4's traversal cost is 1/2, bvh-cpu's default and its reason are in
+  ``renderers/bvh_cpu.py``). A node becomes a leaf when it holds at most
   ``max_leaf`` triangles and the leaf is no dearer than the best split, or when it holds one.
-  Binning all three axes was rejected: three times the binning work for trees that trace
-  within a few per cent of the one-axis ones (Wald 2007 reports the same).
+  Only the widest axis is binned, as in pbrt-v4; binning all three would triple the binning
+  work (not tried here).
 - **O(N log N)**: each node costs three linear passes over its triangles (centroid box, binning,
   in-place partition); child boxes come out of the binning sweep, so no pass computes them.
   Triangles are kept as contiguous records (box and id) that the partition swaps in place, as
@@ -41,8 +42,9 @@ Choices and reasons
   starting from one BVH2 node, the child with the largest surface area is replaced by its two
   children until there are ``width`` children or only leaves. Child boxes are stored
   structure-of-arrays (``boxes[node, row, slot]``, rows lo_x, lo_y, lo_z, hi_x, hi_y, hi_z), so
-  one node test is one loop over ``width`` slots that LLVM vectorises; an unused slot holds the
-  empty box (lo = +inf, hi = −inf), which every slab test misses, so the loop has no mask.
+  one node test is one branch-free loop over ``width`` slots reading each row contiguously; an
+  unused slot holds the empty box (lo = +inf, hi = −inf), which the sign-selected slab test
+  always misses, so the loop needs no mask.
 
 Arrays of ``FlatBvh`` (numpy, C-contiguous):
 - ``nodes`` : (K, 8) float32, pbrt's 32 bytes per node: [lo_x, lo_y, lo_z, hi_x, hi_y, hi_z,
@@ -59,6 +61,11 @@ import numba as nb
 import numpy as np
 
 LEAF_AXIS = 3
+# Build defaults shared by bvh-cpu and opencl-bvh (one builder, one tree); the reasons for
+# them are in renderers/bvh_cpu.py ("SAH constants").
+DEFAULT_BINS = 16
+DEFAULT_MAX_LEAF = 16
+DEFAULT_TRAVERSAL_COST = 4.0
 MAX_LEAF_TRIS = 0xFFFF  # n_tris lives in the low 16 bits of word7
 _F32_INF = np.float32(np.inf)
 

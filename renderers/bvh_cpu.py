@@ -24,11 +24,15 @@ Choices and reasons
   missed.
 - **BVH2 traversal** (pbrt-v4 ``BVHAggregate::Intersect``): a node's box is tested when it is
   visited; at an interior node the child on the side the ray comes from (direction sign on the
-  split axis) is visited first and the other pushed. **Wide traversal**: one loop over the
-  ``width`` slots tests every child box (vectorised), the hit children are sorted by entry
-  distance and pushed far-to-near, so the nearest is visited next (Embree's order; a
-  direction-sign order per slot pair is not defined for 4 or 8 children). Entries whose entry
-  distance exceeds the closest hit so far are skipped when popped.
+  split axis) is visited first and the other pushed. **Wide traversal**: one branch-free loop
+  over the ``width`` slots (a compile-time constant: kernels are made per width) tests every
+  child box and gathers a hit mask without stores; the hit children are pushed sorted by entry
+  distance, far to near, so the nearest is visited next (Embree's order; a direction-sign order
+  is not defined for 4 or 8 children). Entries that start beyond the closest hit so far are
+  skipped when popped. The slot loop is laid out for SIMD but stays scalar under numba, whose
+  pipeline runs LLVM's SLP vectoriser off and whose loop vectoriser does not take 4- or
+  8-iteration loops (checked in the generated assembly); wide nodes still cut node visits and
+  stack traffic, but the 16-lane packets on the BVH2 are where the SIMD width is used.
 - **Closest hit, ties**: a node is pruned only when it starts strictly beyond the closest hit,
   and a hit at the same ``t`` replaces the current one only with a lower triangle id, so the
   answer is the lowest (t, prim) over all hit triangles whatever order the nodes are visited
@@ -37,21 +41,28 @@ Choices and reasons
 - **Intersection**: float32 Möller–Trumbore (``renderers._numba_tri``, one-branch form) in fast
   mode; robust mode: the watertight test (``renderers._watertight``, ray shear set up once per
   ray) on raw vertices.
-- **Packets** (``packets=True``, width 2, ``intersect`` without counters, fast mode): 16 rays
-  walk the BVH2 together, a 4×4 pixel tile when the batch says it is an image
-  (``RayBatch.width``), else 16 consecutive rays. A node is tested against all lanes in one
-  branch-free lane loop, visited if any lane hits it, and its children are ordered by the
-  packet's majority direction sign; leaf triangles are tested against the lanes whose own box
-  test passed. Each lane prunes and updates exactly as one ray does, so the answers are those of
-  the single-ray path (the same lowest (t, prim)). Lane state lives in one flat float32 array
-  with compile-time row offsets so LLVM proves the lane loops alias-free (kd-cpu's layout); the
-  prim id is kept there as float32, exact below 2²⁴ triangles, above which single rays run.
-- **Counters** (``intersect(rays, counters=True)``): nodes visited (BVH2 nodes, or wide nodes,
-  whose visit tests ``width`` boxes) and triangles tested per ray; compiled in only when
-  requested (the counter arrays are None otherwise and numba prunes the code). Counting runs the
-  single-ray path, like kd-cpu.
-- **Float32, no fastmath**, every constant ``np.float32``; rays in chunks of 64 dealt to threads
-  round-robin (image rows differ widely in cost; prange would give each thread one block).
+- **Packets** (``packets=True``, width 2, fast mode; ``intersect`` without counters, and
+  ``occluded``): 16 rays walk the BVH2 together, a 4×4 pixel tile when the batch says it is an
+  image (``RayBatch.width``), else 16 consecutive rays (shadow rays of neighbouring pixels
+  toward one light are coherent too). A node is tested against all lanes in one branch-free
+  lane loop (min / max only; it vectorises), visited if any lane hits it, and its children are
+  ordered by the packet's majority direction sign; leaf triangles are tested against the lanes
+  whose own box test passed. Each lane prunes and updates exactly as one ray does, so the
+  answers are those of the single-ray path (the same lowest (t, prim)); an occlusion lane
+  retires at its first hit and the packet ends when all have. Lane state lives in one flat
+  float32 array with compile-time row offsets so LLVM proves the lane loops alias-free
+  (kd-cpu's layout); the prim id is kept there as float32, exact below 2²⁴ triangles, above
+  which single rays run. Unlike kd-cpu's packets no lane disagreement forces a fallback: a BVH
+  node is one box for every lane, whatever their directions.
+- **SAH constants**: pbrt-v4's cost model with a node step worth 4 triangle tests and leaves of
+  up to 16 (pbrt-v4: 1/2 and 255). The 16-lane leaf loop makes a triangle test cheap next to a
+  node visit (a stack pop, a box, a branch), so bigger leaves pay: of traversal_cost 0.5, 2, 4
+  and 6 tried on the dragon's camera rays, the packet rate rose up to 4 and was flat beyond,
+  while the tree shrank (0.5 gives over 40 bytes per triangle); single rays lose a little
+  from the bigger leaves.
+- **Float32, no fastmath**, every constant ``np.float32``. Rays go in chunks of 64 (4 packets)
+  that ``nt`` workers take from one atomic counter (``renderers._bvh_sched``): on a shared
+  machine a static split waits for its slowest, descheduled thread.
 
 Parameters
 ----------
@@ -59,17 +70,17 @@ width : int, default 2
     Children per node: 2 (the BVH2 as flattened, pbrt-v4 layout), 4 or 8 (collapsed wide nodes).
 bins : int, default 16
     SAH bins per node (12..32; pbrt-v4 uses 12).
-max_leaf : int, default 8
+max_leaf : int, default 16
     Largest leaf the SAH may choose (nodes with more triangles are always split).
-traversal_cost : float, default 0.5
-    SAH cost of a node step relative to one triangle test (pbrt-v4: 1/2).
+traversal_cost : float, default 4.0
+    SAH cost of a node step relative to one triangle test (pbrt-v4: 1/2; see SAH constants).
 robust : bool, default False
     False: Möller–Trumbore and pbrt's far-end slab widening (fast; can leak through shared edges).
     True: watertight triangle test and a conservative slab test widened at both ends.
 packets : bool, default True
-    ``intersect`` traces 16-ray packets (4×4 pixel tiles of camera rays) through the BVH2 (width
-    2 only; same hits). Ignored with ``robust``, counters, width 4/8 and scenes of 2^24 triangles
-    or more.
+    ``intersect`` and ``occluded`` trace 16-ray packets (4×4 pixel tiles of camera rays) through
+    the BVH2 (width 2 only; same answers). Ignored with ``robust``, width 4/8, by ``intersect``
+    with counters and for scenes of 2^24 triangles or more.
 """
 from __future__ import annotations
 
@@ -79,8 +90,9 @@ import numba as nb
 import numpy as np
 
 from harness.contract import BuildInfo, Capabilities, Hits, Param, RayBatch, Renderer
+from renderers._bvh import (DEFAULT_BINS, DEFAULT_MAX_LEAF, DEFAULT_TRAVERSAL_COST, LEAF_AXIS, FlatBvh,
+                            WideBvh, build_bvh, collapse_wide, stack_size)
 from renderers._bvh_sched import fetch_add
-from renderers._bvh import LEAF_AXIS, FlatBvh, WideBvh, build_bvh, collapse_wide, stack_size
 from renderers._numba_tri import moller_trumbore_select, mt_candidate, pack_triangles
 from renderers._robust import RobustMode
 from renderers._watertight import pack_vertices, ray_setup, watertight_pre
@@ -759,10 +771,11 @@ class BvhCpu(RobustMode, Renderer):
     CONFORMANCE_VARIANTS = [{}, {"robust": True}, {"width": 4}, {"width": 8, "robust": True}]
     PARAMS = {
         "width": Param(int, 2, "children per node: 2 (BVH2), 4 or 8 (wide nodes)", choices=(2, 4, 8)),
-        "bins": Param(int, 16, "SAH bins per node", minimum=12, maximum=32),
-        "max_leaf": Param(int, 16, "largest leaf the SAH may choose", minimum=1, maximum=255),
-        "traversal_cost": Param(float, 4.0, "SAH cost of a node step relative to a triangle test",
-                                minimum=0.0),
+        "bins": Param(int, DEFAULT_BINS, "SAH bins per node", minimum=12, maximum=32),
+        "max_leaf": Param(int, DEFAULT_MAX_LEAF, "largest leaf the SAH may choose",
+                          minimum=1, maximum=255),
+        "traversal_cost": Param(float, DEFAULT_TRAVERSAL_COST,
+                                "SAH cost of a node step relative to a triangle test", minimum=0.0),
         "robust": Param(bool, False, "watertight triangle test and conservative slab test: no leaks "
                                      "through shared edges, slower"),
         "packets": Param(bool, True, f"intersect: {PACKET}-ray packets (4x4 pixel tiles of camera "

@@ -206,3 +206,19 @@ def test_robust_mode_does_not_leak_on_hard_cases(width):
         must = case.expect["must_hit"]
         assert must.any()
         assert h.hit[must].all(), f"{name}: {int((~h.hit[must]).sum())} must-hit rays miss at width {width}"
+
+
+def test_occlusion_packets_agree_with_single_rays_on_shadow_rays(scene, camera_rays, reference):
+    """Shadow rays toward the lights (16 consecutive rays a packet) and the same rays with tmax
+    cut short: packets and single rays block exactly the same rays."""
+    from harness.pipeline import shadow_rays
+
+    sh = shadow_rays(scene, camera_rays, reference).batch
+    short = RayBatch(sh.origins, sh.directions, sh.tmin, np.ascontiguousarray(sh.tmax * np.float32(0.5)))
+    packet, single = BvhCpu(width=2), BvhCpu(width=2, packets=False)
+    packet.build(scene)
+    single.build(scene)
+    for rays in (sh, short, camera_rays):
+        a, b = packet.occluded(rays), single.occluded(rays)
+        assert a.dtype == np.bool_ and np.array_equal(a, b), f"{int((a != b).sum())} of {len(rays)} differ"
+    assert packet.occluded(sh).any() and not packet.occluded(sh).all()

@@ -300,7 +300,9 @@ def _build_range(rec, ids, root, begin0, end0, depth0, next_node, node_box, left
                             _swap(rec, ids, i, j)
                             j -= 1
                     mid = i
-                elif best_b < 0 and n > max_leaf:  # cannot happen with ext > 0; kept total
+                elif best_b < 0 and n > max_leaf:
+                    # unreachable while ext > 0 (the extreme centroids land in bins 0 and
+                    # nbins - 1); kept so that no oversized node can become a leaf
                     mid = begin + n // 2
                     _range_box(rec, begin, mid, best_l)
                     _range_box(rec, mid, end, best_r)
@@ -343,7 +345,7 @@ def _build_range(rec, ids, root, begin0, end0, depth0, next_node, node_box, left
 
 @nb.njit(parallel=True, cache=True)
 def _build_tasks(rec, ids, tasks, bases, order, nt, node_box, left, right, start, count, axis_of,
-                 nbins, max_leaf, trav_cost, depths):
+                 nbins, max_leaf, trav_cost):
     """Build every pending subtree (``tasks`` rows node, begin, end, depth) in parallel; task
     ``order[k]`` writes its new nodes from ``bases[order[k]]`` on. Tasks are dealt round-robin
     in the order given (biggest first), because prange hands each thread one contiguous block."""
@@ -354,10 +356,9 @@ def _build_tasks(rec, ids, tasks, bases, order, nt, node_box, left, right, start
         if k >= n:
             continue
         t = order[k]
-        _, d, _ = _build_range(rec, ids, tasks[t, 0], tasks[t, 1], tasks[t, 2], tasks[t, 3],
-                               bases[t], node_box, left, right, start, count, axis_of, nbins,
-                               max_leaf, trav_cost, 0, tasks, 0)
-        depths[t] = d
+        _build_range(rec, ids, tasks[t, 0], tasks[t, 1], tasks[t, 2], tasks[t, 3], bases[t],
+                     node_box, left, right, start, count, axis_of, nbins, max_leaf, trav_cost, 0,
+                     tasks, 0)
 
 
 @nb.njit(cache=True)
@@ -418,8 +419,8 @@ def _build_threads() -> int:
     return max(1, nb.get_num_threads())
 
 
-def build_bvh(vertices: np.ndarray, faces: np.ndarray, bins: int = 16, max_leaf: int = 8,
-              traversal_cost: float = 0.5) -> FlatBvh:
+def build_bvh(vertices: np.ndarray, faces: np.ndarray, bins: int = DEFAULT_BINS,
+              max_leaf: int = DEFAULT_MAX_LEAF, traversal_cost: float = DEFAULT_TRAVERSAL_COST) -> FlatBvh:
     """Binned SAH BVH of the triangles ``faces`` (M, 3) int over ``vertices`` (V, 3), flattened.
 
     bins : 2..64 bins per node (the renderer allows 12..32); max_leaf : 1..65535, the largest
@@ -463,9 +464,8 @@ def build_bvh(vertices: np.ndarray, faces: np.ndarray, bins: int = 16, max_leaf:
         sizes = tasks[:, 2] - tasks[:, 1]
         bases = next_node + np.concatenate([[0], np.cumsum(2 * sizes - 2)[:-1]]).astype(np.int64)
         order = np.argsort(-sizes, kind="stable").astype(np.int64)
-        depths = np.zeros(n_tasks, np.int64)
         _build_tasks(rec, ids, tasks, bases, order, nt, node_box, left, right, start, count, axis_of,
-                     bins, max_leaf, traversal_cost, depths)
+                     bins, max_leaf, traversal_cost)
     out = np.empty((cap, 8), np.float32)
     k, n_leaves, depth, cost = _flatten(node_box, left, right, start, count, axis_of, out, traversal_cost)
     nodes = np.ascontiguousarray(out[:k])

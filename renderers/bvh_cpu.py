@@ -130,7 +130,7 @@ def _widen(near, far, robust):
 def _span(b0, b1, b2, b3, b4, b5, ox, oy, oz, ix, iy, iz, nx, ny, nz):
     """Slab distances (near, far) of box [b0..b2, b3..b5] for a ray with 1/d = (ix, iy, iz);
     nx/ny/nz: 1 where that component of 1/d is negative (near plane = hi). A NaN (0 · inf) leaves
-    its axis unconstrained: every comparison below is False for it."""
+    its axis unconstrained: numba's max / min keep their first argument when the second is NaN."""
     lx = b3 if nx else b0
     hx = b0 if nx else b3
     ly = b4 if ny else b1
@@ -592,8 +592,8 @@ def _occluded2(o, d, tmin, tmax, nodes, nodes_u, ltri, lprim, ssize, nt, out, ro
 
 def _wide_kernels(W):
     """(intersect, occluded) kernels for wide nodes of ``W`` slots. Made per width so that ``W``
-    is a compile-time constant: the slot loop then has a known trip count and LLVM vectorises it
-    without a remainder loop (a run-time ``boxes.shape[2]`` left a scalar loop in its place)."""
+    is a compile-time constant and the slot loop has a known trip count (LLVM unrolls it fully;
+    numba's pipeline does not vectorise it either way, see the module docstring)."""
     row = W  # boxes rows, raveled: node base + row * W + slot
     node_words = 6 * W
 

@@ -1,4 +1,4 @@
-# Traversal throughput on a GPU: opencl-kd's kernel against Mitsuba cuda_ad_rgb (OptiX) on the
+# Traversal throughput on a GPU: opencl-kd and opencl-bvh kernels against Mitsuba cuda_ad_rgb (OptiX) on the
 # dragon (202,520 triangles) at 1024², primary rays only, in interleaved rounds. traverse_s is
 # the kernel's wall time on rays already in device memory (launch and sync included);
 # benchmarks/bench_opencl.py --sizes 1024 measures the same renderers outside the runner, its
@@ -23,5 +23,7 @@ renderers:
   - {name: oracle}
   - {name: opencl-kd, params: {device: gpu, split: sah, work_group_size: [64, 128, 256]}}
   - {name: opencl-kd, params: {device: gpu, split: sah, tiles: false}, label: opencl-kd-rows}
+  - {name: opencl-bvh, params: {device: gpu}}
+  - {name: bvh-cpu}
   - {name: mitsuba, params: {variant: cuda_ad_rgb}}
   - {name: kd-cpu, params: {split: sah}}

@@ -136,32 +136,40 @@ class OpenCLBvh(RobustMode, OpenCLRenderer):
             return 0
         return int(w)
 
-    def intersect(self, rays: RayBatch, counters: bool = False) -> Hits:
-        self._require_built()
-        n = len(rays)
-        if n == 0 or self._empty:
-            hits = Hits.misses(n)
-            if counters:
-                hits = Hits(hits.t, hits.prim, hits.u, hits.v, np.zeros(n, np.int32), np.zeros(n, np.int32))
-            return hits
+    # The phases (prepare / *_prepared / fetch_*) come from OpenCLRenderer; these say what to
+    # launch and how to read the downloaded arrays.
+    def _intersect_launch(self, rays: RayBatch, counters: bool):
+        if len(rays) == 0 or self._empty:
+            return None
         outs = [("t", np.float32), ("prim", np.int32), ("u", np.float32), ("v", np.float32)]
         if counters:
             outs += [("nodes", np.int32), ("tris", np.int32)]
         prog, _, _ = self._program_for(counters)
-        res = self._run(get_kernel(prog, "intersect_bvh"), rays,
-                        self._scene_args() + [np.uint32(self._tile_width(rays))], outs)
+        return (get_kernel(prog, "intersect_bvh"), self._scene_args() + [np.uint32(self._tile_width(rays))],
+                outs, None)
+
+    def _intersect_result(self, rays: RayBatch, counters: bool, res) -> Hits:
+        n = len(rays)
+        if res is None:
+            hits = Hits.misses(n)
+            if counters:
+                hits = Hits(hits.t, hits.prim, hits.u, hits.v, np.zeros(n, np.int32), np.zeros(n, np.int32))
+            return hits
         if np.any(res[1] == -2):
             raise RuntimeError(f"{self.name}: traversal stack overflow (STACK_SIZE={self._stack}) on "
                                f"{int(np.sum(res[1] == -2))} rays: the BVH is deeper than its max_depth")
         return self._hits(*res)
 
-    def occluded(self, rays: RayBatch) -> np.ndarray:
-        self._require_built()
-        n = len(rays)
-        if n == 0 or self._empty:
-            return np.zeros(n, bool)
+    def _occluded_launch(self, rays: RayBatch):
+        if len(rays) == 0 or self._empty:
+            return None
         prog, _, _ = self._program_for(False)
-        (occ,) = self._run(get_kernel(prog, "occluded_bvh"), rays, self._scene_args(), [("occ", np.uint8)])
+        return get_kernel(prog, "occluded_bvh"), self._scene_args(), [("occ", np.uint8)], None
+
+    def _occluded_result(self, rays: RayBatch, res) -> np.ndarray:
+        if res is None:
+            return np.zeros(len(rays), bool)
+        (occ,) = res
         if np.any(occ == 2):
             raise RuntimeError(f"{self.name}: traversal stack overflow (STACK_SIZE={self._stack}) on "
                                f"{int(np.sum(occ == 2))} rays: the BVH is deeper than its max_depth")

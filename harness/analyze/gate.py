@@ -1,139 +1,304 @@
-"""Regression gate: compare a results store with a baseline store, fail on worse speed or error.
+"""Regression gate: compare current results with a baseline; fail on a slower or less correct cell.
 
-    raybench gate RESULTS --baseline BASELINE [--max-slowdown 0.25] [--max-error-increase 1e-4]
+    raybench gate RESULTS --baseline FILE_OR_STORE     a stored baseline (harness.analyze.baseline)
+    raybench gate --against REV [SUITE]                 paired: base and head traced side by side
 
-Cells are matched by what they measure — (scene, triangles, renderer, params, width, height) —
-not by ``cell_id``, so a baseline from another run, output folder or suite file of the same
-matrix still matches. Only the latest row of each cell on each side is compared.
+Both forms end in ``evaluate``, which compares two baseline dicts (a store becomes one through
+``harness.analyze.baseline.from_store``), cell by cell. Cells are matched by what they measure —
+(scene, triangles, renderer, params, width, height) — not by ``cell_id``.
 
-A cell regresses when
+A matched cell regresses when
 - it was ``ok`` in the baseline and is not ``ok`` now (a crash or timeout is the worst slowdown);
-- its throughput (``mrays_per_s``, the median over repeats) fell by more than ``max_slowdown``
-  (default 25 %: timings on shared 2-core CI machines vary by 10-20 % run to run, so a tighter
-  default would fail on noise; tighten it on a quiet machine);
-- its error grew: ``hit_mismatch`` or ``occ_mismatch`` by more than ``max_error_increase``
-  (absolute fraction of rays), or ``nan_count`` rose at all (NaN is never acceptable).
-Cells only on one side are listed as ``new`` / ``gone`` but do not fail the gate; a gate with
-no matched cells fails, because it would otherwise pass vacuously.
+- a deterministic metric (hits, occlusions, nodes and triangles per ray, tree bytes, mismatch
+  and leak fractions, NaN count; ``baseline.DETERMINISTIC``) differs by more than the tolerance
+  the baseline stores for it — in either direction: the tolerances are exact for the harness's
+  own renderers, so an improvement also means the committed baseline is stale and must be
+  rewritten (the output names the command);
+- ``traverse_s`` or ``build_s`` (gated separately, from raw samples) is ``worse`` by the rule of
+  ``harness.analyze.stats``: median ratio beyond a factor AND a Holm-corrected one-sided
+  Mann–Whitney U test below ``alpha``.
+
+The factor depends on how the timings were taken:
+- ``PAIRED_FACTOR`` for a paired run (base and head interleaved in rounds on one machine; see
+  ``harness.run.paired``): both sides share every drift of the machine;
+- ``STORED_FACTOR`` against a stored baseline of the same machine class (same ``machine``
+  label): runs minutes or days apart differ by more than the interleaved sides of one run;
+- against a baseline of another machine, only normalised ratios are compared: each cell's
+  samples divided by the median of the anchor renderer's (``--anchor``) on the same scene in
+  the same run, with ``STORED_FACTOR``; the output says so. Absolute times from two machines are
+  never compared.
+Cells only on one side are listed as ``new`` / ``gone`` and do not fail the gate; a gate with no
+matched cell, or a baseline of another format, is unusable input (exit 2), never a vacuous pass.
+Exit codes (``harness.cli.gate``): 0 pass, 1 regression, 2 unusable input.
 
 Like report, the gate reads stored results only and never imports the runner.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from harness.store import results
+from harness.analyze import baseline as bl
+from harness.analyze import stats
 from harness.errors import UserError
+from harness.store import results
 
-KEY = ["scene", "triangles", "renderer", "params", "width", "height"]
+KEY = bl.KEY
+# Chosen from A/A runs of configs/gate.yaml on a shared 2-core machine (reports/gate_aa.md):
+# the median ratio of unchanged code stayed within a few per cent, so 1.10 leaves room for a
+# noisy round and still catches a 1.2x slowdown; the U test keeps the occasional wider
+# excursion (one noisy cell) from failing.
+PAIRED_FACTOR = 1.10
+# Run-to-run medians of one suite on a shared 2-core machine move by 10-20 %; 1/(1-0.25)
+# keeps the old ``--max-slowdown 0.25`` meaning (a quarter less throughput).
+STORED_FACTOR = 1.0 / (1.0 - 0.25)
+UPDATE_HINT = "raybench baseline RESULTS -o {baseline}"
 
 
 @dataclass(frozen=True)
 class Thresholds:
+    """Kept for callers of the first gate: ``max_slowdown`` is the throughput drop allowed
+    against a stored baseline (factor 1 / (1 - max_slowdown)); ``max_error_increase`` is added
+    to every mismatch fraction's stored tolerance."""
+
     max_slowdown: float = 0.25
-    max_error_increase: float = 1e-4
+    max_error_increase: float = 0.0
 
 
-def _side(df: pd.DataFrame) -> pd.DataFrame:
-    df = results.latest(df)
-    missing = [k for k in KEY if k not in df.columns]
-    if missing:
-        raise UserError(f"results store lacks columns {missing}; re-run the suite with this raybench.")
-    return df.drop_duplicates(KEY, keep="last").set_index(KEY)
+@dataclass
+class Outcome:
+    passed: bool
+    cells: pd.DataFrame  # one row per cell on either side: verdict ok | regressed | new | gone
+    metrics: pd.DataFrame  # one row per compared (cell, metric)
+    notes: list[str] = field(default_factory=list)
+    mode: str = "stored"
+    first_flagged: list[str] = field(default_factory=list)  # paired: cells re-run after a first "worse"
+
+    @property
+    def matched(self) -> int:
+        return int(self.cells["verdict"].isin(["ok", "regressed"]).sum())
+
+    def flagged(self) -> list[str]:
+        """Keys of cells whose timing verdict is worse (what a paired gate re-runs)."""
+        m = self.metrics
+        if m.empty:
+            return []
+        return sorted(set(m.loc[(m["kind"] == "timing") & (m["verdict"] == "worse"), "key"]))
 
 
-def _num(row: pd.Series, col: str) -> float:
-    v = row.get(col)
-    try:
-        v = float(v)
-    except (TypeError, ValueError):
-        return float("nan")
-    return v
+def _machine_label(data: dict) -> str | None:
+    label = (data.get("machine") or {}).get("label")
+    if label:
+        return label
+    labels = {c.get("machine") for c in data["cells"].values() if c.get("machine")}
+    return next(iter(labels)) if len(labels) == 1 else None
 
 
-def compare(current: pd.DataFrame, baseline: pd.DataFrame, th: Thresholds = Thresholds()) -> pd.DataFrame:
-    """One row per cell on either side: verdict (ok | regressed | new | gone) and reasons."""
-    cur, base = _side(current), _side(baseline)
-    rows = []
-    for key in cur.index.union(base.index):
-        label = dict(zip(KEY, key))
-        name = (cur.loc[key] if key in cur.index else base.loc[key]).get("label") or label["renderer"]
-        out = {"scene": label["scene"], "label": name, "verdict": "ok", "reasons": "",
-               "speed_ratio": np.nan, "baseline_mrays": np.nan, "current_mrays": np.nan}
-        if key not in base.index:
-            out["verdict"] = "new"
-            rows.append(out)
+def _anchor_medians(data: dict, anchor: str) -> dict[tuple, dict[str, float]]:
+    out = {}
+    for c in data["cells"].values():
+        if c["renderer"] == anchor and c["status"] == "ok":
+            where = (c["scene"], c["triangles"], c["width"], c["height"])
+            out.setdefault(where, {m: float(np.median(c["timing"][m])) if c["timing"].get(m) else np.nan
+                                   for m in bl.TIMING})
+    return out
+
+
+def _det_row(metric: str, b, c, tol: float) -> dict | None:
+    if b is None and c is None:
+        return None
+    if b is None:
+        return {"baseline": None, "current": c, "verdict": "new", "fails": False,
+                "note": "not in the baseline"}
+    if c is None:
+        return {"baseline": b, "current": None, "verdict": "changed", "fails": True,
+                "note": "missing now"}
+    diff = float(c) - float(b)
+    if abs(diff) <= tol:
+        return {"baseline": b, "current": c, "verdict": "same", "fails": False, "note": ""}
+    if metric in bl.UNSIGNED:
+        v = "changed"
+    else:
+        v = "worse" if diff > 0 else "better"
+    note = f"differs by {diff:+.6g} (tolerance {tol:g})"
+    if v == "better":
+        note += "; better, but the baseline is exact: update it"
+    return {"baseline": b, "current": c, "verdict": v, "fails": True, "note": note}
+
+
+def evaluate(current: dict, base: dict, th: Thresholds = Thresholds(), *, factor: float | None = None,
+             alpha: float = stats.ALPHA, anchor: str = "embree", paired: bool = False) -> Outcome:
+    """Compare two baseline dicts (``harness.analyze.baseline``): the current one and the base."""
+    cur_cells, base_cells = current["cells"], base["cells"]
+    notes: list[str] = []
+    same_machine = paired or (_machine_label(current) == _machine_label(base)
+                              and _machine_label(base) is not None)
+    if factor is None:
+        factor = PAIRED_FACTOR if paired else 1.0 / (1.0 - th.max_slowdown)
+    mode = "paired" if paired else ("stored" if same_machine else "normalised")
+    anchors_b = anchors_c = None
+    if mode == "normalised":
+        anchors_b, anchors_c = _anchor_medians(base, anchor), _anchor_medians(current, anchor)
+        notes.append(f"machines differ ({_machine_label(base)!r} in the baseline, {_machine_label(current)!r} "
+                     f"now): timings are compared only as ratios to {anchor}'s time on the same scene in "
+                     "the same run, never as absolute seconds.")
+    cell_rows, det_rows, timing = [], [], []  # timing: (key, metric, label, base samples, cur samples, shown)
+    for key in sorted(set(cur_cells) | set(base_cells)):
+        c, b = cur_cells.get(key), base_cells.get(key)
+        ref = c or b
+        out = {"key": key, "scene": ref["scene"], "label": ref.get("label") or ref["renderer"],
+               "verdict": "ok", "reasons": ""}
+        if b is None or c is None:
+            out["verdict"] = "new" if b is None else "gone"
+            cell_rows.append(out)
             continue
-        if key not in cur.index:
-            out["verdict"] = "gone"
-            rows.append(out)
-            continue
-        c, b = cur.loc[key], base.loc[key]
         reasons = []
         if b["status"] == "ok" and c["status"] != "ok":
             reasons.append(f"status {b['status']} -> {c['status']}")
         if b["status"] == "ok" and c["status"] == "ok":
-            bm, cm = _num(b, "mrays_per_s"), _num(c, "mrays_per_s")
-            out.update(baseline_mrays=bm, current_mrays=cm)
-            if bm > 0 and np.isfinite(cm):
-                out["speed_ratio"] = cm / bm
-                if cm < (1.0 - th.max_slowdown) * bm:
-                    reasons.append(f"throughput {bm:.3g} -> {cm:.3g} Mrays/s ({cm / bm - 1:+.0%})")
-            for col in ("hit_mismatch", "occ_mismatch"):
-                be, ce = _num(b, col), _num(c, col)
-                if np.isfinite(ce) and ce > (be if np.isfinite(be) else 0.0) + th.max_error_increase:
-                    reasons.append(f"{col} {be:.3g} -> {ce:.3g}")
-            bn, cn = _num(b, "nan_count"), _num(c, "nan_count")
-            if np.isfinite(cn) and cn > (bn if np.isfinite(bn) else 0.0):
-                reasons.append(f"nan_count {bn:g} -> {cn:g}")
+            tol = dict(b.get("tolerance") or {})
+            for metric in bl.DETERMINISTIC:
+                t = float(tol.get(metric, 0.0))
+                if metric in bl.FRACTIONS:
+                    t += th.max_error_increase
+                r = _det_row(metric, b["metrics"].get(metric), c["metrics"].get(metric), t)
+                if r is None:
+                    continue
+                if paired and r["fails"]:
+                    # Base and head are two commits: a changed count is the change under review,
+                    # gated against the committed baseline, not here.
+                    r = dict(r, fails=False, note=r["note"].split(";")[0] + "; informational in a paired run")
+                det_rows.append({"key": key, "scene": ref["scene"], "label": out["label"], "metric": metric,
+                                 "kind": "exact", "ratio": np.nan, "p": np.nan, **r})
+                if r["fails"]:
+                    reasons.append(f"{metric} {r['baseline']} -> {r['current']} ({r['verdict']})")
+            for metric in bl.TIMING:
+                sb, sc = list(b["timing"].get(metric) or []), list(c["timing"].get(metric) or [])
+                if not sb or not sc:
+                    continue
+                if mode == "normalised":
+                    where = (ref["scene"], ref["triangles"], ref["width"], ref["height"])
+                    if ref["renderer"] == anchor:
+                        continue
+                    ab, ac = anchors_b.get(where, {}).get(metric), anchors_c.get(where, {}).get(metric)
+                    if not ab or not ac or not np.isfinite(ab) or not np.isfinite(ac):
+                        notes.append(f"{key}: {metric} not compared: no {anchor} cell on this scene on both sides")
+                        continue
+                    sb, sc = [x / ab for x in sb], [x / ac for x in sc]
+                timing.append((key, metric, out["label"], ref["scene"], sb, sc))
+        elif b["status"] != "ok" and c["status"] == "ok":
+            out["reasons"] = f"now ok (was {b['status']})"
+        out["_reasons"] = reasons
+        cell_rows.append(out)
+
+    judged = stats.judge([stats.compare(sb, sc) for *_, sb, sc in timing], factor, alpha)
+    time_rows = []
+    for (key, metric, label, scene, sb, sc), j in zip(timing, judged):
+        unit = "" if mode == "normalised" else " s"
+        time_rows.append({"key": key, "scene": scene, "label": label, "metric": metric + (" / anchor" if mode == "normalised" else ""),
+                          "kind": "timing", "baseline": float(np.median(sb)), "current": float(np.median(sc)),
+                          "ratio": j["ratio"], "p": j["p_holm"], "verdict": j["verdict"],
+                          "fails": j["verdict"] == "worse", "note": j["note"], "unit": unit,
+                          "n": f"{j['n_base']}+{j['n_current']}"})
+    bad_timing = {}
+    for r in time_rows:
+        if r["fails"]:
+            bad_timing.setdefault(r["key"], []).append(
+                f"{r['metric']} {r['ratio']:.2f}x slower (p = {r['p']:.2g})")
+    for out in cell_rows:
+        reasons = out.pop("_reasons", None)
+        if reasons is None:
+            continue
+        reasons = reasons + bad_timing.get(out["key"], [])
         if reasons:
             out["verdict"] = "regressed"
             out["reasons"] = "; ".join(reasons)
-        rows.append(out)
-    return pd.DataFrame(rows)
-
-
-def gate(current: str | Path, baseline: str | Path, th: Thresholds = Thresholds()) -> tuple[bool, pd.DataFrame]:
-    """(passed, comparison table) for two store folders."""
-    table = compare(results.load(current), results.load(baseline), th)
-    matched = table["verdict"].isin(["ok", "regressed"]).sum()
+    cells = pd.DataFrame(cell_rows, columns=["key", "scene", "label", "verdict", "reasons"])
+    metrics = pd.DataFrame(det_rows + time_rows,
+                           columns=["key", "scene", "label", "metric", "kind", "baseline", "current", "ratio",
+                                    "p", "verdict", "fails", "note", "unit", "n"])
+    matched = int(cells["verdict"].isin(["ok", "regressed"]).sum())
     if matched == 0:
-        raise UserError(f"{current} and {baseline} share no cell (same scene, renderer, params and "
-                        "resolution); gate against a baseline of the same suite.")
-    return bool((table["verdict"] != "regressed").all()), table
+        raise UserError(f"{current.get('source') or 'the results'} and {base.get('source') or 'the baseline'} "
+                        "share no cell (same scene, renderer, params and resolution); gate against a "
+                        "baseline of the same suite.")
+    if not time_rows:
+        notes.append("no timing was compared (no ok cell with samples on both sides).")
+    passed = bool((cells["verdict"] != "regressed").all())
+    return Outcome(passed, cells, metrics, notes, mode)
 
 
-def register(sub) -> None:
-    s = sub.add_parser("gate", help="fail (exit 1) when RESULTS is slower or less accurate than BASELINE")
-    s.add_argument("results", type=Path)
-    s.add_argument("--baseline", type=Path, required=True)
-    s.add_argument("--max-slowdown", type=float, default=Thresholds.max_slowdown,
-                   help="allowed throughput drop as a fraction (default %(default)s)")
-    s.add_argument("--max-error-increase", type=float, default=Thresholds.max_error_increase,
-                   help="allowed absolute increase of hit/occlusion mismatch fractions (default %(default)s)")
-    s.set_defaults(func=_cmd_gate)
+def compare(current: pd.DataFrame, base: pd.DataFrame, th: Thresholds = Thresholds()) -> pd.DataFrame:
+    """One row per cell on either side: verdict (ok | regressed | new | gone) and reasons."""
+    return evaluate(bl.from_frame(current), bl.from_frame(base), th).cells
 
 
-def _cmd_gate(args) -> int:
+def gate(current: str | Path, baseline: str | Path, th: Thresholds = Thresholds(),
+         anchor: str = "embree") -> tuple[bool, pd.DataFrame]:
+    """(passed, per-cell table) for a current store and a baseline (JSON file or store folder)."""
+    out = gate_outcome(current, baseline, th, anchor=anchor)
+    return out.passed, out.cells
+
+
+def gate_outcome(current: str | Path, baseline: str | Path, th: Thresholds = Thresholds(),
+                 anchor: str = "embree") -> Outcome:
+    cur = bl.from_store(current)
+    base = bl.load(baseline)
+    return evaluate(cur, base, th, anchor=anchor)
+
+
+def _fmt(v, unit: str = "") -> str:
+    if v is None or (isinstance(v, float) and not np.isfinite(v)):
+        return ""
+    if unit == " s":
+        return f"{float(v) * 1e3:.4g} ms"
+    if isinstance(v, (int, np.integer)) or (isinstance(v, float) and float(v).is_integer() and abs(v) >= 1):
+        return f"{int(v)}"
+    return f"{float(v):.6g}"
+
+
+def print_outcome(out: Outcome, title: str, update_hint: str | None = None, show_same_exact: bool = False) -> None:
+    """The table of every compared metric, then one summary line (what a CI log shows)."""
     from rich.console import Console
     from rich.table import Table
 
-    if not 0 <= args.max_slowdown < 1:
-        raise UserError(f"--max-slowdown: expected a fraction in [0, 1), got {args.max_slowdown}")
-    passed, table = gate(args.results, args.baseline, Thresholds(args.max_slowdown, args.max_error_increase))
-    t = Table(title=f"raybench gate: {args.results} vs {args.baseline}")
-    for col in ("scene", "label", "verdict", "speed_ratio", "reasons"):
+    console = Console(width=200)
+    t = Table(title=title)
+    for col in ("scene", "cell", "metric", "baseline", "current", "ratio", "p (Holm)", "verdict", "note"):
         t.add_column(col)
-    for _, r in table.iterrows():
-        style = {"regressed": "red", "ok": "green"}.get(r["verdict"], "yellow")
-        ratio = "" if not np.isfinite(r["speed_ratio"]) else f"{r['speed_ratio']:.2f}x"
-        t.add_row(str(r["scene"]), str(r["label"]), f"[{style}]{r['verdict']}[/{style}]", ratio, r["reasons"])
-    Console(width=160).print(t)
-    n_bad = int((table["verdict"] == "regressed").sum())
-    print(f"gate: {'passed' if passed else 'FAILED'} ({n_bad} regressed of "
-          f"{int(table['verdict'].isin(['ok', 'regressed']).sum())} matched cells)")
-    return 0 if passed else 1
+    styles = {"worse": "red", "changed": "red", "better": "green", "same": "", "not significant": "yellow",
+              "new": "yellow"}
+    m = out.metrics
+    hidden = 0
+    for _, r in m.iterrows():
+        if r["kind"] == "exact" and r["verdict"] == "same" and not show_same_exact:
+            hidden += 1
+            continue
+        st = styles.get(r["verdict"], "")
+        verdict = f"[{st}]{r['verdict']}[/{st}]" if st else r["verdict"]
+        unit = r["unit"] if isinstance(r["unit"], str) else ""
+        t.add_row(str(r["scene"]), str(r["label"]), str(r["metric"]), _fmt(r["baseline"], unit),
+                  _fmt(r["current"], unit), "" if not np.isfinite(r["ratio"]) else f"{r['ratio']:.3f}",
+                  "" if not np.isfinite(r["p"]) else f"{r['p']:.2g}", verdict, str(r["note"] or ""))
+    console.print(t)
+    exact = m[m["kind"] == "exact"]
+    if hidden:
+        print(f"{hidden} exact metrics of {exact['key'].nunique()} cells are the same as the baseline "
+              "(--all lists them).")
+    for _, c in out.cells.iterrows():
+        if c["verdict"] in ("new", "gone"):
+            print(f"{c['verdict']}: {c['key']}")
+        elif c["verdict"] == "regressed":
+            print(f"REGRESSED {c['scene']} / {c['label']}: {c['reasons']}")
+    for note in out.notes:
+        print(f"note: {note}")
+    n_bad = int((out.cells["verdict"] == "regressed").sum())
+    timing = m[m["kind"] == "timing"]
+    counts = ", ".join(f"{k} {v}" for k, v in timing["verdict"].value_counts().items())
+    print(f"gate ({out.mode}): {'passed' if out.passed else 'FAILED'} ({n_bad} regressed of {out.matched} "
+          f"matched cells; timing: {counts or 'none'})")
+    if update_hint and (exact["fails"].any() if len(exact) else False):
+        print(f"If the change is intended, update the baseline: {update_hint}")

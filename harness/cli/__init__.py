@@ -107,7 +107,7 @@ _EXTRA_COMMANDS: list = []
 def _load_extra_commands() -> None:
     import importlib
 
-    for mod in ("harness.cli.run", "harness.cli.report", "harness.analyze.gate"):
+    for mod in ("harness.cli.run", "harness.cli.report", "harness.cli.gate", "harness.cli.history"):
         try:
             m = importlib.import_module(mod)
         except ModuleNotFoundError as exc:

@@ -1,7 +1,8 @@
 """A cell's process: one renderer on one scene, driven by the runner in three steps.
 
 ``python -m harness.run.cell --serve`` is a worker: it reads one JSON request a line on stdin
-(``setup`` with the cell's spec, ``repeat`` any number of times, ``finish``) and answers each
+(``setup`` with the cell's spec, ``repeat`` any number of times, ``build`` for one more timed
+build, ``finish``) and answers each
 with one JSON line on the stdout it was started with (everything else the process prints goes
 to stderr). The runner keeps several such workers alive, built and warm, and takes their timed
 repeats in interleaved rounds (``measure: rounds``), or drives one worker at a time
@@ -306,6 +307,17 @@ class CellRun:
         return {"trace": trace, "traverse": traverse, "transfer": transfer,
                 "intersect": intersect_s, "occluded": occluded_s}
 
+    def rebuild(self) -> float:
+        """One more timed build of the same scene (the paired gate interleaves builds of two
+        sides this way); updates ``build_samples_s`` and ``build_s``. Returns its seconds."""
+        t0 = time.perf_counter()
+        self.info = self.renderer.build(self.scene)
+        took = time.perf_counter() - t0
+        builds = self.out["build_samples_s"] = list(self.out["build_samples_s"]) + [took]
+        self.out["build_s"] = float(np.median(builds[1:]))
+        self.out["build_compile_s"] = max(0.0, builds[0] - self.out["build_s"])
+        return took
+
     # ---- 2. repeat
 
     def repeat(self, n: int = 1, warm: int = 0) -> list[float]:
@@ -444,6 +456,8 @@ def serve(requests, answer) -> int:
                     answer({"ok": True, "done": True, "result": run.out})
                     return 0
                 answer({"ok": True, "done": False, "status": status})
+            elif cmd == "build":
+                answer({"ok": True, "done": False, "build_s": run.rebuild()})
             elif cmd == "repeat":
                 got = run.repeat(int(req.get("n", 1)), int(req.get("warm", 0)))
                 answer({"ok": True, "done": False, "samples": got})

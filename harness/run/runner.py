@@ -274,10 +274,12 @@ class Worker:
     """One cell's worker process and its request/answer pipe (see ``harness.run.cell``).
 
     ``budget_s`` bounds the seconds the worker may spend answering, summed over its requests;
-    past it the worker's process group is killed and the cell is ``timeout``.
+    past it the worker's process group is killed and the cell is ``timeout``. ``env`` and
+    ``cwd`` (default: the runner's import path, the runner's folder) let a paired gate start a
+    worker on another source tree.
     """
 
-    def __init__(self, spec: dict, budget_s: float):
+    def __init__(self, spec: dict, budget_s: float, env: dict | None = None, cwd: str | None = None):
         import queue
 
         self.budget_s, self.used_s = float(budget_s), 0.0
@@ -285,7 +287,8 @@ class Worker:
         self.t0 = time.perf_counter()
         self.proc = subprocess.Popen([sys.executable, "-m", "harness.run.cell", "--serve"],
                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self.log,
-                                     env=_child_env(), start_new_session=True, text=True, bufsize=1)
+                                     env=env if env is not None else _child_env(), cwd=cwd,
+                                     start_new_session=True, text=True, bufsize=1)
         self.answers: "queue.Queue[str | None]" = queue.Queue()
         threading.Thread(target=self._read, daemon=True).start()
 

@@ -3,9 +3,10 @@
     raybench baseline RESULTS -o configs/baselines/quick.json [--loose embree --loose mitsuba]
 
 The file is meant to be committed and reviewed: sorted keys, one cell per key
-``scene|triangles|renderer|params|WxH`` (the cell's identity, not its ``cell_id``, so a
+``scene|triangles|label|WxH`` (what the cell measures, not its ``cell_id``, so a
 baseline from another output folder or suite file of the same matrix still matches), each with
-its status, its deterministic metrics, the tolerance of each, and its raw timing samples.
+its status, its deterministic metrics, the tolerance of each, and its raw timing samples
+(``cell_key`` says why the label and not the full parameters).
 At the top: the machine fingerprint, package versions, suite hash and git commit of the run
 that made it (from the store's ``runs/<run_id>.json``), so a diff of the file says what moved.
 
@@ -56,8 +57,12 @@ LOOSE_FRACTION = 1e-3
 
 
 def cell_key(row) -> str:
-    return "|".join(str(row[k]) for k in ("scene", "triangles", "renderer", "params")) + \
-        f"|{row['width']}x{row['height']}"
+    """``scene|triangles|label|WxH``. The label (renderer plus the parameters the suite set) and
+    not the full parameters: a default added to a renderer must not turn every cell of it into
+    a new one that nothing is compared with; a changed default that changes results is then a
+    difference the gate reports (the cell's ``params`` are kept beside, for the diff)."""
+    label = row.get("label") or row["renderer"]
+    return f"{row['scene']}|{row['triangles']}|{label}|{row['width']}x{row['height']}"
 
 
 def _value(v) -> Any:
@@ -105,7 +110,8 @@ def from_frame(df: pd.DataFrame, runs: dict[str, dict] | None = None, source: st
     if missing:
         raise UserError(f"{source or 'results'}: the store lacks columns {missing}; re-run the suite "
                         "with this raybench.")
-    df = results.latest(df).drop_duplicates(KEY, keep="last")
+    df = results.latest(df)
+    df = df.assign(_key=[cell_key(r) for _, r in df.iterrows()]).drop_duplicates("_key", keep="last")
     cells = {}
     for _, row in df.iterrows():
         metrics = {m: _value(row.get(m)) for m in DETERMINISTIC}

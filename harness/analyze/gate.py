@@ -5,7 +5,7 @@
 
 Both forms end in ``evaluate``, which compares two baseline dicts (a store becomes one through
 ``harness.analyze.baseline.from_store``), cell by cell. Cells are matched by what they measure —
-(scene, triangles, renderer, params, width, height) — not by ``cell_id``.
+(scene, triangles, label, width, height), ``baseline.cell_key`` — not by ``cell_id``.
 
 A matched cell regresses when
 - it was ``ok`` in the baseline and is not ``ok`` now (a crash or timeout is the worst slowdown);

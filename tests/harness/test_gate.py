@@ -162,10 +162,10 @@ def test_baseline_file_is_sorted_json_with_provenance(tmp_path):
     assert text == json.dumps(data, indent=1, sort_keys=True) + "\n"
     assert data["git_commit"] == "deadbeef" and data["suite_hash"] == "h" * 64
     assert data["machine"]["label"] == "Xeon x2" and data["packages"] == {"numpy": "2.0"}
-    cell = data["cells"]["blob|1000|kd-cpu|{}|64x64"]
+    cell = data["cells"]["blob|1000|kd-cpu|64x64"]
     assert cell["metrics"]["hits"] == 2000 and cell["tolerance"]["hits"] == 0
     assert len(cell["timing"]["build_s"]) == 8  # the compiling first build is left out
-    assert data["cells"]["blob|1000|embree|{}|64x64"]["tolerance"]["hits"] == 5  # 0.1 % of 4096 rays
+    assert data["cells"]["blob|1000|embree|64x64"]["tolerance"]["hits"] == 5  # 0.1 % of 4096 rays
 
 
 def test_gate_cli_exit_codes_and_update_hint(tmp_path, capsys):

@@ -83,8 +83,7 @@ def test_deterministic_gate_fails_a_dropped_triangle(tmp_path, capsys):
     data = bl.from_store(tmp_path / "bad")
     base = bl.load(tmp_path / "b.json")
     for key in list(data["cells"]):
-        if '"drop": ' + str(drop) in key:
-            data["cells"][key.replace('"drop": ' + str(drop), '"drop": -1')] = data["cells"].pop(key)
+        data["cells"][key.replace(f"busy[drop={drop}]", "busy")] = data["cells"].pop(key)
     out = gate.evaluate(data, base)
     assert not out.passed
     bad = out.metrics[out.metrics["fails"]]

@@ -2,7 +2,8 @@
 
     raybench gate --against REV [SUITE]      (harness.cli.gate drives this module)
 
-``checkout`` puts REV in a temporary ``git worktree add --detach`` and removes it afterwards.
+``checkout`` puts REV in a temporary ``git worktree add --detach`` and removes it afterwards;
+the head's numba cache is copied in for the files REV has unchanged (``share_jit_cache``).
 ``run`` then traces every cell of the suite twice, once with each side's code: a side is a
 source tree, and its workers run ``python -m harness.run.cell --serve`` with that tree first on
 ``PYTHONPATH`` and as working directory (``-m`` puts the working directory first on the path).
@@ -107,6 +108,38 @@ def resolve(rev: str, repo: Path = HEAD_ROOT) -> str | None:
     return proc.stdout.strip() if proc.returncode == 0 and proc.stdout.strip() else None
 
 
+def share_jit_cache(src: Path, dst: Path) -> int:
+    """Copy numba's on-disk cache (``__pycache__/*.nbi``, ``*.nbc``) from ``src`` to the same
+    places in ``dst`` for every source file whose bytes are the same in both trees, and give
+    that file in ``dst`` the source's modification time (numba's index checks it). Returns the
+    files copied.
+
+    A fresh worktree has no cache, and compiling kd-cpu's kernels cold takes minutes on a
+    shared 2-core machine, longer than the whole measurement; a kernel whose file the change
+    did not touch compiles to the same code, so reusing the head's cache changes no timing
+    (the compiling first build and first call are not gated anyway). A file that differs keeps
+    an empty cache and compiles from its own source.
+    """
+    copied = 0
+    same: dict[Path, bool] = {}
+    tops = [p for p in Path(src).iterdir() if p.is_dir() and not p.name.startswith(".")]  # not .venv, .git
+    for cache in (c for top in tops for c in top.rglob("__pycache__/*.nb[ic]")):
+        rel = cache.relative_to(src)
+        source = cache.parent.parent / (cache.name.split(".", 1)[0] + ".py")
+        target = Path(dst) / source.relative_to(src)
+        if source not in same:
+            same[source] = source.exists() and target.exists() and source.read_bytes() == target.read_bytes()
+            if same[source]:
+                st = source.stat()
+                os.utime(target, ns=(st.st_atime_ns, st.st_mtime_ns))
+        if same[source]:
+            out = Path(dst) / rel
+            out.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(cache, out)
+            copied += 1
+    return copied
+
+
 @contextlib.contextmanager
 def checkout(rev: str, repo: Path = HEAD_ROOT) -> Iterator[tuple[Path, str]]:
     """(tree, commit) of ``rev`` in a temporary detached worktree, removed on exit."""
@@ -122,6 +155,7 @@ def checkout(rev: str, repo: Path = HEAD_ROOT) -> Iterator[tuple[Path, str]]:
         if not cell.exists() or "--serve" not in cell.read_text():
             raise UserError(f"{rev} ({sha[:10]}) predates the cell worker protocol (harness/run/cell.py "
                             "--serve); gate against a newer commit.")
+        share_jit_cache(HEAD_ROOT, tree)
         yield tree, sha
     finally:
         subprocess.run(["git", "-C", str(repo), "worktree", "remove", "--force", str(tree)],

@@ -2,7 +2,7 @@
 
     python benchmarks/gate_false_alarms.py aa [--runs 10]                   unchanged code, A/A
     python benchmarks/gate_false_alarms.py slow [--factors 1.1,1.2,1.5 --runs 3]
-    python benchmarks/gate_false_alarms.py all --json reports/gate/false_alarms.json
+    python benchmarks/gate_false_alarms.py all --json reports/gate/false_alarms.json [--repeats 24]
 
 ``aa`` runs ``raybench gate --against HEAD --base-tree <this tree>`` on configs/gate.yaml
 (kd-cpu and opencl-kd), i.e. the same code on both sides, ``--runs`` times in a row, and counts
@@ -35,9 +35,14 @@ from harness.run import config as cfg  # noqa: E402
 from harness.run import paired  # noqa: E402
 
 
+REPEATS = None  # --repeats: rounds per side instead of the suite's
+
+
 def _suite(renderers: list[str]):
     suite = cfg.load_suite(ROOT / "configs" / "gate.yaml")
     data = suite.model_dump(mode="json")
+    if REPEATS:
+        data["repeats"] = REPEATS
     data["renderers"] = [{"name": "embree"}] + [{"name": r} for r in renderers]
     return cfg.Suite.model_validate({**data, "base_dir": suite.base_dir, "source": suite.source})
 
@@ -88,8 +93,11 @@ def main(argv=None) -> int:
     p.add_argument("what", choices=["aa", "slow", "all"])
     p.add_argument("--runs", type=int, default=None)
     p.add_argument("--factors", default="1.1,1.2,1.5")
+    p.add_argument("--repeats", type=int, help="rounds per side (default: configs/gate.yaml's)")
     p.add_argument("--json", type=Path)
     args = p.parse_args(argv)
+    global REPEATS
+    REPEATS = args.repeats
     result = {"started_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
               "commit": paired.resolve("HEAD") or "", "loadavg_start": os.getloadavg()}
     if args.what in ("aa", "all"):

@@ -47,10 +47,12 @@ from harness.errors import UserError
 from harness.store import results
 
 KEY = bl.KEY
-# Chosen from A/A runs of configs/gate.yaml on a shared 2-core machine (reports/gate_aa.md):
-# the median ratio of unchanged code stayed within a few per cent, so 1.10 leaves room for a
-# noisy round and still catches a 1.2x slowdown; the U test keeps the occasional wider
-# excursion (one noisy cell) from failing.
+# The smallest change worth a red build, not a noise bound: in A/A runs of configs/gate.yaml on
+# a loaded shared 2-core machine (reports/gate/README.md) half of the unchanged cells' median
+# traversal ratios fell outside 1/1.1..1.1, so the factor alone would cry wolf in most runs;
+# what keeps unchanged code passing there is the Holm-corrected U test, which never came near
+# alpha. A wider factor (1.15, 1.2) was rejected: it only hides slowdowns the test can prove on
+# a quieter machine.
 PAIRED_FACTOR = 1.10
 # Run-to-run medians of one suite on a shared 2-core machine move by 10-20 %; 1/(1-0.25)
 # keeps the old ``--max-slowdown 0.25`` meaning (a quarter less throughput).

@@ -138,3 +138,20 @@ def test_history_finds_a_planted_step_at_its_commit(tmp_path):
     page = (tmp_path / "hist" / "index.html").read_text()
     assert commits[7][:8] + ".." + commits[8][:8] in page
     assert json.loads((tmp_path / "hist" / "steps.json").read_text())[0]["ratio"] > 1.2
+
+
+def test_jit_cache_is_shared_only_for_unchanged_files(tmp_path):
+    src, dst = tmp_path / "head", tmp_path / "base"
+    for tree, other in ((src, "x = 2\n"), (dst, "x = 3\n")):
+        (tree / "renderers" / "__pycache__").mkdir(parents=True)
+        (tree / "renderers" / "same.py").write_text("y = 1\n")
+        (tree / "renderers" / "changed.py").write_text(other)
+    for name in ("same._trace-10.py311.nbi", "same._trace-10.py311.1.nbc", "changed._k-3.py311.nbi"):
+        (src / "renderers" / "__pycache__" / name).write_bytes(b"cache")
+    import os
+
+    os.utime(src / "renderers" / "same.py", (1_000_000, 1_000_000))
+    assert paired.share_jit_cache(src, dst) == 2
+    cache = dst / "renderers" / "__pycache__"
+    assert sorted(p.name for p in cache.iterdir()) == ["same._trace-10.py311.1.nbc", "same._trace-10.py311.nbi"]
+    assert (dst / "renderers" / "same.py").stat().st_mtime == 1_000_000  # numba's index checks the stamp

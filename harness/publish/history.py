@@ -118,8 +118,9 @@ def _short(c: str) -> str:
 def plot(df: pd.DataFrame, metric: str, commits: list[str], found: list[Step], path: Path) -> Path:
     data = series(df, metric, commits)
     machines = sorted({m for m, _ in data})
-    fig, axes = plt.subplots(len(machines), 1, figsize=(max(6.0, 0.5 * len(commits) + 3), 3.2 * len(machines)),
-                             squeeze=False, sharex=True)
+    n_cells = max((sum(1 for m, _ in data if m == machine) for machine in machines), default=1)
+    fig, axes = plt.subplots(len(machines), 1, squeeze=False, sharex=True,
+                             figsize=(max(6.0, 0.5 * len(commits) + 3) + 3.5, max(3.2, 0.14 * n_cells + 1.2) * len(machines)))
     x = np.arange(len(commits))
     for ax, machine in zip(axes[:, 0], machines):
         for (m, cell), v in sorted(data.items()):
@@ -134,8 +135,12 @@ def plot(df: pd.DataFrame, metric: str, commits: list[str], found: list[Step], p
                 ax.annotate(f"{s.ratio:.2f}x", (s.index, s.new), fontsize=7, color="tab:red")
         ax.set_title(f"{metric} on {machine}", fontsize=9)
         ax.set_ylabel(metric)
+        positive = [v[np.isfinite(v)] for (m, _), v in data.items() if m == machine]
+        if positive and all((p > 0).all() for p in positive):
+            # Cells differ by orders of magnitude; on a log axis a step of the same ratio looks alike.
+            ax.set_yscale("log")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=6, loc="best")
+        ax.legend(fontsize=6, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0)
     axes[-1, 0].set_xticks(x, [_short(c) for c in commits], rotation=60, fontsize=7)
     axes[-1, 0].set_xlabel("commit (in order of the first run that measured it)")
     fig.tight_layout()

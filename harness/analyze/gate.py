@@ -227,9 +227,14 @@ def evaluate(current: dict, base: dict, th: Thresholds = Thresholds(), *, factor
         raise UserError(f"{current.get('source') or 'the results'} and {base.get('source') or 'the baseline'} "
                         "share no cell (same scene, renderer, params and resolution); gate against a "
                         "baseline of the same suite.")
+    passed = bool((cells["verdict"] != "regressed").all())
+    both_ok = sum(1 for k in set(cur_cells) & set(base_cells)
+                  if cur_cells[k]["status"] == "ok" and base_cells[k]["status"] == "ok")
+    if passed and both_ok == 0:
+        raise UserError("no cell ran ok on both sides (every matched cell failed, was skipped or is "
+                        "unavailable), so nothing was compared; check the renderers with `raybench renderers`.")
     if not time_rows:
         notes.append("no timing was compared (no ok cell with samples on both sides).")
-    passed = bool((cells["verdict"] != "regressed").all())
     return Outcome(passed, cells, metrics, notes, mode)
 
 

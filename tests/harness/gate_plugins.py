@@ -4,8 +4,9 @@
 to the runner and its cell processes. Parameters:
 
 - ``work`` (float ≥ 1, default 1.0): every intersect/occluded call traces its rays, then traces
-  the first ``work - 1`` of them again: ``work = 1.5`` repeats half the traversal work, a
-  1.5x slowdown of the timed calls that the paired timing gate must catch.
+  a fraction ``work - 1`` of them again, evenly spread over the batch: ``work = 1.5`` repeats
+  half the traversal work, a 1.5x slowdown of the timed calls that the paired timing gate
+  must catch.
 - ``drop`` (int ≥ -1, default -1): the triangle made degenerate before the build (-1: none), a
   wrong result the deterministic gate must catch.
 """
@@ -41,7 +42,10 @@ class Busy(Renderer):
             return
         key = id(rays)
         if key not in self._extra or self._extra[key][0] is not rays:
-            self._extra[key] = (rays, rays.subset(slice(0, k)))  # made once: only tracing repeats
+            # Evenly spread over the batch: the first k camera rays are the image's top rows,
+            # often all sky, and re-tracing them cost far less than k / n of the work.
+            pick = np.arange(k, dtype=np.int64) * len(rays) // k
+            self._extra[key] = (rays, rays.subset(pick))  # made once: only tracing repeats
         call(self._extra[key][1])
 
     def intersect(self, rays, counters=False):

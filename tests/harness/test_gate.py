@@ -206,3 +206,10 @@ def test_significance_is_reachable_with_the_gate_suite_repeats():
     assert stats.min_p(7, 7) < stats.ALPHA / 8
     assert stats.min_p(3, 3) > stats.ALPHA
     assert stats.needed_samples(8) == 6  # 1 / C(12, 6) = 1.1e-3 < 0.01 / 8
+
+
+def test_nothing_ok_on_both_sides_is_unusable_not_a_pass(tmp_path):
+    base = _store(tmp_path, "base", [_row(status="unavailable", traverse_ms=None, build_ms=None)])
+    cur = _store(tmp_path, "cur", [_row(status="unavailable", traverse_ms=None, build_ms=None)])
+    with pytest.raises(UserError, match="no cell ran ok on both sides"):
+        gate.gate(cur, base)

@@ -37,7 +37,7 @@ def plugins():
 
 
 def _suite(**over):
-    d = {"suite": "g", "repeats": 16, "warmup": 1, "build_repeats": 4, "settle_s": 0.05, "timeout_s": 300,
+    d = {"suite": "g", "repeats": 24, "warmup": 1, "build_repeats": 4, "settle_s": 0.05, "timeout_s": 300,
          "reference": "embree", "scenes": [{"name": "blob", "generator": "blob", "triangles": 20000, "seed": 1}],
          "rays": {"primary": {"width": 128, "height": 128}},
          "renderers": [{"name": "embree"}, {"name": "busy"}]}
@@ -60,7 +60,7 @@ def test_paired_gate_fails_a_1_5x_slower_traversal(tmp_path):
     assert out.first_flagged and (tmp_path / "rerun" / "head" / "cells.parquet").exists()
     rows = results.load(tmp_path / "head")
     busy = rows[rows["renderer"] == "busy"].iloc[0]
-    assert len(busy["traverse_samples_s"]) == 16 and len(busy["build_samples_s"]) == 4
+    assert len(busy["traverse_samples_s"]) == 24 and len(busy["build_samples_s"]) == 4
 
 
 def test_deterministic_gate_fails_a_dropped_triangle(tmp_path, capsys):

@@ -44,7 +44,6 @@ import pandas as pd
 from harness.analyze import baseline as bl
 from harness.analyze import stats
 from harness.errors import UserError
-from harness.store import results
 
 KEY = bl.KEY
 # The smallest change worth a red build, not a noise bound: in A/A runs of configs/gate.yaml on

@@ -146,7 +146,7 @@ def _load_extra_commands() -> None:
     import importlib
 
     for mod in ("harness.cli.run", "harness.cli.suites", "harness.cli.warmup", "harness.cli.report",
-                "harness.analyze.gate", "harness.cli.check"):
+                "harness.cli.gate", "harness.cli.history", "harness.cli.check"):
         try:
             m = importlib.import_module(mod)
         except ModuleNotFoundError as exc:

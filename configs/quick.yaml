@@ -22,3 +22,5 @@ renderers:
   - {name: mitsuba}
   - {name: opencl, max_triangles: 1024}
   - {name: opencl-kd}
+  - {name: bvh-cpu, params: {width: [2, 4]}}
+  - {name: opencl-bvh}

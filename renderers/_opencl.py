@@ -572,6 +572,32 @@ class OpenCLRenderer(Renderer):
     def _occluded_result(self, rays: RayBatch, arrays) -> np.ndarray:
         raise NotImplementedError
 
+    # Stack-based kernels (opencl-kd, opencl-bvh) mark a ray whose stack overflowed: prim -2 from
+    # intersect, 2 from occluded. Both turn that into one error and apply the miss convention.
+    STRUCTURE = "structure"  # named in the overflow message
+
+    def _stack_hits(self, rays: RayBatch, counters: bool, res) -> Hits:
+        n = len(rays)
+        if res is None:
+            hits = Hits.misses(n)
+            if counters:
+                hits = Hits(hits.t, hits.prim, hits.u, hits.v, np.zeros(n, np.int32), np.zeros(n, np.int32))
+            return hits
+        self._raise_on_overflow(res[1] == -2)
+        return self._hits(*res)
+
+    def _stack_occluded(self, rays: RayBatch, res) -> np.ndarray:
+        if res is None:
+            return np.zeros(len(rays), bool)
+        (occ,) = res
+        self._raise_on_overflow(occ == 2)
+        return occ == 1
+
+    def _raise_on_overflow(self, overflowed: np.ndarray) -> None:
+        if np.any(overflowed):
+            raise RuntimeError(f"{self.name}: traversal stack overflow (STACK_SIZE={self._stack}) "
+                               f"on {int(np.sum(overflowed))} rays: the {self.STRUCTURE} is deeper than its max_depth")
+
     def _hits(self, t, prim, u, v, nodes=None, tris=None) -> Hits:
         miss = prim < 0
         t[miss] = np.inf

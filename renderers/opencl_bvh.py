@@ -69,6 +69,7 @@ def stack_size_for(max_depth: int, renderer: str = "opencl-bvh") -> int:
 class OpenCLBvh(RobustMode, OpenCLRenderer):
     __doc__ = __doc__
     name = "opencl-bvh"
+    STRUCTURE = "BVH"
     PARAMS = dict(
         OpenCLRenderer.COMMON_PARAMS,
         bins=Param(int, DEFAULT_BINS, "SAH bins per node", minimum=12, maximum=32),
@@ -149,16 +150,7 @@ class OpenCLBvh(RobustMode, OpenCLRenderer):
                 outs, None)
 
     def _intersect_result(self, rays: RayBatch, counters: bool, res) -> Hits:
-        n = len(rays)
-        if res is None:
-            hits = Hits.misses(n)
-            if counters:
-                hits = Hits(hits.t, hits.prim, hits.u, hits.v, np.zeros(n, np.int32), np.zeros(n, np.int32))
-            return hits
-        if np.any(res[1] == -2):
-            raise RuntimeError(f"{self.name}: traversal stack overflow (STACK_SIZE={self._stack}) on "
-                               f"{int(np.sum(res[1] == -2))} rays: the BVH is deeper than its max_depth")
-        return self._hits(*res)
+        return self._stack_hits(rays, counters, res)
 
     def _occluded_launch(self, rays: RayBatch):
         if len(rays) == 0 or self._empty:
@@ -167,10 +159,4 @@ class OpenCLBvh(RobustMode, OpenCLRenderer):
         return get_kernel(prog, "occluded_bvh"), self._scene_args(), [("occ", np.uint8)], None
 
     def _occluded_result(self, rays: RayBatch, res) -> np.ndarray:
-        if res is None:
-            return np.zeros(len(rays), bool)
-        (occ,) = res
-        if np.any(occ == 2):
-            raise RuntimeError(f"{self.name}: traversal stack overflow (STACK_SIZE={self._stack}) on "
-                               f"{int(np.sum(occ == 2))} rays: the BVH is deeper than its max_depth")
-        return occ == 1
+        return self._stack_occluded(rays, res)

@@ -113,6 +113,7 @@ def stack_size_for(max_depth: int, renderer: str = "opencl-kd") -> int:
 class OpenCLKd(RobustMode, OpenCLRenderer):
     __doc__ = __doc__  # the module docstring: `raybench renderers -v` prints it
     name = "opencl-kd"
+    STRUCTURE = "tree"
     # The one-ray kernel (what a GPU runs) is checked on PoCL too, not only the CPU packet kernel.
     CONFORMANCE_VARIANTS = [{}, {"packets": "off"}, {"robust": True}]
     PARAMS = dict(
@@ -231,16 +232,7 @@ class OpenCLKd(RobustMode, OpenCLRenderer):
         return get_kernel(prog, "intersect_kd"), self._scene_args() + [np.uint32(self._tile_width(rays))], outs, None
 
     def _intersect_result(self, rays: RayBatch, counters: bool, res) -> Hits:
-        n = len(rays)
-        if res is None:
-            hits = Hits.misses(n)
-            if counters:
-                hits = Hits(hits.t, hits.prim, hits.u, hits.v, np.zeros(n, np.int32), np.zeros(n, np.int32))
-            return hits
-        if np.any(res[1] == -2):
-            raise RuntimeError(f"{self.name}: traversal stack overflow (STACK_SIZE={self._stack}) "
-                               f"on {int(np.sum(res[1] == -2))} rays: the tree is deeper than its max_depth")
-        return self._hits(*res)
+        return self._stack_hits(rays, counters, res)
 
     def _occluded_launch(self, rays: RayBatch):
         if len(rays) == 0 or self._empty:
@@ -249,10 +241,4 @@ class OpenCLKd(RobustMode, OpenCLRenderer):
         return get_kernel(prog, "occluded_kd"), self._scene_args(), [("occ", np.uint8)], None
 
     def _occluded_result(self, rays: RayBatch, res) -> np.ndarray:
-        if res is None:
-            return np.zeros(len(rays), bool)
-        (occ,) = res
-        if np.any(occ == 2):
-            raise RuntimeError(f"{self.name}: traversal stack overflow (STACK_SIZE={self._stack}) "
-                               f"on {int(np.sum(occ == 2))} rays: the tree is deeper than its max_depth")
-        return occ == 1
+        return self._stack_occluded(rays, res)

@@ -8,9 +8,9 @@ Choices and reasons:
   scene loads it, so all renderers trace the same rays and are compared against the same answer.
   If the reference renderer is not listed among the suite's renderers with default parameters,
   a reference cell is added (and stored like any other, with ``role = reference``).
-- One worker process per cell (``python -m harness.run.cell --serve``), started in its own
-  session so that Ctrl-C reaches only the runner and a timeout kills the cell's whole process
-  group. The child's ``PYTHONPATH`` carries the runner's ``sys.path``: a cell imports exactly
+- One worker process per cell (``python -m harness.run.cell --serve``), started in a process
+  group of its own (``start_new_session``) so that Ctrl-C reaches only the runner and a timeout
+  kills the cell's whole process group. The child's ``PYTHONPATH`` carries the runner's ``sys.path``: a cell imports exactly
   what the runner could (plugins registered from a test folder included).
 - ``measure: rounds`` (the default): the cells of one scene after its reference (at most
   ``MAX_GROUP`` at a time) are set up one after the other (scene, builds, warmup — never two

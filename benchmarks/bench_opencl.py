@@ -108,6 +108,12 @@ def make_renderer(name: str, device: str):
     if name == "opencl-kd-median":
         from renderers.opencl_kd import OpenCLKd
         return OpenCLKd(device=device, split="median")
+    if name == "opencl-bvh":
+        from renderers.opencl_bvh import OpenCLBvh
+        return OpenCLBvh(device=device)
+    if name == "bvh-cpu":
+        from renderers.bvh_cpu import BvhCpu
+        return BvhCpu()
     if name == "kd-cpu":
         from renderers.kd_cpu import KdCpu
         return KdCpu()
@@ -214,7 +220,7 @@ def main(argv=None) -> int:
         print(f"{name}: build {build_wall:.2f} s (compile {b.get('compile_s')}, upload {ex.get('upload_s')}, "
               f"depth {b.get('max_depth')}, nodes {b.get('nodes')}) on {ex.get('device', ex.get('variant', 'cpu'))}",
               flush=True)
-        for s in (cpu_sizes if name in ("kd-cpu", "kd-cpu-1ray", "embree") else sizes):
+        for s in (cpu_sizes if name in ("kd-cpu", "kd-cpu-1ray", "bvh-cpu", "embree") else sizes):
             rays = rays_by_size[s]
             subset = False
             if name == "opencl" and len(rays) > args.brute_rays:
@@ -289,7 +295,8 @@ def main(argv=None) -> int:
             out["rows"].append(row)
             print(f"mitsuba-device @ {s}²: {row['mrays_per_s']:10.2f} Mrays/s ({wall * 1e3:.2f} ms; {desc})", flush=True)
     if "kd-cpu" in hits_512:
-        for name in ("opencl-kd", "opencl-kd-rows", "opencl-kd-1ray", "opencl-kd-median", "mitsuba"):
+        for name in ("opencl-kd", "opencl-kd-rows", "opencl-kd-1ray", "opencl-kd-median", "opencl-bvh",
+                     "bvh-cpu", "mitsuba"):
             if name in hits_512:
                 out["agreement"][f"{name} vs kd-cpu"] = a = agreement(hits_512["kd-cpu"], hits_512[name])
                 print(f"agreement {name} vs kd-cpu @ {agree_size}²: {a}", flush=True)
@@ -298,17 +305,20 @@ def main(argv=None) -> int:
     for s in sizes:
         for a, b in (("opencl-kd", "kd-cpu"), ("opencl-kd", "mitsuba"), ("opencl-kd", "opencl"),
                      ("opencl-kd", "opencl-kd-rows"), ("opencl-kd", "opencl-kd-1ray"),
-                     ("opencl-kd", "kd-cpu-1ray")):
+                     ("opencl-kd", "kd-cpu-1ray"), ("opencl-bvh", "opencl-kd"), ("opencl-bvh", "mitsuba")):
             if (a, s) in by and (b, s) in by:
                 ratios[f"{a}/{b}@{s}"] = by[(a, s)] / by[(b, s)]
     # Traversal against traversal: opencl-kd's kernel-only time against device-resident Mitsuba.
-    kern = {r["size"]: r["kernel_mrays_per_s"] for r in out["rows"]
-            if r["renderer"] == "opencl-kd" and "kernel_mrays_per_s" in r}
+    kern = {(r["renderer"], r["size"]): r["kernel_mrays_per_s"] for r in out["rows"]
+            if "kernel_mrays_per_s" in r}
     for s in sizes:
-        if s in kern and ("mitsuba-device", s) in by:
-            ratios[f"opencl-kd kernel/mitsuba-device@{s}"] = kern[s] / by[("mitsuba-device", s)]
-        if s in kern and ("opencl", s) in by:
-            ratios[f"opencl-kd kernel/opencl@{s}"] = kern[s] / by[("opencl", s)]
+        for name in ("opencl-kd", "opencl-bvh"):
+            if (name, s) in kern and ("mitsuba-device", s) in by:
+                ratios[f"{name} kernel/mitsuba-device@{s}"] = kern[(name, s)] / by[("mitsuba-device", s)]
+        if ("opencl-kd", s) in kern and ("opencl", s) in by:
+            ratios[f"opencl-kd kernel/opencl@{s}"] = kern[("opencl-kd", s)] / by[("opencl", s)]
+        if ("opencl-bvh", s) in kern and ("opencl-kd", s) in kern:
+            ratios[f"opencl-bvh kernel/opencl-kd kernel@{s}"] = kern[("opencl-bvh", s)] / kern[("opencl-kd", s)]
     out["ratios"] = ratios
     for k, v in ratios.items():
         print(f"ratio {k}: {v:.2f}x", flush=True)

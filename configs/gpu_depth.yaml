@@ -1,7 +1,8 @@
 # The paper's experiments on the GPU machine: its Table 1 (the KD-tree depth cutoff 1..15 with
 # the spatial-median split, for opencl-kd, the paper's "GPU + KD-tree", whose numbers Table 1
 # matches) on the Cornell box and the tiny and medium dragons, and its Table 2 (naive / KD-tree /
-# GPU / GPU + KD-tree) on the Cornell box and all four dragons, at the paper's 500x500. The GPU
+# GPU / GPU + KD-tree) on the Cornell box and all four dragons, at 500x500 (the paper does not
+# state its timings' resolution; its Figure 2 is 500x500). The GPU
 # rows run on the GPU; the naive and kd-cpu rows on the same machine's host cores, so the
 # machine's own speed-ups can be set beside the paper's. Brute force (opencl) runs on every
 # dragon: on a GPU it finishes within the cell timeout. On a CPU, shallow trees on the medium

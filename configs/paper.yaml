@@ -7,7 +7,8 @@
 # harness/publish/paper_data.py). Without /work/shared/meshes each one is replaced by a procedural blob
 # of the same triangle count; the row's scene_source says which was used. The full-resolution
 # dragon (871k triangles, "large") is not shipped: put dragon_vrip.ply.gz beside the others to
-# use it. The paper's figure 2 is 500x500, so that is the resolution. Keys: configs/README.md.
+# use it. The paper does not state its timings' resolution; its Figure 2 is a 500x500 rendering,
+# so that is the resolution here. Keys: configs/README.md.
 suite: paper
 repeats: 3
 warmup: 1
@@ -37,15 +38,17 @@ renderers:
     params: {split: median, max_depth: [1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15]}
     scenes: [cornell, dragon-tiny, dragon-medium]
     # Shallow median trees on the 202k dragon are brute force in disguise (~100k triangles a
-    # leaf at depth 1): on a CPU those cells take many minutes each and are recorded as timeout,
-    # the way the paper recorded its hopeless cells as "—".
+    # leaf at depth 1): on a CPU those cells take many minutes each and are recorded as timeout.
+    # (The paper's own "—" cells are something else: naive on its two largest dragons, which it
+    # gave up on.)
     timeout_s: 150
   - name: opencl-kd
     params: {split: median, max_depth: [1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15]}
     scenes: [cornell, dragon-tiny, dragon-medium]
     # Shallow median trees on the 202k dragon are brute force in disguise (~100k triangles a
-    # leaf at depth 1): on a CPU those cells take many minutes each and are recorded as timeout,
-    # the way the paper recorded its hopeless cells as "—".
+    # leaf at depth 1): on a CPU those cells take many minutes each and are recorded as timeout.
+    # (The paper's own "—" cells are something else: naive on its two largest dragons, which it
+    # gave up on.)
     timeout_s: 150
   # Table 2: the four renderers at their defaults for the paper's method (median split).
   # The paper gave up on naive for the two largest dragons ("—"): same here.

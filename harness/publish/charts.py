@@ -196,7 +196,7 @@ def depth_sweep(df: pd.DataFrame, out_dir: Path) -> Chart:
         ax.plot(depths, [paper_data.TABLE1_MS[d][pscene] for d in depths], color=greys[gi],
                 linestyle="--", marker=_MARKERS[gi], markersize=4, label=f"paper: {pscene}")
     _log(ax, "y")
-    ax.set_xlabel("KD-tree max depth (root = 0)")
+    ax.set_xlabel("KD-tree max depth (raybench: root = 0; the paper does not define its numbering)")
     ax.set_ylabel("render time (ms, log scale)")
     ax.set_title(chart.title)
     _right_legend(fig, ax)

@@ -73,7 +73,9 @@ def table1(df: pd.DataFrame, machines: dict[str, Machine], notes: _Footnotes) ->
                    "build excluded, and beside it the traversal alone (traverse_s: intersect + occluded "
                    "on rays already in the renderer's memory). Paper: its Table 1 ("
                    + paper_data.MACHINE + "). The paper does not name Table 1's renderer; its numbers "
-                   "match its GPU + KD-tree row of Table 2.")
+                   "are consistent with its GPU + KD-tree row of Table 2, not its CPU KD-tree row (no single "
+                   "depth reproduces all three of that row's cells). Depths: raybench's root is depth 0; the "
+                   "paper does not define its numbering (if its root is depth 1, its row d is our row d − 1).")
         t = Table(f"table1-{_slug(base or 'paper')}", title, columns, rows, caption)
         if not base:
             t.notes.append("No renderer was run with a max_depth sweep (≥ 3 depths) in these stores; "

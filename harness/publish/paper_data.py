@@ -8,9 +8,10 @@ Choices and reasons:
 - The paper's machine was "a low/mid-tier laptop using an Intel i5 CPU and Intel Integrated
   Graphics (with a total of 24 compute units)". It does not state the image resolution of the
   timings; its Figure 2 is a 500x500 rendering of the dragon. Reports print both facts.
-- The paper does not say which renderer produced Table 1. Its numbers match the "GPU + KD-tree"
-  row of Table 2, not the "KD-tree" (CPU) row: Cornell Box 42-72 ms vs 68 ms (CPU KD-tree: 9728),
-  Tiny Dragon best 143 ms vs 152 ms, Medium Dragon 2208-2245 ms at depth 7-8 vs 2236 ms. Reports
+- The paper does not say which renderer produced Table 1. Its numbers are consistent with the
+  "GPU + KD-tree" row of Table 2, not the "KD-tree" (CPU) row: Cornell Box 42-72 ms vs 68 ms (CPU
+  KD-tree: 9728), Tiny Dragon best 143 ms vs 152 ms, Medium Dragon 2208-2245 ms at depth 7-8 vs
+  2236 ms; no single depth reproduces all three of that row's cells. Reports
   therefore put the paper's Table 1 beside every renderer with a ``max_depth`` sweep (kd-cpu
   and opencl-kd) and say so, instead of pretending it is a CPU measurement.
 - The paper gives no triangle counts. Its scenes are mapped to the Stanford dragon's official
@@ -34,9 +35,9 @@ MACHINE = ("low/mid-tier laptop, Intel i5 CPU and Intel Integrated Graphics (24 
 
 SCENES = ("Cornell Box", "Tiny Dragon", "Small Dragon", "Medium Dragon", "Large Dragon")
 
-#: Assumed triangle count of each paper scene (see the module docstring).
+#: Assumed triangle count of each dragon (see the module docstring). The paper gives no count for
+#: its Cornell box either; raybench's ``cornell`` generator has 30 triangles.
 SCENE_TRIANGLES = {
-    "Cornell Box": 36,
     "Tiny Dragon": 11_102,
     "Small Dragon": 47_794,
     "Medium Dragon": 202_520,
@@ -128,8 +129,8 @@ def paper_scene(scene: str, triangles: float | int | None = None) -> str | None:
 
 def mapping_text() -> str:
     """One sentence per paper scene, for the report's notes."""
-    parts = [f"{s} = {SCENE_TRIANGLES[s]:,} triangles" for s in SCENES]
+    parts = [f"{s} = {SCENE_TRIANGLES[s]:,} triangles" for s in SCENES[1:]]
     return ("Scene mapping (an assumption; the paper gives no triangle counts): scenes named "
-            "'cornell…' are the Cornell Box; dragons are matched by name (tiny/res4, small/res3, "
-            "medium/res2, large/full) or else by the nearest triangle count within 1.5x: "
-            + "; ".join(parts) + ".")
+            "'cornell…' are the Cornell Box (its triangle count is the scene's own, in each table's "
+            "header); dragons are matched by name (tiny/res4, small/res3, medium/res2, large/full) or "
+            "else by the nearest triangle count within 1.5x: " + "; ".join(parts) + ".")

@@ -7,7 +7,8 @@ Output folder: ``index.html`` (Jinja2, autoescaped), ``README.md`` (GitHub Markd
 from the file system, on GitHub and when copied elsewhere.
 
 The pieces live beside it: ``tables`` (the table model, formatting and the per-cell tables),
-``paper`` (the paper's Tables 1 and 2 beside ours), ``images`` (image grids), ``charts``
+``paper`` (the paper's Tables 1 and 2 beside ours), ``claims`` (the paper's claims with a
+verdict per machine, which open the paper section), ``images`` (image grids), ``charts``
 (matplotlib figures) and ``templates/`` (the HTML). This module loads stores, prepares one
 frame for all of them, and writes the folder.
 
@@ -52,7 +53,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from harness.publish import charts, paper_data
+from harness.publish import charts, claims, paper_data
 from harness.publish.images import image_grids
 from harness.publish.paper import _table2_rows, table1, table2
 from harness.publish.tables import (AGREE_COLUMNS, MAIN_COLUMNS, NOT_OK_ORDER, OK, RENDERER_ORDER,  # noqa: F401
@@ -344,7 +345,8 @@ def build_report(paths: list[str | Path], out_dir: str | Path, title: str | None
     c_err = [charts.speed_vs_error(t2rows_ok, chart_dir, order, e) for e in ("hit_mismatch", "flip_mean")]
     c_bars = charts.throughput_bars(t2rows_ok, chart_dir, order)
 
-    tables_paper = table1(df, machines, footnotes) + [table2(df, machines, footnotes)]
+    claims_t = claims.claims_table(df, machines)
+    tables_paper = ([claims_t] if claims_t else []) + table1(df, machines, footnotes) + [table2(df, machines, footnotes)]
     sections = [
         {"id": "paper", "title": "The paper's tables, reproduced",
          "text": f"Paper: {paper_data.SOURCE}. {paper_data.mapping_text()}",

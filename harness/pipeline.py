@@ -58,24 +58,43 @@ SHADOW_TMAX_SCALE = 1.0 - 1e-4
 
 
 def primary_rays(camera: Camera) -> RayBatch:
-    """One ray per pixel centre, row-major from the top-left pixel, unit directions, t in [0, inf].
+    """One ray per pixel centre, row-major from the top-left pixel, unit directions, t in
+    [tmin, inf] with tmin 0, or the distance to the camera's near plane (``Camera.near``).
+
+    The field of view spans the image's edges or its outermost pixel centres, as
+    ``Camera.fov_spans`` says: with ``"centres"`` the pixel pitch is 2·tan(fov/2) / (rows − 1) on
+    the image plane at distance 1, so the first and last rows' rays are exactly ±fov/2 off the
+    view direction (NFF's ``angle``).
 
     Returns a RayBatch of width * height rays; pixel (row, col) is ray row * width + col, and
     the batch says so (``RayBatch.width``).
     """
     w, h = camera.width, camera.height
     right, up, fwd = camera.basis()
-    half_h = np.tan(np.radians(camera.fov_deg) * 0.5)
-    half_w = half_h * w / h
-    xs = ((np.arange(w) + 0.5) / w * 2.0 - 1.0) * half_w
-    ys = (1.0 - (np.arange(h) + 0.5) / h * 2.0) * half_h
+    if camera.fov_spans == "edges":
+        half_h = np.tan(np.radians(camera.fov_deg) * 0.5)
+        half_w = half_h * w / h
+        xs = ((np.arange(w) + 0.5) / w * 2.0 - 1.0) * half_w
+        ys = (1.0 - (np.arange(h) + 0.5) / h * 2.0) * half_h
+    else:  # "centres": one row only -> the columns carry the span; 1x1 -> the view direction
+        spans = h - 1 if h > 1 else w - 1
+        pitch = 2.0 * np.tan(np.radians(camera.fov_deg) * 0.5) / spans if spans else 0.0
+        xs = (np.arange(w) - 0.5 * (w - 1)) * pitch
+        ys = (0.5 * (h - 1) - np.arange(h)) * pitch
     d = fwd[None, None, :] + xs[None, :, None] * right[None, None, :] + ys[:, None, None] * up[None, None, :]
     d = d.reshape(-1, 3)
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    length = np.linalg.norm(d, axis=1, keepdims=True)
+    d /= length
     n = w * h
+    if camera.near > 0.0:
+        # The near plane is perpendicular to the view direction (NFF's "hither plane"), and d's
+        # component along it was 1 before normalising: the plane lies at t = near * |d|.
+        tmin = np.ascontiguousarray((camera.near * length[:, 0]).astype(np.float32))
+    else:
+        tmin = np.zeros(n, np.float32)
     return RayBatch(np.ascontiguousarray(np.broadcast_to(camera.eye.astype(np.float32), (n, 3))),
                     np.ascontiguousarray(d, dtype=np.float32),
-                    np.zeros(n, np.float32), np.full(n, np.inf, np.float32), width=w)
+                    tmin, np.full(n, np.inf, np.float32), width=w)
 
 
 def geometric_normals(scene: Scene, prim: np.ndarray) -> np.ndarray:

@@ -24,6 +24,9 @@ def _vec3(name: str, value) -> np.ndarray:
     return arr
 
 
+FOV_SPANS = ("edges", "centres")
+
+
 @dataclass(frozen=True)
 class Camera:
     """Pinhole camera.
@@ -31,6 +34,20 @@ class Camera:
     eye, look_at, up : (3,) float64, world units
     fov_deg : vertical field of view in degrees
     width, height : image size in pixels
+    fov_spans : what ``fov_deg`` spans, one of `FOV_SPANS`. ``"edges"`` (the default, as in
+        pbrt and Mitsuba): the top edge of the image to its bottom edge, rays through pixel
+        centres inside it. ``"centres"`` (NFF's ``angle``): the centre of the top pixel row to the
+        centre of the bottom row, so the outermost rays lie exactly at ±fov/2, whatever the
+        resolution; with a single row, the first and last column centres (NFF's "left column to
+        right column"). Square pixels in both cases.
+    near : distance of the near ("hither") plane from the eye along the view direction, world
+        units, >= 0; camera rays start on it (their tmin), so geometry in front of it is not seen.
+
+    Why a field rather than converting NFF's angle to an edge-to-edge one when the file is read:
+    the edge-to-edge equivalent depends on the resolution, and a suite changes the resolution
+    after loading (`with_resolution`), which would silently keep the converted angle of the
+    file's own resolution. The default values leave every other scene's rays bit for bit as
+    before.
     """
 
     eye: np.ndarray
@@ -39,6 +56,8 @@ class Camera:
     fov_deg: float = 45.0
     width: int = 512
     height: int = 512
+    fov_spans: str = "edges"
+    near: float = 0.0
 
     def __post_init__(self):
         for name in ("eye", "look_at", "up"):
@@ -50,6 +69,12 @@ class Camera:
         object.__setattr__(self, "width", int(self.width))
         object.__setattr__(self, "height", int(self.height))
         object.__setattr__(self, "fov_deg", float(self.fov_deg))
+        if self.fov_spans not in FOV_SPANS:
+            raise ValueError(f"Camera.fov_spans: expected one of {', '.join(FOV_SPANS)}, "
+                             f"got {self.fov_spans!r}")
+        if not (np.isfinite(float(self.near)) and float(self.near) >= 0.0):
+            raise ValueError(f"Camera.near: expected a finite distance >= 0, got {self.near}")
+        object.__setattr__(self, "near", float(self.near))
         fwd = self.look_at - self.eye
         if np.linalg.norm(fwd) == 0 or np.linalg.norm(np.cross(fwd, self.up)) == 0:
             raise ValueError("Camera: eye, look_at and up must not be collinear")

@@ -3,11 +3,17 @@
 Supported entities and how each maps onto the scene model:
 
 - ``v`` viewpoint block (``from``, ``at``, ``up``, ``angle``, ``hither``, ``resolution``): the
-  camera. NFF's ``angle`` spans "the center of the top pixel row to the bottom pixel row"; SPD
-  renders a 512x512 image with rays at the pixel *corners* (513x513 rays), so the angle spans the
-  image's outer edges, which is exactly `Camera.fov_deg` (edge to edge, vertical). A non-square
-  ``resolution`` keeps ``angle`` as the vertical field of view. ``hither`` is ignored: raybench's
-  primary rays start at the eye, and the SPD scenes have no geometry nearer than hither.
+  camera. NFF's ``angle`` is "defined as from the center of top pixel row to bottom pixel row
+  and left column to right column": it spans ray *centres*, not the image's edges, so the camera
+  gets ``fov_spans="centres"`` and every resolution (the file's, or the one a suite asks for)
+  shoots its first and last rows' rays exactly ±angle/2 off the view direction. SPD's test
+  procedure renders 512x512 pixels with rays at the pixel corners, i.e. 513x513 rays spanning
+  the angle: that is a 513x513 render here. A non-square resolution keeps ``angle`` between the
+  top and bottom rows, with square pixels. Read as edge to edge, the angle would put the
+  outermost rays half a pixel inside ±angle/2, so no resolution would shoot the procedure's rays.
+  ``hither`` is the distance of the near plane, perpendicular to the view direction: it becomes
+  `Camera.near`, the eye rays' tmin, so geometry in front of it is not seen (shadow rays are
+  not affected). Absent keys: angle 45, hither 0, resolution 512x512.
 - ``b`` background: ignored (the pipeline renders misses black).
 - ``l x y z [r g b]`` point lights. NFF lights do not fall off with distance, raybench's do
   (1/r**2). To keep NFF's intent, the exposure is split equally: light k gets intensity
@@ -304,7 +310,8 @@ def parse_nff(text: str, label: str = "<nff>", name: str = "nff") -> Scene:
         try:
             camera = Camera(eye=view["from"], look_at=view["at"], up=view.get("up", [0, 1, 0]),
                             fov_deg=view.get("angle", [defaults.DEFAULT_FOV_DEG])[0],
-                            width=int(res[0]), height=int(res[1]))
+                            width=int(res[0]), height=int(res[1]), fov_spans="centres",
+                            near=view.get("hither", [0.0])[0])
         except ValueError as exc:
             raise UserError(f"{label}: invalid view block ({exc}). Fix the 'v' block.") from None
     else:

@@ -122,6 +122,48 @@ def test_primary_rays_span_the_vertical_field_of_view():
                                                                           -np.degrees(np.arctan(0.5))], atol=1e-5)
 
 
+@pytest.mark.parametrize("width, height", [(9, 9), (513, 513), (7, 4)])
+def test_primary_rays_with_centres_span_put_the_outer_rows_at_half_the_fov(width, height):
+    # NFF's angle: from the centre of the top pixel row to the centre of the bottom one.
+    cam = Camera(eye=(0, 0, 0), look_at=(0, 0, -1), fov_deg=50, width=width, height=height,
+                 fov_spans="centres")
+    d = pipeline.primary_rays(cam).directions.astype(np.float64).reshape(height, width, 3)
+    elevation = np.degrees(np.arctan2(d[..., 1], -d[..., 2]))
+    np.testing.assert_allclose(elevation[0], 25.0, atol=1e-5)
+    np.testing.assert_allclose(elevation[-1], -25.0, atol=1e-5)
+    # Square pixels: the column pitch on the image plane equals the row pitch.
+    x = d[..., 0] / -d[..., 2]
+    y = d[..., 1] / -d[..., 2]
+    pitch = 2 * np.tan(np.radians(25.0)) / (height - 1)
+    col, row = np.meshgrid(np.arange(width), np.arange(height))
+    np.testing.assert_allclose(x, (col - (width - 1) / 2) * pitch, atol=1e-6)
+    np.testing.assert_allclose(y, ((height - 1) / 2 - row) * pitch, atol=1e-6)
+
+
+def test_primary_rays_with_centres_span_and_one_row_span_the_columns():
+    cam = Camera(eye=(0, 0, 0), look_at=(0, 0, -1), fov_deg=90, width=3, height=1, fov_spans="centres")
+    d = pipeline.primary_rays(cam).directions
+    np.testing.assert_allclose(np.degrees(np.arctan2(d[:, 0], -d[:, 2])), [-45.0, 0.0, 45.0], atol=1e-5)
+    one = pipeline.primary_rays(cam.with_resolution(1, 1)).directions
+    np.testing.assert_allclose(one, [[0.0, 0.0, -1.0]], atol=1e-7)
+
+
+def test_primary_rays_start_on_the_near_plane():
+    cam = Camera(eye=(1, 2, 3), look_at=(1, 2, 0), fov_deg=80, width=6, height=4, near=2.5)
+    rays = pipeline.primary_rays(cam)
+    # The near plane is z = 3 - 2.5, perpendicular to the view direction, not a sphere around the eye.
+    start = rays.origins.astype(np.float64) + rays.tmin[:, None] * rays.directions.astype(np.float64)
+    np.testing.assert_allclose(start[:, 2], 0.5, atol=1e-6)
+    assert rays.tmin.min() >= 2.5 and rays.tmin.max() > 2.5 * 1.2
+
+
+def test_camera_rejects_an_unknown_fov_span_and_a_negative_near():
+    with pytest.raises(ValueError, match=r"Camera.fov_spans: expected one of edges, centres, got 'corners'"):
+        Camera(eye=(0, 0, 1), look_at=(0, 0, 0), fov_spans="corners")
+    with pytest.raises(ValueError, match=r"Camera.near: expected a finite distance >= 0, got -1"):
+        Camera(eye=(0, 0, 1), look_at=(0, 0, 0), near=-1)
+
+
 def test_save_image_writes_srgb_png_and_linear_npy(tmp_path):
     img = np.zeros((2, 3, 3), np.float32)
     img[0, 0] = 1.0

@@ -327,6 +327,64 @@ def test_nff_resolution_override_keeps_the_view(tmp_path):
     np.testing.assert_array_equal(scene.camera.eye, [0, -10, 2])
 
 
+# A view down -z with angle 90: NFF's angle spans the outer ray centres, so at resolution n the
+# rays cross the plane z = -d at x, y = d * k * 2 / (n - 1), k = -(n-1)/2 .. (n-1)/2.
+VIEW_NFF = """v
+from 0 0 0
+at 0 0 -1
+up 0 1 0
+angle 90
+hither {hither}
+resolution 9 9
+"""
+
+
+def _square(half: float, z: float) -> str:
+    return (f"p 4\n{-half} {-half} {z}\n{half} {-half} {z}\n{half} {half} {z}\n"
+            f"{-half} {half} {z}\n")
+
+
+def _eye_hits(path, **resolution):
+    from harness.pipeline import primary_rays
+    from renderers.oracle import Oracle
+
+    scene = loaders.load_mesh(path, **resolution)
+    oracle = Oracle()
+    oracle.build(scene)
+    return scene, oracle.intersect(primary_rays(scene.camera)).prim
+
+
+@pytest.mark.parametrize("resolution, inside", [({}, 7), ({"width": 17, "height": 17}, 15),
+                                                ({"width": 513, "height": 513}, 487)])
+def test_nff_angle_spans_the_outer_ray_centres(tmp_path, resolution, inside):
+    # The square's edges are at x, y = ±1.9 on z = -2, i.e. ±0.95 of the outer rays' ±1 at distance
+    # 1. At 9x9 the ray centres are k/4 apart, |k| <= 4: the 7 with |k/4| < 0.95 per axis hit, 49
+    # rays. At 17x17: k/8, 15 per axis. At 513x513 (SPD's 512x512 corner rays): k/256,
+    # |k| <= 243 -> 487 per axis. Read as edge to edge, all 81 rays of 9x9 would hit.
+    path = _write(tmp_path / "view.nff", VIEW_NFF.format(hither=0) + _square(1.9, -2.0))
+    scene, prim = _eye_hits(path, **resolution)
+    assert scene.camera.fov_spans == "centres"
+    hit = (prim == 0) | (prim == 1)
+    n = scene.camera.width
+    assert hit.sum() == inside * inside
+    rows = hit.reshape(n, n).any(axis=1)
+    assert rows.sum() == inside and not rows[0] and not rows[-1]
+
+
+def test_nff_hither_plane_hides_nearer_geometry(tmp_path):
+    # A wall at z = -1.4 covers every ray; the 1.9 square of the test above stands behind it at
+    # z = -2. hither 1.5 puts the near plane at z = -1.5: the wall is in front of it and unseen,
+    # even by the corner rays, whose distance to it, 1.4 * sqrt(3), exceeds 1.5 (hither is a
+    # plane, not a sphere around the eye).
+    body = _square(3.0, -1.4) + _square(1.9, -2.0)
+    scene, prim = _eye_hits(_write(tmp_path / "h.nff", VIEW_NFF.format(hither=1.5) + body))
+    assert scene.camera.near == 1.5
+    assert np.count_nonzero((prim == 0) | (prim == 1)) == 0  # the wall (triangles 0, 1)
+    assert np.count_nonzero(prim >= 2) == 49  # the square behind it, as without the wall
+    _, prim = _eye_hits(_write(tmp_path / "h0.nff", VIEW_NFF.format(hither=0) + body))
+    assert np.count_nonzero((prim == 0) | (prim == 1)) == 81  # no hither: the wall hides the square
+
+
 def test_nff_concave_polygon_is_triangulated_without_spilling():
     # An L-shaped hexagon: a fan from vertex 0 would cover area outside the polygon.
     poly = np.array([[0, 0, 0], [2, 0, 0], [2, 1, 0], [1, 1, 0], [1, 2, 0], [0, 2, 0]], float)
@@ -368,6 +426,8 @@ def test_nff_cone_is_tessellated_as_an_open_frustum():
     ("p 2\n0 0 0\n1 0 0\n", r"vertex count >= 3"),
     ("v\nfrom 0 0 0\nat 0 0 1\nup 0 0 1\nangle 45\nhither 1\nresolution 8 8\np 3\n0 0 0\n1 0 0\n0 1 0\n",
      r"invalid view block"),
+    ("v\nfrom 0 0 0\nat 0 0 1\nup 0 1 0\nangle 45\nhither -1\nresolution 8 8\np 3\n0 0 0\n1 0 0\n0 1 0\n",
+     r"invalid view block \(Camera.near: expected a finite distance >= 0, got -1"),
 ])
 def test_nff_errors_are_one_line_user_errors(tmp_path, text, match):
     path = _write(tmp_path / "t.nff", text)

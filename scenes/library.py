@@ -9,6 +9,9 @@
   triangle count, or ``name:key=value,key=value``), otherwise a file path.
 - `decimate(scene, target)`: quadric decimation (fast-simplification), so a user's own dragon
   gives the paper's tiny/small/medium/large variants.
+- `level_of_detail(scene, fraction)`: the same decimation to a fraction of the scene's
+  triangles; the camera and lights stay the full mesh's, so every level is seen from one view
+  and its image can be compared pixel for pixel with the full mesh's.
 """
 from __future__ import annotations
 
@@ -36,7 +39,25 @@ decimate = _decimate  # public name: library.decimate(scene, target)
 HARDCASE_PREFIX = "hardcase:"
 
 __all__ = ["GENERATORS", "HARDCASE_PREFIX", "build_scene", "check_generator", "decimate", "from_spec",
-           "generator_params", "hardcase_name"]
+           "generator_params", "hardcase_name", "level_of_detail"]
+
+
+def check_lod(fraction, where: str = "lod") -> float:
+    """``fraction`` as a float in (0, 1]; a one-line UserError otherwise."""
+    if isinstance(fraction, bool) or not isinstance(fraction, (int, float)) or not (0.0 < fraction <= 1.0):
+        raise UserError(f"{where}: expected a fraction of the scene's triangles, 0 < f ≤ 1, got "
+                        f"{fraction!r}. Give e.g. 0.25 for a quarter of the triangles.")
+    return float(fraction)
+
+
+def level_of_detail(scene: Scene, fraction: float) -> Scene:
+    """``scene`` decimated to ``round(fraction * n_triangles)`` triangles (within decimation's 2 %);
+    ``fraction`` 1 returns ``scene`` itself. Camera, lights and name are kept."""
+    fraction = check_lod(fraction, f"{scene.name}: lod")
+    if fraction == 1.0:
+        return scene
+    target = max(1, int(round(fraction * scene.n_triangles)))
+    return _decimate(scene, target).replace(name=scene.name)
 
 
 def generator_params(name: str) -> list[str]:
@@ -97,7 +118,7 @@ def _call_generator(name: str, params: dict) -> Scene:
 def build_scene(name: str | None = None, generator: str | None = None, file: str | Path | None = None,
                 triangles: int | None = None, seed: int = 0, base_dir: str | Path | None = None,
                 decimate: int | None = None, width: int | None = None, height: int | None = None,
-                **params) -> Scene:
+                lod: float | None = None, **params) -> Scene:
     """Build one scene.
 
     name : scene name in results (default: the generator's or file's own name).
@@ -107,11 +128,18 @@ def build_scene(name: str | None = None, generator: str | None = None, file: str
     base_dir : directory relative ``file`` paths are resolved from (a config's folder; default cwd).
     decimate : target triangle count for quadric decimation of the result.
     width, height : image size override (NFF files keep their view; only the resolution changes).
+    lod : level of detail, a fraction 0 < lod ≤ 1 of the built scene's triangles (quadric
+        decimation after the scene is built and framed, so the camera is the full mesh's).
     params : further generator parameters (e.g. ``amplitude`` for blob, ``sf`` for tetra).
     """
     if (generator is None) == (file is None):
         raise UserError(f"scene{f' {name!r}' if name else ''}: give exactly one of 'generator' or "
                         f"'file' (got generator={generator!r}, file={file!r}).")
+    if lod is not None and (decimate is not None or (file is not None and triangles is not None)):
+        raise UserError(f"scene{f' {name!r}' if name else ''}: 'lod' and a decimation target both "
+                        "decimate the scene. Give one of them.")
+    if lod is not None:
+        check_lod(lod, f"scene{f' {name!r}' if name else ''}: lod")
     if generator is not None:
         check_generator(generator, params, triangles)
         kw = dict(params)
@@ -145,6 +173,8 @@ def build_scene(name: str | None = None, generator: str | None = None, file: str
         scene = loaders.load_mesh(path, width=width, height=height)
     if decimate is not None:
         scene = _decimate(scene, decimate)
+    if lod is not None:
+        scene = level_of_detail(scene, lod)
     if name:
         scene = scene.replace(name=str(name))
     return scene

@@ -36,6 +36,9 @@ Choices and reasons:
 - A renderer run over ``max_depth`` with ≥ 3 values is a depth sweep: it feeds Table 1 and the
   depth chart; elsewhere (Table 2, charts, image grid) it is represented per scene by its fastest
   depth, marked ``@d<depth>``, which is how the paper's Table 2 reads against its Table 1.
+- Levels of detail (``harness.publish.lod``) get a section of their own: the coarsest level
+  within the suite's FLIP budget per scene, and each level's error and cost. Their levels are
+  also ordinary scenes in every other table (``dragon@lod0.25``).
 - Images are copied beside the HTML rather than embedded as base64: a suite has dozens of
   512x512 images and the README needs files anyway.
 """
@@ -54,6 +57,7 @@ import pandas as pd
 
 from harness.publish import charts, paper_data
 from harness.publish.images import image_grids
+from harness.publish.lod import lod_tables
 from harness.publish.paper import _table2_rows, table1, table2
 from harness.publish.tables import (AGREE_COLUMNS, MAIN_COLUMNS, NOT_OK_ORDER, OK, RENDERER_ORDER,  # noqa: F401
                                     Machine, Table, TCell, _Footnotes, _kv, _md_escape, _natural, _order_variants,
@@ -364,6 +368,9 @@ def build_report(paths: list[str | Path], out_dir: str | Path, title: str | None
         {"id": "accuracy", "title": "Accuracy", "tables": [agreement_table(df, machines, footnotes)],
          "charts": c_err},
     ]
+    lod = lod_tables(df, machines, runs, footnotes)
+    if lod:
+        sections.append({"id": "lod", "title": "Levels of detail", "tables": lod})
     problems = problems_table(df)
     if problems.rows:
         sections.append({"id": "problems", "title": "Cells that did not run ok", "tables": [problems]})

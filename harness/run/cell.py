@@ -35,7 +35,10 @@ What the steps do, and why:
    timed pass of the full shared pipeline (``render_s``, and ``pipeline_s`` = its shading part:
    shadow-ray generation and shading) gives the image; counters (nodes/triangles per primary
    ray) come from a separate untimed ``intersect(counters=True)``; agreement against the
-   reference through ``harness.analyze.metrics``; peak RSS and the structure's bytes.
+   reference through ``harness.analyze.metrics``; peak RSS and the structure's bytes. A level
+   of detail (``lod_ref_cache`` set) also compares its image with the full mesh's reference
+   image: ``lod_psnr`` and ``lod_flip_mean``, the error the coarser mesh costs. The level's own
+   reference still gives the usual agreement columns, which check the renderer, not the mesh.
 """
 from __future__ import annotations
 
@@ -82,6 +85,7 @@ class CellSpec:
     probe_detail: str = ""
     reference_note: str | None = None
     parent_pid: int | None = None
+    lod_ref_cache: str = ""  # a level of detail: the full mesh's reference data (.npz), else ""
 
     def as_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -141,7 +145,8 @@ def get_scene(spec: CellSpec):
     scene = library.build_scene(name=b["name"], generator=b.get("generator"), file=b.get("file"),
                                 triangles=b.get("triangles"), seed=b.get("seed", 0),
                                 base_dir=b.get("base_dir"), decimate=b.get("decimate"),
-                                width=spec.width, height=spec.height, **(b.get("params") or {}))
+                                width=spec.width, height=spec.height, lod=b.get("lod"),
+                                **(b.get("params") or {}))
     scene = scene.replace(name=b["name"], camera=scene.camera.with_resolution(spec.width, spec.height))
     cache.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{cache.name}.", suffix=".tmp", dir=cache.parent)
@@ -431,9 +436,27 @@ class CellRun:
                 flip_png = metrics.save_flip_map(images / f"{spec.cell_id}_flip.png", flip_map)
                 np.save(flip_png.with_suffix(".npy"), np.asarray(flip_map, np.float32))
                 out["flip_map"] = str(flip_png.relative_to(spec.store))
+        if spec.lod_ref_cache:
+            out.update(self._lod_agreement(image))
         renderer.close()
         out["notes"] = "; ".join(self.notes)
         return out
+
+
+    def _lod_agreement(self, image: np.ndarray) -> dict:
+        """PSNR and mean FLIP of ``image`` against the full mesh's reference image (empty, with a
+        note, when that reference did not finish: nothing else stands in for it)."""
+        from harness.analyze import metrics
+
+        path = Path(self.spec.lod_ref_cache)
+        if not path.exists():
+            self.notes.append("no reference image of the full mesh (its reference cell did not finish ok): "
+                              "lod_psnr and lod_flip_mean are null")
+            return {}
+        with np.load(path) as z:
+            full = z["image"].copy()
+        cols, _ = metrics.image_agreement(full, image)
+        return {"lod_psnr": cols["psnr"], "lod_flip_mean": cols["flip_mean"]}
 
 
 def run_cell(spec: CellSpec) -> dict:

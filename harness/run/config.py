@@ -14,6 +14,9 @@ Choices and reasons:
 - A scene file may name a ``fallback`` generator used when the file is absent, so a suite that
   prefers a real mesh still runs without it; the row's ``scene_source`` says which was used.
   Without a fallback a missing file is an error before anything runs.
+- ``lod`` levels are fractions of the scene's own triangles rather than counts, so one list
+  means the same on a dragon and a bunny; they exclude ``decimate`` (both would decimate, and
+  which one names the levels would be a guess).
 - A suite is a path or the name of a bundled suite (``quick``, ``paper``, ...: the YAML files of
   the package ``harness.suites``, which is the checkout's configs/ folder; see
   ``configs/__init__.py``). An existing file wins over a name, so a local ``quick`` file is
@@ -57,7 +60,8 @@ class Fallback(_Model):
 
 
 class SceneSpec(_Model):
-    """One scene entry; ``decimate`` with several targets expands into one scene per target."""
+    """One scene entry; ``decimate`` with several targets expands into one scene per target, and
+    ``lod`` (fractions of the scene's triangles) into one scene per level of detail."""
 
     name: str = Field(pattern=NAME_RE)
     generator: str | None = None
@@ -65,6 +69,7 @@ class SceneSpec(_Model):
     triangles: int | None = Field(default=None, ge=1)
     seed: int = 0
     decimate: list[int] | None = None
+    lod: list[float] | None = None
     fallback: Fallback | None = None
     params: dict[str, Any] = Field(default_factory=dict)
 
@@ -84,6 +89,21 @@ class SceneSpec(_Model):
                 raise ValueError(f"expected triangle targets ≥ 1, got {bad[0]}")
         return v
 
+    @field_validator("lod")
+    @classmethod
+    def _fractions(cls, v):
+        if v is not None:
+            if not v:
+                raise ValueError("expected at least one level, e.g. [1.0, 0.5, 0.25, 0.1, 0.05]")
+            for f in v:
+                if isinstance(f, bool) or not (0.0 < f <= 1.0):
+                    raise ValueError(f"expected fractions of the scene's triangles, 0 < f ≤ 1, got {f!r}; "
+                                     "write e.g. [1.0, 0.5, 0.25, 0.1, 0.05]")
+            dup = next((f for i, f in enumerate(v) if f in v[:i]), None)
+            if dup is not None:
+                raise ValueError(f"level {dup!r} is listed twice; list each fraction once")
+        return v
+
     @model_validator(mode="after")
     def _one_source(self):
         if (self.generator is None) == (self.file is None):
@@ -91,6 +111,11 @@ class SceneSpec(_Model):
         if self.file is not None and self.triangles is not None and self.decimate is not None:
             raise ValueError("for a file, 'triangles' means a decimation target; give 'triangles' or "
                              "'decimate', not both")
+        if self.lod is not None and (self.decimate is not None or
+                                     (self.file is not None and self.triangles is not None)):
+            key = "decimate" if self.decimate is not None else "triangles"
+            raise ValueError(f"'lod' and '{key}' both decimate the scene; give one of them (lod: "
+                             "fractions of the full mesh, compared with its image)")
         if self.fallback is not None and self.file is None:
             raise ValueError("'fallback' only applies to a scene with 'file'")
         return self
@@ -129,6 +154,9 @@ class Suite(_Model):
     settle_s: float = Field(default=0.1, ge=0)
     round_warmup: int = Field(default=1, ge=0)
     reference: str | None = "oracle"
+    # The FLIP (mean, against the full mesh's reference image) a level of detail may reach and
+    # still count as good enough; the report names the coarsest level within it per scene.
+    lod_flip_budget: float = Field(default=0.05, gt=0, le=1)
     scenes: list[SceneSpec] = Field(min_length=1)
     rays: RaySpec = Field(default_factory=RaySpec)
     renderers: list[RendererSpec] = Field(min_length=1)

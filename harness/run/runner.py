@@ -3,6 +3,13 @@
 Choices and reasons:
 - A cell is (scene, renderer, params, ray set). Sweeps (list-valued params) expand to the
   cartesian product; a ``decimate`` list expands to one scene per target.
+- A ``lod`` list expands to one scene per level of detail, the full mesh (level 1, added when
+  the list lacks it: every level is compared with its image) first under the entry's own
+  name, then ``<name>@lod<fraction>`` from finest to coarsest. Each level is a scene of its
+  own (own reference, own agreement columns: each renderer is still checked on the mesh it
+  traced), and every cell of every level also compares its image with the full level's
+  reference image (``lod_psnr``, ``lod_flip_mean``): that is the error the coarser mesh costs.
+  Levels are decimated after the full mesh is framed, so all share its camera.
 - Cells run scene by scene, the reference cell first: it writes the scene's reference data
   (hits, shadow rays, occlusion, image) to ``cache/<scene_key>/`` and every later cell of the
   scene loads it, so all renderers trace the same rays and are compared against the same answer.
@@ -76,6 +83,9 @@ class ScenePlan:
     source: str  # scene_source column
     expected_triangles: int | None  # known before building (generator triangles, decimate target)
     key: str  # cache key: hash of the build recipe and the ray set
+    lod: float | None = None  # level of detail: fraction of the entry's triangles (None: no lod)
+    lod_of: str | None = None  # the entry's name: the scene whose full level every level is compared with
+    lod_full_key: str | None = None  # cache key of that full level (where its reference image is)
 
 
 @dataclass(frozen=True)
@@ -129,6 +139,9 @@ def _scene_plans(suite: cfg.Suite) -> list[ScenePlan]:
             build = {"generator": s.generator, "triangles": s.triangles, "seed": s.seed,
                      "params": dict(s.params)}
             source = f"generator:{s.generator}"
+        if s.lod is not None:
+            plans += _lod_plans(suite, s, build, source, recipe, rays)
+            continue
         targets = s.decimate or [None]
         for target in targets:
             b = dict(build, name=s.name if target is None else f"{s.name}-{target}",
@@ -145,6 +158,28 @@ def _scene_plans(suite: cfg.Suite) -> list[ScenePlan]:
                 expected = b.get("triangles")
             key = _hash({"recipe": recipe, "source": source, "target": target, "rays": rays})
             plans.append(ScenePlan(b["name"], s.name, b, source, expected, key))
+    return plans
+
+
+def lod_scene_name(entry: str, fraction: float) -> str:
+    """``dragon`` for the full level, ``dragon@lod0.25`` for the others."""
+    return entry if fraction == 1.0 else f"{entry}@lod{fraction:g}"
+
+
+def _lod_plans(suite: cfg.Suite, s: cfg.SceneSpec, build: dict, source: str, recipe: dict,
+               rays: dict) -> list[ScenePlan]:
+    """The levels of detail of scene entry ``s``: full mesh first, then finest to coarsest."""
+    levels = sorted(set(s.lod) | {1.0}, reverse=True)
+    full = build.get("triangles") if source.startswith(("generator:", "fallback:")) else None
+    plans: list[ScenePlan] = []
+    full_key = _hash({"recipe": recipe, "source": source, "lod": 1.0, "rays": rays})
+    for f in levels:
+        b = dict(build, name=lod_scene_name(s.name, f), base_dir=str(Path(suite.base_dir).resolve()))
+        if f < 1.0:
+            b["lod"] = f  # decimated inside the cell, after the full mesh is built and framed
+        key = full_key if f == 1.0 else _hash({"recipe": recipe, "source": source, "lod": f, "rays": rays})
+        expected = None if full is None else max(1, round(f * full))
+        plans.append(ScenePlan(b["name"], s.name, b, source, expected, key, f, s.name, full_key))
     return plans
 
 
@@ -549,6 +584,8 @@ def _prepare_one(cell: Cell, suite: cfg.Suite, store: Path, run_id: str, machine
         "repeats": suite.repeats, "warmup": suite.warmup, "build_repeats": suite.build_repeats,
         "measure": suite.measure, "error": "", "notes": "",
     }
+    if cell.scene.lod is not None:
+        row.update(lod=cell.scene.lod, lod_of=cell.scene.lod_of)
     if cell.renderer not in avail_cache:
         avail_cache[cell.renderer] = registry.probe(cell.renderer)
     avail = avail_cache[cell.renderer]
@@ -578,12 +615,20 @@ def _prepare_one(cell: Cell, suite: cfg.Suite, store: Path, run_id: str, machine
         shadow=suite.rays.shadow, offset=suite.rays.offset,
         renderer=cell.renderer, params=cell.params, repeats=suite.repeats, warmup=suite.warmup,
         build_repeats=suite.build_repeats, max_triangles=cell.max_triangles, probe_detail=avail.detail or "",
-        reference_note=ref_note, parent_pid=os.getpid())
+        reference_note=ref_note, parent_pid=os.getpid(),
+        lod_ref_cache=str(_lod_ref_cache(store, cell, suite) or ""))
     return row, spec
 
 
 def _ref_cache(store: Path, cell: Cell, suite: cfg.Suite) -> Path:
     return (store / "cache" / cell.scene.key / f"reference-{suite.reference}.npz").resolve()
+
+
+def _lod_ref_cache(store: Path, cell: Cell, suite: cfg.Suite) -> Path | None:
+    """The full level's reference data, which every level's image is compared with."""
+    if cell.scene.lod_full_key is None or suite.reference is None:
+        return None
+    return (store / "cache" / cell.scene.lod_full_key / f"reference-{suite.reference}.npz").resolve()
 
 
 def list_cells(plan: Plan) -> list[dict]:

@@ -17,6 +17,9 @@ Choices and reasons:
   metadata; ``load`` upgrades older stores in memory through ``MIGRATIONS`` (one function per
   old version) and the next append writes the current version. A store from a newer raybench is
   refused with a one-line error.
+- A new column whose null means "does not apply" (``lod`` and its companions: the scene is not
+  a level of detail) needs no migration: ``load`` gives older stores every documented column,
+  null. A migration is for a column whose old rows need a value, or a changed meaning.
 - A row of a failed cell keeps ``status`` and ``error`` (asv ``runner.fail_benchmark``): results
   are never lost, only marked.
 - Appends take an advisory lock (``.lock`` beside the table), so two runs writing one store at
@@ -52,7 +55,8 @@ _L = pa.list_(pa.float64())
 COLUMNS: dict[str, tuple[pa.DataType, str]] = {
     # identity
     "suite": (_S, "suite name (YAML 'suite')"),
-    "scene": (_S, "scene name; decimated scenes are '<name>-<target>'"),
+    "scene": (_S, "scene name; decimated scenes are '<name>-<target>', levels of detail '<name>@lod<fraction>' "
+                  "(the full level keeps '<name>')"),
     "scene_source": (_S, "where the triangles came from: 'generator:<g>', 'file:<path>', 'fallback:<g>'"),
     "triangles": (_I, "triangle count of the scene as traced"),
     "renderer": (_S, "renderer name from the registry"),
@@ -141,6 +145,13 @@ COLUMNS: dict[str, tuple[pa.DataType, str]] = {
     "flip_median": (_F, "FLIP median"),
     "flip_q3": (_F, "FLIP third quartile"),
     "max_abs_err": (_F, "largest absolute linear-radiance difference"),
+    # levels of detail (YAML scenes[].lod); null for other scenes
+    "lod": (_F, "level of detail: the fraction of the full mesh's triangles asked of the decimation "
+                "(1 for the full mesh; the traced count is 'triangles')"),
+    "lod_of": (_S, "the scene entry a level of detail is made from; its full level is the scene named so"),
+    "lod_psnr": (_F, "image PSNR against the full mesh's reference image (lod 1), dB"),
+    "lod_flip_mean": (_F, "mean FLIP error against the full mesh's reference image (lod 1): what the "
+                          "coarser mesh costs in the image"),
     "image": (_S, "image PNG path relative to the store folder"),
     "flip_map": (_S, "FLIP error map path relative to the store folder"),
 }

@@ -122,7 +122,12 @@ def cmd_run(args) -> int:
     suite = config.load_suite(args.config, meshes=args.meshes)
     only = None
     if args.scene or args.renderer:
+        # A level of detail is compared with its full mesh's reference image: that cell runs too.
+        fulls = {sp.lod_of for sp in runner.expand(suite).scenes if sp.lod_of and sp.name in (args.scene or ())}
+
         def only(cell):
+            if cell.role == "reference" and cell.scene.lod == 1.0 and cell.scene.lod_of in fulls:
+                return True
             return ((not args.scene or cell.scene.name in args.scene)
                     and (not args.renderer or cell.renderer in args.renderer or cell.role == "reference"))
     ui = _Quiet() if args.quiet or not sys.stdout.isatty() and not args.progress else _Rich()

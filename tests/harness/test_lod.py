@@ -224,3 +224,16 @@ def test_stores_without_levels_get_no_lod_section(tmp_path):
 
     assert lod.lod_tables(df, machines, runs, _Footnotes()) == []
     assert df["lod"].isna().all()  # an older or plain store reads with the column, null
+
+
+def test_run_of_one_level_also_runs_the_full_mesh_reference(tmp_path):
+    import yaml
+
+    from harness.cli import main as cli_main
+
+    (tmp_path / "s.yaml").write_text(yaml.safe_dump(suite_dict(renderers=[{"name": "oracle"}])))
+    assert cli_main(["run", str(tmp_path / "s.yaml"), "-o", str(tmp_path / "store"), "-q",
+                     "--scene", "b@lod0.1"]) == 0
+    df = results.load(tmp_path / "store")
+    assert sorted(df["scene"]) == ["b", "b@lod0.1"]
+    assert df.loc[df["scene"] == "b@lod0.1", "lod_flip_mean"].notna().all()

@@ -39,6 +39,11 @@ def _num(row, col) -> float:
     return v
 
 
+def _psnr(db: float) -> str:
+    """An identical image has infinite PSNR: say so rather than print a blank."""
+    return "∞ (identical)" if db == math.inf else fmt(db)
+
+
 def flip_budget(runs: dict[str, dict], run_ids) -> float:
     """``lod_flip_budget`` of the latest of ``run_ids`` that stored one, else the default."""
     for rid in reversed(list(run_ids)):
@@ -118,6 +123,8 @@ def lod_tables(df: pd.DataFrame, machines: dict[str, Machine], runs: dict[str, d
             err = errors[f]
             verdict = ("no error measured" if not np.isfinite(err) else
                        ("chosen" if f == chosen else ("within" if err <= budget else "over")))
+            if f == chosen and f == min(errors.index):
+                verdict += ", the coarsest level listed"
             for v in _order_variants(lev):
                 r = lev[lev["variant"] == v].iloc[-1]
                 head = [TCell(f"{f:g}", "rowhead"), TCell(fmt(tri_of[f]), "num"), TCell(v, "rowhead")]
@@ -125,7 +132,7 @@ def lod_tables(df: pd.DataFrame, machines: dict[str, Machine], runs: dict[str, d
                     rows.append(head + [_status_cell(r, notes)] + [TCell("", "status-blank")] * 5)
                     continue
                 rows.append(head + [
-                    TCell(fmt(_num(r, "lod_flip_mean")), "num"), TCell(fmt(_num(r, "lod_psnr")), "num"),
+                    TCell(fmt(_num(r, "lod_flip_mean")), "num"), TCell(_psnr(_num(r, "lod_psnr")), "num"),
                     TCell(fmt(_num(r, "build_s") * 1000), "num"),
                     TCell(fmt(_num(r, "accel_bytes") / 2**20), "num"),
                     TCell(fmt(_num(r, "traverse_s") * 1000), "num"),
@@ -148,7 +155,8 @@ def lod_tables(df: pd.DataFrame, machines: dict[str, Machine], runs: dict[str, d
                                 TCell("–"), TCell("–", "num"), TCell("–", "num"), TCell("–", "num")])
             continue
         saved = savings(grp, chosen)
-        lead = [TCell(title, "rowhead"), TCell(fmt(budget), "num"), TCell(f"{chosen:g}"),
+        coarsest = " (the coarsest listed)" if chosen == min(errors.index) else ""
+        lead = [TCell(title, "rowhead"), TCell(fmt(budget), "num"), TCell(f"{chosen:g}{coarsest}"),
                 TCell(f"{fmt(tri_of[chosen])} of {fmt(full_tri)}", "num"), TCell(fmt(errors[chosen]), "num")]
         if not saved:
             choice_rows.append(lead + [TCell("–"), TCell("–", "num"), TCell("–", "num"), TCell("–", "num")])

@@ -9,7 +9,11 @@ Choices and reasons:
   own (own reference, own agreement columns: each renderer is still checked on the mesh it
   traced), and every cell of every level also compares its image with the full level's
   reference image (``lod_psnr``, ``lod_flip_mean``): that is the error the coarser mesh costs.
-  Levels are decimated after the full mesh is framed, so all share its camera.
+  Levels are decimated after the full mesh is framed, so all share its camera. The levels'
+  reference cells run first (full level first), then each renderer configuration's cells
+  across all levels, measured together in rounds: what a level saves is a ratio between
+  levels of one renderer, so those are the cells that share the machine's drift (grouping by
+  level, as other scenes are, would interleave renderers instead and time the levels apart).
 - Cells run scene by scene, the reference cell first: it writes the scene's reference data
   (hits, shadow rays, occlusion, image) to ``cache/<scene_key>/`` and every later cell of the
   scene loads it, so all renderers trace the same rays and are compared against the same answer.
@@ -242,12 +246,43 @@ def expand(suite: cfg.Suite) -> Plan:
             role = "reference" if i == ref_index else "cell"
             cid = _hash(dict(base, scene=sp.key, renderer=name, params=given))
             plan.cells.append(Cell(sp, name, full[key], given, label, role, max_tris, cid, timeout))
+    plan.cells = _lod_order(plan.cells)
     ids = [c.cell_id for c in plan.cells]
     if len(set(ids)) != len(ids):
         dup = next(c for c in plan.cells if ids.count(c.cell_id) > 1)
         raise UserError(f"{suite.source}: the cell {dup.title} appears twice (same renderer and parameters "
                         "listed more than once). Remove the duplicate entry.")
     return plan
+
+
+def _lod_order(cells: list[Cell]) -> list[Cell]:
+    """Cells of each scene entry with levels of detail reordered: every level's reference cell
+    (full level first), then per renderer configuration its cells from the full level to the
+    coarsest (see the module docstring). Other cells keep their order."""
+    out: list[Cell] = []
+    i = 0
+    while i < len(cells):
+        full = cells[i].scene.lod_full_key
+        j = i + 1
+        while full is not None and j < len(cells) and cells[j].scene.lod_full_key == full:
+            j += 1
+        block = cells[i:j]
+        configs = list(dict.fromkeys((c.renderer, json.dumps(c.given, sort_keys=True)) for c in block))
+        levels = list(dict.fromkeys(c.scene.key for c in block))
+        out += [c for c in block if c.role == "reference"]
+        out += sorted((c for c in block if c.role != "reference"),
+                      key=lambda c: (configs.index((c.renderer, json.dumps(c.given, sort_keys=True))),
+                                     levels.index(c.scene.key)))
+        i = j
+    return out
+
+
+def _group_key(cell: Cell) -> tuple:
+    """Cells measured together share this: their scene, or for a level of detail its scene
+    entry and renderer configuration (one renderer across the levels)."""
+    if cell.scene.lod_full_key is not None:
+        return ("lod", cell.scene.lod_full_key, cell.renderer, json.dumps(cell.given, sort_keys=True))
+    return ("scene", cell.scene.key)
 
 
 # --------------------------------------------------------------------------- running one cell
@@ -511,14 +546,15 @@ def _term_as_interrupt():
 
 def _groups(cells: list[Cell], suite: cfg.Suite) -> list[list[Cell]]:
     """Cells measured together: per scene, the reference alone, then the others in chunks of
-    ``MAX_GROUP`` (``measure: rounds``), or every cell alone (``measure: cells``)."""
+    ``MAX_GROUP`` (``measure: rounds``), or every cell alone (``measure: cells``). Levels of
+    detail are grouped per renderer configuration across their levels (``_group_key``)."""
     if suite.measure == "cells":
         return [[c] for c in cells]
     groups: list[list[Cell]] = []
     for cell in cells:
         last = groups[-1] if groups else None
         if (cell.role == "reference" or last is None or last[0].role == "reference"
-                or last[0].scene.key != cell.scene.key or len(last) >= MAX_GROUP):
+                or _group_key(last[0]) != _group_key(cell) or len(last) >= MAX_GROUP):
             groups.append([cell])
         else:
             last.append(cell)

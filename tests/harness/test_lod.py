@@ -78,8 +78,15 @@ def test_levels_expand_full_first_with_names_fractions_and_one_full_key():
     assert len({sp.key for sp in plan.scenes}) == 3
     assert "lod" not in scenes["b"].build and scenes["b@lod0.1"].build["lod"] == 0.1
     assert scenes["b@lod0.1"].expected_triangles == 300
-    # Every level has its own reference first, and the renderers' cells after it.
-    assert [(c.scene.name, c.role) for c in plan.cells][:2] == [("b", "reference"), ("b", "cell")]
+    # Every level's reference first, then each renderer across the levels, measured together in
+    # rounds: the level-to-full ratios of one renderer are the ones that must share the drift.
+    assert [(c.scene.name, c.renderer) for c in plan.cells] == [
+        ("b", "oracle"), ("b@lod0.5", "oracle"), ("b@lod0.1", "oracle"),
+        ("b", "kd-cpu"), ("b@lod0.5", "kd-cpu"), ("b@lod0.1", "kd-cpu")]
+    assert [c.role for c in plan.cells[:3]] == ["reference"] * 3
+    groups = runner._groups(plan.cells, plan.suite)
+    assert [[c.scene.name for c in g] for g in groups] == [["b"], ["b@lod0.5"], ["b@lod0.1"],
+                                                           ["b", "b@lod0.5", "b@lod0.1"]]
 
 
 def _same_view(a, b) -> bool:
@@ -211,6 +218,10 @@ def test_no_level_within_budget_says_so(tmp_path):
     flips = {1.0: {"kd-cpu": float("nan")}, 0.5: {"kd-cpu": 0.2}}
     df, runs, machines = _choice(_synthetic_store(tmp_path / "s", flips, 0.05))
     assert lod.choose_level(df, 0.05) is None
+    df2, runs2, machines2 = _choice(_synthetic_store(tmp_path / "t", FLIPS, 0.5))
+    from harness.publish.tables import _Footnotes as F, md_table as md
+
+    assert "| 0.1 (the coarsest listed) |" in md(lod.lod_tables(df2, machines2, runs2, F())[0])
     from harness.publish.tables import _Footnotes, md_table
 
     assert "none within budget" in md_table(lod.lod_tables(df, machines, runs, _Footnotes())[0])

@@ -28,7 +28,7 @@ store() {  # store NAME: the cell CSV and a tarball of the store, then the store
   tar -C "$OUT" --exclude='*.npy' --exclude='cache' --exclude='images' -czf "$OUT/$1.tar.gz" "$1" && rm -rf "$OUT/$1"
 }
 if [ "${BENCH:-1}" = 1 ]; then
-  timeout ${BENCH_TIMEOUT:-240} python3 benchmarks/bench_opencl.py --mesh .gpu/dragon_res2.ply.gz --sizes 512,1024,2048 \
+  timeout ${BENCH_TIMEOUT:-240} python3 benchmarks/bench_opencl.py --mesh .gpu/dragon_res2.ply.gz --sizes ${BENCH_SIZES:-512,1024,2048} \
     --cpu-sizes 1024 --renderers opencl-kd,opencl-bvh,mitsuba --device gpu --repeats ${BENCH_REPEATS:-11} \
     --json "$OUT/bench_opencl.json" --markdown "$OUT/bench_opencl.md"
 fi

@@ -60,9 +60,14 @@ def cell_key(row) -> str:
     """``scene|triangles|label|WxH``. The label (renderer plus the parameters the suite set) and
     not the full parameters: a default added to a renderer must not turn every cell of it into
     a new one that nothing is compared with; a changed default that changes results is then a
-    difference the gate reports (the cell's ``params`` are kept beside, for the diff)."""
+    difference the gate reports (the cell's ``params`` are kept beside, for the diff). A ray
+    set's cell adds ``|<ray set>`` (camera-ray cells keep the key they always had)."""
     label = row.get("label") or row["renderer"]
-    return f"{row['scene']}|{row['triangles']}|{label}|{row['width']}x{row['height']}"
+    key = f"{row['scene']}|{row['triangles']}|{label}|{row['width']}x{row['height']}"
+    ray_set = row.get("ray_set")
+    if isinstance(ray_set, str) and ray_set not in ("", "primary"):
+        key += f"|{ray_set}"
+    return key
 
 
 def _value(v) -> Any:

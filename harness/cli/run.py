@@ -47,7 +47,9 @@ def _fmt(v) -> str:
 
 
 def _cell_line(i: int, n: int, row: dict) -> str:
-    parts = [f"[{i}/{n}]", f"{row['scene']} / {row['label']}", row["status"]]
+    rays = row.get("ray_set") or "primary"
+    where = f"{row['scene']} / {row['label']}" + ("" if rays == "primary" else f" / {rays} rays")
+    parts = [f"[{i}/{n}]", where, row["status"]]
     if row["status"] == "ok":
         parts.append(f"trace {row.get('trace_s', 0):.4g} s, {row.get('mrays_per_s') or 0:.3g} Mrays/s, "
                      f"traverse {row.get('traverse_mrays_per_s') or 0:.3g} Mrays/s, build {row.get('build_s', 0):.3g} s")
@@ -159,13 +161,15 @@ def cmd_list(args) -> int:
     configs = len({(c["renderer"], c["label"]) for c in cells})
     table = Table(title=escape(f"{suite.suite}: {len(cells)} cells ({len(plan.scenes)} scenes, "
                                f"{configs} renderer configurations)"))
-    for col in ("scene", "source", "triangles", "label", "role", "note"):
+    sets = any(c["ray_set"] != "primary" for c in cells)  # the column only where a suite has ray sets
+    for col in ("scene", "source", "triangles", "label") + (("rays",) if sets else ()) + ("role", "note"):
         table.add_column(col)
     for c in cells:
         note = f"skipped (> max_triangles {c['max_triangles']})" if c["skip"] else (
             f"max_triangles {c['max_triangles']}" if c["max_triangles"] else "")
-        table.add_row(*map(escape, (c["scene"], c["source"], _fmt(c["triangles"]) or "?", c["label"],
-                                    c["role"], note)))
+        table.add_row(*map(escape, (c["scene"], c["source"], _fmt(c["triangles"]) or "?", c["label"])
+                           + ((c["ray_set"],) if sets else ())
+                           + (c["role"], note)))
     Console(width=200 if not sys.stdout.isatty() else None).print(table)
     print(f"{len(cells)} cells")
     return 0

@@ -52,7 +52,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from harness.publish import charts, paper_data
+from harness.publish import charts, fronts, paper_data
 from harness.publish.images import image_grids
 from harness.publish.paper import _table2_rows, table1, table2
 from harness.publish.tables import (AGREE_COLUMNS, MAIN_COLUMNS, NOT_OK_ORDER, OK, RENDERER_ORDER,  # noqa: F401
@@ -168,7 +168,9 @@ def prepare(frames: list[pd.DataFrame], runs: dict[str, dict]) -> tuple[pd.DataF
     # Several runs of one cell on one machine: keep the latest row (stores are in run order).
     df["params_dict"] = df["params"].map(_params)
     df["params_key"] = df["params_dict"].map(lambda p: json.dumps(p, sort_keys=True, default=str))
-    key = ["machine_key", "suite", "scene", "renderer", "params_key", "width", "height"]
+    # Ray sets (``ray_set``): a store from before them traced camera rays only.
+    df["ray_set"] = df["ray_set"].fillna("primary").astype(str) if "ray_set" in df else "primary"
+    key = ["machine_key", "suite", "scene", "renderer", "params_key", "width", "height", "ray_set"]
     before = len(df)
     df = df.drop_duplicates(subset=key, keep="last").reset_index(drop=True)
     if len(df) < before:
@@ -219,10 +221,10 @@ def prepare(frames: list[pd.DataFrame], runs: dict[str, dict]) -> tuple[pd.DataF
     res = df["width"].astype("string").fillna("?") + "x" + df["height"].astype("string").fillna("?")
     multi_res = df.assign(_res=res).groupby("scene")["_res"].transform("nunique") > 1
     df.loc[multi_res, "scene"] = df.loc[multi_res, "scene"].astype(str) + " @" + res[multi_res]
-    dup = df.duplicated(["machine_key", "scene", "variant"], keep=False)
+    dup = df.duplicated(["machine_key", "scene", "variant", "ray_set"], keep=False)
     if dup.any():  # two parameter sets under one YAML label
         df.loc[dup, "variant"] = df.loc[dup, "variant"] + " #" + df[dup].groupby(
-            ["machine_key", "scene", "variant"]).cumcount().add(1).astype(str)
+            ["machine_key", "scene", "variant", "ray_set"]).cumcount().add(1).astype(str)
     return df, machines, notes
 
 
@@ -230,7 +232,11 @@ def prepare(frames: list[pd.DataFrame], runs: dict[str, dict]) -> tuple[pd.DataF
 
 
 def render_markdown(ctx: dict) -> str:
-    out = [f"# {ctx['title']}", "", ctx["summary"], "", "## Machines, versions and suites", ""]
+    out = [f"# {ctx['title']}", "", ctx["summary"], ""]
+    if ctx.get("answer") is not None:
+        t = ctx["answer"]
+        out += [f"## {t.title}", "", t.caption, "", md_table(t), ""]
+    out += ["## Machines, versions and suites", ""]
     out.append(md_table(ctx["machines_table"]))
     out += ["", md_table(ctx["versions_table"]), ""]
     for note in ctx["notes"]:
@@ -318,7 +324,10 @@ def build_report(paths: list[str | Path], out_dir: str | Path, title: str | None
         df["run_id"] = df["store"] + "::" + df["run_id"].astype(str)
         runs.update({f"{Path(p)}::{rid}": dict(info, run_id=rid) for rid, info in r.items()})
         frames.append(df)
-    df, machines, notes = prepare(frames, runs)
+    df_all, machines, notes = prepare(frames, runs)
+    # The paper's tables, the speed and accuracy tables and the images are about camera rays;
+    # the ray sets have their own section (harness.publish.fronts).
+    df = df_all[df_all["ray_set"] == "primary"]
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     for sub in ("charts", "images"):
@@ -327,7 +336,7 @@ def build_report(paths: list[str | Path], out_dir: str | Path, title: str | None
         if (out / sub).is_dir():
             shutil.rmtree(out / sub)
     footnotes = _Footnotes()
-    counts = df["status"].value_counts()
+    counts = df_all["status"].value_counts()
     status_text = ", ".join(f"{int(counts[s])} {s}" for s in (OK, *NOT_OK_ORDER) if s in counts)
     suites = sorted(set(df["suite"].dropna().astype(str)))
     title = title or f"raybench report: {', '.join(suites) or 'results'}"
@@ -364,15 +373,21 @@ def build_report(paths: list[str | Path], out_dir: str | Path, title: str | None
         {"id": "accuracy", "title": "Accuracy", "tables": [agreement_table(df, machines, footnotes)],
          "charts": c_err},
     ]
-    problems = problems_table(df)
+    if fronts.has_ray_sets(df_all):
+        sections.append({"id": "fronts", "title": "Speed against error per ray set",
+                         "text": fronts.SETS_TEXT, "tables": [fronts.robustness_table(df_all)],
+                         "charts": [fronts.fronts_chart(df_all, chart_dir, order)]})
+    problems = problems_table(df_all)
     if problems.rows:
         sections.append({"id": "problems", "title": "Cells that did not run ok", "tables": [problems]})
     sections = [{"text": "", "tables": [], "charts": [], **s} for s in sections]
     grids = image_grids(df, machines, out)
-    mt, vt = _machines_tables(machines, df)
+    mt, vt = _machines_tables(machines, df_all)
+    answer = fronts.answer_table(df_all)
     ctx = {
         "title": title,
-        "summary": (f"{len(df)} cells ({status_text}) from {len(paths)} store(s): "
+        "answer": answer if answer.rows else None,
+        "summary": (f"{len(df_all)} cells ({status_text}) from {len(paths)} store(s): "
                     f"{', '.join(str(p) for p in paths)}; suite(s): {', '.join(suites) or 'unknown'}; "
                     f"machine(s): {'; '.join(m.label for m in machines.values())}."),
         "machines_table": mt, "versions_table": vt, "notes": notes, "sections": sections, "grids": grids,

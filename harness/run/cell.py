@@ -25,7 +25,10 @@ What the steps do, and why:
    scene, the case's own ray set); the shadow rays are the reference's (from the per-scene
    cache), so every renderer traces the very same rays. The reference cell computes them from
    its own hits. Then ``warmup`` calls (the first one timed: ``compile_s`` = first - median warm
-   trace, plus any BuildInfo.compile_s).
+   trace, plus any BuildInfo.compile_s). A ray-set cell (``CellSpec.ray_set``) traces the set's
+   rays of ``harness.run.raysets`` instead, made from the same scene and seed in every cell
+   (deterministic, so each worker makes them rather than reading them from a cache), and no
+   shadow rays.
 2. ``repeat``. One timed trace through the phases of the contract: ``prepare`` (transfer in),
    ``intersect_prepared`` / ``occluded_prepared`` (traversal, results left in the renderer's
    memory), ``fetch_*`` (transfer out). ``trace`` = the whole of it (end to end, numpy in and
@@ -35,7 +38,8 @@ What the steps do, and why:
    timed pass of the full shared pipeline (``render_s``, and ``pipeline_s`` = its shading part:
    shadow-ray generation and shading) gives the image; counters (nodes/triangles per primary
    ray) come from a separate untimed ``intersect(counters=True)``; agreement against the
-   reference through ``harness.analyze.metrics``; peak RSS and the structure's bytes.
+   reference through ``harness.analyze.metrics``; peak RSS and the structure's bytes. A
+   ray-set cell has no render pass and no image: its counters and agreement are on its rays.
 """
 from __future__ import annotations
 
@@ -82,6 +86,7 @@ class CellSpec:
     probe_detail: str = ""
     reference_note: str | None = None
     parent_pid: int | None = None
+    ray_set: dict | None = None  # {"kind", "count", "seed"} of a rays.sets entry; None: primary rays
 
     def as_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -166,7 +171,11 @@ def _hardcase(spec: CellSpec):
 
 
 def cell_rays(spec: CellSpec, scene) -> RayBatch:
-    """The cell's primary rays: a hard case's own ray set, else one camera ray per pixel."""
+    """The cell's rays: its ray set's, a hard case's own rays, else one camera ray per pixel."""
+    if spec.ray_set is not None:
+        from harness.run import raysets
+
+        return raysets.rays_for(scene, spec.ray_set["kind"], spec.ray_set["count"], spec.ray_set.get("seed", 0))
     if _hardcase_name(spec) is not None:
         # Copied: the case's arrays are cached and shared, and a renderer must not see them mutated.
         return RayBatch(*(np.array(a, copy=True) for a in _hardcase(spec).rays))
@@ -195,6 +204,16 @@ def _load_reference(path: Path):
         shadows = ShadowRays(RayBatch(z["s_origins"], z["s_directions"], z["s_tmin"], z["s_tmax"]),
                              z["s_ray_index"], z["s_light_index"], z["s_cos_theta"], z["s_dist2"])
         return hits, shadows, z["occluded"].copy(), z["image"].copy()
+
+
+def _save_set_reference(path: Path, hits: Hits) -> None:
+    _save_npz_atomic(path, t=hits.t, prim=hits.prim, u=hits.u, v=hits.v)
+
+
+def _load_set_reference(path: Path):
+    """A ray set's reference: its hits only (no shadow rays, occlusion or image)."""
+    with np.load(path) as z:
+        return Hits(z["t"], z["prim"], z["u"], z["v"]), None, None, None
 
 
 def _no_shadows():
@@ -292,11 +311,14 @@ class CellRun:
         self.primary = cell_rays(spec, scene)
         self.ref_path = Path(spec.ref_cache)
         self.is_ref = spec.role == "reference"
-        self.ref = _load_reference(self.ref_path) if (not self.is_ref and self.ref_path.exists()) else None
+        self.is_set = spec.ray_set is not None
+        load = _load_set_reference if self.is_set else _load_reference
+        self.ref = load(self.ref_path) if (not self.is_ref and self.ref_path.exists()) else None
         if not self.is_ref and self.ref is None:
             self.notes.append(f"no reference data ({spec.reference_note or 'reference cell did not finish ok'}): "
-                              "agreement columns are null and shadow rays come from this renderer's own hits")
-        self.shadows = self.ref[1] if self.ref is not None else None
+                              + ("agreement columns are null" if self.is_set else
+                                 "agreement columns are null and shadow rays come from this renderer's own hits"))
+        self.shadows = _no_shadows() if self.is_set else (self.ref[1] if self.ref is not None else None)
         for i in range(spec.warmup):
             sample = self._trace()
             if i == 0:
@@ -401,6 +423,8 @@ class CellRun:
         out["occluded"] = int(np.count_nonzero(occ))
 
         renderer, scene = self.renderer, self.scene
+        if self.is_set:
+            return self._finish_set()
         t0 = time.perf_counter()
         rendered = pipeline.render(scene, renderer, offset=spec.offset)
         out["render_s"] = time.perf_counter() - t0
@@ -411,12 +435,7 @@ class CellRun:
         png, _ = pipeline.save_image(images / f"{spec.cell_id}.png", image)
         out["image"] = str(png.relative_to(spec.store))
 
-        if self.caps.counters:
-            counted = renderer.intersect(primary, counters=True)
-            if counted.nodes is not None:
-                out["nodes_per_ray"] = float(np.mean(counted.nodes)) if len(counted) else 0.0
-            if counted.tris is not None:
-                out["tris_per_ray"] = float(np.mean(counted.tris)) if len(counted) else 0.0
+        self._counters()
 
         ref = self.ref
         if self.is_ref:
@@ -432,6 +451,31 @@ class CellRun:
                 np.save(flip_png.with_suffix(".npy"), np.asarray(flip_map, np.float32))
                 out["flip_map"] = str(flip_png.relative_to(spec.store))
         renderer.close()
+        out["notes"] = "; ".join(self.notes)
+        return out
+
+    def _counters(self) -> None:
+        if self.caps.counters:
+            counted = self.renderer.intersect(self.primary, counters=True)
+            n = len(counted)
+            if counted.nodes is not None:
+                self.out["nodes_per_ray"] = float(np.mean(counted.nodes)) if n else 0.0
+            if counted.tris is not None:
+                self.out["tris_per_ray"] = float(np.mean(counted.tris)) if n else 0.0
+
+    def _finish_set(self) -> dict:
+        """The rest of ``finish`` for a ray-set cell: counters and ray agreement on its rays."""
+        from harness.analyze import metrics
+
+        out = self.out
+        self._counters()
+        ref = self.ref
+        if self.is_ref:
+            _save_set_reference(self.ref_path, self.hits)
+            ref = (self.hits, None, None, None)
+        if ref is not None:
+            out.update(metrics.ray_agreement(self.scene, self.primary, ref[0], self.hits))
+        self.renderer.close()
         out["notes"] = "; ".join(self.notes)
         return out
 

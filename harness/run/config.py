@@ -101,10 +101,42 @@ class PrimaryRays(_Model):
     height: int = Field(default=512, ge=1)
 
 
+RAY_SET_KINDS = ("vertices", "edges", "grazing", "random")  # harness.run.raysets.KINDS
+
+
+class RaySetSpec(_Model):
+    """One ray set besides the camera's rays (``harness.run.raysets`` documents the kinds)."""
+
+    kind: Literal["vertices", "edges", "grazing", "random"]
+    count: int = Field(ge=1)
+    seed: int = 0
+
+
 class RaySpec(_Model):
     primary: PrimaryRays = Field(default_factory=PrimaryRays)
     shadow: bool = True
     offset: Literal["scale-aware", "epsilon"] = "scale-aware"
+    sets: list[RaySetSpec] = Field(default_factory=list)
+
+    @model_validator(mode="after")
+    def _one_per_kind(self):
+        seen = set()
+        for i, s in enumerate(self.sets):
+            if s.kind in seen:
+                raise ValueError(f"sets[{i}].kind: {s.kind!r} is listed twice; give each kind once "
+                                 "(its cells are named by the kind in the ray_set column)")
+            seen.add(s.kind)
+        return self
+
+
+def rays_key(rays: RaySpec) -> dict:
+    """The ray settings as hashed into scene keys, cell ids and the suite hash. Without ray sets
+    the ``sets`` key is left out, so suites that declare none keep the ids they always had
+    (their stores, baselines and ``--resume`` stay valid)."""
+    out = rays.model_dump(mode="json")
+    if not out.get("sets"):
+        out.pop("sets", None)
+    return out
 
 
 class RendererSpec(_Model):

@@ -2,7 +2,12 @@
 
 Choices and reasons:
 - A cell is (scene, renderer, params, ray set). Sweeps (list-valued params) expand to the
-  cartesian product; a ``decimate`` list expands to one scene per target.
+  cartesian product; a ``decimate`` list expands to one scene per target. The ray set is
+  ``primary`` (the camera's rays and their shadow rays: timing, image, agreement) or one of the
+  suite's ``rays.sets`` (``harness.run.raysets``): every renderer traces the set's rays and is
+  compared with the reference on them, with timings and counters but no shadow rays or image.
+  A ray set's cells come after the scene's primary cells, with a reference cell of their own
+  (its hits are the set's reference); the scene is built once and cached for all of them.
 - Cells run scene by scene, the reference cell first: it writes the scene's reference data
   (hits, shadow rays, occlusion, image) to ``cache/<scene_key>/`` and every later cell of the
   scene loads it, so all renderers trace the same rays and are compared against the same answer.
@@ -89,10 +94,17 @@ class Cell:
     max_triangles: int | None
     cell_id: str
     timeout_s: float | None = None  # the renderer entry's override of the suite's timeout_s
+    ray_set: dict[str, Any] | None = None  # a rays.sets entry (kind, count, seed); None = primary
+
+    @property
+    def ray_set_name(self) -> str:
+        """The ``ray_set`` column: ``primary`` or the set's kind."""
+        return "primary" if self.ray_set is None else str(self.ray_set["kind"])
 
     @property
     def title(self) -> str:
-        return f"{self.scene.name} / {self.label}"
+        tail = "" if self.ray_set is None else f" / {self.ray_set_name} rays"
+        return f"{self.scene.name} / {self.label}{tail}"
 
 
 @dataclass
@@ -107,7 +119,7 @@ def _hash(obj: Any, n: int = 16) -> str:
 
 
 def _scene_plans(suite: cfg.Suite) -> list[ScenePlan]:
-    rays = suite.rays.model_dump()
+    rays = cfg.rays_key(suite.rays)
     plans = []
     for s in suite.scenes:
         recipe = {"generator": s.generator, "file": s.file, "triangles": s.triangles, "seed": s.seed,
@@ -176,7 +188,7 @@ def _label(name: str, given: dict[str, Any]) -> str:
 def expand(suite: cfg.Suite) -> Plan:
     """The cell matrix of ``suite``, in run order (per scene: reference first)."""
     plan = Plan(suite, _scene_plans(suite))
-    rays = suite.rays.model_dump()
+    rays = cfg.rays_key(suite.rays)
     entries = []  # (renderer, given params, label, max_triangles, timeout_s, scene entries or None)
     for spec in suite.renderers:
         swept = [k for k, v in spec.params.items() if isinstance(v, list)]
@@ -197,16 +209,21 @@ def expand(suite: cfg.Suite) -> Plan:
     base = {"suite": suite.suite, "rays": rays, "repeats": suite.repeats, "warmup": suite.warmup,
             "reference": ref}
     full = {}
+    ray_sets = [None] + [s.model_dump() for s in suite.rays.sets]
     for sp in plan.scenes:
-        for i, (name, given, label, max_tris, timeout, only) in enumerate(entries):
-            if only is not None and sp.entry not in only:
-                continue
-            key = (name, json.dumps(given, sort_keys=True))
-            if key not in full:
-                full[key] = _full_params(name, given)
-            role = "reference" if i == ref_index else "cell"
-            cid = _hash(dict(base, scene=sp.key, renderer=name, params=given))
-            plan.cells.append(Cell(sp, name, full[key], given, label, role, max_tris, cid, timeout))
+        for ray_set in ray_sets:
+            for i, (name, given, label, max_tris, timeout, only) in enumerate(entries):
+                if only is not None and sp.entry not in only:
+                    continue
+                key = (name, json.dumps(given, sort_keys=True))
+                if key not in full:
+                    full[key] = _full_params(name, given)
+                role = "reference" if i == ref_index else "cell"
+                ident = dict(base, scene=sp.key, renderer=name, params=given)
+                if ray_set is not None:  # primary cells keep the ids they had before ray sets
+                    ident["ray_set"] = ray_set
+                plan.cells.append(Cell(sp, name, full[key], given, label, role, max_tris, _hash(ident),
+                                       timeout, ray_set))
     ids = [c.cell_id for c in plan.cells]
     if len(set(ids)) != len(ids):
         dup = next(c for c in plan.cells if ids.count(c.cell_id) > 1)
@@ -374,7 +391,9 @@ def _file_sha256(path: str) -> str | None:
 
 def suite_hash(suite: cfg.Suite) -> str:
     """Hash of the validated suite (defaults filled), so equivalent YAML spellings agree."""
-    return _hash(suite.model_dump(mode="json"), 64)
+    dump = suite.model_dump(mode="json")
+    dump["rays"] = cfg.rays_key(suite.rays)  # no ray sets: the hash it had before they existed
+    return _hash(dump, 64)
 
 
 @dataclass
@@ -475,15 +494,16 @@ def _term_as_interrupt():
 
 
 def _groups(cells: list[Cell], suite: cfg.Suite) -> list[list[Cell]]:
-    """Cells measured together: per scene, the reference alone, then the others in chunks of
-    ``MAX_GROUP`` (``measure: rounds``), or every cell alone (``measure: cells``)."""
+    """Cells measured together: per scene and ray set, the reference alone, then the others in
+    chunks of ``MAX_GROUP`` (``measure: rounds``), or every cell alone (``measure: cells``)."""
     if suite.measure == "cells":
         return [[c] for c in cells]
     groups: list[list[Cell]] = []
     for cell in cells:
         last = groups[-1] if groups else None
         if (cell.role == "reference" or last is None or last[0].role == "reference"
-                or last[0].scene.key != cell.scene.key or len(last) >= MAX_GROUP):
+                or last[0].scene.key != cell.scene.key or last[0].ray_set_name != cell.ray_set_name
+                or len(last) >= MAX_GROUP):
             groups.append([cell])
         else:
             last.append(cell)
@@ -545,6 +565,7 @@ def _prepare_one(cell: Cell, suite: cfg.Suite, store: Path, run_id: str, machine
         "suite": suite.suite, "scene": cell.scene.name, "scene_source": cell.scene.source,
         "renderer": cell.renderer, "label": cell.label, "params": json.dumps(cell.params, sort_keys=True),
         "role": cell.role, "cell_id": cell.cell_id, "run_id": run_id, "machine": machine_label,
+        "ray_set": cell.ray_set_name,
         "started_at": _now(), "width": suite.rays.primary.width, "height": suite.rays.primary.height,
         "repeats": suite.repeats, "warmup": suite.warmup, "build_repeats": suite.build_repeats,
         "measure": suite.measure, "error": "", "notes": "",
@@ -578,19 +599,20 @@ def _prepare_one(cell: Cell, suite: cfg.Suite, store: Path, run_id: str, machine
         shadow=suite.rays.shadow, offset=suite.rays.offset,
         renderer=cell.renderer, params=cell.params, repeats=suite.repeats, warmup=suite.warmup,
         build_repeats=suite.build_repeats, max_triangles=cell.max_triangles, probe_detail=avail.detail or "",
-        reference_note=ref_note, parent_pid=os.getpid())
+        reference_note=ref_note, parent_pid=os.getpid(), ray_set=cell.ray_set)
     return row, spec
 
 
 def _ref_cache(store: Path, cell: Cell, suite: cfg.Suite) -> Path:
-    return (store / "cache" / cell.scene.key / f"reference-{suite.reference}.npz").resolve()
+    tail = "" if cell.ray_set is None else f"-{cell.ray_set_name}"
+    return (store / "cache" / cell.scene.key / f"reference-{suite.reference}{tail}.npz").resolve()
 
 
 def list_cells(plan: Plan) -> list[dict]:
     """One dict per cell for ``raybench list`` (nothing is run or probed)."""
     return [{"scene": c.scene.name, "source": c.scene.source,
              "triangles": c.scene.expected_triangles, "renderer": c.renderer, "label": c.label,
-             "role": c.role, "max_triangles": c.max_triangles,
+             "role": c.role, "ray_set": c.ray_set_name, "max_triangles": c.max_triangles,
              "skip": (c.max_triangles is not None and c.scene.expected_triangles is not None
                       and c.scene.expected_triangles > c.max_triangles),
              "cell_id": c.cell_id} for c in plan.cells]

@@ -41,7 +41,7 @@ import pyarrow.parquet as pq
 
 from harness.errors import UserError
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 META_KEY = b"raybench.schema_version"
 CELLS = "cells.parquet"
 STATUSES = ("ok", "failed", "crashed", "timeout", "skipped", "unavailable")
@@ -59,6 +59,8 @@ COLUMNS: dict[str, tuple[pa.DataType, str]] = {
     "label": (_S, "display label: the YAML 'label' or '<renderer>[k=v,...]' of the swept params"),
     "params": (_S, "JSON of the full validated parameters (defaults filled)"),
     "role": (_S, "'reference' for the cell whose hits define agreement and shadow rays, else 'cell'"),
+    "ray_set": (_S, "the rays the cell traced: 'primary' (camera rays and their shadow rays) or a suite "
+                    "ray set's kind ('vertices', 'edges', 'grazing', 'random'; harness.run.raysets)"),
     "cell_id": (_S, "stable hash of the cell definition (suite, scene, renderer, params, rays, repeats)"),
     "run_id": (_S, "the run that produced the row; runs/<run_id>.json describes it"),
     "machine": (_S, "short machine label (CPU model / cores)"),
@@ -72,7 +74,7 @@ COLUMNS: dict[str, tuple[pa.DataType, str]] = {
     # rays
     "width": (_I, "image width in pixels"),
     "height": (_I, "image height in pixels"),
-    "rays": (_I, "primary rays traced (width * height)"),
+    "rays": (_I, "rays traced: primary rays (width * height), or the ray set's count"),
     "hits": (_I, "primary rays that hit something"),
     "shadow_rays": (_I, "shadow rays traced (the reference's set, shared by every renderer)"),
     "occluded": (_I, "shadow rays blocked"),
@@ -117,15 +119,15 @@ COLUMNS: dict[str, tuple[pa.DataType, str]] = {
     "mean_leaf_tris": (_F, "mean triangles per non-empty leaf (BuildInfo)"),
     "tri_refs": (_I, "triangle references in leaves (BuildInfo)"),
     "build_extra": (_S, "JSON of BuildInfo.extra"),
-    # counters (primary rays, untimed call)
-    "nodes_per_ray": (_F, "mean nodes visited per primary ray (renderers with counters)"),
-    "tris_per_ray": (_F, "mean triangles tested per primary ray (renderers with counters)"),
-    # agreement with the reference (harness.analyze.metrics)
-    "n_rays": (_I, "primary rays compared (harness.analyze.metrics.ray_agreement)"),
-    "hit_mismatch": (_F, "fraction of primary rays whose hit/miss differs from the reference"),
-    "false_miss": (_F, "fraction of primary rays: reference hit, renderer missed"),
-    "false_hit": (_F, "fraction of primary rays: reference missed, renderer hit"),
-    "false_miss_edge": (_F, "fraction of primary rays: false misses within edge_eps of an edge/vertex"),
+    # counters (the cell's rays: primary or the ray set's; untimed call)
+    "nodes_per_ray": (_F, "mean nodes visited per ray (primary rays, or the ray set's; renderers with counters)"),
+    "tris_per_ray": (_F, "mean triangles tested per ray (primary rays, or the ray set's; renderers with counters)"),
+    # agreement with the reference (harness.analyze.metrics), on the cell's rays
+    "n_rays": (_I, "rays compared, primary or the ray set's (harness.analyze.metrics.ray_agreement)"),
+    "hit_mismatch": (_F, "fraction of the rays (primary or the ray set's) whose hit/miss differs from the reference"),
+    "false_miss": (_F, "fraction of the rays: reference hit, renderer missed"),
+    "false_hit": (_F, "fraction of the rays: reference missed, renderer hit"),
+    "false_miss_edge": (_F, "fraction of the rays: false misses within edge_eps of an edge/vertex"),
     "prim_mismatch": (_F, "fraction of rays both hit: different triangle at a different t"),
     "prim_tie": (_F, "fraction of rays both hit: different triangle at the same t (a tie, not an error)"),
     "t_rel_p50": (_F, "median relative t error where both hit"),
@@ -177,8 +179,16 @@ def _migrate_1_to_2(df: pd.DataFrame) -> pd.DataFrame:
     return df
 
 
+def _migrate_2_to_3(df: pd.DataFrame) -> pd.DataFrame:
+    """Schema 2 had no ray sets: every cell traced the camera's rays, so ``ray_set`` is 'primary'."""
+    df = df.copy()
+    if "ray_set" not in df:
+        df["ray_set"] = "primary"
+    return df
+
+
 # version -> function upgrading a DataFrame of that version to version + 1.
-MIGRATIONS = {0: _migrate_0_to_1, 1: _migrate_1_to_2}
+MIGRATIONS = {0: _migrate_0_to_1, 1: _migrate_1_to_2, 2: _migrate_2_to_3}
 
 
 def migrate(df: pd.DataFrame, version: int) -> pd.DataFrame:

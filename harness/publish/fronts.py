@@ -1,0 +1,230 @@
+"""Speed against error per scene and ray set: the answer table, the fronts charts and the cost
+of robustness, for ``raybench report``.
+
+Input: the report's prepared frame (``harness.publish.report.prepare``), every ray set's rows.
+
+Choices and reasons:
+- Only cells of the suite's renderers are compared: the reference (``role = reference``)
+  defines the error, so it sits at error 0 by construction and says nothing about a trade-off.
+- Speed is the structure's own (``speed_mrays``: traversal Mrays/s, rays already in the
+  renderer's memory); error is ``hit_mismatch`` = false-miss + false-hit rate against the
+  reference, both fractions of the cell's rays. The Pareto front is taken per scene and ray
+  set: speeds differ between scenes and sets by orders of magnitude, and a front across them
+  would only pick the easiest.
+- A structure is a renderer with its parameters except ``robust``; its fast and robust modes
+  are the two values of ``robust``, paired in the cost table (slowdown = fast speed / robust
+  speed, measured in one run; leaks removed = false misses of fast minus robust, in rays). A
+  renderer without a ``robust`` parameter is one point and has no row there.
+- The "why" sentence quotes the traversal counters (nodes visited and triangles tested per
+  ray, on the set's own rays) of the fastest and the most accurate renderer, or says which of
+  them does not count; it states measured work, not an explanation the data cannot support.
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import matplotlib.pyplot as plt
+import pandas as pd
+
+from harness.publish import charts
+from harness.publish.tables import OK, TCell, Table, _order_scenes, fmt
+
+SET_ORDER = ("primary", "edges", "vertices", "grazing", "random")
+SETS_TEXT = ("Besides the camera's rays (primary), a suite's rays.sets trace rays made to find where a "
+             "structure is fast but wrong: edges (from the eye through points on shared edges both of whose "
+             "triangles face the eye from one side), vertices (through vertices whose closed fan faces the eye "
+             "from one side), grazing (nearly tangent to the surface) and random (diffuse bounces from the "
+             "surface: the incoherent workload). Each set is compared with the reference renderer on the same "
+             "rays; harness.run.raysets documents how each is made and why it is hard.")
+ERROR = "hit_mismatch"
+
+
+def _set_rank(name: str) -> tuple:
+    return (SET_ORDER.index(name) if name in SET_ORDER else len(SET_ORDER), name)
+
+
+def front_rows(df: pd.DataFrame) -> pd.DataFrame:
+    """Ok cells that are not the reference, with a speed and an error, plus ``structure`` and
+    ``mode`` ('fast', 'robust', or '' for renderers without a robust parameter)."""
+    ok = df[(df["status"] == OK) & (df["role"].astype(str) != "reference")].copy()
+    ok = ok[ok["speed_mrays"].notna() & pd.to_numeric(ok[ERROR], errors="coerce").notna()]
+    ok["ray_set"] = ok["ray_set"].fillna("primary").astype(str)
+
+    def structure(row) -> str:
+        p = {k: v for k, v in row["params_dict"].items() if k != "robust"}
+        varying = sorted(k for k in p if k in _varying_keys(df, row["renderer"]))
+        return row["renderer"] + (f"[{','.join(f'{k}={p[k]}' for k in varying)}]" if varying else "")
+
+    ok["structure"] = [structure(r) for _, r in ok.iterrows()] if len(ok) else []
+    ok["mode"] = ok["params_dict"].map(lambda p: "" if "robust" not in p else ("robust" if p["robust"] else "fast"))
+    return ok
+
+
+def _varying_keys(df: pd.DataFrame, renderer: str) -> set[str]:
+    grp = df.loc[df["renderer"] == renderer, "params_dict"]
+    keys = {k for p in grp for k in p if k != "robust"}
+    return {k for k in keys if grp.map(lambda p: repr(p.get(k))).nunique() > 1}
+
+
+def _panels(rows: pd.DataFrame) -> list[tuple[str, str, pd.DataFrame]]:
+    out = []
+    for scene in _order_scenes(rows):
+        sdf = rows[rows["scene"] == scene]
+        for rs in sorted(sdf["ray_set"].unique(), key=_set_rank):
+            out.append((scene, rs, sdf[sdf["ray_set"] == rs]))
+    return out
+
+
+def _work(row) -> str | None:
+    n, t = row.get("nodes_per_ray"), row.get("tris_per_ray")
+    if pd.notna(n) and pd.notna(t):
+        return f"{n:.0f} nodes and {t:.1f} triangles per ray"
+    return None
+
+
+def _why(fast, acc, pts: pd.DataFrame) -> str:
+    wf = _work(fast)
+    if pts[ERROR].max() == 0:
+        lead = "Every renderer agrees with the reference on these rays, so speed alone decides"
+    else:
+        lead = f"Errors differ (largest {fmt(pts[ERROR].max())} of the rays)"
+    if wf is not None:
+        text = f"{lead}; {fast['variant']} visits {wf}"
+    else:
+        counted = pts[pts["nodes_per_ray"].notna() & pts["tris_per_ray"].notna()]
+        if counted.empty:
+            return f"{lead}; no renderer here counts its traversal work."
+        best = counted.sort_values("speed_mrays", ascending=False).iloc[0]
+        text = (f"{lead}; {fast['variant']} does not count its work; the fastest renderer that counts, "
+                f"{best['variant']}, visits {_work(best)}")
+    wa = _work(acc)
+    if acc["variant"] != fast["variant"] and wa is not None:
+        text += f", the most accurate ({acc['variant']}) {wa}"
+    return text + "."
+
+
+def answer_table(df: pd.DataFrame) -> Table:
+    """Per scene and ray set: the fastest structure by traversal, its error, the most accurate,
+    the Pareto set and one sentence on the counters."""
+    rows_df = front_rows(df)
+    rows = []
+    for scene, rs, pts in _panels(rows_df):
+        pts = pts.assign(**{ERROR: pd.to_numeric(pts[ERROR], errors="coerce")})
+        fast = pts.sort_values(["speed_mrays", ERROR], ascending=[False, True]).iloc[0]
+        acc = pts.sort_values([ERROR, "speed_mrays"], ascending=[True, False]).iloc[0]
+        front = pts[charts.pareto_front(pts["speed_mrays"], pts[ERROR])].sort_values("speed_mrays", ascending=False)
+        n = pd.to_numeric(pts["rays"], errors="coerce").max()
+        rows.append([TCell(scene, "rowhead"), TCell(rs, "rowhead"), TCell(fmt(n), "num"),
+                     TCell(str(fast["variant"])), TCell(fmt(fast["speed_mrays"]), "num"),
+                     TCell(f"{fmt(fast['false_miss'])} / {fmt(fast['false_hit'])}", "num"),
+                     TCell(str(acc["variant"])), TCell(fmt(acc[ERROR]), "num"),
+                     TCell(fmt(acc["speed_mrays"]), "num"),
+                     TCell(", ".join(front["variant"].astype(str))), TCell(_why(fast, acc, pts))])
+    return Table("answer", "The answer: fastest, most accurate and the Pareto set, per scene and ray set",
+                 [("", "scene"), ("", "ray set"), ("", "rays"), ("fastest by traversal", "renderer"),
+                  ("fastest by traversal", "Mrays/s"), ("fastest by traversal", "false miss / false hit"),
+                  ("most accurate", "renderer"), ("most accurate", "hit mismatch"), ("most accurate", "Mrays/s"),
+                  ("", "Pareto set (fastest first)"), ("", "why (counters)")], rows,
+                 "Traversal Mrays/s (rays already in the renderer's memory) against hit mismatch = false-miss + "
+                 "false-hit rate against the reference renderer, fractions of the set's rays; the reference itself "
+                 "is left out. Most accurate: lowest hit mismatch, the faster one on a tie. Pareto set: no other "
+                 "renderer is both faster and more accurate. Ray sets: primary = camera rays and their shadow "
+                 "rays; edges, vertices, grazing, random = harness.run.raysets.")
+
+
+def robustness_table(df: pd.DataFrame) -> Table:
+    """Per scene, ray set and structure: what the robust mode costs and what it removes."""
+    rows_df = front_rows(df)
+    rows = []
+    for scene, rs, pts in _panels(rows_df):
+        for structure, grp in pts.groupby("structure", sort=False):
+            fast, rob = grp[grp["mode"] == "fast"], grp[grp["mode"] == "robust"]
+            if fast.empty or rob.empty:
+                continue
+            f, r = fast.iloc[-1], rob.iloc[-1]
+            n = float(pd.to_numeric(f["n_rays"], errors="coerce"))
+            fm_f, fm_r = float(f["false_miss"]), float(r["false_miss"])
+            fh_f, fh_r = float(f["false_hit"]), float(r["false_hit"])
+            removed = round((fm_f - fm_r) * n) if math.isfinite(n) else None
+            rows.append([TCell(scene, "rowhead"), TCell(rs, "rowhead"), TCell(structure, "rowhead"),
+                         TCell(fmt(f["speed_mrays"]), "num"), TCell(fmt(r["speed_mrays"]), "num"),
+                         TCell(f"{f['speed_mrays'] / r['speed_mrays']:.2f}×", "num"),
+                         TCell(fmt(fm_f), "num"), TCell(fmt(fm_r), "num"),
+                         TCell("–" if removed is None else f"{removed:+d}".replace("+", ""), "num"),
+                         TCell(fmt(fh_f), "num"), TCell(fmt(fh_r), "num")])
+    return Table("robustness", "Cost of robustness and what it buys, per structure",
+                 [("", "scene"), ("", "ray set"), ("", "structure"), ("traverse Mrays/s", "fast"),
+                  ("traverse Mrays/s", "robust"), ("", "slowdown"), ("false miss", "fast"),
+                  ("false miss", "robust"), ("", "leaks removed (rays)"), ("false hit", "fast"),
+                  ("false hit", "robust")], rows,
+                 "Each structure's fast (robust: false) and robust (robust: true) cells of one run. slowdown = fast "
+                 "traversal Mrays/s / robust; leaks removed = false misses of fast minus robust, in rays "
+                 "(negative: the robust mode misses more); rates are fractions of the set's rays.")
+
+
+def fronts_chart(df: pd.DataFrame, out_dir: Path, variants_order: list[str]) -> charts.Chart:
+    """Traversal Mrays/s against hit mismatch, one panel per scene × ray set, fast modes hollow,
+    robust modes filled, colour per structure, Pareto front ringed and joined."""
+    chart = charts.Chart("fronts", "Speed against error per scene and ray set, fast and robust modes",
+                         "One panel per scene and ray set. Colour: structure; hollow: fast mode (robust: false), "
+                         "filled: robust mode, square: no robust parameter. Ringed points joined by the line are "
+                         "the panel's Pareto front. x: hit mismatch (false-miss + false-hit rate against the "
+                         "reference); y: traversal Mrays/s.")
+    rows = front_rows(df)
+    if rows.empty:
+        chart.note = "Skipped: no ok cell besides the reference has both a traversal speed and hit mismatch."
+        return chart
+    panels = _panels(rows)
+    sets = sorted(rows["ray_set"].unique(), key=_set_rank)
+    scenes = _order_scenes(rows)
+    nrows, ncols = len(scenes), len(sets)
+    structures = list(dict.fromkeys(rows.sort_values("variant", key=lambda s: s.map(
+        lambda v: variants_order.index(v) if v in variants_order else len(variants_order)))["structure"]))
+    colour = {s: charts._PALETTE[i % len(charts._PALETTE)] for i, s in enumerate(structures)}
+    height = 3.4 * nrows + 1.4
+    fig, axes = plt.subplots(nrows, ncols, figsize=(3.9 * ncols + 0.6, height), squeeze=False)
+    for ax in axes.flat:
+        ax.set_visible(False)
+    for scene, rs, pts in panels:
+        ax = axes[scenes.index(scene), sets.index(rs)]
+        ax.set_visible(True)
+        err = pd.to_numeric(pts[ERROR], errors="coerce")
+        front = charts.pareto_front(pts["speed_mrays"], err)
+        for (_, row), on in zip(pts.iterrows(), front):
+            c = colour[row["structure"]]
+            marker = "s" if row["mode"] == "" else "o"
+            ax.scatter(float(row[ERROR]), row["speed_mrays"], s=42, zorder=3, marker=marker,
+                       facecolors="none" if row["mode"] == "fast" else c, edgecolors=c, linewidths=1.5)
+            if on:
+                ax.scatter(float(row[ERROR]), row["speed_mrays"], s=120, zorder=2, marker="o",
+                           facecolors="none", edgecolors="black", linewidths=1.0)
+        fp = pts[front].assign(_e=err[front]).sort_values("_e")
+        ax.plot(fp["_e"], fp["speed_mrays"], color="black", linewidth=1, alpha=0.6, zorder=1)
+        charts._log(ax, "y")
+        xmax = float(err.max())
+        ax.set_xlim(-0.04 * xmax, 1.08 * xmax) if xmax > 0 else ax.set_xlim(-0.05, 1.0)
+        if xmax == 0:
+            ax.text(0.5, 0.5, "every renderer: error 0", transform=ax.transAxes, ha="center", color="#555555")
+        ax.ticklabel_format(axis="x", style="sci", scilimits=(-3, 3))
+        ax.set_title(f"{scene} · {rs} ({int(pd.to_numeric(pts['rays']).max()):,} rays)", fontsize=10)
+        ax.set_xlabel("hit mismatch", fontsize=9)
+        ax.set_ylabel("traverse Mrays/s", fontsize=9)
+    handles = [plt.Line2D([], [], linestyle="", marker="o", markersize=7, color=colour[s]) for s in structures]
+    handles += [plt.Line2D([], [], linestyle="", marker="o", markersize=7, markerfacecolor="none", color="#333"),
+                plt.Line2D([], [], linestyle="", marker="o", markersize=7, color="#333")]
+    labels = structures + ["fast mode", "robust mode"]
+    fig.legend(handles, labels, loc="lower center", ncol=min(5, len(labels)), bbox_to_anchor=(0.5, 0.0))
+    fig.suptitle(chart.title, fontsize=12, y=1 - 0.1 / height)
+    legend_rows = math.ceil(len(labels) / 5)
+    fig.subplots_adjust(left=0.06, right=0.98, top=1 - 0.7 / height,
+                        bottom=(0.7 + 0.3 * legend_rows) / height, hspace=0.6, wspace=0.4)
+    chart.files = charts._save(fig, out_dir, chart.name)
+    return chart
+
+
+def has_ray_sets(df: pd.DataFrame) -> bool:
+    return bool((df["ray_set"].fillna("primary").astype(str) != "primary").any())
+
+
+__all__ = ["answer_table", "robustness_table", "fronts_chart", "front_rows", "has_ray_sets"]

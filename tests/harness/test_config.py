@@ -301,3 +301,35 @@ def test_missing_file_without_fallback_mentions_the_meshes_folder(tmp_path, monk
         """)
     msg = error_of(path, meshes=tmp_path)
     assert f"or in the meshes folder {tmp_path.resolve()}" in msg and "--meshes DIR" in msg
+
+
+@pytest.mark.parametrize("sets, message", [
+    ([{"kind": "vertex", "count": 10}],
+     r"^<suite dict>: rays\.sets\[0\]\.kind: expected one of 'vertices', 'edges', 'grazing' or 'random', got 'vertex'$"),
+    ([{"kind": "edges", "count": 0}], r"^<suite dict>: rays\.sets\[0\]\.count: expected int ≥ 1, got 0$"),
+    ([{"kind": "edges", "count": 10}, {"kind": "random"}], r"rays\.sets\[1\]\.count: required key is missing"),
+    ([{"kind": "edges", "count": 10}, {"kind": "edges", "count": 5, "seed": 2}],
+     r"rays: sets\[1\]\.kind: 'edges' is listed twice; give each kind once"),
+    ([{"kind": "edges", "count": 10, "seeds": 2}], r"rays\.sets\[0\]\.seeds: unknown key"),
+])
+def test_ray_set_mistakes_are_one_line_errors(sets, message):
+    with pytest.raises(UserError, match=message):
+        config.load_suite({"suite": "s", "scenes": [{"name": "x", "generator": "tetra", "triangles": 16}],
+                           "rays": {"sets": sets}, "renderers": [{"name": "oracle"}]})
+
+
+def test_suite_without_ray_sets_keeps_its_hash_and_cell_ids():
+    """Ray sets are a new key: a suite that declares none must hash (suite, scenes, cells) as
+    before it existed, or every stored run and --resume would stop matching."""
+    import yaml
+
+    from harness.run import runner
+
+    suite = config.load_suite(CONFIGS / "quick.yaml")
+    dump = suite.model_dump(mode="json")
+    assert dump["rays"].pop("sets") == []
+    assert runner.suite_hash(suite) == runner._hash(dump, 64)
+    with_sets = config.load_suite(dict(yaml.safe_load((CONFIGS / "quick.yaml").read_text()),
+                                       rays={"primary": {"width": 128, "height": 128},
+                                             "sets": [{"kind": "edges", "count": 5}]}))
+    assert runner.suite_hash(with_sets) != runner.suite_hash(suite)

@@ -364,3 +364,47 @@ def test_report_reads_the_checked_in_schema_0_store(tmp_path):
         pytest.skip(f"{old} is not in this checkout")
     md = report.build_report([old], tmp_path / "out").with_name("README.md").read_text(encoding="utf-8")
     assert "3 cells (2 ok, 1 skipped)" in md
+
+
+def _set_rows(root: Path) -> list[dict]:
+    """kd-cpu fast and robust and embree on two ray sets of one scene, with known leaks."""
+    rows = []
+    for rs, n in (("edges", 1000), ("random", 4000)):
+        def cell(renderer, params, speed, fm, fh=0.0, role="cell", **extra):
+            return _row("run1", "Test CPU x2", "dragon", 202_520, renderer, params, role=role, ray_set=rs,
+                        cell_id=f"{rs}|{renderer}|{json.dumps(params, sort_keys=True)}", rays=n, shadow_rays=0,
+                        n_rays=n, traverse_mrays_per_s=speed, mrays_per_s=speed, traverse_s=n / speed / 1e6,
+                        trace_s=n / speed / 1e6, hit_mismatch=fm + fh, false_miss=fm, false_hit=fh, **extra)
+        rows += [cell("oracle", {}, 0.5, 0.0, role="reference"),
+                 cell("kd-cpu", {"robust": False}, 8.0, 0.004 if rs == "edges" else 0.0,
+                      nodes_per_ray=40.0, tris_per_ray=6.0),
+                 cell("kd-cpu", {"robust": True}, 5.0, 0.0, nodes_per_ray=41.0, tris_per_ray=6.5),
+                 cell("embree", {"robust": True}, 20.0, 0.001 if rs == "edges" else 0.0)]
+    return rows
+
+
+def test_report_opens_with_the_answer_and_shows_fronts_and_the_cost_of_robustness(tmp_path):
+    store = make_store(tmp_path / "store", scenes=[("dragon", 202_520)], depths=[8])
+    results.append(store, _set_rows(store))
+    report.build_report([store], tmp_path / "out")
+    md = (tmp_path / "out" / "README.md").read_text(encoding="utf-8")
+    assert md.index("## The answer") < md.index("## Machines, versions and suites")
+    answer = md[md.index("## The answer"):md.index("## Machines")]
+    edges = next(line for line in answer.splitlines() if line.startswith("| dragon | edges |"))
+    # fastest: embree (20 Mrays/s, 0.001 false misses); most accurate: kd-cpu robust (0 at 5 Mrays/s)
+    assert "| embree[robust=True] | 20 | 0.001 / 0 | kd-cpu[robust=True] | 0 | 5 |" in edges
+    assert "embree[robust=True], kd-cpu[robust=True]" in edges  # the Pareto set; kd-cpu fast is dominated
+    assert "41 nodes and 6.5 triangles per ray" in edges
+    robust = md[md.index("### Cost of robustness"):]
+    row = next(line for line in robust.splitlines() if line.startswith("| dragon | edges | kd-cpu |"))
+    assert "| 8 | 5 | 1.60× | 0.004 | 0 | 4 |" in row  # 0.004 of 1,000 rays: 4 leaks removed
+    assert (tmp_path / "out" / "charts" / "fronts.png").is_file()
+    # The camera-ray tables keep one row per renderer: the ray sets do not leak into them.
+    main = md[md.index("### Speed, memory and work per ray"):md.index("### Where each renderer ran")]
+    assert "robust=True" not in main
+
+
+def test_report_without_ray_sets_has_no_fronts_section(one_report):
+    _, _, md = one_report
+    assert "## Speed against error per ray set" not in md
+    assert md.index("## The answer") < md.index("## Machines, versions and suites")

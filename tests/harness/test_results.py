@@ -103,6 +103,16 @@ def test_old_store_loads_through_migration():
     assert df.trace_s.tolist()[:2] == [0.5, 0.125] and df.accel_bytes.tolist()[:2] == [0, 4096]
     assert df.cell_id.notna().all() and df.cell_id.is_unique
     assert set(df.role) == {"cell"} and "rays_per_s" not in df and "time_s" not in df
+    assert set(df.ray_set) == {"primary"}  # before ray sets every cell traced the camera's rays
+
+
+def test_schema_2_store_gets_ray_set_primary(tmp_path):
+    results.append(tmp_path, [{"suite": "s", "scene": "a", "renderer": "oracle", "status": "ok", "cell_id": "x"}])
+    table = pq.read_table(tmp_path / results.CELLS)
+    old = table.drop(["ray_set"]).replace_schema_metadata({results.META_KEY: b"2"})
+    pq.write_table(old, tmp_path / results.CELLS)
+    assert results.schema_version(tmp_path / results.CELLS) == 2
+    assert results.load(tmp_path)["ray_set"].tolist() == ["primary"]
 
 
 def test_appending_to_an_old_store_upgrades_it(tmp_path):

@@ -425,3 +425,29 @@ def test_cell_spec_is_a_typed_boundary():
     assert CellSpec.from_dict(spec.as_dict()) == spec
     with pytest.raises(ValueError, match="cell spec: unknown key 'repeat'"):
         CellSpec.from_dict(dict(spec.as_dict(), repeat=3))
+
+
+def test_ray_sets_are_cells_of_their_own_traced_by_every_renderer(tmp_path):
+    """Each ray set: a reference cell first, then every renderer on the same rays, compared with
+    the reference; no shadow rays or image; the camera-ray cells are as before."""
+    suite = config.load_suite(suite_dict(
+        repeats=1, warmup=0, build_repeats=1,
+        scenes=[{"name": "t", "generator": "tetra", "triangles": 64}],
+        rays={"primary": {"width": 8, "height": 8}, "sets": [{"kind": "edges", "count": 40, "seed": 1},
+                                                             {"kind": "random", "count": 50, "seed": 1}]},
+        renderers=[{"name": "oracle"}, {"name": "oracle", "params": {"brute": True}}]))
+    plan = runner.expand(suite)
+    assert [(c.ray_set_name, c.role) for c in plan.cells] == [
+        ("primary", "reference"), ("primary", "cell"), ("edges", "reference"), ("edges", "cell"),
+        ("random", "reference"), ("random", "cell")]
+    assert [len(g) for g in runner._groups(plan.cells, suite)] == [1, 1, 1, 1, 1, 1]
+    runner.run(suite, output=tmp_path)
+    df = results.load(tmp_path)
+    assert list(df["ray_set"]) == ["primary", "primary", "edges", "edges", "random", "random"]
+    assert (df["status"] == "ok").all(), df["error"].tolist()
+    sets = df[df["ray_set"] != "primary"]
+    assert list(sets["rays"]) == [40, 40, 50, 50] and (sets["shadow_rays"] == 0).all()
+    assert sets["image"].isna().all() and (sets["traverse_s"] > 0).all()
+    assert (sets["n_rays"] == sets["rays"]).all() and (sets["hit_mismatch"] == 0).all()
+    assert df.loc[df["ray_set"] == "primary", "image"].notna().all()
+    assert len(list((tmp_path / "cache").glob("*/reference-oracle-*.npz"))) == 2

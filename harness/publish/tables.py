@@ -232,7 +232,9 @@ def problems_table(df: pd.DataFrame) -> Table:
     for _, r in bad.sort_values(["_rank", "scene", "renderer"]).iterrows():
         err = str(r.get("error") or "").strip() or "(no error text recorded)"
         tail = str(r.get("stderr_tail") or "").strip()
-        rows.append([TCell(str(r["machine_key"]), "rowhead"), TCell(str(r["scene"])), TCell(str(r["variant"])),
+        rays = str(r.get("ray_set") or "primary")
+        variant = str(r["variant"]) + ("" if rays == "primary" else f" ({rays} rays)")
+        rows.append([TCell(str(r["machine_key"]), "rowhead"), TCell(str(r["scene"])), TCell(variant),
                      TCell(str(r["status"]), f"status status-{r['status']}"), TCell(err, "error", tail)])
     return Table("problems", f"Cells that did not run ok ({len(rows)})",
                  [("", "machine"), ("", "scene"), ("", "renderer"), ("", "status"), ("", "error")], rows,

@@ -32,6 +32,7 @@ Choices and reasons:
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import functools
@@ -429,6 +430,14 @@ class OpenCLRenderer(Renderer):
         self._built = False
         self.last_timing: dict[str, float] = {}
         self._ray_bufs: dict[str, tuple[int, cl.Buffer]] = {}
+
+    @classmethod
+    def capabilities_for(cls, params) -> Capabilities:
+        """``device: gpu`` is a GPU cell (a distributed run sends it only to a GPU worker); 'auto'
+        and a name stay "opencl": the device is chosen where the cell runs."""
+        if str(params.get("device", "auto")).strip().lower() == "gpu":
+            return dataclasses.replace(cls.capabilities, device="gpu")
+        return cls.capabilities
 
     @classmethod
     def probe(cls) -> Availability:

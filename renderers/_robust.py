@@ -18,6 +18,7 @@ class RobustMode:
 
     @classmethod
     def capabilities_for(cls, params) -> Capabilities:
+        caps = super().capabilities_for(params)  # the next base's word (e.g. an OpenCL device choice)
         if params.get("robust"):
-            return dataclasses.replace(cls.capabilities, robust_watertight=True)
-        return cls.capabilities
+            return dataclasses.replace(caps, robust_watertight=True)
+        return caps

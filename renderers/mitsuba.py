@@ -33,8 +33,9 @@ Choices and reasons
 - Mitsuba's (u, v) = ``prim_uv`` are the barycentrics of vertices 1 and 2, the contract's
   convention. ``accel_bytes`` is not exposed by Mitsuba: None (unknown),
   ``extra["accel_bytes_known"]=False``.
-- ``Capabilities.device`` is "cpu" (a class attribute, while the variant is chosen per instance);
-  the device actually used is in ``extra["device"]``.
+- ``Capabilities.device`` is "cpu" (a class attribute, while the variant is chosen per instance),
+  "gpu" for ``variant: cuda_ad_rgb`` (``capabilities_for``); the device actually used is in
+  ``extra["device"]``.
 
 Parameters
 ----------
@@ -51,6 +52,7 @@ robust : bool, default False
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import os
@@ -144,6 +146,14 @@ class Mitsuba(Renderer):
                          choices=VARIANTS),
         "robust": Param(bool, False, "scene flag embree_use_robust_intersections (llvm only)"),
     }
+
+    @classmethod
+    def capabilities_for(cls, params) -> Capabilities:
+        """``variant: cuda_ad_rgb`` is a GPU cell; 'auto' stays "cpu" here (it may pick either, and
+        the variant used is in ``extra``)."""
+        if str(params.get("variant", "auto")).startswith("cuda"):
+            return dataclasses.replace(cls.capabilities, device="gpu")
+        return cls.capabilities
 
     def __init__(self, **params):
         super().__init__(**params)

@@ -1,14 +1,17 @@
 """``raybench run | list | show``: the main job and its two companions.
 
     raybench run [SUITE] [-o OUT] [--resume] [-q] [--strict] [--scene S] [--renderer R] [--meshes DIR]
+                 [--executor local|dask] [--scheduler tcp://HOST:8786]
     raybench list SUITE                        the expanded cell matrix and its size, nothing run
     raybench show RESULTS [--format table|csv|json] [--all] [--columns a,b,...]
 
 SUITE is a YAML path or a bundled suite's name (``quick``, ``paper``, ...; ``raybench suites``);
 ``run`` without one runs ``quick``, wherever it is started.
 
-``run`` shows a rich progress bar (cell name, ETA, live status counts); ``-q`` prints one plain
-line per cell instead, for CI logs. ``show`` prints the latest row per cell unless ``--all``.
+``run`` shows a rich progress bar (cell name, ETA, live status counts; with ``--executor dask``
+also the busy workers and the cells in flight); ``-q`` prints one plain line per cell instead,
+for CI logs. ``--executor dask`` runs the groups of cells on a Dask cluster
+(``harness.run.dask_executor``, docs/distributed.md). ``show`` prints the latest row per cell unless ``--all``.
 """
 from __future__ import annotations
 
@@ -20,7 +23,7 @@ SHOW_COLUMNS = ["scene", "triangles", "label", "status", "build_s", "build_compi
                 "transfer_s", "mrays_per_s", "traverse_mrays_per_s", "compile_s",
                 "nodes_per_ray", "tris_per_ray", "hit_mismatch", "occ_mismatch", "psnr", "error"]
 STATUS_STYLE = {"ok": "green", "failed": "red", "crashed": "red", "timeout": "magenta", "skipped": "dim",
-                "unavailable": "yellow"}
+                "unavailable": "yellow", "lost": "red"}
 
 
 def _fmt(v) -> str:
@@ -69,6 +72,9 @@ class _Quiet:
     def cell_started(self, cell):
         pass
 
+    def in_flight(self, busy, workers, cells):
+        pass  # one line per finished cell is the whole log
+
     def cell_done(self, cell, row):
         self.i += 1  # cells measured in rounds end in their own order, not the order they started
         print(_cell_line(self.i, self.n, row), flush=True)
@@ -87,6 +93,7 @@ class _Rich:
                                  TextColumn("{task.fields[counts]}"), transient=False)
         self.counts: dict[str, int] = {}
         self.task = None
+        self.flight = ""
 
     def _counts(self) -> str:
         return " ".join(f"[{STATUS_STYLE.get(k, '')}]{k} {v}[/]" for k, v in sorted(self.counts.items()))
@@ -98,7 +105,11 @@ class _Rich:
     def cell_started(self, cell):
         from rich.markup import escape
 
-        self.progress.update(self.task, description=escape(cell.title))
+        self.progress.update(self.task, description=escape(self.flight + cell.title))
+
+    def in_flight(self, busy, workers, cells):
+        self.flight = f"{busy}/{workers} workers, {cells} cells in flight · "
+        self.progress.update(self.task, description=self.flight.rstrip(" ·"))
 
     def cell_done(self, cell, row):
         self.counts[row["status"]] = self.counts.get(row["status"], 0) + 1
@@ -127,16 +138,27 @@ def cmd_run(args) -> int:
                     and (not args.renderer or cell.renderer in args.renderer or cell.role == "reference"))
     ui = _Quiet() if args.quiet or not sys.stdout.isatty() and not args.progress else _Rich()
     prog = runner.Progress(start=ui.start, cell_started=ui.cell_started, cell_done=ui.cell_done,
-                           finish=ui.finish)
+                           finish=ui.finish, in_flight=ui.in_flight)
     out = Path(args.output) if args.output else suite.output_dir()
     t0 = time.perf_counter()
-    rows = runner.run(suite, output=out, resume=args.resume, progress=prog, only=only)
+    if args.executor == "dask":
+        from harness.run import dask_executor
+
+        rows = dask_executor.run(suite, output=out, resume=args.resume, progress=prog, only=only,
+                                 scheduler=args.scheduler)
+    else:
+        if args.scheduler:
+            from harness.errors import UserError
+
+            raise UserError("--scheduler is for --executor dask; add --executor dask, or drop --scheduler "
+                            "to run here.")
+        rows = runner.run(suite, output=out, resume=args.resume, progress=prog, only=only)
     counts: dict[str, int] = {}
     for r in rows:
         counts[r["status"]] = counts.get(r["status"], 0) + 1
     summary = ", ".join(f"{v} {k}" for k, v in sorted(counts.items())) or "nothing to run"
     print(f"{suite.suite}: {summary} in {time.perf_counter() - t0:.0f} s -> {results.cells_path(out)}")
-    broken = sum(counts.get(k, 0) for k in ("failed", "crashed", "timeout"))
+    broken = sum(counts.get(k, 0) for k in ("failed", "crashed", "timeout", "lost"))
     # A broken cell is a result, not a runner error; --strict turns it into a failing exit for CI.
     return 1 if args.strict and broken else 0
 
@@ -236,6 +258,12 @@ def register(subparsers) -> None:
     s.add_argument("--renderer", action="append",
                    help="run only this renderer (repeatable; the reference cells still run)")
     s.add_argument("--meshes", metavar="DIR", help=MESHES_HELP)
+    s.add_argument("--executor", choices=["local", "dask"], default="local",
+                   help="where cells run: here (local, the default) or on a Dask cluster (dask; "
+                        "pip install 'raybench[dask]', docs/distributed.md)")
+    s.add_argument("--scheduler", metavar="ADDRESS",
+                   help="the Dask scheduler for --executor dask, e.g. tcp://host:8786 (default: Dask's "
+                        "scheduler-address setting, $DASK_SCHEDULER_ADDRESS)")
     s.set_defaults(func=cmd_run)
 
     s = subparsers.add_parser("list", help="show a suite's expanded cell matrix without running it")

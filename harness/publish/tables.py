@@ -11,7 +11,7 @@ import numpy as np
 import pandas as pd
 
 OK = "ok"
-NOT_OK_ORDER = ("failed", "crashed", "timeout", "unavailable", "skipped")
+NOT_OK_ORDER = ("failed", "crashed", "timeout", "lost", "unavailable", "skipped")
 # Renderers in the paper's order, then the others alphabetically.
 # Renderers in the paper's order, then the others alphabetically.
 RENDERER_ORDER = ("oracle", "naive", "kd-cpu", "opencl", "opencl-kd", "bvh-cpu", "opencl-bvh", "embree",

@@ -28,7 +28,13 @@ FIELDS = {
     "git_commit": "raybench's git commit (with '-dirty' when the working tree has changes)",
     "opencl_devices": "'platform: device' for every OpenCL device found (empty if none)",
     "gpus": "NVIDIA GPUs from nvidia-smi ('name, driver, memory'); empty without nvidia-smi",
+    "machine_id": "fingerprint of the machine (``fingerprint``): the rows' machine_id column",
 }
+
+# The facts that make two machines different ones for timing: the host and its hardware. Package
+# versions, the commit and the OS are left out: they change between runs of one machine and are
+# recorded beside it; the label alone was rejected, two hosts with one CPU model share it.
+FINGERPRINT_KEYS = ("hostname", "cpu_model", "cores", "memory_bytes", "gpus")
 
 PACKAGES = ("raybench", "numpy", "numba", "llvmlite", "pyopencl", "pocl-binary-distribution", "embreex",
             "mitsuba", "drjit", "trimesh", "fast-simplification", "scipy", "pandas", "pyarrow",
@@ -119,6 +125,14 @@ def label(model: str | None = None, n: int | None = None) -> str:
         model = model.replace(noise, "")
     model = " ".join(model.split()).split(" @ ")[0]
     return f"{model} x{n or cores()}"
+
+
+def fingerprint(facts: dict) -> str:
+    """A short stable hash of ``FINGERPRINT_KEYS`` of a ``describe()`` dict."""
+    import hashlib
+
+    key = json.dumps({k: facts.get(k) for k in FINGERPRINT_KEYS}, sort_keys=True, default=str)
+    return hashlib.sha256(key.encode()).hexdigest()[:12]
 
 
 def describe(opencl: bool = True) -> dict:

@@ -385,6 +385,8 @@ class Progress:
     cell_started: Callable[[Cell], None] = lambda cell: None
     cell_done: Callable[[Cell, dict], None] = lambda cell, row: None
     finish: Callable[[], None] = lambda: None
+    # busy workers, workers, cells in flight (the Dask executor only)
+    in_flight: Callable[[int, int, int], None] = lambda busy, workers, cells: None
 
 
 def run(suite: cfg.Suite, output: str | Path | None = None, resume: bool = False,
@@ -408,6 +410,7 @@ def run(suite: cfg.Suite, output: str | Path | None = None, resume: bool = False
     todo = [c for c in cells if c.cell_id not in done]
     run_id = new_run_id()
     mach = machine.describe(opencl=False)
+    mach["machine_id"] = machine.fingerprint(mach)
     # OpenCL enumeration takes a second or more (a subprocess importing the driver): overlap it
     # with the first cells instead of delaying the run.
     opencl: dict[str, Any] = {}
@@ -416,7 +419,7 @@ def run(suite: cfg.Suite, output: str | Path | None = None, resume: bool = False
     info = {"run_id": run_id, "suite": suite.suite, "suite_source": suite.source, "suite_hash": suite_hash(suite),
             "suite_file_sha256": _file_sha256(suite.source), "suite_config": suite.model_dump(mode="json"), "started_at": _now(), "finished_at": None,
             "status": "running", "cells_planned": len(cells), "cells_resumed": len(cells) - len(todo),
-            "machine": mach}
+            "executor": "local", "machine": mach, "machines": {mach["machine_id"]: mach}}
     results.write_run(store, run_id, info)
 
     # Probes are subprocesses that import each backend (seconds each): run them side by side.
@@ -440,6 +443,7 @@ def run(suite: cfg.Suite, output: str | Path | None = None, resume: bool = False
                     if cell.role == "reference" and row["status"] != "ok":
                         # Never let later cells compare against reference data of an earlier run.
                         _ref_cache(store, cell, suite).unlink(missing_ok=True)
+                    row["machine_id"] = mach["machine_id"]
                     results.append(store, [row])
                     rows.append(row)
                     counts[row["status"]] = counts.get(row["status"], 0) + 1

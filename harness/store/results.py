@@ -44,7 +44,7 @@ from harness.errors import UserError
 SCHEMA_VERSION = 2
 META_KEY = b"raybench.schema_version"
 CELLS = "cells.parquet"
-STATUSES = ("ok", "failed", "crashed", "timeout", "skipped", "unavailable")
+STATUSES = ("ok", "failed", "crashed", "timeout", "skipped", "unavailable", "lost")
 
 _S, _F, _I, _B = pa.string(), pa.float64(), pa.int64(), pa.bool_()
 _L = pa.list_(pa.float64())
@@ -62,8 +62,12 @@ COLUMNS: dict[str, tuple[pa.DataType, str]] = {
     "cell_id": (_S, "stable hash of the cell definition (suite, scene, renderer, params, rays, repeats)"),
     "run_id": (_S, "the run that produced the row; runs/<run_id>.json describes it"),
     "machine": (_S, "short machine label (CPU model / cores)"),
+    "machine_id": (_S, "fingerprint of the machine that ran the cell (harness.run.machine.fingerprint: host, "
+                       "CPU, cores, memory, GPUs); its facts are runs/<run_id>.json 'machines'[id]. Null in "
+                       "rows stored before it existed"),
     "device": (_S, "what the renderer ran on (its BuildInfo.extra['device'], probe detail or capability)"),
-    "status": (_S, "ok | failed | crashed | timeout | skipped | unavailable"),
+    "status": (_S, "ok | failed | crashed | timeout | skipped | unavailable | lost (its Dask worker died, "
+                   "twice)"),
     "error": (_S, "one line: why the cell is not ok (empty when ok)"),
     "notes": (_S, "non-fatal remarks, e.g. why agreement columns are null"),
     "stderr_tail": (_S, "last lines of the cell process's stderr"),

@@ -9,7 +9,7 @@ import time
 
 import numpy as np
 
-from harness.contract import BuildInfo, Param, Renderer
+from harness.contract import BuildInfo, Capabilities, Param, Renderer
 
 
 def _note_pid():
@@ -94,3 +94,26 @@ def _misses(n):
     from harness.contract import Hits
 
     return Hits.misses(n)
+
+
+class FakeGpu(_Builds):
+    """Declares a GPU device (so a distributed run sends it only to a worker with the gpu
+    resource) and runs anywhere: it misses everything."""
+
+    name = "fake-gpu"
+    capabilities = Capabilities(device="gpu")
+
+    def intersect(self, rays, counters=False):
+        return _misses(len(rays))
+
+
+class Slow(_Builds):
+    """Sleeps ``sleep_s`` in every intersect, then misses: a cell that is still running when a
+    test kills the worker that runs it."""
+
+    name = "slow"
+    PARAMS = {"sleep_s": Param(float, 0.5, "seconds slept per intersect", minimum=0)}
+
+    def intersect(self, rays, counters=False):
+        time.sleep(self.params["sleep_s"])
+        return _misses(len(rays))

@@ -357,9 +357,12 @@ def run(suite: cfg.Suite, output: str | Path | None = None, resume: bool = False
                 submit(g)
         for fut in ac:
             group = futures.pop(fut)
+            # Asked before taking the lock: the event handler takes it in the client's event loop,
+            # which this blocking call needs.
+            if client.status == "running":
+                n_workers[0] = len(_workers(client))
             with lock:
                 in_flight.pop(group.id, None)
-                n_workers[0] = len(_workers(client)) if client.status == "running" else n_workers[0]
                 _show_in_flight()
             is_ref = group.cells[0].role == "reference"
             try:

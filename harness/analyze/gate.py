@@ -24,9 +24,11 @@ The factor depends on how the timings were taken:
 - ``STORED_FACTOR`` against a stored baseline of the same machine class (same ``machine``
   label): runs minutes or days apart differ by more than the interleaved sides of one run;
 - against a baseline of another machine, only normalised ratios are compared: each cell's
-  samples divided by the median of the anchor renderer's (``--anchor``) on the same scene in
-  the same run, with ``STORED_FACTOR``; the output says so. Absolute times from two machines are
-  never compared.
+  samples divided by the median of the anchor renderer's (``--anchor``) on the same scene and
+  machine in the same run, with ``STORED_FACTOR``; the output says so. Absolute times from two
+  machines are never compared. The machine is decided per cell (its row's ``machine`` label),
+  since the cells of a distributed run ran on several; a gate where only some cells moved
+  machine is ``mixed``.
 Cells only on one side are listed as ``new`` / ``gone`` and do not fail the gate; a gate with no
 matched cell, or a baseline of another format, is unusable input (exit 2), never a vacuous pass.
 Exit codes (``harness.cli.gate``): 0 pass, 1 regression, 2 unusable input.
@@ -98,11 +100,17 @@ def _machine_label(data: dict) -> str | None:
     return next(iter(labels)) if len(labels) == 1 else None
 
 
+def _cell_machine(cell: dict, data: dict) -> str | None:
+    """The machine class of one cell: its own row's label (cells of a distributed run ran on
+    several machines), else the side's."""
+    return cell.get("machine") or _machine_label(data)
+
+
 def _anchor_medians(data: dict, anchor: str) -> dict[tuple, dict[str, float]]:
     out = {}
     for c in data["cells"].values():
         if c["renderer"] == anchor and c["status"] == "ok":
-            where = (c["scene"], c["triangles"], c["width"], c["height"])
+            where = (c["scene"], c["triangles"], c["width"], c["height"], _cell_machine(c, data))
             out.setdefault(where, {m: float(np.median(c["timing"][m])) if c["timing"].get(m) else np.nan
                                    for m in bl.TIMING})
     return out
@@ -140,13 +148,10 @@ def evaluate(current: dict, base: dict, th: Thresholds = Thresholds(), *, factor
     if factor is None:
         factor = PAIRED_FACTOR if paired else 1.0 / (1.0 - th.max_slowdown)
     mode = "paired" if paired else ("stored" if same_machine else "normalised")
-    anchors_b = anchors_c = None
-    if mode == "normalised":
-        anchors_b, anchors_c = _anchor_medians(base, anchor), _anchor_medians(current, anchor)
-        notes.append(f"machines differ ({_machine_label(base)!r} in the baseline, {_machine_label(current)!r} "
-                     f"now): timings are compared only as ratios to {anchor}'s time on the same scene in "
-                     "the same run, never as absolute seconds.")
-    cell_rows, det_rows, timing = [], [], []  # timing: (key, metric, label, base samples, cur samples, shown)
+    anchors_b, anchors_c = _anchor_medians(base, anchor), _anchor_medians(current, anchor)
+    n_same = n_other = 0
+    other_pairs: set[tuple] = set()
+    cell_rows, det_rows, timing = [], [], []  # timing: (key, metric, label, scene, base samples, cur samples, normalised)
     for key in sorted(set(cur_cells) | set(base_cells)):
         c, b = cur_cells.get(key), base_cells.get(key)
         ref = c or b
@@ -176,30 +181,48 @@ def evaluate(current: dict, base: dict, th: Thresholds = Thresholds(), *, factor
                                  "kind": "exact", "ratio": np.nan, "p": np.nan, **r})
                 if r["fails"]:
                     reasons.append(f"{metric} {r['baseline']} -> {r['current']} ({r['verdict']})")
+            # Per cell, not per store: a distributed run's cells ran on several machines.
+            mb, mc = _cell_machine(b, base), _cell_machine(c, current)
+            normalised = not paired and not (mb is not None and mb == mc)
+            if normalised:
+                n_other += 1
+                other_pairs.add((mb, mc))
+            else:
+                n_same += 1
             for metric in bl.TIMING:
                 sb, sc = list(b["timing"].get(metric) or []), list(c["timing"].get(metric) or [])
                 if not sb or not sc:
                     continue
-                if mode == "normalised":
+                if normalised:
                     where = (ref["scene"], ref["triangles"], ref["width"], ref["height"])
                     if ref["renderer"] == anchor:
                         continue
-                    ab, ac = anchors_b.get(where, {}).get(metric), anchors_c.get(where, {}).get(metric)
+                    ab = anchors_b.get(where + (mb,), {}).get(metric)
+                    ac = anchors_c.get(where + (mc,), {}).get(metric)
                     if not ab or not ac or not np.isfinite(ab) or not np.isfinite(ac):
-                        notes.append(f"{key}: {metric} not compared: no {anchor} cell on this scene on both sides")
+                        notes.append(f"{key}: {metric} not compared: no {anchor} cell on this scene and "
+                                     "machine on both sides")
                         continue
                     sb, sc = [x / ab for x in sb], [x / ac for x in sc]
-                timing.append((key, metric, out["label"], ref["scene"], sb, sc))
+                timing.append((key, metric, out["label"], ref["scene"], sb, sc, normalised))
         elif b["status"] != "ok" and c["status"] == "ok":
             out["reasons"] = f"now ok (was {b['status']})"
         out["_reasons"] = reasons
         cell_rows.append(out)
 
-    judged = stats.judge([stats.compare(sb, sc) for *_, sb, sc in timing], factor, alpha)
+    if not paired and n_other:
+        mode = "normalised" if not n_same else "mixed"
+        pairs = ", ".join(f"{b!r} in the baseline, {c!r} now" for b, c in sorted(other_pairs, key=str))
+        notes.append(f"machines differ ({pairs}) for {n_other} of {n_same + n_other} cells: their timings "
+                     f"are compared only as ratios to {anchor}'s time on the same scene and machine in "
+                     "the same run, never as absolute seconds.")
+    elif not paired and n_same:
+        mode = "stored"
+    judged = stats.judge([stats.compare(sb, sc) for *_, sb, sc, _ in timing], factor, alpha)
     time_rows = []
-    for (key, metric, label, scene, sb, sc), j in zip(timing, judged):
-        unit = "" if mode == "normalised" else " s"
-        time_rows.append({"key": key, "scene": scene, "label": label, "metric": metric + (" / anchor" if mode == "normalised" else ""),
+    for (key, metric, label, scene, sb, sc, normalised), j in zip(timing, judged):
+        unit = "" if normalised else " s"
+        time_rows.append({"key": key, "scene": scene, "label": label, "metric": metric + (" / anchor" if normalised else ""),
                           "kind": "timing", "baseline": float(np.median(sb)), "current": float(np.median(sc)),
                           "ratio": j["ratio"], "p": j["p_holm"], "verdict": j["verdict"],
                           "fails": j["verdict"] == "worse", "note": j["note"], "unit": unit,

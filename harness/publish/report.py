@@ -115,6 +115,14 @@ def _flat_run(run: dict) -> dict:
     return dict(run)
 
 
+def _row_facts(runs: dict[str, dict], run_id, machine_id) -> dict:
+    """The facts of the machine that ran a row: ``machines[machine_id]`` of its run (one per
+    worker of a distributed run) over the run's own keys, else the run's (flattened) machine."""
+    run = dict(runs.get(run_id) or {})
+    per = (run.get("machines") or {}).get(machine_id) if isinstance(machine_id, str) else None
+    return {**run, **per} if isinstance(per, dict) else run
+
+
 def _accelerators(run: dict) -> list[str]:
     """GPUs worth naming in a machine label: nvidia-smi's (run.json ``gpus``: 'name, driver,
     memory'), counted ("8x NVIDIA H100 80GB HBM3"), then OpenCL devices that are neither pocl's
@@ -151,14 +159,17 @@ def prepare(frames: list[pd.DataFrame], runs: dict[str, dict]) -> tuple[pd.DataF
     missing = machine.isna() | (machine.astype(str) == "")
     machine[missing] = df.loc[missing, "run_id"].map(lambda r: run_machine.get(r) or "unknown machine")
     # The machine column names the CPU only; two hosts with the same CPU but different GPUs are
-    # different machines, so the key also carries the run's non-CPU OpenCL devices.
-    run_accel = {rid: " + ".join(_accelerators(r)) for rid, r in runs.items()}
-    accel_of_row = df["run_id"].map(lambda r: run_accel.get(r, ""))
-    df["machine_key"] = [m if not a else f"{m} + {a}" for m, a in zip(machine.astype(str), accel_of_row)]
+    # different machines, so the key also carries the non-CPU OpenCL devices of the machine that
+    # ran the row: its own facts (a distributed run lists one per worker) else its run's.
+    mids = df["machine_id"] if "machine_id" in df else pd.Series([None] * len(df), index=df.index)
+    pairs = list(zip(df["run_id"], mids))
+    accel = {p: " + ".join(_accelerators(_row_facts(runs, *p))) for p in dict.fromkeys(pairs)}
+    df["machine_key"] = [m if not accel[p] else f"{m} + {accel[p]}" for m, p in zip(machine.astype(str), pairs)]
 
     machines: dict[str, Machine] = {}
     for key, grp in df.groupby("machine_key", sort=False):
-        m_runs = [dict(runs[r]) for r in dict.fromkeys(grp["run_id"].dropna()) if r in runs]
+        m_pairs = dict.fromkeys(zip(grp["run_id"], mids.loc[grp.index]))
+        m_runs = [_row_facts(runs, r, mid) for r, mid in m_pairs if r in runs]
         cpu = next((r["cpu_model"] for r in m_runs if r.get("cpu_model")), "unknown")
         cores = next((str(r["cores"]) for r in m_runs if r.get("cores")), "")
         accel = list(dict.fromkeys(a for r in m_runs for a in _accelerators(r)))

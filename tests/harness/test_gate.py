@@ -213,3 +213,22 @@ def test_nothing_ok_on_both_sides_is_unusable_not_a_pass(tmp_path):
     cur = _store(tmp_path, "cur", [_row(status="unavailable", traverse_ms=None, build_ms=None)])
     with pytest.raises(UserError, match="no cell ran ok on both sides"):
         gate.gate(cur, base)
+
+
+def test_machines_are_decided_per_cell_for_a_store_of_several_machines(tmp_path):
+    # A distributed baseline: scene blob ran on the Xeon, scene c2 on the EPYC worker.
+    base = _store(tmp_path, "base", [
+        _row(seed=1, cell_id="a"), _row("embree", traverse_ms=2.0, build_ms=5.0, seed=2, cell_id="b"),
+        _row(scene="c2", seed=3, cell_id="c", machine="EPYC x4"),
+        _row("embree", scene="c2", traverse_ms=2.0, build_ms=5.0, seed=4, cell_id="d", machine="EPYC x4")])
+    # Now everything on the Xeon, where c2's cells take twice the EPYC's seconds, kd-cpu and
+    # embree alike: c2 must be compared as ratios to embree (same), never in seconds (2x slower).
+    cur = _store(tmp_path, "cur", [
+        _row(seed=5, cell_id="a"), _row("embree", traverse_ms=2.0, build_ms=5.0, seed=6, cell_id="b"),
+        _row(scene="c2", traverse_ms=20.0, build_ms=40.0, seed=7, cell_id="c"),
+        _row("embree", scene="c2", traverse_ms=4.0, build_ms=10.0, seed=8, cell_id="d")])
+    out = gate.gate_outcome(cur, base)
+    assert out.passed and out.mode == "mixed", out.metrics
+    timing = out.metrics[out.metrics["kind"] == "timing"]
+    assert set(timing.loc[timing["scene"] == "c2", "metric"]) == {"traverse_s / anchor", "build_s / anchor"}
+    assert set(timing.loc[timing["scene"] == "blob", "metric"]) >= {"traverse_s", "build_s"}

@@ -24,7 +24,8 @@ from harness.run import config, dask_executor, runner  # noqa: E402
 from harness.store import results  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-PLUGINS = {"fake-gpu": "tests.harness.plugins:FakeGpu", "slow": "tests.harness.plugins:Slow"}
+PLUGINS = {"fake-gpu": "tests.harness.plugins:FakeGpu", "slow": "tests.harness.plugins:Slow",
+           "kills-worker": "tests.harness.plugins:KillsWorker"}
 COMPARED = ["cell_id", "scene", "label", "role", "status", "triangles", "rays", "hits", "shadow_rays",
             "occluded", "hit_mismatch", "occ_mismatch"]
 
@@ -150,6 +151,20 @@ def test_killing_a_worker_mid_group_loses_nothing(cluster, tmp_path):
     assert len(starts) == 2 and starts[0][0] == killed[0] != starts[1][0]  # retried once, elsewhere
     assert len(rows) == len(plan_ids)
     client.wait_for_workers(2, timeout=60)  # the nanny restarts the killed worker for the next tests
+
+
+def test_a_group_whose_worker_dies_twice_is_stored_lost(cluster, tmp_path):
+    cl, client = cluster
+    suite = suite_of(scenes=[{"name": "c", "generator": "cornell"}],
+                     renderers=[{"name": "oracle"}, {"name": "kills-worker"}])
+    dask_executor.run(suite, output=tmp_path / "s", scheduler=cl.scheduler_address)
+    df = results.load(tmp_path / "s").set_index("renderer")
+    assert df.loc["oracle", "status"] == "ok"
+    assert df.loc["kills-worker", "status"] == "lost" and "died twice" in df.loc["kills-worker", "error"]
+    cell = df.loc["kills-worker", "cell_id"]
+    workers = [w for w, _ in _starts(client, {cell})]
+    assert len(workers) == 3 and len(set(workers[:2])) == 2  # two tries on two workers; the third ran nothing
+    client.wait_for_workers(2, timeout=60)
 
 
 def test_no_gpu_worker_means_unavailable_not_a_hang(cluster, tmp_path, monkeypatch):

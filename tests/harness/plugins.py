@@ -117,3 +117,18 @@ class Slow(_Builds):
     def intersect(self, rays, counters=False):
         time.sleep(self.params["sleep_s"])
         return _misses(len(rays))
+
+
+class KillsWorker(_Builds):
+    """SIGKILLs the process that started its cell (a Dask worker) at the first intersect: a
+    worker lost mid-cell, every time the cell runs. Only for the distributed executor's tests:
+    under the local runner it would kill the runner."""
+
+    name = "kills-worker"
+
+    def intersect(self, rays, counters=False):
+        import signal
+
+        os.kill(os.getppid(), signal.SIGKILL)
+        time.sleep(60)
+        return _misses(len(rays))

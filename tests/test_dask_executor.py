@@ -2,7 +2,8 @@
 loopback only).
 
 One module-wide cluster of two workers keeps the tests quick on a 2-core CI machine: worker A
-declares ``bench=1,gpu=1``, worker B ``bench=1``. The suites are small procedural scenes with
+declares ``bench=1,gpu=1`` and is the only one where the ``only-marked`` test renderer is
+available, worker B declares ``bench=1``. The suites are small procedural scenes with
 renderers that compile nothing (oracle, embree and test plugins): what is tested is the
 executor, not the renderers, which the quick suite and the local runner's tests already cover.
 """
@@ -25,7 +26,7 @@ from harness.store import results  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 PLUGINS = {"fake-gpu": "tests.harness.plugins:FakeGpu", "slow": "tests.harness.plugins:Slow",
-           "kills-worker": "tests.harness.plugins:KillsWorker"}
+           "kills-worker": "tests.harness.plugins:KillsWorker", "only-marked": "tests.harness.plugins:OnlyWhereMarked"}
 COMPARED = ["cell_id", "scene", "label", "role", "status", "triangles", "rays", "hits", "shadow_rays",
             "occluded", "hit_mismatch", "occ_mismatch"]
 
@@ -41,8 +42,9 @@ def cluster():
         cl = distributed.LocalCluster(n_workers=0, processes=True, host="127.0.0.1", threads_per_worker=1,
                                       dashboard_address=None)
         base = next(iter(cl.new_worker_spec().values()))
-        for name, res in (("gpu-worker", {"bench": 1, "gpu": 1}), ("cpu-worker", {"bench": 1})):
-            cl.worker_spec[name] = {"cls": base["cls"], "options": {**base["options"], "resources": res}}
+        for name, res, env in (("gpu-worker", {"bench": 1, "gpu": 1}, {"RAYBENCH_TEST_MARKED": "1"}),
+                               ("cpu-worker", {"bench": 1}, {})):
+            cl.worker_spec[name] = {"cls": base["cls"], "options": {**base["options"], "resources": res, "env": env}}
         cl.scale(2)
         client = distributed.Client(cl, set_as_default=False)
         client.wait_for_workers(2, timeout=60)
@@ -165,6 +167,19 @@ def test_a_group_whose_worker_dies_twice_is_stored_lost(cluster, tmp_path):
     workers = [w for w, _ in _starts(client, {cell})]
     assert len(workers) == 3 and len(set(workers[:2])) == 2  # two tries on two workers; the third ran nothing
     client.wait_for_workers(2, timeout=60)
+
+
+def test_a_cell_unavailable_on_one_worker_is_offered_to_the_other(cluster, tmp_path):
+    cl, client = cluster
+    suite = suite_of(renderers=[{"name": "oracle"}, {"name": "only-marked"}])
+    dask_executor.run(suite, output=tmp_path / "s", scheduler=cl.scheduler_address)
+    df = results.load(tmp_path / "s")
+    assert (df["status"] == "ok").all(), df[["scene", "label", "status", "error"]]
+    marked = {a for a, r in _workers_by_resource(client).items() if r.get("gpu")}
+    for cell in df.loc[df["renderer"] == "only-marked", "cell_id"]:
+        workers = [w for w, _ in _starts(client, {cell})]
+        # Placed by the scheduler on either worker; from the unmarked one it moved to the marked one.
+        assert workers[-1] in marked and len(workers) == (1 if workers[0] in marked else 2)
 
 
 def test_no_gpu_worker_means_unavailable_not_a_hang(cluster, tmp_path, monkeypatch):

@@ -132,3 +132,21 @@ class KillsWorker(_Builds):
         os.kill(os.getppid(), signal.SIGKILL)
         time.sleep(60)
         return _misses(len(rays))
+
+
+class OnlyWhereMarked(_Builds):
+    """Available only where $RAYBENCH_TEST_MARKED is 1 (a backend installed on some workers
+    only); misses everything."""
+
+    name = "only-marked"
+
+    @classmethod
+    def probe(cls):
+        from harness.contract import Availability
+
+        if os.environ.get("RAYBENCH_TEST_MARKED") == "1":
+            return Availability(True)
+        return Availability(False, "not on this worker", "use a marked worker")
+
+    def intersect(self, rays, counters=False):
+        return _misses(len(rays))

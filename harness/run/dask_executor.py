@@ -290,6 +290,9 @@ def run(suite: cfg.Suite, output: str | Path | None = None, resume: bool = False
 
     status = "finished"
     previous_term = runner._term_as_interrupt()
+    # Dask logs its failed reconnects as tracebacks; a lost scheduler is reported here, in one line.
+    quiet = contextlib.ExitStack()
+    quiet.enter_context(_quiet_logger("distributed.client"))
     store_key = _store_key(store)
     key_prefix = f"raybench-{run_id}"
     serial = iter(range(1 << 30))
@@ -437,7 +440,21 @@ def run(suite: cfg.Suite, output: str | Path | None = None, resume: bool = False
             client.cancel(list(futures))
         with contextlib.suppress(Exception):
             client.close(timeout=5)
+        quiet.close()
     return rows
+
+
+@contextlib.contextmanager
+def _quiet_logger(name: str):
+    import logging
+
+    log = logging.getLogger(name)
+    level = log.level
+    log.setLevel(logging.CRITICAL)
+    try:
+        yield
+    finally:
+        log.setLevel(level)
 
 
 def _client_starts(client, group_id: str) -> int:

@@ -39,7 +39,9 @@ Choices and reasons:
   again but returns its cells as ``lost`` (so a group is retried once elsewhere, whatever the
   scheduler's ``allowed-failures``). A ``KilledWorker`` error counts the same way. Losing the
   scheduler stops the run with a one-line error; the rows written so far are kept and
-  ``--resume`` runs the rest.
+  ``--resume`` runs the rest. Ctrl-C stops the client the same way; a group already running on a
+  worker finishes there unrecorded (Dask does not stop a running task), and ``--resume`` runs it
+  again.
 """
 from __future__ import annotations
 

@@ -364,3 +364,17 @@ def test_report_reads_the_checked_in_schema_0_store(tmp_path):
         pytest.skip(f"{old} is not in this checkout")
     md = report.build_report([old], tmp_path / "out").with_name("README.md").read_text(encoding="utf-8")
     assert "3 cells (2 ok, 1 skipped)" in md
+
+
+def test_rows_of_one_distributed_run_take_the_machine_of_their_worker(tmp_path):
+    # One run, two workers with the same CPU: the GPU host's rows are its own machine.
+    store = tmp_path / "s"
+    results.append(store, [_row("r", "Xeon x16", "cornell", 32, "kd-cpu", {}, machine_id="m-cpu"),
+                           _row("r", "Xeon x16", "cornell", 32, "embree", {}, machine_id="m-gpu")])
+    gpu = {"label": "Xeon x16", "gpus": ["NVIDIA H100 80GB HBM3, 550.54.15, 81559 MiB"]}
+    results.write_run(store, "r", {"run_id": "r", "suite": "synthetic", "machine": {"label": "Xeon x16"},
+                                   "machines": {"m-cpu": {"label": "Xeon x16"}, "m-gpu": gpu}})
+    df, runs = report.load_store(store)
+    cells, machines, _ = report.prepare([df], runs)
+    keys = dict(zip(cells["renderer"], cells["machine_key"]))
+    assert keys == {"kd-cpu": "Xeon x16", "embree": "Xeon x16 + NVIDIA H100 80GB HBM3"}

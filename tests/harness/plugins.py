@@ -9,7 +9,7 @@ import time
 
 import numpy as np
 
-from harness.contract import BuildInfo, Param, Renderer
+from harness.contract import BuildInfo, Capabilities, Param, Renderer
 
 
 def _note_pid():
@@ -94,3 +94,59 @@ def _misses(n):
     from harness.contract import Hits
 
     return Hits.misses(n)
+
+
+class FakeGpu(_Builds):
+    """Declares a GPU device (so a distributed run sends it only to a worker with the gpu
+    resource) and runs anywhere: it misses everything."""
+
+    name = "fake-gpu"
+    capabilities = Capabilities(device="gpu")
+
+    def intersect(self, rays, counters=False):
+        return _misses(len(rays))
+
+
+class Slow(_Builds):
+    """Sleeps ``sleep_s`` in every intersect, then misses: a cell that is still running when a
+    test kills the worker that runs it."""
+
+    name = "slow"
+    PARAMS = {"sleep_s": Param(float, 0.5, "seconds slept per intersect", minimum=0)}
+
+    def intersect(self, rays, counters=False):
+        time.sleep(self.params["sleep_s"])
+        return _misses(len(rays))
+
+
+class KillsWorker(_Builds):
+    """SIGKILLs the process that started its cell (a Dask worker) at the first intersect: a
+    worker lost mid-cell, every time the cell runs. Only for the distributed executor's tests:
+    under the local runner it would kill the runner."""
+
+    name = "kills-worker"
+
+    def intersect(self, rays, counters=False):
+        import signal
+
+        os.kill(os.getppid(), signal.SIGKILL)
+        time.sleep(60)
+        return _misses(len(rays))
+
+
+class OnlyWhereMarked(_Builds):
+    """Available only where $RAYBENCH_TEST_MARKED is 1 (a backend installed on some workers
+    only); misses everything."""
+
+    name = "only-marked"
+
+    @classmethod
+    def probe(cls):
+        from harness.contract import Availability
+
+        if os.environ.get("RAYBENCH_TEST_MARKED") == "1":
+            return Availability(True)
+        return Availability(False, "not on this worker", "use a marked worker")
+
+    def intersect(self, rays, counters=False):
+        return _misses(len(rays))

@@ -80,11 +80,22 @@ class MachineCells:
             if "device" in ocl else []
         self.opencl_devices = devices
         self.opencl_on_gpu = bool(devices) and all(not _is_cpu_device(d) for d in devices)
+        self.from_sweep: set[str] = set()
 
     def cell(self, row: str, scene: str) -> pd.Series | None:
-        """The default-depth cell standing for the paper's ``row`` on ``scene``."""
-        hit = self.ok[(self.ok["paper_row"] == row) & (self.ok["paper_scene"] == scene) & ~self.ok["sweep"]]
-        return hit.iloc[-1] if len(hit) else None
+        """The default-depth cell standing for the paper's ``row`` on ``scene``; without one, the
+        fastest depth of a median sweep (how the report's Table 2 reads a sweep), marked in
+        ``self.from_sweep``."""
+        mine = self.ok[(self.ok["paper_row"] == row) & (self.ok["paper_scene"] == scene)]
+        hit = mine[~mine["sweep"]]
+        if len(hit):
+            return hit.iloc[-1]
+        swept = mine[mine["sweep"]]
+        if not len(swept):
+            return None
+        best = swept.loc[swept["time_ms"].idxmin()]
+        self.from_sweep.add(f"{row} on {scene}: fastest swept depth d{int(best['max_depth_param'])}")
+        return best
 
     def time(self, row: str, scene: str) -> float | None:
         c = self.cell(row, scene)
@@ -108,7 +119,9 @@ class MachineCells:
         return int(best["max_depth_param"]), best
 
     def where(self) -> str:
-        return f"suite {self.suite}"
+        """The suite, and any cell taken from a sweep for want of a default-depth one."""
+        swept = f"; {', '.join(sorted(self.from_sweep))}" if self.from_sweep else ""
+        return f"suite {self.suite}{swept}"
 
 
 def _is_cpu_device(name: str) -> bool:
@@ -390,7 +403,7 @@ def claims_table(df: pd.DataFrame, machines: dict[str, Machine]) -> Table | None
     for claim in CLAIMS:
         row = [TCell(claim.says, "rowhead"), TCell(claim.paper(), "paper")]
         for m in cells.values():
-            v = claim.ours(m)
+            v = _judge(claim, m)
             row += [TCell(v.figure), TCell(v.verdict, "verdict " + v.verdict.replace(" ", "-")), TCell(v.why)]
         rows.append(row)
     t = Table("claims", "The paper's claims, checked", columns, rows,
@@ -408,7 +421,12 @@ def claims_table(df: pd.DataFrame, machines: dict[str, Machine]) -> Table | None
 def verdicts(df: pd.DataFrame, machines: dict[str, Machine]) -> dict[str, dict[str, Verdict]]:
     """{claim id: {machine key: Verdict}} (for tests and the closing summary)."""
     cells = machine_cells(df, machines)
-    return {c.id: {k: c.ours(m) for k, m in cells.items()} for c in CLAIMS}
+    return {c.id: {k: _judge(c, m) for k, m in cells.items()} for c in CLAIMS}
+
+
+def _judge(claim: Claim, m: MachineCells) -> Verdict:
+    m.from_sweep = set()  # each claim names only the sweep cells it used itself
+    return claim.ours(m)
 
 
 __all__ = ["CLAIMS", "claims_table", "verdicts", "REPRODUCED", "NOT_REPRODUCED", "UNTESTABLE"]

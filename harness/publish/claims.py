@@ -375,9 +375,12 @@ CLAIMS = (
 
 
 def machine_cells(df: pd.DataFrame, machines: dict[str, Machine]) -> dict[str, MachineCells]:
-    """Each machine's paper suite: the suite with the most paper-mapped ok cells on it."""
+    """Each machine's paper suite: the suite with the most ok cells of the paper's renderers
+    (``paper_data.paper_row``) on the paper's scenes; machines without one have no column."""
     out = {}
-    mapped = df[df["paper_scene"].notna()]
+    rows = pd.Series([paper_data.paper_row(str(r), p) for r, p in zip(df["renderer"], df["params_dict"])],
+                     index=df.index, dtype=object)
+    mapped = df[df["paper_scene"].notna() & rows.notna()]
     for key in machines:
         mine = mapped[mapped["machine_key"] == key]
         if mine.empty:

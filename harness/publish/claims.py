@@ -176,7 +176,7 @@ def _ours_drop(m: MachineCells) -> Verdict:
     counts = _counters(m.cell(GPU_KD, scene))
     work = f" the KD-tree tests {counts} where naive tests all of them" if counts else ""
     if caveat:
-        return Verdict(fig, UNTESTABLE, f"{caveat}; the drop measured is a KD-tree on a CPU device's.{work}")
+        return Verdict(fig, UNTESTABLE, f"{caveat}; the drop measured is a KD-tree's on a CPU device;{work}")
     ok = top >= 0.999
     return Verdict(fig, REPRODUCED if ok else NOT_REPRODUCED,
                    f"largest drop {_pct(top)} on {scene} ({'≥' if ok else '<'} 99.9 %);{work}")

@@ -29,10 +29,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Callable
 
-import numpy as np
 import pandas as pd
 
 from harness.publish import paper_data
+from harness.publish.charts import fit_loglog
 from harness.publish.tables import OK, Machine, Table, TCell, fmt
 
 REPRODUCED, NOT_REPRODUCED, UNTESTABLE = "reproduced", "not reproduced", "not testable here"
@@ -69,12 +69,9 @@ class MachineCells:
     """One machine's cells of its paper suite, looked up the way the paper's tables read."""
 
     def __init__(self, df: pd.DataFrame):
-        self.df = df
+        """df : one machine's cells of one suite, with a ``paper_row`` column (``machine_cells``)."""
         self.suite = str(df["suite"].iloc[0]) if len(df) else ""
-        ok = df[(df["status"] == OK) & df["time_ms"].notna() & df["paper_scene"].notna()]
-        self.ok = ok
-        rows = [paper_data.paper_row(str(r), p) for r, p in zip(ok["renderer"], ok["params_dict"])]
-        self.ok = ok.assign(paper_row=pd.Series(rows, index=ok.index, dtype=object))
+        self.ok = df[(df["status"] == OK) & df["time_ms"].notna() & df["paper_scene"].notna()]
         ocl = df[df["renderer"].astype(str).isin(["opencl", "opencl-kd"])]
         devices = [str(d) for d in dict.fromkeys(ocl["device"].dropna().astype(str)) if str(d)] \
             if "device" in ocl else []
@@ -103,7 +100,7 @@ class MachineCells:
 
     def sweep(self, scene: str) -> tuple[str, pd.DataFrame] | None:
         """(sweep name, its ok cells on ``scene`` sorted by depth) of the preferred median sweep."""
-        sw = self.ok[self.ok["sweep"] & (self.ok["paper_scene"] == scene) & self.ok["paper_row"].notna()]
+        sw = self.ok[self.ok["sweep"] & (self.ok["paper_scene"] == scene)]
         for renderer in ("opencl-kd", "kd-cpu"):
             mine = sw[sw["renderer"] == renderer]
             if len(mine) >= 3:
@@ -308,13 +305,9 @@ def _ours_similar(m: MachineCells) -> Verdict:
 
 
 def _slope(points: list[tuple[float, float]]) -> float | None:
-    if len(points) < 2:
-        return None
-    x = np.log10([p[0] for p in points])
-    y = np.log10([p[1] for p in points])
-    if np.ptp(x) == 0:
-        return None
-    return float(np.polyfit(x, y, 1)[0])
+    """Slope of log time against log triangles (``charts.fit_loglog``, the scaling section's fit)."""
+    fit = fit_loglog([p[0] for p in points], [p[1] for p in points])
+    return None if fit is None else fit.slope
 
 
 def _paper_asymptotic() -> str:
@@ -380,7 +373,7 @@ def machine_cells(df: pd.DataFrame, machines: dict[str, Machine]) -> dict[str, M
     out = {}
     rows = pd.Series([paper_data.paper_row(str(r), p) for r, p in zip(df["renderer"], df["params_dict"])],
                      index=df.index, dtype=object)
-    mapped = df[df["paper_scene"].notna() & rows.notna()]
+    mapped = df.assign(paper_row=rows)[df["paper_scene"].notna() & rows.notna()]
     for key in machines:
         mine = mapped[mapped["machine_key"] == key]
         if mine.empty:

@@ -391,7 +391,7 @@ def test_report_opens_with_the_answer_and_shows_fronts_and_the_cost_of_robustnes
     assert md.index("## The answer") < md.index("## Machines, versions and suites")
     answer = md[md.index("## The answer"):md.index("## Machines")]
     edges = next(line for line in answer.splitlines() if line.startswith("| dragon | edges |"))
-    # fastest: embree (20 Mrays/s, 0.001 false misses); most accurate: kd-cpu robust (0 at 5 Mrays/s)
+    # In the fixture (_set_rows) embree is fastest with false misses, kd-cpu robust the most accurate.
     assert "| embree[robust=True] | 20 | 0.001 / 0 | kd-cpu[robust=True] | 0 | 5 |" in edges
     assert "embree[robust=True], kd-cpu[robust=True]" in edges  # the Pareto set; kd-cpu fast is dominated
     assert "41 nodes and 6.5 triangles per ray" in edges

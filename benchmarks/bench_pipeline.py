@@ -44,6 +44,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from harness import pipeline  # noqa: E402
+from harness.run import machine  # noqa: E402
 from renderers.kd_cpu import KdCpu  # noqa: E402
 from scenes import library  # noqa: E402
 
@@ -134,8 +135,10 @@ def main(argv=None):
     if unknown:
         ap.error(f"--scenes: unknown {sorted(unknown)} (known: {', '.join(TARGETS)})")
     ref_shadow_rays, ref_shade = load_reference()
-    out = {"argv": sys.argv if argv is None else argv, "cpu_count": os.cpu_count(), "loadavg": os.getloadavg(),
-           "scenes": {}}
+    # date, commit and machine identify the run when its JSON is published
+    out = {"argv": sys.argv if argv is None else argv,
+           "date_utc": time.strftime("%Y-%m-%d %H:%M", time.gmtime()), "commit": machine.git_commit(),
+           "machine": machine.label(), "cpu_count": os.cpu_count(), "loadavg": os.getloadavg(), "scenes": {}}
     for label in args.scenes.split(","):
         if label == "dragon":
             if not Path(args.mesh).exists():

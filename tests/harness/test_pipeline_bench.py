@@ -26,7 +26,9 @@ def test_bench_pipeline_reports_identical_outputs_and_its_ratios(tmp_path, capsy
     out = tmp_path / "bench.json"
     assert bench_pipeline.main(["--scenes", "cornell", "--cornell-size", "40", "--repeats", "2",
                                 "--json", str(out)]) == 0
-    res = json.loads(out.read_text())["scenes"]["cornell"]
+    doc = json.loads(out.read_text())
+    assert doc["commit"] and doc["machine"] and doc["date_utc"][:2] == "20"  # the run's identity
+    res = doc["scenes"]["cornell"]
     assert res["identical"] and res["rays"] == 1600 and res["shadow_rays"] > 0
     med, ren = res["median_s"], res["renderer_median_s"]
     for impl in ("numba", "numpy"):

@@ -28,6 +28,17 @@ what it measures:
     occluded_prepared(P) -> R         any hit, likewise                             (traverse_s)
     fetch_hits(R) -> Hits             transfer out: results -> numpy               (transfer_s)
     fetch_occluded(R) -> (N,) bool    likewise                                      (transfer_s)
+    device_seconds(R) -> float|None   optional: the device's own clock for the call
+                                      that returned R (OpenCL profiling events)
+
+Clocks: ``traverse_s`` is the device's clock where the renderer has one (``device_seconds``
+returns a number for both traversal calls of a repeat), else the host's wall time of the
+``*_prepared`` calls; the cell says which in ``traverse_clock`` and keeps the host figure in
+``traverse_wall_s`` either way. Why: on a GPU a launch and its synchronisation cost a fixed
+fraction of a millisecond, which at 10^6 rays is as large as the traversal itself, so the host
+clock measures the driver, not the structure; the host figure stays beside it for end-to-end
+reasoning. Renderers whose device work is not visible to a clock of their own (Dr.Jit) keep the
+host clock, with every input made resident and synchronised in ``prepare``.
 
 ``intersect(rays)`` must equal ``fetch_hits(intersect_prepared(prepare(rays)))`` bit for bit,
 and ``occluded`` likewise (a conformance check). A renderer that works on numpy arrays directly
@@ -371,6 +382,12 @@ class Renderer:
     def fetch_occluded(self, result: Any) -> np.ndarray:
         """``occluded_prepared``'s result as an (N,) bool array in host memory."""
         return np.asarray(result, bool)
+
+    def device_seconds(self, result: Any) -> float | None:
+        """Seconds the device's own clock measured for the ``*_prepared`` call that returned
+        ``result`` (e.g. OpenCL profiling events), or None: the harness then uses the host's
+        wall time of the call (see "Clocks" in the module docstring)."""
+        return None
 
     @classmethod
     def has_phases(cls) -> bool:

@@ -407,6 +407,7 @@ class _Launched:
     prepared: _DeviceRays
     outputs: list
     bufs: list
+    kernel_s: float | None = None  # the launch's profiling-event seconds (None: no profiling)
 
 
 class OpenCLRenderer(Renderer):
@@ -522,11 +523,11 @@ class OpenCLRenderer(Renderer):
         ev.wait()
         wall = time.perf_counter() - t1
         try:
-            kernel_event_s = (ev.profile.end - ev.profile.start) * 1e-9
+            event_s = (ev.profile.end - ev.profile.start) * 1e-9
         except cl.Error:
-            kernel_event_s = wall
-        self.last_timing.update(kernel_s=kernel_event_s, kernel_wall_s=wall)
-        return _Launched(prepared, outputs, out_bufs)
+            event_s = None
+        self.last_timing.update(kernel_s=wall if event_s is None else event_s, kernel_wall_s=wall)
+        return _Launched(prepared, outputs, out_bufs, event_s)
 
     def _download(self, launched: "_Launched") -> list[np.ndarray]:
         t2 = time.perf_counter()
@@ -555,6 +556,12 @@ class OpenCLRenderer(Renderer):
     def occluded_prepared(self, prepared: "_DeviceRays"):
         plan = self._occluded_launch(prepared.rays)
         return (prepared, None if plan is None else self._launch(prepared, plan))
+
+    def device_seconds(self, result) -> float | None:
+        """The kernel's profiling-event seconds (0 when no kernel ran, None without profiling):
+        the traversal as the device timed it, without launch and synchronisation latency."""
+        launched = result[-1]
+        return 0.0 if launched is None else launched.kernel_s
 
     def fetch_occluded(self, result) -> np.ndarray:
         prepared, launched = result

@@ -279,7 +279,10 @@ class Mitsuba(Renderer):
         idx, org, d, maxt, shifted = self._select(rays)
         if len(org) == 0:
             return _Prepared(rays, idx, None, shifted)
-        _, _, ray = self._rays(org, d, maxt)
+        dr, _, ray = self._rays(org, d, maxt)
+        # make_opaque queues the uploads and the de-interleave; wait for them here, so the
+        # traversal's clock does not start with the transfer still running on the device
+        dr.sync_thread()
         return _Prepared(rays, idx, ray, shifted)
 
     def intersect_prepared(self, prepared, counters: bool = False):

@@ -71,7 +71,8 @@ def table1(df: pd.DataFrame, machines: dict[str, Machine], notes: _Footnotes) ->
                  else "Table 1: render time by KD-tree max depth — the paper only")
         caption = ("Ours: render_s of one full pipeline pass (primary + shadow rays + shading) in ms, "
                    "build excluded, and beside it the traversal alone (traverse_s: intersect + occluded "
-                   "on rays already in the renderer's memory). Paper: its Table 1 ("
+                   "on rays already in the renderer's memory; OpenCL's by the device's clock, the kernels "
+                   "alone). Paper: its Table 1 ("
                    + paper_data.MACHINE + "). The paper does not name Table 1's renderer; its numbers "
                    "are consistent with its GPU + KD-tree row of Table 2, not its CPU KD-tree row (no single "
                    "depth reproduces all three of that row's cells). Depths: raybench's root is depth 0; the "
@@ -157,6 +158,6 @@ def table2(df: pd.DataFrame, machines: dict[str, Machine], notes: _Footnotes) ->
                        else TCell("not in store", "missing"))
         rows.append(row)
     caption = ("Ours: render_s (one full pipeline pass, build excluded) in ms, and the traversal alone "
-               "(traverse_s); a depth sweep shows its fastest depth per scene (@d<depth>). Paper: its Table 2 (" + paper_data.MACHINE + "); "
+               "(traverse_s; OpenCL's by the device's clock, the kernels alone); a depth sweep shows its fastest depth per scene (@d<depth>). Paper: its Table 2 (" + paper_data.MACHINE + "); "
                "'—' where the paper did not run the naive renderer.")
     return Table("table2", "Table 2: render time by renderer and scene", columns, rows, caption)

@@ -33,7 +33,9 @@ What the steps do, and why:
    ``intersect_prepared`` / ``occluded_prepared`` (traversal, results left in the renderer's
    memory), ``fetch_*`` (transfer out). ``trace`` = the whole of it (end to end, numpy in and
    out), ``traverse`` = the two traversal calls, ``transfer`` = the rest. A renderer without
-   phases (numpy in, numpy out) has ``transfer = 0`` and ``traverse = trace``.
+   phases (numpy in, numpy out) has ``transfer = 0`` and ``traverse = trace``. ``traverse`` is
+   the device's clock where the renderer has one (``Renderer.device_seconds``), else the host's;
+   ``traverse_wall`` is always the host's, and ``transfer`` = trace - traverse_wall.
 3. ``finish``. Medians, minima and IQRs of the samples (the raw samples are stored too); one
    timed pass of the full shared pipeline (``render_s``, and ``pipeline_s`` = its shading part:
    shadow-ray generation and shading) gives the image; counters (nodes/triangles per primary
@@ -258,7 +260,7 @@ def _stats(samples: list[float]) -> tuple[float, float, float]:
 # (it would only double the time of slow cells such as brute force on large scenes).
 WARM_SKIP_S = 0.25
 
-SAMPLE_KEYS = ("trace", "traverse", "transfer", "intersect", "occluded")
+SAMPLE_KEYS = ("trace", "traverse", "traverse_wall", "transfer", "intersect", "occluded")
 
 
 class CellRun:
@@ -292,6 +294,7 @@ class CellRun:
         renderer = self.renderer = registry.create(spec.renderer, spec.params)
         self.caps = type(renderer).capabilities_for(renderer.params)  # a robust mode may add guarantees
         self.phases = type(renderer).has_phases()
+        self.clock = "host"  # "device" once a repeat's traversal was timed by the device's clock
         builds = []
         for _ in range(max(1, int(spec.build_repeats))):
             t0 = time.perf_counter()
@@ -342,6 +345,7 @@ class CellRun:
         t1 = time.perf_counter()
         resident = r.intersect_prepared(prepared)
         t2 = time.perf_counter()
+        device = r.device_seconds(resident)
         hits = r.fetch_hits(resident)
         t3 = time.perf_counter()
         if self.shadows is None:  # the reference (or a cell without one) derives them from its first hits
@@ -353,6 +357,8 @@ class CellRun:
             t5 = time.perf_counter()
             resident = r.occluded_prepared(prepared)
             t6 = time.perf_counter()
+            occ_device = r.device_seconds(resident)
+            device = None if device is None or occ_device is None else device + occ_device
             occ = np.asarray(r.fetch_occluded(resident), bool)
         else:
             t5 = t6 = t4
@@ -362,12 +368,15 @@ class CellRun:
         intersect_s, occluded_s = t3 - t0, t7 - t4
         trace = intersect_s + occluded_s
         if self.phases:
-            traverse = (t2 - t1) + (t6 - t5)
-            transfer = trace - traverse
+            wall = (t2 - t1) + (t6 - t5)
+            transfer = trace - wall
         else:
-            traverse, transfer = trace, 0.0
-        return {"trace": trace, "traverse": traverse, "transfer": transfer,
-                "intersect": intersect_s, "occluded": occluded_s}
+            wall, transfer, device = trace, 0.0, None
+        # traverse: the device's clock where the renderer has one (contract "Clocks"); transfer
+        # stays trace minus the host-timed traversal, so the three host figures still add up
+        self.clock = "host" if device is None else "device"
+        return {"trace": trace, "traverse": wall if device is None else device, "traverse_wall": wall,
+                "transfer": transfer, "intersect": intersect_s, "occluded": occluded_s}
 
     def rebuild(self) -> float:
         """One more timed build of the same scene (the paired gate interleaves builds of two
@@ -409,6 +418,8 @@ class CellRun:
         out["intersect_s"] = float(np.median(s["intersect"]))
         out["occluded_s"] = float(np.median(s["occluded"]))
         out["traverse_s"] = float(np.median(s["traverse"]))
+        out["traverse_wall_s"] = float(np.median(s["traverse_wall"]))
+        out["traverse_clock"] = self.clock
         out["transfer_s"] = float(np.median(s["transfer"]))
         out["trace_samples_s"] = list(s["trace"])
         out["traverse_samples_s"] = list(s["traverse"])

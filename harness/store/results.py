@@ -44,7 +44,7 @@ import pyarrow.parquet as pq
 
 from harness.errors import UserError
 
-SCHEMA_VERSION = 3
+SCHEMA_VERSION = 4
 META_KEY = b"raybench.schema_version"
 CELLS = "cells.parquet"
 STATUSES = ("ok", "failed", "crashed", "timeout", "skipped", "unavailable", "lost")
@@ -101,8 +101,13 @@ COLUMNS: dict[str, tuple[pa.DataType, str]] = {
     "traverse_s": (_F, "median over repeats of the traversal alone: intersect + occluded on rays already "
                        "in the renderer's memory, results left there (equals trace_s for renderers "
                        "that trace numpy arrays)"),
-    "transfer_s": (_F, "median over repeats of trace minus traverse: rays into the renderer's memory "
-                       "and results back (0 for renderers that trace numpy arrays)"),
+    "transfer_s": (_F, "median over repeats of trace minus traverse_wall: rays into the renderer's "
+                       "memory and results back (0 for renderers that trace numpy arrays)"),
+    "traverse_wall_s": (_F, "median over repeats of the traversal calls timed by the host clock (launch "
+                            "and synchronisation included); equals traverse_s where traverse_clock is "
+                            "'host'"),
+    "traverse_clock": (_S, "the clock of traverse_s: 'device' (the renderer's own, e.g. OpenCL "
+                           "profiling events: the kernels alone) or 'host' (wall time of the calls)"),
     "trace_samples_s": (_L, "every timed repeat's trace seconds, in order"),
     "traverse_samples_s": (_L, "every timed repeat's traverse seconds, in order"),
     "intersect_s": (_F, "median intersect(primary) seconds"),
@@ -202,8 +207,20 @@ def _migrate_2_to_3(df: pd.DataFrame) -> pd.DataFrame:
     return df
 
 
+def _migrate_3_to_4(df: pd.DataFrame) -> pd.DataFrame:
+    """Schema 3 timed every traversal on the host: ``traverse_clock`` is 'host' and
+    ``traverse_wall_s`` equals ``traverse_s`` wherever a traversal was timed."""
+    df = df.copy()
+    timed = df["traverse_s"].notna() if "traverse_s" in df else pd.Series(False, index=df.index)
+    if "traverse_clock" not in df:
+        df["traverse_clock"] = pd.Series([("host" if x else None) for x in timed], index=df.index, dtype=object)
+    if "traverse_wall_s" not in df:
+        df["traverse_wall_s"] = df["traverse_s"] if "traverse_s" in df else None
+    return df
+
+
 # version -> function upgrading a DataFrame of that version to version + 1.
-MIGRATIONS = {0: _migrate_0_to_1, 1: _migrate_1_to_2, 2: _migrate_2_to_3}
+MIGRATIONS = {0: _migrate_0_to_1, 1: _migrate_1_to_2, 2: _migrate_2_to_3, 3: _migrate_3_to_4}
 
 
 def migrate(df: pd.DataFrame, version: int) -> pd.DataFrame:

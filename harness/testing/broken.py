@@ -205,6 +205,18 @@ class SlotsShareMemory(Wrapped):
         return self._inner.occluded(self._buffer)
 
 
+class DeviceClockNegative(Wrapped):
+    """A device clock read as end minus start of the wrong events: negative seconds."""
+
+    name = "device-clock-negative"
+
+    def prepare(self, rays, slot="rays"):
+        return rays
+
+    def device_seconds(self, result):
+        return -1e-3
+
+
 class DependsOnRayOrder(Wrapped):
     """Sorts rays by direction for coherence and forgets to scatter the hits back."""
 
@@ -604,6 +616,7 @@ PROOFS = [
     (PhasesSkipLastRay, _p(C.check_phases_match_intersect), "phases.hits"),
     (OccludedPhasesInvert, _p(C.check_phases_match_intersect), "phases.occluded"),
     (SlotsShareMemory, _p(C.check_phases_match_intersect), "phases.slots"),
+    (DeviceClockNegative, _p(C.check_phases_match_intersect), "phases.clock"),
     (MutatesRays, _p(C.check_rays_not_mutated), "rays.mutated-by-intersect"),
     (OccludedMutatesRays, _p(C.check_rays_not_mutated), "rays.mutated-by-occluded"),
     (CountersMutateRays, _p(C.check_rays_not_mutated), "rays.mutated-by-counters"),

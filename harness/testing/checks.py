@@ -133,6 +133,7 @@ RULES: dict[str, str] = {
     "phases.hits": "fetch_hits(intersect_prepared(prepare(rays))) differs from intersect(rays)",
     "phases.occluded": "fetch_occluded(occluded_prepared(prepare(rays))) differs from occluded(rays)",
     "phases.slots": "preparing a batch in one slot changes a batch prepared in another",
+    "phases.clock": "device_seconds is neither None nor a finite number of seconds >= 0",
 }
 
 
@@ -654,10 +655,14 @@ def check_phases_match_intersect(renderer: Renderer):
     other = RayBatch.make(rng.normal(size=(257, 3)) * 0.2, rng.normal(size=(257, 3)),
                           tmin=rng.uniform(0, 0.05, 257), tmax=rng.uniform(0.3, 4.0, 257))
     want_hits, want_occ = renderer.intersect(rays), np.asarray(renderer.occluded(other))
-    got = renderer.fetch_hits(renderer.intersect_prepared(renderer.prepare(rays, "primary")))
+    resident = renderer.intersect_prepared(renderer.prepare(rays, "primary"))
+    _check_device_clock(renderer, resident, "intersect_prepared")
+    got = renderer.fetch_hits(resident)
     _assert_same_hits(renderer, want_hits, got, "through prepare / intersect_prepared / fetch_hits",
                       "The phases must compute exactly what intersect() does.", "phases.hits")
-    occ = np.asarray(renderer.fetch_occluded(renderer.occluded_prepared(renderer.prepare(other, "shadow"))))
+    resident = renderer.occluded_prepared(renderer.prepare(other, "shadow"))
+    _check_device_clock(renderer, resident, "occluded_prepared")
+    occ = np.asarray(renderer.fetch_occluded(resident))
     _assert_same_occ(renderer, want_occ, occ, "through prepare / occluded_prepared / fetch_occluded",
                      "phases.occluded")
     first = renderer.prepare(rays, "primary")
@@ -667,6 +672,14 @@ def check_phases_match_intersect(renderer: Renderer):
             np.array_equal(getattr(again, f), getattr(want_hits, f)) for f in ("t", "prim", "u", "v")):
         _fail(renderer, "phases.slots", "rays prepared in slot 'primary' give other hits after a batch was "
                                         "prepared in slot 'shadow'. Keep each slot's memory apart.")
+
+
+def _check_device_clock(renderer: Renderer, result, call: str):
+    """``device_seconds`` of a ``*_prepared`` result: None (no device clock) or seconds >= 0."""
+    sec = renderer.device_seconds(result)
+    if sec is not None and not (isinstance(sec, (int, float, np.floating)) and np.isfinite(sec) and sec >= 0):
+        _fail(renderer, "phases.clock", f"device_seconds of {call}'s result is {sec!r}: return the device's "
+                                        "seconds for that call (>= 0), or None when there is no device clock.")
 
 
 def check_miss_convention(renderer: Renderer):

@@ -74,6 +74,31 @@ class Logs(_Builds):
         return _misses(len(rays))
 
 
+class Clocked(_Builds):
+    """Phases with a device clock: every traversal call reports 1 µs per 1,000 rays as the
+    device's seconds, whatever the host's clock says. Misses everything."""
+
+    name = "clocked"
+
+    def prepare(self, rays, slot="rays"):
+        return rays
+
+    def intersect_prepared(self, prepared, counters=False):
+        time.sleep(0.002)  # host-side latency the device clock does not see
+        return self.intersect(prepared, counters)
+
+    def device_seconds(self, result):
+        return len(result) * 1e-9
+
+    def intersect(self, rays, counters=False):
+        return _misses(len(rays))
+
+    def occluded(self, rays):
+        import numpy as np
+
+        return np.zeros(len(rays), bool)
+
+
 class HangsLater(_Builds):
     """Traces its warmup and first repeats, then never returns (a kernel that hangs on the
     ``after``-th call)."""

@@ -2,6 +2,7 @@
 from pathlib import Path
 
 import pyarrow.parquet as pq
+import pandas as pd
 import pytest
 
 from harness.store import results
@@ -113,6 +114,18 @@ def test_schema_2_store_gets_ray_set_primary(tmp_path):
     pq.write_table(old, tmp_path / results.CELLS)
     assert results.schema_version(tmp_path / results.CELLS) == 2
     assert results.load(tmp_path)["ray_set"].tolist() == ["primary"]
+
+
+def test_schema_3_store_says_its_traversals_were_timed_on_the_host(tmp_path):
+    results.append(tmp_path, [{"suite": "s", "scene": "a", "renderer": "oracle", "status": "ok", "cell_id": "x",
+                               "traverse_s": 0.25},
+                              {"suite": "s", "scene": "a", "renderer": "naive", "status": "failed", "cell_id": "y"}])
+    table = pq.read_table(tmp_path / results.CELLS)
+    old = table.drop(["traverse_clock", "traverse_wall_s"]).replace_schema_metadata({results.META_KEY: b"3"})
+    pq.write_table(old, tmp_path / results.CELLS)
+    df = results.load(tmp_path)
+    assert df["traverse_clock"].tolist() == ["host", None]
+    assert df["traverse_wall_s"].tolist()[0] == 0.25 and pd.isna(df["traverse_wall_s"].tolist()[1])
 
 
 def test_appending_to_an_old_store_upgrades_it(tmp_path):

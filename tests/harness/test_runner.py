@@ -22,7 +22,7 @@ from harness.errors import UserError
 ROOT = Path(__file__).resolve().parents[2]
 PLUGINS = {"crashes": "tests.harness.plugins:Crashes", "hangs": "tests.harness.plugins:Hangs",
            "raises": "tests.harness.plugins:Raises", "logs": "tests.harness.plugins:Logs",
-           "hangs-later": "tests.harness.plugins:HangsLater"}
+           "hangs-later": "tests.harness.plugins:HangsLater", "clocked": "tests.harness.plugins:Clocked"}
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -370,7 +370,7 @@ def test_rounds_interleave_the_repeats_of_a_scene(tmp_path):
     for r in rows[1:]:
         assert r["measure"] == "rounds" and len(r["trace_samples_s"]) == 3
         assert len(r["traverse_samples_s"]) == 3 and r["transfer_s"] == 0.0
-        assert r["traverse_s"] == r["trace_s"]
+        assert r["traverse_s"] == r["trace_s"] == r["traverse_wall_s"] and r["traverse_clock"] == "host"
 
 
 def test_cells_measure_takes_one_cell_at_a_time(tmp_path):
@@ -451,3 +451,18 @@ def test_ray_sets_are_cells_of_their_own_traced_by_every_renderer(tmp_path):
     assert (sets["n_rays"] == sets["rays"]).all() and (sets["hit_mismatch"] == 0).all()
     assert df.loc[df["ray_set"] == "primary", "image"].notna().all()
     assert len(list((tmp_path / "cache").glob("*/reference-oracle-*.npz"))) == 2
+
+
+def test_a_device_clock_times_traverse_and_the_host_clock_stays_beside_it(tmp_path):
+    suite = config.load_suite(suite_dict(renderers=[{"name": "oracle"}, {"name": "clocked"}]))
+    rows = runner.run(suite, output=tmp_path / "clocked")
+    row = next(r for r in rows if r["renderer"] == "clocked")
+    assert row["status"] == "ok" and row["traverse_clock"] == "device"
+    # 1 ns per ray on the device clock; the host clock saw the 2 ms sleep of intersect_prepared
+    n = row["rays"] + row["shadow_rays"]
+    assert row["shadow_rays"] > 0 and row["traverse_s"] == pytest.approx(n * 1e-9)
+    assert row["traverse_wall_s"] >= 0.002
+    assert row["transfer_s"] == pytest.approx(row["trace_s"] - row["traverse_wall_s"])
+    assert row["traverse_mrays_per_s"] == pytest.approx(n / (n * 1e-9) / 1e6)
+    stored = results.load(tmp_path / "clocked")
+    assert set(stored["traverse_clock"].dropna()) == {"host", "device"}

@@ -7,6 +7,8 @@ import os
 import subprocess
 import sys
 
+import time
+
 import numpy as np
 import pytest
 
@@ -395,6 +397,19 @@ def test_last_timing_splits_upload_kernel_download():
     assert lt["rays"] == 10
     assert all(lt[k] >= 0 for k in ("upload_s", "kernel_s", "download_s"))
     assert lt["total_s"] >= lt["upload_s"] + lt["download_s"]
+
+
+@pytest.mark.parametrize("make", [lambda: OpenCL(device="cpu"), lambda: OpenCLKd(device="cpu")])
+def test_device_seconds_is_the_kernel_event_time_of_that_call(make):
+    r = make()
+    r.build(soup(30))
+    rays = RayBatch.make(np.zeros((64, 3)), np.ones((64, 3)))
+    t0 = time.perf_counter()
+    resident = r.intersect_prepared(r.prepare(rays, "primary"))
+    wall = time.perf_counter() - t0
+    sec = r.device_seconds(resident)
+    assert sec == r.last_timing["kernel_s"] and 0 < sec <= wall
+    assert r.device_seconds(r.occluded_prepared(r.prepare(rays.subset(slice(0, 0)), "shadow"))) == 0.0
 
 
 def test_kd_negative_zero_direction_from_the_root_box_slab_hits():

@@ -6,8 +6,8 @@ import numpy as np
 import pandas as pd
 
 from harness.publish import paper_data
-from harness.publish.tables import (OK, Machine, Table, TCell, _Footnotes, _kv, _order_scenes, _order_variants,
-                                     _renderer_rank, _slug, _value_cell, fmt)
+from harness.publish.tables import (CLOCK_CAPTION, OK, Machine, Table, TCell, _Footnotes, _kv, _order_scenes,
+                                     _order_variants, _renderer_rank, _slug, _value_cell, clock_mark, fmt)
 
 
 def _scene_title(scene: str, df: pd.DataFrame) -> str:
@@ -65,14 +65,14 @@ def table1(df: pd.DataFrame, machines: dict[str, Machine], notes: _Footnotes) ->
                     scene, m, col = what
                     hit = rows_df[(rows_df["scene"] == scene) & (rows_df["machine_key"] == m)
                                   & (rows_df["max_depth_param"] == d)]
-                    row.append(_value_cell(hit.iloc[-1] if len(hit) else None, col, notes))
+                    r = hit.iloc[-1] if len(hit) else None
+                    row.append(_value_cell(r, col, notes, clock_mark(r, col)))
             rows.append(row)
         title = (f"Table 1: render time by KD-tree max depth — {base}" if base
                  else "Table 1: render time by KD-tree max depth — the paper only")
         caption = ("Ours: render_s of one full pipeline pass (primary + shadow rays + shading) in ms, "
                    "build excluded, and beside it the traversal alone (traverse_s: intersect + occluded "
-                   "on rays already in the renderer's memory; OpenCL's by the device's clock, the kernels "
-                   "alone). Paper: its Table 1 ("
+                   "on rays already in the renderer's memory; " + CLOCK_CAPTION + ") Paper: its Table 1 ("
                    + paper_data.MACHINE + "). The paper does not name Table 1's renderer; its numbers "
                    "are consistent with its GPU + KD-tree row of Table 2, not its CPU KD-tree row (no single "
                    "depth reproduces all three of that row's cells). Depths: raybench's root is depth 0; the "
@@ -140,7 +140,8 @@ def table2(df: pd.DataFrame, machines: dict[str, Machine], notes: _Footnotes) ->
             else:
                 scene, m, col = what
                 hit = vrows[(vrows["scene"] == scene) & (vrows["machine_key"] == m)]
-                cell = _value_cell(hit.iloc[-1] if len(hit) else None, col, notes)
+                r = hit.iloc[-1] if len(hit) else None
+                cell = _value_cell(r, col, notes, clock_mark(r, col))
                 if (col == "time_ms" and len(hit) and hit.iloc[-1]["status"] == OK
                         and pd.notna(hit.iloc[-1].get("best_depth", np.nan))):
                     cell.text += f" @d{int(hit.iloc[-1]['best_depth'])}"
@@ -158,6 +159,6 @@ def table2(df: pd.DataFrame, machines: dict[str, Machine], notes: _Footnotes) ->
                        else TCell("not in store", "missing"))
         rows.append(row)
     caption = ("Ours: render_s (one full pipeline pass, build excluded) in ms, and the traversal alone "
-               "(traverse_s; OpenCL's by the device's clock, the kernels alone); a depth sweep shows its fastest depth per scene (@d<depth>). Paper: its Table 2 (" + paper_data.MACHINE + "); "
+               "(traverse_s; " + CLOCK_CAPTION + "); a depth sweep shows its fastest depth per scene (@d<depth>). Paper: its Table 2 (" + paper_data.MACHINE + "); "
                "'—' where the paper did not run the naive renderer.")
     return Table("table2", "Table 2: render time by renderer and scene", columns, rows, caption)

@@ -147,6 +147,16 @@ MAIN_COLUMNS = [("speed_mrays", "traverse Mrays/s"), ("mrays_per_s", "end-to-end
 
 # columns computed from traverse_s: marked "(dev)" where the device's clock timed it
 DEVICE_CLOCK_COLUMNS = ("speed_mrays", "traverse_ms")
+CLOCK_CAPTION = ("(dev): traverse timed by the device's own clock (OpenCL profiling events: the kernels "
+                 "alone, without launch and synchronisation latency, which the store keeps in "
+                 "traverse_wall_s); other traverse figures are host wall time.")
+
+
+def clock_mark(row: pd.Series | None, col: str) -> str:
+    """" (dev)" for a traverse-derived value the device's clock timed, else ""."""
+    if row is None or col not in DEVICE_CLOCK_COLUMNS:
+        return ""
+    return " (dev)" if row.get("traverse_clock") == "device" else ""
 
 AGREE_COLUMNS = [("hit_mismatch", "hit mismatch"), ("t_rel_p99", "t rel p99"), ("occ_mismatch", "occ mismatch"),
                  ("psnr", "PSNR dB"), ("flip_mean", "FLIP mean")]
@@ -175,9 +185,7 @@ def _per_cell_table(df: pd.DataFrame, machines: dict[str, Machine], notes: _Foot
                     if r is not None and r["status"] != OK:
                         row.append(_status_cell(r, notes) if i == 0 else TCell("", "status-blank"))
                     else:
-                        device_clock = (r is not None and col in DEVICE_CLOCK_COLUMNS
-                                        and r.get("traverse_clock") == "device")
-                        cell = (_value_cell(r, col, notes, " (dev)" if device_clock else "") if r is not None
+                        cell = (_value_cell(r, col, notes, clock_mark(r, col)) if r is not None
                                 else TCell("not in store" if i == 0 else "", "missing"))
                         remark = str(r.get("notes") or "").strip() if r is not None and i == 0 else ""
                         if remark:  # e.g. why agreement columns are empty: say it, don't just blank them
@@ -216,9 +224,7 @@ def main_table(df, machines, notes) -> Table:
         "traverse Mrays/s = (primary + shadow rays) / traverse_s: the structure's own speed, rays "
         "already in the renderer's memory (equal to end to end for renderers that trace numpy "
         "arrays); end-to-end Mrays/s divides by trace_s, numpy in and out (medians of repeats). "
-        "(dev): traverse timed by the device's own clock (OpenCL profiling events: the kernels "
-        "alone, without launch and synchronisation latency, which the store keeps in "
-        "traverse_wall_s); other traverse figures are host wall time. "
+        + CLOCK_CAPTION + " "
         "transfer ms: rays in and results out; pipeline ms: the shared shading pipeline's own work "
         "in one render pass. build ms: the median of the builds after the first; build compile ms: "
         "the first build's extra cost (JIT compilation). B/tri: acceleration-structure bytes per triangle. nodes/ray, tris/ray: "

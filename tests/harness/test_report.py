@@ -422,3 +422,26 @@ def test_rows_of_one_distributed_run_take_the_machine_of_their_worker(tmp_path):
     cells, machines, _ = report.prepare([df], runs)
     keys = dict(zip(cells["renderer"], cells["machine_key"]))
     assert keys == {"kd-cpu": "Xeon x16", "embree": "Xeon x16 + NVIDIA H100 80GB HBM3"}
+
+
+def test_traversal_timed_by_the_device_clock_is_marked_dev(tmp_path):
+    store = tmp_path / "clock"
+    rows = [_ok("run1", "Test CPU x2", "cornell", 36, "oracle", {}, 1e-3, store, 1, role="reference",
+                traverse_s=1e-3, traverse_clock="host"),
+            _ok("run1", "Test CPU x2", "cornell", 36, "opencl", {}, 2e-3, store, 2,
+                traverse_s=2.5e-4, traverse_wall_s=9e-4, traverse_clock="device",
+                traverse_mrays_per_s=PIXELS * 1.5 / 2.5e-4 / 1e6),
+            _ok("run1", "Test CPU x2", "cornell", 36, "naive", {}, 3e-3, store, 3,
+                traverse_s=3e-3, traverse_clock="host")]
+    results.append(store, rows)
+    results.write_run(store, "run1", {"label": "Test CPU x2", "cpu_model": "Test CPU", "cores": 2})
+    assert cli_main(["report", str(store), "-o", str(tmp_path / "out")]) == 0
+    md = (tmp_path / "out" / "README.md").read_text(encoding="utf-8")
+    main = md.split("Speed, memory and work per ray", 1)[1].split("\n## ", 1)[0]
+    opencl = next(ln for ln in main.splitlines() if "| opencl |" in ln)
+    naive = next(ln for ln in main.splitlines() if "| naive |" in ln)
+    assert "0.25 (dev)" in opencl and "(dev)" not in naive
+    t2 = _md_table(md, "### Table 2")
+    assert t2["opencl"]["cornell (36 tris) ≙ Cornell Box · ours traverse ms"] == "0.25 (dev)"
+    assert t2["naive"]["cornell (36 tris) ≙ Cornell Box · ours traverse ms"] == "3"
+    assert "(dev): traverse timed by the device's own clock" in md

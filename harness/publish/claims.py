@@ -33,7 +33,7 @@ import pandas as pd
 
 from harness.publish import paper_data
 from harness.publish.charts import fit_loglog
-from harness.publish.tables import OK, Machine, Table, TCell, fmt
+from harness.publish.tables import OK, Machine, Table, TCell, fmt, is_cpu_opencl_device
 
 REPRODUCED, NOT_REPRODUCED, UNTESTABLE = "reproduced", "not reproduced", "not testable here"
 NAIVE, KD, GPU, GPU_KD = "Naive", "KD-tree", "GPU", "GPU + KD-tree"
@@ -42,8 +42,6 @@ DRAGONS = paper_data.SCENES[1:]
 IDEAL_DEPTHS = range(6, 10)
 #: "so similar": the paper's own large/medium ratio is 1.09; brute force predicts the triangle ratio.
 SIMILAR_RATIO = 1.5
-#: OpenCL device names that are CPUs (PoCL's "pthread-<cpu>", "cpu-...", or anything naming pocl).
-CPU_DEVICE_MARKERS = ("pthread", "pocl", "cpu")
 
 
 def _pct(x: float) -> str:
@@ -76,7 +74,7 @@ class MachineCells:
         devices = [str(d) for d in dict.fromkeys(ocl["device"].dropna().astype(str)) if str(d)] \
             if "device" in ocl else []
         self.opencl_devices = devices
-        self.opencl_on_gpu = bool(devices) and all(not _is_cpu_device(d) for d in devices)
+        self.opencl_on_gpu = bool(devices) and all(not is_cpu_opencl_device(d) for d in devices)
         self.from_sweep: set[str] = set()
 
     def cell(self, row: str, scene: str) -> pd.Series | None:
@@ -119,11 +117,6 @@ class MachineCells:
         """The suite, and any cell taken from a sweep for want of a default-depth one."""
         swept = f"; {', '.join(sorted(self.from_sweep))}" if self.from_sweep else ""
         return f"suite {self.suite}{swept}"
-
-
-def _is_cpu_device(name: str) -> bool:
-    low = name.lower()
-    return any(low.startswith(m) or f"{m}-" in low for m in CPU_DEVICE_MARKERS) or "portable computing" in low
 
 
 def _counters(cell: pd.Series | None) -> str:

@@ -63,7 +63,7 @@ from harness.publish.paper import _table2_rows, table1, table2
 from harness.publish.tables import (AGREE_COLUMNS, MAIN_COLUMNS, NOT_OK_ORDER, OK, RENDERER_ORDER,  # noqa: F401
                                     Machine, Table, TCell, _Footnotes, _kv, _md_escape, _natural, _order_variants,
                                     agreement_table, devices_table, fmt, main_table, md_table, problems_table,
-                                    slopes_table)
+                                    is_cpu_opencl_device, slopes_table)
 from harness.store import results as store_io
 from harness.errors import UserError
 
@@ -139,7 +139,7 @@ def _accelerators(run: dict) -> list[str]:
     out = [f"{n}x {name}" if n > 1 else name for name, n in counts.items()]
     for dev in run.get("opencl_devices") or []:
         dev = str(dev)
-        if "portable computing language" in dev.lower() or dev.lower().startswith("pocl"):
+        if is_cpu_opencl_device(dev):
             continue
         name = dev.split(": ", 1)[-1].strip()
         if name not in counts:

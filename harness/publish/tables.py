@@ -145,6 +145,17 @@ MAIN_COLUMNS = [("speed_mrays", "traverse Mrays/s"), ("mrays_per_s", "end-to-end
                 ("bytes_per_tri", "B/tri"), ("nodes_per_ray", "nodes/ray"), ("tris_per_ray", "tris/ray")]
 
 
+#: OpenCL device names that are CPUs (PoCL's "pthread-<cpu>", "cpu-...", or anything naming pocl).
+CPU_DEVICE_MARKERS = ("pthread", "pocl", "cpu")
+
+
+def is_cpu_opencl_device(name: str) -> bool:
+    """Whether an OpenCL device is a CPU (PoCL): a cell's ``device`` ("pthread-Intel(R) Xeon(R)
+    ...") or a run's ``opencl_devices`` entry ("Portable Computing Language: cpu-...")."""
+    low = name.lower()
+    return any(low.startswith(m) or f"{m}-" in low for m in CPU_DEVICE_MARKERS) or "portable computing" in low
+
+
 # columns computed from traverse_s: marked "(dev)" where the device's clock timed it
 DEVICE_CLOCK_COLUMNS = ("speed_mrays", "traverse_ms")
 CLOCK_CAPTION = ("(dev): traverse timed by the device's own clock (OpenCL profiling events: the kernels "

@@ -285,21 +285,26 @@ def _lod_order(cells: list[Cell]) -> list[Cell]:
         while full is not None and j < len(cells) and cells[j].scene.lod_full_key == full:
             j += 1
         block = cells[i:j]
-        configs = list(dict.fromkeys((c.renderer, json.dumps(c.given, sort_keys=True)) for c in block))
+        configs = list(dict.fromkeys(_config_key(c) for c in block))
         levels = list(dict.fromkeys(c.scene.key for c in block))
         out += [c for c in block if c.role == "reference"]
         out += sorted((c for c in block if c.role != "reference"),
-                      key=lambda c: (configs.index((c.renderer, json.dumps(c.given, sort_keys=True))),
+                      key=lambda c: (configs.index(_config_key(c)),
                                      levels.index(c.scene.key)))
         i = j
     return out
+
+
+def _config_key(cell: Cell) -> tuple[str, str]:
+    """A renderer configuration as the suite gave it: the renderer and its given parameters."""
+    return cell.renderer, json.dumps(cell.given, sort_keys=True)
 
 
 def _group_key(cell: Cell) -> tuple:
     """Cells measured together share this: their scene, or for a level of detail its scene
     entry and renderer configuration (one renderer across the levels)."""
     if cell.scene.lod_full_key is not None:
-        return ("lod", cell.scene.lod_full_key, cell.renderer, json.dumps(cell.given, sort_keys=True))
+        return ("lod", cell.scene.lod_full_key, *_config_key(cell))
     return ("scene", cell.scene.key)
 
 
@@ -682,16 +687,19 @@ def _prepare_one(cell: Cell, suite: cfg.Suite, store: Path, run_id: str, machine
     return row, spec
 
 
+def _ref_path(store: Path, scene_key: str, suite: cfg.Suite, tail: str = "") -> Path:
+    return (store / "cache" / scene_key / f"reference-{suite.reference}{tail}.npz").resolve()
+
+
 def _ref_cache(store: Path, cell: Cell, suite: cfg.Suite) -> Path:
-    tail = "" if cell.ray_set is None else f"-{cell.ray_set_name}"
-    return (store / "cache" / cell.scene.key / f"reference-{suite.reference}{tail}.npz").resolve()
+    return _ref_path(store, cell.scene.key, suite, "" if cell.ray_set is None else f"-{cell.ray_set_name}")
 
 
 def _lod_ref_cache(store: Path, cell: Cell, suite: cfg.Suite) -> Path | None:
     """The full level's reference data, which every level's image is compared with."""
     if cell.scene.lod_full_key is None or suite.reference is None:
         return None
-    return (store / "cache" / cell.scene.lod_full_key / f"reference-{suite.reference}.npz").resolve()
+    return _ref_path(store, cell.scene.lod_full_key, suite)
 
 
 def list_cells(plan: Plan) -> list[dict]:

@@ -9,9 +9,10 @@ from pathlib import Path
 
 import pytest
 
-from harness.publish import claims, paper_data, report
+from harness.publish import claims, paper_data, report, tables
 from harness.publish.claims import NOT_REPRODUCED, REPRODUCED, UNTESTABLE
 from harness.store import results
+from tests.harness.test_report import _md_table
 
 GPU_NAME = "NVIDIA H100 80GB HBM3"
 POCL_NAME = "pthread-Intel(R) Xeon(R) Processor"
@@ -125,13 +126,6 @@ def test_paper_figures_in_the_claims_come_from_paper_data(monkeypatch):
     assert "20,822 ms" in claim.paper() and "2.00×" in claim.paper()
 
 
-def _md_rows(md: str, heading: str) -> tuple[list[str], list[list[str]]]:
-    block = md.split(heading, 1)[1].split("\n### ", 1)[0]
-    lines = [ln for ln in block.splitlines() if ln.startswith("|")]
-    split = lambda ln: [c.strip() for c in ln.strip("|").split(" | ")]
-    return split(lines[0]), [split(ln) for ln in lines[2:]]
-
-
 def test_report_paper_columns_come_from_paper_data_only(tmp_path, monkeypatch):
     """Every 'paper ms' cell of Tables 1 and 2 is paper_data's value, and changes when it does."""
     store = paper_like_store(tmp_path / "s")
@@ -141,11 +135,10 @@ def test_report_paper_columns_come_from_paper_data_only(tmp_path, monkeypatch):
         md = (out / "README.md").read_text()
         found = {}
         for heading in ("### Table 1", "### Table 2"):
-            head, rows = _md_rows(md, heading)
-            for row in rows:
-                for label, value in zip(head, row):
+            for rowhead, row in _md_table(md, heading).items():
+                for label, value in row.items():
                     if label.endswith("paper ms"):
-                        found[(heading, row[0], label)] = value
+                        found[(heading, rowhead, label)] = value
         return found
 
     base = paper_cells(tmp_path / "a")
@@ -183,4 +176,4 @@ def test_table1_is_consistent_with_table2_gpu_kd_but_no_depth_reproduces_it():
                                            ("Portable Computing Language: cpu", True), (GPU_NAME, False),
                                            ("NVIDIA GeForce RTX 4090", False)])
 def test_cpu_opencl_devices_are_told_from_gpus(name, is_cpu):
-    assert claims._is_cpu_device(name) is is_cpu
+    assert tables.is_cpu_opencl_device(name) is is_cpu

@@ -34,9 +34,9 @@ what it measures:
 Clocks: ``traverse_s`` is the device's clock where the renderer has one (``device_seconds``
 returns a number for both traversal calls of a repeat), else the host's wall time of the
 ``*_prepared`` calls; the cell says which in ``traverse_clock`` and keeps the host figure in
-``traverse_wall_s`` either way. Why: on a GPU a launch and its synchronisation cost a fixed
-fraction of a millisecond, which at 10^6 rays is as large as the traversal itself, so the host
-clock measures the driver, not the structure; the host figure stays beside it for end-to-end
+``traverse_wall_s`` either way. Why: on a GPU a launch and its synchronisation add a fixed
+latency per call, comparable to the traversal of a whole image's rays, so the host clock
+measures the driver as much as the structure; the host figure stays beside it for end-to-end
 reasoning. Renderers whose device work is not visible to a clock of their own (Dr.Jit) keep the
 host clock, with every input made resident and synchronised in ``prepare``.
 

@@ -15,6 +15,16 @@ Choices and their reasons:
   to its plane <= ``tie_rtol`` · |t_ref d|): at the apex of a fan of needle triangles float32 t
   is ill-conditioned (relative errors of 1e-4 are normal) although every needle contains the
   point. Only a different primitive at a different point is a ``prim_mismatch``.
+- **A leak is a missed surface, not a missed scene** (``leak``): the reference hit, and the
+  renderer either missed or returned another triangle farther along (not a tie) -- the ray went
+  through the reference's surface. On a closed mesh a crack between two triangles never shows as
+  a false miss: the ray goes on inside and hits the mesh's far wall, a different triangle at a
+  larger t. ``false_miss`` alone counted only the cracks with nothing behind them (open meshes,
+  silhouettes) and read 0 on every closed mesh whatever the triangle test did.
+- **The closest hit, judged whole** (``closest_mismatch``): the fraction of all rays whose answer
+  differs from the reference's beyond a tie -- a false miss, a false hit, or a different triangle
+  at a different t (in front of or behind the reference's). It is the error a user of the hit
+  sees, and the one the speed-against-error fronts plot.
 - **t error over every ray both hit** (same primitive or not): a wrong primitive at a wrong
   distance must show in ``t_rel_*``, and a tie adds ~0. ``t_rel = |t - t_ref| / |t_ref|``, with
   0/0 = 0 (both exactly at the origin) and x/0 = inf. Percentiles are NaN when no ray was hit by
@@ -46,8 +56,8 @@ TIE_RTOL = 1e-5  # float32 t of two triangles meeting at an edge differ by a few
 EDGE_EPS = 1e-4  # barycentric distance to an edge that counts a false miss as an "edge" miss
 FLIP_PPD = 67.0  # flip-evaluator's default: a 0.7 m viewing distance of a 24" 4K monitor
 
-RAY_KEYS = ("n_rays", "hit_mismatch", "false_miss", "false_hit", "false_miss_edge", "prim_mismatch",
-            "prim_tie", "t_rel_p50", "t_rel_p99", "t_rel_max", "nan_count")
+RAY_KEYS = ("n_rays", "hit_mismatch", "false_miss", "false_hit", "false_miss_edge", "leak", "closest_mismatch",
+            "prim_mismatch", "prim_tie", "t_rel_p50", "t_rel_p99", "t_rel_max", "nan_count")
 OCC_KEYS = ("occ_mismatch", "occ_false_block", "occ_false_pass")
 IMAGE_KEYS = ("psnr", "flip_mean", "flip_q1", "flip_median", "flip_q3", "max_abs_err")
 
@@ -104,8 +114,8 @@ def ray_agreement(scene: Scene, rays: RayBatch, ref: Hits, hits: Hits, *, tie_rt
     """Agreement of ``hits`` with the reference ``ref`` on the same ``rays`` (see module docstring).
 
     Returns a dict with the keys of ``RAY_KEYS``: n_rays (int); hit_mismatch, false_miss,
-    false_hit, false_miss_edge (fractions of all rays); prim_mismatch, prim_tie (fractions of the
-    rays both hit); t_rel_p50/p99/max (relative t error over the rays both hit, NaN if none);
+    false_hit, false_miss_edge, leak, closest_mismatch (fractions of all rays); prim_mismatch,
+    prim_tie (fractions of the rays both hit); t_rel_p50/p99/max (relative t error over the rays both hit, NaN if none);
     nan_count (int, rays with forbidden non-finite outputs in ``hits``).
     """
     n = len(rays)
@@ -149,6 +159,10 @@ def ray_agreement(scene: Scene, rays: RayBatch, ref: Hits, hits: Hits, *, tie_rt
         # NaN (degenerate triangle) compares False, so it counts as an edge miss.
         edge[idx] = ~(np.min(b, axis=1) > edge_eps)
 
+    wrong = diff_prim & ~tie  # another triangle at another point
+    with np.errstate(invalid="ignore"):
+        through = wrong & (t > t_ref)
+
     rel_both = rel[both]
     # inverted_cdf: an observed value, never an interpolation (0 and inf would interpolate to NaN).
     pct = (np.percentile(rel_both, [50, 99], method="inverted_cdf") if n_both
@@ -159,7 +173,9 @@ def ray_agreement(scene: Scene, rays: RayBatch, ref: Hits, hits: Hits, *, tie_rt
         "false_miss": _frac(false_miss, n),
         "false_hit": _frac(false_hit, n),
         "false_miss_edge": _frac(edge, n),
-        "prim_mismatch": _frac(diff_prim & ~tie, n_both),
+        "leak": _frac(false_miss | through, n),
+        "closest_mismatch": _frac(false_miss | false_hit | wrong, n),
+        "prim_mismatch": _frac(wrong, n_both),
         "prim_tie": _frac(tie, n_both),
         "t_rel_p50": float(pct[0]),
         "t_rel_p99": float(pct[1]),

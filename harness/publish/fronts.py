@@ -7,14 +7,19 @@ Choices and reasons:
 - Only cells of the suite's renderers are compared: the reference (``role = reference``)
   defines the error, so it sits at error 0 by construction and says nothing about a trade-off.
 - Speed is the structure's own (``speed_mrays``: traversal Mrays/s, rays already in the
-  renderer's memory); error is ``hit_mismatch`` = false-miss + false-hit rate against the
-  reference, both fractions of the cell's rays. The Pareto front is taken per scene and ray
-  set: speeds differ between scenes and sets by orders of magnitude, and a front across them
-  would only pick the easiest.
+  renderer's memory); error is ``closest_mismatch``: the fraction of the cell's rays whose
+  closest hit differs from the reference's beyond a tie (false miss, false hit, or another
+  triangle at another t). ``hit_mismatch`` (hit or miss only) was the error first and was
+  rejected: a ray through a crack of a closed mesh hits the far wall, so it counted no crack of
+  any closed mesh. Rows stored before ``closest_mismatch`` existed fall back to ``hit_mismatch``
+  and ``leak`` to ``false_miss``. The Pareto front is taken per scene and ray set: speeds
+  differ between scenes and sets by orders of magnitude, and a front across them would only
+  pick the easiest.
 - A structure is a renderer with its parameters except ``robust``; its fast and robust modes
   are the two values of ``robust``, paired in the cost table (slowdown = fast speed / robust
-  speed, measured in one run; leaks removed = false misses of fast minus robust, in rays). A
-  renderer without a ``robust`` parameter is one point and has no row there.
+  speed, measured in one run; leaks removed = leaks (``leak``: rays that went through the
+  reference's surface) of fast minus robust, in rays). A renderer without a ``robust``
+  parameter is one point and has no row there.
 - The "why" sentence quotes the traversal counters (nodes visited and triangles tested per
   ray, on the set's own rays) of the fastest and the most accurate renderer, or says which of
   them does not count; it states measured work, not an explanation the data cannot support.
@@ -37,7 +42,10 @@ SETS_TEXT = ("Besides the camera's rays (primary), a suite's rays.sets trace ray
              "from one side), grazing (nearly tangent to the surface) and random (diffuse bounces from the "
              "surface: the incoherent workload). Each set is compared with the reference renderer on the same "
              "rays; harness.run.raysets documents how each is made and why it is hard.")
-ERROR = "hit_mismatch"
+ERROR = "closest_mismatch"
+LEAK = "leak"
+# Older rows lack the columns above: (column, the one it falls back to).
+_FALLBACK = ((ERROR, "hit_mismatch"), (LEAK, "false_miss"))
 
 
 def _set_rank(name: str) -> tuple:
@@ -48,6 +56,9 @@ def front_rows(df: pd.DataFrame) -> pd.DataFrame:
     """Ok cells that are not the reference, with a speed and an error, plus ``structure`` and
     ``mode`` ('fast', 'robust', or '' for renderers without a robust parameter)."""
     ok = df[(df["status"] == OK) & (df["role"].astype(str) != "reference")].copy()
+    for col, old in _FALLBACK:
+        new = pd.to_numeric(ok[col], errors="coerce") if col in ok else pd.Series(float("nan"), index=ok.index)
+        ok[col] = new.fillna(pd.to_numeric(ok[old], errors="coerce"))
     ok = ok[ok["speed_mrays"].notna() & pd.to_numeric(ok[ERROR], errors="coerce").notna()]
     ok["ray_set"] = ok["ray_set"].fillna("primary").astype(str)
 
@@ -117,18 +128,22 @@ def answer_table(df: pd.DataFrame) -> Table:
         n = pd.to_numeric(pts["rays"], errors="coerce").max()
         rows.append([TCell(scene, "rowhead"), TCell(rs, "rowhead"), TCell(fmt(n), "num"),
                      TCell(str(fast["variant"])), TCell(fmt(fast["speed_mrays"]), "num"),
-                     TCell(f"{fmt(fast['false_miss'])} / {fmt(fast['false_hit'])}", "num"),
+                     TCell(f"{fmt(fast[LEAK])} / {fmt(fast['false_hit'])}", "num"),
                      TCell(str(acc["variant"])), TCell(fmt(acc[ERROR]), "num"),
                      TCell(fmt(acc["speed_mrays"]), "num"),
                      TCell(", ".join(front["variant"].astype(str))), TCell(_why(fast, acc, pts))])
     return Table("answer", "The answer: fastest, most accurate and the Pareto set, per scene and ray set",
                  [("", "scene"), ("", "ray set"), ("", "rays"), ("fastest by traversal", "renderer"),
-                  ("fastest by traversal", "Mrays/s"), ("fastest by traversal", "false miss / false hit"),
-                  ("most accurate", "renderer"), ("most accurate", "hit mismatch"), ("most accurate", "Mrays/s"),
+                  ("fastest by traversal", "Mrays/s"), ("fastest by traversal", "leak / false hit"),
+                  ("most accurate", "renderer"), ("most accurate", "closest-hit mismatch"),
+                  ("most accurate", "Mrays/s"),
                   ("", "Pareto set (fastest first)"), ("", "why (counters)")], rows,
-                 "Traversal Mrays/s (rays already in the renderer's memory) against hit mismatch = false-miss + "
-                 "false-hit rate against the reference renderer, fractions of the set's rays; the reference itself "
-                 "is left out. Most accurate: lowest hit mismatch, the faster one on a tie. Pareto set: no other "
+                 "Traversal Mrays/s (rays already in the renderer's memory) against closest-hit mismatch: the "
+                 "fraction of the set's rays whose closest hit differs from the reference renderer's beyond a tie "
+                 "(a miss, a false hit, or another triangle at another distance); the reference itself is left "
+                 "out. Leak: rays that went through the reference's surface (missed it, or hit another triangle "
+                 "farther along, as through a crack of a closed mesh). Most accurate: lowest closest-hit "
+                 "mismatch, the faster one on a tie. Pareto set: no other "
                  "renderer is both faster and more accurate. Ray sets: primary = camera rays and their shadow "
                  "rays; edges, vertices, grazing, random = harness.run.raysets.")
 
@@ -144,7 +159,7 @@ def robustness_table(df: pd.DataFrame) -> Table:
                 continue
             f, r = fast.iloc[-1], rob.iloc[-1]
             n = float(pd.to_numeric(f["n_rays"], errors="coerce"))
-            fm_f, fm_r = float(f["false_miss"]), float(r["false_miss"])
+            fm_f, fm_r = float(f[LEAK]), float(r[LEAK])
             fh_f, fh_r = float(f["false_hit"]), float(r["false_hit"])
             removed = round((fm_f - fm_r) * n) if math.isfinite(n) else None
             rows.append([TCell(scene, "rowhead"), TCell(rs, "rowhead"), TCell(structure, "rowhead"),
@@ -155,25 +170,26 @@ def robustness_table(df: pd.DataFrame) -> Table:
                          TCell(fmt(fh_f), "num"), TCell(fmt(fh_r), "num")])
     return Table("robustness", "Cost of robustness and what it buys, per structure",
                  [("", "scene"), ("", "ray set"), ("", "structure"), ("traverse Mrays/s", "fast"),
-                  ("traverse Mrays/s", "robust"), ("", "slowdown"), ("false miss", "fast"),
-                  ("false miss", "robust"), ("", "leaks removed (rays)"), ("false hit", "fast"),
+                  ("traverse Mrays/s", "robust"), ("", "slowdown"), ("leak", "fast"),
+                  ("leak", "robust"), ("", "leaks removed (rays)"), ("false hit", "fast"),
                   ("false hit", "robust")], rows,
                  "Each structure's fast (robust: false) and robust (robust: true) cells of one run. slowdown = fast "
-                 "traversal Mrays/s / robust; leaks removed = false misses of fast minus robust, in rays "
-                 "(negative: the robust mode misses more); rates are fractions of the set's rays.")
+                 "traversal Mrays/s / robust; leak = rays that went through the reference's surface (missed it, "
+                 "or hit another triangle farther along); leaks removed = leaks of fast minus robust, in rays "
+                 "(negative: the robust mode leaks more); rates are fractions of the set's rays.")
 
 
 def fronts_chart(df: pd.DataFrame, out_dir: Path, variants_order: list[str]) -> charts.Chart:
-    """Traversal Mrays/s against hit mismatch, one panel per scene × ray set, fast modes hollow,
+    """Traversal Mrays/s against closest-hit mismatch, one panel per scene × ray set, fast modes hollow,
     robust modes filled, colour per structure, Pareto front ringed and joined."""
     chart = charts.Chart("fronts", "Speed against error per scene and ray set, fast and robust modes",
                          "One panel per scene and ray set. Colour: structure; hollow: fast mode (robust: false), "
                          "filled: robust mode, square: no robust parameter. Ringed points joined by the line are "
-                         "the panel's Pareto front. x: hit mismatch (false-miss + false-hit rate against the "
-                         "reference); y: traversal Mrays/s.")
+                         "the panel's Pareto front. x: closest-hit mismatch (the fraction of rays whose closest hit "
+                         "differs from the reference's beyond a tie); y: traversal Mrays/s.")
     rows = front_rows(df)
     if rows.empty:
-        chart.note = "Skipped: no ok cell besides the reference has both a traversal speed and hit mismatch."
+        chart.note = "Skipped: no ok cell besides the reference has both a traversal speed and an error."
         return chart
     panels = _panels(rows)
     sets = sorted(rows["ray_set"].unique(), key=_set_rank)
@@ -208,7 +224,7 @@ def fronts_chart(df: pd.DataFrame, out_dir: Path, variants_order: list[str]) -> 
             ax.text(0.5, 0.5, "every renderer: error 0", transform=ax.transAxes, ha="center", color="#555555")
         ax.ticklabel_format(axis="x", style="sci", scilimits=(-3, 3))
         ax.set_title(f"{scene} · {rs} ({int(pd.to_numeric(pts['rays']).max()):,} rays)", fontsize=10)
-        ax.set_xlabel("hit mismatch", fontsize=9)
+        ax.set_xlabel("closest-hit mismatch", fontsize=9)
         ax.set_ylabel("traverse Mrays/s", fontsize=9)
     handles = [plt.Line2D([], [], linestyle="", marker="o", markersize=7, color=colour[s]) for s in structures]
     handles += [plt.Line2D([], [], linestyle="", marker="o", markersize=7, markerfacecolor="none", color="#333"),

@@ -18,7 +18,8 @@ Choices and reasons:
   old version) and the next append writes the current version. A store from a newer raybench is
   refused with a one-line error.
 - A new column whose null means "does not apply" (``lod`` and its companions: the scene is not
-  a level of detail) needs no migration: ``load`` gives older stores every documented column,
+  a level of detail) or "was not measured then" (``leak``, ``closest_mismatch``: older rows
+  cannot be recomputed without their hits, which the store does not keep) needs no migration: ``load`` gives older stores every documented column,
   null. A migration is for a column whose old rows need a value, or a changed meaning.
 - A row of a failed cell keeps ``status`` and ``error`` (asv ``runner.fail_benchmark``): results
   are never lost, only marked.
@@ -141,6 +142,12 @@ COLUMNS: dict[str, tuple[pa.DataType, str]] = {
     "false_miss": (_F, "fraction of the rays: reference hit, renderer missed"),
     "false_hit": (_F, "fraction of the rays: reference missed, renderer hit"),
     "false_miss_edge": (_F, "fraction of the rays: false misses within edge_eps of an edge/vertex"),
+    "leak": (_F, "fraction of the rays: reference hit, renderer missed that surface (no hit, or another "
+                 "triangle farther along, not a tie): the ray went through it. Null in rows stored before "
+                 "it was measured"),
+    "closest_mismatch": (_F, "fraction of the rays whose closest hit differs from the reference beyond a tie "
+                             "(false miss, false hit, or another triangle at another t). Null in rows "
+                             "stored before it was measured"),
     "prim_mismatch": (_F, "fraction of rays both hit: different triangle at a different t"),
     "prim_tie": (_F, "fraction of rays both hit: different triangle at the same t (a tie, not an error)"),
     "t_rel_p50": (_F, "median relative t error where both hit"),

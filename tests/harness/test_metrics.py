@@ -63,9 +63,26 @@ def test_known_mismatch_fractions():
     assert m["prim_tie"] == pytest.approx(1 / 5)
     assert m["prim_mismatch"] == pytest.approx(1 / 5)
     assert m["t_rel_max"] == pytest.approx(0.5)
+    # ray 4 went through tri 1 to a farther triangle: a leak like the two false misses
+    assert m["leak"] == pytest.approx(3 / 8)
+    assert m["closest_mismatch"] == pytest.approx(4 / 8)
     # relative errors among both-hit: [0, 0.5, 0, 1e-3, 0.1] -> median 1e-3 (float32 t)
     assert m["t_rel_p50"] == pytest.approx(1e-3, rel=1e-3)
     assert m["nan_count"] == 0
+
+
+def test_leak_is_a_hit_behind_the_surface_not_one_in_front():
+    """A wrong triangle farther along is a leak (the ray went through the reference's surface,
+    as through a crack of a closed mesh); one in front is wrong but no leak; a tie is neither."""
+    scene = _quad_scene()
+    rays = _rays([(0.2, 0.8), (0.2, 0.8), (0.3, 0.3), (0.9, 0.2)])
+    ref = _hits([1, 1, 1, 1], [1, 1, 0, 0])
+    test = _hits([1.5, 0.5, 1, 1], [0, 0, 1, 0])
+    m = metrics.ray_agreement(scene, rays, ref, test)
+    assert m["false_miss"] == 0.0
+    assert m["leak"] == pytest.approx(1 / 4)
+    assert m["closest_mismatch"] == pytest.approx(2 / 4)
+    assert m["prim_tie"] == pytest.approx(1 / 4)
 
 
 def test_nan_outputs_are_counted_and_not_hits():

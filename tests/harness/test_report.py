@@ -366,15 +366,19 @@ def test_report_reads_the_checked_in_schema_0_store(tmp_path):
     assert "3 cells (2 ok, 1 skipped)" in md
 
 
-def _set_rows(root: Path) -> list[dict]:
-    """kd-cpu fast and robust and embree on two ray sets of one scene, with known leaks."""
+def _set_rows(root: Path, closed: bool = False) -> list[dict]:
+    """kd-cpu fast and robust and embree on two ray sets of one scene, with known leaks. Stored
+    as rows before ``leak`` existed (false misses), or with ``closed`` as a closed mesh's rows
+    are: every leak hits the far wall, so no ray is a false miss and the leaks show in ``leak``."""
     rows = []
     for rs, n in (("edges", 1000), ("random", 4000)):
         def cell(renderer, params, speed, fm, fh=0.0, role="cell", **extra):
+            errors = (dict(hit_mismatch=fh, false_miss=0.0, leak=fm, closest_mismatch=fm + fh) if closed
+                      else dict(hit_mismatch=fm + fh, false_miss=fm))
             return _row("run1", "Test CPU x2", "dragon", 202_520, renderer, params, role=role, ray_set=rs,
                         cell_id=f"{rs}|{renderer}|{json.dumps(params, sort_keys=True)}", rays=n, shadow_rays=0,
                         n_rays=n, traverse_mrays_per_s=speed, mrays_per_s=speed, traverse_s=n / speed / 1e6,
-                        trace_s=n / speed / 1e6, hit_mismatch=fm + fh, false_miss=fm, false_hit=fh, **extra)
+                        trace_s=n / speed / 1e6, false_hit=fh, **errors, **extra)
         rows += [cell("oracle", {}, 0.5, 0.0, role="reference"),
                  cell("kd-cpu", {"robust": False}, 8.0, 0.004 if rs == "edges" else 0.0,
                       nodes_per_ray=40.0, tris_per_ray=6.0),
@@ -383,9 +387,10 @@ def _set_rows(root: Path) -> list[dict]:
     return rows
 
 
-def test_report_opens_with_the_answer_and_shows_fronts_and_the_cost_of_robustness(tmp_path):
+@pytest.mark.parametrize("closed", [False, True], ids=["false-misses", "leaks-through-a-closed-mesh"])
+def test_report_opens_with_the_answer_and_shows_fronts_and_the_cost_of_robustness(tmp_path, closed):
     store = make_store(tmp_path / "store", scenes=[("dragon", 202_520)], depths=[8])
-    results.append(store, _set_rows(store))
+    results.append(store, _set_rows(store, closed))
     report.build_report([store], tmp_path / "out")
     md = (tmp_path / "out" / "README.md").read_text(encoding="utf-8")
     assert md.index("## The answer") < md.index("## Machines, versions and suites")

@@ -42,9 +42,11 @@ Choices and reasons
   mode; robust mode: the watertight test (``renderers._watertight``, ray shear set up once per
   ray) on raw vertices.
 - **Packets** (``packets=True``, width 2, fast mode; ``intersect`` without counters, and
-  ``occluded``): 16 rays walk the BVH2 together, a 4×4 pixel tile when the batch says it is an
-  image (``RayBatch.width``), else 16 consecutive rays (shadow rays of neighbouring pixels
-  toward one light are coherent too). A node is tested against all lanes in one branch-free
+  ``occluded``): 16 rays walk the BVH2 together: for ``intersect`` a 4×4 pixel tile of a batch
+  that says it is an image (``RayBatch.width``; other batches go one ray at a time, since their
+  consecutive rays need not be coherent and on incoherent ray sets packets ran slower), for
+  ``occluded`` 16 consecutive rays (shadow rays of neighbouring pixels toward one light are
+  coherent). A node is tested against all lanes in one branch-free
   lane loop (min / max only; it vectorises), visited if any lane hits it, and its children are
   ordered by the packet's majority direction sign; leaf triangles are tested against the lanes
   whose own box test passed. Each lane prunes and updates exactly as one ray does, so the
@@ -78,9 +80,10 @@ robust : bool, default False
     False: Möller–Trumbore and pbrt's far-end slab widening (fast; can leak through shared edges).
     True: watertight triangle test and a conservative slab test widened at both ends.
 packets : bool, default True
-    ``intersect`` and ``occluded`` trace 16-ray packets (4×4 pixel tiles of camera rays) through
-    the BVH2 (width 2 only; same answers). Ignored with ``robust``, width 4/8, by ``intersect``
-    with counters and for scenes of 2^24 triangles or more.
+    ``intersect`` (camera rays: 4×4 pixel tiles) and ``occluded`` (16 consecutive rays) trace
+    16-ray packets through the BVH2 (width 2 only; same answers). Ignored with ``robust``, width
+    4/8, by ``intersect`` with counters or on batches without an image width, and for scenes of
+    2^24 triangles or more.
 """
 from __future__ import annotations
 
@@ -850,7 +853,10 @@ class BvhCpu(RobustMode, Renderer):
             elif robust:
                 _intersect2_wt(*ray_args, *self._args(), t, prim, u, v, cn, ct)
             else:
-                packets = (self.params["packets"] and not counters
+                # Packets for camera rays only (``RayBatch.width`` set): the consecutive rays
+                # of other batches (ray sets, bounces) need not be coherent, and on incoherent
+                # sets 16-ray packets ran slower than single rays.
+                packets = (self.params["packets"] and not counters and rays.width > 0
                            and self._n_triangles < MAX_PACKET_PRIMS)
                 _intersect2(*ray_args, *self._args(), t, prim, u, v, cn, ct, packets, int(rays.width))
         return Hits(t, prim, u, v, cn, ct)

@@ -42,8 +42,10 @@ Choices and reasons
   branches away and caches both on disk. ``numba.literally`` was rejected because it re-types
   the kernel on every call, a triangle-test function argument because it defeats the cache.
 - **Packets** (``intersect``, fast mode): camera rays (``RayBatch.width`` set) are grouped into
-  4×4 pixel tiles, other batches into 16 consecutive rays; a square tile spreads over fewer nodes
-  than the 16×1, 2×8 and 8×2 shapes, which were slower. Wald-style, each lane keeps its own
+  4×4 pixel tiles; a square tile spreads over fewer nodes than the 16×1, 2×8 and 8×2 shapes,
+  which were slower. Other batches are traced one ray at a time: their consecutive rays need
+  not be coherent (ray sets, diffuse bounces), and on such sets packets of 16 consecutive rays
+  ran slower than single rays. Wald-style, each lane keeps its own
   interval and replays the single-ray decisions exactly, the packet visits a node if any lane
   does, and a leaf's triangles are tested against all lanes in a branch-free loop that LLVM
   vectorises. A packet whose active lanes disagree on a split's near/far order, or that has a
@@ -832,7 +834,8 @@ class KdCpu(RobustMode, Renderer):
         ct = np.empty(n, np.int32) if counters else None
         if n:
             # packets keep the best prim id as a float32 (exact below 2**24, see L)
-            packets = self.params["packets"] and not counters and self._n_triangles < MAX_PACKET_PRIMS
+            packets = (self.params["packets"] and not counters and rays.width > 0
+                       and self._n_triangles < MAX_PACKET_PRIMS)
             _KERNELS[self.params["robust"]][0](rays.origins, rays.directions, rays.tmin, rays.tmax,
                                                *self._args(), t, prim, u, v, cn, ct, packets,
                                                int(rays.width))

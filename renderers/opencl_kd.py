@@ -34,7 +34,9 @@ Choices and reasons
   work-items), so on a CPU one work-item traces 16 rays in ``float16`` vectors instead
   (``intersect_kd_packet``, ``-D PACKETS``): kd-cpu's packet algorithm operation for operation,
   4×4 pixel tiles of camera rays, lane-by-lane ``kd_traverse`` where lanes disagree, so the hits
-  equal the one-ray kernel's (and kd-cpu's) bit for bit. Not used for counters or robust mode,
+  equal the one-ray kernel's (and kd-cpu's) bit for bit. Auto leaves batches without an image
+  width (ray sets: their consecutive rays need not be coherent) to the one-ray kernel, and
+  never uses packets for counters or robust mode,
   nor by default on GPUs, where a work-item per ray is the right shape: forced on a GPU it gave
   the same hits far slower (reports/gpu/GPU_RUN.md).
 - **Camera rays in 8×4 pixel tiles** (``RayBatch.width`` set, both image sides multiples of 8
@@ -65,8 +67,8 @@ leaf_size : int, default 1
 traversal_cost, intersection_cost, empty_bonus : float, defaults 1.0, 2.0, 0.5
     SAH cost model (ignored by "median"); see renderers/kd_cpu.py.
 packets : str, default "auto"
-    "on", "off", or "auto" (on for CPU devices): the 16-ray packet kernel for ``intersect`` (see
-    CPU packets above).
+    "on", "off", or "auto" (on for camera rays on CPU devices): the 16-ray packet kernel for
+    ``intersect`` (see CPU packets above).
 tiles : bool, default True
     Camera rays in 8×4 pixel tiles per 32 work-items (see above; one-ray kernel).
 robust : bool, default False
@@ -130,7 +132,7 @@ class OpenCLKd(RobustMode, OpenCLRenderer):
         robust=Param(bool, False, "watertight triangle test and widened slab / split intervals "
                                   "(-D ROBUST): no leaks through shared edges, slower"),
         packets=Param(str, "auto", "intersect: one work-item traces 16 rays in float16 vectors (-D PACKETS; "
-                                   "same hits); auto = on for CPU devices, off for GPUs",
+                                   "same hits); auto = on for camera rays on CPU devices, off for GPUs",
                       choices=("auto", "on", "off")),
         tiles=Param(bool, True, f"intersect: each {TILE_W * TILE_H} work-items trace a {TILE_W}x{TILE_H} "
                                 "pixel tile of camera rays (less warp divergence; same hits)"),
@@ -199,13 +201,15 @@ class OpenCLKd(RobustMode, OpenCLRenderer):
     def _scene_args(self) -> list:
         return [self._nodes, self._tris, self._index, self._lo, self._hi]
 
-    def _use_packets(self, counters: bool) -> bool:
-        """The packet kernel: ``packets`` on, or auto on a CPU device; never for counters (they
-        are per ray, from the one-ray kernel) or robust mode."""
+    def _use_packets(self, counters: bool, rays: RayBatch) -> bool:
+        """The packet kernel: ``packets`` on, or auto on a CPU device for camera rays
+        (``RayBatch.width`` set: other batches need not be coherent, and on incoherent ray sets
+        packets of 16 consecutive rays ran slower than one ray per work-item); never for
+        counters (they are per ray, from the one-ray kernel) or robust mode."""
         mode = self.params["packets"]
         if counters or self.params["robust"] or mode == "off":
             return False
-        return mode == "on" or not self._is_gpu
+        return mode == "on" or (not self._is_gpu and rays.width > 0)
 
     def _tile_width(self, rays: RayBatch) -> int:
         """The width ``ray_of`` tiles by: the image width when ``tiles`` is on and both image
@@ -222,7 +226,7 @@ class OpenCLKd(RobustMode, OpenCLRenderer):
         outs = [("t", np.float32), ("prim", np.int32), ("u", np.float32), ("v", np.float32)]
         if counters:
             outs += [("nodes", np.int32), ("tris", np.int32)]
-        if self._use_packets(counters):
+        if self._use_packets(counters, rays):
             w = int(rays.width)
             n_packets = (-(-w // PK_TILE) * -(-(n // w) // PK_TILE)) if w else -(-n // PK_LANES)
             prog, _, _ = self._program_for(False, packets=True)

@@ -14,7 +14,11 @@ Choices and their reasons:
   reference hit point lies on the test's triangle too (barycentrics >= -``edge_eps``, distance
   to its plane <= ``tie_rtol`` · |t_ref d|): at the apex of a fan of needle triangles float32 t
   is ill-conditioned (relative errors of 1e-4 are normal) although every needle contains the
-  point. Only a different primitive at a different point is a ``prim_mismatch``.
+  point. So is a different primitive that shares an edge or vertex with the reference's when
+  the reference hit point lies within ``tie_rtol`` · |t_ref d| of that common boundary: a ray
+  through a shared edge at grazing incidence meets the two planes at t values that differ
+  beyond ``tie_rtol`` although it crosses both triangles' common edge, and a watertight test may
+  give it to either. Only a different primitive at a different point is a ``prim_mismatch``.
 - **A leak is a missed surface, not a missed scene** (``leak``): the reference hit, and the
   renderer either missed or returned another triangle farther along (not a tie) -- the ray went
   through the reference's surface. On a closed mesh a crack between two triangles never shows as
@@ -109,6 +113,26 @@ def _barycentrics(scene: Scene, p: np.ndarray, prim: np.ndarray) -> tuple[np.nda
     return np.stack([1.0 - b1 - b2, b1, b2], axis=1), np.linalg.norm(resid, axis=1)
 
 
+def _shared_boundary_distance(scene: Scene, p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distance (K,) from points ``p`` to the boundary triangles ``a`` and ``b`` share: their
+    common edge (two shared vertices), their common vertex (one), inf where they share none.
+    Vertices are shared when their coordinates are equal, so duplicated vertices count too."""
+    ta = scene.vertices[scene.faces[a]].astype(np.float64)
+    tb = scene.vertices[scene.faces[b]].astype(np.float64)
+    same = np.all(ta[:, :, None, :] == tb[:, None, :, :], axis=3).any(axis=2)  # (K, 3): a's vertex shared
+    n_shared = same.sum(axis=1)
+    order = np.argsort(~same, axis=1, kind="stable")  # shared vertices first
+    rows = np.arange(len(a))
+    v0, v1 = ta[rows, order[:, 0]], ta[rows, order[:, 1]]
+    e = v1 - v0
+    ee = np.einsum("ij,ij->i", e, e)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = np.clip(np.einsum("ij,ij->i", p - v0, e) / ee, 0.0, 1.0)
+    s = np.where((n_shared >= 2) & (ee > 0), s, 0.0)  # one shared vertex: the distance to it
+    dist = np.linalg.norm(p - (v0 + s[:, None] * e), axis=1)
+    return np.where(n_shared > 0, dist, np.inf)
+
+
 def ray_agreement(scene: Scene, rays: RayBatch, ref: Hits, hits: Hits, *, tie_rtol: float = TIE_RTOL,
                   edge_eps: float = EDGE_EPS) -> dict:
     """Agreement of ``hits`` with the reference ``ref`` on the same ``rays`` (see module docstring).
@@ -143,9 +167,15 @@ def ray_agreement(scene: Scene, rays: RayBatch, ref: Hits, hits: Hits, *, tie_rt
         d64 = rays.directions[cand].astype(np.float64)
         p = rays.origins[cand].astype(np.float64) + t_ref[cand, None] * d64
         b, dist = _barycentrics(scene, p, hits.prim[cand])
+        scale = tie_rtol * np.abs(t_ref[cand]) * np.linalg.norm(d64, axis=1)
         with np.errstate(invalid="ignore"):
-            on = (np.min(b, axis=1) >= -edge_eps) & (dist <= tie_rtol * np.abs(t_ref[cand])
-                                                     * np.linalg.norm(d64, axis=1))
+            on = (np.min(b, axis=1) >= -edge_eps) & (dist <= scale)
+        # Or does the ray pass through the edge or vertex the two triangles share? At grazing
+        # incidence the two planes' t differ although the ray crosses their common boundary.
+        rest = ~on & (ref.prim[cand] >= 0) & (ref.prim[cand] < scene.n_triangles)
+        if np.any(rest):
+            near = _shared_boundary_distance(scene, p[rest], ref.prim[cand[rest]], hits.prim[cand[rest]])
+            on[np.flatnonzero(rest)[near <= scale[rest]]] = True
         tie[cand[on]] = True
 
     edge = np.zeros(n, bool)

@@ -183,6 +183,11 @@ def test_widths_agree_on_random_rays_and_windows(scene, robust):
         r = BvhCpu(width=width, robust=robust)
         r.build(scene)
         answers.append((width, r.intersect(rays), r.occluded(rays)))
+    # The same rays as a 4-pixel-wide image: intersect takes 4×4 packets of unrelated rays.
+    tiled = RayBatch(rays.origins, rays.directions, rays.tmin, rays.tmax, width=4)
+    packed = BvhCpu(width=2, robust=robust)
+    packed.build(scene)
+    answers.append(("2 in 4x4 tiles", packed.intersect(tiled), packed.occluded(tiled)))
     for width, h, occ in answers[1:]:
         assert_hits_bitwise_equal(h, answers[0][1], f"width {width} vs 2 (robust={robust})")
         assert np.array_equal(occ, answers[0][2])

@@ -51,6 +51,13 @@ def assert_occluded_equal(rays, packet, single, label=""):
     return got
 
 
+def _as_image(rays: RayBatch) -> RayBatch:
+    """The same rays as an image 4 pixels wide (one row when the count is not a multiple of 4),
+    so ``intersect`` traces them in packets: it does so only for batches with an image width."""
+    n = len(rays)
+    return RayBatch(rays.origins, rays.directions, rays.tmin, rays.tmax, width=4 if n % 4 == 0 else n)
+
+
 @pytest.fixture(scope="module")
 def blob():
     return from_spec("blob:20000")
@@ -96,7 +103,7 @@ def test_kd_any_hit_packets_equal_single_rays_on_dragon_shadow_rays():
 def test_kd_packets_equal_single_rays_in_tiles_with_ragged_edges(blob, w, h):
     """Camera rays carry their image width, so packets are 4×4 tiles; images whose sides are no
     multiple of 4 have partial tiles at the right and bottom edges (and a 1- or 3-pixel-wide image
-    has nothing but partial tiles). The same rays without the width hint take linear packets."""
+    has nothing but partial tiles). The same rays without the width hint go one ray at a time."""
     packet, single = pair(blob)
     rays = primary_rays(blob.camera.with_resolution(w, h))
     assert rays.width == w
@@ -157,7 +164,7 @@ def test_kd_packets_equal_single_rays_on_incoherent_rays(blob):
     rng = np.random.default_rng(5)
     cut = RayBatch.make(rays.origins, rays.directions, rng.random(len(rays)) * 2.0,
                         np.where(rng.random(len(rays)) < 0.5, rng.random(len(rays)) * 4.0 + 2.0, np.inf))
-    assert_bitwise_equal(cut, packet, single, "tmin/tmax cuts")
+    assert_bitwise_equal(_as_image(cut), packet, single, "tmin/tmax cuts")
 
 
 def test_kd_packets_equal_single_rays_on_split_planes(blob):
@@ -182,14 +189,16 @@ def test_kd_packets_equal_single_rays_on_split_planes(blob):
         else:
             o[rows, a] = s              # in the plane
             d[rows, a] = 0.0 if i % 2 else -0.0
-    assert_bitwise_equal(RayBatch.make(o, d), packet, single, "split planes")
+    # Width 4: each 4×4 tile is 16 consecutive rays, the packets laid out above.
+    assert_bitwise_equal(_as_image(RayBatch.make(o, d)), packet, single, "split planes")
 
 
 @pytest.mark.parametrize("name", sorted(hardcases.HARD_CASES))
 def test_kd_packets_equal_single_rays_on_hard_cases(name):
     case = hardcases.HARD_CASES[name]()
     packet, single = pair(case.scene)
-    assert_bitwise_equal(RayBatch(*(np.array(a, copy=True) for a in case.rays)), packet, single, name)
+    rays = RayBatch(*(np.array(a, copy=True) for a in case.rays))
+    assert_bitwise_equal(_as_image(rays), packet, single, name)
 
 
 def test_kd_packets_off_for_counters_and_robust(blob):

@@ -361,31 +361,35 @@ def test_kd_tiles_trace_every_ray_once_with_the_same_hits(w, h, tiled):
 
 def test_kd_packets_are_on_for_cpu_devices_and_match_the_one_ray_kernel_bit_for_bit():
     """The CPU packet kernel (-D PACKETS, 16 rays a work-item in float16) against the one-ray
-    kernel: coherent camera rays in 4×4 tiles (ragged edges too) and without the width hint,
-    incoherent random rays with zero direction components and origins on or in split planes
-    (packets that fall back lane by lane), and tmin / tmax cuts."""
+    kernel: coherent camera rays in 4×4 tiles (ragged edges too) and, forced on, without the
+    width hint, incoherent random rays with zero direction components and origins on or in split
+    planes (packets that fall back lane by lane), and tmin / tmax cuts. Auto packs camera rays
+    only: a batch without an image width need not be coherent."""
     from harness.pipeline import primary_rays
     from scenes.library import from_spec
 
     scene = from_spec("blob:5000")
-    auto, off = OpenCLKd(device="cpu"), OpenCLKd(device="cpu", packets="off")
-    auto.build(scene)
-    off.build(scene)
-    assert auto._use_packets(False) and not auto._use_packets(True) and not off._use_packets(False)
+    auto, on, off = (OpenCLKd(device="cpu", packets=p) for p in ("auto", "on", "off"))
+    for r in (auto, on, off):
+        r.build(scene)
+    img = primary_rays(scene.camera.with_resolution(8, 8))
+    bare = RayBatch(img.origins, img.directions, img.tmin, img.tmax)
+    assert auto._use_packets(False, img) and not auto._use_packets(False, bare)
+    assert not auto._use_packets(True, img) and not off._use_packets(False, img) and on._use_packets(False, bare)
     for w, h in ((64, 48), (30, 22), (3, 7)):
         rays = primary_rays(scene.camera.with_resolution(w, h))
         flat = RayBatch(rays.origins, rays.directions, rays.tmin, rays.tmax)
         ref = off.intersect(rays)
         assert_hits_bitwise_equal(auto.intersect(rays), ref, f"tiles {w}x{h}")
-        assert_hits_bitwise_equal(auto.intersect(flat), ref, f"linear {w}x{h}")
+        assert_hits_bitwise_equal(on.intersect(flat), ref, f"linear {w}x{h}")
     assert 0.05 < ref.hit.mean() < 0.95
     hard = hard_rays(scene, build_kdtree(scene.vertices, scene.faces), 1001)
-    assert_hits_bitwise_equal(auto.intersect(hard), off.intersect(hard), "hard rays")
+    assert_hits_bitwise_equal(on.intersect(hard), off.intersect(hard), "hard rays")
     rng = np.random.default_rng(3)
     rays = primary_rays(scene.camera.with_resolution(40, 40))
     cut = RayBatch.make(rays.origins, rays.directions, rng.random(len(rays)) * 2.0,
                         np.where(rng.random(len(rays)) < 0.5, rng.random(len(rays)) * 4.0 + 2.0, np.inf))
-    assert_hits_bitwise_equal(auto.intersect(cut), off.intersect(cut), "tmin/tmax cuts")
+    assert_hits_bitwise_equal(on.intersect(cut), off.intersect(cut), "tmin/tmax cuts")
 
 
 def test_last_timing_splits_upload_kernel_download():

@@ -1,8 +1,9 @@
 # Speed against error where the trade-off lives: the four real meshes, traced with the camera's
 # rays and four ray sets (harness.run.raysets: rays through vertices and shared edges, grazing
 # rays, diffuse-bounce rays), by every tree renderer in its fast and its robust mode. The report
-# plots traversal Mrays/s against false-miss / false-hit rate per scene and ray set with the
-# Pareto front, and tabulates what robustness costs (slowdown) and buys (leaks removed).
+# plots traversal Mrays/s against closest-hit mismatch (rays whose closest hit differs from the
+# oracle's beyond a tie) per scene and ray set with the Pareto front, and tabulates what
+# robustness costs (slowdown) and buys (leaks removed: rays that went through the surface).
 # Brute force (naive, opencl) is left out: on 10^5 triangles one cell would take minutes.
 #
 #   raybench run configs/fronts.yaml --scene dragon && raybench report results/fronts -o reports/fronts

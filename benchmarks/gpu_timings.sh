@@ -6,7 +6,8 @@
 #      (profiling events) and Mitsuba cuda_ad_rgb on device-resident rays, primary rays of the
 #      dragon (BENCH=0 skips it).
 #   2. the suites of SUITES (default: gpu_throughput gpu_depth gpu) through the runner, in that
-#      order, each with the time left of TOTAL.
+#      order, each with the time left of TOTAL; ARGS_<suite> adds `raybench run` options to one
+#      suite, e.g. ARGS_gpu="--scene dragon --renderer opencl-kd --renderer mitsuba".
 #
 #   TOTAL=540 bash benchmarks/gpu_timings.sh      # from the repo root, with .whl/ and .gpu/ carried
 #
@@ -36,7 +37,9 @@ for suite in ${SUITES:-gpu_throughput gpu_depth gpu}; do
   left=$((TOTAL - SECONDS))
   echo "== $SECONDS s used, $left s left for $suite"
   [ "$left" -gt 90 ] || break
-  timeout "$left" raybench run "configs/$suite.yaml" -o "$OUT/$suite" -q
+  args="ARGS_$suite"
+  # shellcheck disable=SC2086  # the options are words
+  timeout "$left" raybench run "configs/$suite.yaml" -o "$OUT/$suite" -q ${!args:-}
   store "$suite"
 done
 ls -la "$OUT"

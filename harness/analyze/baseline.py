@@ -44,8 +44,8 @@ FORMAT = 1
 KEY = ["scene", "triangles", "renderer", "params", "width", "height"]
 COUNTS = ("rays", "shadow_rays", "hits", "occluded", "accel_bytes", "nan_count")
 MEANS = ("nodes_per_ray", "tris_per_ray")
-FRACTIONS = ("hit_mismatch", "occ_mismatch", "false_miss", "false_hit", "false_miss_edge", "leak", "closest_mismatch",
-             "occ_false_block", "occ_false_pass")
+FRACTIONS = ("hit_mismatch", "occ_mismatch", "false_miss", "false_hit", "false_miss_edge", "leak",
+             "closest_mismatch", "occ_false_block", "occ_false_pass")
 DETERMINISTIC = COUNTS + MEANS + FRACTIONS
 # Counts where the direction means nothing (a change is a change); for every other metric a
 # rise is worse (more work per ray, more bytes, more errors).

@@ -60,8 +60,8 @@ TIE_RTOL = 1e-5  # float32 t of two triangles meeting at an edge differ by a few
 EDGE_EPS = 1e-4  # barycentric distance to an edge that counts a false miss as an "edge" miss
 FLIP_PPD = 67.0  # flip-evaluator's default: a 0.7 m viewing distance of a 24" 4K monitor
 
-RAY_KEYS = ("n_rays", "hit_mismatch", "false_miss", "false_hit", "false_miss_edge", "leak", "closest_mismatch",
-            "prim_mismatch", "prim_tie", "t_rel_p50", "t_rel_p99", "t_rel_max", "nan_count")
+RAY_KEYS = ("n_rays", "hit_mismatch", "false_miss", "false_hit", "false_miss_edge", "leak",
+            "closest_mismatch", "prim_mismatch", "prim_tie", "t_rel_p50", "t_rel_p99", "t_rel_max", "nan_count")
 OCC_KEYS = ("occ_mismatch", "occ_false_block", "occ_false_pass")
 IMAGE_KEYS = ("psnr", "flip_mean", "flip_q1", "flip_median", "flip_q3", "max_abs_err")
 
@@ -139,8 +139,8 @@ def ray_agreement(scene: Scene, rays: RayBatch, ref: Hits, hits: Hits, *, tie_rt
 
     Returns a dict with the keys of ``RAY_KEYS``: n_rays (int); hit_mismatch, false_miss,
     false_hit, false_miss_edge, leak, closest_mismatch (fractions of all rays); prim_mismatch,
-    prim_tie (fractions of the rays both hit); t_rel_p50/p99/max (relative t error over the rays both hit, NaN if none);
-    nan_count (int, rays with forbidden non-finite outputs in ``hits``).
+    prim_tie (fractions of the rays both hit); t_rel_p50/p99/max (relative t error over the rays
+    both hit, NaN if none); nan_count (int, rays with forbidden non-finite outputs in ``hits``).
     """
     n = len(rays)
     if len(ref) != n or len(hits) != n:
@@ -172,7 +172,7 @@ def ray_agreement(scene: Scene, rays: RayBatch, ref: Hits, hits: Hits, *, tie_rt
             on = (np.min(b, axis=1) >= -edge_eps) & (dist <= scale)
         # Or does the ray pass through the edge or vertex the two triangles share? At grazing
         # incidence the two planes' t differ although the ray crosses their common boundary.
-        rest = ~on & (ref.prim[cand] >= 0) & (ref.prim[cand] < scene.n_triangles)
+        rest = ~on & (ref.prim[cand] < scene.n_triangles)  # cand: both hit, the test's prim valid
         if np.any(rest):
             near = _shared_boundary_distance(scene, p[rest], ref.prim[cand[rest]], hits.prim[cand[rest]])
             on[np.flatnonzero(rest)[near <= scale[rest]]] = True

@@ -56,10 +56,10 @@ def front_rows(df: pd.DataFrame) -> pd.DataFrame:
     """Ok cells that are not the reference, with a speed and an error, plus ``structure`` and
     ``mode`` ('fast', 'robust', or '' for renderers without a robust parameter)."""
     ok = df[(df["status"] == OK) & (df["role"].astype(str) != "reference")].copy()
-    for col, old in _FALLBACK:
+    for col, old in _FALLBACK:  # numeric from here on, for every caller
         new = pd.to_numeric(ok[col], errors="coerce") if col in ok else pd.Series(float("nan"), index=ok.index)
         ok[col] = new.fillna(pd.to_numeric(ok[old], errors="coerce"))
-    ok = ok[ok["speed_mrays"].notna() & pd.to_numeric(ok[ERROR], errors="coerce").notna()]
+    ok = ok[ok["speed_mrays"].notna() & ok[ERROR].notna()]
     ok["ray_set"] = ok["ray_set"].fillna("primary").astype(str)
 
     def structure(row) -> str:
@@ -121,7 +121,6 @@ def answer_table(df: pd.DataFrame) -> Table:
     rows_df = front_rows(df)
     rows = []
     for scene, rs, pts in _panels(rows_df):
-        pts = pts.assign(**{ERROR: pd.to_numeric(pts[ERROR], errors="coerce")})
         fast = pts.sort_values(["speed_mrays", ERROR], ascending=[False, True]).iloc[0]
         acc = pts.sort_values([ERROR, "speed_mrays"], ascending=[True, False]).iloc[0]
         front = pts[charts.pareto_front(pts["speed_mrays"], pts[ERROR])].sort_values("speed_mrays", ascending=False)
@@ -143,8 +142,8 @@ def answer_table(df: pd.DataFrame) -> Table:
                  "(a miss, a false hit, or another triangle at another distance); the reference itself is left "
                  "out. Leak: rays that went through the reference's surface (missed it, or hit another triangle "
                  "farther along, as through a crack of a closed mesh). Most accurate: lowest closest-hit "
-                 "mismatch, the faster one on a tie. Pareto set: no other "
-                 "renderer is both faster and more accurate. Ray sets: primary = camera rays and their shadow "
+                 "mismatch, the faster one on a tie. Pareto set: no other renderer is both faster and more "
+                 "accurate. Ray sets: primary = camera rays and their shadow "
                  "rays; edges, vertices, grazing, random = harness.run.raysets.")
 
 
@@ -159,13 +158,13 @@ def robustness_table(df: pd.DataFrame) -> Table:
                 continue
             f, r = fast.iloc[-1], rob.iloc[-1]
             n = float(pd.to_numeric(f["n_rays"], errors="coerce"))
-            fm_f, fm_r = float(f[LEAK]), float(r[LEAK])
+            leak_f, leak_r = float(f[LEAK]), float(r[LEAK])
             fh_f, fh_r = float(f["false_hit"]), float(r["false_hit"])
-            removed = round((fm_f - fm_r) * n) if math.isfinite(n) else None
+            removed = round((leak_f - leak_r) * n) if math.isfinite(n) else None
             rows.append([TCell(scene, "rowhead"), TCell(rs, "rowhead"), TCell(structure, "rowhead"),
                          TCell(fmt(f["speed_mrays"]), "num"), TCell(fmt(r["speed_mrays"]), "num"),
                          TCell(f"{f['speed_mrays'] / r['speed_mrays']:.2f}×", "num"),
-                         TCell(fmt(fm_f), "num"), TCell(fmt(fm_r), "num"),
+                         TCell(fmt(leak_f), "num"), TCell(fmt(leak_r), "num"),
                          TCell("–" if removed is None else f"{removed:+d}".replace("+", ""), "num"),
                          TCell(fmt(fh_f), "num"), TCell(fmt(fh_r), "num")])
     return Table("robustness", "Cost of robustness and what it buys, per structure",
@@ -180,8 +179,8 @@ def robustness_table(df: pd.DataFrame) -> Table:
 
 
 def fronts_chart(df: pd.DataFrame, out_dir: Path, variants_order: list[str]) -> charts.Chart:
-    """Traversal Mrays/s against closest-hit mismatch, one panel per scene × ray set, fast modes hollow,
-    robust modes filled, colour per structure, Pareto front ringed and joined."""
+    """Traversal Mrays/s against closest-hit mismatch, one panel per scene × ray set, fast modes
+    hollow, robust modes filled, colour per structure, Pareto front ringed and joined."""
     chart = charts.Chart("fronts", "Speed against error per scene and ray set, fast and robust modes",
                          "One panel per scene and ray set. Colour: structure; hollow: fast mode (robust: false), "
                          "filled: robust mode, square: no robust parameter. Ringed points joined by the line are "
@@ -205,7 +204,7 @@ def fronts_chart(df: pd.DataFrame, out_dir: Path, variants_order: list[str]) -> 
     for scene, rs, pts in panels:
         ax = axes[scenes.index(scene), sets.index(rs)]
         ax.set_visible(True)
-        err = pd.to_numeric(pts[ERROR], errors="coerce")
+        err = pts[ERROR]
         front = charts.pareto_front(pts["speed_mrays"], err)
         for (_, row), on in zip(pts.iterrows(), front):
             c = colour[row["structure"]]

@@ -19,8 +19,8 @@ Choices and reasons:
   refused with a one-line error.
 - A new column whose null means "does not apply" (``lod`` and its companions: the scene is not
   a level of detail) or "was not measured then" (``leak``, ``closest_mismatch``: older rows
-  cannot be recomputed without their hits, which the store does not keep) needs no migration: ``load`` gives older stores every documented column,
-  null. A migration is for a column whose old rows need a value, or a changed meaning.
+  cannot be recomputed without their hits, which the store does not keep) needs no migration:
+  ``load`` gives older stores every documented column, null. A migration is for a column whose old rows need a value, or a changed meaning.
 - A row of a failed cell keeps ``status`` and ``error`` (asv ``runner.fail_benchmark``): results
   are never lost, only marked.
 - Appends take an advisory lock (``.lock`` beside the table), so two runs writing one store at

@@ -63,7 +63,7 @@ Choices and reasons
   while the tree shrank (0.5 gives over 40 bytes per triangle); single rays lose a little
   from the bigger leaves.
 - **Float32, no fastmath**, every constant ``np.float32``. Rays go in chunks of 64 (4 packets)
-  that ``nt`` workers take from one atomic counter (``renderers._bvh_sched``): on a shared
+  that ``nt`` threads take from one atomic counter (``renderers._sched``): on a shared
   machine a static split waits for its slowest, descheduled thread.
 
 Parameters
@@ -95,7 +95,7 @@ import numpy as np
 from harness.contract import BuildInfo, Capabilities, Hits, Param, RayBatch, Renderer
 from renderers._bvh import (DEFAULT_BINS, DEFAULT_MAX_LEAF, DEFAULT_TRAVERSAL_COST, LEAF_AXIS, FlatBvh,
                             WideBvh, build_bvh, collapse_wide, stack_size)
-from renderers._bvh_sched import fetch_add
+from renderers._sched import fetch_add, run_workers
 from renderers._numba_tri import moller_trumbore_select, mt_candidate, pack_triangles
 from renderers._robust import RobustMode
 from renderers._watertight import pack_vertices, ray_setup, watertight_pre
@@ -500,9 +500,9 @@ def _store(r, res, out_t, out_prim, out_u, out_v, out_nodes, out_tris):
         out_tris[r] = ct
 
 
-@nb.njit(parallel=True, error_model="numpy", cache=True)
-def _intersect2(o, d, tmin, tmax, nodes, nodes_u, ltri, lprim, ssize, nt,
-                out_t, out_prim, out_u, out_v, out_nodes, out_tris, packets, width):
+@nb.njit(nogil=True, error_model="numpy", cache=True)
+def _intersect2(o, d, tmin, tmax, nodes, nodes_u, ltri, lprim, ssize,
+                out_t, out_prim, out_u, out_v, out_nodes, out_tris, packets, width, next_chunk):
     """Closest hits through the BVH2, fast mode; ``packets``: PACKET-ray packets (tiles of an
     image ``width`` wide when width > 0)."""
     n = o.shape[0]
@@ -517,48 +517,44 @@ def _intersect2(o, d, tmin, tmax, nodes, nodes_u, ltri, lprim, ssize, nt,
         n_units = n
         per_chunk = CHUNK
     n_chunks = (n_units + per_chunk - 1) // per_chunk
-    next_chunk = np.zeros(1, np.int64)
-    for _ in nb.prange(nt):  # nt workers taking chunks from one counter (renderers._bvh_sched)
-        stack = np.empty(ssize, np.int32)
-        L = np.empty(_LANE_ROWS * PACKET if packets else 0, np.float32)
-        lane = np.empty(PACKET, np.int64)
-        while True:
-            c = fetch_add(next_chunk, 0, np.int64(1))
-            if c >= n_chunks:
-                break
-            if packets:
-                for q in range(c * per_chunk, min(n_units, (c + 1) * per_chunk)):
-                    _packet_lanes(q, n, width, tiles_x, height, lane)
-                    _trace_packet(lane, o, d, tmin, tmax, nodes, nodes_u, ltri, lprim, L, stack,
-                                  out_t, out_prim, out_u, out_v)
-                continue
-            for r in range(c * CHUNK, min(n, (c + 1) * CHUNK)):
-                res = _trace2(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r], tmax[r],
-                              nodes, nodes_u, ltri, lprim, stack, False, out_nodes is not None, False)
-                _store(r, res, out_t, out_prim, out_u, out_v, out_nodes, out_tris)
+    stack = np.empty(ssize, np.int32)
+    L = np.empty(_LANE_ROWS * PACKET if packets else 0, np.float32)
+    lane = np.empty(PACKET, np.int64)
+    while True:
+        c = fetch_add(next_chunk, 0, np.int64(1))
+        if c >= n_chunks:
+            break
+        if packets:
+            for q in range(c * per_chunk, min(n_units, (c + 1) * per_chunk)):
+                _packet_lanes(q, n, width, tiles_x, height, lane)
+                _trace_packet(lane, o, d, tmin, tmax, nodes, nodes_u, ltri, lprim, L, stack,
+                              out_t, out_prim, out_u, out_v)
+            continue
+        for r in range(c * CHUNK, min(n, (c + 1) * CHUNK)):
+            res = _trace2(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r], tmax[r],
+                          nodes, nodes_u, ltri, lprim, stack, False, out_nodes is not None, False)
+            _store(r, res, out_t, out_prim, out_u, out_v, out_nodes, out_tris)
 
 
-@nb.njit(parallel=True, error_model="numpy", cache=True)
-def _intersect2_wt(o, d, tmin, tmax, nodes, nodes_u, ltri, lprim, ssize, nt,
-                   out_t, out_prim, out_u, out_v, out_nodes, out_tris):
+@nb.njit(nogil=True, error_model="numpy", cache=True)
+def _intersect2_wt(o, d, tmin, tmax, nodes, nodes_u, ltri, lprim, ssize,
+                   out_t, out_prim, out_u, out_v, out_nodes, out_tris, next_chunk):
     """``_intersect2`` in robust mode (watertight test, conservative slabs), single rays."""
     n = o.shape[0]
     n_chunks = (n + CHUNK - 1) // CHUNK
-    next_chunk = np.zeros(1, np.int64)
-    for _ in nb.prange(nt):  # nt workers taking chunks from one counter (renderers._bvh_sched)
-        stack = np.empty(ssize, np.int32)
-        while True:
-            c = fetch_add(next_chunk, 0, np.int64(1))
-            if c >= n_chunks:
-                break
-            for r in range(c * CHUNK, min(n, (c + 1) * CHUNK)):
-                res = _trace2(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r], tmax[r],
-                              nodes, nodes_u, ltri, lprim, stack, False, out_nodes is not None, True)
-                _store(r, res, out_t, out_prim, out_u, out_v, out_nodes, out_tris)
+    stack = np.empty(ssize, np.int32)
+    while True:
+        c = fetch_add(next_chunk, 0, np.int64(1))
+        if c >= n_chunks:
+            break
+        for r in range(c * CHUNK, min(n, (c + 1) * CHUNK)):
+            res = _trace2(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r], tmax[r],
+                          nodes, nodes_u, ltri, lprim, stack, False, out_nodes is not None, True)
+            _store(r, res, out_t, out_prim, out_u, out_v, out_nodes, out_tris)
 
 
-@nb.njit(parallel=True, error_model="numpy", cache=True)
-def _occluded2(o, d, tmin, tmax, nodes, nodes_u, ltri, lprim, ssize, nt, out, robust, packets):
+@nb.njit(nogil=True, error_model="numpy", cache=True)
+def _occluded2(o, d, tmin, tmax, nodes, nodes_u, ltri, lprim, ssize, out, robust, packets, next_chunk):
     """Any hit through the BVH2; ``packets`` (fast mode only): PACKET consecutive rays at a time
     (shadow rays of neighbouring pixels toward one light are coherent). ``robust`` picks the
     single-ray mode (both compiled, one branch per ray, outside the hot loops)."""
@@ -566,197 +562,192 @@ def _occluded2(o, d, tmin, tmax, nodes, nodes_u, ltri, lprim, ssize, nt, out, ro
     per_chunk = CHUNK // PACKET if packets else CHUNK
     n_units = (n + PACKET - 1) // PACKET if packets else n
     n_chunks = (n_units + per_chunk - 1) // per_chunk
-    next_chunk = np.zeros(1, np.int64)
-    for _ in nb.prange(nt):  # nt workers taking chunks from one counter (renderers._bvh_sched)
-        stack = np.empty(ssize, np.int32)
-        L = np.empty(_LANE_ROWS * PACKET if packets else 0, np.float32)
-        lane = np.empty(PACKET, np.int64)
-        while True:
-            c = fetch_add(next_chunk, 0, np.int64(1))
-            if c >= n_chunks:
-                break
-            if packets:
-                for q in range(c * per_chunk, min(n_units, (c + 1) * per_chunk)):
-                    _packet_lanes(q, n, 0, 0, 0, lane)
-                    _occlude_packet(lane, o, d, tmin, tmax, nodes, nodes_u, ltri, lprim, L, stack, out)
-                continue
-            for r in range(c * CHUNK, min(n, (c + 1) * CHUNK)):
-                if robust:
-                    res = _trace2(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r], tmax[r],
-                                  nodes, nodes_u, ltri, lprim, stack, True, False, True)
-                else:
-                    res = _trace2(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r], tmax[r],
-                                  nodes, nodes_u, ltri, lprim, stack, True, False, False)
-                out[r] = res[0] >= 0
+    stack = np.empty(ssize, np.int32)
+    L = np.empty(_LANE_ROWS * PACKET if packets else 0, np.float32)
+    lane = np.empty(PACKET, np.int64)
+    while True:
+        c = fetch_add(next_chunk, 0, np.int64(1))
+        if c >= n_chunks:
+            break
+        if packets:
+            for q in range(c * per_chunk, min(n_units, (c + 1) * per_chunk)):
+                _packet_lanes(q, n, 0, 0, 0, lane)
+                _occlude_packet(lane, o, d, tmin, tmax, nodes, nodes_u, ltri, lprim, L, stack, out)
+            continue
+        for r in range(c * CHUNK, min(n, (c + 1) * CHUNK)):
+            if robust:
+                res = _trace2(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r], tmax[r],
+                              nodes, nodes_u, ltri, lprim, stack, True, False, True)
+            else:
+                res = _trace2(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r], tmax[r],
+                              nodes, nodes_u, ltri, lprim, stack, True, False, False)
+            out[r] = res[0] >= 0
 
 
 # --------------------------------------------------------------------------- wide nodes
 
 
-def _wide_kernels(W):
-    """(intersect, occluded) kernels for wide nodes of ``W`` slots. Made per width so that ``W``
-    is a compile-time constant and the slot loop has a known trip count (LLVM unrolls it fully;
-    numba's pipeline does not vectorise it either way, see the module docstring)."""
+@nb.njit(inline="always", error_model="numpy", cache=True)
+def _wide_slab(boxes, base, onx, ofx, ony, ofy, onz, ofz, k, ox, oy, oz, ix, iy, iz, tmin, best_t,
+               robust):
+    """(near, far) of slot ``k``'s box clipped to [tmin, best_t]; hit when near <= far."""
+    uk = np.uint64(k)
+    t0x = (boxes[base + onx + uk] - ox) * ix
+    t1x = (boxes[base + ofx + uk] - ox) * ix
+    t0y = (boxes[base + ony + uk] - oy) * iy
+    t1y = (boxes[base + ofy + uk] - oy) * iy
+    t0z = (boxes[base + onz + uk] - oz) * iz
+    t1z = (boxes[base + ofz + uk] - oz) * iz
+    # numba's max(a, b) / min(a, b) return a unless b compares greater / smaller: a NaN
+    # second argument is ignored, and the results compile to selects, not branches
+    near = max(max(max(_NINF, t0x), t0y), t0z)
+    far = min(min(min(_PINF, t1x), t1y), t1z)
+    near, far = _widen(near, far, robust)
+    return max(near, tmin), min(far, best_t)
+
+
+@nb.njit(inline="always", error_model="numpy", cache=True)
+def _wide_trace(ox, oy, oz, dx, dy, dz, tmin, tmax, boxes, child, cnt, ltri, lprim, st_node,
+                st_cnt, st_t, any_hit, count, robust, W):
+    """One ray through the wide BVH; ``boxes`` raveled (K · 6 · W,), ``child`` / ``cnt``
+    raveled (K · W,); ``W`` slots per node (a constant where it is inlined). Returns
+    (prim, t, u, v, nodes_visited, tris_tested)."""
     row = W  # boxes rows, raveled: node base + row * W + slot
     node_words = 6 * W
-
-    @nb.njit(inline="always", error_model="numpy", cache=True)
-    def slab(boxes, base, onx, ofx, ony, ofy, onz, ofz, k, ox, oy, oz, ix, iy, iz, tmin, best_t,
-             robust):
-        """(near, far) of slot ``k``'s box clipped to [tmin, best_t]; hit when near <= far."""
-        uk = np.uint64(k)
-        t0x = (boxes[base + onx + uk] - ox) * ix
-        t1x = (boxes[base + ofx + uk] - ox) * ix
-        t0y = (boxes[base + ony + uk] - oy) * iy
-        t1y = (boxes[base + ofy + uk] - oy) * iy
-        t0z = (boxes[base + onz + uk] - oz) * iz
-        t1z = (boxes[base + ofz + uk] - oz) * iz
-        # numba's max(a, b) / min(a, b) return a unless b compares greater / smaller: a NaN
-        # second argument is ignored, and the results compile to selects, not branches
-        near = max(max(max(_NINF, t0x), t0y), t0z)
-        far = min(min(min(_PINF, t1x), t1y), t1z)
-        near, far = _widen(near, far, robust)
-        return max(near, tmin), min(far, best_t)
-
-    @nb.njit(inline="always", error_model="numpy", cache=True)
-    def trace(ox, oy, oz, dx, dy, dz, tmin, tmax, boxes, child, cnt, ltri, lprim, st_node, st_cnt,
-              st_t, s_near, s_hit, any_hit, count, robust):
-        """One ray through the wide BVH; ``boxes`` raveled (K · 6 · W,), ``child`` / ``cnt``
-        raveled (K · W,); ``s_near`` (W,) float32 and ``s_hit`` (W,) bool scratch. Returns
-        (prim, t, u, v, nodes_visited, tris_tested)."""
-        n_nodes = 0
-        n_tris = 0
-        kx = 0
-        ky = 1
-        kz = 2
-        sx = _F0
-        sy = _F0
-        sz = _F0
-        if robust:
-            ok, kx, ky, kz, sx, sy, sz = ray_setup(dx, dy, dz)
-            if not ok:
-                return -1, _PINF, _F0, _F0, n_nodes, n_tris
-        ix = _F1 / dx
-        iy = _F1 / dy
-        iz = _F1 / dz
-        # offsets of the near / far plane rows per axis (rows: lo x, y, z, hi x, y, z); unsigned
-        # so that numba adds no negative-index wraparound to the slot loop
-        onx = np.uint64(3 * row if ix < _F0 else 0)
-        ofx = np.uint64(0 if ix < _F0 else 3 * row)
-        ony = np.uint64(4 * row if iy < _F0 else row)
-        ofy = np.uint64(row if iy < _F0 else 4 * row)
-        onz = np.uint64(5 * row if iz < _F0 else 2 * row)
-        ofz = np.uint64(2 * row if iz < _F0 else 5 * row)
-        best_t = tmax
-        best_p = -1
-        best_u = _F0
-        best_v = _F0
-        st_node[0] = 0
-        st_cnt[0] = 0
-        st_t[0] = tmin
-        sp = 1
-        while sp > 0:
-            sp -= 1
-            if st_t[sp] > best_t:
-                continue
-            node = st_node[sp]
-            c = st_cnt[sp]
-            if c > 0:
-                if count:
-                    n_tris += c
-                best_t, best_p, best_u, best_v, done = _leaf(
-                    ox, oy, oz, dx, dy, dz, kx, ky, kz, sx, sy, sz, tmin, node, c, ltri, lprim,
-                    best_t, best_p, best_u, best_v, any_hit, robust)
-                if done:
-                    return best_p, best_t, best_u, best_v, n_nodes, n_tris
-                continue
-            if count:
-                n_nodes += 1
-            base = np.uint64(node) * np.uint64(node_words)
-            hits = np.uint32(0)
-            for k in range(W):  # every slot in one branch-free loop, no stores (vectorised)
-                near, far = slab(boxes, base, onx, ofx, ony, ofy, onz, ofz, k, ox, oy, oz,
-                                 ix, iy, iz, tmin, best_t, robust)
-                hits |= np.uint32(near <= far) << np.uint32(k)
-            # hit slots go on the stack sorted far to near (insertion sort of at most W entries;
-            # a hit slot's entry distance is recomputed, which keeps the loop above store-free),
-            # so the nearest child is popped next
-            cbase = np.uint64(node) * np.uint64(W)
-            first = sp
-            for k in range(W):
-                if hits & (np.uint32(1) << np.uint32(k)):
-                    t, _ = slab(boxes, base, onx, ofx, ony, ofy, onz, ofz, k, ox, oy, oz,
-                                ix, iy, iz, tmin, best_t, robust)
-                    ch = child[cbase + np.uint64(k)]
-                    cc = cnt[cbase + np.uint64(k)]
-                    j = sp
-                    while j > first and st_t[j - 1] < t:
-                        st_t[j] = st_t[j - 1]
-                        st_node[j] = st_node[j - 1]
-                        st_cnt[j] = st_cnt[j - 1]
-                        j -= 1
-                    st_t[j] = t
-                    st_node[j] = ch
-                    st_cnt[j] = cc
-                    sp += 1
-        if best_p < 0:
+    n_nodes = 0
+    n_tris = 0
+    kx = 0
+    ky = 1
+    kz = 2
+    sx = _F0
+    sy = _F0
+    sz = _F0
+    if robust:
+        ok, kx, ky, kz, sx, sy, sz = ray_setup(dx, dy, dz)
+        if not ok:
             return -1, _PINF, _F0, _F0, n_nodes, n_tris
-        return best_p, best_t, best_u, best_v, n_nodes, n_tris
+    ix = _F1 / dx
+    iy = _F1 / dy
+    iz = _F1 / dz
+    # offsets of the near / far plane rows per axis (rows: lo x, y, z, hi x, y, z); unsigned
+    # so that numba adds no negative-index wraparound to the slot loop
+    onx = np.uint64(3 * row if ix < _F0 else 0)
+    ofx = np.uint64(0 if ix < _F0 else 3 * row)
+    ony = np.uint64(4 * row if iy < _F0 else row)
+    ofy = np.uint64(row if iy < _F0 else 4 * row)
+    onz = np.uint64(5 * row if iz < _F0 else 2 * row)
+    ofz = np.uint64(2 * row if iz < _F0 else 5 * row)
+    best_t = tmax
+    best_p = -1
+    best_u = _F0
+    best_v = _F0
+    st_node[0] = 0
+    st_cnt[0] = 0
+    st_t[0] = tmin
+    sp = 1
+    while sp > 0:
+        sp -= 1
+        if st_t[sp] > best_t:
+            continue
+        node = st_node[sp]
+        c = st_cnt[sp]
+        if c > 0:
+            if count:
+                n_tris += c
+            best_t, best_p, best_u, best_v, done = _leaf(
+                ox, oy, oz, dx, dy, dz, kx, ky, kz, sx, sy, sz, tmin, node, c, ltri, lprim,
+                best_t, best_p, best_u, best_v, any_hit, robust)
+            if done:
+                return best_p, best_t, best_u, best_v, n_nodes, n_tris
+            continue
+        if count:
+            n_nodes += 1
+        base = np.uint64(node) * np.uint64(node_words)
+        hits = np.uint32(0)
+        for k in range(W):  # every slot in one branch-free loop, no stores (vectorised)
+            near, far = _wide_slab(boxes, base, onx, ofx, ony, ofy, onz, ofz, k, ox, oy, oz,
+                             ix, iy, iz, tmin, best_t, robust)
+            hits |= np.uint32(near <= far) << np.uint32(k)
+        # hit slots go on the stack sorted far to near (insertion sort of at most W entries;
+        # a hit slot's entry distance is recomputed, which keeps the loop above store-free),
+        # so the nearest child is popped next
+        cbase = np.uint64(node) * np.uint64(W)
+        first = sp
+        for k in range(W):
+            if hits & (np.uint32(1) << np.uint32(k)):
+                t, _ = _wide_slab(boxes, base, onx, ofx, ony, ofy, onz, ofz, k, ox, oy, oz,
+                            ix, iy, iz, tmin, best_t, robust)
+                ch = child[cbase + np.uint64(k)]
+                cc = cnt[cbase + np.uint64(k)]
+                j = sp
+                while j > first and st_t[j - 1] < t:
+                    st_t[j] = st_t[j - 1]
+                    st_node[j] = st_node[j - 1]
+                    st_cnt[j] = st_cnt[j - 1]
+                    j -= 1
+                st_t[j] = t
+                st_node[j] = ch
+                st_cnt[j] = cc
+                sp += 1
+    if best_p < 0:
+        return -1, _PINF, _F0, _F0, n_nodes, n_tris
+    return best_p, best_t, best_u, best_v, n_nodes, n_tris
 
-    @nb.njit(parallel=True, error_model="numpy", cache=True)
-    def intersect(o, d, tmin, tmax, boxes, child, cnt, ltri, lprim, ssize, nt,
-                  out_t, out_prim, out_u, out_v, out_nodes, out_tris, robust):
+
+def _wide_kernels(W):
+    """(intersect, occluded) kernels for wide nodes of ``W`` slots. Made per width so that ``W``
+    is a compile-time constant: ``_wide_trace`` is inlined into them, so its slot loops have a
+    known trip count (LLVM unrolls them fully; numba's pipeline does not vectorise them either
+    way, see the module docstring). The closures capture ``W`` alone, an int, so numba's disk
+    cache finds them again in a new process (a captured dispatcher pickles with a per-process
+    id and made every process compile them afresh)."""
+
+    @nb.njit(nogil=True, error_model="numpy", cache=True)
+    def intersect(o, d, tmin, tmax, boxes, child, cnt, ltri, lprim, ssize,
+                  out_t, out_prim, out_u, out_v, out_nodes, out_tris, robust, next_chunk):
         """Closest hits through the wide BVH (fast or robust mode, single rays)."""
         n = o.shape[0]
         n_chunks = (n + CHUNK - 1) // CHUNK
-        next_chunk = np.zeros(1, np.int64)
-        for _ in nb.prange(nt):  # nt workers taking chunks from one counter (renderers._bvh_sched)
-            st_node = np.empty(ssize, np.int32)
-            st_cnt = np.empty(ssize, np.int32)
-            st_t = np.empty(ssize, np.float32)
-            s_near = np.empty(W, np.float32)
-            s_hit = np.empty(W, np.bool_)
-            while True:
-                c = fetch_add(next_chunk, 0, np.int64(1))
-                if c >= n_chunks:
-                    break
-                for r in range(c * CHUNK, min(n, (c + 1) * CHUNK)):
-                    if robust:
-                        res = trace(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r], tmax[r],
-                                    boxes, child, cnt, ltri, lprim, st_node, st_cnt, st_t, s_near, s_hit,
-                                    False, out_nodes is not None, True)
-                    else:
-                        res = trace(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r], tmax[r],
-                                    boxes, child, cnt, ltri, lprim, st_node, st_cnt, st_t, s_near, s_hit,
-                                    False, out_nodes is not None, False)
-                    _store(r, res, out_t, out_prim, out_u, out_v, out_nodes, out_tris)
+        st_node = np.empty(ssize, np.int32)
+        st_cnt = np.empty(ssize, np.int32)
+        st_t = np.empty(ssize, np.float32)
+        while True:
+            c = fetch_add(next_chunk, 0, np.int64(1))
+            if c >= n_chunks:
+                break
+            for r in range(c * CHUNK, min(n, (c + 1) * CHUNK)):
+                if robust:
+                    res = _wide_trace(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r], tmax[r],
+                                boxes, child, cnt, ltri, lprim, st_node, st_cnt, st_t,
+                                False, out_nodes is not None, True, W)
+                else:
+                    res = _wide_trace(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r], tmax[r],
+                                boxes, child, cnt, ltri, lprim, st_node, st_cnt, st_t,
+                                False, out_nodes is not None, False, W)
+                _store(r, res, out_t, out_prim, out_u, out_v, out_nodes, out_tris)
 
-    @nb.njit(parallel=True, error_model="numpy", cache=True)
-    def occluded(o, d, tmin, tmax, boxes, child, cnt, ltri, lprim, ssize, nt, out, robust):
+    @nb.njit(nogil=True, error_model="numpy", cache=True)
+    def occluded(o, d, tmin, tmax, boxes, child, cnt, ltri, lprim, ssize, out, robust, next_chunk):
         """Any hit through the wide BVH."""
         n = o.shape[0]
         n_chunks = (n + CHUNK - 1) // CHUNK
-        next_chunk = np.zeros(1, np.int64)
-        for _ in nb.prange(nt):
-            st_node = np.empty(ssize, np.int32)
-            st_cnt = np.empty(ssize, np.int32)
-            st_t = np.empty(ssize, np.float32)
-            s_near = np.empty(W, np.float32)
-            s_hit = np.empty(W, np.bool_)
-            while True:
-                c = fetch_add(next_chunk, 0, np.int64(1))
-                if c >= n_chunks:
-                    break
-                for r in range(c * CHUNK, min(n, (c + 1) * CHUNK)):
-                    if robust:
-                        res = trace(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r], tmax[r],
-                                    boxes, child, cnt, ltri, lprim, st_node, st_cnt, st_t, s_near, s_hit,
-                                    True, False, True)
-                    else:
-                        res = trace(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r], tmax[r],
-                                    boxes, child, cnt, ltri, lprim, st_node, st_cnt, st_t, s_near, s_hit,
-                                    True, False, False)
-                    out[r] = res[0] >= 0
+        st_node = np.empty(ssize, np.int32)
+        st_cnt = np.empty(ssize, np.int32)
+        st_t = np.empty(ssize, np.float32)
+        while True:
+            c = fetch_add(next_chunk, 0, np.int64(1))
+            if c >= n_chunks:
+                break
+            for r in range(c * CHUNK, min(n, (c + 1) * CHUNK)):
+                if robust:
+                    res = _wide_trace(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r], tmax[r],
+                                boxes, child, cnt, ltri, lprim, st_node, st_cnt, st_t,
+                                True, False, True, W)
+                else:
+                    res = _wide_trace(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r], tmax[r],
+                                boxes, child, cnt, ltri, lprim, st_node, st_cnt, st_t,
+                                True, False, False, W)
+                out[r] = res[0] >= 0
 
     return intersect, occluded
 
@@ -830,12 +821,11 @@ class BvhCpu(RobustMode, Renderer):
 
     def _args(self):
         bvh = self._need()
-        nt = nb.get_num_threads()
         if self._wide is not None:
             w = self._wide
             return (w.boxes.reshape(-1), w.child.reshape(-1), w.count.reshape(-1), self._ltri,
-                    self._lprim, stack_size(w.max_depth, w.width), nt)
-        return (bvh.nodes, bvh.nodes_u32, self._ltri, self._lprim, bvh.max_depth + 2, nt)
+                    self._lprim, stack_size(w.max_depth, w.width))
+        return (bvh.nodes, bvh.nodes_u32, self._ltri, self._lprim, bvh.max_depth + 2)
 
     def intersect(self, rays: RayBatch, counters: bool = False) -> Hits:
         n = len(rays)
@@ -849,16 +839,17 @@ class BvhCpu(RobustMode, Renderer):
             ray_args = (rays.origins, rays.directions, rays.tmin, rays.tmax)
             robust = self.params["robust"]
             if self._wide is not None:
-                _WIDE[self._wide.width][0](*ray_args, *self._args(), t, prim, u, v, cn, ct, robust)
+                run_workers(_WIDE[self._wide.width][0], *ray_args, *self._args(), t, prim, u, v, cn, ct, robust)
             elif robust:
-                _intersect2_wt(*ray_args, *self._args(), t, prim, u, v, cn, ct)
+                run_workers(_intersect2_wt, *ray_args, *self._args(), t, prim, u, v, cn, ct)
             else:
                 # Packets for camera rays only (``RayBatch.width`` set): the consecutive rays
                 # of other batches (ray sets, bounces) need not be coherent, and on incoherent
                 # sets 16-ray packets ran slower than single rays.
                 packets = (self.params["packets"] and not counters and rays.width > 0
                            and self._n_triangles < MAX_PACKET_PRIMS)
-                _intersect2(*ray_args, *self._args(), t, prim, u, v, cn, ct, packets, int(rays.width))
+                run_workers(_intersect2, *ray_args, *self._args(), t, prim, u, v, cn, ct, packets,
+                            int(rays.width))
         return Hits(t, prim, u, v, cn, ct)
 
     def occluded(self, rays: RayBatch) -> np.ndarray:
@@ -868,7 +859,8 @@ class BvhCpu(RobustMode, Renderer):
             ray_args = (rays.origins, rays.directions, rays.tmin, rays.tmax)
             robust = self.params["robust"]
             if self._wide is not None:
-                _WIDE[self._wide.width][1](*ray_args, *self._args(), out, robust)
+                run_workers(_WIDE[self._wide.width][1], *ray_args, *self._args(), out, robust)
             else:
-                _occluded2(*ray_args, *self._args(), out, robust, self.params["packets"] and not robust)
+                run_workers(_occluded2, *ray_args, *self._args(), out, robust,
+                            self.params["packets"] and not robust)
         return out

@@ -70,9 +70,9 @@ Choices and reasons
 - **Float32 throughout, no fastmath**: every constant is ``np.float32`` (a Python float would
   promote the arithmetic to float64); ``fastmath`` contraction (FMA) was no faster and changes
   last bits, and its NaN/inf flags would break the zero-direction handling.
-- **Scheduling**: rays are traced in chunks of 64 (one stack per chunk), dealt to threads
-  round-robin, because numba's ``prange`` gives each thread one contiguous block and image rows
-  differ widely in cost.
+- **Scheduling**: rays are traced in chunks of 64 that threads take from one atomic counter
+  (``renderers._sched``): image rows differ widely in cost, and on a shared machine a static
+  split waits for its slowest, descheduled thread.
 
 Parameters
 ----------
@@ -112,6 +112,7 @@ from renderers._kdtree import FlatKdTree, build_kdtree, default_max_depth
 from renderers._numba_tri import load_triangle, moller_trumbore_select, mt_candidate, pack_triangles
 from renderers._watertight import pack_vertices, ray_prepare, watertight_pre
 from renderers._robust import RobustMode
+from renderers._sched import fetch_add, run_workers
 from scenes.model import Scene
 
 CHUNK = 64
@@ -639,23 +640,6 @@ def _occluded_one(r, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, st_no
 
 
 @nb.njit(inline="always", error_model="numpy", cache=True)
-def _deal(n_items, size, nt):
-    """Rounds of the kernels' ``prange(rounds * nt)``: the items (rays, or packets) form chunks
-    of ``size``, dealt round-robin to ``nt`` threads (numba's prange gives each thread one
-    contiguous block, and image rows differ widely in cost)."""
-    n_chunks = (n_items + size - 1) // size
-    return (n_chunks + nt - 1) // nt
-
-
-@nb.njit(inline="always", error_model="numpy", cache=True)
-def _chunk(i, rounds, nt, n_items, size):
-    """Items [first, end) of prange step ``i``: thread k gets chunks k, k + nt, ... (empty past
-    the last chunk)."""
-    c = (i % rounds) * nt + i // rounds
-    return min(n_items, c * size), min(n_items, (c + 1) * size)
-
-
-@nb.njit(inline="always", error_model="numpy", cache=True)
 def _stacks(stack_size):
     """One traversal stack (node, t0, t1) per chunk."""
     return (np.empty(stack_size, np.int32), np.empty(stack_size, np.float32),
@@ -694,13 +678,14 @@ def _any_hit_chunk(first, end, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo,
 
 
 def _closest_hit_kernel(robust: bool):
-    @nb.njit(parallel=True, error_model="numpy", cache=True)
-    def closest_hit(o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, stack_size, nt,
-                    out_t, out_prim, out_u, out_v, out_nodes, out_tris, packets, width):
-        """Closest hit for every ray. ``out_nodes``/``out_tris`` are (N,) int32 or None;
-        ``packets`` (fast mode only): trace packets of PACKET rays with ``_trace_packet`` first,
-        and where a packet's lanes disagree, its rays one by one; ``width`` (packets only): the
-        rays' image width (``RayBatch.width``; 0 = unknown), packets are then TILE×TILE tiles."""
+    @nb.njit(nogil=True, error_model="numpy", cache=True)
+    def closest_hit(o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, stack_size,
+                    out_t, out_prim, out_u, out_v, out_nodes, out_tris, packets, width, next_chunk):
+        """Closest hit for every ray, one worker of ``renderers._sched.run_workers``.
+        ``out_nodes``/``out_tris`` are (N,) int32 or None; ``packets`` (fast mode only): trace
+        packets of PACKET rays with ``_trace_packet`` first, and where a packet's lanes
+        disagree, its rays one by one; ``width`` (packets only): the rays' image width
+        (``RayBatch.width``; 0 = unknown), packets are then TILE×TILE tiles."""
         n = o.shape[0]
         packets = packets and not robust
         height = n // width if width else 0
@@ -711,17 +696,18 @@ def _closest_hit_kernel(robust: bool):
         else:
             n_items = n
             size = CHUNK
-        rounds = _deal(n_items, size, nt)
+        n_chunks = (n_items + size - 1) // size
+        st_node, st_t0, st_t1 = _stacks(stack_size)
+        L, RA, SF, lane = _packet_scratch(stack_size if packets else 0)
         # The chunk's work stays in the kernel: moved into an inline function like
         # ``_any_hit_chunk``, the packet path ran measurably slower.
-        for i in nb.prange(rounds * nt):
-            first, end = _chunk(i, rounds, nt, n_items, size)
-            st_node, st_t0, st_t1 = _stacks(stack_size)
+        while True:
+            c = fetch_add(next_chunk, 0, np.int64(1))
+            if c >= n_chunks:
+                break
+            first = c * size
+            end = min(n_items, first + size)
             if packets:
-                L = np.empty(_LANE_ROWS * PACKET, np.float32)
-                RA = np.empty((3, 2 * PACKET), np.float32)
-                SF = np.empty((stack_size, 3 * PACKET), np.float32)
-                lane = np.empty(PACKET, np.int64)
                 for q in range(first, end):
                     _packet_lanes(q, n, width, tiles_x, height, lane)
                     if _trace_packet(lane, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi,
@@ -742,18 +728,22 @@ def _closest_hit_kernel(robust: bool):
 
 
 def _any_hit_kernel(robust: bool):
-    @nb.njit(parallel=True, error_model="numpy", cache=True)
-    def any_hit(o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, stack_size, nt, out, packets):
-        """``out[r]``: ray r hits something in [tmin, tmax]. ``packets`` (fast mode only):
-        packets of PACKET consecutive rays."""
+    @nb.njit(nogil=True, error_model="numpy", cache=True)
+    def any_hit(o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, stack_size, out, packets,
+                next_chunk):
+        """``out[r]``: ray r hits something in [tmin, tmax], one worker of
+        ``renderers._sched.run_workers``. ``packets`` (fast mode only): packets of PACKET
+        consecutive rays."""
         packets = packets and not robust
         n_items = (o.shape[0] + PACKET - 1) // PACKET if packets else o.shape[0]
         size = CHUNK // PACKET if packets else CHUNK
-        rounds = _deal(n_items, size, nt)
-        for i in nb.prange(rounds * nt):
-            first, end = _chunk(i, rounds, nt, n_items, size)
-            _any_hit_chunk(first, end, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi,
-                           stack_size, out, packets, robust)
+        n_chunks = (n_items + size - 1) // size
+        while True:
+            c = fetch_add(next_chunk, 0, np.int64(1))
+            if c >= n_chunks:
+                break
+            _any_hit_chunk(c * size, min(n_items, (c + 1) * size), o, d, tmin, tmax, nodes, splits,
+                           ltri, lprim, lo, hi, stack_size, out, packets, robust)
 
     return any_hit
 
@@ -821,8 +811,8 @@ class KdCpu(RobustMode, Renderer):
 
     def _args(self):
         tree = self._need_tree()
-        return (tree.nodes.reshape(-1), self._splits.reshape(-1), self._ltri, self._lprim, tree.lo, tree.hi, tree.max_depth + 2,
-                nb.get_num_threads())
+        return (tree.nodes.reshape(-1), self._splits.reshape(-1), self._ltri, self._lprim, tree.lo, tree.hi,
+                tree.max_depth + 2)
 
     def intersect(self, rays: RayBatch, counters: bool = False) -> Hits:
         n = len(rays)
@@ -836,15 +826,14 @@ class KdCpu(RobustMode, Renderer):
             # packets keep the best prim id as a float32 (exact below 2**24, see L)
             packets = (self.params["packets"] and not counters and rays.width > 0
                        and self._n_triangles < MAX_PACKET_PRIMS)
-            _KERNELS[self.params["robust"]][0](rays.origins, rays.directions, rays.tmin, rays.tmax,
-                                               *self._args(), t, prim, u, v, cn, ct, packets,
-                                               int(rays.width))
+            run_workers(_KERNELS[self.params["robust"]][0], rays.origins, rays.directions, rays.tmin,
+                        rays.tmax, *self._args(), t, prim, u, v, cn, ct, packets, int(rays.width))
         return Hits(t, prim, u, v, cn, ct)
 
     def occluded(self, rays: RayBatch) -> np.ndarray:
         n = len(rays)
         out = np.empty(n, np.bool_)
         if n:
-            _KERNELS[self.params["robust"]][1](rays.origins, rays.directions, rays.tmin, rays.tmax,
-                                               *self._args(), out, self.params["packets"])
+            run_workers(_KERNELS[self.params["robust"]][1], rays.origins, rays.directions, rays.tmin,
+                        rays.tmax, *self._args(), out, self.params["packets"])
         return out

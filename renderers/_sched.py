@@ -1,0 +1,83 @@
+"""Threads for the numba traversal kernels: ``nt`` workers that take ray chunks from one atomic
+counter.
+
+Each traversal kernel is a plain ``@njit(nogil=True)`` function whose last argument is a
+one-element int64 counter: it loops ``c = fetch_add(counter, 0, 1)`` until ``c`` passes its last
+chunk. ``run_workers`` calls it on ``nt`` threads at once (the caller's thread and ``nt - 1``
+threads of a persistent pool), so the work is shared dynamically and a thread that the OS
+deschedules on a shared machine holds up at most one chunk (Dr.Jit's nanothread and Embree's
+TBB steal work for the same reason; numba's OpenMP ``prange`` splits statically).
+
+Why not ``parallel=True`` with ``prange(nt)``: the same worker loop inside a ``prange`` compiled
+about twice as slowly, because numba's parfor passes analyse and then re-lower the whole inlined
+traversal body; on a cold cache (a fresh clone, a CI runner) kernel compilation is most of the
+cost of a first run. The threads are equivalent at run time: the kernels hold the GIL only while
+numba checks their arguments.
+
+numba exposes no CPU atomics, hence the small ``fetch_add`` intrinsic.
+"""
+from __future__ import annotations
+
+import os
+import threading
+from concurrent.futures import ThreadPoolExecutor
+
+import numba as nb
+import numpy as np
+from numba import types
+from numba.core import cgutils
+from numba.extending import intrinsic
+
+
+@intrinsic
+def fetch_add(typingctx, counter, index, value):
+    """``old = counter[index]; counter[index] += value`` atomically; returns ``old``.
+
+    counter : (K,) int64 C-contiguous array; index : int; value : int64."""
+    if not (isinstance(counter, types.Array) and counter.dtype == types.int64 and counter.ndim == 1):
+        return None
+    sig = types.int64(counter, types.intp, types.int64)
+
+    def codegen(context, builder, signature, args):
+        ary = context.make_array(signature.args[0])(context, builder, args[0])
+        ptr = cgutils.get_item_pointer(context, builder, signature.args[0], ary, [args[1]])
+        return builder.atomic_rmw("add", ptr, args[2], "monotonic")
+
+    return sig, codegen
+
+
+_lock = threading.Lock()
+_pool: ThreadPoolExecutor | None = None
+_pool_key: tuple[int, int] = (0, 0)
+
+
+def _threads(n: int) -> ThreadPoolExecutor:
+    """The pool of ``n`` helper threads, made again after a fork (a forked child inherits the
+    pool object but none of its threads) or when more threads are asked for."""
+    global _pool, _pool_key
+    with _lock:
+        if _pool is None or _pool_key[0] != os.getpid() or _pool_key[1] < n:
+            _pool = ThreadPoolExecutor(max_workers=n, thread_name_prefix="raybench-trace")
+            _pool_key = (os.getpid(), n)
+        return _pool
+
+
+def threads() -> int:
+    """Worker count: numba's thread setting (``NUMBA_NUM_THREADS``, ``numba.set_num_threads``)."""
+    return max(1, nb.get_num_threads())
+
+
+def run_workers(kernel, *args, nt: int | None = None) -> None:
+    """``kernel(*args, counter)`` on ``nt`` threads at once (default ``threads()``), all sharing
+    one fresh chunk counter; returns when every worker has, re-raising a worker's exception."""
+    nt = threads() if nt is None else max(1, int(nt))
+    counter = np.zeros(1, np.int64)
+    if nt == 1:
+        kernel(*args, counter)
+        return
+    futures = [_threads(nt - 1).submit(kernel, *args, counter) for _ in range(nt - 1)]
+    try:
+        kernel(*args, counter)
+    finally:
+        for f in futures:
+            f.result()

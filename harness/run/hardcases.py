@@ -12,7 +12,10 @@ Choices and reasons:
 - Each renderer runs in its own subprocess (``isolate=True``, the default): some backends abort
   the process (LLVM, OpenCL drivers), and one crash must cost one row, not the table.
 - Column meanings (fractions of the case's rays unless stated):
-  ``leak`` false misses vs the oracle; ``leak_edge`` those within 1e-4 (barycentric) of an edge;
+  ``leak`` rays that went through the surface: the oracle hits and the renderer misses, or
+  returns a farther triangle that is no tie (``harness.analyze.metrics``: on a closed mesh a
+  crack shows as the far wall, never as a miss); ``leak_edge`` false misses within 1e-4
+  (barycentric) of an edge;
   ``false_hit``; ``nan`` rays with NaN/inf outputs (count); ``prim_mismatch``; ``t_rel_p99`` and
   ``t_rel_max`` relative t error vs the oracle; ``closed_leak`` misses among ``must_hit`` rays
   (fraction of those); ``closed_false_hit`` hits among ``must_miss`` rays; ``t_exact_rel_max``
@@ -109,7 +112,7 @@ def evaluate_renderer(name: str, params: dict | None = None, cases: list[str] | 
             hits = rend.intersect(rays)
             occ = np.asarray(rend.occluded(rays), bool)
             m = metrics.ray_agreement(case.scene, rays, ref_hits, hits)
-            row.update(leak=m["false_miss"], leak_edge=m["false_miss_edge"], false_hit=m["false_hit"],
+            row.update(leak=m["leak"], leak_edge=m["false_miss_edge"], false_hit=m["false_hit"],
                        nan=m["nan_count"], prim_mismatch=m["prim_mismatch"], prim_tie=m["prim_tie"],
                        t_rel_p99=m["t_rel_p99"], t_rel_max=m["t_rel_max"])
             row.update(_closed_form(case, hits))
@@ -200,9 +203,10 @@ def format_table(df) -> str:
 def store_table(root) -> str:
     """Case × renderer table (leak / false hit / NaN rays) of a ``configs/hardcases.yaml`` store.
 
-    Reads the results store only (like report and gate): leak = false_miss, the fraction of the
-    case's rays the float64 reference hits and the renderer misses; cells that are not ok show
-    their status.
+    Reads the results store only (like report and gate): leak = the ``leak`` column, the
+    fraction of the case's rays that went through the surface (missed, or a farther triangle
+    that is no tie; rows stored before that column existed fall back to false_miss); cells that
+    are not ok show their status.
     """
     import pandas as pd
 
@@ -217,7 +221,9 @@ def store_table(root) -> str:
         if r["status"] != "ok":
             return str(r["status"])
         nan = int(r["nan_count"]) if pd.notna(r["nan_count"]) else 0
-        return f"{_pct(r['false_miss'])}/{_pct(r['false_hit'])}/{nan}"
+        leak = r.get("leak")
+        leak = r["false_miss"] if leak is None or pd.isna(leak) else leak
+        return f"{_pct(leak)}/{_pct(r['false_hit'])}/{nan}"
 
     df = df.assign(value=df.apply(cell, axis=1), label=df["label"].fillna(df["renderer"]))
     order = list(dict.fromkeys(df["scene"]))

@@ -87,10 +87,14 @@ def test_store_table_pivots_a_hardcases_store_case_by_renderer(tmp_path):
                  cell_id="b", false_miss=0.034, false_hit=0.0, nan_count=0),
             dict(scene="edges_cube", renderer="naive", label="naive-robust", role="cell", status="ok",
                  cell_id="c", false_miss=0.0, false_hit=0.0, nan_count=2),
-            dict(scene="flat", renderer="naive", label="naive", role="cell", status="crashed", cell_id="d")]
+            dict(scene="flat", renderer="naive", label="naive", role="cell", status="crashed", cell_id="d"),
+            # a crack in a closed mesh: the ray reaches the far wall, no miss, but a leak
+            dict(scene="edges_sphere", renderer="naive", label="naive", role="cell", status="ok",
+                 cell_id="e", false_miss=0.0, leak=0.021, false_hit=0.0, nan_count=0)]
     results.append(tmp_path / "hc", rows)
     text = store_table(tmp_path / "hc")
     lines = {ln.split()[0]: ln.split()[1:] for ln in text.splitlines()[2:]}
     assert text.splitlines()[1].split()[1:] == ["naive", "naive-robust"]  # the reference is not a column
     assert lines["edges_cube"] == ["3.4%/0/0", "0/0/2"]
     assert lines["flat"][0] == "crashed"
+    assert lines["edges_sphere"][0] == "2.1%/0/0"  # the leak column, where the row has one

@@ -717,13 +717,13 @@ def _wide_kernels(W):
                 break
             for r in range(c * CHUNK, min(n, (c + 1) * CHUNK)):
                 if robust:
-                    res = _wide_trace(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r], tmax[r],
-                                boxes, child, cnt, ltri, lprim, st_node, st_cnt, st_t,
-                                False, out_nodes is not None, True, W)
+                    res = _wide_trace(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r],
+                                      tmax[r], boxes, child, cnt, ltri, lprim, st_node, st_cnt, st_t,
+                                      False, out_nodes is not None, True, W)
                 else:
-                    res = _wide_trace(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r], tmax[r],
-                                boxes, child, cnt, ltri, lprim, st_node, st_cnt, st_t,
-                                False, out_nodes is not None, False, W)
+                    res = _wide_trace(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r],
+                                      tmax[r], boxes, child, cnt, ltri, lprim, st_node, st_cnt, st_t,
+                                      False, out_nodes is not None, False, W)
                 _store(r, res, out_t, out_prim, out_u, out_v, out_nodes, out_tris)
 
     @nb.njit(nogil=True, error_model="numpy", cache=True)
@@ -740,13 +740,13 @@ def _wide_kernels(W):
                 break
             for r in range(c * CHUNK, min(n, (c + 1) * CHUNK)):
                 if robust:
-                    res = _wide_trace(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r], tmax[r],
-                                boxes, child, cnt, ltri, lprim, st_node, st_cnt, st_t,
-                                True, False, True, W)
+                    res = _wide_trace(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r],
+                                      tmax[r], boxes, child, cnt, ltri, lprim, st_node, st_cnt, st_t,
+                                      True, False, True, W)
                 else:
-                    res = _wide_trace(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r], tmax[r],
-                                boxes, child, cnt, ltri, lprim, st_node, st_cnt, st_t,
-                                True, False, False, W)
+                    res = _wide_trace(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r],
+                                      tmax[r], boxes, child, cnt, ltri, lprim, st_node, st_cnt, st_t,
+                                      True, False, False, W)
                 out[r] = res[0] >= 0
 
     return intersect, occluded

@@ -57,3 +57,8 @@ renderers:
   - {name: opencl, params: {robust: true}, label: opencl-robust}
   - {name: opencl-kd}
   - {name: opencl-kd, params: {robust: true}, label: opencl-kd-robust}
+  - {name: bvh-cpu}
+  - {name: bvh-cpu, params: {width: 8}, label: bvh-cpu-w8}
+  - {name: bvh-cpu, params: {robust: true}, label: bvh-cpu-robust}
+  - {name: opencl-bvh}
+  - {name: opencl-bvh, params: {robust: true}, label: opencl-bvh-robust}

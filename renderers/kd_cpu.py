@@ -641,7 +641,7 @@ def _occluded_one(r, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, st_no
 
 @nb.njit(inline="always", error_model="numpy", cache=True)
 def _stacks(stack_size):
-    """One traversal stack (node, t0, t1) per chunk."""
+    """One traversal stack (node, t0, t1): per worker for closest hits, per chunk for any hits."""
     return (np.empty(stack_size, np.int32), np.empty(stack_size, np.float32),
             np.empty(stack_size, np.float32))
 

@@ -8,10 +8,10 @@ threads of a persistent pool), so the work is shared dynamically and a thread th
 deschedules on a shared machine holds up at most one chunk (Dr.Jit's nanothread and Embree's
 TBB steal work for the same reason; numba's OpenMP ``prange`` splits statically).
 
-Why not ``parallel=True`` with ``prange(nt)``: the same worker loop inside a ``prange`` compiled
-about twice as slowly, because numba's parfor passes analyse and then re-lower the whole inlined
-traversal body; on a cold cache (a fresh clone, a CI runner) kernel compilation is most of the
-cost of a first run. The threads are equivalent at run time: the kernels hold the GIL only while
+Why not ``parallel=True`` with ``prange(nt)``, as these kernels had first: the same worker loop
+inside a ``prange`` compiles much more slowly, because numba's parfor passes analyse and then
+re-lower the whole inlined traversal body, and on a cold cache (a fresh clone, a CI runner)
+kernel compilation is most of the cost of a first run. The threads are equivalent at run time: the kernels hold the GIL only while
 numba checks their arguments.
 
 numba exposes no CPU atomics, hence the small ``fetch_add`` intrinsic.

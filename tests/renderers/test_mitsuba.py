@@ -9,6 +9,7 @@ import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -122,7 +123,10 @@ def test_mitsuba_build_records_variant_and_compile_time(mitsuba_grid):
     _, info = mitsuba_grid
     assert info.extra["variant"] == "llvm_ad_rgb" and info.extra["robust"] is False
     assert info.compile_s is not None and info.compile_s > 0
-    assert info.extra["kernel_cache"] and "raybench" in info.extra["kernel_cache"]
+    # Dr.Jit's kernel cache is raybench's own folder ($RAYBENCH_CACHE/drjit, by default under
+    # ~/.cache/raybench), not Dr.Jit's default
+    assert info.extra["kernel_cache"] == str(mod.cache_dir())
+    assert Path(info.extra["kernel_cache"]).name == "drjit"
 
 
 def test_mitsuba_agrees_with_embree_and_oracle(mitsuba_grid):

@@ -11,8 +11,8 @@ TBB steal work for the same reason; numba's OpenMP ``prange`` splits statically)
 Why not ``parallel=True`` with ``prange(nt)``, as these kernels had first: the same worker loop
 inside a ``prange`` compiles much more slowly, because numba's parfor passes analyse and then
 re-lower the whole inlined traversal body, and on a cold cache (a fresh clone, a CI runner)
-kernel compilation is most of the cost of a first run. The threads are equivalent at run time: the kernels hold the GIL only while
-numba checks their arguments.
+kernel compilation is most of the cost of a first run. The threads are equivalent at run time:
+the kernels hold the GIL only while numba checks their arguments.
 
 numba exposes no CPU atomics, hence the small ``fetch_add`` intrinsic.
 """
@@ -51,31 +51,32 @@ _pool: ThreadPoolExecutor | None = None
 _pool_key: tuple[int, int] = (0, 0)
 
 
-def _threads(n: int) -> ThreadPoolExecutor:
-    """The pool of ``n`` helper threads, made again after a fork (a forked child inherits the
-    pool object but none of its threads) or when more threads are asked for."""
+def _submit(n: int, kernel, args: tuple) -> list:
+    """``kernel(*args)`` submitted ``n`` times to the pool of helper threads. The pool is made
+    again after a fork (a forked child inherits the pool object but none of its threads) or when
+    more threads are asked for; the smaller pool of this process is then shut down, so its
+    threads do not linger. Submitting under the lock keeps another thread's shutdown from
+    falling between taking the pool and submitting to it (work already submitted still runs)."""
     global _pool, _pool_key
     with _lock:
         if _pool is None or _pool_key[0] != os.getpid() or _pool_key[1] < n:
+            if _pool is not None and _pool_key[0] == os.getpid():
+                _pool.shutdown(wait=False)
             _pool = ThreadPoolExecutor(max_workers=n, thread_name_prefix="raybench-trace")
             _pool_key = (os.getpid(), n)
-        return _pool
+        return [_pool.submit(kernel, *args) for _ in range(n)]
 
 
-def threads() -> int:
-    """Worker count: numba's thread setting (``NUMBA_NUM_THREADS``, ``numba.set_num_threads``)."""
-    return max(1, nb.get_num_threads())
-
-
-def run_workers(kernel, *args, nt: int | None = None) -> None:
-    """``kernel(*args, counter)`` on ``nt`` threads at once (default ``threads()``), all sharing
-    one fresh chunk counter; returns when every worker has, re-raising a worker's exception."""
-    nt = threads() if nt is None else max(1, int(nt))
+def run_workers(kernel, *args) -> None:
+    """``kernel(*args, counter)`` on ``nt`` threads at once, ``nt`` being numba's thread setting
+    (``NUMBA_NUM_THREADS``, ``numba.set_num_threads``), all sharing one fresh chunk counter;
+    returns when every worker has, re-raising a worker's exception."""
+    nt = max(1, nb.get_num_threads())
     counter = np.zeros(1, np.int64)
     if nt == 1:
         kernel(*args, counter)
         return
-    futures = [_threads(nt - 1).submit(kernel, *args, counter) for _ in range(nt - 1)]
+    futures = _submit(nt - 1, kernel, (*args, counter))
     try:
         kernel(*args, counter)
     finally:

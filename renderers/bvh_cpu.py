@@ -666,7 +666,7 @@ def _wide_trace(ox, oy, oz, dx, dy, dz, tmin, tmax, boxes, child, cnt, ltri, lpr
         hits = np.uint32(0)
         for k in range(W):  # every slot in one branch-free loop, no stores (vectorised)
             near, far = _wide_slab(boxes, base, onx, ofx, ony, ofy, onz, ofz, k, ox, oy, oz,
-                             ix, iy, iz, tmin, best_t, robust)
+                                   ix, iy, iz, tmin, best_t, robust)
             hits |= np.uint32(near <= far) << np.uint32(k)
         # hit slots go on the stack sorted far to near (insertion sort of at most W entries;
         # a hit slot's entry distance is recomputed, which keeps the loop above store-free),
@@ -676,7 +676,7 @@ def _wide_trace(ox, oy, oz, dx, dy, dz, tmin, tmax, boxes, child, cnt, ltri, lpr
         for k in range(W):
             if hits & (np.uint32(1) << np.uint32(k)):
                 t, _ = _wide_slab(boxes, base, onx, ofx, ony, ofy, onz, ofz, k, ox, oy, oz,
-                            ix, iy, iz, tmin, best_t, robust)
+                                  ix, iy, iz, tmin, best_t, robust)
                 ch = child[cbase + np.uint64(k)]
                 cc = cnt[cbase + np.uint64(k)]
                 j = sp

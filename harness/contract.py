@@ -123,6 +123,19 @@ class RayBatch:
         pick = lambda a: np.ascontiguousarray(a[index])  # noqa: E731
         return RayBatch(pick(self.origins), pick(self.directions), pick(self.tmin), pick(self.tmax))
 
+    def kernel_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(origins, directions, tmin, tmax) as read-only views, for a compiled kernel.
+
+        numba compiles one specialisation per combination of the arrays' writeable flags, and
+        callers hand over both kinds (``make`` gives a read-only tmin for one ray, tests freeze
+        their rays to prove they are not written): views of one kind keep it to one compile
+        per kernel. The views share memory with the batch; nothing is copied."""
+        def view(a):
+            a = a.view()
+            a.flags.writeable = False
+            return a
+        return view(self.origins), view(self.directions), view(self.tmin), view(self.tmax)
+
     def copy(self) -> "RayBatch":
         return RayBatch(self.origins.copy(), self.directions.copy(), self.tmin.copy(), self.tmax.copy(),
                         self.width)

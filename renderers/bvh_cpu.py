@@ -836,7 +836,7 @@ class BvhCpu(RobustMode, Renderer):
         cn = np.empty(n, np.int32) if counters else None
         ct = np.empty(n, np.int32) if counters else None
         if n:
-            ray_args = (rays.origins, rays.directions, rays.tmin, rays.tmax)
+            ray_args = rays.kernel_arrays()
             robust = self.params["robust"]
             if self._wide is not None:
                 run_workers(_WIDE[self._wide.width][0], *ray_args, *self._args(), t, prim, u, v, cn, ct, robust)
@@ -856,7 +856,7 @@ class BvhCpu(RobustMode, Renderer):
         n = len(rays)
         out = np.empty(n, np.bool_)
         if n:
-            ray_args = (rays.origins, rays.directions, rays.tmin, rays.tmax)
+            ray_args = rays.kernel_arrays()
             robust = self.params["robust"]
             if self._wide is not None:
                 run_workers(_WIDE[self._wide.width][1], *ray_args, *self._args(), out, robust)

@@ -826,14 +826,14 @@ class KdCpu(RobustMode, Renderer):
             # packets keep the best prim id as a float32 (exact below 2**24, see L)
             packets = (self.params["packets"] and not counters and rays.width > 0
                        and self._n_triangles < MAX_PACKET_PRIMS)
-            run_workers(_KERNELS[self.params["robust"]][0], rays.origins, rays.directions, rays.tmin,
-                        rays.tmax, *self._args(), t, prim, u, v, cn, ct, packets, int(rays.width))
+            run_workers(_KERNELS[self.params["robust"]][0], *rays.kernel_arrays(), *self._args(), t,
+                        prim, u, v, cn, ct, packets, int(rays.width))
         return Hits(t, prim, u, v, cn, ct)
 
     def occluded(self, rays: RayBatch) -> np.ndarray:
         n = len(rays)
         out = np.empty(n, np.bool_)
         if n:
-            run_workers(_KERNELS[self.params["robust"]][1], rays.origins, rays.directions, rays.tmin,
-                        rays.tmax, *self._args(), out, self.params["packets"])
+            run_workers(_KERNELS[self.params["robust"]][1], *rays.kernel_arrays(), *self._args(), out,
+                        self.params["packets"])
         return out

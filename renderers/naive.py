@@ -174,7 +174,7 @@ class Naive(RobustMode, Renderer):
         u = np.empty(n, np.float32)
         v = np.empty(n, np.float32)
         tris = np.zeros(n, np.int32) if counters else None
-        self._kernels[0](rays.origins, rays.directions, rays.tmin, rays.tmax, self._tri, t, prim, u, v, tris)
+        self._kernels[0](*rays.kernel_arrays(), self._tri, t, prim, u, v, tris)
         return Hits(t, prim, u, v, None, tris)
 
     def occluded(self, rays: RayBatch) -> np.ndarray:
@@ -186,5 +186,5 @@ class Naive(RobustMode, Renderer):
         n = len(rays)
         out = np.empty(n, np.bool_)
         tris = np.zeros(n, np.int32) if counters else None
-        self._kernels[1](rays.origins, rays.directions, rays.tmin, rays.tmax, self._tri, out, tris)
+        self._kernels[1](*rays.kernel_arrays(), self._tri, out, tris)
         return out, tris

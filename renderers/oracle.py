@@ -448,12 +448,12 @@ class Oracle(Renderer):
             return t, prim, u, v, occ
         if self._bvh is None:
             if any_hit:
-                _brute_occluded(rays.origins, rays.directions, rays.tmin, rays.tmax, self._tri, occ)
+                _brute_occluded(*rays.kernel_arrays(), self._tri, occ)
             else:
-                _brute_intersect(rays.origins, rays.directions, rays.tmin, rays.tmax, self._tri,
+                _brute_intersect(*rays.kernel_arrays(), self._tri,
                                  t, prim, u, v)
         else:
-            _bvh_trace(rays.origins, rays.directions, rays.tmin, rays.tmax, self._tri, *self._bvh,
+            _bvh_trace(*rays.kernel_arrays(), self._tri, *self._bvh,
                        self._scale, any_hit, t, prim, u, v, occ)
         return t, prim, u, v, occ
 

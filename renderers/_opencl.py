@@ -16,6 +16,12 @@ Choices and reasons:
   what it did on stderr (one line) and in ``BuildInfo.extra["icd"]``; set
   ``RAYBENCH_OPENCL_ICD_FIXUP=0`` to turn it off, ``RAYBENCH_NVIDIA_OPENCL_LIB`` to name the
   library when it is somewhere unusual.
+- Usable devices only. A device is listed when it compiles a one-line kernel (once per process):
+  a PoCL whose LLVM predates the CPU (PoCL 3.0 of the pyopencl wheel on AMD Zen 5 asks LLVM 14
+  for target CPU 'generic' and fails every build) would otherwise be picked first and fail in
+  every cell. A device that fails is kept in ``UNUSABLE`` with the build log's error, which the
+  availability message names, beside the fix (a distribution's PoCL, e.g. Debian's
+  ``pocl-opencl-icd``, selects its code generation target from the CPU's features and works).
 - Device selection (``device`` parameter): ``auto`` = the first GPU of any platform, else the
   first CPU device (PoCL); ``gpu``/``cpu`` = the first device of that type; anything else is a
   case-insensitive substring of the device or platform name. No match is a UserError that lists
@@ -210,19 +216,58 @@ NO_PLATFORM_REASON = "no OpenCL platform found"
 NO_PLATFORM_FIX = "pip install pocl-binary-distribution, or install your GPU's OpenCL driver"
 
 
+NO_USABLE_FIX = ("install a PoCL that knows this CPU (Debian/Ubuntu: apt-get install pocl-opencl-icd; "
+                 "bash .ci/setup does it), or your GPU's OpenCL driver")
+# (device label, the build log's error line) of each device that failed the compile check.
+UNUSABLE: list[tuple[str, str]] = []
+_COMPILES: dict[tuple[str, str, str], str | None] = {}
+_CHECK_SOURCE = "__kernel void raybench_check(__global float *a) { a[get_global_id(0)] += 1.0f; }"
+
+
+def _build_error(p: cl.Platform, d: cl.Device) -> str | None:
+    """None when ``d`` compiles a one-line kernel, else the first error line of its build log
+    (remembered per process: the compile check runs once per device)."""
+    key = (p.name, p.version, d.name)
+    if key not in _COMPILES:
+        try:
+            cl.Program(cl.Context([d]), _CHECK_SOURCE).build()
+            _COMPILES[key] = None
+        except cl.Error as exc:
+            lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+            error = next((ln for ln in lines if ln.startswith("error:")), lines[-1] if lines else repr(exc))
+            _COMPILES[key] = error
+    return _COMPILES[key]
+
+
 def all_devices() -> list[tuple[cl.Platform, cl.Device]]:
-    """Every (platform, device) pair the ICD loader reports, in platform order."""
+    """Every (platform, device) pair the ICD loader reports that compiles a kernel, in platform
+    order; the others go to ``UNUSABLE`` (see the module docstring)."""
     try:
         platforms = cl.get_platforms()
     except cl.Error:  # CL_PLATFORM_NOT_FOUND_KHR when no ICD is registered at all
         return []
     out = []
+    UNUSABLE.clear()
     for p in platforms:
         try:
-            out.extend((p, d) for d in p.get_devices())
+            devices = p.get_devices()
         except cl.Error:  # a platform without devices raises CL_DEVICE_NOT_FOUND
-            pass
+            continue
+        for d in devices:
+            error = _build_error(p, d)
+            if error is None:
+                out.append((p, d))
+            else:
+                UNUSABLE.append((device_label(p, d), error))
     return out
+
+
+def no_device_reason() -> tuple[str, str]:
+    """(reason, fix) when ``all_devices()`` is empty: no platform at all, or none that compiles."""
+    if UNUSABLE:
+        failed = "; ".join(f"{label}: {error}" for label, error in UNUSABLE)
+        return f"no OpenCL device compiles kernels ({failed})", NO_USABLE_FIX
+    return NO_PLATFORM_REASON, NO_PLATFORM_FIX
 
 
 def _is(d: cl.Device, kind) -> bool:
@@ -239,7 +284,8 @@ def select_device(spec: str, renderer: str) -> tuple[cl.Platform, cl.Device]:
     """The (platform, device) ``spec`` names; UserError listing the devices found otherwise."""
     devs = all_devices()
     if not devs:
-        raise UserError(f"{renderer}: unavailable: {NO_PLATFORM_REASON} — {NO_PLATFORM_FIX}.")
+        reason, fix = no_device_reason()
+        raise UserError(f"{renderer}: unavailable: {reason} — {fix}.")
     key = spec.strip().lower()
     if key == "auto":
         pick = ([pd for pd in devs if _is(pd[1], cl.device_type.GPU)]
@@ -251,7 +297,8 @@ def select_device(spec: str, renderer: str) -> tuple[cl.Platform, cl.Device]:
     else:
         pick = [pd for pd in devs if key and (key in pd[1].name.lower() or key in pd[0].name.lower())]
     if not pick:
-        found = "; ".join(f"{device_label(p, d)} [{cl.device_type.to_string(d.type)}]" for p, d in devs)
+        found = "; ".join([f"{device_label(p, d)} [{cl.device_type.to_string(d.type)}]" for p, d in devs]
+                          + [f"{label} [cannot compile: {error}]" for label, error in UNUSABLE])
         raise UserError(f"{renderer}: parameter device: no OpenCL device matches {spec!r} "
                         f"(found: {found}). Use 'auto', 'gpu', 'cpu' or part of a name above.")
     return pick[0]
@@ -275,7 +322,7 @@ def device_info(p: cl.Platform, d: cl.Device) -> dict:
 def probe_device(spec: str = "auto") -> Availability:
     """Availability naming the device ``spec`` would pick (``Renderer.probe`` of both plugins)."""
     if not all_devices():
-        return Availability(False, NO_PLATFORM_REASON, NO_PLATFORM_FIX)
+        return Availability(False, *no_device_reason())
     try:
         p, d = select_device(spec, "opencl")
     except UserError as exc:

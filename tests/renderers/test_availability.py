@@ -57,9 +57,53 @@ def test_old_libllvm_is_refused_with_its_version_and_the_package(tmp_path, monke
 @pytest.mark.parametrize("name", ["opencl", "opencl-kd"])
 def test_no_opencl_platform_names_pocl_or_the_driver(monkeypatch, name):
     monkeypatch.setattr(ocl, "all_devices", lambda: [])
+    monkeypatch.setattr(ocl, "UNUSABLE", [])
     avail = registry.load(name).probe()
     assert avail.describe() == ("unavailable: no OpenCL platform found — "
                                 "pip install pocl-binary-distribution, or install your GPU's OpenCL driver")
+
+
+@pytest.mark.parametrize("name", ["opencl", "opencl-kd"])
+def test_a_device_that_cannot_compile_is_named_with_its_error_and_the_fix(monkeypatch, name):
+    # What the pyopencl wheel's PoCL 3.0 (LLVM 14) says on a CPU its LLVM does not know.
+    monkeypatch.setattr(ocl, "all_devices", lambda: [])
+    monkeypatch.setattr(ocl, "UNUSABLE", [("pthread-AMD EPYC (OpenCL 3.0 PoCL 3.0-rc2)",
+                                           "error: unknown target CPU 'generic'")])
+    avail = registry.load(name).probe()
+    assert avail.describe() == (
+        "unavailable: no OpenCL device compiles kernels (pthread-AMD EPYC (OpenCL 3.0 PoCL 3.0-rc2): "
+        "error: unknown target CPU 'generic') — install a PoCL that knows this CPU (Debian/Ubuntu: "
+        "apt-get install pocl-opencl-icd; bash .ci/setup does it), or your GPU's OpenCL driver")
+
+
+def test_the_compile_check_keeps_the_build_error(monkeypatch):
+    class _Failing:
+        def __init__(self, *a):
+            pass
+
+        def build(self):
+            raise ocl.cl.RuntimeError("clBuildProgram failed: BUILD_PROGRAM_FAILURE\n\nBuild on <dev>:\n\n"
+                                      "error: unknown target CPU 'generic'\nDevice x failed to build the program")
+
+    class _P:
+        name, version = "Portable Computing Language", "OpenCL 3.0 PoCL 3.0-rc2 Linux"
+
+        def get_devices(self):
+            return [_D()]
+
+    class _D:
+        name, type = "pthread-test", ocl.cl.device_type.CPU
+
+    monkeypatch.setattr(ocl.cl, "Program", _Failing)
+    monkeypatch.setattr(ocl.cl, "Context", lambda devices: None)
+    monkeypatch.setattr(ocl.cl, "get_platforms", lambda: [_P()])
+    monkeypatch.setattr(ocl, "_COMPILES", {})
+    monkeypatch.setattr(ocl, "UNUSABLE", [])
+    assert ocl.all_devices() == []
+    assert ocl.UNUSABLE == [("pthread-test (OpenCL 3.0 PoCL 3.0-rc2)", "error: unknown target CPU 'generic'")]
+    with pytest.raises(ocl.UserError, match=r"opencl: unavailable: no OpenCL device compiles kernels "
+                                            r"\(pthread-test .*unknown target CPU 'generic'\) — install a PoCL"):
+        ocl.select_device("cpu", "opencl")
 
 
 class _DriverWithoutDevices:

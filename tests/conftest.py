@@ -27,6 +27,16 @@ if str(ROOT) not in sys.path:
 from harness import registry  # noqa: E402
 
 
+def pytest_xdist_auto_num_workers(config) -> int:
+    """``-n auto`` (pyproject's addopts): one worker per core, at most 4. Most of a cold run is
+    numba compiling kernels, one at a time per process, so two cores nearly halve it; past a few
+    workers the runner's tests, whose cells are processes with numba threads of their own, only
+    oversubscribe the machine."""
+    import os
+
+    return max(1, min(4, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1))
+
+
 def renderer_names() -> list[str]:
     """The registered renderer names, as collected (plugins added by tests later are not)."""
     return registry.names()

@@ -405,17 +405,28 @@ def test_a_cell_that_hangs_mid_round_times_out_alone(tmp_path):
 @pytest.mark.slow
 def test_cold_jit_cache_is_compile_not_build(tmp_path):
     # A fresh clone or CI runner has no numba cache: the first build compiles the KD builder.
-    # That cost must land in build_compile_s, never in build_s.
+    # That cost must land in build_compile_s, never in build_s. The cell's cache is this
+    # process's numba cache without the KD builder's entries (renderers/_kdtree.py), so the
+    # builder compiles from nothing while the traversal and shading kernels, which a cold
+    # cache would also compile, load (or compile once) as in the other tests.
+    import shutil
+
+    import renderers
+
+    cold = tmp_path / "numba-cache-without-the-kd-builder"
+    real = Path(renderers.numba_cache_dir())
+    if real.is_dir():
+        shutil.copytree(real, cold, ignore=lambda folder, names: [n for n in names if n.startswith("_kdtree.")])
     suite = config.load_suite(suite_dict(
         reference=None, repeats=1, warmup=1, rays={"primary": {"width": 16, "height": 16}, "shadow": False},
         renderers=[{"name": "kd-cpu", "params": {"split": "median"}}]))
     with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("NUMBA_CACHE_DIR", str(tmp_path / "empty-numba-cache"))
+        mp.setenv("NUMBA_CACHE_DIR", str(cold))
         (row,) = runner.run(suite, output=tmp_path / "store")
     assert row["status"] == "ok", row.get("error")
     assert row["build_s"] < 0.5, row["build_samples_s"]
     assert row["build_compile_s"] > 1.0 and row["build_samples_s"][0] > 10 * row["build_s"]
-    assert any((tmp_path / "empty-numba-cache").rglob("*.nbi")), "numba wrote no cache there"
+    assert any(cold.rglob("_kdtree.*.nbi")), "numba wrote no KD builder cache there"
 
 
 def test_cell_spec_is_a_typed_boundary():

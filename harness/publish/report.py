@@ -8,7 +8,8 @@ from the file system, on GitHub and when copied elsewhere.
 
 The pieces live beside it: ``tables`` (the table model, formatting and the per-cell tables),
 ``paper`` (the paper's Tables 1 and 2 beside ours), ``claims`` (the paper's claims with a
-verdict per machine, which open the paper section), ``images`` (image grids), ``charts``
+verdict per machine, which open the paper section), ``structures`` (which counting structure
+wins on which scene for camera and shadow rays, and the counters behind it), ``images`` (image grids), ``charts``
 (matplotlib figures) and ``templates/`` (the HTML). This module loads stores, prepares one
 frame for all of them, and writes the folder.
 
@@ -56,7 +57,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from harness.publish import charts, claims, fronts, paper_data
+from harness.publish import charts, claims, fronts, paper_data, structures
 from harness.publish.images import image_grids
 from harness.publish.lod import lod_tables
 from harness.publish.paper import _table2_rows, table1, table2
@@ -378,6 +379,7 @@ def build_report(paths: list[str | Path], out_dir: str | Path, title: str | None
         {"id": "speed", "title": "Speed, memory and work",
          "tables": [main_table(df, machines, footnotes), devices_table(df, machines)],
          "charts": [c_bars]},
+        *([st] if (st := structures.section(df, chart_dir, order)) else []),
         {"id": "scaling", "title": "Scaling with triangle count",
          "tables": [t for t in (
              slopes_table(time_fits, "slopes-trace", "Fitted slopes: trace time per ray against N",

@@ -260,7 +260,8 @@ def _stats(samples: list[float]) -> tuple[float, float, float]:
 # (it would only double the time of slow cells such as brute force on large scenes).
 WARM_SKIP_S = 0.25
 
-SAMPLE_KEYS = ("trace", "traverse", "traverse_wall", "transfer", "intersect", "occluded")
+SAMPLE_KEYS = ("trace", "traverse", "traverse_wall", "transfer", "intersect", "occluded",
+               "traverse_intersect", "traverse_occluded")
 
 
 class CellRun:
@@ -345,7 +346,7 @@ class CellRun:
         t1 = time.perf_counter()
         resident = r.intersect_prepared(prepared)
         t2 = time.perf_counter()
-        device = r.device_seconds(resident)
+        device = dev_intersect = r.device_seconds(resident)
         hits = r.fetch_hits(resident)
         t3 = time.perf_counter()
         if self.shadows is None:  # the reference (or a cell without one) derives them from its first hits
@@ -362,21 +363,30 @@ class CellRun:
             occ = np.asarray(r.fetch_occluded(resident), bool)
         else:
             t5 = t6 = t4
+            occ_device = 0.0
             occ = np.zeros(0, bool)
         t7 = time.perf_counter()
         self.hits, self.occ = hits, occ
         intersect_s, occluded_s = t3 - t0, t7 - t4
         trace = intersect_s + occluded_s
         if self.phases:
-            wall = (t2 - t1) + (t6 - t5)
+            wall_i, wall_o = t2 - t1, t6 - t5
+            wall = wall_i + wall_o
             transfer = trace - wall
         else:
+            wall_i, wall_o = intersect_s, occluded_s
             wall, transfer, device = trace, 0.0, None
         # traverse: the device's clock where the renderer has one (contract "Clocks"); transfer
-        # stays trace minus the host-timed traversal, so the three host figures still add up
+        # stays trace minus the host-timed traversal, so the three host figures still add up.
+        # Per phase on the same clock, so primary and shadow rays can be compared apart.
         self.clock = "host" if device is None else "device"
+        if device is None:
+            trav_i, trav_o = wall_i, wall_o
+        else:
+            trav_i, trav_o = dev_intersect, occ_device
         return {"trace": trace, "traverse": wall if device is None else device, "traverse_wall": wall,
-                "transfer": transfer, "intersect": intersect_s, "occluded": occluded_s}
+                "transfer": transfer, "intersect": intersect_s, "occluded": occluded_s,
+                "traverse_intersect": trav_i, "traverse_occluded": trav_o}
 
     def rebuild(self) -> float:
         """One more timed build of the same scene (the paired gate interleaves builds of two
@@ -419,6 +429,8 @@ class CellRun:
         out["occluded_s"] = float(np.median(s["occluded"]))
         out["traverse_s"] = float(np.median(s["traverse"]))
         out["traverse_wall_s"] = float(np.median(s["traverse_wall"]))
+        out["traverse_intersect_s"] = float(np.median(s["traverse_intersect"]))
+        out["traverse_occluded_s"] = float(np.median(s["traverse_occluded"]))
         out["traverse_clock"] = self.clock
         out["transfer_s"] = float(np.median(s["transfer"]))
         out["trace_samples_s"] = list(s["trace"])

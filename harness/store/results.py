@@ -109,6 +109,10 @@ COLUMNS: dict[str, tuple[pa.DataType, str]] = {
                             "'host'"),
     "traverse_clock": (_S, "the clock of traverse_s: 'device' (the renderer's own, e.g. OpenCL "
                            "profiling events: the kernels alone) or 'host' (wall time of the calls)"),
+    "traverse_intersect_s": (_F, "median over repeats of traverse_s's intersect(primary) part, on the same "
+                                 "clock: the primary rays' traversal alone"),
+    "traverse_occluded_s": (_F, "median over repeats of traverse_s's occluded(shadow) part, on the same "
+                                "clock: the shadow rays' traversal alone (0 without shadow rays)"),
     "trace_samples_s": (_L, "every timed repeat's trace seconds, in order"),
     "traverse_samples_s": (_L, "every timed repeat's traverse seconds, in order"),
     "intersect_s": (_F, "median intersect(primary) seconds"),

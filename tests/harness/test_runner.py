@@ -371,6 +371,8 @@ def test_rounds_interleave_the_repeats_of_a_scene(tmp_path):
         assert r["measure"] == "rounds" and len(r["trace_samples_s"]) == 3
         assert len(r["traverse_samples_s"]) == 3 and r["transfer_s"] == 0.0
         assert r["traverse_s"] == r["trace_s"] == r["traverse_wall_s"] and r["traverse_clock"] == "host"
+        # numpy renderers: each phase's traversal is that phase's end-to-end time
+        assert (r["traverse_intersect_s"], r["traverse_occluded_s"]) == (r["intersect_s"], r["occluded_s"])
 
 
 def test_cells_measure_takes_one_cell_at_a_time(tmp_path):
@@ -475,5 +477,8 @@ def test_a_device_clock_times_traverse_and_the_host_clock_stays_beside_it(tmp_pa
     assert row["traverse_wall_s"] >= 0.002
     assert row["transfer_s"] == pytest.approx(row["trace_s"] - row["traverse_wall_s"])
     assert row["traverse_mrays_per_s"] == pytest.approx(n / (n * 1e-9) / 1e6)
+    # the phases apart, on the same (device) clock
+    assert row["traverse_intersect_s"] == pytest.approx(row["rays"] * 1e-9)
+    assert row["traverse_occluded_s"] == pytest.approx(row["shadow_rays"] * 1e-9)
     stored = results.load(tmp_path / "clocked")
     assert set(stored["traverse_clock"].dropna()) == {"host", "device"}

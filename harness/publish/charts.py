@@ -316,6 +316,20 @@ def speed_vs_error(df: pd.DataFrame, out_dir: Path, variants_order: list[str], e
     return chart
 
 
+def grouped_bars(ax, data: pd.DataFrame, key: str, keys: list[str], scenes: list[str], col: str,
+                 styles: _Styles) -> None:
+    """One group of bars per scene, one bar per value of ``data[key]`` in ``keys`` order: its
+    largest ``col`` on that scene; absent and non-positive values (no bar on a log axis) are
+    gaps."""
+    width = 0.8 / max(1, len(keys))
+    for k, name in enumerate(keys):
+        grp = data[data[key] == name]
+        vals = [grp.loc[grp["scene"] == s, col].max() if (grp["scene"] == s).any() else np.nan for s in scenes]
+        vals = [v if pd.notna(v) and v > 0 else np.nan for v in vals]
+        ax.bar(np.arange(len(scenes)) - 0.4 + width * (k + 0.5), vals, width=width,
+               color=styles.colour.get(name, "#333"), edgecolor="white", label=name)
+
+
 def throughput_bars(df: pd.DataFrame, out_dir: Path, variants_order: list[str]) -> Chart:
     """Grouped bars: Mrays/s per scene, one bar per renderer; one panel per machine (same y
     scale), so labels stay short and machines compare panel against panel."""
@@ -329,19 +343,12 @@ def throughput_bars(df: pd.DataFrame, out_dir: Path, variants_order: list[str]) 
     machines = _machines(data)
     variants = [v for v in variants_order if (data["variant"] == v).any()]
     styles = _Styles(variants_order)
-    width = 0.8 / max(1, len(variants))
     fig_w = min(16.0, max(10.0, 0.9 * len(scenes) * max(1.0, len(variants) * 0.3) + 4))
     fig, axes = plt.subplots(len(machines), 1, figsize=(fig_w, 4.6 * len(machines) + 0.6), squeeze=False,
                              sharey=True)
     for ax, machine in zip(axes[:, 0], machines):
         mdata = data[data["machine_label"] == machine]
-        for k, variant in enumerate(variants):
-            grp = mdata[mdata["variant"] == variant]
-            vals = [grp.loc[grp["scene"] == s, speed].max() if (grp["scene"] == s).any() else np.nan
-                    for s in scenes]
-            xs = np.arange(len(scenes)) - 0.4 + width * (k + 0.5)
-            ax.bar(xs, vals, width=width, color=styles.colour.get(variant, "#333"), edgecolor="white",
-                   label=variant)
+        grouped_bars(ax, mdata, "variant", variants, scenes, speed, styles)
         ax.set_xticks(np.arange(len(scenes)))
         ax.set_xticklabels(scenes, rotation=15, ha="right")
         _log(ax, "y")

@@ -97,9 +97,9 @@ def answer_table(rows_df: pd.DataFrame, several_machines: bool) -> Table:
             head = [TCell(scene, "rowhead"), TCell(fmt(pts["triangles"].iloc[0]), "num")]
             if several_machines:
                 head.append(TCell(str(pts["machine_label"].iloc[0]), "rowhead"))
-            cells = []
+            cells, ranked = [], {}
             for kind in ("primary", "shadow"):
-                rk = _ranked(pts, f"{kind}_mrays")
+                rk = ranked[kind] = _ranked(pts, f"{kind}_mrays")
                 if rk.empty:
                     cells += [TCell("–"), TCell("–", "num"), TCell("–", "num")]
                     continue
@@ -108,7 +108,7 @@ def answer_table(rows_df: pd.DataFrame, several_machines: bool) -> Table:
                          if len(rk) > 1 else "–")
                 cells += [TCell(str(first["variant"])), TCell(fmt(first[f"{kind}_mrays"]), "num"),
                           TCell(ratio, "num")]
-            rk = _ranked(pts, "primary_mrays")
+            rk = ranked["primary"]
             why = _why(rk.iloc[0], rk.iloc[1]) if len(rk) > 1 else "–"
             b = pts[pts["build_ms"].notna()].sort_values("build_ms")
             m = pts[pts["bytes_per_tri"].notna()].sort_values("bytes_per_tri")
@@ -175,17 +175,11 @@ def structures_chart(data: pd.DataFrame, out_dir, variants_order: list[str]) -> 
     order = [v for v in variants_order if (data["variant"] == v).any()]
     tags = list(dict.fromkeys(t for v in order for t in data.loc[data["variant"] == v, "_tag"]))
     styles = charts._Styles(tags)
-    width = 0.8 / max(1, len(tags))
     fig_w = min(16.0, max(10.0, 0.9 * len(scenes) * max(1.0, len(tags) * 0.3) + 4))
     fig, axes = plt.subplots(len(CHART_ROWS), 1, figsize=(fig_w, 2.6 * len(CHART_ROWS) + 1.0), sharex=True,
                              squeeze=False)
     for ax, (col, label) in zip(axes[:, 0], CHART_ROWS):
-        for k, tag in enumerate(tags):
-            grp = data[data["_tag"] == tag]
-            vals = [grp.loc[grp["scene"] == s, col].max() if (grp["scene"] == s).any() else np.nan for s in scenes]
-            vals = [v if pd.notna(v) and v > 0 else np.nan for v in vals]
-            ax.bar(np.arange(len(scenes)) - 0.4 + width * (k + 0.5), vals, width=width,
-                   color=styles.colour.get(tag, "#333"), edgecolor="white", label=tag)
+        charts.grouped_bars(ax, data, "_tag", tags, scenes, col, styles)
         charts._log(ax, "y")
         ax.set_ylabel(label, fontsize=10)
     axes[-1, 0].set_xticks(np.arange(len(scenes)))

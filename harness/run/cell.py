@@ -346,7 +346,7 @@ class CellRun:
         t1 = time.perf_counter()
         resident = r.intersect_prepared(prepared)
         t2 = time.perf_counter()
-        device = dev_intersect = r.device_seconds(resident)
+        dev_i = r.device_seconds(resident)
         hits = r.fetch_hits(resident)
         t3 = time.perf_counter()
         if self.shadows is None:  # the reference (or a cell without one) derives them from its first hits
@@ -358,12 +358,11 @@ class CellRun:
             t5 = time.perf_counter()
             resident = r.occluded_prepared(prepared)
             t6 = time.perf_counter()
-            occ_device = r.device_seconds(resident)
-            device = None if device is None or occ_device is None else device + occ_device
+            dev_o = r.device_seconds(resident)
             occ = np.asarray(r.fetch_occluded(resident), bool)
         else:
             t5 = t6 = t4
-            occ_device = 0.0
+            dev_o = 0.0
             occ = np.zeros(0, bool)
         t7 = time.perf_counter()
         self.hits, self.occ = hits, occ
@@ -371,21 +370,17 @@ class CellRun:
         trace = intersect_s + occluded_s
         if self.phases:
             wall_i, wall_o = t2 - t1, t6 - t5
-            wall = wall_i + wall_o
-            transfer = trace - wall
-        else:
+        else:  # numpy renderers: the calls are the traversal and nothing is transferred
             wall_i, wall_o = intersect_s, occluded_s
-            wall, transfer, device = trace, 0.0, None
-        # traverse: the device's clock where the renderer has one (contract "Clocks"); transfer
-        # stays trace minus the host-timed traversal, so the three host figures still add up.
-        # Per phase on the same clock, so primary and shadow rays can be compared apart.
-        self.clock = "host" if device is None else "device"
-        if device is None:
-            trav_i, trav_o = wall_i, wall_o
-        else:
-            trav_i, trav_o = dev_intersect, occ_device
-        return {"trace": trace, "traverse": wall if device is None else device, "traverse_wall": wall,
-                "transfer": transfer, "intersect": intersect_s, "occluded": occluded_s,
+        wall = wall_i + wall_o
+        # traverse: the device's clock where the renderer has one for both phases (contract
+        # "Clocks"), per phase on that clock so primary and shadow rays can be compared apart;
+        # transfer stays trace minus the host-timed traversal, so the three host figures add up.
+        on_device = self.phases and dev_i is not None and dev_o is not None
+        self.clock = "device" if on_device else "host"
+        trav_i, trav_o = (dev_i, dev_o) if on_device else (wall_i, wall_o)
+        return {"trace": trace, "traverse": trav_i + trav_o, "traverse_wall": wall,
+                "transfer": trace - wall, "intersect": intersect_s, "occluded": occluded_s,
                 "traverse_intersect": trav_i, "traverse_occluded": trav_o}
 
     def rebuild(self) -> float:

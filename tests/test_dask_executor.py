@@ -18,6 +18,7 @@ from pathlib import Path
 import pytest
 
 distributed = pytest.importorskip("distributed", reason="the dask extra: pip install 'raybench[dask]'")
+import dask  # noqa: E402  (installed with distributed)
 
 from harness import registry  # noqa: E402
 from harness.errors import UserError  # noqa: E402
@@ -27,14 +28,22 @@ from harness.store import results  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 PLUGINS = {"fake-gpu": "tests.harness.plugins:FakeGpu", "slow": "tests.harness.plugins:Slow",
            "kills-worker": "tests.harness.plugins:KillsWorker", "only-marked": "tests.harness.plugins:OnlyWhereMarked"}
+# A worker process imports numpy, pandas and the harness before it registers: seconds when idle,
+# much longer when the other test processes are compiling kernels on the same two cores.
+WORKER_START_S = 300
 COMPARED = ["cell_id", "scene", "label", "role", "status", "triangles", "rays", "hits", "shadow_rays",
             "occluded", "hit_mismatch", "occ_mismatch"]
 
 
 @pytest.fixture(scope="module")
 def cluster():
-    with pytest.MonkeyPatch.context() as mp:
-        # Set before the workers start: they and their cells import tests.harness.plugins.
+    with pytest.MonkeyPatch.context() as mp, dask.config.set({"distributed.deploy.lost-worker-timeout": "600s"}):
+        # lost-worker-timeout: a LocalCluster closes the nanny of a worker that has not come back
+        # under its name within it (15 s by default). The tests that SIGKILL a worker rely on the
+        # nanny restarting it, which takes longer than that on a loaded 2-core machine; the cluster
+        # then shrank to one worker for the tests after them.
+        # The environment is set before the workers start: they and their cells import
+        # tests.harness.plugins.
         mp.setenv("RAYBENCH_EXTRA_RENDERERS", "")
         mp.setenv("PYTHONPATH", str(ROOT))
         for name, target in PLUGINS.items():
@@ -47,7 +56,7 @@ def cluster():
             cl.worker_spec[name] = {"cls": base["cls"], "options": {**base["options"], "resources": res, "env": env}}
         cl.scale(2)
         client = distributed.Client(cl, set_as_default=False)
-        client.wait_for_workers(2, timeout=60)
+        client.wait_for_workers(2, timeout=WORKER_START_S)
         try:
             yield cl, client
         finally:
@@ -152,7 +161,7 @@ def test_killing_a_worker_mid_group_loses_nothing(cluster, tmp_path):
     starts = _starts(client, {slow_id})
     assert len(starts) == 2 and starts[0][0] == killed[0] != starts[1][0]  # retried once, elsewhere
     assert len(rows) == len(plan_ids)
-    client.wait_for_workers(2, timeout=60)  # the nanny restarts the killed worker for the next tests
+    client.wait_for_workers(2, timeout=WORKER_START_S)  # the nanny restarts the killed worker for the next tests
 
 
 def test_a_group_whose_worker_dies_twice_is_stored_lost(cluster, tmp_path):
@@ -166,7 +175,7 @@ def test_a_group_whose_worker_dies_twice_is_stored_lost(cluster, tmp_path):
     cell = df.loc["kills-worker", "cell_id"]
     workers = [w for w, _ in _starts(client, {cell})]
     assert len(workers) == 3 and len(set(workers[:2])) == 2  # two tries on two workers; the third ran nothing
-    client.wait_for_workers(2, timeout=60)
+    client.wait_for_workers(2, timeout=WORKER_START_S)
 
 
 def test_a_cell_unavailable_on_one_worker_is_offered_to_the_other(cluster, tmp_path):

@@ -641,7 +641,7 @@ def _occluded_one(r, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, st_no
 
 @nb.njit(inline="always", error_model="numpy", cache=True)
 def _stacks(stack_size):
-    """One traversal stack (node, t0, t1): per worker for closest hits, per chunk for any hits."""
+    """One traversal stack (node, t0, t1), per worker."""
     return (np.empty(stack_size, np.int32), np.empty(stack_size, np.float32),
             np.empty(stack_size, np.float32))
 
@@ -649,34 +649,13 @@ def _stacks(stack_size):
 # Each traversal is one kernel source, built once per mode by a factory with ``robust`` as a
 # closure constant (see renderers/naive.py for why not ``numba.literally`` or a function
 # argument): the fast kernel holds no robust code, and both stay in numba's on-disk cache.
-@nb.njit(inline="always", error_model="numpy", cache=True)
-def _any_hit_chunk(first, end, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, stack_size,
-                   out, packets, robust):
-    """``out[r]`` for items [first, end): rays, or with ``packets`` packets of PACKET
-    consecutive rays (shadow rays of neighbouring pixels are neighbours in the batch) traced
-    with ``_trace_packet``, one by one where a lane's origin lies on a split plane."""
-    st_node, st_t0, st_t1 = _stacks(stack_size)
-    if packets:
-        L, RA, SF, lane = _packet_scratch(stack_size)
-        for q in range(first, end):
-            _packet_lanes(q, o.shape[0], 0, 0, 0, lane)
-            together = _trace_packet(lane, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi,
-                                     L, RA, st_node, SF, True)
-            for k in range(PACKET):
-                r = lane[k]
-                if r < 0:
-                    continue
-                if together:
-                    out[r] = L[_HIT * PACKET + k] > _F0
-                else:
-                    out[r] = _occluded_one(r, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi,
-                                           st_node, st_t0, st_t1, robust)
-        return
-    for r in range(first, end):
-        out[r] = _occluded_one(r, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, st_node,
-                               st_t0, st_t1, robust)
-
-
+#
+# Compile time: numba inlines an ``inline="always"`` function by re-running its front end and
+# deep-copying its IR at every call site, which costs more the bigger the callee, so each kernel
+# calls the one-ray step (``_trace_into`` / ``_occluded_one``) at one site only, through the lane
+# array in both the packet and the one-ray paths. A packet's fallback and the per-ray loop as
+# two sites, with any-hit's chunk loop an inline function of its own, compiled much longer; the
+# lane array's one extra load per ray does not show in the traversal times.
 def _closest_hit_kernel(robust: bool):
     @nb.njit(nogil=True, error_model="numpy", cache=True)
     def closest_hit(o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, stack_size,
@@ -699,30 +678,29 @@ def _closest_hit_kernel(robust: bool):
         n_chunks = (n_items + size - 1) // size
         st_node, st_t0, st_t1 = _stacks(stack_size)
         L, RA, SF, lane = _packet_scratch(stack_size if packets else 0)
-        # The chunk's work stays in the kernel: moved into an inline function like
-        # ``_any_hit_chunk``, the packet path ran measurably slower.
+        lanes = PACKET if packets else 1
+        # The chunk's work stays in the kernel: moved into an inline function, the packet path
+        # ran measurably slower.
         while True:
             c = fetch_add(next_chunk, 0, np.int64(1))
             if c >= n_chunks:
                 break
             first = c * size
             end = min(n_items, first + size)
-            if packets:
-                for q in range(first, end):
+            for q in range(first, end):
+                if packets:
                     _packet_lanes(q, n, width, tiles_x, height, lane)
                     if _trace_packet(lane, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi,
                                      L, RA, st_node, SF, False):
                         _store_hits(lane, L, out_t, out_prim, out_u, out_v)
                         continue
-                    for k in range(PACKET):
-                        if lane[k] >= 0:
-                            _trace_into(lane[k], o, d, tmin, tmax, nodes, splits, ltri, lprim, lo,
-                                        hi, st_node, st_t0, st_t1, out_t, out_prim, out_u, out_v,
-                                        out_nodes, out_tris, robust)
-                continue
-            for r in range(first, end):
-                _trace_into(r, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, st_node, st_t0,
-                            st_t1, out_t, out_prim, out_u, out_v, out_nodes, out_tris, robust)
+                else:
+                    lane[0] = q
+                for k in range(lanes):
+                    if lane[k] >= 0:
+                        _trace_into(lane[k], o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi,
+                                    st_node, st_t0, st_t1, out_t, out_prim, out_u, out_v, out_nodes,
+                                    out_tris, robust)
 
     return closest_hit
 
@@ -733,17 +711,37 @@ def _any_hit_kernel(robust: bool):
                 next_chunk):
         """``out[r]``: ray r hits something in [tmin, tmax], one worker of
         ``renderers._sched.run_workers``. ``packets`` (fast mode only): packets of PACKET
-        consecutive rays."""
+        consecutive rays (shadow rays of neighbouring pixels are neighbours in the batch) traced
+        with ``_trace_packet``, one by one where a lane's origin lies on a split plane."""
         packets = packets and not robust
-        n_items = (o.shape[0] + PACKET - 1) // PACKET if packets else o.shape[0]
+        n = o.shape[0]
+        n_items = (n + PACKET - 1) // PACKET if packets else n
         size = CHUNK // PACKET if packets else CHUNK
         n_chunks = (n_items + size - 1) // size
+        st_node, st_t0, st_t1 = _stacks(stack_size)
+        L, RA, SF, lane = _packet_scratch(stack_size if packets else 0)
+        lanes = PACKET if packets else 1
         while True:
             c = fetch_add(next_chunk, 0, np.int64(1))
             if c >= n_chunks:
                 break
-            _any_hit_chunk(c * size, min(n_items, (c + 1) * size), o, d, tmin, tmax, nodes, splits,
-                           ltri, lprim, lo, hi, stack_size, out, packets, robust)
+            for q in range(c * size, min(n_items, (c + 1) * size)):
+                together = False
+                if packets:
+                    _packet_lanes(q, n, 0, 0, 0, lane)
+                    together = _trace_packet(lane, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo,
+                                             hi, L, RA, st_node, SF, True)
+                else:
+                    lane[0] = q
+                for k in range(lanes):
+                    r = lane[k]
+                    if r < 0:
+                        continue
+                    if together:
+                        out[r] = L[_HIT * PACKET + k] > _F0
+                    else:
+                        out[r] = _occluded_one(r, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo,
+                                               hi, st_node, st_t0, st_t1, robust)
 
     return any_hit
 

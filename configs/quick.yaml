@@ -22,5 +22,5 @@ renderers:
   - {name: mitsuba}
   - {name: opencl, max_triangles: 1024}
   - {name: opencl-kd}
-  - {name: bvh-cpu, params: {width: [2]}}   # wide nodes (4, 8) are not in quick: their kernels miss numba's disk cache
+  - {name: bvh-cpu, params: {width: [2]}}   # wide nodes (4, 8): configs/structures.yaml; the BVH2 kernels compile fastest
   - {name: opencl-bvh}

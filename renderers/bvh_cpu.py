@@ -694,18 +694,21 @@ def _wide_trace(ox, oy, oz, dx, dy, dz, tmin, tmax, boxes, child, cnt, ltri, lpr
     return best_p, best_t, best_u, best_v, n_nodes, n_tris
 
 
-def _wide_kernels(W):
-    """(intersect, occluded) kernels for wide nodes of ``W`` slots. Made per width so that ``W``
-    is a compile-time constant: ``_wide_trace`` is inlined into them, so its slot loops have a
-    known trip count (LLVM unrolls them fully; numba's pipeline does not vectorise them either
-    way, see the module docstring). The closures capture ``W`` alone, an int, so numba's disk
+def _wide_kernels(W, robust):
+    """(intersect, occluded) kernels for wide nodes of ``W`` slots in one mode. Made per width so
+    that ``W`` is a compile-time constant: ``_wide_trace`` is inlined into them, so its slot loops
+    have a known trip count (LLVM unrolls them fully; numba's pipeline does not vectorise them
+    either way, see the module docstring). Made per mode so that each kernel inlines
+    ``_wide_trace`` once: numba re-runs and deep-copies an inline callee at every call site, and
+    a runtime ``robust`` branch with both modes inlined took twice the compile time of the mode a
+    run uses. The closures capture ``W`` and ``robust`` alone, an int and a bool, so numba's disk
     cache finds them again in a new process (a captured dispatcher pickles with a per-process
     id and made every process compile them afresh)."""
 
     @nb.njit(nogil=True, error_model="numpy", cache=True)
     def intersect(o, d, tmin, tmax, boxes, child, cnt, ltri, lprim, ssize,
-                  out_t, out_prim, out_u, out_v, out_nodes, out_tris, robust, next_chunk):
-        """Closest hits through the wide BVH (fast or robust mode, single rays)."""
+                  out_t, out_prim, out_u, out_v, out_nodes, out_tris, next_chunk):
+        """Closest hits through the wide BVH (single rays)."""
         n = o.shape[0]
         n_chunks = (n + CHUNK - 1) // CHUNK
         st_node = np.empty(ssize, np.int32)
@@ -716,18 +719,13 @@ def _wide_kernels(W):
             if c >= n_chunks:
                 break
             for r in range(c * CHUNK, min(n, (c + 1) * CHUNK)):
-                if robust:
-                    res = _wide_trace(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r],
-                                      tmax[r], boxes, child, cnt, ltri, lprim, st_node, st_cnt, st_t,
-                                      False, out_nodes is not None, True, W)
-                else:
-                    res = _wide_trace(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r],
-                                      tmax[r], boxes, child, cnt, ltri, lprim, st_node, st_cnt, st_t,
-                                      False, out_nodes is not None, False, W)
+                res = _wide_trace(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r],
+                                  tmax[r], boxes, child, cnt, ltri, lprim, st_node, st_cnt, st_t,
+                                  False, out_nodes is not None, robust, W)
                 _store(r, res, out_t, out_prim, out_u, out_v, out_nodes, out_tris)
 
     @nb.njit(nogil=True, error_model="numpy", cache=True)
-    def occluded(o, d, tmin, tmax, boxes, child, cnt, ltri, lprim, ssize, out, robust, next_chunk):
+    def occluded(o, d, tmin, tmax, boxes, child, cnt, ltri, lprim, ssize, out, next_chunk):
         """Any hit through the wide BVH."""
         n = o.shape[0]
         n_chunks = (n + CHUNK - 1) // CHUNK
@@ -739,20 +737,15 @@ def _wide_kernels(W):
             if c >= n_chunks:
                 break
             for r in range(c * CHUNK, min(n, (c + 1) * CHUNK)):
-                if robust:
-                    res = _wide_trace(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r],
-                                      tmax[r], boxes, child, cnt, ltri, lprim, st_node, st_cnt, st_t,
-                                      True, False, True, W)
-                else:
-                    res = _wide_trace(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r],
-                                      tmax[r], boxes, child, cnt, ltri, lprim, st_node, st_cnt, st_t,
-                                      True, False, False, W)
+                res = _wide_trace(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r],
+                                  tmax[r], boxes, child, cnt, ltri, lprim, st_node, st_cnt, st_t,
+                                  True, False, robust, W)
                 out[r] = res[0] >= 0
 
     return intersect, occluded
 
 
-_WIDE = {w: _wide_kernels(w) for w in (4, 8)}
+_WIDE = {(w, robust): _wide_kernels(w, robust) for w in (4, 8) for robust in (False, True)}
 
 
 # --------------------------------------------------------------------------- the renderer
@@ -839,7 +832,7 @@ class BvhCpu(RobustMode, Renderer):
             ray_args = rays.kernel_arrays()
             robust = self.params["robust"]
             if self._wide is not None:
-                run_workers(_WIDE[self._wide.width][0], *ray_args, *self._args(), t, prim, u, v, cn, ct, robust)
+                run_workers(_WIDE[self._wide.width, robust][0], *ray_args, *self._args(), t, prim, u, v, cn, ct)
             elif robust:
                 run_workers(_intersect2_wt, *ray_args, *self._args(), t, prim, u, v, cn, ct)
             else:
@@ -859,7 +852,7 @@ class BvhCpu(RobustMode, Renderer):
             ray_args = rays.kernel_arrays()
             robust = self.params["robust"]
             if self._wide is not None:
-                run_workers(_WIDE[self._wide.width][1], *ray_args, *self._args(), out, robust)
+                run_workers(_WIDE[self._wide.width, robust][1], *ray_args, *self._args(), out)
             else:
                 run_workers(_occluded2, *ray_args, *self._args(), out, robust,
                             self.params["packets"] and not robust)

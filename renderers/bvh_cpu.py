@@ -554,10 +554,9 @@ def _intersect2_wt(o, d, tmin, tmax, nodes, nodes_u, ltri, lprim, ssize,
 
 
 @nb.njit(nogil=True, error_model="numpy", cache=True)
-def _occluded2(o, d, tmin, tmax, nodes, nodes_u, ltri, lprim, ssize, out, robust, packets, next_chunk):
-    """Any hit through the BVH2; ``packets`` (fast mode only): PACKET consecutive rays at a time
-    (shadow rays of neighbouring pixels toward one light are coherent). ``robust`` picks the
-    single-ray mode (both compiled, one branch per ray, outside the hot loops)."""
+def _occluded2(o, d, tmin, tmax, nodes, nodes_u, ltri, lprim, ssize, out, packets, next_chunk):
+    """Any hit through the BVH2, fast mode; ``packets``: PACKET consecutive rays at a time
+    (shadow rays of neighbouring pixels toward one light are coherent)."""
     n = o.shape[0]
     per_chunk = CHUNK // PACKET if packets else CHUNK
     n_units = (n + PACKET - 1) // PACKET if packets else n
@@ -575,12 +574,27 @@ def _occluded2(o, d, tmin, tmax, nodes, nodes_u, ltri, lprim, ssize, out, robust
                 _occlude_packet(lane, o, d, tmin, tmax, nodes, nodes_u, ltri, lprim, L, stack, out)
             continue
         for r in range(c * CHUNK, min(n, (c + 1) * CHUNK)):
-            if robust:
-                res = _trace2(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r], tmax[r],
-                              nodes, nodes_u, ltri, lprim, stack, True, False, True)
-            else:
-                res = _trace2(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r], tmax[r],
-                              nodes, nodes_u, ltri, lprim, stack, True, False, False)
+            res = _trace2(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r], tmax[r],
+                          nodes, nodes_u, ltri, lprim, stack, True, False, False)
+            out[r] = res[0] >= 0
+
+
+@nb.njit(nogil=True, error_model="numpy", cache=True)
+def _occluded2_wt(o, d, tmin, tmax, nodes, nodes_u, ltri, lprim, ssize, out, next_chunk):
+    """``_occluded2`` in robust mode, single rays. Apart from the fast kernel, as
+    ``_intersect2_wt`` is, so that each inlines ``_trace2`` once: numba re-runs and deep-copies
+    an inline callee at every call site, and one kernel with a runtime ``robust`` branch
+    compiled both modes for a run that uses one."""
+    n = o.shape[0]
+    n_chunks = (n + CHUNK - 1) // CHUNK
+    stack = np.empty(ssize, np.int32)
+    while True:
+        c = fetch_add(next_chunk, 0, np.int64(1))
+        if c >= n_chunks:
+            break
+        for r in range(c * CHUNK, min(n, (c + 1) * CHUNK)):
+            res = _trace2(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r], tmax[r],
+                          nodes, nodes_u, ltri, lprim, stack, True, False, True)
             out[r] = res[0] >= 0
 
 
@@ -853,7 +867,8 @@ class BvhCpu(RobustMode, Renderer):
             robust = self.params["robust"]
             if self._wide is not None:
                 run_workers(_WIDE[self._wide.width, robust][1], *ray_args, *self._args(), out)
+            elif robust:
+                run_workers(_occluded2_wt, *ray_args, *self._args(), out)
             else:
-                run_workers(_occluded2, *ray_args, *self._args(), out, robust,
-                            self.params["packets"] and not robust)
+                run_workers(_occluded2, *ray_args, *self._args(), out, self.params["packets"])
         return out

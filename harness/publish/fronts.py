@@ -33,7 +33,7 @@ import matplotlib.pyplot as plt
 import pandas as pd
 
 from harness.publish import charts
-from harness.publish.tables import OK, TCell, Table, _order_scenes, fmt
+from harness.publish.tables import OK, TCell, Table, _order_scenes, fmt, numeric
 
 SET_ORDER = ("primary", "edges", "vertices", "grazing", "random")
 SETS_TEXT = ("Besides the camera's rays (primary), a suite's rays.sets trace rays made to find where a "
@@ -57,8 +57,7 @@ def front_rows(df: pd.DataFrame) -> pd.DataFrame:
     ``mode`` ('fast', 'robust', or '' for renderers without a robust parameter)."""
     ok = df[(df["status"] == OK) & (df["role"].astype(str) != "reference")].copy()
     for col, old in _FALLBACK:  # numeric from here on, for every caller
-        new = pd.to_numeric(ok[col], errors="coerce") if col in ok else pd.Series(float("nan"), index=ok.index)
-        ok[col] = new.fillna(pd.to_numeric(ok[old], errors="coerce"))
+        ok[col] = numeric(ok, col).fillna(pd.to_numeric(ok[old], errors="coerce"))
     ok = ok[ok["speed_mrays"].notna() & ok[ERROR].notna()]
     ok["ray_set"] = ok["ray_set"].fillna("primary").astype(str)
 

@@ -64,7 +64,7 @@ from harness.publish.paper import _table2_rows, table1, table2
 from harness.publish.tables import (AGREE_COLUMNS, MAIN_COLUMNS, NOT_OK_ORDER, OK, RENDERER_ORDER,  # noqa: F401
                                     Machine, Table, TCell, _Footnotes, _kv, _md_escape, _natural, _order_variants,
                                     agreement_table, devices_table, fmt, main_table, md_table, problems_table,
-                                    is_cpu_opencl_device, slopes_table)
+                                    is_cpu_opencl_device, numeric, slopes_table)
 from harness.store import results as store_io
 from harness.errors import UserError
 
@@ -217,18 +217,17 @@ def prepare(frames: list[pd.DataFrame], runs: dict[str, dict]) -> tuple[pd.DataF
     df["sweep"] = df["sweep_base"].isin(sweeps) & df["max_depth_param"].notna()
 
     ok = df["status"] == OK
-    num = lambda c: pd.to_numeric(df[c], errors="coerce") if c in df else pd.Series(np.nan, index=df.index)
-    df["time_ms"] = (num("render_s") * 1000).where(ok)
-    df["traverse_ms"] = (num("traverse_s") * 1000).where(ok)
+    df["time_ms"] = (numeric(df, "render_s") * 1000).where(ok)
+    df["traverse_ms"] = (numeric(df, "traverse_s") * 1000).where(ok)
     # The structure's own speed; stores from before the phases were timed have only end to end.
-    df["speed_mrays"] = num("traverse_mrays_per_s").fillna(num("mrays_per_s")).where(ok)
-    total_rays = num("rays").fillna(0) + num("shadow_rays").fillna(0)
-    df["us_per_ray"] = (num("trace_s") / total_rays.replace(0, np.nan) * 1e6).where(ok)
-    df["bytes_per_tri"] = (num("accel_bytes") / num("triangles").replace(0, np.nan)).where(ok)
+    df["speed_mrays"] = numeric(df, "traverse_mrays_per_s").fillna(numeric(df, "mrays_per_s")).where(ok)
+    total_rays = numeric(df, "rays").fillna(0) + numeric(df, "shadow_rays").fillna(0)
+    df["us_per_ray"] = (numeric(df, "trace_s") / total_rays.replace(0, np.nan) * 1e6).where(ok)
+    df["bytes_per_tri"] = (numeric(df, "accel_bytes") / numeric(df, "triangles").replace(0, np.nan)).where(ok)
     # object dtype: pandas would otherwise infer a string column and turn None into NaN (truthy).
-    df["paper_scene"] = pd.Series([paper_data.paper_scene(s, t) for s, t in zip(df["scene"], num("triangles"))],
+    df["paper_scene"] = pd.Series([paper_data.paper_scene(s, t) for s, t in zip(df["scene"], numeric(df, "triangles"))],
                                   index=df.index, dtype=object)
-    df["triangles"] = num("triangles")
+    df["triangles"] = numeric(df, "triangles")
     df["scene_name"] = df["scene"]
     # Tables are keyed by (scene, variant, machine). Stores of several suites, or of one suite
     # re-run at another resolution, can hold the same scene name twice with different content:

@@ -29,15 +29,12 @@ import numpy as np
 import pandas as pd
 
 from harness.publish import charts
-from harness.publish.tables import (OK, TCell, Table, _order_scenes, _order_variants, clock_mark, fmt)
+from harness.publish.tables import (OK, TCell, Table, _order_scenes, _order_variants, clock_mark, fmt,
+                                    numeric)
 
 MIN_STRUCTURES = 2
 KINDS = (("primary", "rays", "traverse_intersect_s", "intersect_s"),
          ("shadow", "shadow_rays", "traverse_occluded_s", "occluded_s"))
-
-
-def _num(df: pd.DataFrame, col: str) -> pd.Series:
-    return pd.to_numeric(df[col], errors="coerce") if col in df else pd.Series(np.nan, index=df.index)
 
 
 def structure_rows(df: pd.DataFrame) -> pd.DataFrame:
@@ -45,17 +42,17 @@ def structure_rows(df: pd.DataFrame) -> pd.DataFrame:
     ``shadow_mrays`` and ``build_ms``; only (scene, machine) groups with two or more."""
     d = df[(df["status"] == OK) & (df["role"].astype(str) != "reference")
            & (df["ray_set"].astype(str) == "primary")].copy()
-    d = d[_num(d, "nodes_per_ray").notna() & _num(d, "tris_per_ray").notna()]
+    d = d[numeric(d, "nodes_per_ray").notna() & numeric(d, "tris_per_ray").notna()]
     if d.empty:
         return d
-    numpy_side = _num(d, "transfer_s").fillna(0).eq(0)
+    numpy_side = numeric(d, "transfer_s").fillna(0).eq(0)
     for kind, rays_col, trav_col, e2e_col in KINDS:
-        secs = _num(d, trav_col).fillna(_num(d, e2e_col).where(numpy_side))
-        rays = _num(d, rays_col)
+        secs = numeric(d, trav_col).fillna(numeric(d, e2e_col).where(numpy_side))
+        rays = numeric(d, rays_col)
         d[f"{kind}_mrays"] = (rays / secs.where(secs > 0) / 1e6).where(rays > 0)
-    d["build_ms"] = _num(d, "build_s") * 1000
-    d["nodes_per_ray"] = _num(d, "nodes_per_ray")
-    d["tris_per_ray"] = _num(d, "tris_per_ray")
+    d["build_ms"] = numeric(d, "build_s") * 1000
+    d["nodes_per_ray"] = numeric(d, "nodes_per_ray")
+    d["tris_per_ray"] = numeric(d, "tris_per_ray")
     n = d.groupby(["scene", "machine_key"])["variant"].transform("nunique")
     return d[n >= MIN_STRUCTURES]
 

@@ -118,6 +118,12 @@ def _value_cell(row: pd.Series | None, col: str, notes: _Footnotes, suffix: str 
     return TCell(fmt(row.get(col)) + suffix, "num")
 
 
+def numeric(df: pd.DataFrame, col: str) -> pd.Series:
+    """``df[col]`` as numbers (anything else NaN), or all NaN where the store has no such column
+    (stores written before it existed)."""
+    return pd.to_numeric(df[col], errors="coerce") if col in df else pd.Series(np.nan, index=df.index)
+
+
 def _order_scenes(df: pd.DataFrame) -> list[str]:
     first = df.drop_duplicates("scene").sort_values(["triangles", "scene"], na_position="last")
     return list(first["scene"])

@@ -13,8 +13,13 @@ from harness.publish.paper import _scene_title, _table2_rows
 from harness.publish.tables import OK, Machine, _order_scenes, _order_variants, _slug, fmt
 
 
-def image_grids(df: pd.DataFrame, machines: dict[str, Machine], out_dir: Path) -> list[dict]:
-    """Per scene: one tile per (variant, machine) with its image and FLIP map, copied to images/."""
+def image_grids(df: pd.DataFrame, machines: dict[str, Machine], out_dir: Path,
+                published: Path | None = None) -> list[dict]:
+    """Per scene: one tile per (variant, machine) with its image and FLIP map, copied to images/.
+
+    ``published``: the images of the report this one replaces. Where a cell's file is not in its
+    store (published stores ship without images) but that folder has it under the same name,
+    that copy is kept, so a report regenerated from a published store keeps its image grid."""
     t2 = _table2_rows(df)
     img_dir = out_dir / "images"
     grids = []
@@ -40,14 +45,16 @@ def image_grids(df: pd.DataFrame, machines: dict[str, Machine], out_dir: Path) -
                     if rel is None or (isinstance(rel, float) and math.isnan(rel)) or not str(rel):
                         continue
                     src = Path(r["store_dir"]) / str(rel)
-                    if not src.is_file():
-                        tile["missing"].append(f"{col} {rel} not found in {r['store']}")
-                        continue
-                    img_dir.mkdir(parents=True, exist_ok=True)
                     full = f"{m}_{scene}_{v}"
                     # Slugs are cut for readability; the hash keeps long labels from colliding.
                     digest = hashlib.sha1(full.encode()).hexdigest()[:8]
                     name = f"{_slug(full)[:60]}-{digest}_{key}{src.suffix}"
+                    if not src.is_file() and published is not None and (published / name).is_file():
+                        src = published / name
+                    if not src.is_file():
+                        tile["missing"].append(f"{col} {rel} not found in {r['store']}")
+                        continue
+                    img_dir.mkdir(parents=True, exist_ok=True)
                     shutil.copyfile(src, img_dir / name)
                     tile[key] = f"images/{name}"
                 tiles.append(tile)

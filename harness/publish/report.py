@@ -346,11 +346,19 @@ def build_report(paths: list[str | Path], out_dir: str | Path, title: str | None
     df = df_all[df_all["ray_set"] == "primary"]
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    for sub in ("charts", "images"):
-        # Stale files from an earlier report of other stores would be linked by nothing but
-        # would mislead anyone browsing the folder.
-        if (out / sub).is_dir():
-            shutil.rmtree(out / sub)
+    # A published store ships without its images, so re-publishing a report from it keeps the
+    # images the folder already has for the same cells (image_grids reuses them by name); the
+    # rest is removed: stale files linked by nothing would mislead anyone browsing the folder.
+    published = out / ".images-published"
+    if published.is_dir():  # left by a report that stopped half way: its images come back first
+        if (out / "images").exists():
+            shutil.rmtree(published)
+        else:
+            published.rename(out / "images")
+    if (out / "images").is_dir():
+        (out / "images").rename(published)
+    if (out / "charts").is_dir():
+        shutil.rmtree(out / "charts")
     footnotes = _Footnotes()
     counts = df_all["status"].value_counts()
     status_text = ", ".join(f"{int(counts[s])} {s}" for s in (OK, *NOT_OK_ORDER) if s in counts)
@@ -402,7 +410,14 @@ def build_report(paths: list[str | Path], out_dir: str | Path, title: str | None
     if problems.rows:
         sections.append({"id": "problems", "title": "Cells that did not run ok", "tables": [problems]})
     sections = [{"text": "", "tables": [], "charts": [], **s} for s in sections]
-    grids = image_grids(df, machines, out)
+    try:
+        grids = image_grids(df, machines, out, published)
+    except BaseException:
+        if published.is_dir() and not (out / "images").exists():
+            published.rename(out / "images")  # a failed report loses no published image
+        raise
+    if published.is_dir():
+        shutil.rmtree(published)
     mt, vt = _machines_tables(machines, df_all)
     answer = fronts.answer_table(df_all)
     ctx = {

@@ -106,6 +106,25 @@ def test_report_writes_html_markdown_charts_and_images(one_report):
     assert list((out / "images").glob("*.png"))
 
 
+def test_republishing_from_a_store_without_images_keeps_the_published_ones(tmp_path):
+    store = make_store(tmp_path / "s", scenes=SCENES[:1], depths=[8])
+    out = tmp_path / "out"
+    report.build_report([store], out)
+    first = sorted(p.name for p in (out / "images").glob("*.png"))
+    assert first
+    (out / "images" / "stale_image.png").write_bytes(b"not linked by any cell")
+    for png in store.rglob("*.png"):  # a published store ships without its images
+        png.unlink()
+    report.build_report([store], out)
+    assert sorted(p.name for p in (out / "images").glob("*.png")) == first
+    html = (out / "index.html").read_text(encoding="utf-8")
+    assert f"images/{first[0]}" in html and "not found in" not in html
+    assert not (out / ".images-published").exists()
+    # Without a published copy either, the tile says what is missing instead of linking nothing.
+    report.build_report([store], tmp_path / "fresh")
+    assert "not found in" in (tmp_path / "fresh" / "index.html").read_text(encoding="utf-8")
+
+
 def test_report_shows_every_status_with_its_error(one_report):
     _, html, md = one_report
     for text in ("unavailable", "failed", "timeout", "skipped",

@@ -137,6 +137,11 @@ def bench_occluded(args, out):
         r.build(scene)
         answers[f"bvh-cpu w{w}"] = r.occluded(sh)
         calls[f"bvh-cpu w{w}"] = lambda r=r: r.occluded(sh)
+    # kd-cpu (SAH) beside them: the shadow-ray target is for both of raybench's structures.
+    kd = KdCpu(split="sah")
+    kd.build(scene)
+    answers["kd-cpu sah"] = kd.occluded(sh)
+    calls["kd-cpu sah"] = lambda: kd.occluded(sh)
     for label, params in (("embree", {}), ("embree robust=False", {"robust": False})):
         e = Embree(threads=0, **params)
         e.build(scene)
@@ -149,10 +154,13 @@ def bench_occluded(args, out):
     best_label = max((x for x in rows if x.startswith("bvh-cpu")), key=lambda x: rows[x]["mrays_per_s"])
     ratio = rows[best_label]["mrays_per_s"] / rows["embree"]["mrays_per_s"]
     ratio_fast = rows[best_label]["mrays_per_s"] / rows["embree robust=False"]["mrays_per_s"]
-    print(f"best bvh-cpu ({best_label}) / embree = {ratio:.2f}, / embree robust=False = {ratio_fast:.2f} "
-          f"(target >= 0.8)")
+    kd_ratio = rows["kd-cpu sah"]["mrays_per_s"] / rows["embree"]["mrays_per_s"]
+    kd_fast = rows["kd-cpu sah"]["mrays_per_s"] / rows["embree robust=False"]["mrays_per_s"]
+    print(f"best bvh-cpu ({best_label}) / embree = {ratio:.2f}, / embree robust=False = {ratio_fast:.2f}; "
+          f"kd-cpu sah / embree = {kd_ratio:.2f}, / embree robust=False = {kd_fast:.2f} (target >= 0.8)")
     out["occluded"] = {"rays": k, **rows, "best_bvh": best_label, "bvh_over_embree": ratio,
-                       "bvh_over_embree_fast": ratio_fast}
+                       "bvh_over_embree_fast": ratio_fast, "kd_over_embree": kd_ratio,
+                       "kd_over_embree_fast": kd_fast}
 
 
 def bench_build(args, out):

@@ -137,8 +137,14 @@ class ShadowRays:
     ray_index : (K,) int64 index of the primary ray each one belongs to
     light_index : (K,) int64 index into scene.lights
     cos_theta, dist2 : (K,) float64 the shading terms, so shading needs no recomputation
+    tiles : int, 0 or the width of the image the primary rays are the pixels of
 
-    Order: all rays of light 0 (by increasing ray_index), then all of light 1, and so on.
+    Order: all rays of light 0, then all of light 1, and so on; within a light by increasing
+    ray_index (``tiles`` 0), or by increasing position of the ray's pixel in the image's 4×4-tile
+    order (``tiles`` = the image width; ``tile_position``). Tile order is what ``shadow_rays``
+    makes of camera rays: PACKET consecutive shadow rays then come from neighbouring pixels, as
+    a tiled renderer would trace them, and packet tracers find them as coherent as the camera
+    rays (rows of 16 pixels spread a packet four times as far across the surface).
     """
 
     batch: RayBatch
@@ -146,6 +152,7 @@ class ShadowRays:
     light_index: np.ndarray
     cos_theta: np.ndarray
     dist2: np.ndarray
+    tiles: int = 0
 
     def __len__(self) -> int:
         return len(self.batch)
@@ -166,6 +173,7 @@ class ShadowRays:
 # float division by zero gives inf/nan instead of raising, and the divisions carry no checks.
 
 _CHUNK = 1024  # primary rays per scheduling chunk
+TILE = 4  # side of the pixel tiles of the shadow rays' order (ShadowRays)
 # shade: more runs of ray_index than this (shadow rays not in shadow_rays' order) are added on
 # one thread, since each chunk would search every run
 _MAX_RUNS = 64
@@ -211,17 +219,57 @@ def _tri_frames(verts, faces):
     return out
 
 
+@nb.njit(inline="always", cache=True)
+def _tile_pixel(pos, tw):
+    """Pixel (row-major index) at ``pos`` in the TILE×TILE-tile order of a ``tw`` wide image;
+    ``tw`` 0: the identity."""
+    if tw == 0:
+        return pos
+    tile, r = pos // (TILE * TILE), pos % (TILE * TILE)
+    ty, tx = tile // (tw // TILE), tile % (tw // TILE)
+    return (ty * TILE + r // TILE) * tw + tx * TILE + r % TILE
+
+
+@nb.njit(inline="always", cache=True)
+def _tile_pos(i, tw):
+    """Inverse of ``_tile_pixel``: the tile-order position of pixel ``i``."""
+    if tw == 0:
+        return i
+    y, x = i // tw, i % tw
+    return ((y // TILE) * (tw // TILE) + x // TILE) * (TILE * TILE) + (y % TILE) * TILE + x % TILE
+
+
+def tile_width(rays: RayBatch) -> int:
+    """The image width whose tile order ``shadow_rays`` uses for ``rays``, or 0 (ray order): the
+    batch must be an image (``RayBatch.width``) whose sides are multiples of TILE."""
+    w = int(rays.width)
+    if w <= 0 or w % TILE or (len(rays) // w) % TILE:
+        return 0
+    return w
+
+
+def tile_position(ray_index: np.ndarray, tiles: int) -> np.ndarray:
+    """Tile-order positions of the pixels ``ray_index`` in an image ``tiles`` wide (0: the
+    indices themselves), the key of ``ShadowRays``' order within a light."""
+    i = np.asarray(ray_index, np.int64)
+    if not tiles:
+        return i
+    y, x = i // tiles, i % tiles
+    return ((y // TILE) * (tiles // TILE) + x // TILE) * (TILE * TILE) + (y % TILE) * TILE + x % TILE
+
+
 @nb.njit(parallel=True, error_model="numpy", fastmath=False, cache=True)
-def _shadow_slots(o, d, t, prim, verts, faces, frames, lpos, epsilon, nt,
+def _shadow_slots(o, d, t, prim, verts, faces, frames, lpos, epsilon, nt, tw,
                   s_org, s_dir, s_tmax, s_cos, s_d2, s_ri, counts):
     """Shadow rays of every hit, into scratch slots, in parallel over chunks of the primary rays.
 
     o, d : (N, 3) float32 primary rays; t : (N,) hit distances; prim : (N,) int32 (-1 = miss);
     verts, faces : the scene's; frames : ``_tri_frames`` of the scene, or (0, 7) to compute each
     hit's triangle frame in place; lpos : (L, 3) float64 light positions; epsilon : the fixed
-    offset instead of the scale-aware one; nt : threads. Chunk c writes the rays it keeps for
-    light l, in ray order, to slots l·N + c·_CHUNK onwards of the ``s_*`` arrays (L·N rows) and
-    their number to ``counts[l, c]``.
+    offset instead of the scale-aware one; nt : threads; tw : the image width of the tile order
+    (0: ray order). Chunk c covers positions c·_CHUNK onwards of that order and writes the rays
+    it keeps for light l, in that order, to slots l·N + c·_CHUNK onwards of the ``s_*`` arrays
+    (L·N rows) and their number to ``counts[l, c]``.
     """
     n = prim.shape[0]
     n_lights = lpos.shape[0]
@@ -233,7 +281,8 @@ def _shadow_slots(o, d, t, prim, verts, faces, frames, lpos, epsilon, nt,
         if c >= n_chunks:
             continue
         cnt = np.zeros(n_lights, np.int64)
-        for i in range(c * _CHUNK, min(n, (c + 1) * _CHUNK)):
+        for pos in range(c * _CHUNK, min(n, (c + 1) * _CHUNK)):
+            i = _tile_pixel(pos, tw)
             f = prim[i]
             if f < 0:
                 continue
@@ -289,7 +338,7 @@ def _shadow_slots(o, d, t, prim, verts, faces, frames, lpos, epsilon, nt,
 def _shadow_compact(counts, n, s_org, s_dir, s_tmax, s_cos, s_d2, s_ri,
                     org, dirs, tmax, cos, dist2, ray_index, light_index):
     """Copy the (light, chunk) blocks of ``_shadow_slots`` one after the other into the result:
-    light by light, ray order within a light. On one thread: a second parallel region would
+    light by light, the slots' order within a light. On one thread: a second parallel region would
     cost more than it saves (on a busy machine a region waits until every worker is scheduled,
     and the copy is a few dozen bytes per ray)."""
     n_lights, n_chunks = counts.shape
@@ -310,16 +359,19 @@ def _shadow_compact(counts, n, s_org, s_dir, s_tmax, s_cos, s_d2, s_ri,
 
 
 @nb.njit(error_model="numpy", cache=True)
-def _runs(ray_index, light_index, n, n_lights):
-    """Starts of the maximal non-decreasing runs of ``ray_index`` (plus its length at the end),
-    and the first shadow ray whose ray or light index is out of range (-1: none)."""
+def _runs(ray_index, light_index, n, n_lights, tw, key):
+    """Starts of the maximal non-decreasing runs of the rays' pixel positions (plus their number
+    at the end), and the first shadow ray whose ray or light index is out of range (-1: none).
+    The positions, ``_tile_pos`` of each ray index (``tw`` 0: the index), go into ``key``."""
     k = ray_index.shape[0]
     starts = [0]
     bad = -1
     for s in range(k):
-        if bad < 0 and not (0 <= ray_index[s] < n and 0 <= light_index[s] < n_lights):
+        i = ray_index[s]
+        if bad < 0 and not (0 <= i < n and 0 <= light_index[s] < n_lights):
             bad = s
-        if s > 0 and ray_index[s] < ray_index[s - 1]:
+        key[s] = _tile_pos(i, tw) if 0 <= i < n else i
+        if s > 0 and key[s] < key[s - 1]:
             starts.append(s)
     starts.append(k)
     return np.array(starts, np.int64), bad
@@ -327,13 +379,15 @@ def _runs(ray_index, light_index, n, n_lights):
 
 @nb.njit(parallel=True, error_model="numpy", fastmath=False, cache=True)
 def _shade_kernel(prim, albedo, ambient, intensity, ray_index, light_index, cos, dist2, occluded,
-                  runs, chunk, nt, out):
+                  runs, key, tw, chunk, nt, out):
     """Radiance (N, 3) float32 into ``out``, pixels ``chunk`` at a time, in parallel.
 
-    ``runs`` are the starts of the non-decreasing runs of ``ray_index`` (``_runs``): one per
-    light for ``shadow_rays``' order. A chunk finds its shadow rays in every run by bisection
-    and adds them, run after run, to its float64 accumulators, which hold the ambient term
-    first: per pixel, the order in which np.add.at added them, so the sums are the same.
+    ``runs`` are the starts of the non-decreasing runs of the pixel positions ``key`` (``_runs``;
+    positions in the tile order of a ``tw`` wide image, or ray indices): one per light for
+    ``shadow_rays``' order. A chunk is a range of positions; it finds its shadow rays in every
+    run by bisection and adds them, run after run, to its float64 accumulators, which hold the
+    ambient term first: per pixel, the order in which np.add.at added them, so the sums are
+    the same.
     """
     n = prim.shape[0]
     n_alb = albedo.shape[0]
@@ -345,27 +399,29 @@ def _shade_kernel(prim, albedo, ambient, intensity, ray_index, light_index, cos,
             continue
         lo, hi = c * chunk, min(n, (c + 1) * chunk)
         acc = np.zeros((hi - lo, 3), np.float64)
-        for i in range(lo, hi):
-            f = prim[i]
+        for pos in range(lo, hi):
+            f = prim[_tile_pixel(pos, tw)]
             if f >= 0:
                 for a in range(3):
-                    acc[i - lo, a] = np.float64(albedo[f, a]) * np.float64(ambient[a])
+                    acc[pos - lo, a] = np.float64(albedo[f, a]) * np.float64(ambient[a])
         for r in range(runs.shape[0] - 1):
-            seg = ray_index[runs[r]:runs[r + 1]]
+            seg = key[runs[r]:runs[r + 1]]
             s0 = runs[r] + np.searchsorted(seg, lo)
             s1 = runs[r] + np.searchsorted(seg, hi)
             for s in range(s0, s1):
                 i = ray_index[s]
+                pos = key[s]
                 f = prim[i]
                 if f < 0:  # (a shadow ray of a miss: numpy's negative index, as np.add.at did)
                     f += n_alb
                 w = cos[s] / (np.pi * dist2[s])
                 lit = 0.0 if occluded[s] else 1.0
                 for a in range(3):
-                    acc[i - lo, a] += intensity[light_index[s], a] * w * lit * np.float64(albedo[f, a])
-        for i in range(lo, hi):
+                    acc[pos - lo, a] += intensity[light_index[s], a] * w * lit * np.float64(albedo[f, a])
+        for pos in range(lo, hi):
+            i = _tile_pixel(pos, tw)
             for a in range(3):
-                out[i, a] = np.float32(acc[i - lo, a])
+                out[i, a] = np.float32(acc[pos - lo, a])
 
 
 def shadow_rays(scene: Scene, rays: RayBatch, hits: Hits, offset: str = "scale-aware") -> ShadowRays:
@@ -377,10 +433,16 @@ def shadow_rays(scene: Scene, rays: RayBatch, hits: Hits, offset: str = "scale-a
     A light behind the surface gets no ray (it contributes 0). The origins are those of
     ``offset_origins(p, n, offset, scale=max |vertex coordinate|)``.
 
+    Order (``ShadowRays``): light by light; within a light the 4×4-tile order of the image when
+    ``rays`` are one (``tile_width``), else ray order. Same rays for every renderer either way;
+    the tile order keeps a packet tracer's 16 consecutive shadow rays as close together as its
+    camera-ray tiles (ray order lined them up along a row, and packets of them visited more
+    nodes), and shading gives the same image in either order.
+
     Compiled: a parallel pass (``_shadow_slots``) computes every hit's rays into per-chunk
     scratch slots and counts them; ``_shadow_compact`` copies the blocks into place in (light,
-    chunk) order, which is the array formulation's order (light by light, ray order within a
-    light).
+    chunk) order, which is the array formulation's order (light by light, the chosen order
+    within a light).
     """
     if offset not in OFFSET_METHODS:
         raise ValueError(f"offset method: expected one of {OFFSET_METHODS}, got {offset!r}")
@@ -397,15 +459,16 @@ def shadow_rays(scene: Scene, rays: RayBatch, hits: Hits, offset: str = "scale-a
     counts = np.zeros((n_lights, (n + _CHUNK - 1) // _CHUNK), np.int64)
     frames = (_tri_frames(scene.vertices, scene.faces) if 16 * scene.n_triangles <= n
               else np.zeros((0, 7), np.float64))
+    tw = tile_width(rays)
     _shadow_slots(rays.origins, rays.directions, hits.t, hits.prim, scene.vertices, scene.faces, frames,
-                  lpos, offset == "epsilon", nb.get_num_threads(), *scratch, counts)
+                  lpos, offset == "epsilon", nb.get_num_threads(), tw, *scratch, counts)
     k = int(counts.sum())
     org, dirs = np.empty((k, 3), np.float32), np.empty((k, 3), np.float32)
     tmax, cos, dist2 = np.empty(k, np.float32), np.empty(k, np.float64), np.empty(k, np.float64)
     ray_index, light_index = np.empty(k, np.int64), np.empty(k, np.int64)
     _shadow_compact(counts, n, *scratch, org, dirs, tmax, cos, dist2, ray_index, light_index)
     batch = RayBatch(org, dirs, np.zeros(len(tmax), np.float32), tmax)
-    return ShadowRays(batch, ray_index, light_index, cos, dist2)
+    return ShadowRays(batch, ray_index, light_index, cos, dist2, tw)
 
 
 def shade(scene: Scene, hits: Hits, shadows: ShadowRays, occluded: np.ndarray) -> np.ndarray:
@@ -423,7 +486,12 @@ def shade(scene: Scene, hits: Hits, shadows: ShadowRays, occluded: np.ndarray) -
     ray_index = np.ascontiguousarray(shadows.ray_index, np.int64)
     light_index = np.ascontiguousarray(shadows.light_index, np.int64)
     intensity = np.array([lt.intensity for lt in scene.lights], np.float64).reshape(-1, 3)
-    runs, bad = _runs(ray_index, light_index, n, len(intensity))
+    tw = int(shadows.tiles)
+    if tw and (tw % TILE or n % (TILE * tw)):
+        raise ValueError(f"shade: shadow rays in the tile order of a {tw} pixel wide image, but {n} "
+                         f"hits are not an image of whole {TILE}x{TILE} tiles that wide")
+    key = np.empty(len(ray_index), np.int64)
+    runs, bad = _runs(ray_index, light_index, n, len(intensity), tw, key)
     if bad >= 0:
         raise ValueError(f"shade: shadow ray {bad} refers to primary ray {ray_index[bad]} and light "
                          f"{light_index[bad]}, outside {n} rays and {len(intensity)} lights")
@@ -431,7 +499,7 @@ def shade(scene: Scene, hits: Hits, shadows: ShadowRays, occluded: np.ndarray) -
     out = np.empty((n, 3), np.float32)
     _shade_kernel(hits.prim, scene.albedo, scene.ambient, intensity, ray_index, light_index,
                   np.ascontiguousarray(shadows.cos_theta, np.float64),
-                  np.ascontiguousarray(shadows.dist2, np.float64), occ, runs, chunk,
+                  np.ascontiguousarray(shadows.dist2, np.float64), occ, runs, key, tw, chunk,
                   nb.get_num_threads(), out)
     return out
 

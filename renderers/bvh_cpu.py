@@ -45,8 +45,8 @@ Choices and reasons
   ``occluded``): 16 rays walk the BVH2 together: for ``intersect`` a 4×4 pixel tile of a batch
   that says it is an image (``RayBatch.width``; other batches go one ray at a time, since their
   consecutive rays need not be coherent and on incoherent ray sets packets ran slower), for
-  ``occluded`` 16 consecutive rays (shadow rays of neighbouring pixels toward one light are
-  coherent). A node is tested against all lanes in one branch-free
+  ``occluded`` 16 consecutive rays (the pipeline's shadow rays come in 4×4-tile order of their
+  pixels, toward one light: coherent). A node is tested against all lanes in one branch-free
   lane loop (min / max only; it vectorises), visited if any lane hits it, and its children are
   ordered by the packet's majority direction sign; leaf triangles are tested against the lanes
   whose own box test passed. Each lane prunes and updates exactly as one ray does, so the

@@ -51,8 +51,9 @@ Choices and reasons
   vectorises. A packet whose active lanes disagree on a split's near/far order, or that has a
   lane whose origin lies on a split plane, is traced one ray at a time, so hits equal the
   single-ray ones bit for bit (tests/renderers/test_kd_cpu_packets.py).
-- **Any-hit packets** (``occluded``, fast mode): 16 consecutive rays, because shadow rays come
-  from neighbouring hit points in pixel order and share a light. Whether a ray is occluded
+- **Any-hit packets** (``occluded``, fast mode): 16 consecutive rays, because the pipeline's
+  shadow rays come from neighbouring hit points (4×4-tile order of their pixels) and share a
+  light. Whether a ray is occluded
   depends only on which leaves it reaches, not on their order, so lanes that disagree on a
   split's near/far order stay in the packet with their intervals swapped; a lane stops at its
   first hit and the packet when every lane has. Answers equal the single-ray any hit (same

@@ -199,7 +199,7 @@ def _save_reference(path: Path, hits: Hits, shadows, occ: np.ndarray, image: np.
     _save_npz_atomic(path, t=hits.t, prim=hits.prim, u=hits.u, v=hits.v,
                      s_origins=b.origins, s_directions=b.directions, s_tmin=b.tmin, s_tmax=b.tmax,
                      s_ray_index=shadows.ray_index, s_light_index=shadows.light_index,
-                     s_cos_theta=shadows.cos_theta, s_dist2=shadows.dist2,
+                     s_cos_theta=shadows.cos_theta, s_dist2=shadows.dist2, s_tiles=np.int64(shadows.tiles),
                      occluded=np.asarray(occ, bool), image=np.asarray(image, np.float32))
 
 
@@ -209,7 +209,8 @@ def _load_reference(path: Path):
     with np.load(path) as z:
         hits = Hits(z["t"], z["prim"], z["u"], z["v"])
         shadows = ShadowRays(RayBatch(z["s_origins"], z["s_directions"], z["s_tmin"], z["s_tmax"]),
-                             z["s_ray_index"], z["s_light_index"], z["s_cos_theta"], z["s_dist2"])
+                             z["s_ray_index"], z["s_light_index"], z["s_cos_theta"], z["s_dist2"],
+                             int(z["s_tiles"]) if "s_tiles" in z.files else 0)
         return hits, shadows, z["occluded"].copy(), z["image"].copy()
 
 

@@ -1,10 +1,12 @@
 """The compiled ``shadow_rays`` and ``shade`` against the array formulation they replaced.
 
 ``ref_*`` below are the numpy implementations of harness/pipeline.py as they were before the
-kernels were compiled, kept verbatim as the reference. Agreement is bit for bit on every output:
-which shadow rays exist and their order (light by light, ray order within a light), ray and
-light indices, origins, directions, tmax, cos θ, r², and the shaded image (per pixel the
-ambient term first, then the light terms in shadow-ray order, as ``np.add.at`` adds them).
+kernels were compiled, kept verbatim as the reference but for one change: within a light, the
+rays of an image come in its 4×4-tile order (``ref_tile_order``), as ``ShadowRays`` documents.
+Agreement is bit for bit on every output: which shadow rays exist and their order (light by
+light, then tile or ray order), ray and light indices, origins, directions, tmax, cos θ, r², and
+the shaded image (per pixel the ambient term first, then the light terms in shadow-ray order, as
+``np.add.at`` adds them).
 
 Scenes: the Cornell box, blobs (misses around them), the dragon when ../shared/meshes has it,
 several lights (in front of and behind surfaces), every hard case (degenerate triangles,
@@ -55,8 +57,23 @@ def ref_offset_origins(p, n, method="scale-aware", scale=None):
     return (p64 + delta[:, None] * n64).astype(np.float32)
 
 
+def ref_tile_width(rays):
+    """The image width of the shadow rays' 4×4-tile order, 0 where ``rays`` are no such image."""
+    w = rays.width
+    return w if w > 0 and w % 4 == 0 and (len(rays) // w) % 4 == 0 else 0
+
+
+def ref_tile_order(idx, w):
+    """``idx`` (pixels of a ``w`` wide image) sorted by their position in its 4×4-tile order."""
+    y, x = idx // w, idx % w
+    pos = ((y // 4) * (w // 4) + x // 4) * 16 + (y % 4) * 4 + x % 4
+    return idx[np.argsort(pos, kind="stable")]
+
+
 def ref_shadow_rays(scene, rays, hits, offset="scale-aware"):
     idx = np.flatnonzero(hits.prim >= 0)
+    if ref_tile_width(rays):  # the one change to the array formulation: the order within a light
+        idx = ref_tile_order(idx, ref_tile_width(rays))
     o = rays.origins[idx].astype(np.float64)
     d = rays.directions[idx].astype(np.float64)
     p = o + hits.t[idx].astype(np.float64)[:, None] * d
@@ -86,7 +103,8 @@ def ref_shadow_rays(scene, rays, hits, offset="scale-aware"):
     batch = RayBatch(np.ascontiguousarray(cat(2), np.float32), np.ascontiguousarray(cat(3), np.float32),
                      np.zeros(len(dist), np.float32),
                      np.ascontiguousarray(dist * pipeline.SHADOW_TMAX_SCALE, np.float32))
-    return pipeline.ShadowRays(batch, cat(0).astype(np.int64), cat(1).astype(np.int64), cat(5), cat(6))
+    return pipeline.ShadowRays(batch, cat(0).astype(np.int64), cat(1).astype(np.int64), cat(5), cat(6),
+                               ref_tile_width(rays))
 
 
 def ref_shade(scene, hits, shadows, occluded):
@@ -253,14 +271,44 @@ def test_shade_adds_shadow_rays_given_in_any_order_as_np_add_at_does():
     sh = pipeline.shadow_rays(scene, rays, hits)
     occ = np.random.default_rng(12345).random(len(sh)) < 0.4
     rng = np.random.default_rng(7)
-    orders = {"lights reversed": np.argsort(-sh.light_index, kind="stable"),
+    assert sh.tiles == 48
+    orders = {"as made (tile order)": np.arange(len(sh)),
+              "ray order": np.lexsort((sh.ray_index, sh.light_index)),
+              "lights reversed": np.argsort(-sh.light_index, kind="stable"),
               "shuffled": rng.permutation(len(sh)),  # thousands of runs: the one-chunk path
               "reversed": np.arange(len(sh))[::-1]}
     for label, order in orders.items():
-        sub = pipeline.ShadowRays(sh.batch.subset(order), sh.ray_index[order], sh.light_index[order],
-                                  sh.cos_theta[order], sh.dist2[order])
-        got, ref = pipeline.shade(scene, hits, sub, occ[order]), ref_shade(scene, hits, sub, occ[order])
-        assert (d := _first_diff(got, ref)) is None, f"{label}: {d}"
+        for tiles in (sh.tiles, 0):  # the order hint only speeds the search up: same sums either way
+            sub = pipeline.ShadowRays(sh.batch.subset(order), sh.ray_index[order], sh.light_index[order],
+                                      sh.cos_theta[order], sh.dist2[order], tiles)
+            got, ref = pipeline.shade(scene, hits, sub, occ[order]), ref_shade(scene, hits, sub, occ[order])
+            assert (d := _first_diff(got, ref)) is None, f"{label}, tiles {tiles}: {d}"
+
+
+@pytest.mark.parametrize(("width", "height", "tiles"), [(48, 48, 48), (64, 20, 64), (50, 48, 0), (48, 50, 0)])
+def test_shadow_rays_of_an_image_come_in_its_tile_order(width, height, tiles):
+    scene = library.build_scene(generator="blob", triangles=3000, width=width, height=height)
+    _, rays, hits = _kd_hits(scene)
+    sh = pipeline.shadow_rays(scene, rays, hits)
+    assert sh.tiles == tiles == pipeline.tile_width(rays)
+    pos = pipeline.tile_position(sh.ray_index, sh.tiles)
+    assert len(sh) and (np.diff(pos) > 0).all()  # one light: strictly increasing positions
+    if tiles:  # tile_position is a permutation of the pixels, 16 consecutive positions per tile
+        every = pipeline.tile_position(np.arange(width * height), tiles)
+        assert sorted(every) == list(range(width * height))
+        y, x = np.divmod(np.argsort(every)[:16], width)
+        assert set(y) == {0, 1, 2, 3} and set(x) == {0, 1, 2, 3}
+    unordered = RayBatch(rays.origins, rays.directions, rays.tmin, rays.tmax)  # no image width
+    assert pipeline.shadow_rays(scene, unordered, hits).tiles == 0
+
+
+def test_shade_rejects_a_tile_order_that_does_not_fit_the_hits():
+    scene = library.build_scene(generator="blob", triangles=2000, width=16, height=16)
+    _, rays, hits = _kd_hits(scene)
+    sh = pipeline.shadow_rays(scene, rays, hits)
+    bad = pipeline.ShadowRays(sh.batch, sh.ray_index, sh.light_index, sh.cos_theta, sh.dist2, 24)
+    with pytest.raises(ValueError, match="tile order of a 24 pixel wide image"):
+        pipeline.shade(scene, hits, bad, np.zeros(len(sh), bool))
 
 
 def test_shade_rejects_mismatched_inputs():

@@ -149,6 +149,10 @@ class Hits:
     prim : (N,) int32 triangle index, -1 on miss
     u, v : (N,) float32 barycentrics of the hit (point = (1-u-v) p0 + u p1 + v p2), 0 on miss
     nodes, tris : (N,) int32 or None, optional per-ray counters (nodes visited, triangles tested)
+    boxes : (N,) int32 or None, optional per-ray counter of bounding-box (slab) tests, for
+        structures that test boxes (a BVH2 one per node visited, a wide BVH one per child slot
+        of each node visited); None where there are none to count (a KD-tree's steps are split
+        planes, counted as nodes)
     """
 
     t: np.ndarray
@@ -157,6 +161,7 @@ class Hits:
     v: np.ndarray
     nodes: np.ndarray | None = None
     tris: np.ndarray | None = None
+    boxes: np.ndarray | None = None
 
     def __post_init__(self):
         n = self.t.shape[0] if self.t.ndim == 1 else None
@@ -164,7 +169,7 @@ class Hits:
         _check("Hits", "prim", self.prim, (n,), (np.int32,))
         _check("Hits", "u", self.u, (n,), (np.float32, np.float64))
         _check("Hits", "v", self.v, (n,), (np.float32, np.float64))
-        for name in ("nodes", "tris"):
+        for name in ("nodes", "tris", "boxes"):
             arr = getattr(self, name)
             if arr is not None:
                 _check("Hits", name, arr, (n,), (np.int32,))
@@ -187,7 +192,7 @@ class Hits:
             None if any(getattr(p, name) is None for p in parts)
             else np.ascontiguousarray(np.concatenate([getattr(p, name) for p in parts]))
         )
-        return Hits(cat("t"), cat("prim"), cat("u"), cat("v"), cat("nodes"), cat("tris"))
+        return Hits(cat("t"), cat("prim"), cat("u"), cat("v"), cat("nodes"), cat("tris"), cat("boxes"))
 
 
 # --------------------------------------------------------------------------- build info

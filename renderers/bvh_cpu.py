@@ -62,6 +62,10 @@ Choices and reasons
   and 6 tried on the dragon's camera rays, the packet rate rose up to 4 and was flat beyond,
   while the tree shrank (0.5 gives over 40 bytes per triangle); single rays lose a little
   from the bigger leaves.
+- **Counters** (``intersect(counters=True)``, single rays): nodes visited (BVH2: every node
+  whose box is tested, leaves included; wide: interior nodes, whose W child boxes are tested
+  together), triangles tested, and box tests (``Hits.boxes``: the BVH2's node count, W times the
+  wide node count), so widths compare on the work their box tests do as well as on node visits.
 - **Float32, no fastmath**, every constant ``np.float32``. Rays go in chunks of 64 (4 packets)
   that ``nt`` threads take from one atomic counter (``renderers._sched``): on a shared
   machine a static split waits for its slowest, descheduled thread.
@@ -857,7 +861,14 @@ class BvhCpu(RobustMode, Renderer):
                            and self._n_triangles < MAX_PACKET_PRIMS)
                 run_workers(_intersect2, *ray_args, *self._args(), t, prim, u, v, cn, ct, packets,
                             int(rays.width))
-        return Hits(t, prim, u, v, cn, ct)
+        # Box tests, exactly: a BVH2 node's own box is tested when it is visited (every node,
+        # leaves included, is counted as visited); a wide node's W child slots are tested in one
+        # loop when it is visited (its visited nodes are the interior ones: leaves are stack
+        # entries, not nodes). So they follow from the node counts; no kernel counts them apart.
+        boxes = None
+        if counters:
+            boxes = cn.copy() if self._wide is None else cn * np.int32(self._wide.width)
+        return Hits(t, prim, u, v, cn, ct, boxes)
 
     def occluded(self, rays: RayBatch) -> np.ndarray:
         n = len(rays)

@@ -65,7 +65,8 @@ Choices and reasons
   loops into scalar code and 32 lanes lose coherence; both were slower. The lane loops are
   branch-free (min / max rather than ternaries, which stayed branches) and the "any lane" flags
   are boolean reductions (integer counts halved the vector width).
-- **Counters** (nodes visited, triangles tested) are compiled in only when requested: the counter
+- **Counters** (nodes visited, triangles tested; no box tests, ``Hits.boxes`` None: a step is a
+  split plane, and the root box is clipped once per ray) are compiled in only when requested: the counter
   arrays are None otherwise and numba prunes the counting code from that specialisation.
   Counting runs the single-ray path, so the counts are per ray; so does robust mode.
 - **Float32 throughout, no fastmath**: every constant is ``np.float32`` (a Python float would

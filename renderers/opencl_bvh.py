@@ -24,7 +24,8 @@ Choices and reasons:
   screen neighbours that walk nearly the same nodes. A bijection, so answers do not change.
 - No packet kernel for CPU devices: on PoCL this renderer is the correctness reference for the
   GPU kernel, and bvh-cpu is the CPU renderer.
-- Counters (nodes visited, triangle tests) only in a program built with ``-D COUNTERS``.
+- Counters (nodes visited, triangle tests) only in a program built with ``-D COUNTERS``; box
+  tests (``Hits.boxes``) equal the nodes visited, one box per node, as in bvh-cpu's BVH2.
 
 Parameters:
     device : str, default "auto" — "auto" (first GPU, else the CPU through PoCL), "gpu", "cpu",
@@ -150,7 +151,11 @@ class OpenCLBvh(RobustMode, OpenCLRenderer):
                 outs, None)
 
     def _intersect_result(self, rays: RayBatch, counters: bool, res) -> Hits:
-        return self._stack_hits(rays, counters, res)
+        hits = self._stack_hits(rays, counters, res)
+        if counters and hits.nodes is not None:
+            # the kernel tests the box of every node it visits, once (bvh-cpu's BVH2 count)
+            hits = Hits(hits.t, hits.prim, hits.u, hits.v, hits.nodes, hits.tris, hits.nodes.copy())
+        return hits
 
     def _occluded_launch(self, rays: RayBatch):
         if len(rays) == 0 or self._empty:

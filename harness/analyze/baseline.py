@@ -14,7 +14,7 @@ Tolerances (absolute, per metric, editable in the file):
 - counts (``hits``, ``occluded``, ``rays``, ``shadow_rays``, ``accel_bytes``, ``nan_count``):
   exact. The rays are fixed by the suite and a renderer's answer for a fixed ray is
   deterministic, so any change is a change of the code.
-- ``nodes_per_ray`` / ``tris_per_ray``: exact. They are float means, but of integer counters
+- ``nodes_per_ray`` / ``tris_per_ray`` / ``boxes_per_ray``: exact. They are float means, but of integer counters
   over a fixed ray set, summed in a fixed order, so they reproduce bit for bit.
 - mismatch and leak fractions (``hit_mismatch``, ``occ_mismatch``, ``false_miss``, ...): exact,
   for the same reason: they are counts divided by a fixed ray count.
@@ -43,7 +43,7 @@ from harness.store import results
 FORMAT = 1
 KEY = ["scene", "triangles", "renderer", "params", "width", "height"]
 COUNTS = ("rays", "shadow_rays", "hits", "occluded", "accel_bytes", "nan_count")
-MEANS = ("nodes_per_ray", "tris_per_ray")
+MEANS = ("nodes_per_ray", "tris_per_ray", "boxes_per_ray")
 FRACTIONS = ("hit_mismatch", "occ_mismatch", "false_miss", "false_hit", "false_miss_edge", "leak",
              "closest_mismatch", "occ_false_block", "occ_false_pass")
 DETERMINISTIC = COUNTS + MEANS + FRACTIONS

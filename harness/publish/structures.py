@@ -53,6 +53,7 @@ def structure_rows(df: pd.DataFrame) -> pd.DataFrame:
     d["build_ms"] = numeric(d, "build_s") * 1000
     d["nodes_per_ray"] = numeric(d, "nodes_per_ray")
     d["tris_per_ray"] = numeric(d, "tris_per_ray")
+    d["boxes_per_ray"] = numeric(d, "boxes_per_ray")
     n = d.groupby(["scene", "machine_key"])["variant"].transform("nunique")
     return d[n >= MIN_STRUCTURES]
 
@@ -128,7 +129,7 @@ def answer_table(rows_df: pd.DataFrame, several_machines: bool) -> Table:
 
 
 DETAIL = [("primary_mrays", "primary Mrays/s"), ("shadow_mrays", "shadow Mrays/s"), ("nodes_per_ray", "nodes/ray"),
-          ("tris_per_ray", "tris/ray"), ("build_ms", "build ms"), ("bytes_per_tri", "B/tri"),
+          ("boxes_per_ray", "boxes/ray"), ("tris_per_ray", "tris/ray"), ("build_ms", "build ms"), ("bytes_per_tri", "B/tri"),
           ("hit_mismatch", "hit mismatch"), ("occ_mismatch", "occ mismatch")]
 
 
@@ -147,8 +148,10 @@ def detail_table(rows_df: pd.DataFrame, several_machines: bool) -> Table:
                + ([("", "machine")] if several_machines else []) + [("", label) for _, label in DETAIL])
     return Table("structures-detail", "Every structure, per scene", columns, rows,
                  "The figures behind the table above, one row per structure and scene. (dev): timed by the "
-                 "device's own clock. hit / occ mismatch: fraction of camera / shadow rays whose hit or "
-                 "occlusion differs from the reference renderer's.")
+                 "device's own clock. boxes/ray: bounding-box tests per camera ray, for structures that test "
+                 "boxes (a BVH2 one per node visited, a wide BVH one per child slot of each node visited; a "
+                 "KD-tree's steps are split planes, its nodes/ray). hit / occ mismatch: fraction of camera / "
+                 "shadow rays whose hit or occlusion differs from the reference renderer's.")
 
 
 CHART_ROWS = (("primary_mrays", "camera rays, Mrays/s"), ("shadow_mrays", "shadow rays, Mrays/s"),

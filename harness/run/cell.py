@@ -488,6 +488,8 @@ class CellRun:
                 self.out["nodes_per_ray"] = float(np.mean(counted.nodes)) if n else 0.0
             if counted.tris is not None:
                 self.out["tris_per_ray"] = float(np.mean(counted.tris)) if n else 0.0
+            if counted.boxes is not None:
+                self.out["boxes_per_ray"] = float(np.mean(counted.boxes)) if n else 0.0
 
     def _finish_set(self) -> dict:
         """The rest of ``finish`` for a ray-set cell: counters and ray agreement on its rays."""

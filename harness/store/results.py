@@ -140,6 +140,8 @@ COLUMNS: dict[str, tuple[pa.DataType, str]] = {
     # counters (the cell's rays: primary or the ray set's; untimed call)
     "nodes_per_ray": (_F, "mean nodes visited per ray (primary rays, or the ray set's; renderers with counters)"),
     "tris_per_ray": (_F, "mean triangles tested per ray (primary rays, or the ray set's; renderers with counters)"),
+    "boxes_per_ray": (_F, "mean bounding-box (slab) tests per ray (primary rays, or the ray set's; renderers whose "
+                          "structure tests boxes, Hits.boxes; null for the others and in rows stored before)"),
     # agreement with the reference (harness.analyze.metrics), on the cell's rays
     "n_rays": (_I, "rays compared, primary or the ray set's (harness.analyze.metrics.ray_agreement)"),
     "hit_mismatch": (_F, "fraction of the rays (primary or the ray set's) whose hit/miss differs from the reference"),

@@ -1025,7 +1025,8 @@ def check_edges_and_vertices_watertight(renderer: Renderer):
 
 @_requires("counters")
 def check_counters_shape(renderer: Renderer):
-    """counters=True fills Hits.nodes and/or Hits.tris with (N,) int32 >= 0 and changes no hit."""
+    """counters=True fills Hits.nodes and/or Hits.tris with (N,) int32 >= 0 (Hits.boxes too, where
+    the renderer counts box tests) and changes no hit."""
     renderer.build(S.soup())
     rays = _soup_rays()
     plain = renderer.intersect(rays)
@@ -1033,7 +1034,7 @@ def check_counters_shape(renderer: Renderer):
     if counted.nodes is None and counted.tris is None:
         _fail(renderer, "counters.missing", "intersect(counters=True) returns neither Hits.nodes nor Hits.tris, "
                                             "but the renderer declares counters=True.")
-    for field in ("nodes", "tris"):
+    for field in ("nodes", "tris", "boxes"):
         c = getattr(counted, field)
         if c is None:
             continue
@@ -1044,7 +1045,7 @@ def check_counters_shape(renderer: Renderer):
         if zero.any():
             _fail(renderer, "counters.zero", f"Hits.{field} is 0 for {int(zero.sum())} rays that hit something "
                                              f"(first: ray {_first(zero)}); a hit needs at least one "
-                                             f"{field[:-1]} visited.")
+                                             f"{ {'nodes': 'node visited', 'tris': 'triangle tested'}.get(field, 'box tested')}.")
     _assert_same_hits(renderer, plain, counted, "counters=True", "Counting must not change the traversal.",
                       "counters.changes-hits")
 

@@ -64,6 +64,9 @@ def test_hits_validation_names_the_field():
     with pytest.raises(ValueError, match=r"Hits\.tris: expected \(3,?\) int32 C-contiguous, got \(2,\) int32"):
         Hits(np.zeros(3, np.float32), np.zeros(3, np.int32), np.zeros(3, np.float32), np.zeros(3, np.float32),
              tris=np.zeros(2, np.int32))
+    with pytest.raises(ValueError, match=r"Hits\.boxes: expected \(3,?\) int32 C-contiguous, got \(3,\) int64"):
+        Hits(np.zeros(3, np.float32), np.zeros(3, np.int32), np.zeros(3, np.float32), np.zeros(3, np.float32),
+             boxes=np.zeros(3, np.int64))
 
 
 def test_hits_misses_concat_and_hit_mask():
@@ -77,6 +80,8 @@ def test_hits_misses_concat_and_hit_mask():
     np.testing.assert_array_equal(both.hit, [False, False, False, True])
     assert both.tris is None  # a counter missing from one part is missing from the whole
     assert Hits.concat([h, h]).tris.tolist() == [3, 3]
+    b = Hits(h.t, h.prim, h.u, h.v, boxes=np.array([5], np.int32))
+    assert Hits.concat([b, b]).boxes.tolist() == [5, 5] and Hits.concat([b, h]).boxes is None
 
 
 @pytest.mark.parametrize("param, value, message", [

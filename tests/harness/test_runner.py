@@ -179,6 +179,18 @@ def test_cells_share_the_reference_shadow_rays(tmp_path):
     assert other["hit_mismatch"] == 0 and other["occ_mismatch"] == 0 and other["notes"] == ""
 
 
+def test_counters_are_stored_per_structure_boxes_where_it_tests_boxes(tmp_path):
+    suite = config.load_suite(suite_dict(renderers=[{"name": "oracle"}, {"name": "bvh-cpu", "params": {"width": 4}},
+                                                    {"name": "kd-cpu"}]))
+    rows = {r["renderer"]: r for r in runner.run(suite, output=tmp_path)}
+    bvh, kd = rows["bvh-cpu"], rows["kd-cpu"]
+    assert bvh["status"] == kd["status"] == "ok"
+    assert bvh["nodes_per_ray"] > 0 and bvh["boxes_per_ray"] == pytest.approx(4 * bvh["nodes_per_ray"])
+    assert kd["nodes_per_ray"] > 0 and kd.get("boxes_per_ray") is None  # split planes, not boxes
+    stored = results.load(tmp_path).set_index("renderer")
+    assert stored.loc["bvh-cpu", "boxes_per_ray"] == pytest.approx(bvh["boxes_per_ray"])
+
+
 def test_unavailable_reference_leaves_agreement_null_with_a_note(tmp_path):
     suite = config.load_suite(suite_dict(reference="crashes", renderers=[{"name": "oracle"}]))
     rows = by_label(runner.run(suite, output=tmp_path))

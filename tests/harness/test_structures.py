@@ -45,7 +45,7 @@ def _two_scenes(store):
         _cell(store, "dragon", 200_000, "kd-cpu", {"split": "median"}, 2, 4e-3, 1e-3, 30.0, 9.0),
         _cell(store, "dragon", 200_000, "kd-cpu", {"split": "sah"}, 3, 2e-3, 2e-3, 20.0, 6.0),
         _cell(store, "dragon", 200_000, "bvh-cpu", {"width": 2}, 4, 1e-3, 4e-3, 16.0, 3.0,
-              accel_bytes=15 * 200_000),
+              accel_bytes=15 * 200_000, boxes_per_ray=16.0),
         # Embree does not count its work: not a structure of this section, whatever its speed
         _ok("run1", "Test CPU x2", "dragon", 200_000, "embree", {}, 1e-4, store, 5,
             nodes_per_ray=None, tris_per_ray=None, intersect_s=5e-5, occluded_s=5e-5),
@@ -77,6 +77,11 @@ def test_structures_section_names_the_winner_per_ray_kind_and_why(tmp_path):
                                                           "cheaper (node layout, packets, backend).")
     detail = md.split("### Every structure, per scene", 1)[1].split("\n### ", 1)[0]
     assert sum(1 for ln in detail.splitlines() if ln.startswith("| dragon |")) == 3
+    rows = {ln.split("|")[3].strip(): ln for ln in detail.splitlines() if ln.startswith("| dragon |")}
+    header = next(ln for ln in detail.splitlines() if ln.startswith("| scene |"))
+    col = [c.strip() for c in header.split("|")].index("boxes/ray")
+    assert rows["bvh-cpu"].split("|")[col].strip() == "16"
+    assert rows["kd-cpu[split=sah]"].split("|")[col].strip() in ("", "–")  # a KD-tree tests no boxes
     chart = tmp_path / "out" / "charts" / "structures.png"
     assert chart.stat().st_size > 1000 and "charts/structures.png" in md
 

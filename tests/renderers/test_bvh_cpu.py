@@ -167,6 +167,26 @@ def test_widths_and_packets_give_identical_hits(scene, camera_rays, reference, p
     assert np.array_equal(r.occluded(camera_rays), reference.hit)
 
 
+@pytest.mark.parametrize("width", [2, 4, 8])
+def test_box_tests_are_counted_per_ray(scene, camera_rays, width):
+    """Hits.boxes: a BVH2 tests the box of each node it visits, a wide BVH the W child boxes of
+    each interior node it visits. A ray that misses the whole mesh tests the root's box(es) only:
+    1 box and 1 node for the BVH2, W boxes for one wide node, and no triangle."""
+    r = BvhCpu(width=width)
+    r.build(scene)
+    counted = r.intersect(camera_rays, counters=True)
+    assert counted.boxes is not None and counted.boxes.dtype == np.int32
+    assert np.array_equal(counted.boxes, counted.nodes * (1 if width == 2 else width))
+    assert (counted.boxes[counted.hit] >= 2).all() if width == 2 else (counted.boxes >= width).all()
+    lo, hi = scene.vertices.min(axis=0), scene.vertices.max(axis=0)
+    away = RayBatch.make(np.tile(hi + (hi - lo), (5, 1)), np.tile([1.0, 0.5, 0.25], (5, 1)))
+    missed = r.intersect(away, counters=True)
+    assert not missed.hit.any()
+    assert (missed.boxes == (1 if width == 2 else width)).all() and (missed.nodes == 1).all()
+    assert (missed.tris == 0).all()
+    assert r.intersect(camera_rays).boxes is None  # counted only when asked
+
+
 @pytest.mark.parametrize("robust", [False, True], ids=["fast", "robust"])
 def test_widths_agree_on_random_rays_and_windows(scene, robust):
     """Incoherent rays from inside and outside the mesh with tmin / tmax cuts and zero direction

@@ -42,6 +42,7 @@ def test_hits_equal_bvh_cpu_width_2_bit_for_bit(scene, robust):
         assert_hits_bitwise_equal(gpu.intersect(rays), cpu.intersect(rays), f"opencl-bvh vs bvh-cpu, {label}")
         a, b = gpu.intersect(rays, counters=True), cpu.intersect(rays, counters=True)
         assert np.array_equal(a.nodes, b.nodes) and np.array_equal(a.tris, b.tris)
+        assert np.array_equal(a.boxes, b.boxes)
         assert np.array_equal(gpu.occluded(rays), cpu.occluded(rays))
     sh = shadow_rays(scene, cam, cpu.intersect(cam)).batch
     assert np.array_equal(gpu.occluded(sh), cpu.occluded(sh))

@@ -94,11 +94,15 @@ def timed(fn, repeats):
 # --------------------------------------------------------------------------- throughput
 
 
-def mitsuba_tracer(scene, rays, variant="llvm_ad_rgb"):
+def mitsuba_tracer(scene, rays, variant="llvm_ad_rgb", outputs="t,prim"):
     """A callable that traces ``rays`` with Mitsuba (rays made on the device once, so each call
     times the trace alone), and a description; or (None, reason).
 
-    Also used by benchmarks/bench_opencl.py with ``variant="cuda_ad_rgb"``."""
+    ``outputs``: "t,prim" evaluates the distance and triangle id only (the lightest trace);
+    "hits" evaluates what the mitsuba renderer's ``intersect_prepared`` does (t, prim_index,
+    prim_uv and is_valid(), on rays whose maxt is set), i.e. the contract's whole hit record,
+    as the OpenCL kernels write it. Also used by benchmarks/bench_opencl.py with
+    ``variant="cuda_ad_rgb"``."""
     try:
         # the renderer's own import: libLLVM located, Dr.Jit's kernel cache under raybench's
         # cache folder (DRJIT_CACHE_DIR is read once, at drjit's import), variant selected
@@ -117,11 +121,17 @@ def mitsuba_tracer(scene, rays, variant="llvm_ad_rgb"):
     col = lambda a, k: mi.Float(np.ascontiguousarray(a[:, k]))  # noqa: E731
     ray = mi.Ray3f(mi.Point3f(*(col(rays.origins, k) for k in range(3))),
                    mi.Vector3f(*(col(rays.directions, k) for k in range(3))))
+    full = outputs == "hits"
+    if full:
+        ray.maxt = mi.Float(np.minimum(rays.tmax, np.float32(np.finfo(np.float32).max)))
     dr.eval(ray)
 
     def trace():
         pi = mscene.ray_intersect_preliminary(ray)
-        dr.eval(pi.t, pi.prim_index)
+        if full:
+            dr.eval(pi.t, pi.prim_index, pi.prim_uv, pi.is_valid())
+        else:
+            dr.eval(pi.t, pi.prim_index)
         dr.sync_thread()  # LLVM kernels launch asynchronously: wait for the result
         return pi
 

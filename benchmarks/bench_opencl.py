@@ -272,9 +272,13 @@ def main(argv=None) -> int:
         sys.path.insert(0, str(ROOT / "benchmarks"))
         from bench_kd import mitsuba_tracer
         variant = "cuda_ad_rgb" if args.device in ("gpu", "auto") else "llvm_ad_rgb"
-        for s in sizes:
+        # Two rows per size: "mitsuba-device" evaluates t and prim only; "mitsuba-device-hits"
+        # the whole hit record (t, prim, barycentrics, validity, rays with maxt), as the renderer
+        # and the OpenCL kernels produce it: the like-for-like figure for the kernels.
+        for s, (row_name, outputs) in ((s, o) for s in sizes
+                                       for o in (("mitsuba-device", "t,prim"), ("mitsuba-device-hits", "hits"))):
             try:
-                trace, desc = mitsuba_tracer(scene, rays_by_size[s], variant)
+                trace, desc = mitsuba_tracer(scene, rays_by_size[s], variant, outputs)
                 if trace is None:
                     raise RuntimeError(desc)
                 trace()
@@ -285,15 +289,16 @@ def main(argv=None) -> int:
                     trace()
                     walls.append(time.perf_counter() - t0)
             except Exception as exc:  # noqa: BLE001 - report and go on
-                out["errors"][f"mitsuba-device@{s}"] = f"{type(exc).__name__}: {exc}"
-                print(f"mitsuba-device @ {s}²: failed: {exc}", flush=True)
+                out["errors"][f"{row_name}@{s}"] = f"{type(exc).__name__}: {exc}"
+                print(f"{row_name} @ {s}²: failed: {exc}", flush=True)
                 break
             wall = statistics.median(walls)
-            row = {"renderer": "mitsuba-device", "size": s, "rays": len(rays_by_size[s]), "intersect_s": wall,
+            row = {"renderer": row_name, "size": s, "rays": len(rays_by_size[s]), "intersect_s": wall,
                    "intersect_min_s": min(walls), "mrays_per_s": len(rays_by_size[s]) / wall / 1e6,
-                   "subset": False, "note": desc + ", rays resident on the device, trace only"}
+                   "subset": False, "note": f"{desc}, rays resident on the device, trace only, outputs {outputs}"}
             out["rows"].append(row)
-            print(f"mitsuba-device @ {s}²: {row['mrays_per_s']:10.2f} Mrays/s ({wall * 1e3:.2f} ms; {desc})", flush=True)
+            print(f"{row_name} @ {s}²: {row['mrays_per_s']:10.2f} Mrays/s ({wall * 1e3:.2f} ms; {desc}; {outputs})",
+                  flush=True)
     if "kd-cpu" in hits_512:
         for name in ("opencl-kd", "opencl-kd-rows", "opencl-kd-1ray", "opencl-kd-median", "opencl-bvh",
                      "bvh-cpu", "mitsuba"):
@@ -313,8 +318,9 @@ def main(argv=None) -> int:
             if "kernel_mrays_per_s" in r}
     for s in sizes:
         for name in ("opencl-kd", "opencl-bvh"):
-            if (name, s) in kern and ("mitsuba-device", s) in by:
-                ratios[f"{name} kernel/mitsuba-device@{s}"] = kern[(name, s)] / by[("mitsuba-device", s)]
+            for dev in ("mitsuba-device", "mitsuba-device-hits"):
+                if (name, s) in kern and (dev, s) in by:
+                    ratios[f"{name} kernel/{dev}@{s}"] = kern[(name, s)] / by[(dev, s)]
         if ("opencl-kd", s) in kern and ("opencl", s) in by:
             ratios[f"opencl-kd kernel/opencl@{s}"] = kern[("opencl-kd", s)] / by[("opencl", s)]
         if ("opencl-bvh", s) in kern and ("opencl-kd", s) in kern:

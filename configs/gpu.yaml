@@ -1,5 +1,5 @@
-# The GPU reference run (reports/gpu): the paper's GPU rows on a real GPU beside Mitsuba's
-# cuda_ad_rgb (OptiX) and the CPU renderers of the same machine, on the same rays.
+# The GPU reference run (reports/gpu): the paper's GPU rows on a real GPU beside opencl-bvh,
+# Mitsuba's cuda_ad_rgb (OptiX) and the CPU renderers of the same machine, on the same rays.
 # Made for the lent NVIDIA H100/H200 machine; anywhere else the GPU cells are recorded as
 # unavailable. The dragon (202k triangles) is read from ../../shared/meshes/ like paper.yaml,
 # with a same-size blob as the stand-in. 1024² rays: at 512² a GPU is launch-bound (see
@@ -21,6 +21,7 @@ renderers:
   - {name: oracle}
   - {name: opencl, params: {device: gpu}}
   - {name: opencl-kd, params: {device: gpu, split: [median, sah]}}
+  - {name: opencl-bvh, params: {device: gpu}}
   - {name: mitsuba, params: {variant: cuda_ad_rgb}}
   - {name: kd-cpu, params: {split: sah}}
   - {name: embree}   # unavailable there unless an embreex wheel is carried (14 MB over the 64 MiB budget)

@@ -54,8 +54,9 @@ def test_bench_opencl_smoke_on_pocl(tmp_path):
     assert "opencl-kd/opencl@24" in res["ratios"]
     assert res["wg_sweep"][0]["work_group_size"] == 16
     if with_mitsuba:
-        assert {("mitsuba", 24), ("mitsuba-device", 24), ("mitsuba-device", 32)} <= got
+        assert {("mitsuba", 24), ("mitsuba-device", 24), ("mitsuba-device", 32), ("mitsuba-device-hits", 32)} <= got
         assert "opencl-kd kernel/mitsuba-device@32" in res["ratios"]
+        assert "opencl-kd kernel/mitsuba-device-hits@32" in res["ratios"]
         assert res["agreement"]["mitsuba vs kd-cpu"]["hit_mismatch"] <= 2  # float32 edge cases
     md = (tmp_path / "bench.md").read_text()
     assert "| opencl-kd @ 32² |" in md and "Ratios:" in md

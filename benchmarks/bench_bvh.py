@@ -17,7 +17,8 @@ Choices and reasons (those of ``benchmarks/bench_kd.py``, whose helpers it reuse
   from other processes on a shared machine hits every renderer alike and no thread pool still
   spins from the previous renderer's call. Ratios use medians, all from one process.
 - Mitsuba: ``bench_kd.mitsuba_tracer`` (rays made into Dr.Jit arrays once; each call times
-  ``ray_intersect_preliminary`` + eval + sync only), variant llvm_ad_rgb.
+  ``ray_intersect_preliminary`` + eval + sync only), variant llvm_ad_rgb, twice: evaluating t
+  and prim only ("mitsuba"), and the whole hit record bvh-cpu returns ("mitsuba hits").
 - Build: bvh-cpu's build (BVH2, and the collapse for widths 4 / 8) against
   ``renderers._kdtree.build_kdtree`` with the SAH on the ``blob`` generator, interleaved, best and
   median of ``--build-repeats``; bytes per triangle are ``accel_bytes / N`` (nodes + index).
@@ -106,6 +107,9 @@ def bench_throughput(args, out):
         mhit = np.isfinite(np.array(pi.t))
         print(f"# {mi_desc}; hit/miss mismatch vs bvh-cpu: {int((mhit != ref.hit).sum())} of {n}")
         calls["mitsuba"] = trace_mi
+        # the whole hit record (t, prim, barycentrics, validity; rays with maxt), as bvh-cpu
+        # returns it: the like-for-like figure
+        calls["mitsuba hits"] = mitsuba_tracer(scene, rays, outputs="hits")[0]
     else:
         print(f"# {mi_desc}")
     rows = _rounds(calls, n, args.repeats, args.settle)
@@ -115,7 +119,9 @@ def bench_throughput(args, out):
     print(f"best bvh-cpu ({best_label}) / kd-cpu sah = {ratios['bvh_over_kd']:.2f} (target >= 1.0)")
     if "mitsuba" in rows:
         ratios["bvh_over_mitsuba"] = best / rows["mitsuba"]["mrays_per_s"]
-        print(f"best bvh-cpu ({best_label}) / mitsuba = {ratios['bvh_over_mitsuba']:.2f} (target >= 1.0)")
+        ratios["bvh_over_mitsuba_hits"] = best / rows["mitsuba hits"]["mrays_per_s"]
+        print(f"best bvh-cpu ({best_label}) / mitsuba = {ratios['bvh_over_mitsuba']:.2f}, / mitsuba with the "
+              f"whole hit record = {ratios['bvh_over_mitsuba_hits']:.2f} (target >= 1.0)")
     out["throughput"] = {"scene": scene.name, "triangles": scene.n_triangles, "rays": n, **rows, **ratios}
 
 

@@ -33,8 +33,11 @@ def test_sections_write_rows_and_ratios(tmp_path):
         assert thr[label]["mrays_per_s"] > 0, label
     best = thr[thr["best_bvh"]]["mrays_per_s"]
     assert thr["bvh_over_kd"] == pytest.approx(best / thr["kd-cpu sah"]["mrays_per_s"])
+    if "mitsuba" in thr:
+        assert thr["bvh_over_mitsuba_hits"] == pytest.approx(best / thr["mitsuba hits"]["mrays_per_s"])
     occ = res["occluded"]
     assert occ["bvh_over_embree"] == pytest.approx(occ[occ["best_bvh"]]["mrays_per_s"] / occ["embree"]["mrays_per_s"])
+    assert occ["kd_over_embree"] == pytest.approx(occ["kd-cpu sah"]["mrays_per_s"] / occ["embree"]["mrays_per_s"])
     build = res["build"]
     assert build["speedup_w2"] == pytest.approx(build["kd sah"]["median_s"] / build["bvh-cpu w2"]["median_s"])
     assert 0 < build["bvh-cpu w2"]["bytes_per_tri"] < 64

@@ -342,7 +342,7 @@ MAX_PACKET_PRIMS = 1 << 24
 
 
 @nb.njit(inline="always", error_model="numpy", fastmath=False, cache=True)
-def _split_lanes(L, RA, SF, spu, s, axis):
+def _split_lanes(L, RA, SF, spu, s, axis, any_hit):
     """Every lane's step at a split, ``_trace``'s three cases without a branch. With
     c = t_split where it is > 0, else +inf, the near child's interval is [t0, min(t1, c)] and
     the far child's [max(t0, c), t1]: c > t1 empties the far one, c < t0 the near one, and
@@ -369,7 +369,8 @@ def _split_lanes(L, RA, SF, spu, s, axis):
         L[_T1 * PACKET + k] = nt1
         SF[spu, k] = ft0
         SF[spu, PACKET + k] = t1
-        SF[spu, 2 * PACKET + k] = c if c >= t0 else _NINF
+        if not any_hit:  # the prune bound: any hit prunes by its answers, not by distance
+            SF[spu, 2 * PACKET + k] = c if c >= t0 else _NINF
         act = t0 <= t1
         any_lt |= act & (oa < s)
         any_ge |= act & (oa >= s)
@@ -475,7 +476,7 @@ def _trace_packet(lane, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, L,
         if axis != np.uint32(3):
             s = splits[2 * node]
             any_lt, any_ge, any_eq, any_near, any_far = _split_lanes(L, RA, SF, np.uint64(sp), s,
-                                                                     np.uint64(axis))
+                                                                     np.uint64(axis), any_hit)
             if any_eq:
                 return False
             if any_lt and any_ge:

@@ -54,8 +54,13 @@ def _cell_line(i: int, n: int, row: dict) -> str:
     where = f"{row['scene']} / {row['label']}" + ("" if rays == "primary" else f" / {rays} rays")
     parts = [f"[{i}/{n}]", where, row["status"]]
     if row["status"] == "ok":
+        phases = ""
+        if row.get("traverse_occluded_mrays_per_s"):
+            phases = (f" (camera {row.get('traverse_intersect_mrays_per_s') or 0:.3g}, "
+                      f"shadow {row['traverse_occluded_mrays_per_s']:.3g})")
         parts.append(f"trace {row.get('trace_s', 0):.4g} s, {row.get('mrays_per_s') or 0:.3g} Mrays/s, "
-                     f"traverse {row.get('traverse_mrays_per_s') or 0:.3g} Mrays/s, build {row.get('build_s', 0):.3g} s")
+                     f"traverse {row.get('traverse_mrays_per_s') or 0:.3g} Mrays/s{phases}, "
+                     f"build {row.get('build_s', 0):.3g} s")
         if row.get("hit_mismatch") is not None:
             parts.append(f"hit_mismatch {row['hit_mismatch']:.3g}")
     elif row.get("error"):

@@ -435,6 +435,11 @@ class CellRun:
         n_rays = len(primary) + len(shadows)
         out["mrays_per_s"] = n_rays / out["trace_s"] / 1e6 if out["trace_s"] > 0 else None
         out["traverse_mrays_per_s"] = n_rays / out["traverse_s"] / 1e6 if out["traverse_s"] > 0 else None
+        # each phase's rays over its own traversal time: camera and shadow rays differ in cost
+        # (coherence, length, early exit), so their mix above is not a figure for either
+        for phase, k in (("intersect", len(primary)), ("occluded", len(shadows))):
+            secs = out[f"traverse_{phase}_s"]
+            out[f"traverse_{phase}_mrays_per_s"] = k / secs / 1e6 if k and secs > 0 else None
         compile_parts = []
         if self.first is not None:
             compile_parts.append(max(0.0, self.first - out["trace_s"]))

@@ -122,6 +122,10 @@ COLUMNS: dict[str, tuple[pa.DataType, str]] = {
     "render_s": (_F, "one full pass of the shared pipeline (intersect, shadow rays, occluded, shade)"),
     "mrays_per_s": (_F, "(rays + shadow_rays) / trace_s / 1e6, end to end"),
     "traverse_mrays_per_s": (_F, "(rays + shadow_rays) / traverse_s / 1e6: the structure's own speed"),
+    "traverse_intersect_mrays_per_s": (_F, "rays / traverse_intersect_s / 1e6: the primary (or ray set's) rays' "
+                                           "traversal speed alone; null in rows stored before"),
+    "traverse_occluded_mrays_per_s": (_F, "shadow_rays / traverse_occluded_s / 1e6: the shadow rays' traversal "
+                                          "speed alone; null without shadow rays and in rows stored before"),
     "pipeline_s": (_F, "the shared pipeline's own work in the render pass: shadow-ray generation + "
                        "shading (render_s minus the renderer's calls and image assembly)"),
     "compile_s": (_F, "first call minus median warm trace (JIT/kernel compile), + BuildInfo.compile_s"),

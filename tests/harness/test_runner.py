@@ -438,6 +438,7 @@ def test_cold_jit_cache_is_compile_not_build(tmp_path):
         mp.setenv("NUMBA_CACHE_DIR", str(cold))
         (row,) = runner.run(suite, output=tmp_path / "store")
     assert row["status"] == "ok", row.get("error")
+    assert row["traverse_occluded_mrays_per_s"] is None and row["traverse_intersect_mrays_per_s"] > 0
     assert row["build_s"] < 0.5, row["build_samples_s"]
     assert row["build_compile_s"] > 1.0 and row["build_samples_s"][0] > 10 * row["build_s"]
     assert any(cold.rglob("_kdtree.*.nbi")), "numba wrote no KD builder cache there"
@@ -492,5 +493,8 @@ def test_a_device_clock_times_traverse_and_the_host_clock_stays_beside_it(tmp_pa
     # the phases apart, on the same (device) clock
     assert row["traverse_intersect_s"] == pytest.approx(row["rays"] * 1e-9)
     assert row["traverse_occluded_s"] == pytest.approx(row["shadow_rays"] * 1e-9)
+    # and their speeds: each phase's rays over its own time, 1 ns per ray either way
+    assert row["traverse_intersect_mrays_per_s"] == pytest.approx(1e3)
+    assert row["traverse_occluded_mrays_per_s"] == pytest.approx(1e3)
     stored = results.load(tmp_path / "clocked")
     assert set(stored["traverse_clock"].dropna()) == {"host", "device"}

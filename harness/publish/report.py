@@ -326,6 +326,17 @@ def _machines_tables(machines: dict[str, Machine], df: pd.DataFrame) -> tuple[Ta
     return mt, vt
 
 
+def _restore_published(out: Path, published: Path) -> None:
+    """Put the images of the report being replaced back in ``out/images``. They are the complete
+    set; an ``images`` folder beside them holds a half-made copy from a report that failed and
+    gives way."""
+    if not published.is_dir():
+        return
+    if (out / "images").exists():
+        shutil.rmtree(out / "images")
+    published.rename(out / "images")
+
+
 def build_report(paths: list[str | Path], out_dir: str | Path, title: str | None = None) -> Path:
     """Write index.html, README.md, charts/ and images/ into ``out_dir``; returns index.html."""
     import jinja2
@@ -350,11 +361,7 @@ def build_report(paths: list[str | Path], out_dir: str | Path, title: str | None
     # images the folder already has for the same cells (image_grids reuses them by name); the
     # rest is removed: stale files linked by nothing would mislead anyone browsing the folder.
     published = out / ".images-published"
-    if published.is_dir():  # left by a report that stopped half way: its images come back first
-        if (out / "images").exists():
-            shutil.rmtree(published)
-        else:
-            published.rename(out / "images")
+    _restore_published(out, published)  # left by a report that stopped half way
     if (out / "images").is_dir():
         (out / "images").rename(published)
     if (out / "charts").is_dir():
@@ -413,8 +420,7 @@ def build_report(paths: list[str | Path], out_dir: str | Path, title: str | None
     try:
         grids = image_grids(df, machines, out, published)
     except BaseException:
-        if published.is_dir() and not (out / "images").exists():
-            published.rename(out / "images")  # a failed report loses no published image
+        _restore_published(out, published)  # a failed report loses no published image
         raise
     if published.is_dir():
         shutil.rmtree(published)

@@ -125,6 +125,29 @@ def test_republishing_from_a_store_without_images_keeps_the_published_ones(tmp_p
     assert "not found in" in (tmp_path / "fresh" / "index.html").read_text(encoding="utf-8")
 
 
+def test_a_report_failing_while_it_copies_images_keeps_the_published_ones(tmp_path, monkeypatch):
+    store = make_store(tmp_path / "s", scenes=SCENES[:1], depths=[8])
+    out = tmp_path / "out"
+    report.build_report([store], out)
+    first = sorted(p.name for p in (out / "images").glob("*.png"))
+    for png in store.rglob("*.png"):  # a published store ships without its images
+        png.unlink()
+
+    def half_copied(df, machines, out_dir, published):
+        (out_dir / "images").mkdir()
+        (out_dir / "images" / "half.png").write_bytes(b"a copy cut short")
+        raise RuntimeError("disk full")
+
+    monkeypatch.setattr(report, "image_grids", half_copied)
+    with pytest.raises(RuntimeError, match="disk full"):
+        report.build_report([store], out)
+    assert sorted(p.name for p in (out / "images").glob("*.png")) == first
+    assert not (out / ".images-published").exists()
+    monkeypatch.undo()
+    report.build_report([store], out)  # and the next report still finds them
+    assert sorted(p.name for p in (out / "images").glob("*.png")) == first
+
+
 def test_report_shows_every_status_with_its_error(one_report):
     _, html, md = one_report
     for text in ("unavailable", "failed", "timeout", "skipped",

@@ -239,23 +239,23 @@ def _tile_pos(i, tw):
     return ((y // TILE) * (tw // TILE) + x // TILE) * (TILE * TILE) + (y % TILE) * TILE + x % TILE
 
 
+def _whole_tiles(width: int, n: int) -> bool:
+    """``n`` pixels ``width`` wide make an image of whole TILE×TILE tiles."""
+    return width > 0 and width % TILE == 0 and n % (TILE * width) == 0
+
+
 def tile_width(rays: RayBatch) -> int:
     """The image width whose tile order ``shadow_rays`` uses for ``rays``, or 0 (ray order): the
     batch must be an image (``RayBatch.width``) whose sides are multiples of TILE."""
     w = int(rays.width)
-    if w <= 0 or w % TILE or (len(rays) // w) % TILE:
-        return 0
-    return w
+    return w if _whole_tiles(w, len(rays)) else 0
 
 
 def tile_position(ray_index: np.ndarray, tiles: int) -> np.ndarray:
     """Tile-order positions of the pixels ``ray_index`` in an image ``tiles`` wide (0: the
-    indices themselves), the key of ``ShadowRays``' order within a light."""
-    i = np.asarray(ray_index, np.int64)
-    if not tiles:
-        return i
-    y, x = i // tiles, i % tiles
-    return ((y // TILE) * (tiles // TILE) + x // TILE) * (TILE * TILE) + (y % TILE) * TILE + x % TILE
+    indices themselves), the key of ``ShadowRays``' order within a light (``_tile_pos``, on
+    arrays)."""
+    return _tile_pos(np.asarray(ray_index, np.int64), int(tiles))
 
 
 @nb.njit(parallel=True, error_model="numpy", fastmath=False, cache=True)
@@ -487,7 +487,7 @@ def shade(scene: Scene, hits: Hits, shadows: ShadowRays, occluded: np.ndarray) -
     light_index = np.ascontiguousarray(shadows.light_index, np.int64)
     intensity = np.array([lt.intensity for lt in scene.lights], np.float64).reshape(-1, 3)
     tw = int(shadows.tiles)
-    if tw and (tw % TILE or n % (TILE * tw)):
+    if tw and not _whole_tiles(tw, n):
         raise ValueError(f"shade: shadow rays in the tile order of a {tw} pixel wide image, but {n} "
                          f"hits are not an image of whole {TILE}x{TILE} tiles that wide")
     key = np.empty(len(ray_index), np.int64)

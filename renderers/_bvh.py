@@ -579,3 +579,11 @@ def stack_size(max_depth: int, width: int) -> int:
     return (width - 1) * (max_depth + 1) + 2
 
 
+
+
+def box_tests(nodes_visited: np.ndarray, width: int) -> np.ndarray:
+    """Box tests per ray (``Hits.boxes``) from the nodes a traversal of this layout visited: a
+    BVH2 node's own box is tested when it is visited (leaves included, bvh-cpu's and opencl-bvh's
+    count), a wide node's ``width`` child boxes in one loop when it is visited (interior nodes
+    only: leaves are stack entries, not nodes). Exact, so no kernel counts boxes apart."""
+    return nodes_visited.copy() if width == 2 else nodes_visited * np.int32(width)

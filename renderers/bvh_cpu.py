@@ -98,7 +98,7 @@ import numpy as np
 
 from harness.contract import BuildInfo, Capabilities, Hits, Param, RayBatch, Renderer
 from renderers._bvh import (DEFAULT_BINS, DEFAULT_MAX_LEAF, DEFAULT_TRAVERSAL_COST, LEAF_AXIS, FlatBvh,
-                            WideBvh, build_bvh, collapse_wide, stack_size)
+                            WideBvh, box_tests, build_bvh, collapse_wide, stack_size)
 from renderers._sched import fetch_add, run_workers
 from renderers._numba_tri import moller_trumbore_select, mt_candidate, pack_triangles
 from renderers._robust import RobustMode
@@ -861,13 +861,7 @@ class BvhCpu(RobustMode, Renderer):
                            and self._n_triangles < MAX_PACKET_PRIMS)
                 run_workers(_intersect2, *ray_args, *self._args(), t, prim, u, v, cn, ct, packets,
                             int(rays.width))
-        # Box tests, exactly: a BVH2 node's own box is tested when it is visited (every node,
-        # leaves included, is counted as visited); a wide node's W child slots are tested in one
-        # loop when it is visited (its visited nodes are the interior ones: leaves are stack
-        # entries, not nodes). So they follow from the node counts; no kernel counts them apart.
-        boxes = None
-        if counters:
-            boxes = cn.copy() if self._wide is None else cn * np.int32(self._wide.width)
+        boxes = box_tests(cn, self.params["width"]) if counters else None
         return Hits(t, prim, u, v, cn, ct, boxes)
 
     def occluded(self, rays: RayBatch) -> np.ndarray:

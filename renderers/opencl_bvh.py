@@ -45,7 +45,7 @@ import numpy as np
 
 from harness.contract import BuildInfo, Hits, Param, RayBatch
 from harness.errors import UserError
-from renderers._bvh import DEFAULT_BINS, DEFAULT_MAX_LEAF, DEFAULT_TRAVERSAL_COST, build_bvh
+from renderers._bvh import DEFAULT_BINS, DEFAULT_MAX_LEAF, DEFAULT_TRAVERSAL_COST, box_tests, build_bvh
 from renderers._opencl import (TRI_KERNEL_FILE, OpenCLRenderer, get_kernel, get_program, kernel_facts,
                                kernel_source, pack_triangles_float4)
 from renderers._robust import RobustMode
@@ -152,9 +152,8 @@ class OpenCLBvh(RobustMode, OpenCLRenderer):
 
     def _intersect_result(self, rays: RayBatch, counters: bool, res) -> Hits:
         hits = self._stack_hits(rays, counters, res)
-        if counters and hits.nodes is not None:
-            # the kernel tests the box of every node it visits, once (bvh-cpu's BVH2 count)
-            hits = Hits(hits.t, hits.prim, hits.u, hits.v, hits.nodes, hits.tris, hits.nodes.copy())
+        if counters and hits.nodes is not None:  # the kernel walks the BVH2 as bvh-cpu's does
+            hits = Hits(hits.t, hits.prim, hits.u, hits.v, hits.nodes, hits.tris, box_tests(hits.nodes, 2))
         return hits
 
     def _occluded_launch(self, rays: RayBatch):

@@ -1023,6 +1023,10 @@ def check_edges_and_vertices_watertight(renderer: Renderer):
                                         f"t != 1 ± 1e-5 (first: ray {i}: t={h.t[i]}).")
 
 
+# Hits' counter fields and what one count of each is
+_COUNTED = {"nodes": "node visited", "tris": "triangle tested", "boxes": "box tested"}
+
+
 @_requires("counters")
 def check_counters_shape(renderer: Renderer):
     """counters=True fills Hits.nodes and/or Hits.tris with (N,) int32 >= 0 (Hits.boxes too, where
@@ -1034,7 +1038,7 @@ def check_counters_shape(renderer: Renderer):
     if counted.nodes is None and counted.tris is None:
         _fail(renderer, "counters.missing", "intersect(counters=True) returns neither Hits.nodes nor Hits.tris, "
                                             "but the renderer declares counters=True.")
-    for field in ("nodes", "tris", "boxes"):
+    for field, unit in _COUNTED.items():
         c = getattr(counted, field)
         if c is None:
             continue
@@ -1045,7 +1049,7 @@ def check_counters_shape(renderer: Renderer):
         if zero.any():
             _fail(renderer, "counters.zero", f"Hits.{field} is 0 for {int(zero.sum())} rays that hit something "
                                              f"(first: ray {_first(zero)}); a hit needs at least one "
-                                             f"{ {'nodes': 'node visited', 'tris': 'triangle tested'}.get(field, 'box tested')}.")
+                                             f"{unit}.")
     _assert_same_hits(renderer, plain, counted, "counters=True", "Counting must not change the traversal.",
                       "counters.changes-hits")
 

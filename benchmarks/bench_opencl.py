@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import gzip
+import itertools
 import json
 import os
 import platform
@@ -275,8 +276,8 @@ def main(argv=None) -> int:
         # Two rows per size: "mitsuba-device" evaluates t and prim only; "mitsuba-device-hits"
         # the whole hit record (t, prim, barycentrics, validity, rays with maxt), as the renderer
         # and the OpenCL kernels produce it: the like-for-like figure for the kernels.
-        for s, (row_name, outputs) in ((s, o) for s in sizes
-                                       for o in (("mitsuba-device", "t,prim"), ("mitsuba-device-hits", "hits"))):
+        rows_of = (("mitsuba-device", "t,prim"), ("mitsuba-device-hits", "hits"))
+        for s, (row_name, outputs) in itertools.product(sizes, rows_of):
             try:
                 trace, desc = mitsuba_tracer(scene, rays_by_size[s], variant, outputs)
                 if trace is None:

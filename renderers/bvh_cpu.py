@@ -54,7 +54,10 @@ Choices and reasons
   retires at its first hit and the packet ends when all have. Lane state lives in one flat
   float32 array with compile-time row offsets so LLVM proves the lane loops alias-free
   (kd-cpu's layout); the prim id is kept there as float32, exact below 2²⁴ triangles, above
-  which single rays run. Unlike kd-cpu's packets no lane disagreement forces a fallback: a BVH
+  which single rays run. A leaf's lane update reads every row into a local first and the
+  any-hit rows go through ``renderers._lanes.unmasked``: a read inside the select, or a select
+  of a constant against the old value, compiled to masked loads and stores, which AMD Zen cores
+  microcode. Unlike kd-cpu's packets no lane disagreement forces a fallback: a BVH
   node is one box for every lane, whatever their directions.
 - **SAH constants**: pbrt-v4's cost model with a node step worth 4 triangle tests and leaves of
   up to 16 (pbrt-v4: 1/2 and 255). The 16-lane leaf loop makes a triangle test cheap next to a
@@ -99,6 +102,7 @@ import numpy as np
 from harness.contract import BuildInfo, Capabilities, Hits, Param, RayBatch, Renderer
 from renderers._bvh import (DEFAULT_BINS, DEFAULT_MAX_LEAF, DEFAULT_TRAVERSAL_COST, LEAF_AXIS, FlatBvh,
                             WideBvh, box_tests, build_bvh, collapse_wide, stack_size)
+from renderers._lanes import unmasked
 from renderers._sched import fetch_add, run_workers
 from renderers._numba_tri import moller_trumbore_select, mt_candidate, pack_triangles
 from renderers._robust import RobustMode
@@ -364,12 +368,14 @@ def _trace_packet(lane, o, d, tmin, tmax, nodes, nodes_u, ltri, lprim, L, stack,
                             L[_DX * PACKET + k], L[_DY * PACKET + k], L[_DZ * PACKET + k],
                             p0x, p0y, p0z, e1x, e1y, e1z, e2x, e2y, e2z)
                         bt = L[_BT * PACKET + k]
+                        bu = L[_BU * PACKET + k]
+                        bv = L[_BV * PACKET + k]
                         bp = L[_BP * PACKET + k]
                         upd = ((L[_ACT * PACKET + k] > _F0) & inside & (t >= L[_TMIN * PACKET + k])
                                & (t <= bt) & ((bp < _F0) | (t < bt) | (p < bp)))
                         L[_BT * PACKET + k] = t if upd else bt
-                        L[_BU * PACKET + k] = u if upd else L[_BU * PACKET + k]
-                        L[_BV * PACKET + k] = v if upd else L[_BV * PACKET + k]
+                        L[_BU * PACKET + k] = u if upd else bu
+                        L[_BV * PACKET + k] = v if upd else bv
                         L[_BP * PACKET + k] = p if upd else bp
             else:
                 axis = w7 >> _U16
@@ -437,10 +443,12 @@ def _occlude_packet(lane, o, d, tmin, tmax, nodes, nodes_u, ltri, lprim, L, stac
                             L[_OX * PACKET + k], L[_OY * PACKET + k], L[_OZ * PACKET + k],
                             L[_DX * PACKET + k], L[_DY * PACKET + k], L[_DZ * PACKET + k],
                             p0x, p0y, p0z, e1x, e1y, e1z, e2x, e2y, e2z)
-                        hit = ((L[_ACT * PACKET + k] > _F0) & inside & (t >= L[_TMIN * PACKET + k])
+                        act = L[_ACT * PACKET + k]
+                        bp = L[_BP * PACKET + k]
+                        hit = ((act > _F0) & inside & (t >= L[_TMIN * PACKET + k])
                                & (t <= L[_BT * PACKET + k]))
-                        L[_BP * PACKET + k] = _F1 if hit else L[_BP * PACKET + k]
-                        L[_ACT * PACKET + k] = _F0 if hit else L[_ACT * PACKET + k]
+                        L[_BP * PACKET + k] = unmasked(_F1 if hit else bp)
+                        L[_ACT * PACKET + k] = unmasked(_F0 if hit else act)
                 done = 0
                 for k in range(PACKET):
                     occ = L[_BP * PACKET + k] > _F0

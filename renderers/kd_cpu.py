@@ -64,7 +64,9 @@ Choices and reasons
   below 2²⁴ triangles (larger scenes run single rays). 16 lanes, because LLVM unrolls 8-lane
   loops into scalar code and 32 lanes lose coherence; both were slower. The lane loops are
   branch-free (min / max rather than ternaries, which stayed branches) and the "any lane" flags
-  are boolean reductions (integer counts halved the vector width).
+  are boolean reductions (integer counts halved the vector width). A row updated only in some
+  lanes is stored through ``renderers._lanes.unmasked``: otherwise LLVM emits masked stores,
+  which AMD Zen cores microcode (same values, plain stores).
 - **Counters** (nodes visited, triangles tested; no box tests, ``Hits.boxes`` None: a step is a
   split plane, and the root box is clipped once per ray) are compiled in only when requested: the counter
   arrays are None otherwise and numba prunes the counting code from that specialisation.
@@ -110,6 +112,7 @@ import numba as nb
 import numpy as np
 
 from harness.contract import BuildInfo, Capabilities, Hits, Param, RayBatch, Renderer
+from renderers._lanes import unmasked
 from renderers._kdtree import FlatKdTree, build_kdtree, default_max_depth
 from renderers._numba_tri import load_triangle, moller_trumbore_select, mt_candidate, pack_triangles
 from renderers._watertight import pack_vertices, ray_prepare, watertight_pre
@@ -366,7 +369,7 @@ def _split_lanes(L, RA, SF, spu, s, axis, any_hit):
         c = tp if tp > _F0 else _PINF
         nt1 = min(t1, c)
         ft0 = max(t0, c)
-        L[_T1 * PACKET + k] = nt1
+        L[_T1 * PACKET + k] = unmasked(nt1)
         SF[spu, k] = ft0
         SF[spu, PACKET + k] = t1
         if not any_hit:  # the prune bound: any hit prunes by its answers, not by distance
@@ -394,8 +397,8 @@ def _swap_lanes(L, RA, SF, spu, s, axis):
         t1 = L[_T1 * PACKET + k]
         f0 = SF[spu, k]
         f1 = SF[spu, PACKET + k]
-        L[_T0 * PACKET + k] = f0 if swap else t0
-        L[_T1 * PACKET + k] = f1 if swap else t1
+        L[_T0 * PACKET + k] = unmasked(f0 if swap else t0)
+        L[_T1 * PACKET + k] = unmasked(f1 if swap else t1)
         SF[spu, k] = t0 if swap else f0
         SF[spu, PACKET + k] = t1 if swap else f1
         any_below |= (f0 <= f1) if swap else (t0 <= t1)
@@ -527,8 +530,8 @@ def _trace_packet(lane, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, L,
                 if any_hit:
                     # best_t stays tmax; an occluded lane leaves the packet's later tests
                     hit = act & inside & (t >= L[_TMIN * PACKET + k]) & (t <= best_t)
-                    L[_HIT * PACKET + k] = _F1 if hit else L[_HIT * PACKET + k]
-                    L[_T0 * PACKET + k] = _PINF if hit else L[_T0 * PACKET + k]
+                    L[_HIT * PACKET + k] = unmasked(_F1 if hit else L[_HIT * PACKET + k])
+                    L[_T0 * PACKET + k] = unmasked(_PINF if hit else L[_T0 * PACKET + k])
                     continue
                 upd = (act & inside & (t >= L[_TMIN * PACKET + k]) & (t <= best_t)
                        & ((bp < _F0) | (t < best_t) | (p < bp)))

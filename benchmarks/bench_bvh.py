@@ -1,7 +1,7 @@
 """bvh-cpu benchmarks: traversal against kd-cpu and resident-ray Mitsuba, occlusion against
 Embree, and build time / size against the SAH KD-tree.
 
-    python benchmarks/bench_bvh.py throughput [--mesh ../shared/meshes/dragon_res2.ply.gz] [--size 512]
+    python benchmarks/bench_bvh.py throughput [--mesh ../shared/meshes/dragon_res2.ply.gz] [--size 512] [--threads 1,2]
     python benchmarks/bench_bvh.py occluded   [--mesh ...]
     python benchmarks/bench_bvh.py build      [--triangles 1000000]
     python benchmarks/bench_bvh.py all --json results.json
@@ -112,6 +112,8 @@ def bench_throughput(args, out):
         calls["mitsuba hits"] = mitsuba_tracer(scene, rays, outputs="hits")[0]
     else:
         print(f"# {mi_desc}")
+    if args.threads:
+        out["throughput_threads"] = _per_thread(calls, n, args)
     rows = _rounds(calls, n, args.repeats, args.settle)
     best_label = max((k for k in rows if k.startswith("bvh-cpu")), key=lambda k: rows[k]["mrays_per_s"])
     best = rows[best_label]["mrays_per_s"]
@@ -123,6 +125,39 @@ def bench_throughput(args, out):
         print(f"best bvh-cpu ({best_label}) / mitsuba = {ratios['bvh_over_mitsuba']:.2f}, / mitsuba with the "
               f"whole hit record = {ratios['bvh_over_mitsuba_hits']:.2f} (target >= 1.0)")
     out["throughput"] = {"scene": scene.name, "triangles": scene.n_triangles, "rays": n, **rows, **ratios}
+
+
+def _per_thread(calls: dict, n: int, args) -> dict:
+    """The throughput comparison again at each of ``--threads`` thread counts, set for numba's
+    renderers (``numba.set_num_threads``) and Mitsuba (``drjit.set_thread_count``) alike: a
+    per-core ratio apart from how each side scales to all cores. The default counts are put
+    back afterwards."""
+    import numba
+
+    try:
+        import drjit as dr
+    except ImportError:
+        dr = None
+    default = numba.get_num_threads()
+    dr_default = dr.thread_count() if dr is not None else 0
+    res = {}
+    try:
+        for nt in args.threads:
+            numba.set_num_threads(min(nt, numba.config.NUMBA_NUM_THREADS))
+            if dr is not None:
+                dr.set_thread_count(nt)
+            print(f"## {nt} thread(s)")
+            rows = _rounds(calls, n, args.repeats, args.settle)
+            bvh = max(rows[k]["mrays_per_s"] for k in rows if k.startswith("bvh-cpu"))
+            if "mitsuba" in rows:
+                rows["bvh_over_mitsuba"] = bvh / rows["mitsuba"]["mrays_per_s"]
+                print(f"best bvh-cpu / mitsuba at {nt} thread(s) = {rows['bvh_over_mitsuba']:.2f}")
+            res[str(nt)] = rows
+    finally:
+        numba.set_num_threads(default)
+        if dr is not None:
+            dr.set_thread_count(dr_default)
+    return res
 
 
 def bench_occluded(args, out):
@@ -212,6 +247,9 @@ def main(argv=None):
     ap.add_argument("--settle", type=float, default=0.3)
     ap.add_argument("--triangles", type=int, default=1_000_000)
     ap.add_argument("--build-repeats", type=int, default=3)
+    ap.add_argument("--threads", type=lambda s: [int(x) for x in s.split(",")], default=None,
+                    help="throughput: also compare at these thread counts, e.g. 1,2 (numba and "
+                         "Mitsuba alike), before the all-threads comparison")
     ap.add_argument("--json")
     args = ap.parse_args(argv)
     out = {"argv": sys.argv, "cpu_count": os.cpu_count(), "loadavg": os.getloadavg()}

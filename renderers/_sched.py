@@ -67,6 +67,23 @@ def _submit(n: int, kernel, args: tuple) -> list:
         return [_pool.submit(kernel, *args) for _ in range(n)]
 
 
+CACHE_LINE = 64
+
+
+def worker_output(n: int, dtype) -> np.ndarray:
+    """An uninitialised (n,) array for a ``run_workers`` kernel to write, starting on a cache
+    line. The kernels hand out rays in chunks whose outputs fill whole lines (64 rays: 256 bytes
+    of float32, 64 of bool; four 4×4 tiles: 64 bytes of each image row whose width is a multiple
+    of 16): on an aligned array no two chunks share a line, so two threads writing neighbouring
+    chunks at the same time do not pull one line back and forth between their cores (false
+    sharing). ``np.empty`` only aligns to 16 bytes, and large arrays start 16 bytes past a page,
+    which put every chunk boundary inside a shared line."""
+    dt = np.dtype(dtype)
+    buf = np.empty(n * dt.itemsize + CACHE_LINE, np.uint8)
+    off = -buf.ctypes.data % CACHE_LINE
+    return buf[off:off + n * dt.itemsize].view(dt)
+
+
 def run_workers(kernel, *args) -> None:
     """``kernel(*args, counter)`` on ``nt`` threads at once, ``nt`` being numba's thread setting
     (``NUMBA_NUM_THREADS``, ``numba.set_num_threads``), all sharing one fresh chunk counter;

@@ -71,7 +71,9 @@ Choices and reasons
   wide node count), so widths compare on the work their box tests do as well as on node visits.
 - **Float32, no fastmath**, every constant ``np.float32``. Rays go in chunks of 64 (4 packets)
   that ``nt`` threads take from one atomic counter (``renderers._sched``): on a shared
-  machine a static split waits for its slowest, descheduled thread.
+  machine a static split waits for its slowest, descheduled thread. The outputs start on a
+  cache line (``worker_output``), so neighbouring chunks, which two threads write at the same
+  time, never share one.
 
 Parameters
 ----------
@@ -103,7 +105,7 @@ from harness.contract import BuildInfo, Capabilities, Hits, Param, RayBatch, Ren
 from renderers._bvh import (DEFAULT_BINS, DEFAULT_MAX_LEAF, DEFAULT_TRAVERSAL_COST, LEAF_AXIS, FlatBvh,
                             WideBvh, box_tests, build_bvh, collapse_wide, stack_size)
 from renderers._lanes import unmasked
-from renderers._sched import fetch_add, run_workers
+from renderers._sched import fetch_add, run_workers, worker_output
 from renderers._numba_tri import moller_trumbore_select, mt_candidate, pack_triangles
 from renderers._robust import RobustMode
 from renderers._watertight import pack_vertices, ray_setup, watertight_pre
@@ -848,12 +850,12 @@ class BvhCpu(RobustMode, Renderer):
 
     def intersect(self, rays: RayBatch, counters: bool = False) -> Hits:
         n = len(rays)
-        t = np.empty(n, np.float32)
-        prim = np.empty(n, np.int32)
-        u = np.empty(n, np.float32)
-        v = np.empty(n, np.float32)
-        cn = np.empty(n, np.int32) if counters else None
-        ct = np.empty(n, np.int32) if counters else None
+        t = worker_output(n, np.float32)
+        prim = worker_output(n, np.int32)
+        u = worker_output(n, np.float32)
+        v = worker_output(n, np.float32)
+        cn = worker_output(n, np.int32) if counters else None
+        ct = worker_output(n, np.int32) if counters else None
         if n:
             ray_args = rays.kernel_arrays()
             robust = self.params["robust"]
@@ -874,7 +876,7 @@ class BvhCpu(RobustMode, Renderer):
 
     def occluded(self, rays: RayBatch) -> np.ndarray:
         n = len(rays)
-        out = np.empty(n, np.bool_)
+        out = worker_output(n, np.bool_)
         if n:
             ray_args = rays.kernel_arrays()
             robust = self.params["robust"]

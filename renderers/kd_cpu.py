@@ -76,7 +76,9 @@ Choices and reasons
   last bits, and its NaN/inf flags would break the zero-direction handling.
 - **Scheduling**: rays are traced in chunks of 64 that threads take from one atomic counter
   (``renderers._sched``): image rows differ widely in cost, and on a shared machine a static
-  split waits for its slowest, descheduled thread.
+  split waits for its slowest, descheduled thread. The outputs start on a cache line
+  (``worker_output``), so neighbouring chunks, which two threads write at the same time, never
+  share one.
 
 Parameters
 ----------
@@ -117,7 +119,7 @@ from renderers._kdtree import FlatKdTree, build_kdtree, default_max_depth
 from renderers._numba_tri import load_triangle, moller_trumbore_select, mt_candidate, pack_triangles
 from renderers._watertight import pack_vertices, ray_prepare, watertight_pre
 from renderers._robust import RobustMode
-from renderers._sched import fetch_add, run_workers
+from renderers._sched import fetch_add, run_workers, worker_output
 from scenes.model import Scene
 
 CHUNK = 64
@@ -820,12 +822,12 @@ class KdCpu(RobustMode, Renderer):
 
     def intersect(self, rays: RayBatch, counters: bool = False) -> Hits:
         n = len(rays)
-        t = np.empty(n, np.float32)
-        prim = np.empty(n, np.int32)
-        u = np.empty(n, np.float32)
-        v = np.empty(n, np.float32)
-        cn = np.empty(n, np.int32) if counters else None
-        ct = np.empty(n, np.int32) if counters else None
+        t = worker_output(n, np.float32)
+        prim = worker_output(n, np.int32)
+        u = worker_output(n, np.float32)
+        v = worker_output(n, np.float32)
+        cn = worker_output(n, np.int32) if counters else None
+        ct = worker_output(n, np.int32) if counters else None
         if n:
             # packets keep the best prim id as a float32 (exact below 2**24, see L)
             packets = (self.params["packets"] and not counters and rays.width > 0
@@ -836,7 +838,7 @@ class KdCpu(RobustMode, Renderer):
 
     def occluded(self, rays: RayBatch) -> np.ndarray:
         n = len(rays)
-        out = np.empty(n, np.bool_)
+        out = worker_output(n, np.bool_)
         if n:
             run_workers(_KERNELS[self.params["robust"]][1], *rays.kernel_arrays(), *self._args(), out,
                         self.params["packets"])

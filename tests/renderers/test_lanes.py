@@ -1,4 +1,5 @@
-"""renderers._lanes.unmasked: the identity the packet kernels store lane updates through."""
+"""The packet kernels' memory helpers: renderers._lanes.unmasked, the identity lane updates are
+stored through, and renderers._sched.worker_output, the cache-line-aligned output arrays."""
 import numba as nb
 import numpy as np
 
@@ -28,3 +29,14 @@ def test_unmasked_takes_the_new_value():
     got = _through(a, np.array([True, False, True]))
     np.testing.assert_array_equal(got.view(np.uint32),
                                   np.array([7.0, 1.0, 7.0], np.float32).view(np.uint32))
+
+
+def test_worker_output_starts_on_a_cache_line():
+    from renderers._sched import CACHE_LINE, worker_output
+
+    for n, dt in ((1, np.float32), (262_144, np.float32), (1000, np.bool_), (7, np.int32), (0, np.float32)):
+        a = worker_output(n, dt)
+        assert a.shape == (n,) and a.dtype == dt and a.flags.c_contiguous and a.flags.writeable
+        if n:
+            assert a.ctypes.data % CACHE_LINE == 0
+            a[:] = 1  # the whole view is usable memory

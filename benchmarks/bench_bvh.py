@@ -4,7 +4,7 @@ Embree, and build time / size against the SAH KD-tree.
     python benchmarks/bench_bvh.py throughput [--mesh ../shared/meshes/dragon_res2.ply.gz] [--size 512] [--threads 1,2]
     python benchmarks/bench_bvh.py occluded   [--mesh ...]
     python benchmarks/bench_bvh.py build      [--triangles 1000000]
-    python benchmarks/bench_bvh.py all --json results.json
+    python benchmarks/bench_bvh.py all --threads 1,2 --json results.json
 
 Not collected by pytest. Imports renderer classes directly (PYTHONPATH = repository root works).
 

@@ -84,6 +84,19 @@ def worker_output(n: int, dtype) -> np.ndarray:
     return buf[off:off + n * dt.itemsize].view(dt)
 
 
+def hit_outputs(n: int, counters: bool):
+    """(t, prim, u, v, nodes, tris) output arrays for ``n`` rays' closest hits, each from
+    ``worker_output``; the counter arrays are None without ``counters`` (the kernels then
+    compile without counting)."""
+    t = worker_output(n, np.float32)
+    prim = worker_output(n, np.int32)
+    u = worker_output(n, np.float32)
+    v = worker_output(n, np.float32)
+    cn = worker_output(n, np.int32) if counters else None
+    ct = worker_output(n, np.int32) if counters else None
+    return t, prim, u, v, cn, ct
+
+
 def run_workers(kernel, *args) -> None:
     """``kernel(*args, counter)`` on ``nt`` threads at once, ``nt`` being numba's thread setting
     (``NUMBA_NUM_THREADS``, ``numba.set_num_threads``), all sharing one fresh chunk counter;

@@ -105,7 +105,7 @@ from harness.contract import BuildInfo, Capabilities, Hits, Param, RayBatch, Ren
 from renderers._bvh import (DEFAULT_BINS, DEFAULT_MAX_LEAF, DEFAULT_TRAVERSAL_COST, LEAF_AXIS, FlatBvh,
                             WideBvh, box_tests, build_bvh, collapse_wide, stack_size)
 from renderers._lanes import unmasked
-from renderers._sched import fetch_add, run_workers, worker_output
+from renderers._sched import fetch_add, hit_outputs, run_workers, worker_output
 from renderers._numba_tri import moller_trumbore_select, mt_candidate, pack_triangles
 from renderers._robust import RobustMode
 from renderers._watertight import pack_vertices, ray_setup, watertight_pre
@@ -850,12 +850,7 @@ class BvhCpu(RobustMode, Renderer):
 
     def intersect(self, rays: RayBatch, counters: bool = False) -> Hits:
         n = len(rays)
-        t = worker_output(n, np.float32)
-        prim = worker_output(n, np.int32)
-        u = worker_output(n, np.float32)
-        v = worker_output(n, np.float32)
-        cn = worker_output(n, np.int32) if counters else None
-        ct = worker_output(n, np.int32) if counters else None
+        t, prim, u, v, cn, ct = hit_outputs(n, counters)
         if n:
             ray_args = rays.kernel_arrays()
             robust = self.params["robust"]

@@ -119,7 +119,7 @@ from renderers._kdtree import FlatKdTree, build_kdtree, default_max_depth
 from renderers._numba_tri import load_triangle, moller_trumbore_select, mt_candidate, pack_triangles
 from renderers._watertight import pack_vertices, ray_prepare, watertight_pre
 from renderers._robust import RobustMode
-from renderers._sched import fetch_add, run_workers, worker_output
+from renderers._sched import fetch_add, hit_outputs, run_workers, worker_output
 from scenes.model import Scene
 
 CHUNK = 64
@@ -822,12 +822,7 @@ class KdCpu(RobustMode, Renderer):
 
     def intersect(self, rays: RayBatch, counters: bool = False) -> Hits:
         n = len(rays)
-        t = worker_output(n, np.float32)
-        prim = worker_output(n, np.int32)
-        u = worker_output(n, np.float32)
-        v = worker_output(n, np.float32)
-        cn = worker_output(n, np.int32) if counters else None
-        ct = worker_output(n, np.int32) if counters else None
+        t, prim, u, v, cn, ct = hit_outputs(n, counters)
         if n:
             # packets keep the best prim id as a float32 (exact below 2**24, see L)
             packets = (self.params["packets"] and not counters and rays.width > 0

@@ -579,8 +579,6 @@ def stack_size(max_depth: int, width: int) -> int:
     return (width - 1) * (max_depth + 1) + 2
 
 
-
-
 def box_tests(nodes_visited: np.ndarray, width: int) -> np.ndarray:
     """Box tests per ray (``Hits.boxes``) from the nodes a traversal of this layout visited: a
     BVH2 node's own box is tested when it is visited (leaves included, bvh-cpu's and opencl-bvh's

@@ -58,6 +58,15 @@ Choices and reasons
   split's near/far order stay in the packet with their intervals swapped; a lane stops at its
   first hit and the packet when every lane has. Answers equal the single-ray any hit (same
   tests); only an origin on a split plane sends the packet to single rays.
+- **Packets skip empty leaves**: at a split, a child whose node word says "leaf of 0 triangles"
+  is treated as not reached, so the packet neither descends into it nor pushes it. The SAH
+  tree's empty-space cuts make over half its leaves empty, and a packet otherwise paid a node
+  fetch, a pop and a lane loop for each one it entered, which on shadow rays (which leave the
+  surface through the cuts around it) was a large share of all its steps. Hits are unchanged,
+  since an empty leaf tests nothing. The below child's word lies next to its parent's; the
+  above child's is one more load, made only where some lane reaches that child. The one-ray
+  path (counters, robust mode, a packet's fallback) still enters empty leaves, so its node
+  counts stay those of the plain traversal, which opencl-kd counts too.
 - **Packet lane state** lives in one flat float32 array with compile-time row offsets, so LLVM
   proves the lane loops free of aliasing; one array per quantity, or a 2-D array, needed runtime
   alias checks that LLVM judged not worth it. The best prim id is kept there as a float32, exact
@@ -115,7 +124,7 @@ import numpy as np
 
 from harness.contract import BuildInfo, Capabilities, Hits, Param, RayBatch, Renderer
 from renderers._lanes import unmasked
-from renderers._kdtree import FlatKdTree, build_kdtree, default_max_depth
+from renderers._kdtree import LEAF, FlatKdTree, build_kdtree, default_max_depth
 from renderers._numba_tri import load_triangle, moller_trumbore_select, mt_candidate, pack_triangles
 from renderers._watertight import pack_vertices, ray_prepare, watertight_pre
 from renderers._robust import RobustMode
@@ -344,6 +353,7 @@ _LANE_ROWS = 17
 _NINF = np.float32(-np.inf)
 _PINF = np.float32(np.inf)
 MAX_PACKET_PRIMS = 1 << 24
+_EMPTY = np.uint32(LEAF)  # the node word of a leaf with no triangles (LEAF | 0 << 2)
 
 
 @nb.njit(inline="always", error_model="numpy", fastmath=False, cache=True)
@@ -421,7 +431,8 @@ def _trace_packet(lane, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, L,
     to entries ``_trace`` would have pushed (the prune bound is the pushed t0, -inf where ``_trace``
     descends straight into the far child and so never prunes it) — and the packet walks the
     nodes in the same front-to-back order, so a lane tests exactly ``_trace``'s leaves in its
-    order with the same best_t at each test: results equal bit for bit. What the packet saves is
+    order with the same best_t at each test (less the empty leaves, which the packet skips and
+    which test nothing): results equal bit for bit. What the packet saves is
     one node fetch and one branch per node for all lanes, and lane loops without branches that
     LLVM turns into SIMD. ``SF``: the stack's per-lane (t0, t1, prune bound), flat like ``L``.
 
@@ -496,57 +507,61 @@ def _trace_packet(lane, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, L,
             else:
                 first = above
                 second = below
-            if any_near:
-                if any_far:
-                    st_node[sp] = second
-                    sp += 1
+            # an empty leaf is not entered (see the module docstring); neither child: next entry
+            go_near = any_near and nodes[2 * first + 1] != _EMPTY
+            go_far = any_far and nodes[2 * second + 1] != _EMPTY
+            if go_near:
+                st_node[sp] = second
+                sp += np.int64(go_far)
                 node = first
-            else:
+                continue
+            if go_far:
                 # far child only: every active lane descends straight into it, as _trace does
                 spu = np.uint64(sp)  # unsigned: numba adds no negative-index wraparound
                 for k in range(PACKET):
                     L[_T0 * PACKET + k] = SF[spu, k]
                     L[_T1 * PACKET + k] = SF[spu, PACKET + k]
                 node = second
-            continue
-        # leaf: every triangle against every lane, inactive lanes masked out of the update
-        nn = np.int32(info >> np.uint32(2))
-        start = np.int32(nodes[2 * node])
-        for j in range(start, start + nn):
-            p = np.float32(lprim[j])
-            p0x, p0y, p0z, e1x, e1y, e1z, e2x, e2y, e2z = load_triangle(ltri, j)
-            for k in range(PACKET):
-                ox = L[_OX * PACKET + k]
-                oy = L[_OY * PACKET + k]
-                oz = L[_OZ * PACKET + k]
-                dx = L[_DX * PACKET + k]
-                dy = L[_DY * PACKET + k]
-                dz = L[_DZ * PACKET + k]
-                best_t = L[_BT * PACKET + k]
-                bu = L[_BU * PACKET + k]
-                bv = L[_BV * PACKET + k]
-                bp = L[_BP * PACKET + k]
-                act = L[_T0 * PACKET + k] <= L[_T1 * PACKET + k]
-                inside, t, u, v = mt_candidate(ox, oy, oz, dx, dy, dz, p0x, p0y, p0z,
-                                               e1x, e1y, e1z, e2x, e2y, e2z)
-                if any_hit:
-                    # best_t stays tmax; an occluded lane leaves the packet's later tests
-                    hit = act & inside & (t >= L[_TMIN * PACKET + k]) & (t <= best_t)
-                    L[_HIT * PACKET + k] = unmasked(_F1 if hit else L[_HIT * PACKET + k])
-                    L[_T0 * PACKET + k] = unmasked(_PINF if hit else L[_T0 * PACKET + k])
-                    continue
-                upd = (act & inside & (t >= L[_TMIN * PACKET + k]) & (t <= best_t)
-                       & ((bp < _F0) | (t < best_t) | (p < bp)))
-                L[_BT * PACKET + k] = t if upd else best_t
-                L[_BU * PACKET + k] = u if upd else bu
-                L[_BV * PACKET + k] = v if upd else bv
-                L[_BP * PACKET + k] = p if upd else bp
-        if any_hit:
-            searching = False
-            for k in range(PACKET):
-                searching |= L[_HIT * PACKET + k] == _F0
-            if not searching:
-                break
+                continue
+        if axis == np.uint32(3):
+            # leaf: every triangle against every lane, inactive lanes masked out of the update
+            nn = np.int32(info >> np.uint32(2))
+            start = np.int32(nodes[2 * node])
+            for j in range(start, start + nn):
+                p = np.float32(lprim[j])
+                p0x, p0y, p0z, e1x, e1y, e1z, e2x, e2y, e2z = load_triangle(ltri, j)
+                for k in range(PACKET):
+                    ox = L[_OX * PACKET + k]
+                    oy = L[_OY * PACKET + k]
+                    oz = L[_OZ * PACKET + k]
+                    dx = L[_DX * PACKET + k]
+                    dy = L[_DY * PACKET + k]
+                    dz = L[_DZ * PACKET + k]
+                    best_t = L[_BT * PACKET + k]
+                    bu = L[_BU * PACKET + k]
+                    bv = L[_BV * PACKET + k]
+                    bp = L[_BP * PACKET + k]
+                    act = L[_T0 * PACKET + k] <= L[_T1 * PACKET + k]
+                    inside, t, u, v = mt_candidate(ox, oy, oz, dx, dy, dz, p0x, p0y, p0z,
+                                                   e1x, e1y, e1z, e2x, e2y, e2z)
+                    if any_hit:
+                        # best_t stays tmax; an occluded lane leaves the packet's later tests
+                        hit = act & inside & (t >= L[_TMIN * PACKET + k]) & (t <= best_t)
+                        L[_HIT * PACKET + k] = unmasked(_F1 if hit else L[_HIT * PACKET + k])
+                        L[_T0 * PACKET + k] = unmasked(_PINF if hit else L[_T0 * PACKET + k])
+                        continue
+                    upd = (act & inside & (t >= L[_TMIN * PACKET + k]) & (t <= best_t)
+                           & ((bp < _F0) | (t < best_t) | (p < bp)))
+                    L[_BT * PACKET + k] = t if upd else best_t
+                    L[_BU * PACKET + k] = u if upd else bu
+                    L[_BV * PACKET + k] = v if upd else bv
+                    L[_BP * PACKET + k] = p if upd else bp
+            if any_hit:
+                searching = False
+                for k in range(PACKET):
+                    searching |= L[_HIT * PACKET + k] == _F0
+                if not searching:
+                    break
         # pop; a lane skips the entry where _trace would (its closest hit lies before the entry);
         # any hit: an occluded lane skips every entry
         while True:

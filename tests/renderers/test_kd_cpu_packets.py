@@ -89,6 +89,29 @@ def test_kd_any_hit_packets_equal_single_rays_on_shadow_rays(spec):
     assert 0.01 < occ.mean() < 0.99
 
 
+@pytest.mark.parametrize("params", [dict(split="sah", empty_bonus=0.2), dict(split="median", max_depth=14)])
+def test_kd_packets_skip_empty_leaves_with_the_same_answers(params):
+    """Packets do not enter empty leaves (the single-ray path does): on trees where most
+    leaves are empty — SAH with a low empty bonus, a deep median tree — camera rays, shadow rays
+    and random rays through the box get the single-ray answers bit for bit."""
+    scene = from_spec("mount:triangles=6000")
+    packet, single = pair(scene, **params)
+    tree = packet._tree
+    leaf = (tree.nodes[:, 1] & 3) == LEAF
+    assert (leaf & ((tree.nodes[:, 1] >> 2) == 0)).sum() > 0.3 * leaf.sum()
+    rays = primary_rays(scene.camera.with_resolution(64, 64))
+    hits = assert_bitwise_equal(rays, packet, single, f"{params} camera")
+    assert 0.05 < hits.hit.mean()
+    shadows = shadow_rays(scene, rays, hits).batch
+    occ = assert_occluded_equal(shadows, packet, single, f"{params} shadow rays")
+    assert 0.01 < occ.mean() < 0.99
+    rng = np.random.default_rng(5)
+    lo, hi = scene.vertices.min(0), scene.vertices.max(0)
+    o = rng.uniform(lo, hi, (4096, 3))
+    assert_bitwise_equal(_as_image(RayBatch.make(o, rng.normal(size=(4096, 3)))), packet, single,
+                         f"{params} random")
+
+
 @pytest.mark.skipif(not DRAGON.exists(), reason=f"{DRAGON} not present (real meshes are optional)")
 def test_kd_any_hit_packets_equal_single_rays_on_dragon_shadow_rays():
     scene = from_spec(str(DRAGON))

@@ -1,6 +1,6 @@
 """``raybench warmup [SUITE]``: compile every kernel a suite needs, once per machine, ahead of a run.
 
-    raybench warmup [SUITE] [--renderer R ...]       SUITE: a path or bundled name (default quick)
+    raybench warmup [SUITE] [--renderer R ...] [--jobs N]   SUITE: a path or bundled name (default quick)
 
 For each renderer configuration of the suite (renderer + swept parameters, as ``raybench list``
 labels them) that is available here, one ``build`` + ``intersect`` (also with counters, where
@@ -12,12 +12,56 @@ measures the build. numba compiles a function for argument types, not sizes, so 
 of a 32-triangle scene compiles the same code as the suite's scenes. The OpenCL renderers are
 warmed too: opencl-kd builds its tree with the numba KD builder. One progress line per
 configuration (seconds it took: long the first time, short once cached).
+
+``--jobs N`` warms in N processes at once, each a ``raybench warmup SUITE --renderer ...`` of
+its own share of the renderers (dealt out in suite order), their lines prefixed ``[job i]``:
+compiling is single-threaded, so on a machine with spare cores this is the same work in less
+time. A renderer's configurations stay in one process, where they share what they compile; two
+renderers that share a builder (opencl-kd uses kd-cpu's) may both compile it, which costs CPU
+time, not correctness: numba writes each cache entry whole.
 """
 from __future__ import annotations
 
+import subprocess
+import sys
+import threading
 import time
 
 WARMUP_SIZE = 32
+
+
+def deal(names: list[str], jobs: int) -> list[list[str]]:
+    """``names`` dealt round-robin into at most ``jobs`` non-empty shares, order kept."""
+    return [share for share in (names[i::jobs] for i in range(max(1, jobs))) if share]
+
+
+def _parallel(suite: str, shares: list[list[str]]) -> int:
+    """One ``raybench warmup`` child per share, output relayed line by line with a ``[job i]``
+    prefix; the worst exit status of the children."""
+    t0 = time.perf_counter()
+    print(f"warmup: {len(shares)} processes: " + "; ".join(", ".join(s) for s in shares), flush=True)
+    lock = threading.Lock()
+
+    def relay(i, proc):
+        for line in proc.stdout:
+            with lock:
+                print(f"[job {i}] {line.rstrip()}", flush=True)
+
+    procs, threads = [], []
+    for i, share in enumerate(shares, 1):
+        cmd = [sys.executable, "-m", "harness.cli", "warmup", suite]
+        for name in share:
+            cmd += ["--renderer", name]
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        procs.append(proc)
+        threads.append(threading.Thread(target=relay, args=(i, proc), daemon=True))
+        threads[-1].start()
+    codes = [proc.wait() for proc in procs]
+    for t in threads:
+        t.join()
+    print(f"warmup: all {len(shares)} processes done in {time.perf_counter() - t0:.0f} s"
+          + ("" if not any(codes) else f", exit statuses {codes}"), flush=True)
+    return max(codes)
 
 
 def cmd_warmup(args) -> int:
@@ -35,6 +79,11 @@ def cmd_warmup(args) -> int:
     if unknown:
         names = ", ".join(sorted({r for r, _ in configs.values()})) or "none"
         raise UserError(f"--renderer {unknown[0]}: not a renderer of suite {suite.suite} (its renderers: {names}).")
+    if args.jobs < 1:
+        raise UserError(f"--jobs {args.jobs}: expected a positive number of processes (1 warms in this one).")
+    names = list(dict.fromkeys(r for r, _ in configs.values()))
+    if args.jobs > 1 and len(names) > 1:
+        return _parallel(args.suite, deal(names, args.jobs))
     scene = library.build_scene(generator="cornell", width=WARMUP_SIZE, height=WARMUP_SIZE)
     n, t_all, failed = len(configs), time.perf_counter(), 0
     print(f"warmup: {n} renderer configuration{'' if n == 1 else 's'} of {suite.suite} on {scene.name} "
@@ -70,4 +119,6 @@ def register(subparsers) -> None:
     s.add_argument("suite", metavar="SUITE", nargs="?", default="quick",
                    help="suite YAML path or bundled suite name (default: quick)")
     s.add_argument("--renderer", action="append", help="warm only this renderer (repeatable)")
+    s.add_argument("--jobs", "-j", type=int, default=1, metavar="N",
+                   help="warm in N processes at once, the renderers dealt out among them (default 1)")
     s.set_defaults(func=cmd_warmup)

@@ -74,6 +74,28 @@ def test_warmup_builds_and_traces_each_configuration(capsys):
     assert out[-1].startswith("warmup: done in ")
 
 
+def test_warmup_deals_renderers_round_robin_into_non_empty_shares():
+    from harness.cli.warmup import deal
+
+    assert deal(["a", "b", "c", "d", "e"], 2) == [["a", "c", "e"], ["b", "d"]]
+    assert deal(["a", "b"], 4) == [["a"], ["b"]]
+    assert deal(["a", "b", "c"], 1) == [["a", "b", "c"]]
+
+
+def test_warmup_jobs_warms_each_share_in_a_process_of_its_own(capsys):
+    assert cli.main(["warmup", "quick", "--jobs", "2", "--renderer", "oracle", "--renderer", "naive"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0] == "warmup: 2 processes: oracle; naive"
+    assert any(line.startswith("[job 1] [1/1] oracle: build ") for line in out)
+    assert any(line.startswith("[job 2] [1/1] naive: build ") for line in out)
+    assert out[-1].startswith("warmup: all 2 processes done in ") and "exit" not in out[-1]
+
+
+def test_warmup_rejects_a_job_count_below_one(capsys):
+    assert cli.main(["warmup", "quick", "--jobs", "0"]) == 2
+    assert "--jobs 0: expected a positive number of processes" in capsys.readouterr().err
+
+
 def test_warmup_rejects_a_renderer_the_suite_does_not_have(capsys):
     assert cli.main(["warmup", "quick", "--renderer", "kd-gpu"]) == 2
     assert "--renderer kd-gpu: not a renderer of suite quick" in capsys.readouterr().err

@@ -523,7 +523,7 @@ def _trace_packet(lane, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, L,
                     L[_T1 * PACKET + k] = SF[spu, PACKET + k]
                 node = second
                 continue
-        if axis == np.uint32(3):
+        else:
             # leaf: every triangle against every lane, inactive lanes masked out of the update
             nn = np.int32(info >> np.uint32(2))
             start = np.int32(nodes[2 * node])

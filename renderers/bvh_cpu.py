@@ -58,7 +58,9 @@ Choices and reasons
   any-hit rows go through ``renderers._lanes.unmasked``: a read inside the select, or a select
   of a constant against the old value, compiled to masked loads and stores, which AMD Zen cores
   microcode. Unlike kd-cpu's packets no lane disagreement forces a fallback: a BVH
-  node is one box for every lane, whatever their directions.
+  node is one box for every lane, whatever their directions. Camera tiles prefetch the rays
+  of the tile a few packets ahead (``renderers._prefetch``; kd-cpu does the same, for the same
+  reason).
 - **SAH constants**: pbrt-v4's cost model with a node step worth 4 triangle tests and leaves of
   up to 16 (pbrt-v4: 1/2 and 255). The 16-lane leaf loop makes a triangle test cheap next to a
   node visit (a stack pop, a box, a branch), so bigger leaves pay: of traversal_cost 0.5, 2, 4
@@ -105,6 +107,7 @@ from harness.contract import BuildInfo, Capabilities, Hits, Param, RayBatch, Ren
 from renderers._bvh import (DEFAULT_BINS, DEFAULT_MAX_LEAF, DEFAULT_TRAVERSAL_COST, LEAF_AXIS, FlatBvh,
                             WideBvh, box_tests, build_bvh, collapse_wide, stack_size)
 from renderers._lanes import unmasked
+from renderers._prefetch import AHEAD, prefetch_tile
 from renderers._sched import fetch_add, hit_outputs, run_workers, worker_output
 from renderers._numba_tri import moller_trumbore_select, mt_candidate, pack_triangles
 from renderers._robust import RobustMode
@@ -540,6 +543,8 @@ def _intersect2(o, d, tmin, tmax, nodes, nodes_u, ltri, lprim, ssize,
             break
         if packets:
             for q in range(c * per_chunk, min(n_units, (c + 1) * per_chunk)):
+                if width:  # the rays of a tile traced a few packets later (renderers._prefetch)
+                    prefetch_tile(q + AHEAD, n, width, tiles_x, o, d, tmin, tmax)
                 _packet_lanes(q, n, width, tiles_x, height, lane)
                 _trace_packet(lane, o, d, tmin, tmax, nodes, nodes_u, ltri, lprim, L, stack,
                               out_t, out_prim, out_u, out_v)

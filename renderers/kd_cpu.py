@@ -50,7 +50,11 @@ Choices and reasons
   does, and a leaf's triangles are tested against all lanes in a branch-free loop that LLVM
   vectorises. A packet whose active lanes disagree on a split's near/far order, or that has a
   lane whose origin lies on a split plane, is traced one ray at a time, so hits equal the
-  single-ray ones bit for bit (tests/renderers/test_kd_cpu_packets.py).
+  single-ray ones bit for bit (tests/renderers/test_kd_cpu_packets.py). While one tile is
+  traced, the rays of the tile a few packets later are prefetched (``renderers._prefetch``):
+  a tile reads four image rows, four streams per ray array, and the hardware prefetchers left
+  those loads waiting on memory. Shadow-ray packets read consecutive rays, one stream, and
+  gained nothing from it.
 - **Any-hit packets** (``occluded``, fast mode): 16 consecutive rays, because the pipeline's
   shadow rays come from neighbouring hit points (4×4-tile order of their pixels) and share a
   light. Whether a ray is occluded
@@ -124,6 +128,7 @@ import numpy as np
 
 from harness.contract import BuildInfo, Capabilities, Hits, Param, RayBatch, Renderer
 from renderers._lanes import unmasked
+from renderers._prefetch import AHEAD, prefetch_tile
 from renderers._kdtree import LEAF, FlatKdTree, build_kdtree, default_max_depth
 from renderers._numba_tri import load_triangle, moller_trumbore_select, mt_candidate, pack_triangles
 from renderers._watertight import pack_vertices, ray_prepare, watertight_pre
@@ -712,6 +717,8 @@ def _closest_hit_kernel(robust: bool):
             end = min(n_items, first + size)
             for q in range(first, end):
                 if packets:
+                    if width:  # the rays of a tile traced a few packets later (renderers._prefetch)
+                        prefetch_tile(q + AHEAD, n, width, tiles_x, o, d, tmin, tmax)
                     _packet_lanes(q, n, width, tiles_x, height, lane)
                     if _trace_packet(lane, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi,
                                      L, RA, st_node, SF, False):

@@ -431,3 +431,41 @@ def test_kd_negative_zero_direction_from_the_root_box_slab_hits():
     np.testing.assert_array_equal(hits.prim, [0, 0, 0])
     np.testing.assert_allclose(hits.t, [1.0, 1.0, 1.0])
     assert r.occluded(RayBatch.make(o, d)).all()
+
+
+@pytest.mark.parametrize("params", [dict(split="sah", empty_bonus=0.2), dict(split="median", max_depth=14)])
+def test_kd_skipping_empty_leaves_keeps_hits_occlusion_and_counts(params):
+    """Both kernels go past empty leaves rather than into them (KD_EMPTY), the counting program
+    does not: on trees where most leaves are empty, the one-ray kernel, the packet kernel and the
+    counting program give the same hits bit for bit as kd-cpu's one-ray path, the same occlusion
+    answers on shadow rays, and the counting program kd-cpu's node and triangle counts."""
+    from harness.pipeline import primary_rays, shadow_rays
+    from renderers._kdtree import LEAF
+    from renderers.kd_cpu import KdCpu
+    from scenes.library import from_spec
+
+    scene = from_spec("mount:triangles=6000")
+    ref = KdCpu(packets=False, **params)
+    ref.build(scene)
+    leaf = (ref._tree.nodes[:, 1] & 3) == LEAF
+    assert (leaf & ((ref._tree.nodes[:, 1] >> 2) == 0)).sum() > 0.3 * leaf.sum()
+    one, pk = OpenCLKd(device="cpu", packets="off", **params), OpenCLKd(device="cpu", packets="on", **params)
+    for r in (one, pk):
+        r.build(scene)
+    rays = primary_rays(scene.camera.with_resolution(48, 48))
+    want = ref.intersect(rays)
+    assert 0.05 < want.hit.mean()
+    for label, r in (("one-ray", one), ("packets", pk)):
+        assert_hits_bitwise_equal(r.intersect(rays), want, f"{params} {label}")
+    counted, want_c = one.intersect(rays, counters=True), ref.intersect(rays, counters=True)
+    assert np.array_equal(counted.nodes, want_c.nodes) and np.array_equal(counted.tris, want_c.tris)
+    shadows = shadow_rays(scene, rays, want).batch
+    occ = ref.occluded(shadows)
+    assert 0.01 < occ.mean() < 0.99
+    assert np.array_equal(np.asarray(one.occluded(shadows)), occ)
+    for robust_params in (dict(params, robust=True),):
+        rk, ro = KdCpu(**robust_params), OpenCLKd(device="cpu", **robust_params)
+        rk.build(scene)
+        ro.build(scene)
+        assert_hits_bitwise_equal(ro.intersect(rays), rk.intersect(rays), f"{params} robust")
+        assert np.array_equal(np.asarray(ro.occluded(shadows)), np.asarray(rk.occluded(shadows)))

@@ -434,18 +434,18 @@ def test_kd_negative_zero_direction_from_the_root_box_slab_hits():
 
 
 @pytest.mark.parametrize("params", [dict(split="sah", empty_bonus=0.2), dict(split="median", max_depth=14)])
-def test_kd_skipping_empty_leaves_keeps_hits_occlusion_and_counts(params):
-    """Both kernels go past empty leaves rather than into them (KD_EMPTY), the counting program
-    does not: on trees where most leaves are empty, the one-ray kernel, the packet kernel and the
-    counting program give the same hits bit for bit as kd-cpu's one-ray path, the same occlusion
-    answers on shadow rays, and the counting program kd-cpu's node and triangle counts."""
+def test_kd_agrees_with_kd_cpu_on_trees_of_mostly_empty_leaves(params):
+    """kd-cpu's packets go past empty leaves, opencl-kd's kernels enter them: on trees where most
+    leaves are empty, opencl-kd's one-ray and packet kernels give kd-cpu's hits bit for bit, its
+    counting program kd-cpu's node and triangle counts, and both give the same occlusion
+    answers on shadow rays, in fast and robust mode."""
     from harness.pipeline import primary_rays, shadow_rays
     from renderers._kdtree import LEAF
     from renderers.kd_cpu import KdCpu
     from scenes.library import from_spec
 
     scene = from_spec("mount:triangles=6000")
-    ref = KdCpu(packets=False, **params)
+    ref = KdCpu(**params)
     ref.build(scene)
     leaf = (ref._tree.nodes[:, 1] & 3) == LEAF
     assert (leaf & ((ref._tree.nodes[:, 1] >> 2) == 0)).sum() > 0.3 * leaf.sum()

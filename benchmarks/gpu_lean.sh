@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The GPU run for a small device budget: benchmarks/gpu_run.sh first (the issue-8 figures:
+# The GPU run for a small device budget: benchmarks/gpu_run.sh first (the GPU throughput figures:
 # opencl-kd, opencl, Mitsuba cuda_ad_rgb, kd-cpu on the dragon), then configs/gpu.yaml through
 # the runner only with the time left of TOTAL seconds (0: no suite). Everything lands in $OUT
 # (gpu_results.json/.md, gpu_store.tar.gz without the .npy images, gpu_cells.csv). Print what you

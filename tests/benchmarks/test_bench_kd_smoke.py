@@ -1,4 +1,4 @@
-"""Smoke test of ``benchmarks/bench_kd.py throughput`` (the issue-3 throughput benchmark) on a
+"""Smoke test of ``benchmarks/bench_kd.py throughput`` (the kd-cpu throughput benchmark) on a
 small mesh: every configuration it is asked for gets a row, the tile reordering it gives Mitsuba
 is a permutation of the image, and the ratio is taken against Mitsuba's faster ray order. Times
 are not checked (speed targets live in the benchmark, not in tests)."""

@@ -3,7 +3,8 @@ scarce device call spends minutes on it (device time is budgeted per session).
 
 Checks what the GPU run's write-up is made of: a row per renderer and size, opencl-kd's kernel
 time, the device-resident Mitsuba row when Mitsuba is available here, agreement of opencl-kd
-with kd-cpu on every ray, and the ratios the issue-8 targets are read from.
+with kd-cpu on every ray, and the ratios the GPU targets are read from; and the kernel A/B
+script (two versions of a kernel file in one process).
 """
 from __future__ import annotations
 
@@ -60,3 +61,32 @@ def test_bench_opencl_smoke_on_pocl(tmp_path):
         assert res["agreement"]["mitsuba vs kd-cpu"]["hit_mismatch"] <= 2  # float32 edge cases
     md = (tmp_path / "bench.md").read_text()
     assert "| opencl-kd @ 32² |" in md and "Ratios:" in md
+
+
+def test_bench_kernel_ab_times_both_versions_and_refuses_different_answers(tmp_path):
+    if not registry.probe("opencl-kd").available:
+        pytest.skip(f"opencl-kd: {registry.probe('opencl-kd').describe()}")
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        import bench_kernel_ab
+    finally:
+        sys.path.remove(str(ROOT / "benchmarks"))
+    src = (ROOT / "renderers" / "opencl_kd.cl").read_text()
+    same = tmp_path / "same.cl"
+    same.write_text(src + "\n// another version with the same answers\n")
+    out = tmp_path / "ab.json"
+    args = ["--renderer", "opencl-kd", "--sizes", "16,24", "--repeats", "2", "--device", "cpu",
+            "--mesh", "blob:2000"]
+    assert bench_kernel_ab.main(args + ["--old", str(same), "--json", str(out)]) == 0
+    res = json.loads(out.read_text())
+    assert [r["size"] for r in res["rows"]] == [16, 24]
+    assert all(r["camera_new_over_old_speed"] > 0 and r["shadow_rays"] > 0 for r in res["rows"])
+    # an old version whose triangle test misses hits near an edge: the comparison stops
+    cut = src.replace("(u >= 0.0f) & (u <= 1.0f)", "(u >= 0.2f) & (u <= 1.0f)")
+    assert cut != src
+    wrong = tmp_path / "wrong.cl"
+    wrong.write_text(cut)
+    with pytest.raises(SystemExit, match="disagree"):
+        bench_kernel_ab.main(args + ["--old", str(wrong)])
+    with pytest.raises(SystemExit, match="nothing to compare"):
+        bench_kernel_ab.main(args + ["--old", str(ROOT / "renderers" / "opencl_kd.cl")])

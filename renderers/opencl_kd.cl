@@ -35,6 +35,14 @@
 #endif
 
 #define KD_LEAF 3u
+// Node i is a leaf of no triangles (its word is exactly KD_LEAF | 0 << 2). Where a closest-hit
+// ray reaches both children of a split and one is such a leaf, the traversal goes to the other
+// alone: it neither pushes the empty one nor visits it and pops (an SAH tree's empty-space cuts
+// make most of its leaves empty). Any-hit rays enter empty leaves as before: on a GPU the extra
+// load of both child words at each such split cost shadow rays more than it saved them, while
+// camera rays gained. Hits are unchanged: an empty leaf tests nothing. Not with COUNTERS, so node
+// counts stay those of the plain traversal, which kd-cpu's one-ray path counts too.
+#define KD_EMPTY(i) (nodes[i].y == KD_LEAF)
 // pbrt's gamma(3) = 3 eps / (1 - 3 eps): the slab test's far distance is widened by 1 + 2 gamma(3)
 // so a ray grazing the root box at a face or edge is not lost to rounding.
 #define KD_FAR_WIDEN 1.0000007152557373f
@@ -142,6 +150,10 @@ int kd_traverse(const float3 o, const float3 d, const float tmin, const float tm
                 const float tp_hi = KD_OUT_HI(tp);
                 if (tp_lo > t1) { node = near; continue; }
                 if (tp_hi < t0) { node = far; continue; }
+#ifndef COUNTERS
+                if (!any_hit && KD_EMPTY(far)) { node = near; if (tp_hi < t1) t1 = tp_hi; continue; }
+                if (!any_hit && KD_EMPTY(near)) { node = far; if (tp_lo > t0) t0 = tp_lo; continue; }
+#endif
                 if (sp >= STACK_SIZE) return -2;
                 st_node[sp] = far;
                 st_t0[sp] = tp_lo > t0 ? tp_lo : t0;
@@ -155,11 +167,17 @@ int kd_traverse(const float3 o, const float3 d, const float tmin, const float tm
                 if (tp < t0) { node = far; continue; }
 #endif
             }
+            const uint in_plane = da == 0.0f;
+#ifndef COUNTERS
+            // Both children reached, one an empty leaf: the other alone, with its interval.
+            // (An in-plane ray has tp = t0, so its far interval is the whole one.)
+            if (!any_hit && KD_EMPTY(far)) { node = near; if (!in_plane) t1 = tp; continue; }
+            if (!any_hit && KD_EMPTY(near)) { node = far; t0 = tp; continue; }
+#endif
             if (sp >= STACK_SIZE) return -2;
             // An in-plane ray gives both children the same interval, so while such an entry
             // is pending a hit in the near child does not rule out a closer one in the far
             // child: the early exit below waits until it is popped (flag in bit 31).
-            const uint in_plane = da == 0.0f;
             st_node[sp] = far | (in_plane << 31);
             st_t0[sp] = tp;
             st_t1[sp] = t1;
@@ -345,8 +363,12 @@ int kd_packet(const int *lane, __global const float *restrict org, __global cons
             const int any_near = any(t0 <= nt1), any_far = any(ft0 <= t1);
             const uint below = node + 1u, above = nd.y >> 2;
             const uint first = any_lt ? below : above, second = any_lt ? above : below;
-            if (any_near) {
-                if (any_far) {
+            // an empty leaf is not entered (KD_EMPTY; kd-cpu's packets do the same); a packet
+            // that reaches neither child goes on to its next stack entry
+            const int go_near = any_near && !KD_EMPTY(first);
+            const int go_far = any_far && !KD_EMPTY(second);
+            if (go_near) {
+                if (go_far) {
                     if (sp >= STACK_SIZE) return -2;
                     st_node[sp] = second;
                     st_a[sp] = ft0;
@@ -356,36 +378,40 @@ int kd_packet(const int *lane, __global const float *restrict org, __global cons
                 }
                 t1 = nt1;
                 node = first;
-            } else {
+                continue;
+            }
+            if (go_far) {
                 t0 = ft0;   // far child only: every active lane descends straight into it
                 node = second;
+                continue;
             }
-            continue;
-        }
-        const int16 act = t0 <= t1;
-        const uint start = nd.x, count = nd.y >> 2;
-        for (uint j = start; j < start + count; ++j) {
-            const float4 p0 = tris[3 * j], e1 = tris[3 * j + 1], e2 = tris[3 * j + 2];
-            const int p = tri_index[j];
-            const float16 px = dy * e2.z - dz * e2.y;
-            const float16 py = dz * e2.x - dx * e2.z;
-            const float16 pz = dx * e2.y - dy * e2.x;
-            const float16 det = e1.x * px + e1.y * py + e1.z * pz;
-            const int16 nonzero = det != 0.0f;
-            const float16 inv = 1.0f / select((float16)(1.0f), det, nonzero);
-            const float16 tx = ox - p0.x, ty = oy - p0.y, tz = oz - p0.z;
-            const float16 u = (tx * px + ty * py + tz * pz) * inv;
-            const float16 qx = ty * e1.z - tz * e1.y;
-            const float16 qy = tz * e1.x - tx * e1.z;
-            const float16 qz = tx * e1.y - ty * e1.x;
-            const float16 v = (dx * qx + dy * qy + dz * qz) * inv;
-            const float16 t = (e2.x * qx + e2.y * qy + e2.z * qz) * inv;
-            const int16 upd = act & nonzero & (u >= 0.0f) & (u <= 1.0f) & (v >= 0.0f) & (u + v <= 1.0f)
-                              & (t >= tmn) & (t <= bt) & ((bp < 0) | (t < bt) | ((int16)(p) < bp));
-            bt = select(bt, t, upd);
-            bu = select(bu, u, upd);
-            bv = select(bv, v, upd);
-            bp = select(bp, (int16)(p), upd);
+        } else {
+            // leaf: every triangle against every lane
+            const int16 act = t0 <= t1;
+            const uint start = nd.x, count = nd.y >> 2;
+            for (uint j = start; j < start + count; ++j) {
+                const float4 p0 = tris[3 * j], e1 = tris[3 * j + 1], e2 = tris[3 * j + 2];
+                const int p = tri_index[j];
+                const float16 px = dy * e2.z - dz * e2.y;
+                const float16 py = dz * e2.x - dx * e2.z;
+                const float16 pz = dx * e2.y - dy * e2.x;
+                const float16 det = e1.x * px + e1.y * py + e1.z * pz;
+                const int16 nonzero = det != 0.0f;
+                const float16 inv = 1.0f / select((float16)(1.0f), det, nonzero);
+                const float16 tx = ox - p0.x, ty = oy - p0.y, tz = oz - p0.z;
+                const float16 u = (tx * px + ty * py + tz * pz) * inv;
+                const float16 qx = ty * e1.z - tz * e1.y;
+                const float16 qy = tz * e1.x - tx * e1.z;
+                const float16 qz = tx * e1.y - ty * e1.x;
+                const float16 v = (dx * qx + dy * qy + dz * qz) * inv;
+                const float16 t = (e2.x * qx + e2.y * qy + e2.z * qz) * inv;
+                const int16 upd = act & nonzero & (u >= 0.0f) & (u <= 1.0f) & (v >= 0.0f) & (u + v <= 1.0f)
+                                  & (t >= tmn) & (t <= bt) & ((bp < 0) | (t < bt) | ((int16)(p) < bp));
+                bt = select(bt, t, upd);
+                bu = select(bu, u, upd);
+                bv = select(bv, v, upd);
+                bp = select(bp, (int16)(p), upd);
+            }
         }
         // pop; a lane skips the entry where the single-ray path would
         while (1) {

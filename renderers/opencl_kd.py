@@ -25,6 +25,16 @@ Choices and reasons
   same as pbrt's belowFirst rule); a plane hit exactly at an end of the interval visits both
   children; a ray lying in a split plane visits both with its whole interval, and the early
   exit waits until both are done (such stack entries carry a flag).
+- **Empty leaves skipped by closest-hit rays** (``KD_EMPTY`` in the kernel): where a split
+  plane is crossed and one child is a leaf of no triangles, the traversal goes to the other
+  child alone instead of pushing the empty one (or visiting it and popping), and the packet
+  kernel neither enters nor pushes a child that is one, as kd-cpu's packets do. An SAH tree's
+  empty-space cuts make over half of its leaves empty. Any-hit rays (``occluded``) keep the
+  plain traversal: measured on a GPU, the load of both children's words at such a split cost
+  shadow rays more than the skipped steps saved, while camera rays gained
+  (``benchmarks/bench_kernel_ab.py``; reports/gpu/GPU_RUN.md). The hits are unchanged, since an
+  empty leaf tests nothing; the counting program keeps the plain traversal, so its node counts
+  equal kd-cpu's one-ray counts.
 - **Triangles in leaf order** (``tris[j]`` is triangle ``tri_index[j]``, three float4
   [p0, e1, e2] each), so a leaf's tests read one contiguous run without an indirection;
   ``tri_index`` is read for the final hit and on exact ties in t. Costs ``tri_refs × 48`` bytes of

@@ -248,10 +248,13 @@ def test_tree_lying_about_its_depth_is_an_error_not_an_overflow():
     r = OpenCLKd(device="cpu")
     r._build_from_tree(chain_scene(), chain_tree(1))  # STACK_SIZE 2 < the 3 pushes needed
     rays = RayBatch.make([[-0.9, 0, 0]], [[1, 0, 0]])
+    # the plain traversal (counting program, any hit) pushes all three far children
     with pytest.raises(RuntimeError, match="stack overflow"):
-        r.intersect(rays)
+        r.intersect(rays, counters=True)
     with pytest.raises(RuntimeError, match="stack overflow"):
         r.occluded(rays)
+    # closest hit without counters goes past the two empty ones (KD_EMPTY): one push
+    assert r.intersect(rays).prim[0] == 0
 
 
 # --------------------------------------------------------------------------- agreement

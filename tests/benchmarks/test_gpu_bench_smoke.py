@@ -1,5 +1,5 @@
-"""The GPU benchmark script, run on PoCL at toy size, so that it is known to work before a
-scarce device call spends minutes on it (device time is budgeted per session).
+"""The GPU benchmark script, run on PoCL at toy size, so that it is known to work before a run on
+a GPU machine spends minutes on it.
 
 Checks what the GPU run's write-up is made of: a row per renderer and size, opencl-kd's kernel
 time, the device-resident Mitsuba row when Mitsuba is available here, agreement of opencl-kd

@@ -205,6 +205,18 @@ def test_no_gpu_worker_means_unavailable_not_a_hang(cluster, tmp_path, monkeypat
     assert df.loc["fake-gpu", "status"] == "unavailable" and "gpu=1" in df.loc["fake-gpu", "error"]
 
 
+def test_no_bench_worker_stops_after_worker_wait_with_a_one_line_error(cluster, tmp_path, monkeypatch):
+    cl, _ = cluster
+    monkeypatch.setattr(dask_executor, "_workers", lambda client: {})  # no worker declares bench=1
+    t0 = time.monotonic()
+    with pytest.raises(UserError, match=r"after 0\.5 s; start workers with .* --worker-wait SECONDS") as exc:
+        dask_executor.run(suite_of(), output=tmp_path / "s", scheduler=cl.scheduler_address, worker_wait_s=0.5)
+    assert time.monotonic() - t0 < dask_executor.WORKER_WAIT_S / 2
+    assert "\n" not in str(exc.value)
+    with pytest.raises(UserError, match="--worker-wait -1.0: give a number of seconds"):
+        dask_executor.run(suite_of(), output=tmp_path / "s", scheduler="tcp://127.0.0.1:9", worker_wait_s=-1.0)
+
+
 def test_unreachable_scheduler_and_missing_dask_are_one_line_user_errors(tmp_path, monkeypatch):
     monkeypatch.setattr(dask_executor, "CONNECT_TIMEOUT_S", 1.0)
     with pytest.raises(UserError, match="cannot reach the Dask scheduler") as exc:
@@ -229,3 +241,5 @@ def test_cli_scheduler_needs_the_dask_executor(tmp_path, capsys):
 
     assert cli.main(["run", "quick", "-o", str(tmp_path), "--scheduler", "tcp://127.0.0.1:9"]) == 2
     assert "--executor dask" in capsys.readouterr().err
+    assert cli.main(["run", "quick", "-o", str(tmp_path), "--worker-wait", "600"]) == 2
+    assert "--worker-wait is for --executor dask" in capsys.readouterr().err

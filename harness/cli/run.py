@@ -1,7 +1,7 @@
 """``raybench run | list | show``: the main job and its two companions.
 
     raybench run [SUITE] [-o OUT] [--resume] [-q] [--strict] [--scene S] [--renderer R] [--meshes DIR]
-                 [--executor local|dask] [--scheduler tcp://HOST:8786]
+                 [--executor local|dask] [--scheduler tcp://HOST:8786] [--worker-wait SECONDS]
     raybench list SUITE                        the expanded cell matrix and its size, nothing run
     raybench show RESULTS [--format table|csv|json] [--all] [--columns a,b,...]
 
@@ -157,13 +157,14 @@ def cmd_run(args) -> int:
         from harness.run import dask_executor
 
         rows = dask_executor.run(suite, output=out, resume=args.resume, progress=prog, only=only,
-                                 scheduler=args.scheduler)
+                                 scheduler=args.scheduler, worker_wait_s=args.worker_wait)
     else:
-        if args.scheduler:
-            from harness.errors import UserError
+        for flag, value in (("--scheduler", args.scheduler), ("--worker-wait", args.worker_wait)):
+            if value is not None:
+                from harness.errors import UserError
 
-            raise UserError("--scheduler is for --executor dask; add --executor dask, or drop --scheduler "
-                            "to run here.")
+                raise UserError(f"{flag} is for --executor dask; add --executor dask, or drop {flag} "
+                                "to run here.")
         rows = runner.run(suite, output=out, resume=args.resume, progress=prog, only=only)
     counts: dict[str, int] = {}
     for r in rows:
@@ -278,6 +279,9 @@ def register(subparsers) -> None:
     s.add_argument("--scheduler", metavar="ADDRESS",
                    help="the Dask scheduler for --executor dask, e.g. tcp://host:8786 (default: Dask's "
                         "scheduler-address setting, $DASK_SCHEDULER_ADDRESS)")
+    s.add_argument("--worker-wait", metavar="SECONDS", type=float, default=None,
+                   help="with --executor dask: how long to wait for a first worker with the bench "
+                        "resource before stopping (default 60)")
     s.set_defaults(func=cmd_run)
 
     s = subparsers.add_parser("list", help="show a suite's expanded cell matrix without running it")

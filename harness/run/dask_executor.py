@@ -67,7 +67,7 @@ GPU = "gpu"  # worker resource: the worker has a GPU for renderers that need one
 TOPIC = "raybench"  # event topic of task starts
 INSTALL_HINT = "unavailable: dask.distributed is not installed, pip install 'raybench[dask]'"
 CONNECT_TIMEOUT_S = 10.0
-WORKER_WAIT_S = 60.0  # how long a run waits for a first worker with the bench resource
+WORKER_WAIT_S = 60.0  # how long a run waits for a first worker with the bench resource (--worker-wait)
 MAX_STARTS = 2  # a group's first try and its one retry elsewhere
 
 
@@ -206,16 +206,17 @@ def _takes_n_workers(client) -> bool:
     return "n_workers" in inspect.signature(client.scheduler_info).parameters
 
 
-def _wait_for_bench_workers(client, address: str) -> dict[str, dict]:
-    deadline = time.monotonic() + WORKER_WAIT_S
+def _wait_for_bench_workers(client, address: str, wait_s: float) -> dict[str, dict]:
+    deadline = time.monotonic() + wait_s
     while True:
         workers = _workers(client)
         if workers:
             return workers
         if time.monotonic() > deadline:
             raise UserError(f"--scheduler {address}: no Dask worker declares the resource {BENCH} after "
-                            f"{WORKER_WAIT_S:g} s; start workers with `dask worker {address} --resources "
-                            f"\"{BENCH}=1\"` (\"{BENCH}=1,{GPU}=1\" on GPU hosts).")
+                            f"{wait_s:g} s; start workers with `dask worker {address} --resources "
+                            f"\"{BENCH}=1\"` (\"{BENCH}=1,{GPU}=1\" on GPU hosts), or wait longer for them "
+                            f"with --worker-wait SECONDS.")
         time.sleep(1.0)
 
 
@@ -246,8 +247,15 @@ def _final_row(cell: runner.Cell, suite: cfg.Suite, run_id: str, status: str, er
 
 
 def run(suite: cfg.Suite, output: str | Path | None = None, resume: bool = False,
-        progress: runner.Progress | None = None, only=None, scheduler: str | None = None) -> list[dict]:
-    """``runner.run`` on a Dask cluster: same arguments, same store, same rows (see the module docstring)."""
+        progress: runner.Progress | None = None, only=None, scheduler: str | None = None,
+        worker_wait_s: float | None = None) -> list[dict]:
+    """``runner.run`` on a Dask cluster: same arguments, same store, same rows (see the module docstring).
+    ``worker_wait_s``: how long to wait for a first worker with the bench resource before the
+    run stops with a one-line error (default ``WORKER_WAIT_S``; a cluster whose workers are
+    queued by a batch system may need far longer)."""
+    wait_s = WORKER_WAIT_S if worker_wait_s is None else float(worker_wait_s)
+    if not wait_s >= 0:
+        raise UserError(f"--worker-wait {worker_wait_s}: give a number of seconds, 0 or more.")
     from concurrent.futures import CancelledError
 
     distributed = import_distributed()
@@ -303,7 +311,7 @@ def run(suite: cfg.Suite, output: str | Path | None = None, resume: bool = False
     ref_data: dict[str, bytes | None] = {}
     triangles: dict[str, int] = {}
     try:
-        n_workers[0] = len(_wait_for_bench_workers(client, address))
+        n_workers[0] = len(_wait_for_bench_workers(client, address, wait_s))
         client.subscribe_topic(TOPIC, on_event)
         progress.start(plan, len(todo))
         ac = distributed.as_completed([], loop=client.loop)

@@ -159,10 +159,10 @@ def cmd_run(args) -> int:
         rows = dask_executor.run(suite, output=out, resume=args.resume, progress=prog, only=only,
                                  scheduler=args.scheduler, worker_wait_s=args.worker_wait)
     else:
+        from harness.errors import UserError
+
         for flag, value in (("--scheduler", args.scheduler), ("--worker-wait", args.worker_wait)):
             if value is not None:
-                from harness.errors import UserError
-
                 raise UserError(f"{flag} is for --executor dask; add --executor dask, or drop {flag} "
                                 "to run here.")
         rows = runner.run(suite, output=out, resume=args.resume, progress=prog, only=only)

@@ -8,6 +8,7 @@ script (two versions of a kernel file in one process).
 """
 from __future__ import annotations
 
+import importlib
 import json
 import sys
 from pathlib import Path
@@ -20,6 +21,15 @@ from scenes.generators import blob
 ROOT = Path(__file__).resolve().parents[2]
 
 
+def _bench_script(name: str):
+    """The module ``benchmarks/<name>.py``, imported without leaving benchmarks/ on sys.path."""
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        return importlib.import_module(name)
+    finally:
+        sys.path.remove(str(ROOT / "benchmarks"))
+
+
 def _write_obj(path: Path, scene) -> None:
     lines = [f"v {x:.9g} {y:.9g} {z:.9g}" for x, y, z in scene.vertices]
     lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in scene.faces]
@@ -30,11 +40,7 @@ def test_bench_opencl_smoke_on_pocl(tmp_path):
     if not registry.probe("opencl-kd").available:
         pytest.skip(f"opencl-kd: {registry.probe('opencl-kd').describe()}")
     with_mitsuba = registry.probe("mitsuba").available
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    try:
-        import bench_opencl
-    finally:
-        sys.path.remove(str(ROOT / "benchmarks"))
+    bench_opencl = _bench_script("bench_opencl")
     mesh = tmp_path / "blob.obj"
     _write_obj(mesh, blob(2000, seed=3))
     out = tmp_path / "bench.json"
@@ -66,11 +72,7 @@ def test_bench_opencl_smoke_on_pocl(tmp_path):
 def test_bench_kernel_ab_times_both_versions_and_refuses_different_answers(tmp_path):
     if not registry.probe("opencl-kd").available:
         pytest.skip(f"opencl-kd: {registry.probe('opencl-kd').describe()}")
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    try:
-        import bench_kernel_ab
-    finally:
-        sys.path.remove(str(ROOT / "benchmarks"))
+    bench_kernel_ab = _bench_script("bench_kernel_ab")
     src = (ROOT / "renderers" / "opencl_kd.cl").read_text()
     same = tmp_path / "same.cl"
     same.write_text(src + "\n// another version with the same answers\n")

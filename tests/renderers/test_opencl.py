@@ -438,10 +438,11 @@ def test_kd_negative_zero_direction_from_the_root_box_slab_hits():
 
 @pytest.mark.parametrize("params", [dict(split="sah", empty_bonus=0.2), dict(split="median", max_depth=14)])
 def test_kd_agrees_with_kd_cpu_on_trees_of_mostly_empty_leaves(params):
-    """kd-cpu's packets go past empty leaves, opencl-kd's kernels enter them: on trees where most
-    leaves are empty, opencl-kd's one-ray and packet kernels give kd-cpu's hits bit for bit, its
-    counting program kd-cpu's node and triangle counts, and both give the same occlusion
-    answers on shadow rays, in fast and robust mode."""
+    """Closest-hit rays go past empty leaves (kd-cpu's packets, opencl-kd's kernels), the counting
+    programs and opencl-kd's any-hit rays enter them: on trees where most leaves are empty,
+    opencl-kd's one-ray and packet kernels give kd-cpu's hits bit for bit, its counting program
+    kd-cpu's node and triangle counts, and both give the same occlusion answers on shadow rays,
+    in fast and robust mode."""
     from harness.pipeline import primary_rays, shadow_rays
     from renderers._kdtree import LEAF
     from renderers.kd_cpu import KdCpu
@@ -466,9 +467,8 @@ def test_kd_agrees_with_kd_cpu_on_trees_of_mostly_empty_leaves(params):
     occ = ref.occluded(shadows)
     assert 0.01 < occ.mean() < 0.99
     assert np.array_equal(np.asarray(one.occluded(shadows)), occ)
-    for robust_params in (dict(params, robust=True),):
-        rk, ro = KdCpu(**robust_params), OpenCLKd(device="cpu", **robust_params)
-        rk.build(scene)
-        ro.build(scene)
-        assert_hits_bitwise_equal(ro.intersect(rays), rk.intersect(rays), f"{params} robust")
-        assert np.array_equal(np.asarray(ro.occluded(shadows)), np.asarray(rk.occluded(shadows)))
+    rk, ro = KdCpu(robust=True, **params), OpenCLKd(device="cpu", robust=True, **params)
+    rk.build(scene)
+    ro.build(scene)
+    assert_hits_bitwise_equal(ro.intersect(rays), rk.intersect(rays), f"{params} robust")
+    assert np.array_equal(np.asarray(ro.occluded(shadows)), np.asarray(rk.occluded(shadows)))

@@ -2,8 +2,9 @@
 counter.
 
 Each traversal kernel is a plain ``@njit(nogil=True)`` function whose last argument is a
-one-element int64 counter: it loops ``c = fetch_add(counter, 0, 1)`` until ``c`` passes its last
-chunk. ``run_workers`` calls it on ``nt`` threads at once (the caller's thread and ``nt - 1``
+two-element int64 array, the chunk counter and the thread count: it sizes its chunks with
+``chunking`` and loops ``c = fetch_add(counter, 0, 1)`` until ``c`` passes its last chunk.
+``run_workers`` calls it on ``nt`` threads at once (the caller's thread and ``nt - 1``
 threads of a persistent pool), so the work is shared dynamically and a thread that the OS
 deschedules on a shared machine holds up at most one chunk (Dr.Jit's nanothread and Embree's
 TBB steal work for the same reason; numba's OpenMP ``prange`` splits statically).
@@ -13,6 +14,14 @@ inside a ``prange`` compiles much more slowly, because numba's parfor passes ana
 re-lower the whole inlined traversal body, and on a cold cache (a fresh clone, a CI runner)
 kernel compilation is most of the cost of a first run. The threads are equivalent at run time:
 the kernels hold the GIL only while numba checks their arguments.
+
+Chunk size (``chunking``): as large as leaves every thread ``CHUNKS_PER_THREAD`` chunks, between
+``MIN_CHUNK_RAYS`` and ``MAX_CHUNK_RAYS`` rays. Neighbouring rays (a tile's neighbours, the
+next shadow rays) reach the same nodes, so a thread that traces a longer run of them finds more
+of those nodes in its own core's caches, and a camera packet's prefetch of the tile a few
+packets ahead lands in the chunk the same thread traces. A fixed 64 rays interleaved the two
+threads' work tile by tile; the upper bound keeps the last chunks short enough that the threads
+end together, and enough chunks are left for a descheduled thread to be worked around.
 
 numba exposes no CPU atomics, hence the small ``fetch_add`` intrinsic.
 """
@@ -68,13 +77,28 @@ def _submit(n: int, kernel, args: tuple) -> list:
 
 
 CACHE_LINE = 64
+MIN_CHUNK_RAYS = 64  # a multiple of 64: chunk outputs fill whole cache lines (``worker_output``)
+MAX_CHUNK_RAYS = 1024
+CHUNKS_PER_THREAD = 16
+
+
+@nb.njit(inline="always", error_model="numpy", cache=True)
+def chunking(counter, n_items, item_rays):
+    """(items per chunk, number of chunks) for ``n_items`` work items of ``item_rays`` rays
+    each (1: single rays; 16: packets) on the thread count ``counter[1]`` (module docstring).
+    The size is a multiple of ``MIN_CHUNK_RAYS`` rays, so chunks keep to whole cache lines."""
+    lo = max(1, MIN_CHUNK_RAYS // item_rays)
+    hi = max(lo, MAX_CHUNK_RAYS // item_rays)
+    size = n_items // (max(1, counter[1]) * CHUNKS_PER_THREAD)
+    size = min(hi, max(lo, size - size % lo))
+    return size, (n_items + size - 1) // size
 
 
 def worker_output(n: int, dtype) -> np.ndarray:
     """An uninitialised (n,) array for a ``run_workers`` kernel to write, starting on a cache
-    line. The kernels hand out rays in chunks whose outputs fill whole lines (64 rays: 256 bytes
-    of float32, 64 of bool; four 4×4 tiles: 64 bytes of each image row whose width is a multiple
-    of 16): on an aligned array no two chunks share a line, so two threads writing neighbouring
+    line. The kernels hand out rays in chunks whose outputs fill whole lines (multiples of 64
+    rays: 256 bytes of float32, 64 of bool; of four 4×4 tiles: 64 bytes of each image row whose
+    width is a multiple of 16): on an aligned array no two chunks share a line, so two threads writing neighbouring
     chunks at the same time do not pull one line back and forth between their cores (false
     sharing). ``np.empty`` only aligns to 16 bytes, and large arrays start 16 bytes past a page,
     which put every chunk boundary inside a shared line."""
@@ -99,10 +123,10 @@ def hit_outputs(n: int, counters: bool):
 
 def run_workers(kernel, *args) -> None:
     """``kernel(*args, counter)`` on ``nt`` threads at once, ``nt`` being numba's thread setting
-    (``NUMBA_NUM_THREADS``, ``numba.set_num_threads``), all sharing one fresh chunk counter;
-    returns when every worker has, re-raising a worker's exception."""
+    (``NUMBA_NUM_THREADS``, ``numba.set_num_threads``), all sharing one fresh counter
+    ``[next chunk, nt]``; returns when every worker has, re-raising a worker's exception."""
     nt = max(1, nb.get_num_threads())
-    counter = np.zeros(1, np.int64)
+    counter = np.array([0, nt], np.int64)
     if nt == 1:
         kernel(*args, counter)
         return

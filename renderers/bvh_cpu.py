@@ -71,8 +71,8 @@ Choices and reasons
   whose box is tested, leaves included; wide: interior nodes, whose W child boxes are tested
   together), triangles tested, and box tests (``Hits.boxes``: the BVH2's node count, W times the
   wide node count), so widths compare on the work their box tests do as well as on node visits.
-- **Float32, no fastmath**, every constant ``np.float32``. Rays go in chunks of 64 (4 packets)
-  that ``nt`` threads take from one atomic counter (``renderers._sched``): on a shared
+- **Float32, no fastmath**, every constant ``np.float32``. Rays go in chunks of 64 to 1024
+  (``renderers._sched.chunking``) that ``nt`` threads take from one atomic counter: on a shared
   machine a static split waits for its slowest, descheduled thread. The outputs start on a
   cache line (``worker_output``), so neighbouring chunks, which two threads write at the same
   time, never share one.
@@ -108,13 +108,12 @@ from renderers._bvh import (DEFAULT_BINS, DEFAULT_MAX_LEAF, DEFAULT_TRAVERSAL_CO
                             WideBvh, box_tests, build_bvh, collapse_wide, stack_size)
 from renderers._lanes import unmasked
 from renderers._prefetch import AHEAD, prefetch_tile
-from renderers._sched import fetch_add, hit_outputs, run_workers, worker_output
+from renderers._sched import chunking, fetch_add, hit_outputs, run_workers, worker_output
 from renderers._numba_tri import moller_trumbore_select, mt_candidate, pack_triangles
 from renderers._robust import RobustMode
 from renderers._watertight import pack_vertices, ray_setup, watertight_pre
 from scenes.model import Scene
 
-CHUNK = 64
 PACKET = 16
 TILE = 4
 MAX_PACKET_PRIMS = 1 << 24
@@ -527,13 +526,11 @@ def _intersect2(o, d, tmin, tmax, nodes, nodes_u, ltri, lprim, ssize,
         height = n // width if width else 0
         tiles_x = (width + TILE - 1) // TILE
         n_units = tiles_x * ((height + TILE - 1) // TILE) if width else (n + PACKET - 1) // PACKET
-        per_chunk = CHUNK // PACKET
     else:
         height = 0
         tiles_x = 0
         n_units = n
-        per_chunk = CHUNK
-    n_chunks = (n_units + per_chunk - 1) // per_chunk
+    per_chunk, n_chunks = chunking(next_chunk, n_units, PACKET if packets else 1)
     stack = np.empty(ssize, np.int32)
     L = np.empty(_LANE_ROWS * PACKET if packets else 0, np.float32)
     lane = np.empty(PACKET, np.int64)
@@ -549,7 +546,7 @@ def _intersect2(o, d, tmin, tmax, nodes, nodes_u, ltri, lprim, ssize,
                 _trace_packet(lane, o, d, tmin, tmax, nodes, nodes_u, ltri, lprim, L, stack,
                               out_t, out_prim, out_u, out_v)
             continue
-        for r in range(c * CHUNK, min(n, (c + 1) * CHUNK)):
+        for r in range(c * per_chunk, min(n, (c + 1) * per_chunk)):
             res = _trace2(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r], tmax[r],
                           nodes, nodes_u, ltri, lprim, stack, False, out_nodes is not None, False)
             _store(r, res, out_t, out_prim, out_u, out_v, out_nodes, out_tris)
@@ -560,13 +557,13 @@ def _intersect2_wt(o, d, tmin, tmax, nodes, nodes_u, ltri, lprim, ssize,
                    out_t, out_prim, out_u, out_v, out_nodes, out_tris, next_chunk):
     """``_intersect2`` in robust mode (watertight test, conservative slabs), single rays."""
     n = o.shape[0]
-    n_chunks = (n + CHUNK - 1) // CHUNK
+    size, n_chunks = chunking(next_chunk, n, 1)
     stack = np.empty(ssize, np.int32)
     while True:
         c = fetch_add(next_chunk, 0, np.int64(1))
         if c >= n_chunks:
             break
-        for r in range(c * CHUNK, min(n, (c + 1) * CHUNK)):
+        for r in range(c * size, min(n, (c + 1) * size)):
             res = _trace2(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r], tmax[r],
                           nodes, nodes_u, ltri, lprim, stack, False, out_nodes is not None, True)
             _store(r, res, out_t, out_prim, out_u, out_v, out_nodes, out_tris)
@@ -577,9 +574,8 @@ def _occluded2(o, d, tmin, tmax, nodes, nodes_u, ltri, lprim, ssize, out, packet
     """Any hit through the BVH2, fast mode; ``packets``: PACKET consecutive rays at a time
     (shadow rays of neighbouring pixels toward one light are coherent)."""
     n = o.shape[0]
-    per_chunk = CHUNK // PACKET if packets else CHUNK
     n_units = (n + PACKET - 1) // PACKET if packets else n
-    n_chunks = (n_units + per_chunk - 1) // per_chunk
+    per_chunk, n_chunks = chunking(next_chunk, n_units, PACKET if packets else 1)
     stack = np.empty(ssize, np.int32)
     L = np.empty(_LANE_ROWS * PACKET if packets else 0, np.float32)
     lane = np.empty(PACKET, np.int64)
@@ -592,7 +588,7 @@ def _occluded2(o, d, tmin, tmax, nodes, nodes_u, ltri, lprim, ssize, out, packet
                 _packet_lanes(q, n, 0, 0, 0, lane)
                 _occlude_packet(lane, o, d, tmin, tmax, nodes, nodes_u, ltri, lprim, L, stack, out)
             continue
-        for r in range(c * CHUNK, min(n, (c + 1) * CHUNK)):
+        for r in range(c * per_chunk, min(n, (c + 1) * per_chunk)):
             res = _trace2(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r], tmax[r],
                           nodes, nodes_u, ltri, lprim, stack, True, False, False)
             out[r] = res[0] >= 0
@@ -605,13 +601,13 @@ def _occluded2_wt(o, d, tmin, tmax, nodes, nodes_u, ltri, lprim, ssize, out, nex
     an inline callee at every call site, and one kernel with a runtime ``robust`` branch
     compiled both modes for a run that uses one."""
     n = o.shape[0]
-    n_chunks = (n + CHUNK - 1) // CHUNK
+    size, n_chunks = chunking(next_chunk, n, 1)
     stack = np.empty(ssize, np.int32)
     while True:
         c = fetch_add(next_chunk, 0, np.int64(1))
         if c >= n_chunks:
             break
-        for r in range(c * CHUNK, min(n, (c + 1) * CHUNK)):
+        for r in range(c * size, min(n, (c + 1) * size)):
             res = _trace2(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r], tmax[r],
                           nodes, nodes_u, ltri, lprim, stack, True, False, True)
             out[r] = res[0] >= 0
@@ -743,7 +739,7 @@ def _wide_kernels(W, robust):
                   out_t, out_prim, out_u, out_v, out_nodes, out_tris, next_chunk):
         """Closest hits through the wide BVH (single rays)."""
         n = o.shape[0]
-        n_chunks = (n + CHUNK - 1) // CHUNK
+        size, n_chunks = chunking(next_chunk, n, 1)
         st_node = np.empty(ssize, np.int32)
         st_cnt = np.empty(ssize, np.int32)
         st_t = np.empty(ssize, np.float32)
@@ -751,7 +747,7 @@ def _wide_kernels(W, robust):
             c = fetch_add(next_chunk, 0, np.int64(1))
             if c >= n_chunks:
                 break
-            for r in range(c * CHUNK, min(n, (c + 1) * CHUNK)):
+            for r in range(c * size, min(n, (c + 1) * size)):
                 res = _wide_trace(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r],
                                   tmax[r], boxes, child, cnt, ltri, lprim, st_node, st_cnt, st_t,
                                   False, out_nodes is not None, robust, W)
@@ -761,7 +757,7 @@ def _wide_kernels(W, robust):
     def occluded(o, d, tmin, tmax, boxes, child, cnt, ltri, lprim, ssize, out, next_chunk):
         """Any hit through the wide BVH."""
         n = o.shape[0]
-        n_chunks = (n + CHUNK - 1) // CHUNK
+        size, n_chunks = chunking(next_chunk, n, 1)
         st_node = np.empty(ssize, np.int32)
         st_cnt = np.empty(ssize, np.int32)
         st_t = np.empty(ssize, np.float32)
@@ -769,7 +765,7 @@ def _wide_kernels(W, robust):
             c = fetch_add(next_chunk, 0, np.int64(1))
             if c >= n_chunks:
                 break
-            for r in range(c * CHUNK, min(n, (c + 1) * CHUNK)):
+            for r in range(c * size, min(n, (c + 1) * size)):
                 res = _wide_trace(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r],
                                   tmax[r], boxes, child, cnt, ltri, lprim, st_node, st_cnt, st_t,
                                   True, False, robust, W)

@@ -87,9 +87,10 @@ Choices and reasons
 - **Float32 throughout, no fastmath**: every constant is ``np.float32`` (a Python float would
   promote the arithmetic to float64); ``fastmath`` contraction (FMA) was no faster and changes
   last bits, and its NaN/inf flags would break the zero-direction handling.
-- **Scheduling**: rays are traced in chunks of 64 that threads take from one atomic counter
-  (``renderers._sched``): image rows differ widely in cost, and on a shared machine a static
-  split waits for its slowest, descheduled thread. The outputs start on a cache line
+- **Scheduling**: rays are traced in chunks (64 to 1024 rays, sized to the thread count by
+  ``renderers._sched.chunking``) that threads take from one atomic counter: image rows differ
+  widely in cost, and on a shared machine a static split waits for its slowest, descheduled
+  thread. The outputs start on a cache line
   (``worker_output``), so neighbouring chunks, which two threads write at the same time, never
   share one.
 
@@ -133,10 +134,9 @@ from renderers._kdtree import LEAF, FlatKdTree, build_kdtree, default_max_depth
 from renderers._numba_tri import load_triangle, moller_trumbore_select, mt_candidate, pack_triangles
 from renderers._watertight import pack_vertices, ray_prepare, watertight_pre
 from renderers._robust import RobustMode
-from renderers._sched import fetch_add, hit_outputs, run_workers, worker_output
+from renderers._sched import chunking, fetch_add, hit_outputs, run_workers, worker_output
 from scenes.model import Scene
 
-CHUNK = 64
 PACKET = 16
 TILE = 4  # packets of image rays are TILE x TILE pixel tiles (TILE * TILE == PACKET)
 # 2 * gamma(3) in float32 (pbrt's conservative slab widening)
@@ -699,11 +699,9 @@ def _closest_hit_kernel(robust: bool):
         tiles_x = (width + TILE - 1) // TILE
         if packets:
             n_items = tiles_x * ((height + TILE - 1) // TILE) if width else (n + PACKET - 1) // PACKET
-            size = CHUNK // PACKET
         else:
             n_items = n
-            size = CHUNK
-        n_chunks = (n_items + size - 1) // size
+        size, n_chunks = chunking(next_chunk, n_items, PACKET if packets else 1)
         st_node, st_t0, st_t1 = _stacks(stack_size)
         L, RA, SF, lane = _packet_scratch(stack_size if packets else 0)
         lanes = PACKET if packets else 1
@@ -746,8 +744,7 @@ def _any_hit_kernel(robust: bool):
         packets = packets and not robust
         n = o.shape[0]
         n_items = (n + PACKET - 1) // PACKET if packets else n
-        size = CHUNK // PACKET if packets else CHUNK
-        n_chunks = (n_items + size - 1) // size
+        size, n_chunks = chunking(next_chunk, n_items, PACKET if packets else 1)
         st_node, st_t0, st_t1 = _stacks(stack_size)
         L, RA, SF, lane = _packet_scratch(stack_size if packets else 0)
         lanes = PACKET if packets else 1

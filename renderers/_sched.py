@@ -16,12 +16,12 @@ kernel compilation is most of the cost of a first run. The threads are equivalen
 the kernels hold the GIL only while numba checks their arguments.
 
 Chunk size (``chunking``): as large as leaves every thread ``CHUNKS_PER_THREAD`` chunks, between
-``MIN_CHUNK_RAYS`` and ``MAX_CHUNK_RAYS`` rays. Neighbouring rays (a tile's neighbours, the
-next shadow rays) reach the same nodes, so a thread that traces a longer run of them finds more
-of those nodes in its own core's caches, and a camera packet's prefetch of the tile a few
-packets ahead lands in the chunk the same thread traces. A fixed 64 rays interleaved the two
-threads' work tile by tile; the upper bound keeps the last chunks short enough that the threads
-end together, and enough chunks are left for a descheduled thread to be worked around.
+``MIN_CHUNK_RAYS`` and ``MAX_CHUNK_RAYS`` rays. A fixed 64 rays (four 4×4 tiles) made two
+threads take turns group by group across the image, and longer runs traced a little faster on
+two threads and the same on one. Two reasons are likely, neither measured apart: neighbouring
+rays reach the same nodes, which then stay in one core's caches, and a camera packet's prefetch
+of the tile a few packets ahead lands in the chunk the same thread traces. The upper bound keeps
+the last chunks short, so the threads end together and a descheduled thread holds up little.
 
 numba exposes no CPU atomics, hence the small ``fetch_add`` intrinsic.
 """

@@ -1,0 +1,210 @@
+"""Verdicts on raybench's CPU speed targets from repeated runs of ``bench_bvh.py``: each target's
+ratio in every run, their median, a confidence interval of that median, and a verdict.
+
+    python benchmarks/bench_targets.py run [--runs 5] [--build] [--raw-dir DIR] [--json OUT]
+                                           [--mesh ...] [--size 512] [--repeats 30] [--settle 0.5]
+    python benchmarks/bench_targets.py judge FILE.json [FILE.json ...] [--json OUT]
+
+``run`` starts ``bench_bvh.py throughput`` and ``bench_bvh.py occluded`` (and ``build`` with
+``--build``) in a fresh process each, alternately, ``--runs`` times, and keeps every run's raw
+file; ``judge`` reads raw files written earlier by ``bench_bvh.py --json`` (those in
+``reports/bvh/raw``, say), so every verdict can be made again from stored runs.
+
+Why a verdict from several runs: on a shared machine one run's ratio lands on either side of a
+target from one run to the next, for unchanged code, so a single run is one sample. The median
+over runs is judged by the distribution-free interval of ``scipy.stats.quantile_test`` (order
+statistics, a sign-test interval: it assumes nothing of how the ratios are distributed, which on
+a drifting machine they are not in any known way). A bootstrap interval was rejected: with the
+five to ten runs a session affords it is too narrow. Verdicts: ``met`` when the interval lies at
+or above the target, ``missed`` when it lies below, ``undecided`` when it straddles the target,
+or when there are too few runs for the confidence asked (five for 90 %, six for 95 %).
+
+Each run is a fresh process, as the targets are defined per run and a Mitsuba call slows the
+work that follows it in the same process (``reports/bvh/BVH_RUN.md``).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# (name, section of a bench_bvh raw file, key path in it, target, what it compares)
+TARGETS = [
+    ("bvh_over_kd", "throughput", ("bvh_over_kd",), 1.0,
+     "best bvh-cpu / kd-cpu SAH, camera rays, all threads"),
+    ("bvh_over_mitsuba", "throughput", ("bvh_over_mitsuba",), 1.0,
+     "best bvh-cpu / Mitsuba llvm_ad_rgb, resident camera rays, all threads"),
+    ("kd_over_embree", "occluded", ("kd_over_embree",), 0.8,
+     "kd-cpu SAH / Embree, shadow rays"),
+    ("bvh_over_embree", "occluded", ("bvh_over_embree",), 0.8,
+     "best bvh-cpu / Embree, shadow rays"),
+    ("build_speedup_w2", "build", ("speedup_w2",), 3.0,
+     "SAH KD build time / bvh-cpu w2 build time"),
+]
+
+
+class TargetsError(Exception):
+    """A user mistake, printed as one line."""
+
+
+def _dig(d: dict, path):
+    for k in path:
+        if not isinstance(d, dict) or k not in d:
+            return None
+        d = d[k]
+    return d if isinstance(d, (int, float)) and math.isfinite(d) else None
+
+
+def ratios_of(raw: dict) -> dict:
+    """Every target ratio one bench_bvh raw file holds: the fixed targets above, and bvh-cpu /
+    Mitsuba at each ``--threads`` count (a target where that count is all the run's CPUs,
+    informative otherwise)."""
+    out = {}
+    for name, section, path, target, what in TARGETS:
+        v = _dig(raw.get(section) or {}, path)
+        if v is not None:
+            out[name] = (v, target, what)
+    cpus = raw.get("cpu_count")
+    for nt, rows in sorted((raw.get("throughput_threads") or {}).items(), key=lambda kv: int(kv[0])):
+        v = _dig(rows, ("bvh_over_mitsuba",))
+        if v is not None:
+            target = 1.0 if cpus is not None and int(nt) >= cpus else None
+            out[f"bvh_over_mitsuba_{nt}t"] = (v, target, f"best bvh-cpu / Mitsuba, {nt} thread(s)")
+    return out
+
+
+def min_runs(confidence: float) -> int:
+    """Fewest runs whose [min, max] interval of the median reaches ``confidence``: the median
+    lies outside it with probability 2 / 2^n."""
+    return math.ceil(math.log2(2.0 / (1.0 - confidence)))
+
+
+def judge_one(values, target, confidence: float) -> dict:
+    """Median, interval and verdict for one target's per-run ratios (module docstring)."""
+    from scipy.stats import quantile_test
+
+    vals = sorted(float(v) for v in values)
+    med = statistics.median(vals)
+    low = high = float("nan")
+    if len(vals) >= min_runs(confidence):
+        ci = quantile_test(vals, q=med, p=0.5).confidence_interval(confidence)
+        low, high = float(ci.low), float(ci.high)
+    if target is None:
+        verdict = "(no target)"
+    elif math.isnan(low):
+        verdict = f"undecided ({len(vals)} runs; {min_runs(confidence)} needed)"
+    elif low >= target:
+        verdict = "met"
+    elif high < target:
+        verdict = "missed"
+    else:
+        verdict = "undecided"
+    return {"values": vals, "median": med, "low": low, "high": high, "target": target,
+            "runs": len(vals), "verdict": verdict}
+
+
+def judge(raws: list[dict], confidence: float) -> dict:
+    per = {}
+    for raw in raws:
+        for name, (v, target, what) in ratios_of(raw).items():
+            per.setdefault(name, {"target": target, "what": what, "values": []})["values"].append(v)
+    return {name: {"what": p["what"], **judge_one(p["values"], p["target"], confidence)}
+            for name, p in per.items()}
+
+
+def table(verdicts: dict, confidence: float) -> str:
+    lines = [f"| target | ratios per run | median | {confidence:.0%} interval | needed | verdict |",
+             "|---|---|---:|---|---:|---|"]
+    for name, v in verdicts.items():
+        ci = "–" if math.isnan(v["low"]) else f"{v['low']:.2f}–{v['high']:.2f}"
+        need = "–" if v["target"] is None else f"≥ {v['target']:g}"
+        vals = ", ".join(f"{x:.2f}" for x in v["values"])
+        lines.append(f"| {v['what']} | {vals} | {v['median']:.2f} | {ci} | {need} | {v['verdict']} |")
+    return "\n".join(lines)
+
+
+def load(paths) -> list[dict]:
+    raws = []
+    for p in map(Path, paths):
+        if not p.is_file():
+            raise TargetsError(f"no such file {p}: give raw JSON files written by bench_bvh.py --json")
+        try:
+            raw = json.loads(p.read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError) as e:
+            raise TargetsError(f"{p} is not JSON ({e}): give raw files written by bench_bvh.py --json")
+        if not isinstance(raw, dict) or not ratios_of(raw):
+            raise TargetsError(f"{p} holds no bench_bvh ratio (sections throughput, occluded, build): "
+                               "give raw files written by bench_bvh.py --json")
+        raws.append(raw)
+    return raws
+
+
+def run(args) -> list[dict]:
+    raw_dir = Path(args.raw_dir) if args.raw_dir else Path(tempfile.mkdtemp(prefix="bench_targets_"))
+    raw_dir.mkdir(parents=True, exist_ok=True)
+    kinds = ["throughput", "occluded"] + (["build"] if args.build else [])
+    common = ["--widths", "2", "--size", str(args.size), "--repeats", str(args.repeats),
+              "--settle", str(args.settle)] + (["--mesh", args.mesh] if args.mesh else [])
+    raws = []
+    for i in range(1, args.runs + 1):
+        for kind in kinds:
+            out = raw_dir / f"{kind}_{i}.json"
+            extra = ["--threads", args.threads] if kind == "throughput" and args.threads else []
+            cmd = [sys.executable, str(ROOT / "benchmarks" / "bench_bvh.py"), kind, *common, *extra,
+                   "--json", str(out)]
+            print(f"# run {i}/{args.runs}: {kind}", flush=True)
+            done = subprocess.run(cmd, capture_output=True, text=True)
+            if done.returncode != 0:
+                tail = (done.stderr or done.stdout).strip().splitlines()[-1:] or ["no output"]
+                raise TargetsError(f"bench_bvh.py {kind} failed (exit {done.returncode}): {tail[0]}")
+            raws.append(json.loads(out.read_text()))
+    print(f"# raw files in {raw_dir}")
+    return raws
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = ap.add_subparsers(dest="what", required=True)
+    r = sub.add_parser("run", help="run bench_bvh.py several times, then judge")
+    r.add_argument("--runs", type=int, default=5)
+    r.add_argument("--build", action="store_true", help="also run the build section (slow: 10^6 triangles)")
+    r.add_argument("--raw-dir", help="keep each run's raw file here (default: a temporary folder)")
+    r.add_argument("--mesh")
+    r.add_argument("--size", type=int, default=512)
+    r.add_argument("--repeats", type=int, default=30)
+    r.add_argument("--settle", type=float, default=0.5)
+    r.add_argument("--threads", default="1,2", help="bench_bvh.py --threads ('' for none)")
+    j = sub.add_parser("judge", help="judge raw files written by bench_bvh.py --json")
+    j.add_argument("files", nargs="+")
+    for p in (r, j):
+        p.add_argument("--confidence", type=float, default=0.9)
+        p.add_argument("--json", help="write the verdicts here")
+    args = ap.parse_args(argv)
+    try:
+        if not 0.5 <= args.confidence < 1.0:
+            raise TargetsError(f"--confidence {args.confidence} is outside [0.5, 1): give e.g. 0.9")
+        if args.what == "run" and args.runs < 1:
+            raise TargetsError(f"--runs {args.runs}: give at least 1 (5 for a 90 % interval)")
+        raws = run(args) if args.what == "run" else load(args.files)
+    except TargetsError as e:
+        print(f"bench_targets: {e}", file=sys.stderr)
+        return 2
+    verdicts = judge(raws, args.confidence)
+    print(table(verdicts, args.confidence))
+    if args.json:
+        Path(args.json).write_text(json.dumps({"argv": sys.argv, "cpu_count": os.cpu_count(),
+                                               "confidence": args.confidence, "verdicts": verdicts},
+                                              indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,108 @@
+"""``benchmarks/bench_targets.py``: verdicts on the CPU speed targets from several runs' raw files
+(the statistics and the one-line errors; the ``run`` mode end to end on a small mesh)."""
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+import bench_targets  # noqa: E402
+from harness import registry  # noqa: E402
+from scenes.library import from_spec  # noqa: E402
+
+
+def test_runs_needed_for_a_confidence():
+    # the median lies outside [min, max] of n runs with probability 2 / 2^n
+    assert bench_targets.min_runs(0.9) == 5 and bench_targets.min_runs(0.95) == 6
+    assert bench_targets.min_runs(0.5) == 2
+
+
+@pytest.mark.parametrize("values, verdict", [
+    ([1.05, 1.10, 1.20, 1.02, 1.30], "met"),
+    ([1.00, 1.10, 1.20, 1.02, 1.30], "met"),  # the target itself counts as reached
+    ([0.70, 0.75, 0.78, 0.79, 0.72], "missed"),
+    ([0.86, 0.95, 0.97, 0.98, 1.03, 1.04, 1.11], "undecided"),  # the interval straddles 1.0
+    ([1.2, 1.3, 1.4], "undecided (3 runs; 5 needed)"),  # too few for 90 %
+])
+def test_verdicts(values, verdict):
+    got = bench_targets.judge_one(values, 1.0, 0.9)
+    assert got["verdict"] == verdict
+    assert got["runs"] == len(values) and got["values"] == sorted(values)
+    if len(values) >= 5:
+        assert got["low"] <= got["median"] <= got["high"]
+
+
+def test_one_low_run_of_many_does_not_sink_a_met_target():
+    # a sign-test interval: with 12 runs at 90 % it ignores the two lowest and highest
+    values = [0.5] + [1.1 + 0.01 * k for k in range(10)] + [9.0]
+    got = bench_targets.judge_one(values, 1.0, 0.9)
+    assert got["verdict"] == "met" and got["low"] > 1.0 and got["high"] < 9.0
+
+
+def _raw(tmp_path, name, **sections):
+    p = tmp_path / name
+    p.write_text(json.dumps({"cpu_count": 2, **sections}))
+    return p
+
+
+def test_judge_reads_raw_files_and_writes_verdicts(tmp_path, capsys):
+    files = []
+    for i, (mits, kd) in enumerate([(0.9, 0.85), (1.1, 0.9), (1.2, 0.95), (1.3, 0.82), (1.4, 1.0)]):
+        files.append(_raw(tmp_path, f"t{i}.json",
+                          throughput={"bvh_over_kd": 1.8, "bvh_over_mitsuba": mits},
+                          throughput_threads={"1": {"bvh_over_mitsuba": 1.0},
+                                              "2": {"bvh_over_mitsuba": mits}}))
+        files.append(_raw(tmp_path, f"o{i}.json", occluded={"kd_over_embree": kd, "bvh_over_embree": 1.5}))
+    out = tmp_path / "verdicts.json"
+    assert bench_targets.main(["judge", *map(str, files), "--json", str(out)]) == 0
+    v = json.loads(out.read_text())["verdicts"]
+    assert v["kd_over_embree"]["verdict"] == "met" and v["bvh_over_kd"]["verdict"] == "met"
+    assert v["bvh_over_mitsuba"]["verdict"] == "undecided"  # 0.9 … 1.4
+    assert v["bvh_over_mitsuba_2t"]["target"] == 1.0  # 2 threads are all of a 2-CPU run's
+    assert v["bvh_over_mitsuba_1t"]["target"] is None
+    assert "build_speedup_w2" not in v  # no build section given
+    assert "| kd-cpu SAH / Embree, shadow rays |" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("content, message", [
+    (None, "no such file"),
+    ("not json", "is not JSON"),
+    (json.dumps({"rows": []}), "holds no bench_bvh ratio"),
+])
+def test_bad_input_is_one_line(tmp_path, capsys, content, message):
+    p = tmp_path / "raw.json"
+    if content is not None:
+        p.write_text(content)
+    assert bench_targets.main(["judge", str(p)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("bench_targets: ") and message in err and "\n" not in err
+
+
+def test_bad_options_are_one_line(capsys):
+    assert bench_targets.main(["run", "--runs", "0"]) == 2
+    assert bench_targets.main(["judge", "x.json", "--confidence", "1.5"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and all(e.startswith("bench_targets: ") for e in err)
+
+
+def test_run_judges_fresh_benchmark_processes(tmp_path):
+    trimesh = pytest.importorskip("trimesh")
+    if not registry.probe("embree").available:
+        pytest.skip("embree unavailable: the occluded section compares against it")
+    scene = from_spec("blob:2000")
+    mesh = tmp_path / "blob.ply"
+    trimesh.Trimesh(scene.vertices, scene.faces, process=False).export(mesh)
+    out = tmp_path / "verdicts.json"
+    rc = bench_targets.main(["run", "--runs", "1", "--mesh", str(mesh), "--size", "24",
+                             "--repeats", "1", "--settle", "0", "--threads", "",
+                             "--raw-dir", str(tmp_path / "raw"), "--json", str(out)])
+    assert rc == 0
+    assert sorted(p.name for p in (tmp_path / "raw").iterdir()) == ["occluded_1.json", "throughput_1.json"]
+    v = json.loads(out.read_text())["verdicts"]
+    assert v["bvh_over_embree"]["runs"] == 1 and v["bvh_over_embree"]["values"][0] > 0
+    assert v["bvh_over_kd"]["verdict"] == "undecided (1 runs; 5 needed)"

@@ -13,17 +13,10 @@ ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 import bench_bvh  # noqa: E402
-from harness import registry  # noqa: E402
-from scenes.library import from_spec  # noqa: E402
 
 
-def test_sections_write_rows_and_ratios(tmp_path):
-    trimesh = pytest.importorskip("trimesh")
-    if not registry.probe("embree").available:
-        pytest.skip("embree unavailable: the occluded section compares against it")
-    scene = from_spec("blob:3000")
-    mesh = tmp_path / "blob.ply"
-    trimesh.Trimesh(scene.vertices, scene.faces, process=False).export(mesh)
+def test_sections_write_rows_and_ratios(tmp_path, blob_ply):
+    mesh = blob_ply(3000)
     out = tmp_path / "bench.json"
     bench_bvh.main(["all", "--mesh", str(mesh), "--size", "32", "--repeats", "3", "--settle", "0",
                     "--triangles", "4000", "--build-repeats", "1", "--with-single", "--json", str(out)])

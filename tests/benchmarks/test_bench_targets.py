@@ -12,8 +12,6 @@ ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 import bench_targets  # noqa: E402
-from harness import registry  # noqa: E402
-from scenes.library import from_spec  # noqa: E402
 
 
 def test_runs_needed_for_a_confidence():
@@ -90,13 +88,8 @@ def test_bad_options_are_one_line(capsys):
     assert len(err) == 2 and all(e.startswith("bench_targets: ") for e in err)
 
 
-def test_run_judges_fresh_benchmark_processes(tmp_path):
-    trimesh = pytest.importorskip("trimesh")
-    if not registry.probe("embree").available:
-        pytest.skip("embree unavailable: the occluded section compares against it")
-    scene = from_spec("blob:2000")
-    mesh = tmp_path / "blob.ply"
-    trimesh.Trimesh(scene.vertices, scene.faces, process=False).export(mesh)
+def test_run_judges_fresh_benchmark_processes(tmp_path, blob_ply):
+    mesh = blob_ply(2000)
     out = tmp_path / "verdicts.json"
     rc = bench_targets.main(["run", "--runs", "1", "--mesh", str(mesh), "--size", "24",
                              "--repeats", "1", "--settle", "0", "--threads", "",

@@ -14,10 +14,11 @@ Why a verdict from several runs: on a shared machine one run's ratio lands on ei
 target from one run to the next, for unchanged code, so a single run is one sample. The median
 over runs is judged by the distribution-free interval of ``scipy.stats.quantile_test`` (order
 statistics, a sign-test interval: it assumes nothing of how the ratios are distributed, which on
-a drifting machine they are not in any known way). A bootstrap interval was rejected: with the
-five to ten runs a session affords it is too narrow. Verdicts: ``met`` when the interval lies at
-or above the target, ``missed`` when it lies below, ``undecided`` when it straddles the target,
-or when there are too few runs for the confidence asked (five for 90 %, six for 95 %).
+a drifting machine they are not in any known way). A percentile bootstrap was not used: with
+five to ten runs its intervals are known to come out too narrow. Verdicts: ``met`` when the
+interval lies at or above the target, ``missed`` when it lies below, ``undecided`` when it
+straddles the target, or when there are too few runs for the confidence asked (five for 90 %,
+six for 95 %).
 
 Each run is a fresh process, as the targets are defined per run and a Mitsuba call slows the
 work that follows it in the same process (``reports/bvh/BVH_RUN.md``).

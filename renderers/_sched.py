@@ -98,10 +98,10 @@ def worker_output(n: int, dtype) -> np.ndarray:
     """An uninitialised (n,) array for a ``run_workers`` kernel to write, starting on a cache
     line. The kernels hand out rays in chunks whose outputs fill whole lines (multiples of 64
     rays: 256 bytes of float32, 64 of bool; of four 4×4 tiles: 64 bytes of each image row whose
-    width is a multiple of 16): on an aligned array no two chunks share a line, so two threads writing neighbouring
-    chunks at the same time do not pull one line back and forth between their cores (false
-    sharing). ``np.empty`` only aligns to 16 bytes, and large arrays start 16 bytes past a page,
-    which put every chunk boundary inside a shared line."""
+    width is a multiple of 16): on an aligned array no two chunks share a line, so two threads
+    writing neighbouring chunks at the same time do not pull one line back and forth between
+    their cores (false sharing). ``np.empty`` only aligns to 16 bytes, and large arrays start
+    16 bytes past a page, which put every chunk boundary inside a shared line."""
     dt = np.dtype(dtype)
     buf = np.empty(n * dt.itemsize + CACHE_LINE, np.uint8)
     off = -buf.ctypes.data % CACHE_LINE

@@ -90,9 +90,8 @@ Choices and reasons
 - **Scheduling**: rays are traced in chunks (64 to 1024 rays, sized to the thread count by
   ``renderers._sched.chunking``) that threads take from one atomic counter: image rows differ
   widely in cost, and on a shared machine a static split waits for its slowest, descheduled
-  thread. The outputs start on a cache line
-  (``worker_output``), so neighbouring chunks, which two threads write at the same time, never
-  share one.
+  thread. The outputs start on a cache line (``worker_output``), so neighbouring chunks, which
+  two threads write at the same time, never share one.
 
 Parameters
 ----------

@@ -1,9 +1,12 @@
 """Find the shared libraries Dr.Jit needs, without loading Dr.Jit.
 
-Dr.Jit's LLVM backend needs libLLVM >= 18: with the system's LLVM 15 (Debian 12's default
+Dr.Jit's LLVM backend needs libLLVM >= 17: with the system's LLVM 15 (Debian 12's default
 ``libLLVM.so``) it aborts the whole process inside code generation with "Cannot select
 fminimum", so the version must be decided from the file *before* Dr.Jit is imported, and the
-chosen file handed over in ``DRJIT_LIBLLVM_PATH`` (read once, when drjit is imported).
+chosen file handed over in ``DRJIT_LIBLLVM_PATH`` (read once, when drjit is imported). LLVM 17
+(Ubuntu's) ran Dr.Jit 1.5 and Mitsuba 3.9.1's ``llvm_ad_rgb`` correctly, minimum / maximum
+included, with the dragon's hits equal to bvh-cpu's; LLVM 16 was not tried, so it is refused
+with 15.
 
 Choices and reasons
 - The version comes from the file name (``libLLVM-19.so``, ``libLLVM.so.19.1``,
@@ -12,7 +15,7 @@ Choices and reasons
   Loading a library with ctypes is harmless: only Dr.Jit's code generation aborts.
 - An explicit ``DRJIT_LIBLLVM_PATH`` is honoured but still checked: a missing file or an old
   version is reported, never passed on to Dr.Jit.
-- The newest version >= 18 found wins.
+- The newest version >= 17 found wins.
 - The CUDA variant needs the driver's ``libcuda.so.1`` with at least one device and OptiX's
   ``libnvoptix.so.1`` (shipped with the NVIDIA driver, not with CUDA toolkits).
 """
@@ -25,7 +28,7 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
-MIN_LLVM = 18
+MIN_LLVM = 17
 ENV = "DRJIT_LIBLLVM_PATH"
 # Where Debian/Ubuntu (multiarch and per-version trees), Fedora and /usr/local put libLLVM.
 SEARCH_DIRS = ("/usr/lib/x86_64-linux-gnu", "/usr/lib/aarch64-linux-gnu", "/usr/lib/llvm-*/lib",
@@ -83,7 +86,7 @@ def candidates(search_dirs=None) -> list[tuple[int, str]]:
 
 
 def find_libllvm(search_dirs=None, environ=None) -> LlvmLookup:
-    """The libLLVM >= 18 Dr.Jit should use, honouring (and checking) ``DRJIT_LIBLLVM_PATH``."""
+    """The libLLVM >= 17 Dr.Jit should use, honouring (and checking) ``DRJIT_LIBLLVM_PATH``."""
     environ = os.environ if environ is None else environ
     explicit = environ.get(ENV, "").strip()
     if explicit:

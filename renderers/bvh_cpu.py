@@ -108,7 +108,7 @@ from renderers._bvh import (DEFAULT_BINS, DEFAULT_MAX_LEAF, DEFAULT_TRAVERSAL_CO
                             WideBvh, box_tests, build_bvh, collapse_wide, stack_size)
 from renderers._lanes import unmasked
 from renderers._prefetch import AHEAD, prefetch_tile
-from renderers._sched import chunking, fetch_add, hit_outputs, run_workers, worker_output
+from renderers._sched import chunking, fetch_add, hit_outputs, parallel_launchers, run_workers, worker_output
 from renderers._numba_tri import moller_trumbore_select, mt_candidate, pack_triangles
 from renderers._robust import RobustMode
 from renderers._watertight import pack_vertices, ray_setup, watertight_pre
@@ -775,6 +775,11 @@ def _wide_kernels(W, robust):
 
 
 _WIDE = {(w, robust): _wide_kernels(w, robust) for w in (4, 8) for robust in (False, True)}
+parallel_launchers(globals(), {
+    "_intersect2": _intersect2, "_intersect2_wt": _intersect2_wt, "_occluded2": _occluded2,
+    "_occluded2_wt": _occluded2_wt,
+    **{f"_wide{w}_{'wt' if robust else 'fast'}_{kind}": k
+       for (w, robust), pair in _WIDE.items() for kind, k in zip(("intersect", "occluded"), pair)}})
 
 
 # --------------------------------------------------------------------------- the renderer

@@ -133,7 +133,7 @@ from renderers._kdtree import LEAF, FlatKdTree, build_kdtree, default_max_depth
 from renderers._numba_tri import load_triangle, moller_trumbore_select, mt_candidate, pack_triangles
 from renderers._watertight import pack_vertices, ray_prepare, watertight_pre
 from renderers._robust import RobustMode
-from renderers._sched import chunking, fetch_add, hit_outputs, run_workers, worker_output
+from renderers._sched import chunking, fetch_add, hit_outputs, parallel_launchers, run_workers, worker_output
 from scenes.model import Scene
 
 PACKET = 16
@@ -773,6 +773,8 @@ def _any_hit_kernel(robust: bool):
 
 
 _KERNELS = {robust: (_closest_hit_kernel(robust), _any_hit_kernel(robust)) for robust in (False, True)}
+parallel_launchers(globals(), {f"_{'wt' if robust else 'fast'}_{kind}": k for robust, pair in _KERNELS.items()
+                               for kind, k in zip(("closest_hit", "any_hit"), pair)})
 
 
 class KdCpu(RobustMode, Renderer):

@@ -28,7 +28,7 @@ Choices and reasons
 - **Kernel cache** in ``$RAYBENCH_CACHE/drjit`` (default ``~/.cache/raybench/drjit``) through
   ``DRJIT_CACHE_DIR``, set before drjit is imported, so Dr.Jit never writes into an unexpected
   folder of the user's home; a warm disk cache makes ``compile_s`` small on later runs.
-- **libLLVM** is found by ``renderers._llvm`` (>= 18 only) and passed in ``DRJIT_LIBLLVM_PATH``
+- **libLLVM** is found by ``renderers._llvm`` (>= 17 only) and passed in ``DRJIT_LIBLLVM_PATH``
   before drjit is imported; the system's LLVM 15 aborts the process ("Cannot select fminimum").
 - Mitsuba's (u, v) = ``prim_uv`` are the barycentrics of vertices 1 and 2, the contract's
   convention. ``accel_bytes`` is not exposed by Mitsuba: None (unknown),

@@ -40,7 +40,7 @@ def test_no_libllvm_at_all_names_the_system_package(tmp_path, monkeypatch, no_cu
     monkeypatch.setattr(_llvm, "SEARCH_DIRS", (str(tmp_path),))
     monkeypatch.delenv(_llvm.ENV, raising=False)
     avail = mod.Mitsuba.probe()
-    assert avail.describe() == ("unavailable: libLLVM >= 18 not found (found: none) — "
+    assert avail.describe() == ("unavailable: libLLVM >= 17 not found (found: none) — "
                                 "apt-get install libllvm19 (or set DRJIT_LIBLLVM_PATH)")
 
 
@@ -50,7 +50,7 @@ def test_old_libllvm_is_refused_with_its_version_and_the_package(tmp_path, monke
     monkeypatch.setenv(_llvm.ENV, str(old))
     avail = mod.Mitsuba.probe()
     assert not avail.available
-    assert avail.reason == f"{_llvm.ENV}={old} is LLVM 15, Dr.Jit needs >= 18"
+    assert avail.reason == f"{_llvm.ENV}={old} is LLVM 15, Dr.Jit needs >= 17"
     assert "apt-get install libllvm19" in avail.fix
 
 

@@ -52,7 +52,7 @@ def test_llvm_version_read_from_debian_names(tmp_path):
         assert _llvm.llvm_version(str(tmp_path / name)) == ver
 
 
-def test_find_libllvm_prefers_newest_at_least_18(tmp_path):
+def test_find_libllvm_prefers_newest_at_least_17(tmp_path):
     for name in ("libLLVM-15.so", "libLLVM-18.so", "libLLVM.so.20.1"):
         (tmp_path / name).write_bytes(b"")
     got = _llvm.find_libllvm(search_dirs=(str(tmp_path),), environ={})
@@ -66,9 +66,9 @@ def test_probe_reports_missing_libllvm_with_the_fix(tmp_path, monkeypatch):
     monkeypatch.setattr(_llvm, "cuda_optix_status", lambda: (False, "no CUDA device", "use llvm"))
     avail = mod.Mitsuba.probe()  # returns before importing drjit: safe in-process
     assert not avail.available
-    assert avail.describe() == ("unavailable: libLLVM >= 18 not found (found: LLVM 15) — "
+    assert avail.describe() == ("unavailable: libLLVM >= 17 not found (found: LLVM 15) — "
                                 "apt-get install libllvm19 (or set DRJIT_LIBLLVM_PATH)")
-    with pytest.raises(UserError, match="libLLVM >= 18 not found"):
+    with pytest.raises(UserError, match="libLLVM >= 17 not found"):
         mod.Mitsuba(variant="llvm_ad_rgb")
 
 
@@ -80,7 +80,7 @@ def test_probe_rejects_bad_drjit_libllvm_path_without_crashing(tmp_path):
     old = sorted(p for v, p in _llvm.candidates() if v < _llvm.MIN_LLVM)
     if old:  # the real LLVM 15 would abort Dr.Jit: the probe must refuse it before import
         got = _probe_subprocess({"DRJIT_LIBLLVM_PATH": old[0]})
-        assert not got["available"] and "Dr.Jit needs >= 18" in got["reason"], got
+        assert not got["available"] and "Dr.Jit needs >= 17" in got["reason"], got
     bad.write_bytes(b"not an ELF file")
     got = _probe_subprocess({"DRJIT_LIBLLVM_PATH": str(bad)})
     # Dr.Jit fails to load it: reported with the path and the fix, not crashed

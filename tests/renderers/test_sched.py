@@ -1,11 +1,15 @@
-"""renderers._sched: chunk sizes for the numba traversal kernels, and traversals whose answers do
-not depend on how many threads shared the chunks."""
+"""renderers._sched: chunk sizes for the numba traversal kernels, traversals whose answers do
+not depend on how many threads shared the chunks, and how the threads are started (each
+kernel's native launcher, the thread pool as the fallback)."""
+import os
+
 import numba as nb
 import numpy as np
 import pytest
 
 from harness.contract import RayBatch
 from harness.pipeline import primary_rays, shadow_rays
+from renderers import _sched, bvh_cpu, kd_cpu
 from renderers._sched import CHUNKS_PER_THREAD, MAX_CHUNK_RAYS, MIN_CHUNK_RAYS, chunking
 from renderers.bvh_cpu import BvhCpu
 from renderers.kd_cpu import KdCpu
@@ -67,3 +71,88 @@ def test_answers_do_not_depend_on_the_thread_count(scene, make):
             assert (answers[0][0] >= 0).any() and (answers[0][0] < 0).any()
     finally:
         nb.set_num_threads(threads)
+
+
+def _kernels(module):
+    """Every kernel a module hands to ``run_workers``: its ``nogil`` dispatchers that end in the
+    chunk counter, module globals or held in its kernel tables."""
+    found = [v for v in vars(module).values() if isinstance(v, nb.core.registry.CPUDispatcher)
+             and v.targetoptions.get("nogil") and not v.targetoptions.get("parallel")]
+    return {id(k): k for k in found}.values()
+
+
+@pytest.mark.parametrize("module", [bvh_cpu, kd_cpu], ids=["bvh-cpu", "kd-cpu"])
+def test_every_kernel_has_a_native_launcher_in_its_own_module(module):
+    """A kernel without a launcher would silently fall back to the pool, and one defined in
+    another file would be cached on that file's content alone (stale after an edit here)."""
+    tables = [k for pair in getattr(module, "_WIDE", getattr(module, "_KERNELS", {})).values() for k in pair]
+    kernels = list(_kernels(module))
+    assert {id(k) for k in tables} <= {id(k) for k in kernels}
+    assert len(kernels) >= 4
+    for k in kernels:
+        launcher = _sched._LAUNCHERS[k]
+        assert launcher.py_func.__module__ == module.__name__
+        assert launcher.py_func.__code__.co_filename == module.__file__
+        assert launcher.targetoptions.get("parallel") and launcher.targetoptions.get("nogil")
+
+
+@pytest.fixture
+def two_threads():
+    if nb.config.NUMBA_NUM_THREADS < 2:
+        pytest.skip("one CPU: run_workers calls the kernel in the caller's thread")
+    before = nb.get_num_threads()
+    nb.set_num_threads(2)
+    yield
+    nb.set_num_threads(before)
+
+
+def _answers(r, scene):
+    rays = primary_rays(scene.camera.with_resolution(40, 24))
+    cam = r.intersect(rays)
+    sh = shadow_rays(scene, rays, cam).batch
+    return cam.prim, cam.t.view(np.uint32), np.asarray(r.occluded(sh))
+
+
+@pytest.mark.parametrize("make", [lambda: BvhCpu(width=2), lambda: BvhCpu(width=8, robust=True),
+                                  lambda: KdCpu(split="sah")], ids=["bvh-cpu w2", "bvh-cpu w8 robust", "kd-cpu"])
+def test_native_launch_and_the_pool_give_the_same_answers(scene, make, two_threads, monkeypatch):
+    if _sched.native_layer() is None:
+        pytest.skip("no numba threading layer loads here: the pool is the only path")
+    r = make()
+    r.build(scene)
+    submitted = []
+    real_submit = _sched._submit
+    monkeypatch.setattr(_sched, "_submit", lambda n, k, a: submitted.append(n) or real_submit(n, k, a))
+    native = _answers(r, scene)
+    assert submitted == []  # the threading layer started every worker
+    monkeypatch.setenv("RAYBENCH_THREAD_POOL", "1")
+    pooled = _answers(r, scene)
+    assert submitted == [1, 1]  # intersect and occluded each ran one helper beside the caller
+    for a, b in zip(native, pooled):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_a_forked_child_or_a_missing_layer_falls_back_to_the_pool(scene, two_threads, monkeypatch):
+    r = BvhCpu()
+    r.build(scene)
+    expect = _answers(r, scene)
+    submitted = []
+    real_submit = _sched._submit
+    monkeypatch.setattr(_sched, "_submit", lambda n, k, a: submitted.append(n) or real_submit(n, k, a))
+    # a process forked from one whose layer was loaded: its pid is not the one recorded
+    monkeypatch.setitem(_sched._layer, "pid", os.getpid() + 1)
+    monkeypatch.setitem(_sched._layer, "name", "omp")
+    assert _sched.native_layer() is None
+    got = _answers(r, scene)
+    assert submitted == [1, 1]
+    # no layer loads at all (the probe raises, as numba does without TBB, OpenMP or workqueue)
+    def no_layer(x):
+        raise ValueError("No threading layer could be loaded.")
+    monkeypatch.setitem(_sched._layer, "pid", None)
+    monkeypatch.setattr(_sched, "_probe", no_layer)
+    assert _sched.native_layer() is None
+    got2 = _answers(r, scene)
+    assert submitted == [1, 1, 1, 1]
+    for a, b, c in zip(expect, got, got2):
+        np.testing.assert_array_equal(a, b)
+        np.testing.assert_array_equal(a, c)

@@ -7,7 +7,8 @@ and the answers are mapped onto the contract (tmin, miss values, barycentrics).
 Choices and reasons
 - **A thread pool over ray chunks**: embreex loops over rays serially but releases the GIL while
   it does, so threads give a fair all-core Embree figure; ``threads=1`` traces in the calling
-  thread for the single-thread one.
+  thread for the single-thread one. Chunks are sized to the thread count (``chunk_spans``), so
+  a batch of a few tens of thousands of rays still keeps every core busy.
 - **Robust by default** (``RTC_SCENE_FLAG_ROBUST``, embreex 4's own default): it avoids
   optimisations that lose accuracy, and ``benchmarks/bench_references.py`` finds it lets no ray
   escape on the edge and vertex hard cases where ``robust=False`` leaks. Embree's maintainers say
@@ -46,9 +47,26 @@ from harness.contract import BuildInfo, Capabilities, Hits, Param, RayBatch, Ren
 from renderers._tmin import prepare_rays
 from scenes.model import Scene
 
-# Rays per task: large enough that the per-call Python overhead of embreex (array allocation,
-# buffer checks) is negligible, small enough that two threads stay balanced on 512x512 images.
+# Rays per task: at most CHUNK_RAYS, so the per-call Python overhead of embreex (array
+# allocation, buffer checks) is negligible; fewer where that leaves a thread fewer than
+# CHUNKS_PER_THREAD tasks, down to MIN_CHUNK_RAYS (``chunk_spans``).
 CHUNK_RAYS = 16384
+MIN_CHUNK_RAYS = 2048
+CHUNKS_PER_THREAD = 2
+
+
+def chunk_spans(n: int, threads: int) -> list[tuple[int, int]]:
+    """[start, end) spans covering rays 0..n in order, for ``threads`` workers: CHUNK_RAYS rays
+    each where that gives every thread CHUNKS_PER_THREAD spans, else as many rays as do (not
+    below MIN_CHUNK_RAYS). A fixed 16384 rays left cores idle on machines of many: a 512²
+    image's shadow rays on the dragon, about 67,000 rays, made five spans, work for five of
+    sixteen threads. Two spans per thread rather than more keep two-core runs as they were (four
+    spans per thread traced no faster there: each span costs a pool task and a few numpy
+    calls)."""
+    size = CHUNK_RAYS
+    if threads > 1:
+        size = min(CHUNK_RAYS, max(MIN_CHUNK_RAYS, -(-n // (threads * CHUNKS_PER_THREAD))))
+    return [(i, min(i + size, n)) for i in range(0, n, size)]
 
 
 def _embreex():
@@ -118,7 +136,7 @@ class Embree(Renderer):
     # ------------------------------------------------------------------ tracing
 
     def _map(self, fn, n: int) -> None:
-        spans = [(i, min(i + CHUNK_RAYS, n)) for i in range(0, n, CHUNK_RAYS)]
+        spans = chunk_spans(n, self._threads if self._pool is not None else 1)
         if self._pool is None or len(spans) == 1:
             for a, b in spans:
                 fn(a, b)

@@ -13,7 +13,7 @@ from scenes.model import Camera, PointLight, Scene
 
 pytest.importorskip("embreex", reason="embreex is not installed (pip install embreex)")
 
-from renderers.embree import CHUNK_RAYS, Embree  # noqa: E402
+from renderers.embree import CHUNK_RAYS, CHUNKS_PER_THREAD, MIN_CHUNK_RAYS, Embree, chunk_spans  # noqa: E402
 
 
 def _two_planes() -> Scene:
@@ -156,3 +156,19 @@ def test_embree_empty_scene_misses(embree):
     embree.build(scene.replace(faces=np.zeros((0, 3), np.int32), albedo=np.zeros((0, 3), np.float32)))
     rays = _down_rays(5)
     assert (embree.intersect(rays).prim == -1).all() and not embree.occluded(rays).any()
+
+
+@pytest.mark.parametrize("threads", [1, 2, 3, 16, 64])
+@pytest.mark.parametrize("n", [1, 2047, 2048, 67_313, 262_144, 1_000_003])
+def test_chunk_spans_cover_the_rays_and_keep_every_thread_busy(n, threads):
+    spans = chunk_spans(n, threads)
+    assert spans[0][0] == 0 and spans[-1][1] == n
+    assert all(a < b and b == c for (a, b), (c, _) in zip(spans, spans[1:] + [(n, None)]))
+    sizes = [b - a for a, b in spans[:-1]] or [spans[0][1]]
+    assert len(set(sizes)) == 1 and sizes[0] <= CHUNK_RAYS
+    if threads == 1:
+        assert sizes[0] == min(n, CHUNK_RAYS)
+    elif n >= threads * CHUNKS_PER_THREAD * MIN_CHUNK_RAYS:
+        assert len(spans) >= threads * CHUNKS_PER_THREAD  # no core waits for lack of spans
+    else:
+        assert sizes[0] == min(n, MIN_CHUNK_RAYS)

@@ -8,7 +8,9 @@ Choices and reasons
 - **A thread pool over ray chunks**: embreex loops over rays serially but releases the GIL while
   it does, so threads give a fair all-core Embree figure; ``threads=1`` traces in the calling
   thread for the single-thread one. Chunks are sized to the thread count (``chunk_spans``), so
-  a batch of a few tens of thousands of rays still keeps every core busy.
+  a batch of a few tens of thousands of rays still keeps every core busy, and the batch is
+  prepared for Embree once, before the chunks (``_prepared``), so the workers hold the GIL only
+  around the embreex call and the mapping of its answers.
 - **Robust by default** (``RTC_SCENE_FLAG_ROBUST``, embreex 4's own default): it avoids
   optimisations that lose accuracy, and ``benchmarks/bench_references.py`` finds it lets no ray
   escape on the edge and vertex hard cases where ``robust=False`` leaks. Embree's maintainers say
@@ -67,6 +69,23 @@ def chunk_spans(n: int, threads: int) -> list[tuple[int, int]]:
     if threads > 1:
         size = min(CHUNK_RAYS, max(MIN_CHUNK_RAYS, -(-n // (threads * CHUNKS_PER_THREAD))))
     return [(i, min(i + size, n)) for i in range(0, n, size)]
+
+
+def _prepared(rays: RayBatch):
+    """The whole batch made ready for Embree once, in the calling thread (``prepare_rays``:
+    tmin emulated by moving origins; rays that cannot hit left out): (origins, directions, tfar,
+    idx, shifted), ``idx`` the batch indices of the rays kept, or None when all are. Chunks then
+    index these arrays, so a worker's Python work is the embreex call and its answers. Each
+    chunk preparing its own slice, as first, held the GIL for a dozen numpy calls per chunk, and
+    on a machine of many cores the workers queued for it (``reports/bvh``); the whole batch
+    takes one vectorised pass here. The answers' mapping (``intersect``) stays in the chunks:
+    done once for the batch, it would run on one core where two now share it."""
+    org, tfar, valid, shifted = prepare_rays(rays.origins, rays.directions, rays.tmin, rays.tmax)
+    d = rays.directions
+    if valid.all():
+        return org, d, tfar, None, shifted
+    idx = np.flatnonzero(valid)
+    return (np.ascontiguousarray(org[idx]), np.ascontiguousarray(d[idx]), tfar[idx], idx, shifted)
 
 
 def _embreex():
@@ -152,19 +171,17 @@ class Embree(Renderer):
         if self._empty or n == 0:
             return out
         scene = self._scene
+        org, d, tfar, idx, shifted = _prepared(rays)
+        tmin, tmax = rays.tmin, rays.tmax
 
         def work(a, b):
-            tmin, tmax = rays.tmin[a:b], rays.tmax[a:b]
-            org, tfar, valid, shifted = prepare_rays(rays.origins[a:b], rays.directions[a:b], tmin, tmax)
-            idx = None if valid.all() else np.flatnonzero(valid)
-            d = rays.directions[a:b]
-            if idx is not None:
-                org, d, tfar = org[idx], np.ascontiguousarray(d[idx]), tfar[idx]
-            # run() writes the hit distances into its dists argument: tfar is always a fresh array.
-            r = scene.run(org, d, dists=tfar, query="INTERSECT", output=True)
+            # run() writes the hit distances into its dists argument: tfar is a fresh array.
+            r = scene.run(org[a:b], d[a:b], dists=tfar[a:b], query="INTERSECT", output=True)
             prim = r["primID"]
             hit = prim >= 0
-            pos = np.flatnonzero(hit) if idx is None else idx[hit]
+            pos = a + np.flatnonzero(hit)
+            if idx is not None:
+                pos = idx[pos]
             t = r["tfar"][hit]
             if shifted:
                 t = np.clip(t.astype(np.float64) + tmin[pos], tmin[pos], tmax[pos]).astype(np.float32)
@@ -175,12 +192,12 @@ class Embree(Renderer):
                 pos, t, u, v, prim_h = pos[ok], t[ok], u[ok], v[ok], prim[hit][ok]
             else:
                 prim_h = prim[hit]
-            out.t[a + pos] = t
-            out.prim[a + pos] = prim_h
-            out.u[a + pos] = u
-            out.v[a + pos] = v
+            out.t[pos] = t
+            out.prim[pos] = prim_h
+            out.u[pos] = u
+            out.v[pos] = v
 
-        self._map(work, n)
+        self._map(work, len(tfar))
         return out
 
     def occluded(self, rays: RayBatch) -> np.ndarray:
@@ -189,20 +206,16 @@ class Embree(Renderer):
         if self._empty or n == 0:
             return out
         scene = self._scene
+        org, d, tfar, idx, _ = _prepared(rays)
+        got = out if idx is None else np.zeros(len(tfar), bool)
 
         def work(a, b):
-            org, tfar, valid, _ = prepare_rays(rays.origins[a:b], rays.directions[a:b],
-                                               rays.tmin[a:b], rays.tmax[a:b])
-            d = rays.directions[a:b]
-            if valid.all():
-                # OCCLUDED returns the geometry id of a blocker, or -1 (RTC_INVALID_GEOMETRY_ID).
-                out[a:b] = scene.run(org, d, dists=tfar, query="OCCLUDED") != -1
-            else:
-                idx = np.flatnonzero(valid)
-                got = scene.run(org[idx], np.ascontiguousarray(d[idx]), dists=tfar[idx], query="OCCLUDED")
-                out[a + idx] = got != -1
+            # OCCLUDED returns the geometry id of a blocker, or -1 (RTC_INVALID_GEOMETRY_ID).
+            got[a:b] = scene.run(org[a:b], d[a:b], dists=tfar[a:b], query="OCCLUDED") != -1
 
-        self._map(work, n)
+        self._map(work, len(tfar))
+        if idx is not None:
+            out[idx] = got
         return out
 
     def close(self) -> None:

@@ -172,3 +172,33 @@ def test_chunk_spans_cover_the_rays_and_keep_every_thread_busy(n, threads):
         assert len(spans) >= threads * CHUNKS_PER_THREAD  # no core waits for lack of spans
     else:
         assert sizes[0] == min(n, MIN_CHUNK_RAYS)
+
+
+def test_embree_rays_left_out_and_moved_keep_their_places_across_chunks():
+    """A batch of several chunks whose rays are in part left out (NaN origin, empty interval)
+    and in part moved (tmin > 0): prepared once for the whole batch, each chunk's answers must
+    land on the rays they belong to, with one thread or several, and match ray-by-ray calls."""
+    scene = _wavy_grid()
+    n = 3 * MIN_CHUNK_RAYS + 77
+    base = _down_rays(n, seed=7)
+    rng = np.random.default_rng(3)
+    o, tmin, tmax = base.origins.copy(), np.zeros(n, np.float32), np.full(n, np.inf, np.float32)
+    o[rng.random(n) < 0.05, 0] = np.nan
+    tmin[rng.random(n) < 0.5] = 0.5
+    empty = rng.random(n) < 0.05
+    tmin[empty], tmax[empty] = 2.0, 1.0
+    rays = RayBatch.make(o, base.directions, tmin, tmax)
+    one, many = Embree(threads=1), Embree(threads=3)
+    one.build(scene)
+    many.build(scene)
+    a, b = one.intersect(rays), many.intersect(rays)
+    for name in ("t", "prim", "u", "v"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+    np.testing.assert_array_equal(one.occluded(rays), many.occluded(rays))
+    bad = np.isnan(o[:, 0]) | empty
+    assert (a.prim[bad] == -1).all() and not one.occluded(rays)[bad].any()
+    assert (a.prim[~bad] >= 0).mean() > 0.9
+    for i in rng.choice(n, 40, replace=False):  # each answer belongs to its own ray
+        single = one.intersect(RayBatch.make(o[i:i + 1], base.directions[i:i + 1], tmin[i:i + 1], tmax[i:i + 1]))
+        assert single.prim[0] == a.prim[i] and single.t[0] == a.t[i]
+    many.close()

@@ -120,9 +120,9 @@ def test_embree_records_robust_mode(robust):
     assert r.intersect(RayBatch.make([[0.5, 0.4, 1.0]], [[0.0, 0.0, -1.0]])).prim[0] in (0, 1)
 
 
-def test_embree_threads_give_identical_results():
-    scene = _wavy_grid()
-    rays = _down_rays(2 * CHUNK_RAYS + 123)  # several chunks, a ragged last one
+def _one_and_many(scene: Scene, rays: RayBatch):
+    """Embree with one thread and with three, built on ``scene``; asserts that both give the
+    same hits and occlusion answers for ``rays`` and returns (one, many, one's hits)."""
     one, many = Embree(threads=1), Embree(threads=3)
     one.build(scene)
     many.build(scene)
@@ -130,6 +130,13 @@ def test_embree_threads_give_identical_results():
     for name in ("t", "prim", "u", "v"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
     np.testing.assert_array_equal(one.occluded(rays), many.occluded(rays))
+    return one, many, a
+
+
+def test_embree_threads_give_identical_results():
+    scene = _wavy_grid()
+    rays = _down_rays(2 * CHUNK_RAYS + 123)  # several chunks, a ragged last one
+    one, many, _ = _one_and_many(scene, rays)
     assert one.build(scene).extra["threads"] == 1 and many.build(scene).extra["threads"] == 3
     many.close()
 
@@ -188,13 +195,7 @@ def test_embree_rays_left_out_and_moved_keep_their_places_across_chunks():
     empty = rng.random(n) < 0.05
     tmin[empty], tmax[empty] = 2.0, 1.0
     rays = RayBatch.make(o, base.directions, tmin, tmax)
-    one, many = Embree(threads=1), Embree(threads=3)
-    one.build(scene)
-    many.build(scene)
-    a, b = one.intersect(rays), many.intersect(rays)
-    for name in ("t", "prim", "u", "v"):
-        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
-    np.testing.assert_array_equal(one.occluded(rays), many.occluded(rays))
+    one, many, a = _one_and_many(scene, rays)
     bad = np.isnan(o[:, 0]) | empty
     assert (a.prim[bad] == -1).all() and not one.occluded(rays)[bad].any()
     assert (a.prim[~bad] >= 0).mean() > 0.9

@@ -106,6 +106,16 @@ def two_threads():
     nb.set_num_threads(before)
 
 
+@pytest.fixture
+def submitted(monkeypatch):
+    """The helper counts of every thread-pool launch (``_sched._submit``), in order; the pool
+    still runs them."""
+    calls = []
+    real_submit = _sched._submit
+    monkeypatch.setattr(_sched, "_submit", lambda n, k, a: calls.append(n) or real_submit(n, k, a))
+    return calls
+
+
 def _answers(r, scene):
     rays = primary_rays(scene.camera.with_resolution(40, 24))
     cam = r.intersect(rays)
@@ -115,14 +125,11 @@ def _answers(r, scene):
 
 @pytest.mark.parametrize("make", [lambda: BvhCpu(width=2), lambda: BvhCpu(width=8, robust=True),
                                   lambda: KdCpu(split="sah")], ids=["bvh-cpu w2", "bvh-cpu w8 robust", "kd-cpu"])
-def test_native_launch_and_the_pool_give_the_same_answers(scene, make, two_threads, monkeypatch):
+def test_native_launch_and_the_pool_give_the_same_answers(scene, make, two_threads, submitted, monkeypatch):
     if _sched.native_layer() is None:
         pytest.skip("no numba threading layer loads here: the pool is the only path")
     r = make()
     r.build(scene)
-    submitted = []
-    real_submit = _sched._submit
-    monkeypatch.setattr(_sched, "_submit", lambda n, k, a: submitted.append(n) or real_submit(n, k, a))
     native = _answers(r, scene)
     assert submitted == []  # the threading layer started every worker
     monkeypatch.setenv("RAYBENCH_THREAD_POOL", "1")
@@ -132,13 +139,11 @@ def test_native_launch_and_the_pool_give_the_same_answers(scene, make, two_threa
         np.testing.assert_array_equal(a, b)
 
 
-def test_a_forked_child_or_a_missing_layer_falls_back_to_the_pool(scene, two_threads, monkeypatch):
+def test_a_forked_child_or_a_missing_layer_falls_back_to_the_pool(scene, two_threads, submitted, monkeypatch):
     r = BvhCpu()
     r.build(scene)
     expect = _answers(r, scene)
-    submitted = []
-    real_submit = _sched._submit
-    monkeypatch.setattr(_sched, "_submit", lambda n, k, a: submitted.append(n) or real_submit(n, k, a))
+    submitted.clear()  # only the launches below are counted
     # a process forked from one whose layer was loaded: its pid is not the one recorded
     monkeypatch.setitem(_sched._layer, "pid", os.getpid() + 1)
     monkeypatch.setitem(_sched._layer, "name", "omp")

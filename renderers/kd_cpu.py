@@ -62,6 +62,14 @@ Choices and reasons
   split's near/far order stay in the packet with their intervals swapped; a lane stops at its
   first hit and the packet when every lane has. Answers equal the single-ray any hit (same
   tests); only an origin on a split plane sends the packet to single rays.
+- **Any-hit leaves test the active lanes only**: on shadow rays a leaf has few of the 16 lanes
+  active (their origins lie in different leaves near the surface), yet the 16-lane loop does
+  the arithmetic of all 16. Where at most 8 are active, their rays are first copied into 8
+  slots (branch-free, once per leaf) and the leaf's triangles are tested in 8-lane loops; the
+  hits are mapped back to their lanes after the leaf. Same tests, same answers. Copying only
+  for leaves of several triangles saved nothing more; testing half the lanes in place (a half
+  whose lanes are all inactive skipped) gained nothing, since the active lanes are spread over
+  both halves.
 - **Packets skip empty leaves**: at a split, a child whose node word says "leaf of 0 triangles"
   is treated as not reached, so the packet neither descends into it nor pushes it. The SAH
   tree's empty-space cuts make over half its leaves empty, and a packet otherwise paid a node
@@ -353,7 +361,11 @@ def _trace(ox, oy, oz, dx, dy, dz, tmin, tmax, nodes, splits, ltri, lprim, lo, h
 _OX, _OY, _OZ, _DX, _DY, _DZ, _IX, _IY, _IZ = 0, 1, 2, 3, 4, 5, 6, 7, 8
 _TMIN, _T0, _T1, _BT, _BU, _BV, _BP = 9, 10, 11, 12, 13, 14, 15
 _HIT = 16  # any-hit packets: -1 no ray or missed the root box, 0 searching, 1 occluded
-_LANE_ROWS = 17
+# Any-hit leaves: the active lanes' rays packed into slots (``_pack_active``), one row each for
+# the origin and direction (_SO .. _SO + 5), tmin, tmax, the slot's hit flag and its lane.
+_SO, _STMIN, _STMAX, _SHIT, _SLANE = 17, 23, 24, 25, 26
+_LANE_ROWS = 27
+HALF = PACKET // 2
 _NINF = np.float32(-np.inf)
 _PINF = np.float32(np.inf)
 MAX_PACKET_PRIMS = 1 << 24
@@ -420,6 +432,49 @@ def _swap_lanes(L, RA, SF, spu, s, axis):
         any_below |= (f0 <= f1) if swap else (t0 <= t1)
         any_above |= (t0 <= t1) if swap else (f0 <= f1)
     return any_below, any_above
+
+
+@nb.njit(inline="always", error_model="numpy", fastmath=False, cache=True)
+def _pack_active(L):
+    """Copy the rays of the lanes active at this node (interval not empty) into slots 0, 1, ...
+    of the slot rows, in lane order, each with its lane number; returns how many there are.
+    Branch-free: every lane is written to the next free slot and only an active one advances
+    it, so the slot rows need PACKET entries."""
+    n = 0
+    for k in range(PACKET):
+        for a in range(6):
+            L[(_SO + a) * PACKET + n] = L[(_OX + a) * PACKET + k]
+        L[_STMIN * PACKET + n] = L[_TMIN * PACKET + k]
+        L[_STMAX * PACKET + n] = L[_BT * PACKET + k]
+        L[_SLANE * PACKET + n] = np.float32(k)
+        n += L[_T0 * PACKET + k] <= L[_T1 * PACKET + k]
+    return n
+
+
+@nb.njit(inline="always", error_model="numpy", fastmath=False, cache=True)
+def _any_hit_slots(L, ltri, start, nn, n):
+    """Any-hit leaf test of triangles ``start .. start + nn`` against the first ``n`` (<= HALF)
+    slots of ``_pack_active``: HALF-lane loops, one vector wide on AVX2, half the arithmetic of
+    the PACKET-lane loop. A slot that hits marks its lane occluded (and inactive) after the
+    leaf. The same (ray, triangle) pairs are tested as in the PACKET-lane loop, with the same
+    operations, so the answers are the same: a lane's answer is the OR of its tests, whatever
+    their order."""
+    for k in range(HALF):  # slots n.. hold stale rays: tested, but never read back
+        L[_SHIT * PACKET + k] = _F0
+    for j in range(start, start + nn):
+        p0x, p0y, p0z, e1x, e1y, e1z, e2x, e2y, e2z = load_triangle(ltri, j)
+        for k in range(HALF):
+            inside, t, u, v = mt_candidate(
+                L[_SO * PACKET + k], L[(_SO + 1) * PACKET + k], L[(_SO + 2) * PACKET + k],
+                L[(_SO + 3) * PACKET + k], L[(_SO + 4) * PACKET + k], L[(_SO + 5) * PACKET + k],
+                p0x, p0y, p0z, e1x, e1y, e1z, e2x, e2y, e2z)
+            hit = inside & (t >= L[_STMIN * PACKET + k]) & (t <= L[_STMAX * PACKET + k])
+            L[_SHIT * PACKET + k] = unmasked(_F1 if hit else L[_SHIT * PACKET + k])
+    for k in range(n):
+        if L[_SHIT * PACKET + k] > _F0:
+            lane = np.int64(L[_SLANE * PACKET + k])
+            L[_HIT * PACKET + lane] = _F1
+            L[_T0 * PACKET + lane] = _PINF
 
 
 @nb.njit(inline="always", error_model="numpy", fastmath=False, cache=True)
@@ -531,6 +586,12 @@ def _trace_packet(lane, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, L,
             # leaf: every triangle against every lane, inactive lanes masked out of the update
             nn = np.int32(info >> np.uint32(2))
             start = np.int32(nodes[2 * node])
+            if any_hit:
+                # few lanes active (the usual case on shadow rays): test only those, packed
+                n_act = _pack_active(L)
+                if n_act <= HALF:
+                    _any_hit_slots(L, ltri, start, nn, n_act)
+                    nn = 0
             for j in range(start, start + nn):
                 p = np.float32(lprim[j])
                 p0x, p0y, p0z, e1x, e1y, e1z, e2x, e2y, e2z = load_triangle(ltri, j)

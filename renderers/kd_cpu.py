@@ -436,18 +436,22 @@ def _swap_lanes(L, RA, SF, spu, s, axis):
 
 @nb.njit(inline="always", error_model="numpy", fastmath=False, cache=True)
 def _pack_active(L):
-    """Copy the rays of the lanes active at this node (interval not empty) into slots 0, 1, ...
-    of the slot rows, in lane order, each with its lane number; returns how many there are.
-    Branch-free: every lane is written to the next free slot and only an active one advances
-    it, so the slot rows need PACKET entries."""
+    """The lanes active at this node (interval not empty), in lane order: their numbers go to
+    the slots' lane row, and where there are at most HALF of them, their rays to the slot rows.
+    Returns how many there are. The numbers are written branch-free (each lane to the next
+    free slot, which only an active lane advances), then only the active lanes' rays are
+    copied, which costs less than copying every lane's branch-free."""
     n = 0
     for k in range(PACKET):
-        for a in range(6):
-            L[(_SO + a) * PACKET + n] = L[(_OX + a) * PACKET + k]
-        L[_STMIN * PACKET + n] = L[_TMIN * PACKET + k]
-        L[_STMAX * PACKET + n] = L[_BT * PACKET + k]
         L[_SLANE * PACKET + n] = np.float32(k)
         n += L[_T0 * PACKET + k] <= L[_T1 * PACKET + k]
+    if n <= HALF:
+        for i in range(n):
+            k = np.int64(L[_SLANE * PACKET + i])
+            for a in range(6):
+                L[(_SO + a) * PACKET + i] = L[(_OX + a) * PACKET + k]
+            L[_STMIN * PACKET + i] = L[_TMIN * PACKET + k]
+            L[_STMAX * PACKET + i] = L[_BT * PACKET + k]
     return n
 
 
@@ -459,7 +463,7 @@ def _any_hit_slots(L, ltri, start, nn, n):
     leaf. The same (ray, triangle) pairs are tested as in the PACKET-lane loop, with the same
     operations, so the answers are the same: a lane's answer is the OR of its tests, whatever
     their order."""
-    for k in range(HALF):  # slots n.. hold stale rays: tested, but never read back
+    for k in range(HALF):  # slots n.. hold stale rays (or none yet): tested, never read back
         L[_SHIT * PACKET + k] = _F0
     for j in range(start, start + nn):
         p0x, p0y, p0z, e1x, e1y, e1z, e2x, e2y, e2z = load_triangle(ltri, j)

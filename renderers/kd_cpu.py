@@ -63,13 +63,15 @@ Choices and reasons
   first hit and the packet when every lane has. Answers equal the single-ray any hit (same
   tests); only an origin on a split plane sends the packet to single rays.
 - **Any-hit leaves test the active lanes only**: on shadow rays a leaf has few of the 16 lanes
-  active (their origins lie in different leaves near the surface), yet the 16-lane loop does
-  the arithmetic of all 16. Where at most 8 are active, their rays are first copied into 8
-  slots (branch-free, once per leaf) and the leaf's triangles are tested in 8-lane loops; the
-  hits are mapped back to their lanes after the leaf. Same tests, same answers. Copying only
-  for leaves of several triangles saved nothing more; testing half the lanes in place (a half
-  whose lanes are all inactive skipped) gained nothing, since the active lanes are spread over
-  both halves.
+  active (their origins lie in different leaves near the surface, and the lanes part near the
+  leaves), yet the 16-lane loop does the arithmetic of all 16. Where at most 8 are active,
+  their lane numbers are gathered (branch-free), their rays copied into 8 slots once per leaf,
+  and the leaf's triangles tested in 8-lane loops, one AVX2 vector wide; the hits are mapped
+  back to their lanes after the leaf. Same tests, same answers. Copying every lane
+  branch-free, with the inactive ones overwritten, cost more than copying the active ones by
+  number; packing only for leaves of several triangles saved nothing more; testing half the
+  lanes in place (a half whose lanes are all inactive skipped) gained nothing, since the
+  active lanes are spread over both halves.
 - **Packets skip empty leaves**: at a split, a child whose node word says "leaf of 0 triangles"
   is treated as not reached, so the packet neither descends into it nor pushes it. The SAH
   tree's empty-space cuts make over half its leaves empty, and a packet otherwise paid a node

@@ -3,11 +3,12 @@ ratio in every run, their median, a confidence interval of that median, and a ve
 
     python benchmarks/bench_targets.py run [--runs 5] [--build] [--raw-dir DIR] [--json OUT]
                                            [--mesh ...] [--size 512] [--repeats 30] [--settle 0.5]
+                                           [--sections throughput,occluded,build] [--triangles N]
     python benchmarks/bench_targets.py judge FILE.json [FILE.json ...] [--json OUT]
 
 ``run`` starts ``bench_bvh.py throughput`` and ``bench_bvh.py occluded`` (and ``build`` with
-``--build``) in a fresh process each, alternately, ``--runs`` times, and keeps every run's raw
-file; ``judge`` reads raw files written earlier by ``bench_bvh.py --json`` (those in
+``--build``; ``--sections`` names them outright, e.g. ``build`` alone) in a fresh process each,
+alternately, ``--runs`` times, and keeps every run's raw file; ``judge`` reads raw files written earlier by ``bench_bvh.py --json`` (those in
 ``reports/bvh/raw``, say), so every verdict can be made again from stored runs.
 
 Why a verdict from several runs: on a shared machine one run's ratio lands on either side of a
@@ -148,12 +149,30 @@ def load(paths) -> list[dict]:
     return raws
 
 
+SECTIONS = ("throughput", "occluded", "build")
+
+
+def sections(args) -> list[str]:
+    """The bench_bvh.py sections a ``run`` starts, in SECTIONS order: ``--sections`` where
+    given, else throughput and occluded, with build added by ``--build``."""
+    if args.sections is None:
+        return ["throughput", "occluded"] + (["build"] if args.build else [])
+    asked = [x.strip() for x in args.sections.split(",") if x.strip()]
+    bad = [x for x in asked if x not in SECTIONS]
+    if bad or not asked:
+        raise TargetsError(f"--sections {args.sections!r}: give some of {', '.join(SECTIONS)}, "
+                           "comma-separated")
+    return [x for x in SECTIONS if x in asked or (x == "build" and args.build)]
+
+
 def run(args) -> list[dict]:
     raw_dir = Path(args.raw_dir) if args.raw_dir else Path(tempfile.mkdtemp(prefix="bench_targets_"))
     raw_dir.mkdir(parents=True, exist_ok=True)
-    kinds = ["throughput", "occluded"] + (["build"] if args.build else [])
+    kinds = sections(args)
     common = ["--widths", "2", "--size", str(args.size), "--repeats", str(args.repeats),
               "--settle", str(args.settle)] + (["--mesh", args.mesh] if args.mesh else [])
+    if args.triangles:
+        common += ["--triangles", str(args.triangles)]
     raws = []
     for i in range(1, args.runs + 1):
         for kind in kinds:
@@ -177,6 +196,9 @@ def main(argv=None) -> int:
     r = sub.add_parser("run", help="run bench_bvh.py several times, then judge")
     r.add_argument("--runs", type=int, default=5)
     r.add_argument("--build", action="store_true", help="also run the build section (slow: 10^6 triangles)")
+    r.add_argument("--sections", help="comma-separated bench_bvh.py sections to run (throughput, occluded, "
+                                      "build); default throughput,occluded (+ build with --build)")
+    r.add_argument("--triangles", type=int, help="build section: the blob's triangles (bench_bvh.py default 10^6)")
     r.add_argument("--raw-dir", help="keep each run's raw file here (default: a temporary folder)")
     r.add_argument("--mesh")
     r.add_argument("--size", type=int, default=512)

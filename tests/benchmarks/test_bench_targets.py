@@ -99,3 +99,19 @@ def test_run_judges_fresh_benchmark_processes(tmp_path, blob_ply):
     v = json.loads(out.read_text())["verdicts"]
     assert v["bvh_over_embree"]["runs"] == 1 and v["bvh_over_embree"]["values"][0] > 0
     assert v["bvh_over_kd"]["verdict"] == "undecided (1 runs; 5 needed)"
+
+
+def test_run_starts_only_the_sections_asked(tmp_path):
+    out = tmp_path / "verdicts.json"
+    rc = bench_targets.main(["run", "--runs", "1", "--sections", "build", "--triangles", "3000",
+                             "--raw-dir", str(tmp_path / "raw"), "--json", str(out)])
+    assert rc == 0
+    assert [p.name for p in (tmp_path / "raw").iterdir()] == ["build_1.json"]
+    v = json.loads(out.read_text())["verdicts"]
+    assert set(v) == {"build_speedup_w2"} and v["build_speedup_w2"]["values"][0] > 0
+
+
+def test_unknown_sections_are_one_line(capsys):
+    assert bench_targets.main(["run", "--sections", "throughput,shadows"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("bench_targets: --sections 'throughput,shadows'") and "\n" not in err

@@ -62,12 +62,13 @@ Choices and reasons
   split's near/far order stay in the packet with their intervals swapped; a lane stops at its
   first hit and the packet when every lane has. Answers equal the single-ray any hit (same
   tests); only an origin on a split plane sends the packet to single rays.
-- **Any-hit leaves test the active lanes only**: on shadow rays a leaf has few of the 16 lanes
-  active (their origins lie in different leaves near the surface, and the lanes part near the
-  leaves), yet the 16-lane loop does the arithmetic of all 16. Where at most 8 are active,
-  their lane numbers are gathered (branch-free), their rays copied into 8 slots once per leaf,
-  and the leaf's triangles tested in 8-lane loops, one AVX2 vector wide; the hits are mapped
-  back to their lanes after the leaf. Same tests, same answers. Copying every lane
+- **Leaves test the active lanes only**: a packet reaches a leaf with few of its 16 lanes
+  active (shadow rays' origins lie in different leaves near the surface; camera tiles part
+  near the leaves too), yet the 16-lane loop does the arithmetic of all 16. Where at most 8
+  are active, their lane numbers are gathered (branch-free), their rays (and, for closest
+  hits, their best hits) copied into 8 slots once per leaf, and the leaf's triangles tested in
+  8-lane loops, one AVX2 vector wide; the answers are mapped back to their lanes after the
+  leaf. Same tests in the same order, same answers. Copying every lane
   branch-free, with the inactive ones overwritten, cost more than copying the active ones by
   number; packing only for leaves of several triangles saved nothing more; testing half the
   lanes in place (a half whose lanes are all inactive skipped) gained nothing, since the
@@ -363,10 +364,12 @@ def _trace(ox, oy, oz, dx, dy, dz, tmin, tmax, nodes, splits, ltri, lprim, lo, h
 _OX, _OY, _OZ, _DX, _DY, _DZ, _IX, _IY, _IZ = 0, 1, 2, 3, 4, 5, 6, 7, 8
 _TMIN, _T0, _T1, _BT, _BU, _BV, _BP = 9, 10, 11, 12, 13, 14, 15
 _HIT = 16  # any-hit packets: -1 no ray or missed the root box, 0 searching, 1 occluded
-# Any-hit leaves: the active lanes' rays packed into slots (``_pack_active``), one row each for
+# Leaves: the active lanes' rays packed into slots (``_pack_active``), one row each for
 # the origin and direction (_SO .. _SO + 5), tmin, tmax, the slot's hit flag and its lane.
 _SO, _STMIN, _STMAX, _SHIT, _SLANE = 17, 23, 24, 25, 26
-_LANE_ROWS = 27
+# closest-hit leaves also carry each slot's best u, v and prim (its best t is _STMAX)
+_SBU, _SBV, _SBP = 27, 28, 29
+_LANE_ROWS = 30
 HALF = PACKET // 2
 _NINF = np.float32(-np.inf)
 _PINF = np.float32(np.inf)
@@ -437,10 +440,10 @@ def _swap_lanes(L, RA, SF, spu, s, axis):
 
 
 @nb.njit(inline="always", error_model="numpy", fastmath=False, cache=True)
-def _pack_active(L):
+def _pack_active(L, any_hit):
     """The lanes active at this node (interval not empty), in lane order: their numbers go to
-    the slots' lane row, and where there are at most HALF of them, their rays to the slot rows.
-    Returns how many there are. The numbers are written branch-free (each lane to the next
+    the slots' lane row, and where there are at most HALF of them, their rays (closest hit:
+    with their best u, v, prim) to the slot rows. Returns how many there are. The numbers are written branch-free (each lane to the next
     free slot, which only an active lane advances), then only the active lanes' rays are
     copied, which costs less than copying every lane's branch-free."""
     n = 0
@@ -454,7 +457,48 @@ def _pack_active(L):
                 L[(_SO + a) * PACKET + i] = L[(_OX + a) * PACKET + k]
             L[_STMIN * PACKET + i] = L[_TMIN * PACKET + k]
             L[_STMAX * PACKET + i] = L[_BT * PACKET + k]
+            if not any_hit:
+                L[_SBU * PACKET + i] = L[_BU * PACKET + k]
+                L[_SBV * PACKET + i] = L[_BV * PACKET + k]
+                L[_SBP * PACKET + i] = L[_BP * PACKET + k]
     return n
+
+
+@nb.njit(inline="always", error_model="numpy", fastmath=False, cache=True)
+def _closest_hit_slots(L, ltri, lprim, start, nn, n):
+    """``_any_hit_slots`` for closest hits: each slot's best (t, u, v, prim) updated as the
+    PACKET-lane loop updates its lane's, then written back. A lane meets the same triangles in
+    the same order with the same update, so its best hit is the same bit for bit."""
+    for j in range(start, start + nn):
+        p = np.float32(lprim[j])
+        tri = load_triangle(ltri, j)
+        for k in range(HALF):
+            inside, t, u, v = _slot_candidate(L, k, tri)
+            bt = L[_STMAX * PACKET + k]
+            bu = L[_SBU * PACKET + k]
+            bv = L[_SBV * PACKET + k]
+            bp = L[_SBP * PACKET + k]
+            upd = (inside & (t >= L[_STMIN * PACKET + k]) & (t <= bt)
+                   & ((bp < _F0) | (t < bt) | (p < bp)))
+            L[_STMAX * PACKET + k] = t if upd else bt
+            L[_SBU * PACKET + k] = u if upd else bu
+            L[_SBV * PACKET + k] = v if upd else bv
+            L[_SBP * PACKET + k] = p if upd else bp
+    for i in range(n):
+        k = np.int64(L[_SLANE * PACKET + i])
+        L[_BT * PACKET + k] = L[_STMAX * PACKET + i]
+        L[_BU * PACKET + k] = L[_SBU * PACKET + i]
+        L[_BV * PACKET + k] = L[_SBV * PACKET + i]
+        L[_BP * PACKET + k] = L[_SBP * PACKET + i]
+
+
+@nb.njit(inline="always", error_model="numpy", fastmath=False, cache=True)
+def _slot_candidate(L, k, tri):
+    """``mt_candidate`` of slot ``k``'s ray and a triangle's nine loaded values ``tri``."""
+    p0x, p0y, p0z, e1x, e1y, e1z, e2x, e2y, e2z = tri
+    return mt_candidate(L[_SO * PACKET + k], L[(_SO + 1) * PACKET + k], L[(_SO + 2) * PACKET + k],
+                        L[(_SO + 3) * PACKET + k], L[(_SO + 4) * PACKET + k], L[(_SO + 5) * PACKET + k],
+                        p0x, p0y, p0z, e1x, e1y, e1z, e2x, e2y, e2z)
 
 
 @nb.njit(inline="always", error_model="numpy", fastmath=False, cache=True)
@@ -468,12 +512,9 @@ def _any_hit_slots(L, ltri, start, nn, n):
     for k in range(HALF):  # slots n.. hold stale rays (or none yet): tested, never read back
         L[_SHIT * PACKET + k] = _F0
     for j in range(start, start + nn):
-        p0x, p0y, p0z, e1x, e1y, e1z, e2x, e2y, e2z = load_triangle(ltri, j)
+        tri = load_triangle(ltri, j)
         for k in range(HALF):
-            inside, t, u, v = mt_candidate(
-                L[_SO * PACKET + k], L[(_SO + 1) * PACKET + k], L[(_SO + 2) * PACKET + k],
-                L[(_SO + 3) * PACKET + k], L[(_SO + 4) * PACKET + k], L[(_SO + 5) * PACKET + k],
-                p0x, p0y, p0z, e1x, e1y, e1z, e2x, e2y, e2z)
+            inside, t, u, v = _slot_candidate(L, k, tri)
             hit = inside & (t >= L[_STMIN * PACKET + k]) & (t <= L[_STMAX * PACKET + k])
             L[_SHIT * PACKET + k] = unmasked(_F1 if hit else L[_SHIT * PACKET + k])
     for k in range(n):
@@ -589,15 +630,17 @@ def _trace_packet(lane, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, L,
                 node = second
                 continue
         else:
-            # leaf: every triangle against every lane, inactive lanes masked out of the update
+            # leaf: few lanes active (the usual case), test only those, packed; else every
+            # triangle against every lane, inactive lanes masked out of the update
             nn = np.int32(info >> np.uint32(2))
             start = np.int32(nodes[2 * node])
-            if any_hit:
-                # few lanes active (the usual case on shadow rays): test only those, packed
-                n_act = _pack_active(L)
-                if n_act <= HALF:
+            n_act = _pack_active(L, any_hit)
+            if n_act <= HALF:
+                if any_hit:
                     _any_hit_slots(L, ltri, start, nn, n_act)
-                    nn = 0
+                else:
+                    _closest_hit_slots(L, ltri, lprim, start, nn, n_act)
+                nn = 0
             for j in range(start, start + nn):
                 p = np.float32(lprim[j])
                 p0x, p0y, p0z, e1x, e1y, e1z, e2x, e2y, e2z = load_triangle(ltri, j)

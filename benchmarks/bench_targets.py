@@ -8,8 +8,9 @@ ratio in every run, their median, a confidence interval of that median, and a ve
 
 ``run`` starts ``bench_bvh.py throughput`` and ``bench_bvh.py occluded`` (and ``build`` with
 ``--build``; ``--sections`` names them outright, e.g. ``build`` alone) in a fresh process each,
-alternately, ``--runs`` times, and keeps every run's raw file; ``judge`` reads raw files written earlier by ``bench_bvh.py --json`` (those in
-``reports/bvh/raw``, say), so every verdict can be made again from stored runs.
+alternately, ``--runs`` times, and keeps every run's raw file; ``judge`` reads raw files
+written earlier by ``bench_bvh.py --json`` (those in ``reports/bvh/raw``, say), so every
+verdict can be made again from stored runs.
 
 Why a verdict from several runs: on a shared machine one run's ratio lands on either side of a
 target from one run to the next, for unchanged code, so a single run is one sample. The median

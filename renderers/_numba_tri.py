@@ -94,6 +94,17 @@ def mt_candidate(ox, oy, oz, dx, dy, dz, p0x, p0y, p0z, e1x, e1y, e1z, e2x, e2y,
 
 
 @nb.njit(inline="always", fastmath=False, cache=True)
+def replaces_best(inside, t, p, tmin, best_t, best_p):
+    """Whether candidate (inside, t, prim p) from ``mt_candidate`` becomes a lane's closest hit,
+    branch-free: inside, t in [tmin, best_t], and the lowest (t, prim) so far (best_p < 0: none
+    yet). One rule for kd-cpu's packet loops, so that each replays the single-ray choice.
+    bvh-cpu's packet loop writes the same expression inline: called there, this helper
+    compiled to a slower lane loop."""
+    return (inside & (t >= tmin) & (t <= best_t)
+            & ((best_p < np.float32(0.0)) | (t < best_t) | (p < best_p)))
+
+
+@nb.njit(inline="always", fastmath=False, cache=True)
 def moller_trumbore_select(ox, oy, oz, dx, dy, dz, tmin, tmax, tri, i):
     """``moller_trumbore`` with one branch instead of four: every quantity is computed and the
     rejection tests are combined with ``&``, so that a leaf's short loop of tests does not

@@ -68,11 +68,11 @@ Choices and reasons
   are active, their lane numbers are gathered (branch-free), their rays (and, for closest
   hits, their best hits) copied into 8 slots once per leaf, and the leaf's triangles tested in
   8-lane loops, one AVX2 vector wide; the answers are mapped back to their lanes after the
-  leaf. Same tests in the same order, same answers. Copying every lane
-  branch-free, with the inactive ones overwritten, cost more than copying the active ones by
-  number; packing only for leaves of several triangles saved nothing more; testing half the
-  lanes in place (a half whose lanes are all inactive skipped) gained nothing, since the
-  active lanes are spread over both halves.
+  leaf. Same tests in the same order, same answers. Copying every lane branch-free, with the
+  inactive ones overwritten, cost more than copying the active ones by number; packing only
+  for leaves of several triangles saved nothing more; testing half the lanes in place (a half
+  whose lanes are all inactive skipped) gained nothing, since the active lanes are spread over
+  both halves.
 - **Packets skip empty leaves**: at a split, a child whose node word says "leaf of 0 triangles"
   is treated as not reached, so the packet neither descends into it nor pushes it. The SAH
   tree's empty-space cuts make over half its leaves empty, and a packet otherwise paid a node
@@ -141,7 +141,8 @@ from harness.contract import BuildInfo, Capabilities, Hits, Param, RayBatch, Ren
 from renderers._lanes import unmasked
 from renderers._prefetch import AHEAD, prefetch_tile
 from renderers._kdtree import LEAF, FlatKdTree, build_kdtree, default_max_depth
-from renderers._numba_tri import load_triangle, moller_trumbore_select, mt_candidate, pack_triangles
+from renderers._numba_tri import (load_triangle, moller_trumbore_select, mt_candidate, pack_triangles,
+                                  replaces_best)
 from renderers._watertight import pack_vertices, ray_prepare, watertight_pre
 from renderers._robust import RobustMode
 from renderers._sched import chunking, fetch_add, hit_outputs, parallel_launchers, run_workers, worker_output
@@ -443,9 +444,10 @@ def _swap_lanes(L, RA, SF, spu, s, axis):
 def _pack_active(L, any_hit):
     """The lanes active at this node (interval not empty), in lane order: their numbers go to
     the slots' lane row, and where there are at most HALF of them, their rays (closest hit:
-    with their best u, v, prim) to the slot rows. Returns how many there are. The numbers are written branch-free (each lane to the next
-    free slot, which only an active lane advances), then only the active lanes' rays are
-    copied, which costs less than copying every lane's branch-free."""
+    with their best u, v, prim) to the slot rows. Returns how many there are. The numbers are
+    written branch-free (each lane to the next free slot, which only an active lane advances),
+    then only the active lanes' rays are copied, which costs less than copying every lane's
+    branch-free."""
     n = 0
     for k in range(PACKET):
         L[_SLANE * PACKET + n] = np.float32(k)
@@ -478,8 +480,7 @@ def _closest_hit_slots(L, ltri, lprim, start, nn, n):
             bu = L[_SBU * PACKET + k]
             bv = L[_SBV * PACKET + k]
             bp = L[_SBP * PACKET + k]
-            upd = (inside & (t >= L[_STMIN * PACKET + k]) & (t <= bt)
-                   & ((bp < _F0) | (t < bt) | (p < bp)))
+            upd = replaces_best(inside, t, p, L[_STMIN * PACKET + k], bt, bp)
             L[_STMAX * PACKET + k] = t if upd else bt
             L[_SBU * PACKET + k] = u if upd else bu
             L[_SBV * PACKET + k] = v if upd else bv
@@ -664,8 +665,7 @@ def _trace_packet(lane, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, L,
                         L[_HIT * PACKET + k] = unmasked(_F1 if hit else L[_HIT * PACKET + k])
                         L[_T0 * PACKET + k] = unmasked(_PINF if hit else L[_T0 * PACKET + k])
                         continue
-                    upd = (act & inside & (t >= L[_TMIN * PACKET + k]) & (t <= best_t)
-                           & ((bp < _F0) | (t < best_t) | (p < bp)))
+                    upd = act & replaces_best(inside, t, p, L[_TMIN * PACKET + k], best_t, bp)
                     L[_BT * PACKET + k] = t if upd else best_t
                     L[_BU * PACKET + k] = u if upd else bu
                     L[_BV * PACKET + k] = v if upd else bv

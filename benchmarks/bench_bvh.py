@@ -2,7 +2,7 @@
 Embree, and build time / size against the SAH KD-tree.
 
     python benchmarks/bench_bvh.py throughput [--mesh ../shared/meshes/dragon_res2.ply.gz] [--size 512] [--threads 1,2]
-    python benchmarks/bench_bvh.py occluded   [--mesh ...]
+    python benchmarks/bench_bvh.py occluded   [--mesh ...] [--threads 1,2]
     python benchmarks/bench_bvh.py build      [--triangles 1000000]
     python benchmarks/bench_bvh.py all --threads 1,2 --json results.json
 
@@ -19,6 +19,12 @@ Choices and reasons (those of ``benchmarks/bench_kd.py``, whose helpers it reuse
 - Mitsuba: ``bench_kd.mitsuba_tracer`` (rays made into Dr.Jit arrays once; each call times
   ``ray_intersect_preliminary`` + eval + sync only), variant llvm_ad_rgb, twice: evaluating t
   and prim only ("mitsuba"), and the whole hit record bvh-cpu returns ("mitsuba hits").
+- Shadow rays: bvh-cpu and kd-cpu against the ``embree`` renderer (the targets' reference, with
+  and without its robust flag) and against Mitsuba ``llvm_ad_rgb``'s ``ray_test`` on resident
+  rays ("mitsuba ray_test", Embree inside with Dr.Jit's native threads), whose all-thread figure
+  stays a fair one on machines of many cores, where the ``embree`` renderer's Python pool does
+  not scale. ``--threads`` repeats the comparison at each thread count, Embree with that many
+  workers (one: the calling thread, no pool).
 - Build: bvh-cpu's build (BVH2, and the collapse for widths 4 / 8) against
   ``renderers._kdtree.build_kdtree`` with the SAH on the ``blob`` generator, interleaved, best and
   median of ``--build-repeats``; bytes per triangle are ``accel_bytes / N`` (nodes + index).
@@ -160,6 +166,79 @@ def _per_thread(calls: dict, n: int, args) -> dict:
     return res
 
 
+def _mitsuba_occluded(scene, rays):
+    """Mitsuba ``llvm_ad_rgb``'s ``ray_test`` (Embree's BVH inside, Dr.Jit's own threads) on
+    ``rays`` made resident once: (a call timing the test alone, its answers, a description), or
+    (None, None, why it is absent). The ``mitsuba`` renderer's own preparation (tmin emulated as
+    it does) and ``occluded_prepared``, so its answers are the renderer's."""
+    try:
+        from renderers.mitsuba import Mitsuba
+
+        m = Mitsuba(variant="llvm_ad_rgb")
+        info = m.build(scene)
+        prep = m.prepare(rays)
+        answers = m.fetch_occluded(m.occluded_prepared(prep))
+    except Exception as exc:  # noqa: BLE001 - report why Mitsuba is absent, keep benchmarking
+        return None, None, f"mitsuba unavailable: {type(exc).__name__}: {exc}"
+    return (lambda: m.occluded_prepared(prep)), answers, \
+        f"mitsuba {info.extra.get('variant')} ray_test, {info.extra.get('threads')} threads"
+
+
+def _occluded_ratios(rows: dict) -> dict:
+    """The shadow-ray ratios of one set of rows: best bvh-cpu and kd-cpu against Embree (the
+    targets; also against Embree without its robust flag) and against Mitsuba's ray_test."""
+    best_label = max((x for x in rows if x.startswith("bvh-cpu")), key=lambda x: rows[x]["mrays_per_s"])
+    bvh, kd = rows[best_label]["mrays_per_s"], rows["kd-cpu sah"]["mrays_per_s"]
+    out = {"best_bvh": best_label}
+    for key, ref in (("embree", "embree"), ("embree_fast", "embree robust=False"),
+                     ("mitsuba", "mitsuba ray_test")):
+        if ref in rows:
+            out[f"bvh_over_{key}"] = bvh / rows[ref]["mrays_per_s"]
+            out[f"kd_over_{key}"] = kd / rows[ref]["mrays_per_s"]
+    return out
+
+
+def _occluded_per_thread(calls: dict, scene, sh, k: int, args) -> dict:
+    """The shadow-ray comparison again at each of ``--threads`` thread counts: numba's threads
+    (``numba.set_num_threads``), Dr.Jit's (``drjit.set_thread_count``) and an ``embree``
+    renderer of that many workers (``threads=1`` traces in the calling thread, so no Python
+    thread pool is in its way). A per-core comparison of the structures, apart from how each
+    side's threading scales: on machines of many cores the ``embree`` renderer's Python pool,
+    not Embree, bounds its all-thread figure. Defaults are put back afterwards."""
+    import numba
+
+    from renderers.embree import Embree
+
+    try:
+        import drjit as dr
+    except ImportError:
+        dr = None
+    default = numba.get_num_threads()
+    dr_default = dr.thread_count() if dr is not None else 0
+    res = {}
+    try:
+        for nt in args.threads:
+            numba.set_num_threads(min(nt, numba.config.NUMBA_NUM_THREADS))
+            if dr is not None:
+                dr.set_thread_count(nt)
+            e = Embree(threads=nt)
+            e.build(scene)
+            here = {x: f for x, f in calls.items() if not x.startswith("embree")}
+            here["embree"] = lambda e=e: e.occluded(sh)
+            print(f"## {nt} thread(s)")
+            rows = _rounds(here, k, args.repeats, args.settle)
+            e.close()
+            rows.update(_occluded_ratios(rows))
+            print(f"kd-cpu sah / embree at {nt} thread(s) = {rows['kd_over_embree']:.2f}, best bvh-cpu / "
+                  f"embree = {rows['bvh_over_embree']:.2f}")
+            res[str(nt)] = rows
+    finally:
+        numba.set_num_threads(default)
+        if dr is not None:
+            dr.set_thread_count(dr_default)
+    return res
+
+
 def bench_occluded(args, out):
     from renderers.embree import Embree
 
@@ -188,20 +267,29 @@ def bench_occluded(args, out):
         e.build(scene)
         answers[label] = np.asarray(e.occluded(sh))
         calls[label] = lambda e=e: e.occluded(sh)
+    # Embree again, inside Mitsuba: its threads are native, so on machines of many cores it
+    # is the all-core Embree figure the embree renderer's Python pool cannot give
+    trace_mi, mi_answers, mi_desc = _mitsuba_occluded(scene, sh)
+    print(f"# {mi_desc}")
+    if trace_mi is not None:
+        answers["mitsuba ray_test"] = mi_answers
+        calls["mitsuba ray_test"] = trace_mi
     first = answers[f"bvh-cpu w{args.widths[0]}"]
     for label, a in answers.items():
         print(f"{label}: occluded {a.mean():.3f}, mismatch vs bvh-cpu w{args.widths[0]} {int((a != first).sum())}")
+    per_thread = _occluded_per_thread(calls, scene, sh, k, args) if args.threads else None
     rows = _rounds(calls, k, args.repeats, args.settle)
-    best_label = max((x for x in rows if x.startswith("bvh-cpu")), key=lambda x: rows[x]["mrays_per_s"])
-    ratio = rows[best_label]["mrays_per_s"] / rows["embree"]["mrays_per_s"]
-    ratio_fast = rows[best_label]["mrays_per_s"] / rows["embree robust=False"]["mrays_per_s"]
-    kd_ratio = rows["kd-cpu sah"]["mrays_per_s"] / rows["embree"]["mrays_per_s"]
-    kd_fast = rows["kd-cpu sah"]["mrays_per_s"] / rows["embree robust=False"]["mrays_per_s"]
-    print(f"best bvh-cpu ({best_label}) / embree = {ratio:.2f}, / embree robust=False = {ratio_fast:.2f}; "
-          f"kd-cpu sah / embree = {kd_ratio:.2f}, / embree robust=False = {kd_fast:.2f} (target >= 0.8)")
-    out["occluded"] = {"rays": k, **rows, "best_bvh": best_label, "bvh_over_embree": ratio,
-                       "bvh_over_embree_fast": ratio_fast, "kd_over_embree": kd_ratio,
-                       "kd_over_embree_fast": kd_fast}
+    ratios = _occluded_ratios(rows)
+    msg = (f"best bvh-cpu ({ratios['best_bvh']}) / embree = {ratios['bvh_over_embree']:.2f}, / embree "
+           f"robust=False = {ratios['bvh_over_embree_fast']:.2f}; kd-cpu sah / embree = "
+           f"{ratios['kd_over_embree']:.2f}, / embree robust=False = {ratios['kd_over_embree_fast']:.2f}")
+    if "kd_over_mitsuba" in ratios:
+        msg += (f"; / mitsuba ray_test: kd-cpu {ratios['kd_over_mitsuba']:.2f}, best bvh-cpu "
+                f"{ratios['bvh_over_mitsuba']:.2f}")
+    print(msg + " (target >= 0.8)")
+    out["occluded"] = {"rays": k, **rows, **ratios}
+    if per_thread is not None:
+        out["occluded_threads"] = per_thread
 
 
 def bench_build(args, out):
@@ -248,8 +336,8 @@ def main(argv=None):
     ap.add_argument("--triangles", type=int, default=1_000_000)
     ap.add_argument("--build-repeats", type=int, default=3)
     ap.add_argument("--threads", type=lambda s: [int(x) for x in s.split(",")], default=None,
-                    help="throughput: also compare at these thread counts, e.g. 1,2 (numba and "
-                         "Mitsuba alike), before the all-threads comparison")
+                    help="throughput and occluded: also compare at these thread counts, e.g. 1,2 "
+                         "(numba, Mitsuba and Embree alike), before the all-threads comparison")
     ap.add_argument("--json")
     args = ap.parse_args(argv)
     out = {"argv": sys.argv, "cpu_count": os.cpu_count(), "loadavg": os.getloadavg()}

@@ -53,6 +53,21 @@ TARGETS = [
      "SAH KD build time / bvh-cpu w2 build time"),
 ]
 
+# ratios reported beside the targets, judged against none: Embree inside Mitsuba (llvm_ad_rgb
+# ray_test, native threads) is the stronger Embree, and on machines of many cores the fair
+# all-thread one (benchmarks/bench_bvh.py)
+INFORMATIVE = [
+    ("kd_over_mitsuba_test", ("kd_over_mitsuba",), "kd-cpu SAH / Mitsuba ray_test (Embree inside), shadow rays"),
+    ("bvh_over_mitsuba_test", ("bvh_over_mitsuba",),
+     "best bvh-cpu / Mitsuba ray_test (Embree inside), shadow rays"),
+]
+# (section of per-thread-count rows, ratio key, its target where the count is all the run's CPUs)
+PER_THREAD = [
+    ("throughput_threads", "bvh_over_mitsuba", 1.0, "best bvh-cpu / Mitsuba"),
+    ("occluded_threads", "kd_over_embree", 0.8, "kd-cpu SAH / Embree, shadow rays"),
+    ("occluded_threads", "bvh_over_embree", 0.8, "best bvh-cpu / Embree, shadow rays"),
+]
+
 
 class TargetsError(Exception):
     """A user mistake, printed as one line."""
@@ -67,20 +82,25 @@ def _dig(d: dict, path):
 
 
 def ratios_of(raw: dict) -> dict:
-    """Every target ratio one bench_bvh raw file holds: the fixed targets above, and bvh-cpu /
-    Mitsuba at each ``--threads`` count (a target where that count is all the run's CPUs,
-    informative otherwise)."""
+    """Every target ratio one bench_bvh raw file holds: the fixed targets above, the
+    informative ones, and the per-thread-count ratios of PER_THREAD (a target where that count
+    is all the run's CPUs, informative otherwise)."""
     out = {}
     for name, section, path, target, what in TARGETS:
         v = _dig(raw.get(section) or {}, path)
         if v is not None:
             out[name] = (v, target, what)
-    cpus = raw.get("cpu_count")
-    for nt, rows in sorted((raw.get("throughput_threads") or {}).items(), key=lambda kv: int(kv[0])):
-        v = _dig(rows, ("bvh_over_mitsuba",))
+    for name, path, what in INFORMATIVE:
+        v = _dig(raw.get("occluded") or {}, path)
         if v is not None:
-            target = 1.0 if cpus is not None and int(nt) >= cpus else None
-            out[f"bvh_over_mitsuba_{nt}t"] = (v, target, f"best bvh-cpu / Mitsuba, {nt} thread(s)")
+            out[name] = (v, None, what)
+    cpus = raw.get("cpu_count")
+    for section, key, target, what in PER_THREAD:
+        for nt, rows in sorted((raw.get(section) or {}).items(), key=lambda kv: int(kv[0])):
+            v = _dig(rows, (key,))
+            if v is not None:
+                all_cpus = cpus is not None and int(nt) >= cpus
+                out[f"{key}_{nt}t"] = (v, target if all_cpus else None, f"{what}, {nt} thread(s)")
     return out
 
 
@@ -178,7 +198,7 @@ def run(args) -> list[dict]:
     for i in range(1, args.runs + 1):
         for kind in kinds:
             out = raw_dir / f"{kind}_{i}.json"
-            extra = ["--threads", args.threads] if kind == "throughput" and args.threads else []
+            extra = ["--threads", args.threads] if kind != "build" and args.threads else []
             cmd = [sys.executable, str(ROOT / "benchmarks" / "bench_bvh.py"), kind, *common, *extra,
                    "--json", str(out)]
             print(f"# run {i}/{args.runs}: {kind}", flush=True)
@@ -205,7 +225,8 @@ def main(argv=None) -> int:
     r.add_argument("--size", type=int, default=512)
     r.add_argument("--repeats", type=int, default=30)
     r.add_argument("--settle", type=float, default=0.5)
-    r.add_argument("--threads", default="1,2", help="bench_bvh.py --threads ('' for none)")
+    r.add_argument("--threads", default="1,2", help="bench_bvh.py --threads, for the throughput and "
+                                                    "occluded sections ('' for none)")
     j = sub.add_parser("judge", help="judge raw files written by bench_bvh.py --json")
     j.add_argument("files", nargs="+")
     for p in (r, j):

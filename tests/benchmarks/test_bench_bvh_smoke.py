@@ -19,7 +19,8 @@ def test_sections_write_rows_and_ratios(tmp_path, blob_ply):
     mesh = blob_ply(3000)
     out = tmp_path / "bench.json"
     bench_bvh.main(["all", "--mesh", str(mesh), "--size", "32", "--repeats", "3", "--settle", "0",
-                    "--triangles", "4000", "--build-repeats", "1", "--with-single", "--json", str(out)])
+                    "--triangles", "4000", "--build-repeats", "1", "--with-single", "--threads", "1",
+                    "--json", str(out)])
     res = json.loads(out.read_text())
     thr = res["throughput"]
     for label in ("bvh-cpu w2", "bvh-cpu w4", "bvh-cpu w8", "bvh-cpu w2 1-ray", "kd-cpu sah"):
@@ -31,6 +32,14 @@ def test_sections_write_rows_and_ratios(tmp_path, blob_ply):
     occ = res["occluded"]
     assert occ["bvh_over_embree"] == pytest.approx(occ[occ["best_bvh"]]["mrays_per_s"] / occ["embree"]["mrays_per_s"])
     assert occ["kd_over_embree"] == pytest.approx(occ["kd-cpu sah"]["mrays_per_s"] / occ["embree"]["mrays_per_s"])
+    if "mitsuba ray_test" in occ:
+        assert occ["kd_over_mitsuba"] == pytest.approx(occ["kd-cpu sah"]["mrays_per_s"]
+                                                       / occ["mitsuba ray_test"]["mrays_per_s"])
+    # --threads 1: the comparison again with one thread each, Embree in the calling thread
+    one = res["occluded_threads"]["1"]
+    assert set(one) >= {"embree", "kd-cpu sah", "bvh-cpu w2", "kd_over_embree", "bvh_over_embree"}
+    assert "embree robust=False" not in one
+    assert one["kd_over_embree"] == pytest.approx(one["kd-cpu sah"]["mrays_per_s"] / one["embree"]["mrays_per_s"])
     build = res["build"]
     assert build["speedup_w2"] == pytest.approx(build["kd sah"]["median_s"] / build["bvh-cpu w2"]["median_s"])
     assert 0 < build["bvh-cpu w2"]["bytes_per_tri"] < 64

@@ -55,7 +55,10 @@ def test_judge_reads_raw_files_and_writes_verdicts(tmp_path, capsys):
                           throughput={"bvh_over_kd": 1.8, "bvh_over_mitsuba": mits},
                           throughput_threads={"1": {"bvh_over_mitsuba": 1.0},
                                               "2": {"bvh_over_mitsuba": mits}}))
-        files.append(_raw(tmp_path, f"o{i}.json", occluded={"kd_over_embree": kd, "bvh_over_embree": 1.5}))
+        files.append(_raw(tmp_path, f"o{i}.json",
+                          occluded={"kd_over_embree": kd, "bvh_over_embree": 1.5, "kd_over_mitsuba": 0.6},
+                          occluded_threads={"1": {"kd_over_embree": 0.7, "bvh_over_embree": 1.2},
+                                            "2": {"kd_over_embree": kd - 0.1, "bvh_over_embree": 1.4}}))
     out = tmp_path / "verdicts.json"
     assert bench_targets.main(["judge", *map(str, files), "--json", str(out)]) == 0
     v = json.loads(out.read_text())["verdicts"]
@@ -64,6 +67,12 @@ def test_judge_reads_raw_files_and_writes_verdicts(tmp_path, capsys):
     assert v["bvh_over_mitsuba_2t"]["target"] == 1.0  # 2 threads are all of a 2-CPU run's
     assert v["bvh_over_mitsuba_1t"]["target"] is None
     assert "build_speedup_w2" not in v  # no build section given
+    # shadow rays per thread count: a target at all of the run's CPUs only
+    assert v["kd_over_embree_2t"]["target"] == 0.8 and v["kd_over_embree_2t"]["median"] == pytest.approx(0.8)
+    assert v["kd_over_embree_1t"]["verdict"] == "(no target)" and v["bvh_over_embree_1t"]["median"] == 1.2
+    # Mitsuba's ray_test is reported, judged against no target; absent ratios are left out
+    assert v["kd_over_mitsuba_test"]["verdict"] == "(no target)" and v["kd_over_mitsuba_test"]["runs"] == 5
+    assert "bvh_over_mitsuba_test" not in v
     assert "| kd-cpu SAH / Embree, shadow rays |" in capsys.readouterr().out
 
 

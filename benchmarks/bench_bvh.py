@@ -47,6 +47,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from bench_kd import mitsuba_tracer, scene_or_blob, timed  # noqa: E402
 from harness.pipeline import primary_rays, shadow_rays  # noqa: E402
+from harness.run.machine import StealMeter  # noqa: E402
 from renderers._kdtree import build_kdtree  # noqa: E402
 from renderers.bvh_cpu import BvhCpu  # noqa: E402
 from renderers.kd_cpu import KdCpu  # noqa: E402
@@ -56,22 +57,29 @@ MESHES = ROOT.parent / "shared" / "meshes"
 
 
 def _rounds(calls: dict, n: int, repeats: int, settle: float) -> dict:
-    """Median / best Mrays/s of each call over interleaved rounds of blocks (module docstring)."""
+    """Median / best Mrays/s of each call over interleaved rounds of blocks (module docstring),
+    and ``steal_frac``: the share of CPU time the hypervisor took during the timed blocks
+    (``harness.run.machine.StealMeter``; None off Linux)."""
     for fn in calls.values():
         fn()
     times = {k: [] for k in calls}
+    steal = StealMeter()
     rounds = max(1, repeats // 3)
     for _ in range(rounds):
         for label, fn in calls.items():
             time.sleep(settle)
             fn()
-            times[label] += timed(fn, max(1, repeats // rounds))
+            with steal:
+                times[label] += timed(fn, max(1, repeats // rounds))
     rows = {}
     for label, ts in times.items():
         med = statistics.median(ts)
         rows[label] = {"median_s": med, "best_s": min(ts), "mrays_per_s": n / med / 1e6,
                        "best_mrays_per_s": n / min(ts) / 1e6}
         print(f"{label:>22}: {n / med / 1e6:7.2f} Mrays/s median, {n / min(ts) / 1e6:7.2f} best")
+    rows["steal_frac"] = steal.fraction
+    if steal.fraction is not None:
+        print(f"{'CPU steal':>22}: {steal.fraction:.1%} of the machine's CPU time during the timed blocks")
     return rows
 
 

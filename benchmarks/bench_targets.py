@@ -4,7 +4,7 @@ ratio in every run, their median, a confidence interval of that median, and a ve
     python benchmarks/bench_targets.py run [--runs 5] [--build] [--raw-dir DIR] [--json OUT]
                                            [--mesh ...] [--size 512] [--repeats 30] [--settle 0.5]
                                            [--sections throughput,occluded,build] [--triangles N]
-    python benchmarks/bench_targets.py judge FILE.json [FILE.json ...] [--json OUT]
+    python benchmarks/bench_targets.py judge FILE.json [FILE.json ...] [--json OUT] [--max-steal 0.05]
 
 ``run`` starts ``bench_bvh.py throughput`` and ``bench_bvh.py occluded`` (and ``build`` with
 ``--build``; ``--sections`` names them outright, e.g. ``build`` alone) in a fresh process each,
@@ -21,6 +21,12 @@ five to ten runs its intervals are known to come out too narrow. Verdicts: ``met
 interval lies at or above the target, ``missed`` when it lies below, ``undecided`` when it
 straddles the target, or when there are too few runs for the confidence asked (five for 90 %,
 six for 95 %).
+
+CPU steal: each run records the share of CPU time the hypervisor took during its timed blocks
+(``harness.run.machine.StealMeter``), and the verdicts print it per run. On a shared virtual
+machine it is what moves a run's speeds most without any change of code, and it does not show in
+the load average. ``--max-steal`` leaves out the runs above it, a rule to be set before the
+runs are seen.
 
 Each run is a fresh process, as the targets are defined per run and a Mitsuba call slows the
 work that follows it in the same process (``reports/bvh/BVH_RUN.md``).
@@ -134,6 +140,35 @@ def judge_one(values, target, confidence: float) -> dict:
             "runs": len(vals), "verdict": verdict}
 
 
+def steal_of(raw: dict) -> float | None:
+    """The largest share of CPU time the hypervisor took during any timed section of a run
+    (``steal_frac`` of its throughput and occluded rounds, per-thread ones included); None for
+    raw files from before it was recorded, or off Linux."""
+    vals = []
+    for sec in ("throughput", "occluded"):
+        blocks = [raw.get(sec) or {}] + list((raw.get(f"{sec}_threads") or {}).values())
+        vals += [b["steal_frac"] for b in blocks
+                 if isinstance(b, dict) and isinstance(b.get("steal_frac"), (int, float))]
+    return max(vals) if vals else None
+
+
+def select(raws: list[dict], max_steal: float | None) -> tuple[list[dict], str]:
+    """The runs judged, and a line saying what each run's CPU steal was and which were left out:
+    with ``max_steal``, runs timed under more steal than that (their speeds measure the host's
+    other guests; a rule declared before judging, not a choice of runs after it). Runs that
+    recorded no steal are kept and counted as such."""
+    steals = [steal_of(r) for r in raws]
+    known = sorted(x for x in steals if x is not None)
+    line = f"# CPU steal per run: {', '.join(f'{x:.0%}' for x in known) or 'none recorded'}"
+    if len(known) < len(raws):
+        line += f" ({len(raws) - len(known)} run(s) recorded none)"
+    if max_steal is None:
+        return raws, line
+    kept = [r for r, x in zip(raws, steals) if x is None or x <= max_steal]
+    line += f"; {len(raws) - len(kept)} of {len(raws)} left out (more than {max_steal:.0%})"
+    return kept, line
+
+
 def judge(raws: list[dict], confidence: float) -> dict:
     per = {}
     for raw in raws:
@@ -231,6 +266,8 @@ def main(argv=None) -> int:
     j.add_argument("files", nargs="+")
     for p in (r, j):
         p.add_argument("--confidence", type=float, default=0.9)
+        p.add_argument("--max-steal", type=float, default=None,
+                       help="leave out runs timed under more than this share of CPU steal (e.g. 0.05)")
         p.add_argument("--json", help="write the verdicts here")
     args = ap.parse_args(argv)
     try:
@@ -238,15 +275,23 @@ def main(argv=None) -> int:
             raise TargetsError(f"--confidence {args.confidence} is outside [0.5, 1): give e.g. 0.9")
         if args.what == "run" and args.runs < 1:
             raise TargetsError(f"--runs {args.runs}: give at least 1 (5 for a 90 % interval)")
+        if args.max_steal is not None and not 0.0 <= args.max_steal < 1.0:
+            raise TargetsError(f"--max-steal {args.max_steal} is outside [0, 1): give e.g. 0.05")
         raws = run(args) if args.what == "run" else load(args.files)
+        raws, steal_line = select(raws, args.max_steal)
+        if not raws:
+            raise TargetsError(f"every run was timed under more than {args.max_steal:.0%} CPU steal: "
+                               "nothing left to judge; run again when the host is quieter")
     except TargetsError as e:
         print(f"bench_targets: {e}", file=sys.stderr)
         return 2
+    print(steal_line)
     verdicts = judge(raws, args.confidence)
     print(table(verdicts, args.confidence))
     if args.json:
         Path(args.json).write_text(json.dumps({"argv": sys.argv, "cpu_count": os.cpu_count(),
-                                               "confidence": args.confidence, "verdicts": verdicts},
+                                               "confidence": args.confidence, "max_steal": args.max_steal,
+                                               "steal": steal_line, "verdicts": verdicts},
                                               indent=2))
     return 0
 

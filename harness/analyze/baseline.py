@@ -128,6 +128,7 @@ def from_frame(df: pd.DataFrame, runs: dict[str, dict] | None = None, source: st
             "metrics": metrics,
             "tolerance": tolerance_for(row["renderer"], metrics["rays"], tuple(loose)),
             "timing": {m: [_round(x) for x in samples_of(row, m)] for m in TIMING},
+            "steal_frac": _value(row.get("steal_frac")),
         }
     run_ids = sorted({c["run_id"] for c in cells.values() if c["run_id"]})
     runs = runs or {}

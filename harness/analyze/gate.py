@@ -138,6 +138,39 @@ def _det_row(metric: str, b, c, tol: float) -> dict | None:
     return {"baseline": b, "current": c, "verdict": v, "fails": True, "note": note}
 
 
+# Above this share of CPU time taken by the hypervisor during a cell's timed repeats, its timing
+# says more about the host's other guests than about the code (harness.run.machine.cpu_times).
+STEAL_WARN = 0.05
+
+
+def _steal(cell: dict | None) -> float | None:
+    v = (cell or {}).get("steal_frac")
+    return float(v) if isinstance(v, (int, float)) and np.isfinite(v) else None
+
+
+def _steal_notes(cur_cells: dict, base_cells: dict, bad_timing: dict) -> list[str]:
+    """Notes on cells timed while the host took more than STEAL_WARN of the CPU time: each
+    slower cell measured so (a re-run on a quiet machine decides it; the verdict stands), and a
+    count of the others. Stores without the column give none."""
+    notes, others = [], []
+    for key in sorted(set(cur_cells) | set(base_cells)):
+        sides = [(name, _steal(cells.get(key))) for name, cells in (("baseline", base_cells), ("now", cur_cells))]
+        busy = [(name, v) for name, v in sides if v is not None and v > STEAL_WARN]
+        if not busy:
+            continue
+        where = ", ".join(f"{v:.0%} {name}" for name, v in busy)
+        if key in bad_timing:
+            notes.append(f"{key}: slower, but timed under CPU steal ({where}): the host's other work "
+                         "slows a cell without any change of its own; re-run it on a quiet machine "
+                         "before trusting the verdict.")
+        else:
+            others.append(max(v for _, v in busy))
+    if others:
+        notes.append(f"{len(others)} other cell(s) were timed under more than {STEAL_WARN:.0%} CPU steal "
+                     f"(up to {max(others):.0%}); their timings are less certain.")
+    return notes
+
+
 def evaluate(current: dict, base: dict, th: Thresholds = Thresholds(), *, factor: float | None = None,
              alpha: float = stats.ALPHA, anchor: str = "embree", paired: bool = False) -> Outcome:
     """Compare two baseline dicts (``harness.analyze.baseline``): the current one and the base."""
@@ -232,6 +265,7 @@ def evaluate(current: dict, base: dict, th: Thresholds = Thresholds(), *, factor
         if r["fails"]:
             bad_timing.setdefault(r["key"], []).append(
                 f"{r['metric']} {r['ratio']:.2f}x slower (p = {r['p']:.2g})")
+    notes += _steal_notes(cur_cells, base_cells, bad_timing)
     for out in cell_rows:
         reasons = out.pop("_reasons", None)
         if reasons is None:

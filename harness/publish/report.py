@@ -194,6 +194,8 @@ def prepare(frames: list[pd.DataFrame], runs: dict[str, dict]) -> tuple[pd.DataF
         notes.append(f"{before - len(df)} older rows of cells re-run on the same machine were left out "
                      "(the latest row of each cell is shown).")
 
+    notes += _steal_note(df)
+
     # Variant labels: renderer plus the parameters that vary among its cells.
     df["variant"] = df["renderer"].astype(str)
     df["sweep_base"] = df["variant"]
@@ -242,6 +244,27 @@ def prepare(frames: list[pd.DataFrame], runs: dict[str, dict]) -> tuple[pd.DataF
         df.loc[dup, "variant"] = df.loc[dup, "variant"] + " #" + df[dup].groupby(
             ["machine_key", "scene", "variant", "ray_set"]).cumcount().add(1).astype(str)
     return df, machines, notes
+
+
+def _steal_note(df: pd.DataFrame) -> list[str]:
+    """A note naming the ok cells timed while the host's hypervisor took more than
+    ``gate.STEAL_WARN`` of the CPU time (``steal_frac``): their speeds reflect the host's other
+    guests as much as the renderer. None for stores without the column."""
+    from harness.analyze.gate import STEAL_WARN
+
+    if "steal_frac" not in df:
+        return []
+    steal = numeric(df, "steal_frac").where(df["status"] == OK)
+    busy = df[steal > STEAL_WARN]
+    if busy.empty:
+        return []
+    worst = steal[busy.index].max()
+    names = ", ".join(f"{r['scene']} / {r.get('label') or r['renderer']} ({steal[i]:.0%})"
+                      for i, r in busy.sort_values("steal_frac", ascending=False).head(5).iterrows())
+    more = f" and {len(busy) - 5} more" if len(busy) > 5 else ""
+    return [f"{len(busy)} of {int(steal.notna().sum())} cells were timed while the host took more than "
+            f"{STEAL_WARN:.0%} of the CPU time (CPU steal, up to {worst:.0%}): {names}{more}. Their "
+            "speeds depend on the host's other work; re-run them on a quiet machine to compare."]
 
 
 # --------------------------------------------------------------------------- markdown

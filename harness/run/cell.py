@@ -63,6 +63,7 @@ from pathlib import Path
 import numpy as np
 
 from harness.contract import Hits, RayBatch
+from harness.run.machine import StealMeter
 
 
 @dataclass(frozen=True)
@@ -273,6 +274,7 @@ class CellRun:
         self.out: dict = {"status": "ok", "error": "", "notes": ""}
         self.notes: list[str] = []
         self.samples: dict[str, list[float]] = {k: [] for k in SAMPLE_KEYS}
+        self.steal = StealMeter()  # CPU time the hypervisor took during the timed repeats
         self.renderer = None
         self.hits = None
         self.occ = None
@@ -405,7 +407,8 @@ class CellRun:
             self._trace()
         got = []
         for _ in range(n):
-            sample = self._trace()
+            with self.steal:
+                sample = self._trace()
             for k in SAMPLE_KEYS:
                 self.samples[k].append(sample[k])
             got.append(sample["trace"])
@@ -429,6 +432,7 @@ class CellRun:
         out["traverse_occluded_s"] = float(np.median(s["traverse_occluded"]))
         out["traverse_clock"] = self.clock
         out["transfer_s"] = float(np.median(s["transfer"]))
+        out["steal_frac"] = self.steal.fraction
         out["trace_samples_s"] = list(s["trace"])
         out["traverse_samples_s"] = list(s["traverse"])
         primary, shadows, hits, occ = self.primary, self.shadows, self.hits, self.occ

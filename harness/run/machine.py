@@ -153,3 +153,73 @@ def describe(opencl: bool = True) -> dict:
         "opencl_devices": opencl_devices() if opencl else None,
         "gpus": gpus(),
     }
+
+
+# --------------------------------------------------------------------------- CPU time stolen
+
+# /proc/stat's aggregate "cpu" line: user nice system idle iowait irq softirq steal (guest and
+# guest_nice follow, already counted in user and nice, so they are left out of the total)
+_STAT_FIELDS = 8
+_STEAL = 7
+
+
+def cpu_times(path: str | Path = "/proc/stat") -> tuple[int, int] | None:
+    """(stolen, total) CPU time of the whole machine since boot, in clock ticks, from
+    ``/proc/stat``; None where there is no such file (not Linux) or it cannot be read.
+
+    Steal is the time a virtual machine's CPUs were ready to run but the hypervisor ran
+    something else: on a shared host it slows every timed call without showing in the load
+    average, which counts only this machine's own runnable tasks. Two readings around a timed
+    interval give ``steal_fraction``."""
+    try:
+        with open(path) as f:
+            for line in f:
+                if line.startswith("cpu "):
+                    ticks = [int(x) for x in line.split()[1:_STAT_FIELDS + 1]]
+                    if len(ticks) <= _STEAL:  # kernels before 2.6.11 had no steal field
+                        return None
+                    return ticks[_STEAL], sum(ticks)
+    except (OSError, ValueError):
+        return None
+    return None
+
+
+def steal_fraction(before: tuple[int, int] | None, after: tuple[int, int] | None) -> float | None:
+    """Fraction of the machine's CPU time stolen between two ``cpu_times`` readings (0 … 1);
+    None where either is None or no tick passed between them."""
+    if before is None or after is None:
+        return None
+    total = after[1] - before[1]
+    if total <= 0:
+        return None
+    return max(0.0, min(1.0, (after[0] - before[0]) / total))
+
+
+class StealMeter:
+    """Adds up stolen and total CPU time over several timed intervals (``with meter:`` around
+    each), so a figure taken in rounds gets the steal of its own calls, not of the pauses and
+    other cells between them: over an idle pause steal stays near 0 while idle time grows, which
+    would dilute the fraction. The kernel counts in clock ticks (usually 10 ms), so a call
+    shorter than a tick sees one or none; over many calls the sums are still unbiased.
+    ``fraction`` is None off Linux, before any interval, or where no tick fell in them."""
+
+    def __init__(self):
+        self.stolen = 0
+        self.total = 0
+        self._start = None
+
+    def __enter__(self):
+        self._start = cpu_times()
+        return self
+
+    def __exit__(self, *exc):
+        end = cpu_times()
+        if self._start is not None and end is not None:
+            self.stolen += max(0, end[0] - self._start[0])
+            self.total += max(0, end[1] - self._start[1])
+        self._start = None
+        return False
+
+    @property
+    def fraction(self) -> float | None:
+        return self.stolen / self.total if self.total > 0 else None

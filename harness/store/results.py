@@ -113,6 +113,10 @@ COLUMNS: dict[str, tuple[pa.DataType, str]] = {
                                  "clock: the primary rays' traversal alone"),
     "traverse_occluded_s": (_F, "median over repeats of traverse_s's occluded(shadow) part, on the same "
                                 "clock: the shadow rays' traversal alone (0 without shadow rays)"),
+    "steal_frac": (_F, "fraction of the machine's CPU time its hypervisor took (/proc/stat steal) "
+                       "during the cell's timed repeats: on a shared virtual machine, a cell timed "
+                       "while others' work ran is slower without any change of its own. Null off "
+                       "Linux and in rows stored before it was measured"),
     "trace_samples_s": (_L, "every timed repeat's trace seconds, in order"),
     "traverse_samples_s": (_L, "every timed repeat's traverse seconds, in order"),
     "intersect_s": (_F, "median intersect(primary) seconds"),

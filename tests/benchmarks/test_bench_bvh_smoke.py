@@ -39,6 +39,9 @@ def test_sections_write_rows_and_ratios(tmp_path, blob_ply):
     one = res["occluded_threads"]["1"]
     assert set(one) >= {"embree", "kd-cpu sah", "bvh-cpu w2", "kd_over_embree", "bvh_over_embree"}
     assert "embree robust=False" not in one
+    # each set of timed rounds carries the CPU steal over its timed blocks (a share, or None)
+    for rows in (occ, one, thr):
+        assert rows["steal_frac"] is None or 0.0 <= rows["steal_frac"] <= 1.0
     assert one["kd_over_embree"] == pytest.approx(one["kd-cpu sah"]["mrays_per_s"] / one["embree"]["mrays_per_s"])
     build = res["build"]
     assert build["speedup_w2"] == pytest.approx(build["kd sah"]["median_s"] / build["bvh-cpu w2"]["median_s"])

@@ -124,3 +124,29 @@ def test_unknown_sections_are_one_line(capsys):
     assert bench_targets.main(["run", "--sections", "throughput,shadows"]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("bench_targets: --sections 'throughput,shadows'") and "\n" not in err
+
+
+def test_runs_under_cpu_steal_are_listed_and_left_out_on_request(tmp_path, capsys):
+    files = []
+    for i, (kd, steal) in enumerate([(0.9, 0.01), (0.95, 0.02), (0.5, 0.30), (0.92, 0.0), (0.97, 0.03),
+                                      (0.91, 0.01), (0.2, 0.45)]):
+        files.append(_raw(tmp_path, f"o{i}.json", occluded={"kd_over_embree": kd, "steal_frac": steal},
+                          occluded_threads={"1": {"kd_over_embree": kd, "steal_frac": steal / 2}}))
+    files.append(_raw(tmp_path, "old.json", occluded={"kd_over_embree": 0.93}))  # from before steal was kept
+    out = tmp_path / "v.json"
+    assert bench_targets.main(["judge", *map(str, files), "--max-steal", "0.05", "--json", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "# CPU steal per run: 0%, 1%, 1%, 2%, 3%, 30%, 45% (1 run(s) recorded none); 2 of 8 left out" in printed
+    v = json.loads(out.read_text())["verdicts"]["kd_over_embree"]
+    assert v["runs"] == 6 and min(v["values"]) == 0.9 and v["verdict"] == "met"
+    # without the option every run is judged, and the two slow ones pull the interval down
+    assert bench_targets.main(["judge", *map(str, files), "--json", str(out)]) == 0
+    assert json.loads(out.read_text())["verdicts"]["kd_over_embree"]["runs"] == 8
+
+
+def test_steal_options_and_all_runs_left_out_are_one_line(tmp_path, capsys):
+    f = _raw(tmp_path, "o.json", occluded={"kd_over_embree": 0.9, "steal_frac": 0.5})
+    assert bench_targets.main(["judge", str(f), "--max-steal", "0.05"]) == 2
+    assert bench_targets.main(["judge", str(f), "--max-steal", "2"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and "nothing left to judge" in err[0] and "--max-steal 2.0 is outside" in err[1]

@@ -232,3 +232,21 @@ def test_machines_are_decided_per_cell_for_a_store_of_several_machines(tmp_path)
     timing = out.metrics[out.metrics["kind"] == "timing"]
     assert set(timing.loc[timing["scene"] == "c2", "metric"]) == {"traverse_s / anchor", "build_s / anchor"}
     assert set(timing.loc[timing["scene"] == "blob", "metric"]) >= {"traverse_s", "build_s"}
+
+
+def test_a_slower_cell_timed_under_cpu_steal_says_so_and_still_fails(tmp_path):
+    base = _store(tmp_path, "base", [_row(seed=1, steal_frac=0.0), _row("naive", traverse_ms=100.0, seed=2)])
+    cur = _store(tmp_path, "cur", [_row(seed=3, traverse_ms=15.0, steal_frac=0.23),
+                                   _row("naive", traverse_ms=100.0, seed=4, steal_frac=0.08)])
+    out = gate.gate_outcome(cur, base)
+    assert not out.passed  # steal explains, it does not excuse: the verdict stands
+    slow = [n for n in out.notes if n.startswith(bl.cell_key(_row())) or "kd-cpu" in n.split(":")[0]]
+    assert len(slow) == 1 and "23% now" in slow[0] and "quiet machine" in slow[0]
+    assert any(n.startswith("1 other cell(s)") and "up to 8%" in n for n in out.notes)
+
+
+def test_stores_without_steal_or_with_little_give_no_steal_note(tmp_path):
+    base = _store(tmp_path, "base", [_row(seed=1)])
+    cur = _store(tmp_path, "cur", [_row(seed=2, traverse_ms=15.0, steal_frac=0.01)])
+    out = gate.gate_outcome(cur, base)
+    assert not out.passed and not any("steal" in n for n in out.notes)

@@ -492,3 +492,20 @@ def test_traversal_timed_by_the_device_clock_is_marked_dev(tmp_path):
     assert t2["opencl"]["cornell (36 tris) ≙ Cornell Box · ours traverse ms"] == "0.25 (dev)"
     assert t2["naive"]["cornell (36 tris) ≙ Cornell Box · ours traverse ms"] == "3"
     assert "(dev): traverse timed by the device's own clock" in md
+
+
+def test_cells_timed_under_cpu_steal_are_named_in_a_note(tmp_path):
+    root = tmp_path / "s"
+    rows = [_ok("r", "M x2", "cornell", 36, "oracle", {}, 1e-3, root, 1, role="reference", steal_frac=0.0),
+            _ok("r", "M x2", "cornell", 36, "naive", {}, 2e-3, root, 2, steal_frac=0.31),
+            _ok("r", "M x2", "cornell", 36, "embree", {}, 1e-3, root, 3, steal_frac=0.02)]
+    results.append(root, rows)
+    results.write_run(root, "r", {"label": "M x2", "cpu_model": "M", "cores": 2, "suite": "synthetic"})
+    report.build_report([root], tmp_path / "out")
+    md = (tmp_path / "out" / "README.md").read_text(encoding="utf-8")
+    note = next(line for line in md.splitlines() if "CPU steal" in line)
+    assert "1 of 3 cells" in note and "cornell / naive (31%)" in note and "embree" not in note
+    # a store without the column (or with no busy cell) says nothing of it
+    make_store(tmp_path / "plain", scenes=SCENES[:1], depths=range(1, 3))
+    report.build_report([tmp_path / "plain"], tmp_path / "out2")
+    assert "CPU steal" not in (tmp_path / "out2" / "README.md").read_text(encoding="utf-8")

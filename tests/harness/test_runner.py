@@ -381,6 +381,9 @@ def test_rounds_interleave_the_repeats_of_a_scene(tmp_path):
     assert tags == ["a", "b", "a", "b", "a", "b", "a", "b", "a", "b"]
     for r in rows[1:]:
         assert r["measure"] == "rounds" and len(r["trace_samples_s"]) == 3
+        # the hypervisor's share of CPU time over the cell's own timed calls (null off Linux, or
+        # where calls this short spanned no clock tick)
+        assert r["steal_frac"] is None or 0.0 <= r["steal_frac"] <= 1.0
         assert len(r["traverse_samples_s"]) == 3 and r["transfer_s"] == 0.0
         assert r["traverse_s"] == r["trace_s"] == r["traverse_wall_s"] and r["traverse_clock"] == "host"
         # numpy renderers: each phase's traversal is that phase's end-to-end time

@@ -11,6 +11,12 @@ Choices and reasons
   a batch of a few tens of thousands of rays still keeps every core busy, and the batch is
   prepared for Embree once, before the chunks (``_prepared``), so the workers hold the GIL only
   around the embreex call and the mapping of its answers.
+- **One ray per query**: embreex exposes only ``rtcIntersect1`` / ``rtcOccluded1``, so this
+  reference is Embree's single-ray path, not its packet queries (``rtcOccluded4/8/16``), which
+  Mitsuba's LLVM variants use through their own copy of Embree. On coherent rays (camera tiles,
+  shadow rays to one light) the packets are the faster Embree, so a structure matched against
+  this reference is not yet matched against Embree at its best; ``benchmarks/bench_bvh.py``'s
+  shadow-ray section times both ("embree" and "mitsuba ray_test").
 - **Robust by default** (``RTC_SCENE_FLAG_ROBUST``, embreex 4's own default): it avoids
   optimisations that lose accuracy, and ``benchmarks/bench_references.py`` finds it lets no ray
   escape on the edge and vertex hard cases where ``robust=False`` leaks. Embree's maintainers say

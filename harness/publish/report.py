@@ -65,6 +65,7 @@ from harness.publish.tables import (AGREE_COLUMNS, MAIN_COLUMNS, NOT_OK_ORDER, O
                                     Machine, Table, TCell, _Footnotes, _kv, _md_escape, _natural, _order_variants,
                                     agreement_table, devices_table, fmt, main_table, md_table, problems_table,
                                     is_cpu_opencl_device, numeric, slopes_table)
+from harness.run.machine import STEAL_WARN
 from harness.store import results as store_io
 from harness.errors import UserError
 
@@ -248,10 +249,8 @@ def prepare(frames: list[pd.DataFrame], runs: dict[str, dict]) -> tuple[pd.DataF
 
 def _steal_note(df: pd.DataFrame) -> list[str]:
     """A note naming the ok cells timed while the host's hypervisor took more than
-    ``gate.STEAL_WARN`` of the CPU time (``steal_frac``): their speeds reflect the host's other
+    ``STEAL_WARN`` of the CPU time (``steal_frac``): their speeds reflect the host's other
     guests as much as the renderer. None for stores without the column."""
-    from harness.analyze.gate import STEAL_WARN
-
     if "steal_frac" not in df:
         return []
     steal = numeric(df, "steal_frac").where(df["status"] == OK)

@@ -162,6 +162,11 @@ def describe(opencl: bool = True) -> dict:
 _STAT_FIELDS = 8
 _STEAL = 7
 
+# Above this share of CPU time taken by the hypervisor during a cell's timed repeats, its timing
+# says more about the host's other guests than about the code: the gate and the report name such
+# cells (harness.analyze.gate, harness.publish.report).
+STEAL_WARN = 0.05
+
 
 def cpu_times(path: str | Path = "/proc/stat") -> tuple[int, int] | None:
     """(stolen, total) CPU time of the whole machine since boot, in clock ticks, from
@@ -169,8 +174,8 @@ def cpu_times(path: str | Path = "/proc/stat") -> tuple[int, int] | None:
 
     Steal is the time a virtual machine's CPUs were ready to run but the hypervisor ran
     something else: on a shared host it slows every timed call without showing in the load
-    average, which counts only this machine's own runnable tasks. Two readings around a timed
-    interval give ``steal_fraction``."""
+    average, which counts only this machine's own runnable tasks. Readings around timed
+    intervals give ``StealMeter``'s fraction."""
     try:
         with open(path) as f:
             for line in f:
@@ -182,17 +187,6 @@ def cpu_times(path: str | Path = "/proc/stat") -> tuple[int, int] | None:
     except (OSError, ValueError):
         return None
     return None
-
-
-def steal_fraction(before: tuple[int, int] | None, after: tuple[int, int] | None) -> float | None:
-    """Fraction of the machine's CPU time stolen between two ``cpu_times`` readings (0 … 1);
-    None where either is None or no tick passed between them."""
-    if before is None or after is None:
-        return None
-    total = after[1] - before[1]
-    if total <= 0:
-        return None
-    return max(0.0, min(1.0, (after[0] - before[0]) / total))
 
 
 class StealMeter:

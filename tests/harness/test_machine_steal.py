@@ -22,12 +22,21 @@ def test_cpu_times_reads_the_aggregate_line_without_guest_time(tmp_path):
     assert machine.cpu_times(p) == (80, 1000)  # guest (50) is already inside user
 
 
-def test_steal_fraction_between_two_readings(tmp_path):
+def test_steal_fraction_between_two_readings(tmp_path, monkeypatch):
     a = machine.cpu_times(_stat(tmp_path, "a", user=100, system=20, idle=800, steal=80))
     b = machine.cpu_times(_stat(tmp_path, "b", user=250, system=30, idle=1120, steal=200))
-    assert machine.steal_fraction(a, b) == pytest.approx(120 / 600)
-    assert machine.steal_fraction(a, a) is None  # no tick passed
-    assert machine.steal_fraction(None, b) is None
+
+    def meter_over(*readings):
+        it = iter(readings)
+        monkeypatch.setattr(machine, "cpu_times", lambda path="/proc/stat": next(it))
+        meter = machine.StealMeter()
+        with meter:
+            pass
+        return meter.fraction
+
+    assert meter_over(a, b) == pytest.approx(120 / 600)
+    assert meter_over(a, a) is None  # no tick passed
+    assert meter_over(None, b) is None
 
 
 @pytest.mark.parametrize("content", ["", "cpu  1 2 3\n", "cpu  a b c d e f g h\n"])

@@ -46,7 +46,6 @@ import pandas as pd
 from harness.analyze import baseline as bl
 from harness.analyze import stats
 from harness.errors import UserError
-from harness.run.machine import STEAL_WARN
 
 KEY = bl.KEY
 # The smallest change worth a red build, not a noise bound: in A/A runs of configs/gate.yaml on
@@ -137,6 +136,12 @@ def _det_row(metric: str, b, c, tol: float) -> dict | None:
     if v == "better":
         note += "; better, but the baseline is exact: update it"
     return {"baseline": b, "current": c, "verdict": v, "fails": True, "note": note}
+
+
+# Above this share of CPU time taken by the hypervisor during a cell's timed repeats, its timing
+# says more about the host's other guests than about the code (harness.run.machine.cpu_times);
+# the report names such cells too.
+STEAL_WARN = 0.05
 
 
 def _steal(cell: dict | None) -> float | None:

@@ -57,6 +57,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from harness.analyze.gate import STEAL_WARN
 from harness.publish import charts, claims, fronts, paper_data, structures
 from harness.publish.images import image_grids
 from harness.publish.lod import lod_tables
@@ -65,7 +66,6 @@ from harness.publish.tables import (AGREE_COLUMNS, MAIN_COLUMNS, NOT_OK_ORDER, O
                                     Machine, Table, TCell, _Footnotes, _kv, _md_escape, _natural, _order_variants,
                                     agreement_table, devices_table, fmt, main_table, md_table, problems_table,
                                     is_cpu_opencl_device, numeric, slopes_table)
-from harness.run.machine import STEAL_WARN
 from harness.store import results as store_io
 from harness.errors import UserError
 

@@ -162,11 +162,6 @@ def describe(opencl: bool = True) -> dict:
 _STAT_FIELDS = 8
 _STEAL = 7
 
-# Above this share of CPU time taken by the hypervisor during a cell's timed repeats, its timing
-# says more about the host's other guests than about the code: the gate and the report name such
-# cells (harness.analyze.gate, harness.publish.report).
-STEAL_WARN = 0.05
-
 
 def cpu_times(path: str | Path = "/proc/stat") -> tuple[int, int] | None:
     """(stolen, total) CPU time of the whole machine since boot, in clock ticks, from

@@ -1,6 +1,8 @@
-"""Shared numba ray/triangle kernels (float32 Möller–Trumbore), used by ``naive`` and ``kd-cpu``.
+"""Shared numba ray/triangle kernels (float32 Möller–Trumbore), used by ``naive``, ``kd-cpu`` and
+``bvh-cpu``.
 
-``moller_trumbore_select`` is the same test with the early exits folded into one branch.
+``moller_trumbore_select`` is the same test with the early exits folded into one branch;
+``leaf_hits`` is the one-ray leaf loop of the tree renderers (either triangle test, the tie rule).
 
 Triangles are pre-packed as ``(m, 9) float32`` rows ``[p0, e1 = p1 - p0, e2 = p2 - p0]``: one
 cache line per triangle and no per-test subtraction (the paper recomputes edges every test).
@@ -13,6 +15,8 @@ from __future__ import annotations
 
 import numba as nb
 import numpy as np
+
+from renderers._watertight import watertight_pre
 
 
 def pack_triangles(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -120,3 +124,30 @@ def moller_trumbore_select(ox, oy, oz, dx, dy, dz, tmin, tmax, tri, i):
     if inside & (t >= tmin) & (t <= tmax):
         return True, t, u, v
     return False, np.float32(np.inf), np.float32(0.0), np.float32(0.0)
+
+
+@nb.njit(inline="always", cache=True)
+def leaf_hits(ox, oy, oz, dx, dy, dz, kx, ky, kz, sx, sy, sz, tmin, first, n, ltri, lprim,
+              best_t, best_p, best_u, best_v, any_hit, robust):
+    """One ray against triangles [first, first + n) of a tree's packed leaf arrays (``ltri``
+    rows, ``lprim`` their ids): the updated best (t, prim, u, v) and whether the search is over
+    (``any_hit`` and something was hit; the hit is then returned). ``robust`` (a compile-time
+    constant): the watertight test on raw vertices with the ray's shear (kx .. sz from
+    ``renderers._watertight.ray_setup``), else Möller–Trumbore on [p0, e1, e2] rows. Each test
+    is clipped to [tmin, best t], and a hit at the same t replaces the best one only with a
+    lower triangle id, so the answer is the lowest (t, prim) whatever order the leaves come in."""
+    for j in range(first, first + n):
+        if robust:
+            hit, t, u, v = watertight_pre(ox, oy, oz, kx, ky, kz, sx, sy, sz, tmin, best_t, ltri, j)
+        else:
+            hit, t, u, v = moller_trumbore_select(ox, oy, oz, dx, dy, dz, tmin, best_t, ltri, j)
+        if hit:
+            p = lprim[j]
+            if any_hit:
+                return t, p, u, v, True
+            if best_p < 0 or t < best_t or p < best_p:
+                best_t = t
+                best_p = p
+                best_u = u
+                best_v = v
+    return best_t, best_p, best_u, best_v, False

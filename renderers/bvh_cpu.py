@@ -53,8 +53,9 @@ Choices and reasons
   answers are those of the single-ray path (the same lowest (t, prim)); an occlusion lane
   retires at its first hit and the packet ends when all have. Lane state lives in one flat
   float32 array with compile-time row offsets so LLVM proves the lane loops alias-free
-  (kd-cpu's layout); the prim id is kept there as float32, exact below 2²⁴ triangles, above
-  which single rays run. A leaf's lane update reads every row into a local first and the
+  (``renderers._lanes``, the layout kd-cpu's packets use too; the packet path itself is
+  ``renderers._bvh_packets``, the wide nodes' traversal ``renderers._bvh_wide``); the prim id
+  is kept there as float32, exact below 2²⁴ triangles, above which single rays run. A leaf's lane update reads every row into a local first and the
   any-hit rows go through ``renderers._lanes.unmasked``: a read inside the select, or a select
   of a constant against the old value, compiled to masked loads and stores, which AMD Zen cores
   microcode. Unlike kd-cpu's packets no lane disagreement forces a fallback: a BVH
@@ -104,41 +105,20 @@ import numba as nb
 import numpy as np
 
 from harness.contract import BuildInfo, Capabilities, Hits, Param, RayBatch, Renderer
-from renderers._bvh import (DEFAULT_BINS, DEFAULT_MAX_LEAF, DEFAULT_TRAVERSAL_COST, LEAF_AXIS, FlatBvh,
-                            WideBvh, box_tests, build_bvh, collapse_wide, stack_size)
-from renderers._lanes import unmasked
+from renderers._bvh import (DEFAULT_BINS, DEFAULT_MAX_LEAF, DEFAULT_TRAVERSAL_COST, FlatBvh, WideBvh, box_tests,
+                            build_bvh, collapse_wide, stack_size)
+from renderers._bvh_packets import LEAF, MASK16, U16, descend, trace_packet
+from renderers._bvh_wide import wide_kernels
+from renderers._lanes import (F0, F1, MAX_PACKET_PRIMS, NINF, PACKET, PINF, TILE, lane_scratch, packet_items,
+                              packet_lanes, store_hit, store_hits, store_occluded, take_chunk, widen)
+from renderers._numba_tri import leaf_hits, pack_triangles
 from renderers._prefetch import AHEAD, prefetch_tile
-from renderers._sched import chunking, fetch_add, hit_outputs, parallel_launchers, run_workers, worker_output
-from renderers._numba_tri import moller_trumbore_select, mt_candidate, pack_triangles
 from renderers._robust import RobustMode
-from renderers._watertight import pack_vertices, ray_setup, watertight_pre
+from renderers._sched import chunking, hit_outputs, parallel_launchers, run_workers, worker_output
+from renderers._watertight import pack_vertices, ray_setup
 from scenes.model import Scene
 
-PACKET = 16
-TILE = 4
-MAX_PACKET_PRIMS = 1 << 24
-_F0 = np.float32(0.0)
-_F1 = np.float32(1.0)
-_PINF = np.float32(np.inf)
-_NINF = np.float32(-np.inf)
-_G3 = 3 * 2.0**-24 / (1 - 3 * 2.0**-24)
-_WUP = np.float32(1.0 + 2.0 * _G3)   # pbrt's far-end factor 1 + 2 gamma(3)
-_WDN = np.float32(1.0 - 2.0 * _G3)
-_U16 = np.uint32(16)
-_MASK16 = np.uint32(0xFFFF)
-_LEAF = np.uint32(LEAF_AXIS)
-
-
-@nb.njit(inline="always", cache=True)
-def _widen(near, far, robust):
-    """Fast: far · (1 + 2γ₃) (pbrt). Robust: both ends outward by 2γ₃ whatever their sign
-    (a product keeps ±inf infinite, where an additive widening would not)."""
-    if robust:
-        near = near * (_WDN if near >= _F0 else _WUP)
-        far = far * (_WUP if far >= _F0 else _WDN)
-    else:
-        far = far * _WUP
-    return near, far
+__all__ = ["BvhCpu", "MAX_PACKET_PRIMS", "PACKET", "TILE"]
 
 
 @nb.njit(inline="always", cache=True)
@@ -160,31 +140,10 @@ def _span(b0, b1, b2, b3, b4, b5, ox, oy, oz, ix, iy, iz, nx, ny, nz):
     t1z = (hz - oz) * iz
     # numba's max(a, b) / min(a, b) return a unless b compares greater / smaller: a NaN
     # second argument is ignored, and the results compile to selects, not branches
-    near = max(max(max(_NINF, t0x), t0y), t0z)
-    far = min(min(min(_PINF, t1x), t1y), t1z)
+    near = max(max(max(NINF, t0x), t0y), t0z)
+    far = min(min(min(PINF, t1x), t1y), t1z)
     return near, far
 
-
-@nb.njit(inline="always", cache=True)
-def _leaf(ox, oy, oz, dx, dy, dz, kx, ky, kz, sx, sy, sz, tmin, first, n, ltri, lprim,
-          best_t, best_p, best_u, best_v, any_hit, robust):
-    """Test triangles [first, first + n) of the packed leaf arrays; returns the updated best
-    (t, prim, u, v) and whether the search is over (any_hit and something was hit)."""
-    for j in range(first, first + n):
-        if robust:
-            hit, t, u, v = watertight_pre(ox, oy, oz, kx, ky, kz, sx, sy, sz, tmin, best_t, ltri, j)
-        else:
-            hit, t, u, v = moller_trumbore_select(ox, oy, oz, dx, dy, dz, tmin, best_t, ltri, j)
-        if hit:
-            p = lprim[j]
-            if any_hit:
-                return t, p, u, v, True
-            if best_p < 0 or t < best_t or p < best_p:
-                best_t = t
-                best_p = p
-                best_u = u
-                best_v = v
-    return best_t, best_p, best_u, best_v, False
 
 
 @nb.njit(inline="always", error_model="numpy", cache=True)
@@ -196,23 +155,23 @@ def _trace2(ox, oy, oz, dx, dy, dz, tmin, tmax, nodes, nodes_u, ltri, lprim, sta
     kx = 0
     ky = 1
     kz = 2
-    sx = _F0
-    sy = _F0
-    sz = _F0
+    sx = F0
+    sy = F0
+    sz = F0
     if robust:
         ok, kx, ky, kz, sx, sy, sz = ray_setup(dx, dy, dz)
         if not ok:  # zero direction: the watertight test hits nothing
-            return -1, _PINF, _F0, _F0, n_nodes, n_tris
-    ix = _F1 / dx
-    iy = _F1 / dy
-    iz = _F1 / dz
-    nx = ix < _F0  # d = -0 gives 1/d = -inf: negative, as it must be
-    ny = iy < _F0
-    nz = iz < _F0
+            return -1, PINF, F0, F0, n_nodes, n_tris
+    ix = F1 / dx
+    iy = F1 / dy
+    iz = F1 / dz
+    nx = ix < F0  # d = -0 gives 1/d = -inf: negative, as it must be
+    ny = iy < F0
+    nz = iz < F0
     best_t = tmax
     best_p = -1
-    best_u = _F0
-    best_v = _F0
+    best_u = F0
+    best_v = F0
     cur = 0
     sp = 0
     while True:
@@ -220,564 +179,117 @@ def _trace2(ox, oy, oz, dx, dy, dz, tmin, tmax, nodes, nodes_u, ltri, lprim, sta
             n_nodes += 1
         near, far = _span(nodes[cur, 0], nodes[cur, 1], nodes[cur, 2], nodes[cur, 3], nodes[cur, 4],
                           nodes[cur, 5], ox, oy, oz, ix, iy, iz, nx, ny, nz)
-        near, far = _widen(near, far, robust)
+        near, far = widen(near, far, robust)
         if near < tmin:
             near = tmin
         if far > best_t:
             far = best_t
         if near <= far:
             w7 = nodes_u[cur, 7]
-            if (w7 >> _U16) == _LEAF:
-                n = np.int32(w7 & _MASK16)
+            if (w7 >> U16) == LEAF:
+                n = np.int32(w7 & MASK16)
                 first = np.int32(nodes_u[cur, 6])
                 if count:
                     n_tris += n
-                best_t, best_p, best_u, best_v, done = _leaf(
+                best_t, best_p, best_u, best_v, done = leaf_hits(
                     ox, oy, oz, dx, dy, dz, kx, ky, kz, sx, sy, sz, tmin, first, n, ltri, lprim,
                     best_t, best_p, best_u, best_v, any_hit, robust)
                 if done:
                     return best_p, best_t, best_u, best_v, n_nodes, n_tris
             else:
-                axis = w7 >> _U16
-                neg = nx if axis == np.uint32(0) else (ny if axis == np.uint32(1) else nz)
-                second = np.int32(nodes_u[cur, 6])
-                if neg:  # the ray comes from the second child's side: visit it first
-                    stack[sp] = cur + 1
-                    cur = second
-                else:
-                    stack[sp] = second
-                    cur = cur + 1
-                sp += 1
+                cur, sp = descend(stack, sp, cur, w7, nodes_u, nx, ny, nz)
                 continue
         if sp == 0:
             break
         sp -= 1
         cur = stack[sp]
     if best_p < 0:
-        return -1, _PINF, _F0, _F0, n_nodes, n_tris
+        return -1, PINF, F0, F0, n_nodes, n_tris
     return best_p, best_t, best_u, best_v, n_nodes, n_tris
-
-
-# --------------------------------------------------------------------------- packets (BVH2)
-
-# rows of the packet's lane state L (flat float32, row r of lane k at r * PACKET + k)
-_OX, _OY, _OZ, _DX, _DY, _DZ, _IX, _IY, _IZ, _TMIN, _BT, _BU, _BV, _BP, _ACT = range(15)
-_LANE_ROWS = 15
-
-
-@nb.njit(inline="always", error_model="numpy", cache=True)
-def _packet_load(lane, o, d, tmin, tmax, L):
-    """Load the rays ``lane`` (-1: none) into L; returns the majority direction sign per axis
-    (True: negative), which orders the packet's children. ``1/d`` of a zero component is stored
-    as +inf whatever the zero's sign: the lane slab test takes min / max of the two plane
-    distances (no per-lane plane select), and with +inf a NaN from ``0 · inf`` then lands where
-    it is ignored, giving the same box decisions as ``_span`` (accept iff lo <= o <= hi)."""
-    neg_x = 0
-    neg_y = 0
-    neg_z = 0
-    for k in range(PACKET):
-        r = lane[k]
-        if r >= 0:
-            L[_OX * PACKET + k] = o[r, 0]
-            L[_OY * PACKET + k] = o[r, 1]
-            L[_OZ * PACKET + k] = o[r, 2]
-            L[_DX * PACKET + k] = d[r, 0]
-            L[_DY * PACKET + k] = d[r, 1]
-            L[_DZ * PACKET + k] = d[r, 2]
-            ix = _F1 / d[r, 0] if d[r, 0] != _F0 else _PINF
-            iy = _F1 / d[r, 1] if d[r, 1] != _F0 else _PINF
-            iz = _F1 / d[r, 2] if d[r, 2] != _F0 else _PINF
-            L[_IX * PACKET + k] = ix
-            L[_IY * PACKET + k] = iy
-            L[_IZ * PACKET + k] = iz
-            L[_TMIN * PACKET + k] = tmin[r]
-            L[_BT * PACKET + k] = tmax[r]
-            neg_x += ix < _F0
-            neg_y += iy < _F0
-            neg_z += iz < _F0
-        else:  # an empty lane: its interval [inf, -inf] is never active
-            for row in range(_IZ + 1):
-                L[row * PACKET + k] = _F1
-            L[_TMIN * PACKET + k] = _PINF
-            L[_BT * PACKET + k] = _NINF
-        L[_BU * PACKET + k] = _F0
-        L[_BV * PACKET + k] = _F0
-        L[_BP * PACKET + k] = np.float32(-1.0)
-    half = PACKET // 2
-    return neg_x > half, neg_y > half, neg_z > half
-
-
-@nb.njit(inline="always", error_model="numpy", cache=True)
-def _packet_box(L, nodes, cur):
-    """Slab test of node ``cur`` against every lane's [tmin, best t]: sets row _ACT (1 / 0) and
-    returns whether any lane is active. Branch-free min / max only, so the loop vectorises."""
-    b0 = nodes[cur, 0]
-    b1 = nodes[cur, 1]
-    b2 = nodes[cur, 2]
-    b3 = nodes[cur, 3]
-    b4 = nodes[cur, 4]
-    b5 = nodes[cur, 5]
-    any_act = False
-    for k in range(PACKET):
-        ox = L[_OX * PACKET + k]
-        oy = L[_OY * PACKET + k]
-        oz = L[_OZ * PACKET + k]
-        ix = L[_IX * PACKET + k]
-        iy = L[_IY * PACKET + k]
-        iz = L[_IZ * PACKET + k]
-        ax = (b0 - ox) * ix
-        bx = (b3 - ox) * ix
-        ay = (b1 - oy) * iy
-        by = (b4 - oy) * iy
-        az = (b2 - oz) * iz
-        bz = (b5 - oz) * iz
-        # min(lo, hi) is NaN only when the lo distance is (origin on lo, 1/d = +inf): ignored
-        # by the outer max; max(hi, lo) likewise for the far end (see _packet_load)
-        near = max(max(max(L[_TMIN * PACKET + k], min(ax, bx)), min(ay, by)), min(az, bz))
-        far = min(min(min(_PINF, max(bx, ax)), max(by, ay)), max(bz, az)) * _WUP
-        far = min(far, L[_BT * PACKET + k])
-        act = near <= far
-        L[_ACT * PACKET + k] = _F1 if act else _F0
-        any_act |= act
-    return any_act
-
-
-@nb.njit(inline="always", error_model="numpy", cache=True)
-def _trace_packet(lane, o, d, tmin, tmax, nodes, nodes_u, ltri, lprim, L, stack,
-                  out_t, out_prim, out_u, out_v):
-    """Closest hits of the PACKET rays ``lane`` (-1: no ray) through the BVH2, written to the
-    outputs. Each lane prunes and updates as ``_trace2`` does (see the module docstring)."""
-    mneg_x, mneg_y, mneg_z = _packet_load(lane, o, d, tmin, tmax, L)
-    cur = 0
-    sp = 0
-    while True:
-        if _packet_box(L, nodes, cur):
-            w7 = nodes_u[cur, 7]
-            if (w7 >> _U16) == _LEAF:
-                first = np.int32(nodes_u[cur, 6])
-                for j in range(first, first + np.int32(w7 & _MASK16)):
-                    p = np.float32(lprim[j])
-                    p0x = ltri[j, 0]
-                    p0y = ltri[j, 1]
-                    p0z = ltri[j, 2]
-                    e1x = ltri[j, 3]
-                    e1y = ltri[j, 4]
-                    e1z = ltri[j, 5]
-                    e2x = ltri[j, 6]
-                    e2y = ltri[j, 7]
-                    e2z = ltri[j, 8]
-                    for k in range(PACKET):
-                        inside, t, u, v = mt_candidate(
-                            L[_OX * PACKET + k], L[_OY * PACKET + k], L[_OZ * PACKET + k],
-                            L[_DX * PACKET + k], L[_DY * PACKET + k], L[_DZ * PACKET + k],
-                            p0x, p0y, p0z, e1x, e1y, e1z, e2x, e2y, e2z)
-                        bt = L[_BT * PACKET + k]
-                        bu = L[_BU * PACKET + k]
-                        bv = L[_BV * PACKET + k]
-                        bp = L[_BP * PACKET + k]
-                        upd = ((L[_ACT * PACKET + k] > _F0) & inside & (t >= L[_TMIN * PACKET + k])
-                               & (t <= bt) & ((bp < _F0) | (t < bt) | (p < bp)))
-                        L[_BT * PACKET + k] = t if upd else bt
-                        L[_BU * PACKET + k] = u if upd else bu
-                        L[_BV * PACKET + k] = v if upd else bv
-                        L[_BP * PACKET + k] = p if upd else bp
-            else:
-                axis = w7 >> _U16
-                neg = mneg_x if axis == np.uint32(0) else (mneg_y if axis == np.uint32(1) else mneg_z)
-                second = np.int32(nodes_u[cur, 6])
-                if neg:
-                    stack[sp] = cur + 1
-                    cur = second
-                else:
-                    stack[sp] = second
-                    cur = cur + 1
-                sp += 1
-                continue
-        if sp == 0:
-            break
-        sp -= 1
-        cur = stack[sp]
-    for k in range(PACKET):
-        r = lane[k]
-        if r < 0:
-            continue
-        bp = L[_BP * PACKET + k]
-        if bp < _F0:
-            out_prim[r] = -1
-            out_t[r] = _PINF
-            out_u[r] = _F0
-            out_v[r] = _F0
-        else:
-            out_prim[r] = np.int32(bp)
-            out_t[r] = L[_BT * PACKET + k]
-            out_u[r] = L[_BU * PACKET + k]
-            out_v[r] = L[_BV * PACKET + k]
-
-
-@nb.njit(inline="always", error_model="numpy", cache=True)
-def _occlude_packet(lane, o, d, tmin, tmax, nodes, nodes_u, ltri, lprim, L, stack, out):
-    """Any hit of the PACKET rays ``lane`` through the BVH2. A lane that finds a hit is retired
-    (its interval emptied), and the packet stops when every lane is retired; the answer per ray
-    does not depend on the visiting order, since the box tests use the fixed [tmin, tmax]."""
-    mneg_x, mneg_y, mneg_z = _packet_load(lane, o, d, tmin, tmax, L)
-    for k in range(PACKET):
-        L[_BP * PACKET + k] = _F0  # 1: occluded
-    live = 0
-    for k in range(PACKET):
-        live += lane[k] >= 0
-    cur = 0
-    sp = 0
-    while True:
-        if _packet_box(L, nodes, cur):
-            w7 = nodes_u[cur, 7]
-            if (w7 >> _U16) == _LEAF:
-                first = np.int32(nodes_u[cur, 6])
-                for j in range(first, first + np.int32(w7 & _MASK16)):
-                    p0x = ltri[j, 0]
-                    p0y = ltri[j, 1]
-                    p0z = ltri[j, 2]
-                    e1x = ltri[j, 3]
-                    e1y = ltri[j, 4]
-                    e1z = ltri[j, 5]
-                    e2x = ltri[j, 6]
-                    e2y = ltri[j, 7]
-                    e2z = ltri[j, 8]
-                    for k in range(PACKET):
-                        inside, t, u, v = mt_candidate(
-                            L[_OX * PACKET + k], L[_OY * PACKET + k], L[_OZ * PACKET + k],
-                            L[_DX * PACKET + k], L[_DY * PACKET + k], L[_DZ * PACKET + k],
-                            p0x, p0y, p0z, e1x, e1y, e1z, e2x, e2y, e2z)
-                        act = L[_ACT * PACKET + k]
-                        bp = L[_BP * PACKET + k]
-                        hit = ((act > _F0) & inside & (t >= L[_TMIN * PACKET + k])
-                               & (t <= L[_BT * PACKET + k]))
-                        L[_BP * PACKET + k] = unmasked(_F1 if hit else bp)
-                        L[_ACT * PACKET + k] = unmasked(_F0 if hit else act)
-                done = 0
-                for k in range(PACKET):
-                    occ = L[_BP * PACKET + k] > _F0
-                    done += occ
-                    L[_TMIN * PACKET + k] = _PINF if occ else L[_TMIN * PACKET + k]
-                if done >= live:
-                    break
-            else:
-                axis = w7 >> _U16
-                neg = mneg_x if axis == np.uint32(0) else (mneg_y if axis == np.uint32(1) else mneg_z)
-                second = np.int32(nodes_u[cur, 6])
-                if neg:
-                    stack[sp] = cur + 1
-                    cur = second
-                else:
-                    stack[sp] = second
-                    cur = cur + 1
-                sp += 1
-                continue
-        if sp == 0:
-            break
-        sp -= 1
-        cur = stack[sp]
-    for k in range(PACKET):
-        r = lane[k]
-        if r >= 0:
-            out[r] = L[_BP * PACKET + k] > _F0
-
-
-@nb.njit(inline="always", error_model="numpy", cache=True)
-def _packet_lanes(q, n, width, tiles_x, height, lane):
-    """Rays of packet ``q`` into ``lane`` (-1 where none): PACKET consecutive rays (``width`` 0),
-    or the TILE×TILE tile (q // tiles_x, q % tiles_x) of a row-major image ``width`` wide,
-    clipped at the right and bottom edges."""
-    if width == 0:
-        for k in range(PACKET):
-            r = q * PACKET + k
-            lane[k] = r if r < n else -1
-    else:
-        row0 = (q // tiles_x) * TILE
-        col0 = (q % tiles_x) * TILE
-        for k in range(PACKET):
-            row = row0 + k // TILE
-            col = col0 + k % TILE
-            lane[k] = row * width + col if (row < height and col < width) else -1
 
 
 # --------------------------------------------------------------------------- kernels
 
-
-@nb.njit(inline="always", error_model="numpy", cache=True)
-def _store(r, res, out_t, out_prim, out_u, out_v, out_nodes, out_tris):
-    p, t, u, v, cn, ct = res
-    out_prim[r] = p
-    out_t[r] = t
-    out_u[r] = u
-    out_v[r] = v
-    if out_nodes is not None:
-        out_nodes[r] = cn
-    if out_tris is not None:
-        out_tris[r] = ct
-
-
-@nb.njit(nogil=True, error_model="numpy", cache=True)
-def _intersect2(o, d, tmin, tmax, nodes, nodes_u, ltri, lprim, ssize,
-                out_t, out_prim, out_u, out_v, out_nodes, out_tris, packets, width, next_chunk):
-    """Closest hits through the BVH2, fast mode; ``packets``: PACKET-ray packets (tiles of an
-    image ``width`` wide when width > 0)."""
-    n = o.shape[0]
-    if packets:
-        height = n // width if width else 0
-        tiles_x = (width + TILE - 1) // TILE
-        n_units = tiles_x * ((height + TILE - 1) // TILE) if width else (n + PACKET - 1) // PACKET
-    else:
-        height = 0
-        tiles_x = 0
-        n_units = n
-    per_chunk, n_chunks = chunking(next_chunk, n_units, PACKET if packets else 1)
-    stack = np.empty(ssize, np.int32)
-    L = np.empty(_LANE_ROWS * PACKET if packets else 0, np.float32)
-    lane = np.empty(PACKET, np.int64)
-    while True:
-        c = fetch_add(next_chunk, 0, np.int64(1))
-        if c >= n_chunks:
-            break
-        if packets:
-            for q in range(c * per_chunk, min(n_units, (c + 1) * per_chunk)):
-                if width:  # the rays of a tile traced a few packets later (renderers._prefetch)
-                    prefetch_tile(q + AHEAD, n, width, tiles_x, o, d, tmin, tmax)
-                _packet_lanes(q, n, width, tiles_x, height, lane)
-                _trace_packet(lane, o, d, tmin, tmax, nodes, nodes_u, ltri, lprim, L, stack,
-                              out_t, out_prim, out_u, out_v)
-            continue
-        for r in range(c * per_chunk, min(n, (c + 1) * per_chunk)):
-            res = _trace2(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r], tmax[r],
-                          nodes, nodes_u, ltri, lprim, stack, False, out_nodes is not None, False)
-            _store(r, res, out_t, out_prim, out_u, out_v, out_nodes, out_tris)
-
-
-@nb.njit(nogil=True, error_model="numpy", cache=True)
-def _intersect2_wt(o, d, tmin, tmax, nodes, nodes_u, ltri, lprim, ssize,
-                   out_t, out_prim, out_u, out_v, out_nodes, out_tris, next_chunk):
-    """``_intersect2`` in robust mode (watertight test, conservative slabs), single rays."""
-    n = o.shape[0]
-    size, n_chunks = chunking(next_chunk, n, 1)
-    stack = np.empty(ssize, np.int32)
-    while True:
-        c = fetch_add(next_chunk, 0, np.int64(1))
-        if c >= n_chunks:
-            break
-        for r in range(c * size, min(n, (c + 1) * size)):
-            res = _trace2(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r], tmax[r],
-                          nodes, nodes_u, ltri, lprim, stack, False, out_nodes is not None, True)
-            _store(r, res, out_t, out_prim, out_u, out_v, out_nodes, out_tris)
-
-
-@nb.njit(nogil=True, error_model="numpy", cache=True)
-def _occluded2(o, d, tmin, tmax, nodes, nodes_u, ltri, lprim, ssize, out, packets, next_chunk):
-    """Any hit through the BVH2, fast mode; ``packets``: PACKET consecutive rays at a time
-    (shadow rays of neighbouring pixels toward one light are coherent)."""
-    n = o.shape[0]
-    n_units = (n + PACKET - 1) // PACKET if packets else n
-    per_chunk, n_chunks = chunking(next_chunk, n_units, PACKET if packets else 1)
-    stack = np.empty(ssize, np.int32)
-    L = np.empty(_LANE_ROWS * PACKET if packets else 0, np.float32)
-    lane = np.empty(PACKET, np.int64)
-    while True:
-        c = fetch_add(next_chunk, 0, np.int64(1))
-        if c >= n_chunks:
-            break
-        if packets:
-            for q in range(c * per_chunk, min(n_units, (c + 1) * per_chunk)):
-                _packet_lanes(q, n, 0, 0, 0, lane)
-                _occlude_packet(lane, o, d, tmin, tmax, nodes, nodes_u, ltri, lprim, L, stack, out)
-            continue
-        for r in range(c * per_chunk, min(n, (c + 1) * per_chunk)):
-            res = _trace2(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r], tmax[r],
-                          nodes, nodes_u, ltri, lprim, stack, True, False, False)
-            out[r] = res[0] >= 0
-
-
-@nb.njit(nogil=True, error_model="numpy", cache=True)
-def _occluded2_wt(o, d, tmin, tmax, nodes, nodes_u, ltri, lprim, ssize, out, next_chunk):
-    """``_occluded2`` in robust mode, single rays. Apart from the fast kernel, as
-    ``_intersect2_wt`` is, so that each inlines ``_trace2`` once: numba re-runs and deep-copies
-    an inline callee at every call site, and one kernel with a runtime ``robust`` branch
-    compiled both modes for a run that uses one."""
-    n = o.shape[0]
-    size, n_chunks = chunking(next_chunk, n, 1)
-    stack = np.empty(ssize, np.int32)
-    while True:
-        c = fetch_add(next_chunk, 0, np.int64(1))
-        if c >= n_chunks:
-            break
-        for r in range(c * size, min(n, (c + 1) * size)):
-            res = _trace2(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r], tmax[r],
-                          nodes, nodes_u, ltri, lprim, stack, True, False, True)
-            out[r] = res[0] >= 0
-
-
-# --------------------------------------------------------------------------- wide nodes
-
-
-@nb.njit(inline="always", error_model="numpy", cache=True)
-def _wide_slab(boxes, base, onx, ofx, ony, ofy, onz, ofz, k, ox, oy, oz, ix, iy, iz, tmin, best_t,
-               robust):
-    """(near, far) of slot ``k``'s box clipped to [tmin, best_t]; hit when near <= far."""
-    uk = np.uint64(k)
-    t0x = (boxes[base + onx + uk] - ox) * ix
-    t1x = (boxes[base + ofx + uk] - ox) * ix
-    t0y = (boxes[base + ony + uk] - oy) * iy
-    t1y = (boxes[base + ofy + uk] - oy) * iy
-    t0z = (boxes[base + onz + uk] - oz) * iz
-    t1z = (boxes[base + ofz + uk] - oz) * iz
-    # numba's max(a, b) / min(a, b) return a unless b compares greater / smaller: a NaN
-    # second argument is ignored, and the results compile to selects, not branches
-    near = max(max(max(_NINF, t0x), t0y), t0z)
-    far = min(min(min(_PINF, t1x), t1y), t1z)
-    near, far = _widen(near, far, robust)
-    return max(near, tmin), min(far, best_t)
-
-
-@nb.njit(inline="always", error_model="numpy", cache=True)
-def _wide_trace(ox, oy, oz, dx, dy, dz, tmin, tmax, boxes, child, cnt, ltri, lprim, st_node,
-                st_cnt, st_t, any_hit, count, robust, W):
-    """One ray through the wide BVH; ``boxes`` raveled (K · 6 · W,), ``child`` / ``cnt``
-    raveled (K · W,); ``W`` slots per node (a constant where it is inlined). Returns
-    (prim, t, u, v, nodes_visited, tris_tested)."""
-    row = W  # boxes rows, raveled: node base + row * W + slot
-    node_words = 6 * W
-    n_nodes = 0
-    n_tris = 0
-    kx = 0
-    ky = 1
-    kz = 2
-    sx = _F0
-    sy = _F0
-    sz = _F0
-    if robust:
-        ok, kx, ky, kz, sx, sy, sz = ray_setup(dx, dy, dz)
-        if not ok:
-            return -1, _PINF, _F0, _F0, n_nodes, n_tris
-    ix = _F1 / dx
-    iy = _F1 / dy
-    iz = _F1 / dz
-    # offsets of the near / far plane rows per axis (rows: lo x, y, z, hi x, y, z); unsigned
-    # so that numba adds no negative-index wraparound to the slot loop
-    onx = np.uint64(3 * row if ix < _F0 else 0)
-    ofx = np.uint64(0 if ix < _F0 else 3 * row)
-    ony = np.uint64(4 * row if iy < _F0 else row)
-    ofy = np.uint64(row if iy < _F0 else 4 * row)
-    onz = np.uint64(5 * row if iz < _F0 else 2 * row)
-    ofz = np.uint64(2 * row if iz < _F0 else 5 * row)
-    best_t = tmax
-    best_p = -1
-    best_u = _F0
-    best_v = _F0
-    st_node[0] = 0
-    st_cnt[0] = 0
-    st_t[0] = tmin
-    sp = 1
-    while sp > 0:
-        sp -= 1
-        if st_t[sp] > best_t:
-            continue
-        node = st_node[sp]
-        c = st_cnt[sp]
-        if c > 0:
-            if count:
-                n_tris += c
-            best_t, best_p, best_u, best_v, done = _leaf(
-                ox, oy, oz, dx, dy, dz, kx, ky, kz, sx, sy, sz, tmin, node, c, ltri, lprim,
-                best_t, best_p, best_u, best_v, any_hit, robust)
-            if done:
-                return best_p, best_t, best_u, best_v, n_nodes, n_tris
-            continue
-        if count:
-            n_nodes += 1
-        base = np.uint64(node) * np.uint64(node_words)
-        hits = np.uint32(0)
-        for k in range(W):  # every slot in one branch-free loop, no stores (vectorised)
-            near, far = _wide_slab(boxes, base, onx, ofx, ony, ofy, onz, ofz, k, ox, oy, oz,
-                                   ix, iy, iz, tmin, best_t, robust)
-            hits |= np.uint32(near <= far) << np.uint32(k)
-        # hit slots go on the stack sorted far to near (insertion sort of at most W entries;
-        # a hit slot's entry distance is recomputed, which keeps the loop above store-free),
-        # so the nearest child is popped next
-        cbase = np.uint64(node) * np.uint64(W)
-        first = sp
-        for k in range(W):
-            if hits & (np.uint32(1) << np.uint32(k)):
-                t, _ = _wide_slab(boxes, base, onx, ofx, ony, ofy, onz, ofz, k, ox, oy, oz,
-                                  ix, iy, iz, tmin, best_t, robust)
-                ch = child[cbase + np.uint64(k)]
-                cc = cnt[cbase + np.uint64(k)]
-                j = sp
-                while j > first and st_t[j - 1] < t:
-                    st_t[j] = st_t[j - 1]
-                    st_node[j] = st_node[j - 1]
-                    st_cnt[j] = st_cnt[j - 1]
-                    j -= 1
-                st_t[j] = t
-                st_node[j] = ch
-                st_cnt[j] = cc
-                sp += 1
-    if best_p < 0:
-        return -1, _PINF, _F0, _F0, n_nodes, n_tris
-    return best_p, best_t, best_u, best_v, n_nodes, n_tris
-
-
-def _wide_kernels(W, robust):
-    """(intersect, occluded) kernels for wide nodes of ``W`` slots in one mode. Made per width so
-    that ``W`` is a compile-time constant: ``_wide_trace`` is inlined into them, so its slot loops
-    have a known trip count (LLVM unrolls them fully; numba's pipeline does not vectorise them
-    either way, see the module docstring). Made per mode so that each kernel inlines
-    ``_wide_trace`` once: numba re-runs and deep-copies an inline callee at every call site, and
-    a runtime ``robust`` branch with both modes inlined took twice the compile time of the mode a
-    run uses. The closures capture ``W`` and ``robust`` alone, an int and a bool, so numba's disk
-    cache finds them again in a new process (a captured dispatcher pickles with a per-process
-    id and made every process compile them afresh)."""
+# Each BVH2 traversal is one kernel source, built once per mode by a factory, as kd-cpu's are:
+# ``robust`` is a closure constant (so ``_trace2`` keeps only its mode's code, and both modes stay
+# in numba's on-disk cache; a captured int or bool pickles the same in every process, a captured
+# dispatcher would not), and so is ``fast = not robust``, the condition of the packet path:
+# numba drops a branch on a closure constant before typing, so the robust kernels do not compile
+# the packet code they never run (a runtime ``packets`` flag alone would have them compile it).
+# ``_trace2`` is inlined at one site per kernel (numba re-runs and deep-copies an inline callee at
+# every call site).
+def _closest_hit_kernel(robust: bool):
+    fast = not robust
 
     @nb.njit(nogil=True, error_model="numpy", cache=True)
-    def intersect(o, d, tmin, tmax, boxes, child, cnt, ltri, lprim, ssize,
-                  out_t, out_prim, out_u, out_v, out_nodes, out_tris, next_chunk):
-        """Closest hits through the wide BVH (single rays)."""
+    def closest_hit(o, d, tmin, tmax, nodes, nodes_u, ltri, lprim, ssize,
+                    out_t, out_prim, out_u, out_v, out_nodes, out_tris, packets, width, next_chunk):
+        """Closest hits through the BVH2, one worker of ``renderers._sched.run_workers``;
+        ``packets`` (fast mode only): PACKET-ray packets (TILE×TILE tiles of an image ``width``
+        wide when width > 0, else consecutive rays)."""
         n = o.shape[0]
-        size, n_chunks = chunking(next_chunk, n, 1)
-        st_node = np.empty(ssize, np.int32)
-        st_cnt = np.empty(ssize, np.int32)
-        st_t = np.empty(ssize, np.float32)
+        packets = packets and fast
+        height, tiles_x, n_units = packet_items(n, width, packets)
+        per_chunk, n_chunks = chunking(next_chunk, n_units, PACKET if packets else 1)
+        stack = np.empty(ssize, np.int32)
+        L, lane = lane_scratch(packets)
         while True:
-            c = fetch_add(next_chunk, 0, np.int64(1))
-            if c >= n_chunks:
+            first, end = take_chunk(next_chunk, per_chunk, n_chunks, n_units)
+            if first >= end:
                 break
-            for r in range(c * size, min(n, (c + 1) * size)):
-                res = _wide_trace(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r],
-                                  tmax[r], boxes, child, cnt, ltri, lprim, st_node, st_cnt, st_t,
-                                  False, out_nodes is not None, robust, W)
-                _store(r, res, out_t, out_prim, out_u, out_v, out_nodes, out_tris)
+            if fast and packets:
+                for q in range(first, end):
+                    if width:  # the rays of a tile traced a few packets later (renderers._prefetch)
+                        prefetch_tile(q + AHEAD, n, width, tiles_x, o, d, tmin, tmax)
+                    packet_lanes(q, n, width, tiles_x, height, lane)
+                    trace_packet(lane, o, d, tmin, tmax, nodes, nodes_u, ltri, lprim, L, stack, False)
+                    store_hits(lane, L, out_t, out_prim, out_u, out_v)
+                continue
+            for r in range(first, end):
+                store_hit(r, _trace2(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r], tmax[r],
+                                     nodes, nodes_u, ltri, lprim, stack, False, out_nodes is not None, robust),
+                          out_t, out_prim, out_u, out_v, out_nodes, out_tris)
+
+    return closest_hit
+
+
+def _any_hit_kernel(robust: bool):
+    fast = not robust
 
     @nb.njit(nogil=True, error_model="numpy", cache=True)
-    def occluded(o, d, tmin, tmax, boxes, child, cnt, ltri, lprim, ssize, out, next_chunk):
-        """Any hit through the wide BVH."""
+    def any_hit(o, d, tmin, tmax, nodes, nodes_u, ltri, lprim, ssize, out, packets, next_chunk):
+        """``out[r]``: ray r hits something in [tmin, tmax] through the BVH2; ``packets`` (fast
+        mode only): PACKET consecutive rays at a time (shadow rays of neighbouring pixels toward
+        one light are coherent)."""
         n = o.shape[0]
-        size, n_chunks = chunking(next_chunk, n, 1)
-        st_node = np.empty(ssize, np.int32)
-        st_cnt = np.empty(ssize, np.int32)
-        st_t = np.empty(ssize, np.float32)
+        packets = packets and fast
+        _, _, n_units = packet_items(n, 0, packets)
+        per_chunk, n_chunks = chunking(next_chunk, n_units, PACKET if packets else 1)
+        stack = np.empty(ssize, np.int32)
+        L, lane = lane_scratch(packets)
         while True:
-            c = fetch_add(next_chunk, 0, np.int64(1))
-            if c >= n_chunks:
+            first, end = take_chunk(next_chunk, per_chunk, n_chunks, n_units)
+            if first >= end:
                 break
-            for r in range(c * size, min(n, (c + 1) * size)):
-                res = _wide_trace(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r],
-                                  tmax[r], boxes, child, cnt, ltri, lprim, st_node, st_cnt, st_t,
-                                  True, False, robust, W)
+            if fast and packets:
+                for q in range(first, end):
+                    packet_lanes(q, n, 0, 0, 0, lane)
+                    trace_packet(lane, o, d, tmin, tmax, nodes, nodes_u, ltri, lprim, L, stack, True)
+                    store_occluded(lane, L, out)
+                continue
+            for r in range(first, end):
+                res = _trace2(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r], tmax[r],
+                              nodes, nodes_u, ltri, lprim, stack, True, False, robust)
                 out[r] = res[0] >= 0
 
-    return intersect, occluded
+    return any_hit
 
 
-_WIDE = {(w, robust): _wide_kernels(w, robust) for w in (4, 8) for robust in (False, True)}
+_KERNELS = {robust: (_closest_hit_kernel(robust), _any_hit_kernel(robust)) for robust in (False, True)}
+_WIDE = {(w, robust): wide_kernels(w, robust) for w in (4, 8) for robust in (False, True)}
 parallel_launchers(globals(), {
-    "_intersect2": _intersect2, "_intersect2_wt": _intersect2_wt, "_occluded2": _occluded2,
-    "_occluded2_wt": _occluded2_wt,
+    **{f"_bvh2_{'wt' if robust else 'fast'}_{kind}": k
+       for robust, pair in _KERNELS.items() for kind, k in zip(("intersect", "occluded"), pair)},
     **{f"_wide{w}_{'wt' if robust else 'fast'}_{kind}": k
        for (w, robust), pair in _WIDE.items() for kind, k in zip(("intersect", "occluded"), pair)}})
 
@@ -862,15 +374,13 @@ class BvhCpu(RobustMode, Renderer):
             robust = self.params["robust"]
             if self._wide is not None:
                 run_workers(_WIDE[self._wide.width, robust][0], *ray_args, *self._args(), t, prim, u, v, cn, ct)
-            elif robust:
-                run_workers(_intersect2_wt, *ray_args, *self._args(), t, prim, u, v, cn, ct)
             else:
                 # Packets for camera rays only (``RayBatch.width`` set): the consecutive rays
                 # of other batches (ray sets, bounces) need not be coherent, and on incoherent
-                # sets 16-ray packets ran slower than single rays.
+                # sets 16-ray packets ran slower than single rays. The robust kernel has none.
                 packets = (self.params["packets"] and not counters and rays.width > 0
                            and self._n_triangles < MAX_PACKET_PRIMS)
-                run_workers(_intersect2, *ray_args, *self._args(), t, prim, u, v, cn, ct, packets,
+                run_workers(_KERNELS[robust][0], *ray_args, *self._args(), t, prim, u, v, cn, ct, packets,
                             int(rays.width))
         boxes = box_tests(cn, self.params["width"]) if counters else None
         return Hits(t, prim, u, v, cn, ct, boxes)
@@ -883,8 +393,7 @@ class BvhCpu(RobustMode, Renderer):
             robust = self.params["robust"]
             if self._wide is not None:
                 run_workers(_WIDE[self._wide.width, robust][1], *ray_args, *self._args(), out)
-            elif robust:
-                run_workers(_occluded2_wt, *ray_args, *self._args(), out)
             else:
-                run_workers(_occluded2, *ray_args, *self._args(), out, self.params["packets"])
+                run_workers(_KERNELS[robust][1], *ray_args, *self._args(), out, self.params["packets"])
         return out
+

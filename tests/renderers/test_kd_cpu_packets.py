@@ -15,7 +15,8 @@ import pytest
 from harness.contract import RayBatch
 from harness.pipeline import primary_rays, shadow_rays
 from renderers._kdtree import LEAF
-from renderers.kd_cpu import PACKET, TILE, KdCpu, _packet_lanes
+from renderers._lanes import PACKET, TILE, packet_lanes
+from renderers.kd_cpu import KdCpu
 from scenes import hardcases
 from harness.testing.checks import assert_hits_bitwise_equal
 from scenes.library import from_spec
@@ -147,7 +148,7 @@ def test_kd_packet_lanes_cover_every_ray_once_in_compact_tiles(n, width):
     lane = np.empty(PACKET, np.int64)
     seen = []
     for q in range(n_packets):
-        _packet_lanes(q, n, width, tiles_x, height, lane)
+        packet_lanes(q, n, width, tiles_x, height, lane)
         rays = lane[lane >= 0]
         assert rays.size, f"packet {q} is empty"
         if width:

@@ -13,6 +13,12 @@
 // operation for operation.
 #pragma OPENCL FP_CONTRACT OFF
 
+// pbrt's gamma(3) = 3u / (1 - 3u), u = 2^-24: a slab or split distance (p - o) * (1 / d) is three
+// float32 roundings away from the exact one, so within a relative gamma(3) of it. The OpenCL
+// kernels' one definition (the numba kernels' is in renderers/_lanes.py): this file is prepended
+// to opencl-kd's and opencl-bvh's, which widen their slab distances by multiples of it.
+#define GAMMA3 ((3.0f * 0x1p-24f) / (1.0f - 3.0f * 0x1p-24f))
+
 #ifdef COUNTERS
 #define COUNT(x) ((x)++)
 #else

@@ -19,8 +19,9 @@
 // STACK_SIZE (define) = the tree's max_depth + 2: one pending child per level. The kernel checks
 // every push and reports -2 (prim) / 2 (occluded) on overflow; the host raises.
 
-#define WUP (1.0f + 2.0f * (3.0f * 0x1p-24f) / (1.0f - 3.0f * 0x1p-24f))
-#define WDN (1.0f - 2.0f * (3.0f * 0x1p-24f) / (1.0f - 3.0f * 0x1p-24f))
+// bvh-cpu's widening factors, 1 +- 2 gamma(3) (GAMMA3: renderers/opencl.cl)
+#define WUP (1.0f + 2.0f * GAMMA3)
+#define WDN (1.0f - 2.0f * GAMMA3)
 #define LEAF_AXIS 3u
 
 #ifndef TILE_W

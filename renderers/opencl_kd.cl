@@ -43,22 +43,25 @@
 // camera rays gained. Hits are unchanged: an empty leaf tests nothing. Not with COUNTERS, so node
 // counts stay those of the plain traversal, which kd-cpu's one-ray path counts too.
 #define KD_EMPTY(i) (nodes[i].y == KD_LEAF)
-// pbrt's gamma(3) = 3 eps / (1 - 3 eps): the slab test's far distance is widened by 1 + 2 gamma(3)
-// so a ray grazing the root box at a face or edge is not lost to rounding.
-#define KD_FAR_WIDEN 1.0000007152557373f
+// The slab test's far distance is widened (GAMMA3: renderers/opencl.cl) so that a ray grazing the
+// root box at a face or edge is not lost to rounding. The factor is 1 + 4 gamma(3), twice kd-cpu's
+// 1 + 2 gamma(3) (both conservative): a hit within that margin of the root box's far side can
+// differ between the two renderers.
+#define KD_FAR_WIDEN (1.0f + 4.0f * GAMMA3)
 
 #ifdef ROBUST
 // Robust mode (-D ROBUST, with the watertight tri_hit from opencl.cl): every slab and split
-// distance (p - o) * (1 / d) is within gamma(3) of the exact one, so it is moved outward by
-// 2 gamma(3), sign-aware by multiplication (+-inf stays infinite, NaN stays NaN): the root
-// interval on both ends, the near child up to tp * (1 + 2 gamma(3)), the far child from
-// tp * (1 - 2 gamma(3)). A hit on or near a split plane then lies in a visited interval.
-#define KD_WUP 1.0000007152557373f
-#define KD_WDN 0.9999992847442627f
+// distance (p - o) * (1 / d) is within gamma(3) of the exact one, so it is moved outward,
+// sign-aware by multiplication (+-inf stays infinite, NaN stays NaN): the root interval on both
+// ends, the near child up to tp * KD_WUP, the far child from tp * KD_WDN. A hit on or near a
+// split plane then lies in a visited interval. The factors are 1 +- 4 gamma(3), twice the
+// 2 gamma(3) that kd-cpu's robust mode widens by (see KD_FAR_WIDEN).
+#define KD_WUP (1.0f + 4.0f * GAMMA3)
+#define KD_WDN (1.0f - 4.0f * GAMMA3)
 #define KD_OUT_HI(x) ((x) >= 0.0f ? (x) * KD_WUP : (x) * KD_WDN)
 #define KD_OUT_LO(x) ((x) >= 0.0f ? (x) * KD_WDN : (x) * KD_WUP)
-// Pending nodes start no earlier than t1 * (1 - 2 gamma(3)) / (1 + 2 gamma(3)); the cube of
-// KD_WDN is below that by far more than the rounding of the product.
+// Pending nodes start no earlier than t1 * KD_WDN / KD_WUP; the cube of KD_WDN is below that
+// by far more than the rounding of the product.
 #define KD_EXIT(x) ((x) >= 0.0f ? (x) * KD_WDN * KD_WDN * KD_WDN : (x) * KD_WUP * KD_WUP * KD_WUP)
 #endif
 

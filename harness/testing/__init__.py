@@ -4,14 +4,23 @@
     check_renderer("kd-cpu")                        # raises AssertionError naming failed checks
     check_renderer(MyRenderer, {"cells": 64}, expected_failed_checks={"check_x": "why"})
 
-or ``raybench check NAME [--params JSON]`` on the command line. ``checks`` holds the checks and
-their rule ids, ``scenes`` the small scenes they use, ``broken`` the deliberately broken
-renderers that prove every failure branch can fail, ``suite`` the runner. The kit imports the
-base (contract, registry, pipeline, errors) and never a renderer module: the oracle it compares
-against is found through the registry like any other plugin.
+or, one pytest item per check (scikit-learn's ``parametrize_with_checks``)::
+
+    @parametrize_with_checks([MyRenderer, (MyRenderer, {"cells": 64})])
+    def test_conformance(renderer, check):
+        check(renderer)
+
+or ``raybench check NAME [--params JSON]`` on the command line. ``checks`` holds the checks,
+``rules`` their rule ids, ``geometry`` the rays they trace and where hits lie, ``agreement`` the
+comparison with the oracle, ``scenes`` the small scenes they use, ``broken`` the deliberately
+broken renderers that prove every failure branch can fail, ``suite`` the runner and
+``parametrize`` its pytest form. The kit imports the base (contract, registry, pipeline, errors)
+and never a renderer module: the oracle it compares against is found through the registry like
+any other plugin.
 """
 from harness.testing.checks import CheckFailure, all_checks, check_base_name, check_id
+from harness.testing.parametrize import parametrize_with_checks
 from harness.testing.suite import CheckResult, check_renderer, run_check
 
 __all__ = ["CheckFailure", "CheckResult", "all_checks", "check_base_name", "check_id", "check_renderer",
-           "run_check"]
+           "parametrize_with_checks", "run_check"]

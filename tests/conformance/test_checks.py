@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from harness import registry
-from harness.testing import broken, check_renderer, checks, run_check, scenes, suite
+from harness.testing import agreement, broken, check_renderer, checks, geometry, rules, run_check, scenes, suite
 
 PROOFS = broken.PROOFS
 
@@ -44,10 +44,11 @@ def test_check_passes_on_a_correct_renderer(check):
 
 
 def _rules_in_source() -> set[str]:
-    """Every string literal of the checks module shaped like a rule id (``family.name``, with a
-    family that RULES uses): the ids its failure branches raise, typos included."""
+    """Every string literal of the kit's check modules shaped like a rule id (``family.name``,
+    with a family that RULES uses): the ids their failure branches raise, typos included."""
     families = {r.split(".")[0] for r in checks.RULES}
-    body = [stmt for stmt in ast.parse(inspect.getsource(checks)).body  # the RULES table itself aside
+    body = [stmt for module in (checks, agreement, geometry, rules)
+            for stmt in ast.parse(inspect.getsource(module)).body  # the RULES table itself aside
             if not (isinstance(stmt, ast.AnnAssign) and getattr(stmt.target, "id", "") == "RULES")]
     return {node.value for stmt in body for node in ast.walk(stmt)
             if isinstance(node, ast.Constant) and isinstance(node.value, str)
@@ -121,7 +122,7 @@ class _FixedGap(broken.Wrapped):
 
 
 def test_expected_failure_is_a_strict_xfail():
-    from tests.conformance.test_conformance import run_check as pytest_run_check
+    from harness.testing.parametrize import run_check_in_pytest as pytest_run_check
 
     with pytest.raises(pytest.xfail.Exception, match=r"misses report FLT_MAX — wrong-miss-convention: "):
         pytest_run_check(_KnownGap(), checks.check_miss_convention)
@@ -171,7 +172,7 @@ def test_check_renderer_accepts_a_name_and_validates_params():
 
 
 def test_capability_gated_check_is_skipped_with_the_reason():
-    from tests.conformance.test_conformance import run_check as pytest_run_check
+    from harness.testing.parametrize import run_check_in_pytest as pytest_run_check
 
     with pytest.raises(pytest.skip.Exception, match=r"^declares-nothing: capabilities\.robust_watertight is False$"):
         pytest_run_check(broken.DeclaresNothing(), checks.check_edges_and_vertices_watertight)

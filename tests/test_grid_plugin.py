@@ -69,3 +69,64 @@ def test_grid_plugin_runs_in_a_tiny_suite(tmp_path):
     grid = cells[cells["renderer"] == "grid"]
     assert len(grid) == 2 and set(grid["status"]) == {"ok"}, cells[["renderer", "status", "error"]]
     assert (grid["hit_mismatch"] == 0).all(), grid[["params", "hit_mismatch"]]
+
+
+def _pytest(*args, cwd) -> subprocess.CompletedProcess:
+    """pytest in a child, one process, without the checkout's pyproject options (``cwd`` is
+    outside the checkout or the plugin's own folder)."""
+    return subprocess.run([sys.executable, "-m", "pytest", "-p", "no:cacheprovider", "-p", "no:xdist", *args],
+                          capture_output=True, text=True, cwd=cwd, timeout=600)
+
+
+def test_grid_plugin_tests_are_one_item_per_check():
+    """The plugin's conformance test is parametrised by ``parametrize_with_checks``: one item per
+    check variant and parameter set, named after both, so a plugin author sees which rule broke."""
+    from harness.testing import checks
+
+    plugin = ROOT / "examples" / "grid-plugin"
+    proc = _pytest("--collect-only", "-q", "tests", cwd=plugin)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-2000:]
+    items = [ln for ln in proc.stdout.splitlines() if "::test_uniform_grid_passes_the_raybench_conformance_suite[" in ln]
+    ids = {ln.split("[", 1)[1].rstrip("]") for ln in items}
+    want = {f"{label}-{checks.check_id(c)}" for label in ("grid", "grid(density=0.5, max_cells=8)")
+            for c in checks.all_checks()}
+    assert len(items) == len(want) and ids == want, sorted(ids ^ want)
+
+
+_PLANTED = '''
+from harness.testing import parametrize_with_checks
+from raybench_grid import UniformGrid
+
+
+class NegativeCounters(UniformGrid):
+    """The grid with one planted bug: its node counts come out negative."""
+
+    name = "grid-negative-counters"
+
+    def intersect(self, rays, counters=False):
+        hits = super().intersect(rays, counters)
+        if counters:
+            hits.nodes[:] = -1
+        return hits
+
+
+@parametrize_with_checks(NegativeCounters)
+def test_planted(renderer, check):
+    check(renderer)
+'''
+
+
+def test_a_planted_broken_rule_is_one_failing_item_naming_it(tmp_path):
+    """The grid with negative node counts breaks one rule only: of its items exactly one fails,
+    ``check_counters_shape``, and its message names the rule; every other check passes or skips."""
+    import xml.etree.ElementTree as ET
+
+    (tmp_path / "test_planted.py").write_text(_PLANTED)
+    report = tmp_path / "report.xml"
+    proc = _pytest("-q", f"--junitxml={report}", "test_planted.py", cwd=tmp_path)
+    assert proc.returncode == 1, proc.stdout[-3000:] + proc.stderr[-2000:]
+    cases = ET.parse(report).getroot().iter("testcase")
+    failed = {c.get("name"): c.find("failure").get("message") for c in cases if c.find("failure") is not None}
+    assert list(failed) == ["test_planted[grid-negative-counters-check_counters_shape]"], failed
+    message = next(iter(failed.values()))
+    assert "Hits.nodes is negative" in message and "[counters.negative]" in message, message

@@ -1,18 +1,19 @@
-"""The plugin's own test: raybench's conformance suite on it, through ``check_renderer``."""
+"""The plugin's own tests: raybench's conformance suite on it, one pytest item per check.
+
+``parametrize_with_checks`` makes an item of every check variant for each parameter set, named
+``grid-check_rays_not_mutated``, ``grid(density=0.5, max_cells=8)-check_counters_shape`` and so
+on: a broken rule is one failing item whose message names it. The grid declares counters, so
+their check runs; it does not declare watertightness, so that check is a skip with the reason.
+"""
 import pytest
 
-from harness.testing import check_renderer
+from harness.testing import parametrize_with_checks
 from raybench_grid import UniformGrid
 
 
-@pytest.mark.parametrize("params", [{}, {"density": 0.5, "max_cells": 8}])
-def test_uniform_grid_passes_the_raybench_conformance_suite(params):
-    results = check_renderer(UniformGrid, params)  # raises AssertionError naming any failed check
-    assert {r.verdict for r in results} <= {"pass", "skip"}
-    # The grid declares counters, so their check ran; it does not declare watertightness.
-    verdicts = {r.check: r.verdict for r in results}
-    assert verdicts["check_counters_shape"] == "pass"
-    assert verdicts["check_edges_and_vertices_watertight"] == "skip"
+@parametrize_with_checks([UniformGrid, (UniformGrid, {"density": 0.5, "max_cells": 8})])
+def test_uniform_grid_passes_the_raybench_conformance_suite(renderer, check):
+    check(renderer)
 
 
 def test_a_bad_parameter_is_a_one_line_user_error():

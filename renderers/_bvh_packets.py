@@ -13,8 +13,8 @@ import numpy as np
 
 from renderers._bvh import LEAF_AXIS
 from renderers._lanes import (ACT, BP, BT, BU, BV, DX, DY, DZ, F0, F1, HIT, IX, IY, IZ, NINF, OX, OY, OZ,
-                              PACKET, PINF, TMIN, WUP, unmasked)
-from renderers._numba_tri import mt_candidate
+                              PACKET, PINF, TMIN, WUP, lane_candidate, unmasked)
+from renderers._numba_tri import load_triangle
 
 # word 7 of a node: n_tris | axis << 16 (renderers._bvh)
 U16 = np.uint32(16)
@@ -124,20 +124,9 @@ def _closest_leaf(L, ltri, lprim, first, n):
     compiled to masked loads and stores (``renderers._lanes.unmasked`` says why those cost)."""
     for j in range(first, first + n):
         p = np.float32(lprim[j])
-        p0x = ltri[j, 0]
-        p0y = ltri[j, 1]
-        p0z = ltri[j, 2]
-        e1x = ltri[j, 3]
-        e1y = ltri[j, 4]
-        e1z = ltri[j, 5]
-        e2x = ltri[j, 6]
-        e2y = ltri[j, 7]
-        e2z = ltri[j, 8]
+        tri = load_triangle(ltri, j)
         for k in range(PACKET):
-            inside, t, u, v = mt_candidate(
-                L[OX * PACKET + k], L[OY * PACKET + k], L[OZ * PACKET + k],
-                L[DX * PACKET + k], L[DY * PACKET + k], L[DZ * PACKET + k],
-                p0x, p0y, p0z, e1x, e1y, e1z, e2x, e2y, e2z)
+            inside, t, u, v = lane_candidate(L, OX, k, tri)
             bt = L[BT * PACKET + k]
             bu = L[BU * PACKET + k]
             bv = L[BV * PACKET + k]
@@ -156,20 +145,9 @@ def _occlude_leaf(L, ltri, first, n, live):
     one in [tmin, tmax] is occluded (row HIT) and retired (tmin = +inf fails every later box
     test). Returns whether all ``live`` lanes are occluded."""
     for j in range(first, first + n):
-        p0x = ltri[j, 0]
-        p0y = ltri[j, 1]
-        p0z = ltri[j, 2]
-        e1x = ltri[j, 3]
-        e1y = ltri[j, 4]
-        e1z = ltri[j, 5]
-        e2x = ltri[j, 6]
-        e2y = ltri[j, 7]
-        e2z = ltri[j, 8]
+        tri = load_triangle(ltri, j)
         for k in range(PACKET):
-            inside, t, u, v = mt_candidate(
-                L[OX * PACKET + k], L[OY * PACKET + k], L[OZ * PACKET + k],
-                L[DX * PACKET + k], L[DY * PACKET + k], L[DZ * PACKET + k],
-                p0x, p0y, p0z, e1x, e1y, e1z, e2x, e2y, e2z)
+            inside, t, u, v = lane_candidate(L, OX, k, tri)
             act = L[ACT * PACKET + k]
             occ = L[HIT * PACKET + k]
             hit = ((act > F0) & inside & (t >= L[TMIN * PACKET + k])

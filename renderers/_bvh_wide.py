@@ -12,10 +12,9 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from renderers._lanes import F0, F1, NINF, PINF, store_hit, take_chunk, widen
-from renderers._numba_tri import leaf_hits
+from renderers._lanes import F0, NINF, PINF, store_hit, take_chunk, widen
+from renderers._numba_tri import leaf_hits, ray_start
 from renderers._sched import chunking
-from renderers._watertight import ray_setup
 
 
 @nb.njit(inline="always", error_model="numpy", cache=True)
@@ -47,19 +46,9 @@ def wide_trace(ox, oy, oz, dx, dy, dz, tmin, tmax, boxes, child, cnt, ltri, lpri
     node_words = 6 * W
     n_nodes = 0
     n_tris = 0
-    kx = 0
-    ky = 1
-    kz = 2
-    sx = F0
-    sy = F0
-    sz = F0
-    if robust:
-        ok, kx, ky, kz, sx, sy, sz = ray_setup(dx, dy, dz)
-        if not ok:
-            return -1, PINF, F0, F0, n_nodes, n_tris
-    ix = F1 / dx
-    iy = F1 / dy
-    iz = F1 / dz
+    ok, kx, ky, kz, sx, sy, sz, ix, iy, iz = ray_start(dx, dy, dz, robust)
+    if not ok:  # zero direction: the watertight test hits nothing
+        return -1, PINF, F0, F0, n_nodes, n_tris
     # offsets of the near / far plane rows per axis (rows: lo x, y, z, hi x, y, z); unsigned
     # so that numba adds no negative-index wraparound to the slot loop
     onx = np.uint64(3 * row if ix < F0 else 0)
@@ -125,21 +114,24 @@ def wide_trace(ox, oy, oz, dx, dy, dz, tmin, tmax, boxes, child, cnt, ltri, lpri
     return best_p, best_t, best_u, best_v, n_nodes, n_tris
 
 
-def wide_kernels(W, robust):
-    """(intersect, occluded) kernels for wide nodes of ``W`` slots in one mode. Made per width so
-    that ``W`` is a compile-time constant: ``wide_trace`` is inlined into them, so its slot loops
-    have a known trip count (LLVM unrolls them fully; numba's pipeline does not vectorise them
-    either way, see the module docstring). Made per mode so that each kernel inlines
-    ``wide_trace`` once: numba re-runs and deep-copies an inline callee at every call site, and
-    a runtime ``robust`` branch with both modes inlined took twice the compile time of the mode a
-    run uses. The closures capture ``W`` and ``robust`` alone, an int and a bool, so numba's disk
-    cache finds them again in a new process (a captured dispatcher pickles with a per-process
-    id and made every process compile them afresh)."""
+def wide_kernel(W, robust, any_hit):
+    """The kernel for wide nodes of ``W`` slots in one mode and hit kind. Made per width so that
+    ``W`` is a compile-time constant: ``wide_trace`` is inlined into it, so its slot loops have a
+    known trip count (LLVM unrolls them fully; numba's pipeline does not vectorise them either
+    way, see the module docstring). Made per mode so that each kernel inlines ``wide_trace``
+    once: numba re-runs and deep-copies an inline callee at every call site, and a runtime
+    ``robust`` branch with both modes inlined took twice the compile time of the mode a run
+    uses. Made per hit kind as renderers/bvh_cpu.py's BVH2 kernels are: one source, the other
+    kind's branch dropped before typing, its outputs None. The closures capture ``W``,
+    ``robust`` and ``any_hit`` alone, an int and two bools, so numba's disk cache finds them
+    again in a new process (a captured dispatcher pickles with a per-process id and made every
+    process compile them afresh)."""
 
     @nb.njit(nogil=True, error_model="numpy", cache=True)
-    def intersect(o, d, tmin, tmax, boxes, child, cnt, ltri, lprim, ssize,
-                  out_t, out_prim, out_u, out_v, out_nodes, out_tris, next_chunk):
-        """Closest hits through the wide BVH (single rays)."""
+    def trace(o, d, tmin, tmax, boxes, child, cnt, ltri, lprim, ssize, out_t, out_prim, out_u, out_v,
+              out_nodes, out_tris, out_occluded, next_chunk):
+        """Single rays through the wide BVH. Closest hit: to ``out_t`` .. ``out_tris`` (counters
+        where arrays). Any hit: ``out_occluded[r]`` (the closest-hit outputs are None)."""
         n = o.shape[0]
         size, n_chunks = chunking(next_chunk, n, 1)
         st_node = np.empty(ssize, np.int32)
@@ -152,25 +144,10 @@ def wide_kernels(W, robust):
             for r in range(first, end):
                 res = wide_trace(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r],
                                   tmax[r], boxes, child, cnt, ltri, lprim, st_node, st_cnt, st_t,
-                                  False, out_nodes is not None, robust, W)
-                store_hit(r, res, out_t, out_prim, out_u, out_v, out_nodes, out_tris)
+                                  any_hit, out_nodes is not None, robust, W)
+                if any_hit:
+                    out_occluded[r] = res[0] >= 0
+                else:
+                    store_hit(r, res, out_t, out_prim, out_u, out_v, out_nodes, out_tris)
 
-    @nb.njit(nogil=True, error_model="numpy", cache=True)
-    def occluded(o, d, tmin, tmax, boxes, child, cnt, ltri, lprim, ssize, out, next_chunk):
-        """Any hit through the wide BVH."""
-        n = o.shape[0]
-        size, n_chunks = chunking(next_chunk, n, 1)
-        st_node = np.empty(ssize, np.int32)
-        st_cnt = np.empty(ssize, np.int32)
-        st_t = np.empty(ssize, np.float32)
-        while True:
-            first, end = take_chunk(next_chunk, size, n_chunks, n)
-            if first >= end:
-                break
-            for r in range(first, end):
-                res = wide_trace(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r],
-                                  tmax[r], boxes, child, cnt, ltri, lprim, st_node, st_cnt, st_t,
-                                  True, False, robust, W)
-                out[r] = res[0] >= 0
-
-    return intersect, occluded
+    return trace

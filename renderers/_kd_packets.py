@@ -16,7 +16,7 @@ import numpy as np
 from renderers._kdtree import LEAF
 from renderers._lanes import (BP, BT, BU, BV, DX, DY, DZ, F0, F1, HALF, HIT, IX, NINF, OX, OY, OZ, PACKET,
                               PINF, SBP, SBU, SBV, SHIT, SLANE, SO, STMAX, STMIN, T0, T1, TMIN, lane_scratch,
-                              unmasked, widen)
+                              lane_candidate, unmasked, widen)
 from renderers._numba_tri import load_triangle, mt_candidate, replaces_best
 
 _EMPTY = np.uint32(LEAF)  # the node word of a leaf with no triangles (LEAF | 0 << 2)
@@ -141,7 +141,7 @@ def _closest_hit_slots(L, ltri, lprim, start, nn, n):
         p = np.float32(lprim[j])
         tri = load_triangle(ltri, j)
         for k in range(HALF):
-            inside, t, u, v = _slot_candidate(L, k, tri)
+            inside, t, u, v = lane_candidate(L, SO, k, tri)
             bt = L[STMAX * PACKET + k]
             bu = L[SBU * PACKET + k]
             bv = L[SBV * PACKET + k]
@@ -160,15 +160,6 @@ def _closest_hit_slots(L, ltri, lprim, start, nn, n):
 
 
 @nb.njit(inline="always", error_model="numpy", fastmath=False, cache=True)
-def _slot_candidate(L, k, tri):
-    """``mt_candidate`` of slot ``k``'s ray and a triangle's nine loaded values ``tri``."""
-    p0x, p0y, p0z, e1x, e1y, e1z, e2x, e2y, e2z = tri
-    return mt_candidate(L[SO * PACKET + k], L[(SO + 1) * PACKET + k], L[(SO + 2) * PACKET + k],
-                        L[(SO + 3) * PACKET + k], L[(SO + 4) * PACKET + k], L[(SO + 5) * PACKET + k],
-                        p0x, p0y, p0z, e1x, e1y, e1z, e2x, e2y, e2z)
-
-
-@nb.njit(inline="always", error_model="numpy", fastmath=False, cache=True)
 def _any_hit_slots(L, ltri, start, nn, n):
     """Any-hit leaf test of triangles ``start .. start + nn`` against the first ``n`` (<= HALF)
     slots of ``_pack_active``: HALF-lane loops, one vector wide on AVX2, half the arithmetic of
@@ -181,7 +172,7 @@ def _any_hit_slots(L, ltri, start, nn, n):
     for j in range(start, start + nn):
         tri = load_triangle(ltri, j)
         for k in range(HALF):
-            inside, t, u, v = _slot_candidate(L, k, tri)
+            inside, t, u, v = lane_candidate(L, SO, k, tri)
             hit = inside & (t >= L[STMIN * PACKET + k]) & (t <= L[STMAX * PACKET + k])
             L[SHIT * PACKET + k] = unmasked(F1 if hit else L[SHIT * PACKET + k])
     for k in range(n):

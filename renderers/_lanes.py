@@ -1,5 +1,6 @@
 """What the numba traversal kernels of kd-cpu and bvh-cpu share: float32 constants and pbrt's
-γ₃ widening, the packets' lane layout, lane selection, chunk taking and hit storing.
+γ₃ widening, the packets' lane layout, lane selection, a lane's triangle test, chunk taking
+and hit storing.
 
 Float32 constants. Every constant of a kernel is an ``np.float32`` (a Python float would
 promote the arithmetic to float64). ``GAMMA3`` is pbrt's γ₃ = 3u / (1 − 3u), u = 2⁻²⁴: a slab
@@ -35,6 +36,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+from renderers._numba_tri import mt_candidate
 from renderers._sched import fetch_add
 
 F0 = np.float32(0.0)
@@ -68,6 +70,18 @@ LANE_ROWS = 31
 def unmasked(x):
     """``x``, bit for bit, as a value LLVM does not turn into a masked store (module docstring)."""
     return x + np.copysign(F0, x)
+
+
+@nb.njit(inline="always", error_model="numpy", fastmath=False, cache=True)
+def lane_candidate(L, row, k, tri):
+    """``renderers._numba_tri.mt_candidate`` of lane ``k``'s ray, its origin and direction in
+    rows ``row`` .. ``row + 5`` of ``L`` (``OX``: the packet's lanes; ``SO``: kd-cpu's packed
+    slots), against a triangle's nine values ``tri`` (``load_triangle``, loaded once for all
+    lanes): (inside, t, u, v), the caller adding its t window."""
+    p0x, p0y, p0z, e1x, e1y, e1z, e2x, e2y, e2z = tri
+    return mt_candidate(L[row * PACKET + k], L[(row + 1) * PACKET + k], L[(row + 2) * PACKET + k],
+                        L[(row + 3) * PACKET + k], L[(row + 4) * PACKET + k], L[(row + 5) * PACKET + k],
+                        p0x, p0y, p0z, e1x, e1y, e1z, e2x, e2y, e2z)
 
 
 @nb.njit(inline="always", cache=True)

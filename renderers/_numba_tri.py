@@ -2,7 +2,8 @@
 ``bvh-cpu``.
 
 ``moller_trumbore_select`` is the same test with the early exits folded into one branch;
-``leaf_hits`` is the one-ray leaf loop of the tree renderers (either triangle test, the tie rule).
+``leaf_hits`` is the one-ray leaf loop of the tree renderers (either triangle test, the tie rule),
+``ray_start`` the per-ray setup before their first node.
 
 Triangles are pre-packed as ``(m, 9) float32`` rows ``[p0, e1 = p1 - p0, e2 = p2 - p0]``: one
 cache line per triangle and no per-test subtraction (the paper recomputes edges every test).
@@ -16,7 +17,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from renderers._watertight import watertight_pre
+from renderers._watertight import ray_prepare, watertight_pre
 
 
 def pack_triangles(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -124,6 +125,17 @@ def moller_trumbore_select(ox, oy, oz, dx, dy, dz, tmin, tmax, tri, i):
     if inside & (t >= tmin) & (t <= tmax):
         return True, t, u, v
     return False, np.float32(np.inf), np.float32(0.0), np.float32(0.0)
+
+
+@nb.njit(inline="always", error_model="numpy", cache=True)
+def ray_start(dx, dy, dz, robust):
+    """Once per ray, what a tree's one-ray traversal needs before its first node: (ok, kx, ky,
+    kz, sx, sy, sz, ix, iy, iz), the mode's triangle-test constants for ``leaf_hits``
+    (``renderers._watertight.ray_prepare``; ok is False only in robust mode, for a zero
+    direction, which hits nothing) and 1/d per axis (±inf for a zero component)."""
+    ok, kx, ky, kz, sx, sy, sz = ray_prepare(dx, dy, dz, robust)
+    one = np.float32(1.0)
+    return ok, kx, ky, kz, sx, sy, sz, one / dx, one / dy, one / dz
 
 
 @nb.njit(inline="always", cache=True)

@@ -142,6 +142,11 @@ def hit_outputs(n: int, counters: bool):
     return t, prim, u, v, cn, ct
 
 
+# The closest-hit outputs of a kernel call that asks for any hits: kernels that serve both hit
+# kinds (one source per mode, see renderers/kd_cpu.py) take both kinds' outputs, and the kind
+# not asked for is None, which the kernel of the other kind never types.
+NO_HITS = (None,) * 6
+
 _LAUNCHERS: dict = {}  # kernel dispatcher -> its parallel launcher (``parallel_launchers``)
 _TEMPLATE = ("def {launcher}(args, counter):\n"
              "    for _ in _raybench_prange(counter[1]):\n"

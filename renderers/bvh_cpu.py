@@ -108,14 +108,14 @@ from harness.contract import BuildInfo, Capabilities, Hits, Param, RayBatch, Ren
 from renderers._bvh import (DEFAULT_BINS, DEFAULT_MAX_LEAF, DEFAULT_TRAVERSAL_COST, FlatBvh, WideBvh, box_tests,
                             build_bvh, collapse_wide, stack_size)
 from renderers._bvh_packets import LEAF, MASK16, U16, descend, trace_packet
-from renderers._bvh_wide import wide_kernels
-from renderers._lanes import (F0, F1, MAX_PACKET_PRIMS, NINF, PACKET, PINF, TILE, lane_scratch, packet_items,
+from renderers._bvh_wide import wide_kernel
+from renderers._lanes import (F0, MAX_PACKET_PRIMS, NINF, PACKET, PINF, TILE, lane_scratch, packet_items,
                               packet_lanes, store_hit, store_hits, store_occluded, take_chunk, widen)
-from renderers._numba_tri import leaf_hits, pack_triangles
+from renderers._numba_tri import leaf_hits, pack_triangles, ray_start
 from renderers._prefetch import AHEAD, prefetch_tile
 from renderers._robust import RobustMode
-from renderers._sched import chunking, hit_outputs, parallel_launchers, run_workers, worker_output
-from renderers._watertight import pack_vertices, ray_setup
+from renderers._sched import NO_HITS, chunking, hit_outputs, parallel_launchers, run_workers, worker_output
+from renderers._watertight import pack_vertices
 from scenes.model import Scene
 
 __all__ = ["BvhCpu", "MAX_PACKET_PRIMS", "PACKET", "TILE"]
@@ -152,19 +152,9 @@ def _trace2(ox, oy, oz, dx, dy, dz, tmin, tmax, nodes, nodes_u, ltri, lprim, sta
     """One ray through the BVH2. Returns (prim, t, u, v, nodes_visited, tris_tested)."""
     n_nodes = 0
     n_tris = 0
-    kx = 0
-    ky = 1
-    kz = 2
-    sx = F0
-    sy = F0
-    sz = F0
-    if robust:
-        ok, kx, ky, kz, sx, sy, sz = ray_setup(dx, dy, dz)
-        if not ok:  # zero direction: the watertight test hits nothing
-            return -1, PINF, F0, F0, n_nodes, n_tris
-    ix = F1 / dx
-    iy = F1 / dy
-    iz = F1 / dz
+    ok, kx, ky, kz, sx, sy, sz, ix, iy, iz = ray_start(dx, dy, dz, robust)
+    if not ok:  # zero direction: the watertight test hits nothing
+        return -1, PINF, F0, F0, n_nodes, n_tris
     nx = ix < F0  # d = -0 gives 1/d = -inf: negative, as it must be
     ny = iy < F0
     nz = iz < F0
@@ -210,23 +200,29 @@ def _trace2(ox, oy, oz, dx, dy, dz, tmin, tmax, nodes, nodes_u, ltri, lprim, sta
 
 # --------------------------------------------------------------------------- kernels
 
-# Each BVH2 traversal is one kernel source, built once per mode by a factory, as kd-cpu's are:
-# ``robust`` is a closure constant (so ``_trace2`` keeps only its mode's code, and both modes stay
-# in numba's on-disk cache; a captured int or bool pickles the same in every process, a captured
-# dispatcher would not), and so is ``fast = not robust``, the condition of the packet path:
-# numba drops a branch on a closure constant before typing, so the robust kernels do not compile
-# the packet code they never run (a runtime ``packets`` flag alone would have them compile it).
-# ``_trace2`` is inlined at one site per kernel (numba re-runs and deep-copies an inline callee at
-# every call site).
-def _closest_hit_kernel(robust: bool):
+# The BVH2 traversal is one kernel source, built by a factory per mode and hit kind, as kd-cpu's
+# are: ``robust`` and ``any_hit`` are closure constants (so ``_trace2`` keeps only its mode's
+# code, each kernel only its hit kind's, and all four stay in numba's on-disk cache; a captured
+# int or bool pickles the same in every process, a captured dispatcher would not), and so is
+# ``fast = not robust``, the condition of the packet path: numba drops a branch on a closure
+# constant before typing, so the robust kernels do not compile the packet code they never run (a
+# runtime ``packets`` flag alone would have them compile it), and a kernel never types the
+# outputs of the other hit kind, which it receives as None. ``_trace2`` is inlined at one site
+# per kernel (numba re-runs and deep-copies an inline callee at every call site).
+def _kernel(robust: bool, any_hit: bool):
     fast = not robust
 
     @nb.njit(nogil=True, error_model="numpy", cache=True)
-    def closest_hit(o, d, tmin, tmax, nodes, nodes_u, ltri, lprim, ssize,
-                    out_t, out_prim, out_u, out_v, out_nodes, out_tris, packets, width, next_chunk):
-        """Closest hits through the BVH2, one worker of ``renderers._sched.run_workers``;
-        ``packets`` (fast mode only): PACKET-ray packets (TILE×TILE tiles of an image ``width``
-        wide when width > 0, else consecutive rays)."""
+    def trace(o, d, tmin, tmax, nodes, nodes_u, ltri, lprim, ssize, out_t, out_prim, out_u, out_v,
+              out_nodes, out_tris, out_occluded, packets, width, next_chunk):
+        """One worker of ``renderers._sched.run_workers`` through the BVH2. Closest hit: every
+        ray's hit to ``out_t`` .. ``out_v`` (counters where ``out_nodes`` / ``out_tris`` are
+        arrays). Any hit: ``out_occluded[r]``, ray r hits something in [tmin, tmax] (the
+        closest-hit outputs are None). ``packets`` (fast mode only): PACKET-ray packets, of
+        TILE×TILE tiles of an image ``width`` wide when width > 0 (closest hit), else of
+        consecutive rays (shadow rays of neighbouring pixels toward one light are coherent)."""
+        if any_hit:
+            width = 0
         n = o.shape[0]
         packets = packets and fast
         height, tiles_x, n_units = packet_items(n, width, packets)
@@ -242,51 +238,26 @@ def _closest_hit_kernel(robust: bool):
                     if width:  # the rays of a tile traced a few packets later (renderers._prefetch)
                         prefetch_tile(q + AHEAD, n, width, tiles_x, o, d, tmin, tmax)
                     packet_lanes(q, n, width, tiles_x, height, lane)
-                    trace_packet(lane, o, d, tmin, tmax, nodes, nodes_u, ltri, lprim, L, stack, False)
-                    store_hits(lane, L, out_t, out_prim, out_u, out_v)
-                continue
-            for r in range(first, end):
-                store_hit(r, _trace2(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r], tmax[r],
-                                     nodes, nodes_u, ltri, lprim, stack, False, out_nodes is not None, robust),
-                          out_t, out_prim, out_u, out_v, out_nodes, out_tris)
-
-    return closest_hit
-
-
-def _any_hit_kernel(robust: bool):
-    fast = not robust
-
-    @nb.njit(nogil=True, error_model="numpy", cache=True)
-    def any_hit(o, d, tmin, tmax, nodes, nodes_u, ltri, lprim, ssize, out, packets, next_chunk):
-        """``out[r]``: ray r hits something in [tmin, tmax] through the BVH2; ``packets`` (fast
-        mode only): PACKET consecutive rays at a time (shadow rays of neighbouring pixels toward
-        one light are coherent)."""
-        n = o.shape[0]
-        packets = packets and fast
-        _, _, n_units = packet_items(n, 0, packets)
-        per_chunk, n_chunks = chunking(next_chunk, n_units, PACKET if packets else 1)
-        stack = np.empty(ssize, np.int32)
-        L, lane = lane_scratch(packets)
-        while True:
-            first, end = take_chunk(next_chunk, per_chunk, n_chunks, n_units)
-            if first >= end:
-                break
-            if fast and packets:
-                for q in range(first, end):
-                    packet_lanes(q, n, 0, 0, 0, lane)
-                    trace_packet(lane, o, d, tmin, tmax, nodes, nodes_u, ltri, lprim, L, stack, True)
-                    store_occluded(lane, L, out)
+                    trace_packet(lane, o, d, tmin, tmax, nodes, nodes_u, ltri, lprim, L, stack, any_hit)
+                    if any_hit:
+                        store_occluded(lane, L, out_occluded)
+                    else:
+                        store_hits(lane, L, out_t, out_prim, out_u, out_v)
                 continue
             for r in range(first, end):
                 res = _trace2(o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmin[r], tmax[r],
-                              nodes, nodes_u, ltri, lprim, stack, True, False, robust)
-                out[r] = res[0] >= 0
+                              nodes, nodes_u, ltri, lprim, stack, any_hit, out_nodes is not None, robust)
+                if any_hit:
+                    out_occluded[r] = res[0] >= 0
+                else:
+                    store_hit(r, res, out_t, out_prim, out_u, out_v, out_nodes, out_tris)
 
-    return any_hit
+    return trace
 
 
-_KERNELS = {robust: (_closest_hit_kernel(robust), _any_hit_kernel(robust)) for robust in (False, True)}
-_WIDE = {(w, robust): wide_kernels(w, robust) for w in (4, 8) for robust in (False, True)}
+_KERNELS = {robust: (_kernel(robust, False), _kernel(robust, True)) for robust in (False, True)}
+_WIDE = {(w, robust): (wide_kernel(w, robust, False), wide_kernel(w, robust, True)) for w in (4, 8)
+         for robust in (False, True)}
 parallel_launchers(globals(), {
     **{f"_bvh2_{'wt' if robust else 'fast'}_{kind}": k
        for robust, pair in _KERNELS.items() for kind, k in zip(("intersect", "occluded"), pair)},
@@ -373,14 +344,15 @@ class BvhCpu(RobustMode, Renderer):
             ray_args = rays.kernel_arrays()
             robust = self.params["robust"]
             if self._wide is not None:
-                run_workers(_WIDE[self._wide.width, robust][0], *ray_args, *self._args(), t, prim, u, v, cn, ct)
+                run_workers(_WIDE[self._wide.width, robust][0], *ray_args, *self._args(), t, prim, u, v, cn, ct,
+                            None)
             else:
                 # Packets for camera rays only (``RayBatch.width`` set): the consecutive rays
                 # of other batches (ray sets, bounces) need not be coherent, and on incoherent
                 # sets 16-ray packets ran slower than single rays. The robust kernel has none.
                 packets = (self.params["packets"] and not counters and rays.width > 0
                            and self._n_triangles < MAX_PACKET_PRIMS)
-                run_workers(_KERNELS[robust][0], *ray_args, *self._args(), t, prim, u, v, cn, ct, packets,
+                run_workers(_KERNELS[robust][0], *ray_args, *self._args(), t, prim, u, v, cn, ct, None, packets,
                             int(rays.width))
         boxes = box_tests(cn, self.params["width"]) if counters else None
         return Hits(t, prim, u, v, cn, ct, boxes)
@@ -392,8 +364,8 @@ class BvhCpu(RobustMode, Renderer):
             ray_args = rays.kernel_arrays()
             robust = self.params["robust"]
             if self._wide is not None:
-                run_workers(_WIDE[self._wide.width, robust][1], *ray_args, *self._args(), out)
+                run_workers(_WIDE[self._wide.width, robust][1], *ray_args, *self._args(), *NO_HITS, out)
             else:
-                run_workers(_KERNELS[robust][1], *ray_args, *self._args(), out, self.params["packets"])
+                run_workers(_KERNELS[robust][1], *ray_args, *self._args(), *NO_HITS, out, self.params["packets"], 0)
         return out
 

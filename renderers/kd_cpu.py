@@ -141,13 +141,13 @@ import numpy as np
 from harness.contract import BuildInfo, Capabilities, Hits, Param, RayBatch, Renderer
 from renderers._kd_packets import clip_slab, packet_scratch, trace_packet
 from renderers._kdtree import FlatKdTree, build_kdtree, default_max_depth
-from renderers._lanes import (F0, F1, MAX_PACKET_PRIMS, PACKET, TILE, WDN, WUP, packet_items, packet_lanes,
+from renderers._lanes import (F0, MAX_PACKET_PRIMS, PACKET, TILE, WDN, WUP, packet_items, packet_lanes,
                               store_hit, store_hits, store_occluded, take_chunk)
-from renderers._numba_tri import leaf_hits, pack_triangles
+from renderers._numba_tri import leaf_hits, pack_triangles, ray_start
 from renderers._prefetch import AHEAD, prefetch_tile
 from renderers._robust import RobustMode
-from renderers._sched import chunking, hit_outputs, parallel_launchers, run_workers, worker_output
-from renderers._watertight import pack_vertices, ray_prepare
+from renderers._sched import NO_HITS, chunking, hit_outputs, parallel_launchers, run_workers, worker_output
+from renderers._watertight import pack_vertices
 from scenes.model import Scene
 
 __all__ = ["KdCpu", "MAX_PACKET_PRIMS", "PACKET", "TILE"]
@@ -176,12 +176,9 @@ def _trace(ox, oy, oz, dx, dy, dz, tmin, tmax, nodes, splits, ltri, lprim, lo, h
     n_nodes = 0
     n_tris = 0
     miss_t = np.float32(np.inf)
-    ok, kx, ky, kz, sx, sy, sz = ray_prepare(dx, dy, dz, robust)
+    ok, kx, ky, kz, sx, sy, sz, ix, iy, iz = ray_start(dx, dy, dz, robust)
     if not ok:  # zero direction: the watertight test hits nothing
         return -1, miss_t, F0, F0, n_nodes, n_tris
-    ix = F1 / dx
-    iy = F1 / dy
-    iz = F1 / dz
     t0 = tmin
     t1 = tmax
     for a in range(3):
@@ -339,9 +336,12 @@ def _stacks(stack_size):
             np.empty(stack_size, np.float32))
 
 
-# Each traversal is one kernel source, built once per mode by a factory with ``robust`` as a
-# closure constant (see renderers/naive.py for why not ``numba.literally`` or a function
-# argument): the fast kernel holds no robust code, and both stay in numba's on-disk cache.
+# Each traversal is one kernel source, built by a factory per mode and hit kind with ``robust``
+# and ``any_hit`` as closure constants (see renderers/naive.py for why not ``numba.literally`` or
+# a function argument): numba drops an ``if any_hit:`` branch before typing, so each kernel holds
+# only its own hit kind's code (the closest-hit kernel never types the any-hit output, which it
+# receives as None, nor the reverse), the fast kernels no robust code, and all four stay in
+# numba's on-disk cache.
 #
 # Compile time: numba inlines an ``inline="always"`` function by re-running its front end and
 # deep-copying its IR at every call site, which costs more the bigger the callee, so each kernel
@@ -349,15 +349,20 @@ def _stacks(stack_size):
 # array in both the packet and the one-ray paths. A packet's fallback and the per-ray loop as
 # two sites, with any-hit's chunk loop an inline function of its own, compiled much longer; the
 # lane array's one extra load per ray does not show in the traversal times.
-def _closest_hit_kernel(robust: bool):
+def _kernel(robust: bool, any_hit: bool):
     @nb.njit(nogil=True, error_model="numpy", cache=True)
-    def closest_hit(o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, stack_size,
-                    out_t, out_prim, out_u, out_v, out_nodes, out_tris, packets, width, next_chunk):
-        """Closest hit for every ray, one worker of ``renderers._sched.run_workers``.
-        ``out_nodes``/``out_tris`` are (N,) int32 or None; ``packets`` (fast mode only): trace
-        packets of PACKET rays with ``trace_packet`` first, and where a packet's lanes
-        disagree, its rays one by one; ``width`` (packets only): the rays' image width
-        (``RayBatch.width``; 0 = unknown), packets are then TILE×TILE tiles."""
+    def trace(o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, stack_size,
+              out_t, out_prim, out_u, out_v, out_nodes, out_tris, out_occluded, packets, width, next_chunk):
+        """One worker of ``renderers._sched.run_workers``. Closest hit: every ray's hit to
+        ``out_t`` .. ``out_v`` (``out_nodes``/``out_tris``: (N,) int32 or None). Any hit:
+        ``out_occluded[r]``, ray r hits something in [tmin, tmax] (the closest-hit outputs are
+        None). ``packets`` (fast mode only): packets of PACKET rays traced with
+        ``trace_packet`` first, and where a packet's lanes disagree (closest hit) or a lane's
+        origin lies on a split plane, its rays one by one; ``width`` (closest hit): the rays'
+        image width (``RayBatch.width``; 0 = unknown), packets are then TILE×TILE tiles; any-hit
+        packets are consecutive rays (shadow rays of neighbouring pixels are neighbours)."""
+        if any_hit:
+            width = 0
         n = o.shape[0]
         packets = packets and not robust
         height, tiles_x, n_items = packet_items(n, width, packets)
@@ -377,58 +382,29 @@ def _closest_hit_kernel(robust: bool):
                         prefetch_tile(q + AHEAD, n, width, tiles_x, o, d, tmin, tmax)
                     packet_lanes(q, n, width, tiles_x, height, lane)
                     if trace_packet(lane, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi,
-                                    L, RA, st_node, SF, False):
-                        store_hits(lane, L, out_t, out_prim, out_u, out_v)
-                        continue
-                else:
-                    lane[0] = q
-                for k in range(lanes):
-                    if lane[k] >= 0:
-                        _trace_into(lane[k], o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi,
-                                    st_node, st_t0, st_t1, out_t, out_prim, out_u, out_v, out_nodes,
-                                    out_tris, robust)
-
-    return closest_hit
-
-
-def _any_hit_kernel(robust: bool):
-    @nb.njit(nogil=True, error_model="numpy", cache=True)
-    def any_hit(o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi, stack_size, out, packets,
-                next_chunk):
-        """``out[r]``: ray r hits something in [tmin, tmax], one worker of
-        ``renderers._sched.run_workers``. ``packets`` (fast mode only): packets of PACKET
-        consecutive rays (shadow rays of neighbouring pixels are neighbours in the batch) traced
-        with ``trace_packet``, one by one where a lane's origin lies on a split plane."""
-        packets = packets and not robust
-        n = o.shape[0]
-        _, _, n_items = packet_items(n, 0, packets)
-        size, n_chunks = chunking(next_chunk, n_items, PACKET if packets else 1)
-        st_node, st_t0, st_t1 = _stacks(stack_size)
-        L, RA, SF, lane = packet_scratch(stack_size, packets)
-        lanes = PACKET if packets else 1
-        while True:
-            first, end = take_chunk(next_chunk, size, n_chunks, n_items)
-            if first >= end:
-                break
-            for q in range(first, end):
-                if packets:
-                    packet_lanes(q, n, 0, 0, 0, lane)
-                    if trace_packet(lane, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi,
-                                    L, RA, st_node, SF, True):
-                        store_occluded(lane, L, out)
+                                    L, RA, st_node, SF, any_hit):
+                        if any_hit:
+                            store_occluded(lane, L, out_occluded)
+                        else:
+                            store_hits(lane, L, out_t, out_prim, out_u, out_v)
                         continue
                 else:
                     lane[0] = q
                 for k in range(lanes):
                     r = lane[k]
                     if r >= 0:
-                        out[r] = _occluded_one(r, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo,
-                                               hi, st_node, st_t0, st_t1, robust)
+                        if any_hit:
+                            out_occluded[r] = _occluded_one(r, o, d, tmin, tmax, nodes, splits, ltri, lprim,
+                                                            lo, hi, st_node, st_t0, st_t1, robust)
+                        else:
+                            _trace_into(r, o, d, tmin, tmax, nodes, splits, ltri, lprim, lo, hi,
+                                        st_node, st_t0, st_t1, out_t, out_prim, out_u, out_v, out_nodes,
+                                        out_tris, robust)
 
-    return any_hit
+    return trace
 
 
-_KERNELS = {robust: (_closest_hit_kernel(robust), _any_hit_kernel(robust)) for robust in (False, True)}
+_KERNELS = {robust: (_kernel(robust, False), _kernel(robust, True)) for robust in (False, True)}
 parallel_launchers(globals(), {f"_{'wt' if robust else 'fast'}_{kind}": k for robust, pair in _KERNELS.items()
                                for kind, k in zip(("closest_hit", "any_hit"), pair)})
 
@@ -504,13 +480,13 @@ class KdCpu(RobustMode, Renderer):
             packets = (self.params["packets"] and not counters and rays.width > 0
                        and self._n_triangles < MAX_PACKET_PRIMS)
             run_workers(_KERNELS[self.params["robust"]][0], *rays.kernel_arrays(), *self._args(), t,
-                        prim, u, v, cn, ct, packets, int(rays.width))
+                        prim, u, v, cn, ct, None, packets, int(rays.width))
         return Hits(t, prim, u, v, cn, ct)
 
     def occluded(self, rays: RayBatch) -> np.ndarray:
         n = len(rays)
         out = worker_output(n, np.bool_)
         if n:
-            run_workers(_KERNELS[self.params["robust"]][1], *rays.kernel_arrays(), *self._args(), out,
-                        self.params["packets"])
+            run_workers(_KERNELS[self.params["robust"]][1], *rays.kernel_arrays(), *self._args(), *NO_HITS,
+                        out, self.params["packets"], 0)
         return out

@@ -88,7 +88,9 @@ def series(df: pd.DataFrame, metric: str, commits: list[str]) -> dict[tuple[str,
                         "nodes_per_ray, ...; `raybench show --columns` lists them).")
     pos = {c: i for i, c in enumerate(commits)}
     out = {}
-    vals = pd.to_numeric(df[metric], errors="coerce")
+    # float64, not the store's nullable Int64: a null count (accel_bytes of a library renderer)
+    # must become NaN here, since pandas' NA cannot be written into a float array
+    vals = pd.to_numeric(df[metric], errors="coerce").astype("float64")
     for (machine, cell), idx in df.groupby(["machine", "cell"]).groups.items():
         v = np.full(len(commits), np.nan)
         g = pd.DataFrame({"commit": df.loc[idx, "commit"], "v": vals.loc[idx]}).groupby("commit")["v"].median()

@@ -155,3 +155,25 @@ def test_jit_cache_is_shared_only_for_unchanged_files(tmp_path):
     cache = dst / "renderers" / "__pycache__"
     assert sorted(p.name for p in cache.iterdir()) == ["same._trace-10.py311.1.nbc", "same._trace-10.py311.nbi"]
     assert (dst / "renderers" / "same.py").stat().st_mtime == 1_000_000  # numba's index checks the stamp
+
+
+def test_history_reads_a_store_with_null_counts(tmp_path):
+    """accel_bytes is null for library renderers (embree, mitsuba): history must not choke on the
+    store's nullable integer columns, neither on a synthetic store nor on the published one."""
+    from harness.publish import history
+
+    store = tmp_path / "store"
+    for i, commit in enumerate(("a" * 40, "b" * 40)):
+        rows = [dict(suite="s", scene="blob", triangles=1000, renderer=r, label=r, params="{}", width=64,
+                     height=64, status="ok", machine="Xeon x2", cell_id=r, run_id=f"r{i}",
+                     traverse_s=1e-3, accel_bytes=(None if r == "embree" else 4096))
+                for r in ("kd-cpu", "embree")]
+        results.append(store, rows)
+        results.write_run(store, f"r{i}", {"run_id": f"r{i}", "started_at": f"2026-01-0{i + 1}T00:00:00",
+                                           "machine": {"git_commit": commit}})
+    history.write([store], tmp_path / "h", ("accel_bytes", "traverse_s"))
+    assert (tmp_path / "h" / "index.html").exists()
+    published = Path(__file__).resolve().parents[2] / "reports" / "quick" / "store"
+    if (published / "cells.parquet").exists():
+        history.write([published], tmp_path / "hq")
+        assert (tmp_path / "hq" / "index.html").stat().st_size > 0

@@ -30,6 +30,10 @@ what it measures:
     fetch_occluded(R) -> (N,) bool    likewise                                      (transfer_s)
     device_seconds(R) -> float|None   optional: the device's own clock for the call
                                       that returned R (OpenCL profiling events)
+    kernel_seconds(R) -> float|None   optional: the renderer's kernels alone for that
+                                      call, by their own clock, also where that clock is
+                                      not the traversal's (Dr.Jit's kernel history on
+                                      the CPU); defaults to device_seconds
 
 Clocks: ``traverse_s`` is the device's clock where the renderer has one (``device_seconds``
 returns a number for both traversal calls of a repeat), else the host's wall time of the
@@ -406,6 +410,14 @@ class Renderer:
         ``result`` (e.g. OpenCL profiling events), or None: the harness then uses the host's
         wall time of the call (see "Clocks" in the module docstring)."""
         return None
+
+    def kernel_seconds(self, result: Any) -> float | None:
+        """Seconds the renderer's kernels alone took in the ``*_prepared`` call that returned
+        ``result``, by their own clock, or None. Stored as ``traverse_kernel_s`` beside
+        ``traverse_s`` without changing its clock: a backend whose kernels run on the host's
+        threads (Dr.Jit LLVM) keeps the host clock for the traversal, like the numba renderers
+        it is compared with, and reports its kernel sum here. Defaults to ``device_seconds``."""
+        return self.device_seconds(result)
 
     @classmethod
     def has_phases(cls) -> bool:

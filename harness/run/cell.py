@@ -263,7 +263,7 @@ def _stats(samples: list[float]) -> tuple[float, float, float]:
 WARM_SKIP_S = 0.25
 
 SAMPLE_KEYS = ("trace", "traverse", "traverse_wall", "transfer", "intersect", "occluded",
-               "traverse_intersect", "traverse_occluded")
+               "traverse_intersect", "traverse_occluded", "traverse_kernel")
 
 
 class CellRun:
@@ -350,6 +350,7 @@ class CellRun:
         resident = r.intersect_prepared(prepared)
         t2 = time.perf_counter()
         dev_i = r.device_seconds(resident)
+        ker_i = r.kernel_seconds(resident)
         hits = r.fetch_hits(resident)
         t3 = time.perf_counter()
         if self.shadows is None:  # the reference (or a cell without one) derives them from its first hits
@@ -362,10 +363,11 @@ class CellRun:
             resident = r.occluded_prepared(prepared)
             t6 = time.perf_counter()
             dev_o = r.device_seconds(resident)
+            ker_o = r.kernel_seconds(resident)
             occ = np.asarray(r.fetch_occluded(resident), bool)
         else:
             t5 = t6 = t4
-            dev_o = 0.0
+            dev_o = ker_o = 0.0
             occ = np.zeros(0, bool)
         t7 = time.perf_counter()
         self.hits, self.occ = hits, occ
@@ -382,9 +384,11 @@ class CellRun:
         on_device = self.phases and dev_i is not None and dev_o is not None
         self.clock = "device" if on_device else "host"
         trav_i, trav_o = (dev_i, dev_o) if on_device else (wall_i, wall_o)
+        # the kernels alone by the renderer's own clock, also where traverse keeps the host's
+        kernel = ker_i + ker_o if self.phases and ker_i is not None and ker_o is not None else None
         return {"trace": trace, "traverse": trav_i + trav_o, "traverse_wall": wall,
                 "transfer": trace - wall, "intersect": intersect_s, "occluded": occluded_s,
-                "traverse_intersect": trav_i, "traverse_occluded": trav_o}
+                "traverse_intersect": trav_i, "traverse_occluded": trav_o, "traverse_kernel": kernel}
 
     def rebuild(self) -> float:
         """One more timed build of the same scene (the paired gate interleaves builds of two
@@ -431,6 +435,9 @@ class CellRun:
         out["traverse_intersect_s"] = float(np.median(s["traverse_intersect"]))
         out["traverse_occluded_s"] = float(np.median(s["traverse_occluded"]))
         out["traverse_clock"] = self.clock
+        kernel = s["traverse_kernel"]
+        if kernel and all(k is not None for k in kernel):
+            out["traverse_kernel_s"] = float(np.median(kernel))
         out["transfer_s"] = float(np.median(s["transfer"]))
         out["steal_frac"] = self.steal.fraction
         out["trace_samples_s"] = list(s["trace"])

@@ -77,6 +77,11 @@ COLUMNS: dict[str, tuple[pa.DataType, str]] = {
                    "twice)"),
     "error": (_S, "one line: why the cell is not ok (empty when ok)"),
     "notes": (_S, "non-fatal remarks, e.g. why agreement columns are null"),
+    "wrong": (_B, "the cell ran (status ok) but its answers cannot be shipped: NaN rays, or hit/miss or "
+                  "occlusion mismatch against the reference above the suite's tolerance "
+                  "(harness.analyze.quality); never fastest, never in a Pareto set. Null when the "
+                  "cell did not run ok and in rows stored before it was judged"),
+    "wrong_reason": (_S, "why the cell is wrong, one line; null when it is not"),
     "stderr_tail": (_S, "last lines of the cell process's stderr"),
     "started_at": (_S, "UTC ISO time the cell started"),
     "wall_s": (_F, "wall seconds of the whole cell process (scene, build, timing, metrics)"),
@@ -109,6 +114,10 @@ COLUMNS: dict[str, tuple[pa.DataType, str]] = {
                             "'host'"),
     "traverse_clock": (_S, "the clock of traverse_s: 'device' (the renderer's own, e.g. OpenCL "
                            "profiling events: the kernels alone) or 'host' (wall time of the calls)"),
+    "traverse_kernel_s": (_F, "median over repeats of the renderer's kernels alone, by their own clock "
+                              "(OpenCL profiling events, Dr.Jit's kernel history), also where "
+                              "traverse_clock is 'host' (Mitsuba llvm_*: its kernels run on the host's "
+                              "threads); null where the renderer has no such clock"),
     "traverse_intersect_s": (_F, "median over repeats of traverse_s's intersect(primary) part, on the same "
                                  "clock: the primary rays' traversal alone"),
     "traverse_occluded_s": (_F, "median over repeats of traverse_s's occluded(shadow) part, on the same "
@@ -282,6 +291,9 @@ def _cast(s: pd.Series, typ: pa.DataType) -> pd.Series:
         return pd.to_numeric(s, errors="coerce").astype("Int64")
     if typ == _F:
         return pd.to_numeric(s, errors="coerce").astype("float64")
+    if typ == _B:
+        return s.astype(object).map(lambda v: None if v is None or v is pd.NA or (isinstance(v, float) and v != v)
+                                    else bool(v)).astype("boolean")
     if typ == _L:
         return s.astype(object).map(lambda v: None if v is None or (not hasattr(v, "__len__") and pd.isna(v))
                                     else [float(x) for x in v])

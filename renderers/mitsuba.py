@@ -19,6 +19,17 @@ Choices and reasons
   the largest float32.
 - **Evaluation is forced** (``dr.eval`` + ``dr.sync_thread``) before ``intersect`` / ``occluded``
   return, so the harness times the trace, not a lazy graph.
+- **The kernels' own clock**: Dr.Jit's kernel history (``JitFlag.KernelHistory``) is on, and each
+  ``*_prepared`` call clears it first and then sums ``execution_time`` over every kernel it
+  launched (the OptiX trace and any evaluation kernel beside it). ``kernel_seconds`` returns
+  that sum for both variants. On ``cuda_*`` it is also ``device_seconds``, so the harness times
+  the traversal on the device's clock like the OpenCL renderers (CUDA events around each
+  launch: no launch latency, no host synchronisation), with the host's wall time kept beside
+  it. On ``llvm_*`` the kernels run on the host's own threads and the harness keeps the host's
+  wall time, like the numba renderers beside it; the kernel sum is stored apart. Timing the
+  cuda calls on the host was the earlier choice and was dropped: at a million rays a call is
+  well under a millisecond, and a host figure then measured the driver's latency as much as the
+  traversal, on a different clock from the OpenCL figures it was tabled beside.
 - **JIT compilation in build**: ``build`` traces a warm-up batch (intersect and occlusion, three
   times) and reports that time as ``BuildInfo.compile_s``. Dr.Jit passes array sizes as launch
   parameters, so kernels do not depend on the batch size, but ``dr.kernel_history()`` shows the
@@ -285,18 +296,43 @@ class Mitsuba(Renderer):
         dr.sync_thread()
         return _Prepared(rays, idx, ray, shifted)
 
+    def _kernels_start(self):
+        """Start a timed call: kernel history on and emptied, so the sum after it holds only the
+        call's own launches (``prepare``'s uploads and the warm-up stay out)."""
+        dr, _ = _import_mitsuba(self.variant)
+        if not dr.flag(dr.JitFlag.KernelHistory):
+            dr.set_flag(dr.JitFlag.KernelHistory, True)
+        dr.kernel_history_clear()
+        return dr
+
+    @staticmethod
+    def _kernels_seconds(dr) -> float:
+        """Seconds of every kernel launched since ``_kernels_start`` (Dr.Jit reports
+        ``execution_time`` in milliseconds; reading the history also empties it)."""
+        return sum(float(k.get("execution_time", 0.0)) for k in dr.kernel_history()) * 1e-3
+
     def intersect_prepared(self, prepared, counters: bool = False):
         if prepared.ray is None:
-            return (prepared, None)
-        dr, _ = _import_mitsuba(self.variant)
+            return (prepared, None, 0.0)
+        dr = self._kernels_start()
         pi = self._scene.ray_intersect_preliminary(prepared.ray)
         ok = pi.is_valid()
         dr.eval(pi.t, pi.prim_index, pi.prim_uv, ok)
         dr.sync_thread()
-        return (prepared, (pi, ok))
+        return (prepared, (pi, ok), self._kernels_seconds(dr))
+
+    def kernel_seconds(self, result) -> float:
+        """The summed kernel-history seconds of the ``*_prepared`` call that returned ``result``
+        (0 when no kernel ran), for either variant."""
+        return result[-1]
+
+    def device_seconds(self, result) -> float | None:
+        """``kernel_seconds`` on ``cuda_*`` (the GPU's own clock); None on ``llvm_*``, whose
+        kernels run on the host's threads, so the harness keeps the host's wall time."""
+        return self.kernel_seconds(result) if self.variant.startswith("cuda") else None
 
     def fetch_hits(self, result) -> Hits:
-        prepared, res = result
+        prepared, res, _ = result
         rays, idx = prepared.rays, prepared.idx
         out = Hits.misses(len(rays))
         if res is None:
@@ -325,15 +361,15 @@ class Mitsuba(Renderer):
 
     def occluded_prepared(self, prepared):
         if prepared.ray is None:
-            return (prepared, None)
-        dr, _ = _import_mitsuba(self.variant)
+            return (prepared, None, 0.0)
+        dr = self._kernels_start()
         occ = self._scene.ray_test(prepared.ray)
         dr.eval(occ)
         dr.sync_thread()
-        return (prepared, occ)
+        return (prepared, occ, self._kernels_seconds(dr))
 
     def fetch_occluded(self, result) -> np.ndarray:
-        prepared, occ = result
+        prepared, occ, _ = result
         out = np.zeros(len(prepared.rays), bool)
         if occ is None:
             return out

@@ -175,3 +175,45 @@ def test_mitsuba_degenerate_rays_are_clean_misses(mitsuba_grid):
     hits = r.intersect(rays)
     assert (hits.prim == -1).all() and np.isinf(hits.t).all() and not np.isnan(hits.u).any()
     assert not r.occluded(rays).any()
+
+
+# ----------------------------------------------------------------------------- kernel clock
+
+
+def test_llvm_kernel_history_sums_the_calls_own_kernels_and_keeps_the_host_clock(mitsuba_grid):
+    """On llvm_* the traversal stays on the host's clock (device_seconds None) and the kernels'
+    own time, from Dr.Jit's kernel history, comes back apart: positive, within the call's wall
+    time, and only the call's own launches (the uploads of ``prepare`` left out)."""
+    import time
+
+    r, _ = mitsuba_grid
+    rng = np.random.default_rng(7)
+    n = 20000
+    org = np.column_stack([rng.uniform(0, 1, n), rng.uniform(0, 1, n), np.full(n, 2.0)])
+    rays = RayBatch.make(org, np.tile([0.0, 0.0, -1.0], (n, 1)))
+    for call, fetch in ((r.intersect_prepared, r.fetch_hits), (r.occluded_prepared, r.fetch_occluded)):
+        prepared = r.prepare(rays)
+        t0 = time.perf_counter()
+        res = call(prepared)
+        wall = time.perf_counter() - t0
+        assert r.device_seconds(res) is None
+        k = r.kernel_seconds(res)
+        assert 0 < k <= wall, (call.__name__, k, wall)
+        fetch(res)
+    # nothing launched: no rays that can hit, no kernel time
+    empty = r.intersect_prepared(r.prepare(RayBatch.make(np.zeros((3, 3)), np.zeros((3, 3)))))
+    assert r.kernel_seconds(empty) == 0.0
+
+
+def test_cuda_variant_reports_its_kernel_sum_as_the_device_clock(mitsuba_grid):
+    """device_seconds is the kernel sum exactly when the variant is cuda_*: checked on the llvm
+    renderer relabelled, since the choice depends on the variant name alone."""
+    r, _ = mitsuba_grid
+    rays = RayBatch.make([[0.5, 0.5, 2.0]], [[0.0, 0.0, -1.0]])
+    res = r.intersect_prepared(r.prepare(rays))
+    r.variant = "cuda_ad_rgb"
+    try:
+        assert r.device_seconds(res) == r.kernel_seconds(res) > 0
+    finally:
+        r.variant = "llvm_ad_rgb"
+    assert r.device_seconds(res) is None

@@ -126,13 +126,13 @@ class PrimaryRays(_Model):
     height: int = Field(default=512, ge=1)
 
 
-RAY_SET_KINDS = ("vertices", "edges", "grazing", "random")  # harness.run.raysets.KINDS
+RAY_SET_KINDS = ("vertices", "edges", "grazing", "random", "ao")  # harness.run.raysets.KINDS
 
 
 class RaySetSpec(_Model):
     """One ray set besides the camera's rays (``harness.run.raysets`` documents the kinds)."""
 
-    kind: Literal["vertices", "edges", "grazing", "random"]
+    kind: Literal["vertices", "edges", "grazing", "random", "ao"]
     count: int = Field(ge=1)
     seed: int = 0
 

@@ -34,6 +34,16 @@ bit for bit, from ``numpy.random.default_rng([seed, kind index])``):
   (``harness.pipeline.offset_origins``: 256 float32 ULPs of the triangle's coordinates), so
   self-intersection is the renderer's error, not the set's. Neighbouring rays share neither
   origin nor direction: packets and caches do not help, which is where structures differ most.
+- ``ao``: ambient-occlusion rays, the short incoherent queries of a renderer's occlusion pass:
+  made as ``random`` (area-weighted surface points, front side, cosine-weighted hemisphere,
+  scale-aware offset origins; its own random stream, so other points), with ``tmax`` =
+  ``AO_TMAX_FRACTION`` (5 %) of the scene's extent (its bounding box's diagonal). Most rays end
+  at tmax near where they start, so a structure is timed on how fast it culls what lies beyond
+  tmax, not on long flights through the scene. A hit within tmax is an occluded ray: the
+  harness traces the set with ``intersect`` like every set, so its hit mismatch is the
+  occlusion mismatch and its t error that of the closest occluder. 5 % was chosen as a local
+  radius (about a tenth of a mesh's width) that still meets neighbouring geometry in creases;
+  a radius of the whole scene would make the set ``random`` again.
 
 Choices and reasons: directions are unit (like camera rays), so t is a world distance and every
 renderer's tolerances see the rays they were written for; unnormalised directions (t = 1 at the
@@ -47,7 +57,8 @@ import numpy as np
 from harness.contract import RayBatch
 from scenes.model import Scene
 
-KINDS = ("vertices", "edges", "grazing", "random")
+KINDS = ("vertices", "edges", "grazing", "random", "ao")
+AO_TMAX_FRACTION = 0.05  # ao rays end at this fraction of the scene box's diagonal
 GRAZING_LOG10_RAD = (-4.0, -1.5)  # elevation above the triangle's plane, log-uniform
 BOX_MARGIN = 0.01  # the grazing rays start on the scene box enlarged by this fraction of its size
 
@@ -61,11 +72,11 @@ def _unit(d: np.ndarray) -> np.ndarray:
     return d / np.where(n > 0, n, 1.0)
 
 
-def _batch(origins: np.ndarray, directions: np.ndarray) -> RayBatch:
+def _batch(origins: np.ndarray, directions: np.ndarray, tmax: float = np.inf) -> RayBatch:
     n = len(origins)
     return RayBatch(np.ascontiguousarray(origins, np.float32),
                     np.ascontiguousarray(_unit(np.asarray(directions, np.float64)), np.float32),
-                    np.zeros(n, np.float32), np.full(n, np.inf, np.float32))
+                    np.zeros(n, np.float32), np.full(n, tmax, np.float32))
 
 
 def _draw(rng: np.random.Generator, n: int, count: int) -> np.ndarray:
@@ -199,11 +210,11 @@ def grazing_rays(scene: Scene, count: int, seed: int = 0) -> RayBatch:
     return _batch(p - dist[:, None] * d, d)
 
 
-def random_rays(scene: Scene, count: int, seed: int = 0) -> RayBatch:
-    """Diffuse-bounce rays: surface points, cosine hemisphere, scale-aware offset origins."""
+def _hemisphere_rays(scene: Scene, rng: np.random.Generator, count: int) -> tuple[np.ndarray, np.ndarray]:
+    """(origins, directions) (K, 3) float64: area-weighted surface points on their winding's
+    side, offset scale-aware, into the cosine-weighted hemisphere about the normal."""
     from harness import pipeline
 
-    rng = _rng("random", seed)
     prim, p, n = _surface_points(scene, rng, count)
     t1, t2 = _tangent_frame(n)
     r1, r2 = rng.random(count), rng.random(count)
@@ -211,18 +222,34 @@ def random_rays(scene: Scene, count: int, seed: int = 0) -> RayBatch:
     z = np.sqrt(np.maximum(0.0, 1.0 - r1))
     d = (radius * np.cos(phi))[:, None] * t1 + (radius * np.sin(phi))[:, None] * t2 + z[:, None] * n
     scale = np.abs(scene.vertices[scene.faces[prim]].astype(np.float64)).max(axis=(1, 2))
-    origins = pipeline.offset_origins(p, n, "scale-aware", scale=scale)
-    return _batch(origins, d)
+    return pipeline.offset_origins(p, n, "scale-aware", scale=scale), d
 
 
-_MAKERS = {"vertices": vertex_rays, "edges": edge_rays, "grazing": grazing_rays, "random": random_rays}
+def random_rays(scene: Scene, count: int, seed: int = 0) -> RayBatch:
+    """Diffuse-bounce rays: surface points, cosine hemisphere, scale-aware offset origins."""
+    return _batch(*_hemisphere_rays(scene, _rng("random", seed), count))
+
+
+def ao_tmax(scene: Scene) -> float:
+    """The ao rays' tmax: ``AO_TMAX_FRACTION`` of the diagonal of the scene's bounding box."""
+    lo, hi = (np.asarray(x, np.float64) for x in scene.bounds())
+    return float(AO_TMAX_FRACTION * np.linalg.norm(hi - lo))
+
+
+def ao_rays(scene: Scene, count: int, seed: int = 0) -> RayBatch:
+    """Ambient-occlusion rays: the ``random`` construction, ending at ``ao_tmax(scene)``."""
+    return _batch(*_hemisphere_rays(scene, _rng("ao", seed), count), tmax=ao_tmax(scene))
+
+
+_MAKERS = {"vertices": vertex_rays, "edges": edge_rays, "grazing": grazing_rays, "random": random_rays,
+           "ao": ao_rays}
 
 
 def rays_for(scene: Scene, kind: str, count: int, seed: int = 0) -> RayBatch:
     """The ``count`` rays of ray set ``kind`` (one of ``KINDS``) on ``scene``, from ``seed``.
 
-    Returns a RayBatch: origins and unit directions (N, 3) float32, tmin 0, tmax inf, no
-    image layout (``width`` 0)."""
+    Returns a RayBatch: origins and unit directions (N, 3) float32, tmin 0, tmax inf (``ao``:
+    ``ao_tmax(scene)``), no image layout (``width`` 0)."""
     if kind not in _MAKERS:
         raise ValueError(f"ray set kind: expected one of {', '.join(KINDS)}, got {kind!r}")
     if int(count) < 1:

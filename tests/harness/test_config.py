@@ -305,7 +305,7 @@ def test_missing_file_without_fallback_mentions_the_meshes_folder(tmp_path, monk
 
 @pytest.mark.parametrize("sets, message", [
     ([{"kind": "vertex", "count": 10}],
-     r"^<suite dict>: rays\.sets\[0\]\.kind: expected one of 'vertices', 'edges', 'grazing' or 'random', got 'vertex'$"),
+     r"^<suite dict>: rays\.sets\[0\]\.kind: expected one of 'vertices', 'edges', 'grazing', 'random' or 'ao', got 'vertex'$"),
     ([{"kind": "edges", "count": 0}], r"^<suite dict>: rays\.sets\[0\]\.count: expected int ≥ 1, got 0$"),
     ([{"kind": "edges", "count": 10}, {"kind": "random"}], r"rays\.sets\[1\]\.count: required key is missing"),
     ([{"kind": "edges", "count": 10}, {"kind": "edges", "count": 5, "seed": 2}],

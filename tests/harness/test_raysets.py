@@ -121,3 +121,46 @@ def test_unknown_kind_and_bad_count_are_errors():
         raysets.rays_for(square(), "faces", 10)
     with pytest.raises(ValueError, match="count ≥ 1"):
         raysets.rays_for(square(), "edges", 0)
+
+
+def test_ao_rays_are_short_cosine_hemisphere_rays_from_the_surface(oracle):
+    scene = square()
+    rays = raysets.rays_for(scene, "ao", 4000, seed=5)
+    diag = np.linalg.norm(np.array([2.0, 2.0, 0.0]))
+    np.testing.assert_allclose(rays.tmax, raysets.AO_TMAX_FRACTION * diag, rtol=1e-6)
+    assert raysets.ao_tmax(scene) == pytest.approx(raysets.AO_TMAX_FRACTION * diag)
+    cos = rays.directions[:, 2].astype(np.float64)
+    assert np.all(rays.origins[:, 2] > 0) and np.all(cos > 0)
+    assert abs(cos.mean() - 2 / 3) < 0.02
+    # its own stream: not the random set's points
+    rnd = raysets.rays_for(scene, "random", 4000, seed=5)
+    assert not np.array_equal(rays.origins, rnd.origins)
+    oracle.build(scene)
+    assert not np.any(oracle.intersect(rays).prim >= 0)  # offset origins: no self-intersection
+
+
+def test_ao_rays_are_occluded_by_a_wall_only_within_tmax(oracle):
+    """A square floor with a vertical wall along its x = 0.9 edge: rays leaving floor points
+    near the wall towards it hit it, while the ones as close to it as tmax allows decide on
+    tmax alone, so the oracle's occlusion equals "the wall is nearer than tmax" ray by ray."""
+    floor = [(-1, -1, 0), (1, -1, 0), (1, 1, 0), (-1, 1, 0)]
+    wall = [(0.9, -1, 0), (0.9, 1, 0), (0.9, 1, 2), (0.9, -1, 2)]
+    faces = [(0, 1, 2), (0, 2, 3), (4, 6, 5), (4, 7, 6)]
+    scene = _scene(floor + wall, faces, (0.0, -3.0, 2.0))
+    rays = raysets.rays_for(scene, "ao", 20000, seed=2)
+    tmax = raysets.ao_tmax(scene)
+    assert 0 < tmax < 0.5 and np.all(rays.tmax == np.float32(tmax))
+    o, d = rays.origins.astype(np.float64), rays.directions.astype(np.float64)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_wall = np.where(d[:, 0] > 0, (0.9 - o[:, 0]) / d[:, 0], np.inf)
+    y_at, z_at = o[:, 1] + t_wall * d[:, 1], o[:, 2] + t_wall * d[:, 2]
+    expect = (t_wall > 0) & (t_wall < tmax) & (np.abs(y_at) < 1) & (z_at > 0) & (z_at < 2)
+    # floor points in front of the wall only (those on the wall see the floor, those behind it
+    # nothing), and no ray ending at the wall to within rounding
+    on_floor = (o[:, 2] < 1e-3) & (o[:, 0] < 0.9 - 1e-3)
+    clear = on_floor & (np.abs(t_wall - tmax) > 1e-4) & (np.abs(np.abs(y_at) - 1) > 1e-4)
+    oracle.build(scene)
+    got = oracle.intersect(rays).prim >= 0
+    assert expect[clear].any() and (~expect[clear]).any()
+    np.testing.assert_array_equal(got[clear], expect[clear])
+    assert got[~on_floor & (o[:, 0] > 0.85)].any()  # wall points: the floor is within tmax below

@@ -126,16 +126,6 @@ COLUMNS: dict[str, tuple[pa.DataType, str]] = {
                        "during the cell's timed repeats: on a shared virtual machine, a cell timed "
                        "while others' work ran is slower without any change of its own. Null off "
                        "Linux and in rows stored before it was measured"),
-    "noisy": (_B, "the cell's timed repeats broke a noise bound of harness.analyze.quality (spread, two "
-                  "modes, CPU steal, other processes' CPU time, load average) even after extra repeats "
-                  "up to the suite's max_repeats; its timings are less certain. Null in rows stored "
-                  "before it was judged"),
-    "noise_reason": (_S, "which noise bounds the cell broke, one line; null when quiet"),
-    "traverse_spread": (_F, "interquartile range over median of the traverse samples"),
-    "others_cpu_frac": (_F, "CPU time other processes used during the cell's timed repeats, as a fraction "
-                            "of the machine's capacity (busy time in /proc/stat minus the cell "
-                            "process's own); idle workers of the same round whose pools spin show here"),
-    "load_per_core": (_F, "largest one-minute load average per core seen during the timed repeats"),
     "trace_samples_s": (_L, "every timed repeat's trace seconds, in order"),
     "traverse_samples_s": (_L, "every timed repeat's traverse seconds, in order"),
     "intersect_s": (_F, "median intersect(primary) seconds"),
@@ -152,8 +142,7 @@ COLUMNS: dict[str, tuple[pa.DataType, str]] = {
     "pipeline_s": (_F, "the shared pipeline's own work in the render pass: shadow-ray generation + "
                        "shading (render_s minus the renderer's calls and image assembly)"),
     "compile_s": (_F, "first call minus median warm trace (JIT/kernel compile), + BuildInfo.compile_s"),
-    "repeats": (_I, "timed repetitions taken after warmup: the suite's repeats, more where a noisy cell "
-                    "was given extra ones (up to max_repeats)"),
+    "repeats": (_I, "timed repetitions after warmup"),
     "warmup": (_I, "untimed warmup calls"),
     # memory and structure
     "peak_rss_bytes": (_I, "peak resident set size of the cell process"),

@@ -77,11 +77,6 @@ COLUMNS: dict[str, tuple[pa.DataType, str]] = {
                    "twice)"),
     "error": (_S, "one line: why the cell is not ok (empty when ok)"),
     "notes": (_S, "non-fatal remarks, e.g. why agreement columns are null"),
-    "wrong": (_B, "the cell ran (status ok) but its answers cannot be shipped: NaN rays, or hit/miss or "
-                  "occlusion mismatch against the reference above the suite's tolerance "
-                  "(harness.analyze.quality); never fastest, never in a Pareto set. Null when the "
-                  "cell did not run ok and in rows stored before it was judged"),
-    "wrong_reason": (_S, "why the cell is wrong, one line; null when it is not"),
     "stderr_tail": (_S, "last lines of the cell process's stderr"),
     "started_at": (_S, "UTC ISO time the cell started"),
     "wall_s": (_F, "wall seconds of the whole cell process (scene, build, timing, metrics)"),
@@ -291,9 +286,6 @@ def _cast(s: pd.Series, typ: pa.DataType) -> pd.Series:
         return pd.to_numeric(s, errors="coerce").astype("Int64")
     if typ == _F:
         return pd.to_numeric(s, errors="coerce").astype("float64")
-    if typ == _B:
-        return s.astype(object).map(lambda v: None if v is None or v is pd.NA or (isinstance(v, float) and v != v)
-                                    else bool(v)).astype("boolean")
     if typ == _L:
         return s.astype(object).map(lambda v: None if v is None or (not hasattr(v, "__len__") and pd.isna(v))
                                     else [float(x) for x in v])

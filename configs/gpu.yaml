@@ -3,7 +3,9 @@
 # Made for the lent NVIDIA H100/H200 machine; anywhere else the GPU cells are recorded as
 # unavailable. The dragon (202k triangles) is read from ../../shared/meshes/ like paper.yaml,
 # with a same-size blob as the stand-in. 1024² rays: at 512² a GPU is launch-bound (see
-# reports/gpu/README.md for throughput against batch size). Keys: configs/README.md.
+# reports/gpu/README.md for throughput against batch size). Besides the camera's rays and their
+# shadow rays, the random and ao ray sets (harness.run.raysets) trace incoherent rays, where GPU
+# traversal orders and structures differ most. Keys: configs/README.md.
 suite: gpu
 repeats: 5
 warmup: 1
@@ -17,6 +19,11 @@ scenes:
 rays:
   primary: {width: 1024, height: 1024}
   shadow: true
+  # the incoherent workloads beside the camera's coherent rays, as many rays as pixels:
+  # diffuse bounces, and short ambient-occlusion rays (tmax 5 % of the scene's extent)
+  sets:
+    - {kind: random, count: 1048576, seed: 1}
+    - {kind: ao, count: 1048576, seed: 1}
 renderers:
   - {name: oracle}
   - {name: opencl, params: {device: gpu}}

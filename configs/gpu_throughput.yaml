@@ -1,5 +1,6 @@
 # Traversal throughput on a GPU: opencl-kd and opencl-bvh kernels against Mitsuba cuda_ad_rgb (OptiX) on the
-# dragon (202,520 triangles) at 1024², primary rays only, in interleaved rounds. traverse_s is
+# dragon (202,520 triangles) at 1024², primary rays (no shadow rays) and the random and ao ray sets,
+# in interleaved rounds. traverse_s is
 # the kernel's wall time on rays already in device memory (launch and sync included);
 # benchmarks/bench_opencl.py --sizes 1024 measures the same renderers outside the runner, its
 # kernel figure from OpenCL's profiling events, as a cross-check. Work-group sizes and the
@@ -19,6 +20,9 @@ scenes:
 rays:
   primary: {width: 1024, height: 1024}
   shadow: false
+  sets:  # incoherent rays too: diffuse bounces and short ambient-occlusion rays, as many as pixels
+    - {kind: random, count: 1048576, seed: 1}
+    - {kind: ao, count: 1048576, seed: 1}
 renderers:
   - {name: oracle}
   - {name: opencl-kd, params: {device: gpu, split: sah, work_group_size: [64, 128, 256]}}

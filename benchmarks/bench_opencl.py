@@ -19,6 +19,10 @@ Choices and reasons:
   time (profiling event) is reported too, so launch/transfer overhead is visible.
 - ``opencl`` (brute force) is O(rays × triangles); ``--brute-rays`` caps it to an evenly strided
   subset of the rays, reported as such (``rays`` in its row), and its Mrays/s is over that subset.
+- Mitsuba on device-resident rays is timed twice per call: the host's wall time around the
+  trace, and the device's clock, the sum of ``execution_time`` over the call's kernels in
+  Dr.Jit's kernel history (read here directly, not through the renderer), the counterpart of
+  the OpenCL kernels' profiling events; the ratios compare kernel with kernel.
 - Agreement: at the smallest size both lists share, ``opencl-kd`` against ``kd-cpu`` (hit mismatch, prim
   mismatch, max relative t difference on common hits), when both ran.
 - ``--json PATH`` writes every row plus the device facts; ``--markdown PATH`` a short write-up.
@@ -284,11 +288,17 @@ def main(argv=None) -> int:
                     raise RuntimeError(desc)
                 trace()
                 trace()
-                walls = []
+                walls, kernels = [], []
+                dr = sys.modules["drjit"]
+                dr.set_flag(dr.JitFlag.KernelHistory, True)
                 for _ in range(max(args.repeats, 5)):
+                    dr.kernel_history_clear()
                     t0 = time.perf_counter()
                     trace()
                     walls.append(time.perf_counter() - t0)
+                    # execution_time is in ms; reading the history empties it
+                    kernels.append(sum(float(k.get("execution_time", 0.0)) for k in dr.kernel_history()) * 1e-3)
+                dr.set_flag(dr.JitFlag.KernelHistory, False)
             except Exception as exc:  # noqa: BLE001 - report and go on
                 out["errors"][f"{row_name}@{s}"] = f"{type(exc).__name__}: {exc}"
                 print(f"{row_name} @ {s}²: failed: {exc}", flush=True)
@@ -297,9 +307,13 @@ def main(argv=None) -> int:
             row = {"renderer": row_name, "size": s, "rays": len(rays_by_size[s]), "intersect_s": wall,
                    "intersect_min_s": min(walls), "mrays_per_s": len(rays_by_size[s]) / wall / 1e6,
                    "subset": False, "note": f"{desc}, rays resident on the device, trace only, outputs {outputs}"}
+            k = statistics.median(kernels)
+            if k > 0:
+                row.update(kernel_s=k, kernel_mrays_per_s=len(rays_by_size[s]) / k / 1e6)
             out["rows"].append(row)
-            print(f"{row_name} @ {s}²: {row['mrays_per_s']:10.2f} Mrays/s ({wall * 1e3:.2f} ms; {desc}; {outputs})",
-                  flush=True)
+            kern_txt = f", kernel-only {row['kernel_mrays_per_s']:.2f}" if k > 0 else ""
+            print(f"{row_name} @ {s}²: {row['mrays_per_s']:10.2f} Mrays/s ({wall * 1e3:.2f} ms{kern_txt}; "
+                  f"{desc}; {outputs})", flush=True)
     if "kd-cpu" in hits_512:
         for name in ("opencl-kd", "opencl-kd-rows", "opencl-kd-1ray", "opencl-kd-median", "opencl-bvh",
                      "bvh-cpu", "mitsuba"):
@@ -322,6 +336,8 @@ def main(argv=None) -> int:
             for dev in ("mitsuba-device", "mitsuba-device-hits"):
                 if (name, s) in kern and (dev, s) in by:
                     ratios[f"{name} kernel/{dev}@{s}"] = kern[(name, s)] / by[(dev, s)]
+                if (name, s) in kern and (dev, s) in kern:  # device clock against device clock
+                    ratios[f"{name} kernel/{dev} kernel@{s}"] = kern[(name, s)] / kern[(dev, s)]
         if ("opencl-kd", s) in kern and ("opencl", s) in by:
             ratios[f"opencl-kd kernel/opencl@{s}"] = kern[("opencl-kd", s)] / by[("opencl", s)]
         if ("opencl-bvh", s) in kern and ("opencl-kd", s) in kern:

@@ -1,8 +1,13 @@
 #!/usr/bin/env bash
-# Shrinks the mitsuba wheel in ./.whl (made by ../shared/tools/gpu-wheels.sh) by the plugins no
-# raybench code loads (shapes other than meshes, BSDFs other than diffuse, volumes, emitters
-# other than point, file loaders, extra films and sensors), so that the wheels, the tracked
-# tree and the dragon fit the GPU machine's 64 MiB transfer.
+# Shrinks the mitsuba wheel in ./.whl (made by ../shared/tools/gpu-wheels.sh, which keeps the
+# cuda_ad_rgb and scalar_rgb variants) to what raybench's mitsuba renderer loads, so that the
+# wheels, the tracked tree and the dragon fit the GPU machine's 64 MiB transfer:
+# - plugins: only those a scene of one mesh instantiates (the mesh's default BSDF, `diffuse`,
+#   and its `uniform` reflectance; found by removing all and adding back each one Mitsuba said
+#   it could not find) plus the few an integrator or sensor default would pull in (srgb, d65,
+#   independent, box, gaussian, hdrfilm, perspective, path, point), kept as a margin;
+# - data/srgb.coeff (9 MB, the spectral variants' RGB-to-spectrum table; no RGB query reads it);
+# - debug symbols of the shared libraries (strip --strip-unneeded).
 #
 #   ../shared/tools/gpu-wheels.sh pyopencl pytools platformdirs siphash24 mitsuba drjit pydantic \
 #       pydantic-core annotated-types typing-inspection trimesh flip-evaluator fast-simplification
@@ -10,16 +15,20 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 wheel=$(ls .whl/mitsuba-*.whl)
-drop="hair cylinder sphere disk rectangle cube blender measured measured_polarized pplastic polarizer retarder
-stokes sggx gridvolume heterogeneous homogeneous constvolume rayleigh hg tabphase blendphase roughconductor
-roughdielectric roughplastic plastic conductor dielectric thindielectric bumpmap normalmap blendbsdf envmap spot
-projector serialized obj ply aov moment specfilm irradiancemeter radiancemeter thinlens shapegroup instance"
+keep=" diffuse uniform srgb d65 independent box gaussian hdrfilm perspective path point "
 tmp=$(mktemp -d)
 (cd "$tmp" && unzip -q "$OLDPWD/$wheel")
-for p in $drop; do
-  rm -f "$tmp/mitsuba/plugins/$p.so"
-  sed -i "\#^mitsuba/plugins/$p\.so,#d" "$tmp"/mitsuba-*.dist-info/RECORD
+record=$(ls "$tmp"/mitsuba-*.dist-info/RECORD)
+for so in "$tmp"/mitsuba/plugins/*.so; do
+  p=$(basename "$so" .so)
+  case "$keep" in *" $p "*) continue ;; esac
+  rm -f "$so"
+  sed -i "\#^mitsuba/plugins/$p\.so,#d" "$record"
 done
+rm -f "$tmp/mitsuba/data/srgb.coeff"
+sed -i "\#^mitsuba/data/srgb\.coeff,#d" "$record"
+# stripped files no longer match RECORD's hashes; pip installs them without checking
+find "$tmp" -name '*.so*' -type f -exec strip --strip-unneeded {} \;
 rm -f "$wheel"
 (cd "$tmp" && zip -q -r -9 "$OLDPWD/$wheel" .)
 rm -rf "$tmp"

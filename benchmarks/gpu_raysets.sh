@@ -7,16 +7,23 @@
 # eight files, so every store tarball, cell CSV and benchmark file is bundled into one
 # gpu_raysets.tar.gz beside the log.
 #
-#   git archive HEAD | tar -x -C .gpu/src && git rev-parse --short HEAD > .gpu/src/COMMIT
-#   (on the device, .whl and .gpu carried:)
-#   cd .gpu/src && ln -sfn ../../.whl .whl && mkdir -p .gpu && cp ../*.ply.gz .gpu/ \
-#     && TOTAL=520 bash benchmarks/gpu_raysets.sh
+#   RAYBENCH_COMMIT=$(git rev-parse --short HEAD) TOTAL=540 bash benchmarks/gpu_raysets.sh
+#   (on the device, .whl and .gpu carried; .whl holds raybench's own wheel, built from a
+#   `git archive` of that commit)
 #
-# Running from a snapshot of a commit keeps uncommitted work of the checkout off the device.
+# The run happens in RUN_DIR (default /tmp/raybench-run), which holds copies of benchmarks/,
+# configs/ and .gpu/ and a link to .whl, and no sources: the runner starts its cells with
+# `python -m harness.run.cell`, which puts the working folder first on sys.path, so from the
+# checkout they would import its uncommitted work while the runner imports the wheel. From a
+# folder without sources every process imports the wheel, the commit it was built from.
 set -uo pipefail
-cd "$(dirname "$0")/.."
+src=$(cd "$(dirname "$0")/.." && pwd)
 OUT=${OUT:-/tmp/gpu-out}; mkdir -p "$OUT"
 export OUT
+run=${RUN_DIR:-/tmp/raybench-run}
+rm -rf "$run" && mkdir -p "$run" && cp -r "$src/benchmarks" "$src/configs" "$src/.gpu" "$run/" \
+  && ln -s "$src/.whl" "$run/.whl" || exit 1
+cd "$run"
 # gpu_timings.sh writes into $OUT; its files go into one folder that is bundled at the end
 mkdir -p "$OUT/run"
 OUT="$OUT/run" BENCH=1 BENCH_SIZES=${BENCH_SIZES:-1024} BENCH_TIMEOUT=${BENCH_TIMEOUT:-150} \
@@ -24,6 +31,6 @@ OUT="$OUT/run" BENCH=1 BENCH_SIZES=${BENCH_SIZES:-1024} BENCH_TIMEOUT=${BENCH_TI
   ARGS_gpu=${ARGS_gpu:-"--scene dragon --renderer opencl-kd --renderer opencl-bvh --renderer mitsuba --meshes .gpu"} \
   ARGS_gpu_raysets=${ARGS_gpu_raysets:-"--meshes .gpu"} ARGS_gpu_raysets_512=${ARGS_gpu_raysets_512:-"--meshes .gpu"} \
   ARGS_gpu_raysets_2048=${ARGS_gpu_raysets_2048:-"--meshes .gpu"} \
-  TOTAL=${TOTAL:-520} bash benchmarks/gpu_timings.sh
+  TOTAL=${TOTAL:-540} bash benchmarks/gpu_timings.sh
 tar -C "$OUT" -czf "$OUT/gpu_raysets.tar.gz" run && rm -rf "$OUT/run"
 ls -la "$OUT"

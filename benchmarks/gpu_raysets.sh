@@ -8,7 +8,7 @@
 # gpu_raysets.tar.gz beside the log.
 #
 #   RAYBENCH_COMMIT=$(git rev-parse --short HEAD) TOTAL=540 bash benchmarks/gpu_raysets.sh
-#   (on the device, .whl and .gpu carried; .whl holds raybench's own wheel, built from a
+#   (on the device, .gpu carried with site.tar.xz, or .whl too; the packages hold raybench's own wheel, built from a
 #   `git archive` of that commit)
 #
 # The run happens in RUN_DIR (default /tmp/raybench-run), which holds copies of benchmarks/,
@@ -22,7 +22,7 @@ OUT=${OUT:-/tmp/gpu-out}; mkdir -p "$OUT"
 export OUT
 run=${RUN_DIR:-/tmp/raybench-run}
 rm -rf "$run" && mkdir -p "$run" && cp -r "$src/benchmarks" "$src/configs" "$src/.gpu" "$run/" \
-  && ln -s "$src/.whl" "$run/.whl" || exit 1
+  && { [ ! -d "$src/.whl" ] || ln -s "$src/.whl" "$run/.whl"; } || exit 1
 cd "$run"
 # gpu_timings.sh writes into $OUT; its files go into one folder that is bundled at the end
 mkdir -p "$OUT/run"

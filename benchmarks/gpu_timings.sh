@@ -11,13 +11,19 @@
 #
 #   TOTAL=540 bash benchmarks/gpu_timings.sh      # from the repo root, with .whl/ and .gpu/ carried
 #
-# .whl holds the wheels (../shared/tools/gpu-wheels.sh plus raybench's own wheel); .gpu the
-# dragons (dragon_res2/3/4.ply.gz), copied where the suites look for them (../shared/meshes).
+# .whl holds the wheels (../shared/tools/gpu-wheels.sh plus raybench's own wheel), or .gpu holds
+# them packed as site.tar.xz (benchmarks/gpu_site_bundle.sh, smaller: then .whl need not travel);
+# .gpu the dragons (dragon_res2/3/4.ply.gz), copied where the suites look for them (../shared/meshes).
 set -uo pipefail
 cd "$(dirname "$0")/.."
 OUT=${OUT:-/tmp/gpu-out}; mkdir -p "$OUT"
 TOTAL=${TOTAL:-540}
-python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --target /tmp/site .whl/*.whl || exit 1
+if [ -f .gpu/site.tar.xz ]; then  # benchmarks/gpu_site_bundle.sh: the wheels' contents, unpacked as pip would
+  mkdir -p /tmp/site/bin && tar -xJf .gpu/site.tar.xz -C /tmp/site || exit 1
+  printf '#!/bin/sh\nexec python3 -m harness.cli "$@"\n' > /tmp/site/bin/raybench && chmod +x /tmp/site/bin/raybench
+else
+  python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --target /tmp/site .whl/*.whl || exit 1
+fi
 export PYTHONPATH=/tmp/site PATH=/tmp/site/bin:$PATH PYTHONUNBUFFERED=1
 export RAYBENCH_COMMIT=${RAYBENCH_COMMIT:-$(cat COMMIT 2>/dev/null || echo unknown)}
 mkdir -p ../shared/meshes && cp -n .gpu/*.ply.gz ../shared/meshes/ 2>/dev/null

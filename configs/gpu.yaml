@@ -29,6 +29,7 @@ renderers:
   - {name: opencl, params: {device: gpu}}
   - {name: opencl-kd, params: {device: gpu, split: [median, sah]}}
   - {name: opencl-bvh, params: {device: gpu}}
+  - {name: opencl-cwbvh, params: {device: gpu}}
   - {name: mitsuba, params: {variant: cuda_ad_rgb}}
   - {name: kd-cpu, params: {split: sah}}
   - {name: embree}   # unavailable there unless an embreex wheel is carried (14 MB over the 64 MiB budget)

@@ -29,4 +29,5 @@ renderers:
   - {name: oracle}
   - {name: opencl-kd, params: {device: gpu, split: sah}}
   - {name: opencl-bvh, params: {device: gpu}}
+  - {name: opencl-cwbvh, params: {device: gpu}}
   - {name: mitsuba, params: {variant: cuda_ad_rgb}}

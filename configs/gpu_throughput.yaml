@@ -28,6 +28,7 @@ renderers:
   - {name: opencl-kd, params: {device: gpu, split: sah, work_group_size: [64, 128, 256]}}
   - {name: opencl-kd, params: {device: gpu, split: sah, tiles: false}, label: opencl-kd-rows}
   - {name: opencl-bvh, params: {device: gpu}}
+  - {name: opencl-cwbvh, params: {device: gpu}}
   - {name: bvh-cpu}
   - {name: mitsuba, params: {variant: cuda_ad_rgb}}
   - {name: kd-cpu, params: {split: sah}}

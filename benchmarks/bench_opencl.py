@@ -116,6 +116,9 @@ def make_renderer(name: str, device: str):
     if name == "opencl-bvh":
         from renderers.opencl_bvh import OpenCLBvh
         return OpenCLBvh(device=device)
+    if name == "opencl-cwbvh":
+        from renderers.opencl_cwbvh import OpenCLCwbvh
+        return OpenCLCwbvh(device=device)
     if name == "bvh-cpu":
         from renderers.bvh_cpu import BvhCpu
         return BvhCpu()
@@ -316,7 +319,7 @@ def main(argv=None) -> int:
                   f"{desc}; {outputs})", flush=True)
     if "kd-cpu" in hits_512:
         for name in ("opencl-kd", "opencl-kd-rows", "opencl-kd-1ray", "opencl-kd-median", "opencl-bvh",
-                     "bvh-cpu", "mitsuba"):
+                     "opencl-cwbvh", "bvh-cpu", "mitsuba"):
             if name in hits_512:
                 out["agreement"][f"{name} vs kd-cpu"] = a = agreement(hits_512["kd-cpu"], hits_512[name])
                 print(f"agreement {name} vs kd-cpu @ {agree_size}²: {a}", flush=True)
@@ -325,14 +328,15 @@ def main(argv=None) -> int:
     for s in sizes:
         for a, b in (("opencl-kd", "kd-cpu"), ("opencl-kd", "mitsuba"), ("opencl-kd", "opencl"),
                      ("opencl-kd", "opencl-kd-rows"), ("opencl-kd", "opencl-kd-1ray"),
-                     ("opencl-kd", "kd-cpu-1ray"), ("opencl-bvh", "opencl-kd"), ("opencl-bvh", "mitsuba")):
+                     ("opencl-kd", "kd-cpu-1ray"), ("opencl-bvh", "opencl-kd"), ("opencl-bvh", "mitsuba"),
+                     ("opencl-cwbvh", "opencl-bvh"), ("opencl-cwbvh", "mitsuba")):
             if (a, s) in by and (b, s) in by:
                 ratios[f"{a}/{b}@{s}"] = by[(a, s)] / by[(b, s)]
     # Traversal against traversal: opencl-kd's kernel-only time against device-resident Mitsuba.
     kern = {(r["renderer"], r["size"]): r["kernel_mrays_per_s"] for r in out["rows"]
             if "kernel_mrays_per_s" in r}
     for s in sizes:
-        for name in ("opencl-kd", "opencl-bvh"):
+        for name in ("opencl-kd", "opencl-bvh", "opencl-cwbvh"):
             for dev in ("mitsuba-device", "mitsuba-device-hits"):
                 if (name, s) in kern and (dev, s) in by:
                     ratios[f"{name} kernel/{dev}@{s}"] = kern[(name, s)] / by[(dev, s)]
@@ -342,6 +346,8 @@ def main(argv=None) -> int:
             ratios[f"opencl-kd kernel/opencl@{s}"] = kern[("opencl-kd", s)] / by[("opencl", s)]
         if ("opencl-bvh", s) in kern and ("opencl-kd", s) in kern:
             ratios[f"opencl-bvh kernel/opencl-kd kernel@{s}"] = kern[("opencl-bvh", s)] / kern[("opencl-kd", s)]
+        if ("opencl-cwbvh", s) in kern and ("opencl-bvh", s) in kern:
+            ratios[f"opencl-cwbvh kernel/opencl-bvh kernel@{s}"] = kern[("opencl-cwbvh", s)] / kern[("opencl-bvh", s)]
     out["ratios"] = ratios
     for k, v in ratios.items():
         print(f"ratio {k}: {v:.2f}x", flush=True)

@@ -28,7 +28,7 @@ cd "$run"
 mkdir -p "$OUT/run"
 OUT="$OUT/run" BENCH=1 BENCH_SIZES=${BENCH_SIZES:-1024} BENCH_TIMEOUT=${BENCH_TIMEOUT:-150} \
   SUITES=${SUITES:-"gpu gpu_raysets_2048 gpu_raysets_512 gpu_raysets"} \
-  ARGS_gpu=${ARGS_gpu:-"--scene dragon --renderer opencl-kd --renderer opencl-bvh --renderer mitsuba --meshes .gpu"} \
+  ARGS_gpu=${ARGS_gpu:-"--scene dragon --renderer opencl-kd --renderer opencl-bvh --renderer opencl-cwbvh --renderer mitsuba --meshes .gpu"} \
   ARGS_gpu_raysets=${ARGS_gpu_raysets:-"--meshes .gpu"} ARGS_gpu_raysets_512=${ARGS_gpu_raysets_512:-"--meshes .gpu"} \
   ARGS_gpu_raysets_2048=${ARGS_gpu_raysets_2048:-"--meshes .gpu"} \
   TOTAL=${TOTAL:-540} bash benchmarks/gpu_timings.sh

@@ -2,7 +2,7 @@
 # The GPU timing run: the runner's traversal figures next to the benchmark script's on the same
 # machine, then the GPU report's suite. Everything lands in $OUT; each store comes back as a
 # tarball without its .npy images, and as a cell CSV.
-#   1. benchmarks/bench_opencl.py at 512², 1024² and 2048²: the opencl-kd and opencl-bvh kernels
+#   1. benchmarks/bench_opencl.py at 512², 1024² and 2048²: the opencl-kd, opencl-bvh and opencl-cwbvh kernels
 #      (profiling events) and Mitsuba cuda_ad_rgb on device-resident rays, primary rays of the
 #      dragon (BENCH=0 skips it).
 #   2. the suites of SUITES (default: gpu_throughput gpu_depth gpu) through the runner, in that
@@ -36,7 +36,7 @@ store() {  # store NAME: the cell CSV and a tarball of the store, then the store
 }
 if [ "${BENCH:-1}" = 1 ]; then
   timeout ${BENCH_TIMEOUT:-240} python3 benchmarks/bench_opencl.py --mesh .gpu/dragon_res2.ply.gz --sizes ${BENCH_SIZES:-512,1024,2048} \
-    --cpu-sizes 1024 --renderers opencl-kd,opencl-bvh,mitsuba --device gpu --repeats ${BENCH_REPEATS:-11} \
+    --cpu-sizes 1024 --renderers ${BENCH_RENDERERS:-opencl-kd,opencl-bvh,opencl-cwbvh,mitsuba} --device gpu --repeats ${BENCH_REPEATS:-11} \
     --json "$OUT/bench_opencl.json" --markdown "$OUT/bench_opencl.md"
 fi
 for suite in ${SUITES:-gpu_throughput gpu_depth gpu}; do

@@ -44,7 +44,7 @@ def test_bench_opencl_smoke_on_pocl(tmp_path):
     mesh = tmp_path / "blob.obj"
     _write_obj(mesh, blob(2000, seed=3))
     out = tmp_path / "bench.json"
-    names = "opencl-kd,opencl,kd-cpu" + (",mitsuba" if with_mitsuba else "")
+    names = "opencl-kd,opencl-bvh,opencl-cwbvh,opencl,kd-cpu" + (",mitsuba" if with_mitsuba else "")
     rc = bench_opencl.main(["--mesh", str(mesh), "--sizes", "24,32", "--cpu-sizes", "24",
                             "--renderers", names, "--device", "cpu", "--repeats", "1",
                             "--brute-rays", "128", "--wg-sweep", "16",
@@ -59,6 +59,12 @@ def test_bench_opencl_smoke_on_pocl(tmp_path):
     agree = res["agreement"]["opencl-kd vs kd-cpu"]
     assert agree["rays"] == 24 * 24 and agree["hit_mismatch"] == 0 and agree["nan_count"] == 0
     assert "opencl-kd/opencl@24" in res["ratios"]
+    # the compressed wide BVH beside the BVH2 it is measured against, kernel against kernel
+    assert all("kernel_mrays_per_s" in r for r in res["rows"] if r["renderer"] in ("opencl-bvh", "opencl-cwbvh"))
+    for name in ("opencl-bvh", "opencl-cwbvh"):
+        agree = res["agreement"][f"{name} vs kd-cpu"]
+        assert agree["hit_mismatch"] == 0 and agree["nan_count"] == 0, (name, agree)
+    assert "opencl-cwbvh kernel/opencl-bvh kernel@32" in res["ratios"]
     assert res["wg_sweep"][0]["work_group_size"] == 16
     if with_mitsuba:
         assert {("mitsuba", 24), ("mitsuba-device", 24), ("mitsuba-device", 32), ("mitsuba-device-hits", 32)} <= got

@@ -14,6 +14,7 @@ build_repeats: 1
 timeout_s: 900
 settle_s: 0.2
 reference: oracle
+tolerance: none   # this suite measures error: fast modes are measured, never marked wrong
 scenes:
   - name: dragon
     file: ../../shared/meshes/dragon_res2.ply.gz

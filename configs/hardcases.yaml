@@ -15,6 +15,7 @@ repeats: 1
 warmup: 1
 timeout_s: 300
 reference: oracle
+tolerance: none   # this suite measures error: fast modes are measured, never marked wrong
 rays:
   primary: {width: 64, height: 64}
   shadow: true

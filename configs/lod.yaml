@@ -12,6 +12,7 @@ warmup: 1
 build_repeats: 2
 timeout_s: 600
 reference: oracle
+tolerance: none   # this suite measures error: fast modes are measured, never marked wrong
 lod_flip_budget: 0.05
 scenes:
   - name: dragon

@@ -19,40 +19,27 @@ import sys
 import time
 from pathlib import Path
 
-SHOW_COLUMNS = ["scene", "triangles", "label", "status", "build_s", "build_compile_s", "trace_s", "traverse_s",
-                "transfer_s", "mrays_per_s", "traverse_mrays_per_s", "compile_s",
-                "nodes_per_ray", "tris_per_ray", "hit_mismatch", "occ_mismatch", "psnr", "error"]
-STATUS_STYLE = {"ok": "green", "failed": "red", "crashed": "red", "timeout": "magenta", "skipped": "dim",
-                "unavailable": "yellow", "lost": "red"}
+from harness.cli.show import SHOW_COLUMNS, STATUS_STYLE, cmd_show  # noqa: F401  (show's home)
+from harness.cli.show import fmt as _fmt
 
 
-def _fmt(v) -> str:
-    import math
+def _where(row: dict) -> str:
+    rays = row.get("ray_set") or "primary"
+    return f"{row['scene']} / {row['label']}" + ("" if rays == "primary" else f" / {rays} rays")
 
-    if v is None:
-        return ""
-    if isinstance(v, float):
-        if math.isnan(v):
-            return ""
-        if math.isinf(v):
-            return "∞" if v > 0 else "-∞"
-        if v == 0:
-            return "0"
-        return f"{v:.3g}" if abs(v) < 1e4 else f"{v:,.0f}"
-    try:
-        import pandas as pd
 
-        if v is pd.NA:
-            return ""
-    except ImportError:  # pragma: no cover
-        pass
-    return str(v)
+def _flags(row: dict) -> str:
+    """``WRONG (...)`` and ``noisy (...)`` for a cell's console line, or ''."""
+    out = []
+    if row.get("wrong") is True:
+        out.append(f"WRONG ({row.get('wrong_reason')})")
+    if row.get("noisy") is True:
+        out.append(f"noisy ({row.get('noise_reason')})")
+    return "  ".join(out)
 
 
 def _cell_line(i: int, n: int, row: dict) -> str:
-    rays = row.get("ray_set") or "primary"
-    where = f"{row['scene']} / {row['label']}" + ("" if rays == "primary" else f" / {rays} rays")
-    parts = [f"[{i}/{n}]", where, row["status"]]
+    parts = [f"[{i}/{n}]", _where(row), row["status"]]
     if row["status"] == "ok":
         phases = ""
         if row.get("traverse_occluded_mrays_per_s"):
@@ -63,6 +50,8 @@ def _cell_line(i: int, n: int, row: dict) -> str:
                      f"build {row.get('build_s', 0):.3g} s")
         if row.get("hit_mismatch") is not None:
             parts.append(f"hit_mismatch {row['hit_mismatch']:.3g}")
+        if _flags(row):
+            parts.append(_flags(row))
     elif row.get("error"):
         parts.append(str(row["error"])[:200])
     return "  ".join(parts)
@@ -120,12 +109,15 @@ class _Rich:
 
     def cell_done(self, cell, row):
         self.counts[row["status"]] = self.counts.get(row["status"], 0) + 1
+        from rich.markup import escape
+
         if row["status"] not in ("ok", "skipped", "unavailable"):
             style = STATUS_STYLE.get(row["status"], "")
-            from rich.markup import escape
-
             self.progress.console.print(f"[{style}]{row['status']}[/] "
                                         + escape(f"{cell.title}: {str(row.get('error'))[:160]}"))
+        elif _flags(row):
+            style = "red" if row.get("wrong") is True else "yellow"
+            self.progress.console.print(f"[{style}]{escape(cell.title)}[/]: " + escape(_flags(row)[:200]))
         self.progress.update(self.task, advance=1, counts=self._counts())
 
     def finish(self):
@@ -169,11 +161,27 @@ def cmd_run(args) -> int:
     counts: dict[str, int] = {}
     for r in rows:
         counts[r["status"]] = counts.get(r["status"], 0) + 1
+    wrong = [r for r in rows if r.get("wrong") is True]
+    noisy = [r for r in rows if r.get("noisy") is True]
     summary = ", ".join(f"{v} {k}" for k, v in sorted(counts.items())) or "nothing to run"
+    if wrong:
+        summary += f" ({len(wrong)} of them wrong)"
+    if noisy:
+        summary += f", {len(noisy)} noisy"
     print(f"{suite.suite}: {summary} in {time.perf_counter() - t0:.0f} s -> {results.cells_path(out)}")
+    for r in wrong:
+        print(f"wrong: {_where(r)}: {r.get('wrong_reason')}")
+    return run_exit_code(counts, len(wrong), args.strict)
+
+
+def run_exit_code(counts: dict[str, int], wrong: int, strict: bool) -> int:
+    """0 when every cell is ok (and not wrong), skipped or unavailable; 1 when any failed,
+    crashed, timed out, was lost or is wrong, and with ``strict`` also when any is unavailable
+    (unusable input never gets here: it is exit 2 before any cell runs)."""
     broken = sum(counts.get(k, 0) for k in ("failed", "crashed", "timeout", "lost"))
-    # A broken cell is a result, not a runner error; --strict turns it into a failing exit for CI.
-    return 1 if args.strict and broken else 0
+    if broken or wrong:
+        return 1
+    return 1 if strict and counts.get("unavailable", 0) else 0
 
 
 def cmd_list(args) -> int:
@@ -208,40 +216,6 @@ def cmd_list(args) -> int:
     return 0
 
 
-def cmd_show(args) -> int:
-    from harness.store import results
-    from harness.errors import UserError
-
-    df = results.load(args.results)
-    if not args.all:
-        df = results.latest(df)
-    cols = args.columns.split(",") if args.columns else (list(df.columns) if args.format != "table" else SHOW_COLUMNS)
-    missing = [c for c in cols if c not in df.columns]
-    if missing:
-        raise UserError(f"--columns: unknown column {missing[0]!r} (known: {', '.join(df.columns)}).")
-    df = df[cols]
-    if args.format == "csv":
-        df.to_csv(sys.stdout, index=False)
-    elif args.format == "json":
-        print(df.to_json(orient="records", indent=1))
-    else:
-        from rich.console import Console
-        from rich.markup import escape
-        from rich.table import Table
-
-        table = Table(title=escape(f"{results.cells_path(args.results)}: {len(df)} cells"))
-        for c in cols:
-            table.add_column(c, overflow="fold", max_width=60 if c == "error" else None)
-        for rec in df.to_dict("records"):
-            cells = [escape(_fmt(rec[c])) for c in cols]
-            if "status" in cols:
-                i = cols.index("status")
-                cells[i] = f"[{STATUS_STYLE.get(cells[i], '')}]{cells[i]}[/]"
-            table.add_row(*cells)
-        Console(width=220 if not sys.stdout.isatty() else None).print(table)
-    return 0
-
-
 def _quiet_broken_pipe(func):
     """``raybench show ... | head`` closes the pipe early: that is not an error."""
     def wrapper(args):
@@ -268,7 +242,10 @@ def register(subparsers) -> None:
     s.add_argument("--resume", action="store_true", help="skip cells that already have a row in the store")
     s.add_argument("-q", "--quiet", action="store_true", help="one plain line per cell (CI logs)")
     s.add_argument("--progress", action="store_true", help="force the progress bar even without a terminal")
-    s.add_argument("--strict", action="store_true", help="exit 1 if any cell failed, crashed or timed out")
+    s.add_argument("--strict", action="store_true",
+                   help="also exit 1 when a renderer is unavailable here (exit codes: 0 every cell ok, "
+                        "skipped or unavailable; 1 a cell failed, crashed, timed out or is wrong; "
+                        "2 unusable input)")
     s.add_argument("--scene", action="append", help="run only this scene (repeatable)")
     s.add_argument("--renderer", action="append",
                    help="run only this renderer (repeatable; the reference cells still run)")

@@ -63,7 +63,7 @@ from pathlib import Path
 import numpy as np
 
 from harness.contract import Hits, RayBatch
-from harness.run.machine import StealMeter
+from harness.run.machine import OthersMeter, StealMeter
 
 
 @dataclass(frozen=True)
@@ -275,6 +275,7 @@ class CellRun:
         self.notes: list[str] = []
         self.samples: dict[str, list[float]] = {k: [] for k in SAMPLE_KEYS}
         self.steal = StealMeter()  # CPU time the hypervisor took during the timed repeats
+        self.others = OthersMeter()  # CPU time other processes took during them
         self.renderer = None
         self.hits = None
         self.occ = None
@@ -411,12 +412,23 @@ class CellRun:
             self._trace()
         got = []
         for _ in range(n):
-            with self.steal:
+            with self.steal, self.others:
                 sample = self._trace()
             for k in SAMPLE_KEYS:
                 self.samples[k].append(sample[k])
             got.append(sample["trace"])
         return got
+
+    def noise(self) -> dict:
+        """The noise columns of the timed repeats so far (``harness.analyze.quality``)."""
+        from harness.analyze import quality
+
+        samples = self.samples["traverse"]
+        reasons = quality.noise_reasons(samples, self.steal.fraction, self.others.fraction,
+                                        self.others.load_per_core)
+        return {"noisy": bool(reasons), "noise_reason": "; ".join(reasons) or None,
+                "traverse_spread": quality.spread(samples), "others_cpu_frac": self.others.fraction,
+                "load_per_core": self.others.load_per_core}
 
     # ---- 3. finish
 
@@ -440,8 +452,12 @@ class CellRun:
             out["traverse_kernel_s"] = float(np.median(kernel))
         out["transfer_s"] = float(np.median(s["transfer"]))
         out["steal_frac"] = self.steal.fraction
+        out.update(self.noise())
+        out["repeats"] = len(s["trace"])
         out["trace_samples_s"] = list(s["trace"])
         out["traverse_samples_s"] = list(s["traverse"])
+        out["traverse_intersect_samples_s"] = list(s["traverse_intersect"])
+        out["traverse_occluded_samples_s"] = list(s["traverse_occluded"])
         primary, shadows, hits, occ = self.primary, self.shadows, self.hits, self.occ
         n_rays = len(primary) + len(shadows)
         out["mrays_per_s"] = n_rays / out["trace_s"] / 1e6 if out["trace_s"] > 0 else None
@@ -600,7 +616,7 @@ def serve(requests, answer) -> int:
                 answer({"ok": True, "done": False, "build_s": run.rebuild()})
             elif cmd == "repeat":
                 got = run.repeat(int(req.get("n", 1)), int(req.get("warm", 0)))
-                answer({"ok": True, "done": False, "samples": got})
+                answer({"ok": True, "done": False, "samples": got, "noisy": run.noise()["noisy"]})
             elif cmd == "finish":
                 out = run.finish()
                 out["peak_rss_bytes"] = _peak_rss_bytes()

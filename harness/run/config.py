@@ -39,6 +39,7 @@ from typing import Any, Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from harness.analyze.quality import DEFAULT_TOLERANCE
 from harness.errors import UserError
 
 NAME_RE = r"^[A-Za-z0-9][A-Za-z0-9_.@+-]*$"
@@ -173,6 +174,11 @@ class RendererSpec(_Model):
     label: str | None = Field(default=None, pattern=NAME_RE)
 
 
+# Suite keys added after stores and baselines recorded suite hashes, with their defaults:
+# ``harness.run.runner.suite_hash`` leaves them out while they keep these values.
+HASH_NEUTRAL_DEFAULTS: dict[str, Any] = {"tolerance": DEFAULT_TOLERANCE, "max_repeats": None, "targets": []}
+
+
 class Suite(_Model):
     """A validated suite. ``base_dir`` is the YAML file's folder (scene paths resolve from it)."""
 
@@ -186,6 +192,11 @@ class Suite(_Model):
     settle_s: float = Field(default=0.1, ge=0)
     round_warmup: int = Field(default=1, ge=0)
     reference: str | None = "oracle"
+    # Fraction of the rays whose hit/miss or occlusion may differ from the reference's before a
+    # cell is ``wrong`` (harness.analyze.quality); ``none`` for suites that measure error.
+    tolerance: float | None = Field(default=DEFAULT_TOLERANCE, ge=0, le=1)
+    # Timed repeats a noisy cell may grow to (harness.analyze.quality); default 3 x repeats.
+    max_repeats: int | None = Field(default=None, ge=1)
     # The FLIP (mean, against the full mesh's reference image) a level of detail may reach and
     # still count as good enough; the report names the coarsest level within it per scene.
     lod_flip_budget: float = Field(default=0.05, gt=0, le=1)
@@ -196,6 +207,27 @@ class Suite(_Model):
     base_dir: str = Field(default=".", exclude=True)
     source: str = Field(default="<dict>", exclude=True)
     meshes_dir: str | None = Field(default=None, exclude=True)
+
+    @field_validator("tolerance", mode="before")
+    @classmethod
+    def _tolerance_none(cls, v):
+        if isinstance(v, str) and v.strip().lower() == "none":
+            return None
+        if isinstance(v, bool):  # YAML ``yes``/``true`` is no fraction
+            raise ValueError(f"expected a fraction of the rays (0..1) or none, got {v!r}")
+        return v
+
+    @model_validator(mode="after")
+    def _repeat_cap(self):
+        if self.max_repeats is not None and self.max_repeats < self.repeats:
+            raise ValueError(f"max_repeats: {self.max_repeats} is below repeats ({self.repeats}); "
+                             "give at least as many, or drop the key")
+        return self
+
+    @property
+    def repeat_cap(self) -> int:
+        """Timed repeats a noisy cell may grow to (``max_repeats``, default 3 x ``repeats``)."""
+        return self.max_repeats if self.max_repeats is not None else 3 * self.repeats
 
     @model_validator(mode="after")
     def _unique_scene_names(self):

@@ -153,7 +153,7 @@ def run_group_task(payload: dict) -> dict:
                               dict(payload.get("triangles") or {}), registry, runner.Progress())
     with contextlib.closing(ended):
         for cell, row in ended:
-            row["machine_id"] = mach["machine_id"]
+            row.update(runner.complete_row(row, suite, mach["machine_id"]))
             rows.append(row)
             for path in sorted((store / "images").glob(f"{cell.cell_id}*")):
                 files[str(path.relative_to(store))] = path.read_bytes()

@@ -212,3 +212,72 @@ class StealMeter:
     @property
     def fraction(self) -> float | None:
         return self.stolen / self.total if self.total > 0 else None
+
+
+# --------------------------------------------------------------------------- other processes' load
+
+# /proc/stat's idle and iowait fields (the rest of the first eight is busy time)
+_IDLE, _IOWAIT = 3, 4
+
+
+def busy_ticks(path: str | Path = "/proc/stat") -> int | None:
+    """Busy CPU time of the whole machine since boot (user, nice, system, irq, softirq, steal),
+    in clock ticks; None where ``/proc/stat`` cannot be read."""
+    try:
+        with open(path) as f:
+            for line in f:
+                if line.startswith("cpu "):
+                    ticks = [int(x) for x in line.split()[1:_STAT_FIELDS + 1]]
+                    return sum(ticks) - ticks[_IDLE] - ticks[_IOWAIT]
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
+class OthersMeter:
+    """CPU time other processes used during several timed intervals (``with meter:`` around
+    each): the machine's busy time over the interval minus this process's own (all its
+    threads), as a fraction of the machine's capacity (wall time x cores). It is the direct
+    measure of a neighbour's load during a timed call — an idle worker whose thread pool still
+    spins, another job — where the load average is a one-minute mean of runnable tasks. Ticks
+    are 10 ms, so one short interval reads 0 or a tick; summed over a cell's repeats the figure
+    is unbiased. ``fraction`` is None off Linux or before any interval. ``load_per_core`` is the
+    largest one-minute load average per core seen at the intervals' ends."""
+
+    def __init__(self, cores: int | None = None):
+        self.cores = cores or os.cpu_count() or 1
+        self.others_s = 0.0
+        self.wall_s = 0.0
+        self.load_per_core: float | None = None
+        self._start = None
+        self._tick = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+
+    def __enter__(self):
+        import time
+
+        t = os.times()
+        self._start = (busy_ticks(), t.user + t.system, time.perf_counter())
+        return self
+
+    def __exit__(self, *exc):
+        import time
+
+        end_busy, t, end_wall = busy_ticks(), os.times(), time.perf_counter()
+        if self._start is not None and self._start[0] is not None and end_busy is not None:
+            machine_s = (end_busy - self._start[0]) / self._tick
+            own_s = (t.user + t.system) - self._start[1]
+            self.others_s += max(0.0, machine_s - own_s)
+            self.wall_s += end_wall - self._start[2]
+        try:
+            load = os.getloadavg()[0] / self.cores
+            self.load_per_core = load if self.load_per_core is None else max(self.load_per_core, load)
+        except OSError:
+            pass
+        self._start = None
+        return False
+
+    @property
+    def fraction(self) -> float | None:
+        if self.wall_s <= 0:
+            return None
+        return min(1.0, self.others_s / (self.wall_s * self.cores))

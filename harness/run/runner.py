@@ -469,6 +469,10 @@ def suite_hash(suite: cfg.Suite) -> str:
     """Hash of the validated suite (defaults filled), so equivalent YAML spellings agree."""
     dump = suite.model_dump(mode="json")
     dump["rays"] = cfg.rays_key(suite.rays)  # no ray sets: the hash it had before they existed
+    # Keys added later leave the hash a suite had before them while they keep their defaults.
+    for key, default in cfg.HASH_NEUTRAL_DEFAULTS.items():
+        if dump.get(key, default) == default:
+            dump.pop(key, None)
     return _hash(dump, 64)
 
 
@@ -538,7 +542,7 @@ def run(suite: cfg.Suite, output: str | Path | None = None, resume: bool = False
                     if cell.role == "reference" and row["status"] != "ok":
                         # Never let later cells compare against reference data of an earlier run.
                         _ref_cache(store, cell, suite).unlink(missing_ok=True)
-                    row["machine_id"] = mach["machine_id"]
+                    row.update(complete_row(row, suite, mach["machine_id"]))
                     results.append(store, [row])
                     rows.append(row)
                     counts[row["status"]] = counts.get(row["status"], 0) + 1
@@ -557,6 +561,15 @@ def run(suite: cfg.Suite, output: str | Path | None = None, resume: bool = False
         info.update(finished_at=_now(), status=status, counts=counts, cells_run=len(rows))
         results.write_run(store, run_id, info)
     return rows
+
+
+def complete_row(row: dict, suite: cfg.Suite, machine_id: str | None) -> dict:
+    """The columns every executor adds to a cell's row once it ended, before it is stored: the
+    machine it ran on and whether its answers are ``wrong`` (``harness.analyze.quality``)."""
+    from harness.analyze import quality
+
+    done = quality.mark_wrong(row, suite.tolerance)
+    return {"machine_id": machine_id, "wrong": done["wrong"], "wrong_reason": done["wrong_reason"]}
 
 
 def _term_as_interrupt():
@@ -616,17 +629,29 @@ def _run_group(group: list[Cell], suite: cfg.Suite, store: Path, run_id: str, ma
             plan = [(entry, suite.repeats, 0) for entry in list(live)]
         else:
             plan = [(entry, 1, suite.round_warmup) for _ in range(suite.repeats) for entry in list(live)]
-        for entry, n, warm in plan:
-            if not any(e is entry for e in live):  # ended in an earlier round
-                continue
-            if len(live) > 1 and suite.settle_s:
-                time.sleep(suite.settle_s)
-            cell, row, worker = entry
-            try:
-                worker.request({"cmd": "repeat", "n": n, "warm": warm})
-            except CellOver as over:
-                live[:] = [e for e in live if e is not entry]
-                yield cell, {**row, **worker.close(over.result)}
+        noisy: dict[int, bool] = {}  # id(entry) -> the worker's word on its samples so far
+        # Noisy cells get one more repeat a round, up to the suite's cap (harness.analyze.quality):
+        # the extra rounds interleave only the noisy cells, as the planned ones interleave all.
+        extra = [None] * max(0, suite.repeat_cap - suite.repeats)
+        for step in itertools.chain(plan, extra):
+            if step is None:
+                loud = [e for e in live if noisy.get(id(e))]
+                if not loud:
+                    break
+                steps = [(e, 1, suite.round_warmup) for e in loud]
+            else:
+                steps = [step]
+            for entry, n, warm in steps:
+                if not any(e is entry for e in live):  # ended in an earlier round
+                    continue
+                if len(live) > 1 and suite.settle_s:
+                    time.sleep(suite.settle_s)
+                cell, row, worker = entry
+                try:
+                    noisy[id(entry)] = bool(worker.request({"cmd": "repeat", "n": n, "warm": warm}).get("noisy"))
+                except CellOver as over:
+                    live[:] = [e for e in live if e is not entry]
+                    yield cell, {**row, **worker.close(over.result)}
         while live:
             cell, row, worker = live.pop(0)
             try:

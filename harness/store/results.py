@@ -77,6 +77,11 @@ COLUMNS: dict[str, tuple[pa.DataType, str]] = {
                    "twice)"),
     "error": (_S, "one line: why the cell is not ok (empty when ok)"),
     "notes": (_S, "non-fatal remarks, e.g. why agreement columns are null"),
+    "wrong": (_B, "the cell ran (status ok) but its answers cannot be shipped: NaN rays, or hit/miss or "
+                  "occlusion mismatch against the reference above the suite's tolerance "
+                  "(harness.analyze.quality); never fastest, never in a Pareto set. Null when the "
+                  "cell did not run ok and in rows stored before it was judged"),
+    "wrong_reason": (_S, "why the cell is wrong, one line; null when it is not"),
     "stderr_tail": (_S, "last lines of the cell process's stderr"),
     "started_at": (_S, "UTC ISO time the cell started"),
     "wall_s": (_F, "wall seconds of the whole cell process (scene, build, timing, metrics)"),
@@ -121,8 +126,21 @@ COLUMNS: dict[str, tuple[pa.DataType, str]] = {
                        "during the cell's timed repeats: on a shared virtual machine, a cell timed "
                        "while others' work ran is slower without any change of its own. Null off "
                        "Linux and in rows stored before it was measured"),
+    "noisy": (_B, "the cell's timed repeats broke a noise bound of harness.analyze.quality (spread, two "
+                  "modes, CPU steal, other processes' CPU time, load average) even after extra repeats "
+                  "up to the suite's max_repeats; its timings are less certain. Null in rows stored "
+                  "before it was judged"),
+    "noise_reason": (_S, "which noise bounds the cell broke, one line; null when quiet"),
+    "traverse_spread": (_F, "interquartile range over median of the traverse samples"),
+    "others_cpu_frac": (_F, "CPU time other processes used during the cell's timed repeats, as a fraction "
+                            "of the machine's capacity (busy time in /proc/stat minus the cell "
+                            "process's own); idle workers of the same round whose pools spin show here"),
+    "load_per_core": (_F, "largest one-minute load average per core seen during the timed repeats"),
     "trace_samples_s": (_L, "every timed repeat's trace seconds, in order"),
     "traverse_samples_s": (_L, "every timed repeat's traverse seconds, in order"),
+    "traverse_intersect_samples_s": (_L, "every timed repeat's traverse_intersect seconds, in order (round k is "
+                                         "sample k: ratios between cells of one run pair them)"),
+    "traverse_occluded_samples_s": (_L, "every timed repeat's traverse_occluded seconds, in order"),
     "intersect_s": (_F, "median intersect(primary) seconds"),
     "occluded_s": (_F, "median occluded(shadow) seconds"),
     "trace_min_s": (_F, "fastest repeat of trace"),
@@ -137,7 +155,8 @@ COLUMNS: dict[str, tuple[pa.DataType, str]] = {
     "pipeline_s": (_F, "the shared pipeline's own work in the render pass: shadow-ray generation + "
                        "shading (render_s minus the renderer's calls and image assembly)"),
     "compile_s": (_F, "first call minus median warm trace (JIT/kernel compile), + BuildInfo.compile_s"),
-    "repeats": (_I, "timed repetitions after warmup"),
+    "repeats": (_I, "timed repetitions taken after warmup: the suite's repeats, more where a noisy cell "
+                    "was given extra ones (up to max_repeats)"),
     "warmup": (_I, "untimed warmup calls"),
     # memory and structure
     "peak_rss_bytes": (_I, "peak resident set size of the cell process"),
@@ -286,6 +305,9 @@ def _cast(s: pd.Series, typ: pa.DataType) -> pd.Series:
         return pd.to_numeric(s, errors="coerce").astype("Int64")
     if typ == _F:
         return pd.to_numeric(s, errors="coerce").astype("float64")
+    if typ == _B:
+        return s.astype(object).map(lambda v: None if v is None or v is pd.NA or (isinstance(v, float) and v != v)
+                                    else bool(v)).astype("boolean")
     if typ == _L:
         return s.astype(object).map(lambda v: None if v is None or (not hasattr(v, "__len__") and pd.isna(v))
                                     else [float(x) for x in v])

@@ -328,6 +328,8 @@ def test_suite_without_ray_sets_keeps_its_hash_and_cell_ids():
     suite = config.load_suite(CONFIGS / "quick.yaml")
     dump = suite.model_dump(mode="json")
     assert dump["rays"].pop("sets") == []
+    for key, default in config.HASH_NEUTRAL_DEFAULTS.items():  # keys added later, at their defaults
+        assert dump.pop(key, default) == default
     assert runner.suite_hash(suite) == runner._hash(dump, 64)
     with_sets = config.load_suite(dict(yaml.safe_load((CONFIGS / "quick.yaml").read_text()),
                                        rays={"primary": {"width": 128, "height": 128},

@@ -30,7 +30,10 @@ import math
 from pathlib import Path
 
 import matplotlib.pyplot as plt
+import numpy as np
 import pandas as pd
+
+from harness.analyze import compare
 
 from harness.publish import charts
 from harness.publish.tables import OK, TCell, Table, _order_scenes, fmt, numeric
@@ -114,36 +117,121 @@ def _why(fast, acc, pts: pd.DataFrame) -> str:
     return text + "."
 
 
-def answer_table(df: pd.DataFrame) -> Table:
-    """Per scene and ray set: the fastest structure by traversal, its error, the most accurate,
-    the Pareto set and one sentence on the counters."""
+def flag(v) -> bool:
+    """A stored boolean flag (``wrong``, ``noisy``): true only where it is set, never for null."""
+    return isinstance(v, (bool, np.bool_)) and bool(v)
+
+
+def _is_wrong(row) -> bool:
+    return flag(row.get("wrong"))
+
+
+def margin(slow, fast, samples: str = "traverse_samples_s", speed: str = "speed_mrays") -> tuple[compare.Ratio | None, str]:
+    """How many times faster ``fast`` traverses than ``slow`` (two rows of one scene and ray
+    set: the same rays), with its interval, and a note on how it was made; (None, why) where no
+    ratio may be stated. Over runs where both cells were stored by two or more of the same runs,
+    else from the latest run's rounds (``harness.analyze.compare``). Device-clock figures are
+    never divided by host-clock ones."""
+    cf, cs = fast.get("traverse_clock"), slow.get("traverse_clock")
+    if isinstance(cf, str) and isinstance(cs, str) and cf != cs:
+        return None, f"clocks differ ({fast['variant']}: {cf}, {slow['variant']}: {cs}): not compared"
+    hist_f, hist_s = (fast.get("runs_samples") or {}, slow.get("runs_samples") or {}) \
+        if samples == "traverse_samples_s" else ({}, {})
+    common = [r for r in hist_f if r in hist_s]
+    if len(common) >= 2:
+        per_run = [compare.within_run(hist_s[r], hist_f[r]).median for r in common]
+        return compare.across_runs(per_run), f"over {len(common)} runs"
+    same_run = fast.get("run_id") == slow.get("run_id")
+    paired = same_run and fast.get("measure") == "rounds" and slow.get("measure") == "rounds"
+    r = compare.within_run(_list(slow.get(samples)), _list(fast.get(samples)), paired=paired)
+    if not np.isfinite(r.median):  # rows stored before samples: the medians alone
+        a, b = pd.to_numeric(slow.get(speed), errors="coerce"), pd.to_numeric(fast.get(speed), errors="coerce")
+        if pd.notna(a) and pd.notna(b) and a > 0:
+            return compare.Ratio(float(b / a), None, None, 0, "stored medians"), "medians only"
+        return None, "no timing"
+    return r, ("within one run, paired by round" if paired else "unpaired (not measured in one run's rounds)")
+
+
+def _list(v):
+    return None if v is None or (isinstance(v, float) and not np.isfinite(v)) else list(v)
+
+
+def answer_rows(df: pd.DataFrame) -> list[dict]:
+    """The answer per scene and ray set: the fastest renderer that is not wrong, the runner-up,
+    the ratio between them with its interval and verdict, the error of each, the most accurate,
+    the Pareto set of the cells that are not wrong, and the wrong cells left out."""
     rows_df = front_rows(df)
-    rows = []
+    out = []
     for scene, rs, pts in _panels(rows_df):
-        fast = pts.sort_values(["speed_mrays", ERROR], ascending=[False, True]).iloc[0]
-        acc = pts.sort_values([ERROR, "speed_mrays"], ascending=[True, False]).iloc[0]
-        front = pts[charts.pareto_front(pts["speed_mrays"], pts[ERROR])].sort_values("speed_mrays", ascending=False)
+        wrong = pts[[_is_wrong(r) for _, r in pts.iterrows()]]
+        good = pts.drop(index=wrong.index)
         n = pd.to_numeric(pts["rays"], errors="coerce").max()
-        rows.append([TCell(scene, "rowhead"), TCell(rs, "rowhead"), TCell(fmt(n), "num"),
-                     TCell(str(fast["variant"])), TCell(fmt(fast["speed_mrays"]), "num"),
-                     TCell(f"{fmt(fast[LEAK])} / {fmt(fast['false_hit'])}", "num"),
-                     TCell(str(acc["variant"])), TCell(fmt(acc[ERROR]), "num"),
-                     TCell(fmt(acc["speed_mrays"]), "num"),
-                     TCell(", ".join(front["variant"].astype(str))), TCell(_why(fast, acc, pts))])
-    return Table("answer", "The answer: fastest, most accurate and the Pareto set, per scene and ray set",
-                 [("", "scene"), ("", "ray set"), ("", "rays"), ("fastest by traversal", "renderer"),
-                  ("fastest by traversal", "Mrays/s"), ("fastest by traversal", "leak / false hit"),
-                  ("most accurate", "renderer"), ("most accurate", "closest-hit mismatch"),
-                  ("most accurate", "Mrays/s"),
-                  ("", "Pareto set (fastest first)"), ("", "why (counters)")], rows,
-                 "Traversal Mrays/s (rays already in the renderer's memory) against closest-hit mismatch: the "
-                 "fraction of the set's rays whose closest hit differs from the reference renderer's beyond a tie "
-                 "(a miss, a false hit, or another triangle at another distance); the reference itself is left "
-                 "out. Leak: rays that went through the reference's surface (missed it, or hit another triangle "
-                 "farther along, as through a crack of a closed mesh). Most accurate: lowest closest-hit "
-                 "mismatch, the faster one on a tie. Pareto set: no other renderer is both faster and more "
-                 "accurate. Ray sets: primary = camera rays and their shadow "
-                 "rays; edges, vertices, grazing, random = harness.run.raysets.")
+        row: dict = {"scene": scene, "ray_set": rs, "rays": n, "wrong": list(wrong["variant"].astype(str)),
+                     "noisy": [str(r["variant"]) for _, r in pts.iterrows() if flag(r.get("noisy"))]}
+        if good.empty:
+            out.append(dict(row, fastest=None, runner_up=None, ratio=None, verdict="no cell that is not wrong",
+                            pareto=""))
+            continue
+        ranked = good.sort_values(["speed_mrays", ERROR], ascending=[False, True])
+        fast = ranked.iloc[0]
+        second = ranked.iloc[1] if len(ranked) > 1 else None
+        acc = good.sort_values([ERROR, "speed_mrays"], ascending=[True, False]).iloc[0]
+        front = good[charts.pareto_front(good["speed_mrays"], good[ERROR])].sort_values("speed_mrays", ascending=False)
+        ratio, how = margin(second, fast) if second is not None else (None, "one renderer")
+        if ratio is None:
+            verdict = how
+        else:
+            d = compare.decide(ratio)
+            verdict = ("decided" if d == "faster" else "undecided") + f" ({how})"
+        out.append(dict(row, fastest=str(fast["variant"]), fastest_mrays=fast["speed_mrays"],
+                        fastest_error=fast[ERROR], fastest_leak=fast[LEAK], fastest_false_hit=fast["false_hit"],
+                        runner_up=None if second is None else str(second["variant"]),
+                        runner_up_mrays=None if second is None else second["speed_mrays"],
+                        runner_up_error=None if second is None else second[ERROR],
+                        ratio=ratio, decided=ratio is not None and compare.decide(ratio) == "faster",
+                        verdict=verdict, accurate=str(acc["variant"]), accurate_error=acc[ERROR],
+                        accurate_mrays=acc["speed_mrays"], pareto=", ".join(front["variant"].astype(str)),
+                        why=_why(fast, acc, good)))
+    return out
+
+
+def answer_table(df: pd.DataFrame) -> Table:
+    """Per scene and ray set: winner and runner-up with the margin between them (its 90 %
+    interval, decided or undecided), the error of each, the most accurate, the Pareto set, the
+    wrong cells left out and one sentence on the counters."""
+    rows = []
+    for a in answer_rows(df):
+        head = [TCell(a["scene"], "rowhead"), TCell(a["ray_set"], "rowhead"), TCell(fmt(a["rays"]), "num")]
+        left_out = ", ".join(a["wrong"]) or "–"
+        if a["fastest"] is None:
+            rows.append(head + [TCell("–")] * 9 + [TCell(left_out), TCell(a["verdict"])])
+            continue
+        name = a["fastest"] if a["decided"] or a["runner_up"] is None else f"{a['fastest']} (undecided)"
+        ratio = "–" if a["ratio"] is None else a["ratio"].text()
+        rows.append(head + [
+            TCell(name), TCell(fmt(a["fastest_mrays"]), "num"),
+            TCell(a["runner_up"] or "–"), TCell(fmt(a["runner_up_mrays"]), "num"),
+            TCell(ratio, "num"), TCell(a["verdict"]),
+            TCell(f"{fmt(a['fastest_error'])} / {fmt(a['runner_up_error'])}", "num"),
+            TCell(f"{a['accurate']} ({fmt(a['accurate_error'])})"),
+            TCell(a["pareto"]), TCell(left_out), TCell(a["why"])])
+    return Table("answer", "The answer: fastest with its margin, most accurate and the Pareto set, per scene and ray set",
+                 [("", "scene"), ("", "ray set"), ("", "rays"), ("fastest", "renderer"), ("fastest", "Mrays/s"),
+                  ("runner-up", "renderer"), ("runner-up", "Mrays/s"),
+                  ("margin", "fastest / runner-up (90 % interval)"), ("margin", "verdict"),
+                  ("closest-hit mismatch", "fastest / runner-up"), ("", "most accurate (mismatch)"),
+                  ("", "Pareto set (fastest first)"), ("", "wrong (left out)"), ("", "why (counters)")], rows,
+                 "Traversal Mrays/s (rays already in the renderer's memory). Margin: how many times faster the "
+                 "fastest traverses the same rays than the runner-up, the median with its distribution-free 90 % "
+                 "interval (harness.analyze.compare): over runs where the store holds two or more runs of both "
+                 "cells, else over the rounds of one run, each round's pair of timings taken back to back; "
+                 "decided where the interval excludes a tie, else the winner is marked undecided. Device-clock "
+                 "and host-clock figures are never divided. Closest-hit mismatch: the fraction of the set's rays "
+                 "whose closest hit differs from the reference renderer's beyond a tie; the reference itself is "
+                 "left out. Wrong: cells whose answers are beyond the suite's tolerance (NaN rays, hit or "
+                 "occlusion mismatch; harness.analyze.quality): never fastest, never in the Pareto set. Pareto "
+                 "set: no other renderer is both faster and more accurate. Ray sets: primary = camera rays and "
+                 "their shadow rays; edges, vertices, grazing, random = harness.run.raysets.")
 
 
 def robustness_table(df: pd.DataFrame) -> Table:

@@ -189,6 +189,16 @@ def prepare(frames: list[pd.DataFrame], runs: dict[str, dict]) -> tuple[pd.DataF
     # Ray sets (``ray_set``): a store from before them traced camera rays only.
     df["ray_set"] = df["ray_set"].fillna("primary").astype(str) if "ray_set" in df else "primary"
     key = ["machine_key", "suite", "scene", "renderer", "params_key", "width", "height", "ray_set"]
+    # Every run's samples of a cell stay beside its latest row (``runs_samples``: run_id ->
+    # traverse samples): a ratio between two cells stored by several runs gets its interval over
+    # runs (harness.analyze.compare.across_runs).
+    history = {}
+    samples_col = df["traverse_samples_s"] if "traverse_samples_s" in df else pd.Series([None] * len(df))
+    for k, idx in df.groupby(key, dropna=False, sort=False).groups.items():
+        history[k] = {str(df.at[i, "run_id"]): list(samples_col.at[i]) for i in idx
+                      if samples_col.at[i] is not None and not (isinstance(samples_col.at[i], float))
+                      and df.at[i, "status"] == OK}
+    df["runs_samples"] = [history.get(tuple(r)) for r in df[key].itertuples(index=False, name=None)]
     before = len(df)
     df = df.drop_duplicates(subset=key, keep="last").reset_index(drop=True)
     if len(df) < before:

@@ -28,7 +28,8 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from harness.publish import charts
+from harness.analyze import compare
+from harness.publish import charts, fronts
 from harness.publish.tables import (OK, TCell, Table, _order_scenes, _order_variants, clock_mark, fmt,
                                     numeric)
 
@@ -43,6 +44,8 @@ def structure_rows(df: pd.DataFrame) -> pd.DataFrame:
     d = df[(df["status"] == OK) & (df["role"].astype(str) != "reference")
            & (df["ray_set"].astype(str) == "primary")].copy()
     d = d[numeric(d, "nodes_per_ray").notna() & numeric(d, "tris_per_ray").notna()]
+    # Wrong cells (harness.analyze.quality) are never a winner: they stay in the detail table only.
+    d["is_wrong"] = [fronts.flag(w) for w in (d["wrong"] if "wrong" in d else [None] * len(d))]
     if d.empty:
         return d
     numpy_side = numeric(d, "transfer_s").fillna(0).eq(0)
@@ -77,7 +80,18 @@ def _why(first, second) -> str:
 
 
 def _ranked(pts: pd.DataFrame, col: str) -> pd.DataFrame:
-    return pts[pts[col].notna()].sort_values(col, ascending=False)
+    return pts[pts[col].notna() & ~pts["is_wrong"]].sort_values(col, ascending=False)
+
+
+SAMPLES = {"primary": "traverse_intersect_samples_s", "shadow": "traverse_occluded_samples_s"}
+
+
+def _margin_text(first, second, kind: str) -> tuple[str, bool]:
+    """``1.53× kd-cpu (1.41–1.66)`` and whether the interval decides (fronts.margin)."""
+    r, how = fronts.margin(second, first, samples=SAMPLES[kind], speed=f"{kind}_mrays")
+    if r is None:
+        return f"– ({how})", False
+    return f"{r.text()} over {second['variant']}", compare.decide(r) == "faster"
 
 
 def _by_scene(rows_df: pd.DataFrame):
@@ -102,10 +116,9 @@ def answer_table(rows_df: pd.DataFrame, several_machines: bool) -> Table:
                     cells += [TCell("–"), TCell("–", "num"), TCell("–", "num")]
                     continue
                 first = rk.iloc[0]
-                ratio = (f"{first[f'{kind}_mrays'] / rk.iloc[1][f'{kind}_mrays']:.2f}× {rk.iloc[1]['variant']}"
-                         if len(rk) > 1 else "–")
-                cells += [TCell(str(first["variant"])), TCell(fmt(first[f"{kind}_mrays"]), "num"),
-                          TCell(ratio, "num")]
+                ratio, decided = _margin_text(first, rk.iloc[1], kind) if len(rk) > 1 else ("–", True)
+                name = str(first["variant"]) + ("" if decided else " (undecided)")
+                cells += [TCell(name), TCell(fmt(first[f"{kind}_mrays"]), "num"), TCell(ratio, "num")]
             rk = ranked["primary"]
             why = _why(rk.iloc[0], rk.iloc[1]) if len(rk) > 1 else "–"
             b = pts[pts["build_ms"].notna()].sort_values("build_ms")
@@ -122,8 +135,10 @@ def answer_table(rows_df: pd.DataFrame, several_machines: bool) -> Table:
                  "Structures: the renderers that count their traversal work (nodes visited and triangles "
                  "tested per ray), each parameter set its own structure. Mrays/s: the phase's rays over its "
                  "traversal time (rays already in the renderer's memory; camera rays by intersect, shadow rays "
-                 "by occluded, medians of repeats); against the next: the fastest's speed over the runner-up's, "
-                 "measured in the same run. Why: the counters of the two fastest on camera rays. Build: median "
+                 "by occluded, medians of repeats); against the next: how many times faster the fastest traverses "
+                 "than the runner-up, the median with its distribution-free 90 % interval over the rounds of one "
+                 "run (each round's pair of timings taken back to back; harness.analyze.compare), the winner "
+                 "marked undecided where the interval spans a tie. Wrong cells are never a winner. Why: the counters of the two fastest on camera rays. Build: median "
                  "of the builds after the first; B/tri: structure bytes per triangle. Renderers that do not "
                  "count (Embree, Mitsuba) are in the speed table.")
 

@@ -439,7 +439,9 @@ def test_report_opens_with_the_answer_and_shows_fronts_and_the_cost_of_robustnes
     answer = md[md.index("## The answer"):md.index("## Machines")]
     edges = next(line for line in answer.splitlines() if line.startswith("| dragon | edges |"))
     # In the fixture (_set_rows) embree is fastest with false misses, kd-cpu robust the most accurate.
-    assert "| embree[robust=True] | 20 | 0.001 / 0 | kd-cpu[robust=True] | 0 | 5 |" in edges
+    # The fixture stores medians only: the margin has no interval, so the winner is undecided.
+    assert "| embree[robust=True] (undecided) | 20 | kd-cpu[robust=False] | 8 | 2.50× (medians only" in edges
+    assert "| kd-cpu[robust=True] (0) |" in edges
     assert "embree[robust=True], kd-cpu[robust=True]" in edges  # the Pareto set; kd-cpu fast is dominated
     assert "41 nodes and 6.5 triangles per ray" in edges
     robust = md[md.index("### Cost of robustness"):]

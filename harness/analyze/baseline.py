@@ -6,7 +6,8 @@ The file is meant to be committed and reviewed: sorted keys, one cell per key
 ``scene|triangles|label|WxH`` (what the cell measures, not its ``cell_id``, so a
 baseline from another output folder or suite file of the same matrix still matches), each with
 its status, its deterministic metrics, the tolerance of each, and its raw timing samples
-(``cell_key`` says why the label and not the full parameters).
+(readable keys; cells are matched by ``measure_key``: what they measure, resolved parameters
+included).
 At the top: the machine fingerprint, package versions, suite hash and git commit of the run
 that made it (from the store's ``runs/<run_id>.json``), so a diff of the file says what moved.
 
@@ -57,17 +58,38 @@ LOOSE_FRACTION = 1e-3
 
 
 def cell_key(row) -> str:
-    """``scene|triangles|label|WxH``. The label (renderer plus the parameters the suite set) and
-    not the full parameters: a default added to a renderer must not turn every cell of it into
-    a new one that nothing is compared with; a changed default that changes results is then a
-    difference the gate reports (the cell's ``params`` are kept beside, for the diff). A ray
-    set's cell adds ``|<ray set>`` (camera-ray cells keep the key they always had)."""
+    """``scene|triangles|label|WxH`` (``|<ray set>`` for a ray set's cell): the human-readable
+    name of a baseline cell, the key of its file. Cells are *matched* by ``measure_key``, not by
+    this: two labels of the same resolved parameters (``bvh-cpu`` and ``bvh-cpu[width=2]``) are
+    one cell."""
     label = row.get("label") or row["renderer"]
     key = f"{row['scene']}|{row['triangles']}|{label}|{row['width']}x{row['height']}"
     ray_set = row.get("ray_set")
     if isinstance(ray_set, str) and ray_set not in ("", "primary"):
         key += f"|{ray_set}"
     return key
+
+
+def _canonical_params(params) -> str:
+    if isinstance(params, str):
+        try:
+            params = json.loads(params)
+        except ValueError:
+            return params
+    return json.dumps(params or {}, sort_keys=True, default=str)
+
+
+def measure_key(cell: dict, name: str = "") -> tuple:
+    """What a cell measures: scene (name and triangle count), ray set, resolution, renderer and
+    its *resolved* parameters (defaults filled) — never its label, never its ``cell_id`` (which
+    hashes the parameters as written and the suite's repeats). ``name``: the cell's baseline key,
+    whose ``|<ray set>`` tail gives the ray set of files written before cells stored it."""
+    ray_set = cell.get("ray_set")
+    if not ray_set:
+        parts = name.split("|")
+        ray_set = parts[4] if len(parts) > 4 else "primary"
+    return (str(cell["scene"]), cell.get("triangles"), str(ray_set), cell.get("width"), cell.get("height"),
+            str(cell["renderer"]), _canonical_params(cell.get("params")))
 
 
 def _value(v) -> Any:
@@ -124,6 +146,7 @@ def from_frame(df: pd.DataFrame, runs: dict[str, dict] | None = None, source: st
             "scene": row["scene"], "triangles": _value(row["triangles"]), "renderer": row["renderer"],
             "params": row["params"], "width": _value(row["width"]), "height": _value(row["height"]),
             "label": row.get("label") or row["renderer"], "status": row["status"],
+            "ray_set": row.get("ray_set") if isinstance(row.get("ray_set"), str) else "primary",
             "run_id": row.get("run_id"), "cell_id": row.get("cell_id"), "machine": row.get("machine"),
             "metrics": metrics,
             "tolerance": tolerance_for(row["renderer"], metrics["rays"], tuple(loose)),

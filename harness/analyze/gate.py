@@ -5,7 +5,7 @@
 
 Both forms end in ``evaluate``, which compares two baseline dicts (a store becomes one through
 ``harness.analyze.baseline.from_store``), cell by cell. Cells are matched by what they measure —
-(scene, triangles, label, width, height), ``baseline.cell_key`` — not by ``cell_id``.
+what they measure (``baseline.measure_key``), not by label or ``cell_id``.
 
 A matched cell regresses when
 - it was ``ok`` in the baseline and is not ``ok`` now (a crash or timeout is the worst slowdown);
@@ -29,8 +29,15 @@ The factor depends on how the timings were taken:
   machines are never compared. The machine is decided per cell (its row's ``machine`` label),
   since the cells of a distributed run ran on several; a gate where only some cells moved
   machine is ``mixed``.
-Cells only on one side are listed as ``new`` / ``gone`` and do not fail the gate; a gate with no
-matched cell, or a baseline of another format, is unusable input (exit 2), never a vacuous pass.
+Cells are matched by what they measure (``baseline.measure_key``: scene and triangle count, ray
+set, resolution, renderer and its resolved parameters), never by label or ``cell_id``. A cell
+only in the results is ``new``; a baseline cell missing from the results is ``missing`` and fails
+the gate unless ``allow_missing`` (``--allow-missing``: gating a slice of a suite). A baseline of
+another suite, a gate with no matched cell, or a baseline of another format is unusable input
+(exit 2), never a vacuous pass. A timing whose samples cannot reach significance but whose
+median ratio passes ``stats.UNDECIDABLE_FACTOR`` fails (``worse``, with a note saying how many
+samples would decide); the paired gate first takes that many rounds of such cells
+(``harness.cli.gate.paired_gate``).
 Exit codes (``harness.cli.gate``): 0 pass, 1 regression, 2 unusable input.
 
 Like report, the gate reads stored results only and never imports the runner.
@@ -84,12 +91,28 @@ class Outcome:
     def matched(self) -> int:
         return int(self.cells["verdict"].isin(["ok", "regressed"]).sum())
 
+    def count(self, verdict: str) -> int:
+        return int((self.cells["verdict"] == verdict).sum())
+
     def flagged(self) -> list[str]:
         """Keys of cells whose timing verdict is worse (what a paired gate re-runs)."""
         m = self.metrics
         if m.empty:
             return []
         return sorted(set(m.loc[(m["kind"] == "timing") & (m["verdict"] == "worse"), "key"]))
+
+    def undecided(self, factor: float) -> dict[str, int]:
+        """Cells slower than ``factor`` whose samples could not reach significance: key -> samples
+        a side that would decide (what a paired gate takes more rounds of)."""
+        m = self.metrics
+        if m.empty:
+            return {}
+        t = m[(m["kind"] == "timing") & (m["verdict"] == "not significant") & (m["ratio"] > factor)
+              & m["needed"].notna()]
+        out: dict[str, int] = {}
+        for key, n in zip(t["key"], t["needed"]):
+            out[key] = max(out.get(key, 0), int(n))
+        return out
 
 
 def _machine_label(data: dict) -> str | None:
@@ -172,10 +195,31 @@ def _steal_notes(cur_cells: dict, base_cells: dict, bad_timing: dict) -> list[st
     return notes
 
 
+def _match(cur: dict, base: dict) -> tuple[dict, dict]:
+    """Both sides' cells under one name per measured cell (``baseline.measure_key``: scene,
+    triangles, ray set, resolution, renderer and resolved parameters), the current side's key
+    naming it where both have it: two labels of the same parameters are one cell."""
+    by_cur = {bl.measure_key(c, k): k for k, c in cur.items()}
+    by_base = {bl.measure_key(c, k): k for k, c in base.items()}
+    names = {mk: by_cur.get(mk) or by_base[mk] for mk in set(by_cur) | set(by_base)}
+    seen: dict[str, int] = {}
+    for name in names.values():
+        seen[name] = seen.get(name, 0) + 1
+    # one label on two parameter sets (a renderer's defaults changed): the parameters tell them apart
+    names = {mk: (n if seen[n] == 1 else f"{n} {mk[-1]}") for mk, n in names.items()}
+    return ({names[mk]: cur[k] for mk, k in by_cur.items()}, {names[mk]: base[k] for mk, k in by_base.items()})
+
+
 def evaluate(current: dict, base: dict, th: Thresholds = Thresholds(), *, factor: float | None = None,
-             alpha: float = stats.ALPHA, anchor: str = "embree", paired: bool = False) -> Outcome:
+             alpha: float = stats.ALPHA, anchor: str = "embree", paired: bool = False,
+             allow_missing: bool = False) -> Outcome:
     """Compare two baseline dicts (``harness.analyze.baseline``): the current one and the base."""
-    cur_cells, base_cells = current["cells"], base["cells"]
+    cs, bs = current.get("suite"), base.get("suite")
+    if cs and bs and cs != bs:
+        raise UserError(f"{base.get('source') or 'the baseline'} is of suite {bs!r}, the results of {cs!r}: a gate "
+                        "compares runs of one suite. Give a baseline of the same suite (raybench baseline "
+                        "RESULTS -o FILE).")
+    cur_cells, base_cells = _match(current["cells"], base["cells"])
     notes: list[str] = []
     same_machine = paired or (_machine_label(current) == _machine_label(base)
                               and _machine_label(base) is not None)
@@ -192,7 +236,7 @@ def evaluate(current: dict, base: dict, th: Thresholds = Thresholds(), *, factor
         out = {"key": key, "scene": ref["scene"], "label": ref.get("label") or ref["renderer"],
                "verdict": "ok", "reasons": ""}
         if b is None or c is None:
-            out["verdict"] = "new" if b is None else "gone"
+            out["verdict"] = "new" if b is None else "missing"
             cell_rows.append(out)
             continue
         reasons = []
@@ -260,7 +304,7 @@ def evaluate(current: dict, base: dict, th: Thresholds = Thresholds(), *, factor
                           "kind": "timing", "baseline": float(np.median(sb)), "current": float(np.median(sc)),
                           "ratio": j["ratio"], "p": j["p_holm"], "verdict": j["verdict"],
                           "fails": j["verdict"] == "worse", "note": j["note"], "unit": unit,
-                          "n": f"{j['n_base']}+{j['n_current']}"})
+                          "n": f"{j['n_base']}+{j['n_current']}", "needed": j.get("needed")})
     bad_timing = {}
     for r in time_rows:
         if r["fails"]:
@@ -278,13 +322,18 @@ def evaluate(current: dict, base: dict, th: Thresholds = Thresholds(), *, factor
     cells = pd.DataFrame(cell_rows, columns=["key", "scene", "label", "verdict", "reasons"])
     metrics = pd.DataFrame(det_rows + time_rows,
                            columns=["key", "scene", "label", "metric", "kind", "baseline", "current", "ratio",
-                                    "p", "verdict", "fails", "note", "unit", "n"])
+                                    "p", "verdict", "fails", "note", "unit", "n", "needed"])
     matched = int(cells["verdict"].isin(["ok", "regressed"]).sum())
     if matched == 0:
         raise UserError(f"{current.get('source') or 'the results'} and {base.get('source') or 'the baseline'} "
                         "share no cell (same scene, renderer, params and resolution); gate against a "
                         "baseline of the same suite.")
-    passed = bool((cells["verdict"] != "regressed").all())
+    missing = int((cells["verdict"] == "missing").sum())
+    passed = bool((cells["verdict"] != "regressed").all()) and (allow_missing or missing == 0)
+    if missing and not allow_missing:
+        notes.append(f"{missing} baseline cell(s) of the same suite are missing from the results: a cell that "
+                     "no longer runs is a regression the timings cannot show. Run the whole suite, or pass "
+                     "--allow-missing to gate a part of it.")
     both_ok = sum(1 for k in set(cur_cells) & set(base_cells)
                   if cur_cells[k]["status"] == "ok" and base_cells[k]["status"] == "ok")
     if passed and both_ok == 0:
@@ -296,7 +345,7 @@ def evaluate(current: dict, base: dict, th: Thresholds = Thresholds(), *, factor
 
 
 def compare(current: pd.DataFrame, base: pd.DataFrame, th: Thresholds = Thresholds()) -> pd.DataFrame:
-    """One row per cell on either side: verdict (ok | regressed | new | gone) and reasons."""
+    """One row per cell on either side: verdict (ok | regressed | new | missing) and reasons."""
     return evaluate(bl.from_frame(current), bl.from_frame(base), th).cells
 
 
@@ -353,7 +402,7 @@ def print_outcome(out: Outcome, title: str, update_hint: str | None = None, show
         print(f"{hidden} exact metrics of {exact['key'].nunique()} cells are the same as the baseline "
               "(--all lists them).")
     for _, c in out.cells.iterrows():
-        if c["verdict"] in ("new", "gone"):
+        if c["verdict"] in ("new", "missing"):
             print(f"{c['verdict']}: {c['key']}")
         elif c["verdict"] == "regressed":
             print(f"REGRESSED {c['scene']} / {c['label']}: {c['reasons']}")
@@ -362,7 +411,11 @@ def print_outcome(out: Outcome, title: str, update_hint: str | None = None, show
     n_bad = int((out.cells["verdict"] == "regressed").sum())
     timing = m[m["kind"] == "timing"]
     counts = ", ".join(f"{k} {v}" for k, v in timing["verdict"].value_counts().items())
+    undecided = int(((timing["verdict"] == "not significant") & (timing["note"].astype(str) != "")).sum()) \
+        if len(timing) else 0
+    tail = f"; {undecided} timing(s) could not be judged: see their notes" if undecided else ""
     print(f"gate ({out.mode}): {'passed' if out.passed else 'FAILED'} ({n_bad} regressed of {out.matched} "
-          f"matched cells; timing: {counts or 'none'})")
+          f"matched cells, {out.count('new')} new, {out.count('missing')} missing; timing: {counts or 'none'}"
+          f"{tail})")
     if update_hint and (exact["fails"].any() if len(exact) else False):
         print(f"If the change is intended, update the baseline: {update_hint}")

@@ -89,6 +89,13 @@ def needed_samples(tests: int, alpha: float = ALPHA) -> int:
     return n
 
 
+# A slowdown this large is a regression even where the samples are too few for the test: a
+# 61x slower build on three samples a side is not "not significant". Far above the run-to-run
+# swings of one suite on a shared 2-core machine (10-20 %, a few cells of a millisecond up to 2x),
+# so it flags only what no noise explains.
+UNDECIDABLE_FACTOR = 4.0
+
+
 def verdict(ratio: float, p_worse_adj: float, p_better_adj: float, factor: float,
             alpha: float = ALPHA) -> str:
     """better | same | worse | not significant (see the module docstring)."""
@@ -113,12 +120,18 @@ def judge(comparisons: list[Compared], factor: float, alpha: float = ALPHA) -> l
         p, p_adj = (c.p_worse, aw) if slower else (c.p_better, ab)
         v = verdict(c.ratio, aw, ab, factor, alpha)
         note = ""
+        needed = None
         if v == "not significant":
             if not np.isfinite(c.p_worse):
                 note = "no samples to test (medians only)"
             elif min_p(c.n_base, c.n_current) >= alpha / max(1, tests):
+                needed = needed_samples(tests, alpha)
                 note = (f"{c.n_base}+{c.n_current} samples cannot reach p < {alpha:g}/{tests}; "
-                        f"take {needed_samples(tests, alpha)} a side")
+                        f"take {needed} a side")
+            if np.isfinite(c.ratio) and c.ratio > UNDECIDABLE_FACTOR:
+                v = "worse"
+                note = (note + "; " if note else "") + \
+                    f"failed untested: {c.ratio:.3g}x is past {UNDECIDABLE_FACTOR:g}x"
         out.append({"ratio": c.ratio, "p": p, "p_holm": p_adj, "verdict": v, "note": note,
-                    "n_base": c.n_base, "n_current": c.n_current})
+                    "n_base": c.n_base, "n_current": c.n_current, "needed": needed})
     return out

@@ -25,6 +25,9 @@ from harness.analyze import stats
 from harness.errors import UserError
 
 DEFAULT_GATE_SUITE = Path("configs/gate.yaml")
+# Rounds a paired re-run may take for cells whose samples could not decide: enough for Holm over a
+# few hundred comparisons at alpha 0.01 (stats.needed_samples), few enough for a CI job.
+MAX_ROUNDS = 24
 
 
 def register(sub) -> None:
@@ -58,6 +61,9 @@ def register(sub) -> None:
                    help="stored gate: allowed throughput drop as a fraction, factor 1/(1-x) (default %(default)s)")
     s.add_argument("--max-error-increase", type=float, default=0.0,
                    help="added to every mismatch fraction's stored tolerance (default %(default)s)")
+    s.add_argument("--allow-missing", action="store_true",
+                   help="do not fail when baseline cells of the suite are missing from the results (gating "
+                        "a slice of a suite)")
     s.add_argument("--all", action="store_true", help="also list exact metrics that are the same")
     s.add_argument("--json", type=Path, help="also write the metric table as JSON here")
     s.set_defaults(func=_cmd_gate)
@@ -101,7 +107,7 @@ def _cmd_gate(args) -> int:
         if args.target is None:
             raise UserError("gate --baseline: give the results store to check (raybench gate RESULTS --baseline FILE).")
         out = g.evaluate(bl.from_store(args.target), bl.load(args.baseline), th, factor=args.factor,
-                         alpha=args.alpha, anchor=args.anchor)
+                         alpha=args.alpha, anchor=args.anchor, allow_missing=args.allow_missing)
         hint = g.UPDATE_HINT.format(baseline=args.baseline).replace("RESULTS", str(args.target))
         return _finish(out, f"raybench gate: {args.target} vs {args.baseline}", args, hint)
     return _paired(args, th)
@@ -158,22 +164,38 @@ def paired_gate(suite, base, head, output: Path, only=None, th: g.Thresholds = g
     output = Path(output)
     b_store, h_store = paired.run(suite, base, head, output, only, log=log)
     b, h = bl.from_store(b_store), bl.from_store(h_store)
-    out = g.evaluate(h, b, th, factor=factor, alpha=alpha, paired=True)
-    flagged = out.flagged() if rerun else []
-    out.first_flagged = list(flagged)
-    if not flagged:
-        return out
-    log(f"re-running {len(flagged)} flagged cell(s) once: {', '.join(flagged)}")
-    keys = set(flagged)
-    rb, rh = paired.run(suite, base, head, output / "rerun",
+    first = g.evaluate(h, b, th, factor=factor, alpha=alpha, paired=True)
+    used = factor if factor is not None else g.PAIRED_FACTOR
+    flagged = first.flagged() if rerun else []
+    # Cells slower than the factor whose samples could not decide: the rounds that would, capped.
+    undecided = first.undecided(used) if rerun else {}
+    rounds = min(MAX_ROUNDS, max([suite.repeats] + list(undecided.values())))
+    todo = sorted(set(flagged) | set(undecided))
+    first.first_flagged = list(flagged)
+    if not todo:
+        return first
+    if undecided:
+        log(f"{len(undecided)} slower cell(s) could not be judged on {suite.repeats} rounds: taking {rounds} "
+            f"(cap {MAX_ROUNDS}) of them and of the {len(flagged)} flagged worse")
+    else:
+        log(f"re-running {len(flagged)} flagged cell(s) once: {', '.join(flagged)}")
+    keys = set(todo)
+    rb, rh = paired.run(suite.model_copy(update={"repeats": rounds}), base, head, output / "rerun",
                         lambda c: (only is None or only(c)) and _key_of(c, b) in keys, log=log)
     rb, rh = bl.from_store(rb), bl.from_store(rh)
-    for k in flagged:
+    for k in todo:
         if k in rb["cells"] and k in rh["cells"]:
             b["cells"][k], h["cells"][k] = rb["cells"][k], rh["cells"][k]
     out = g.evaluate(h, b, th, factor=factor, alpha=alpha, paired=True)
     out.first_flagged = list(flagged)
-    out.notes.append(f"{len(flagged)} cell(s) flagged worse were re-run once; their rows use the re-run.")
+    out.notes.append(f"{len(todo)} cell(s) were re-run with {rounds} rounds ({len(flagged)} flagged worse, "
+                     f"{len(undecided)} slower but undecided); their rows use the re-run.")
+    left = out.undecided(used)
+    if left:
+        out.notes.append(f"{len(left)} cell(s) are still slower than {used:g}x without significance after "
+                         f"{rounds} rounds (cap {MAX_ROUNDS}); they would need "
+                         f"{max(left.values())} a side. They pass unless past "
+                         f"{stats.UNDECIDABLE_FACTOR:g}x: re-run on a quieter machine.")
     return out
 
 

@@ -250,3 +250,50 @@ def test_stores_without_steal_or_with_little_give_no_steal_note(tmp_path):
     cur = _store(tmp_path, "cur", [_row(seed=2, traverse_ms=15.0, steal_frac=0.01)])
     out = gate.gate_outcome(cur, base)
     assert not out.passed and not any("steal" in n for n in out.notes)
+
+
+# --------------------------------------------------------------------------- matching what is measured
+
+
+def test_labels_of_the_same_resolved_parameters_are_one_cell(tmp_path):
+    params = json.dumps({"width": 2, "robust": False})
+    base = _store(tmp_path, "base", [_row("bvh-cpu", label="bvh-cpu", params=params, seed=1)])
+    cur = _store(tmp_path, "cur", [_row("bvh-cpu", label="bvh-cpu[width=2]", params=params, seed=2)])
+    out = gate.gate_outcome(cur, base)
+    assert out.passed and out.matched == 1 and out.count("new") == 0 and out.count("missing") == 0
+    # other resolved parameters are another cell, whatever the label says
+    other = _store(tmp_path, "other", [_row("bvh-cpu", label="bvh-cpu", params=json.dumps({"width": 8}), seed=3),
+                                       _row("naive", seed=4)])
+    base2 = _store(tmp_path, "base2", [_row("bvh-cpu", label="bvh-cpu", params=params, seed=1), _row("naive", seed=5)])
+    out = gate.gate_outcome(other, base2)
+    assert not out.passed and out.count("missing") == 1 and out.count("new") == 1
+
+
+def test_a_missing_baseline_cell_fails_unless_allowed(tmp_path, capsys):
+    from harness import cli
+
+    rows = [_row(seed=1), _row("naive", traverse_ms=100.0, seed=2), _row("embree", seed=3)]
+    base = _store(tmp_path, "base", rows)
+    cur = _store(tmp_path, "cur", [_row(seed=4)])
+    assert cli.main(["gate", str(cur), "--baseline", str(base)]) == 1
+    out = capsys.readouterr().out
+    assert "missing: " in out and "2 missing" in out and "FAILED" in out
+    assert cli.main(["gate", str(cur), "--baseline", str(base), "--allow-missing"]) == 0
+
+
+def test_a_baseline_of_another_suite_is_unusable_input(tmp_path, capsys):
+    from harness import cli
+
+    base = _store(tmp_path, "base", [_row(seed=1)])
+    results.write_run(base, "r", {"run_id": "r", "suite": "other", "machine": {"label": "Xeon x2"}})
+    cur = _store(tmp_path, "cur", [_row(seed=2)])
+    assert cli.main(["gate", str(cur), "--baseline", str(base)]) == 2
+    assert "suite" in capsys.readouterr().err
+
+
+def test_a_huge_slowdown_on_too_few_samples_fails_untested(tmp_path):
+    base = _store(tmp_path, "base", [_row(build_samples_s=[0.5, 0.010, 0.011, 0.0105], build_s=0.0105)])
+    cur = _store(tmp_path, "cur", [_row(build_samples_s=[0.9, 0.64, 0.65, 0.645], build_s=0.645)])
+    out = gate.gate_outcome(cur, base)
+    row = out.metrics.set_index("metric").loc["build_s"]
+    assert not out.passed and row["verdict"] == "worse" and "failed untested" in row["note"]

@@ -83,7 +83,9 @@ def test_deterministic_gate_fails_a_dropped_triangle(tmp_path, capsys):
     data = bl.from_store(tmp_path / "bad")
     base = bl.load(tmp_path / "b.json")
     for key in list(data["cells"]):
-        data["cells"][key.replace(f"busy[drop={drop}]", "busy")] = data["cells"].pop(key)
+        good_key = key.replace(f"busy[drop={drop}]", "busy")
+        cell = data["cells"][good_key] = data["cells"].pop(key)
+        cell["params"] = base["cells"][good_key]["params"]
     out = gate.evaluate(data, base)
     assert not out.passed
     bad = out.metrics[out.metrics["fails"]]

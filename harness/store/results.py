@@ -65,7 +65,7 @@ COLUMNS: dict[str, tuple[pa.DataType, str]] = {
     "params": (_S, "JSON of the full validated parameters (defaults filled)"),
     "role": (_S, "'reference' for the cell whose hits define agreement and shadow rays, else 'cell'"),
     "ray_set": (_S, "the rays the cell traced: 'primary' (camera rays and their shadow rays) or a suite "
-                    "ray set's kind ('vertices', 'edges', 'grazing', 'random'; harness.run.raysets)"),
+                    "ray set's kind ('vertices', 'edges', 'grazing', 'random', 'ao'; harness.run.raysets)"),
     "cell_id": (_S, "stable hash of the cell definition (suite, scene, renderer, params, rays, repeats)"),
     "run_id": (_S, "the run that produced the row; runs/<run_id>.json describes it"),
     "machine": (_S, "short machine label (CPU model / cores)"),
@@ -77,6 +77,11 @@ COLUMNS: dict[str, tuple[pa.DataType, str]] = {
                    "twice)"),
     "error": (_S, "one line: why the cell is not ok (empty when ok)"),
     "notes": (_S, "non-fatal remarks, e.g. why agreement columns are null"),
+    "wrong": (_B, "the cell ran (status ok) but its answers cannot be shipped: NaN rays, or hit/miss or "
+                  "occlusion mismatch against the reference above the suite's tolerance "
+                  "(harness.analyze.quality); never fastest, never in a Pareto set. Null when the "
+                  "cell did not run ok and in rows stored before it was judged"),
+    "wrong_reason": (_S, "why the cell is wrong, one line; null when it is not"),
     "stderr_tail": (_S, "last lines of the cell process's stderr"),
     "started_at": (_S, "UTC ISO time the cell started"),
     "wall_s": (_F, "wall seconds of the whole cell process (scene, build, timing, metrics)"),
@@ -109,6 +114,10 @@ COLUMNS: dict[str, tuple[pa.DataType, str]] = {
                             "'host'"),
     "traverse_clock": (_S, "the clock of traverse_s: 'device' (the renderer's own, e.g. OpenCL "
                            "profiling events: the kernels alone) or 'host' (wall time of the calls)"),
+    "traverse_kernel_s": (_F, "median over repeats of the renderer's kernels alone, by their own clock "
+                              "(OpenCL profiling events, Dr.Jit's kernel history), also where "
+                              "traverse_clock is 'host' (Mitsuba llvm_*: its kernels run on the host's "
+                              "threads); null where the renderer has no such clock"),
     "traverse_intersect_s": (_F, "median over repeats of traverse_s's intersect(primary) part, on the same "
                                  "clock: the primary rays' traversal alone"),
     "traverse_occluded_s": (_F, "median over repeats of traverse_s's occluded(shadow) part, on the same "
@@ -117,8 +126,21 @@ COLUMNS: dict[str, tuple[pa.DataType, str]] = {
                        "during the cell's timed repeats: on a shared virtual machine, a cell timed "
                        "while others' work ran is slower without any change of its own. Null off "
                        "Linux and in rows stored before it was measured"),
+    "noisy": (_B, "the cell's timed repeats broke a noise bound of harness.analyze.quality (spread, two "
+                  "modes, CPU steal, other processes' CPU time, load average) even after extra repeats "
+                  "up to the suite's max_repeats; its timings are less certain. Null in rows stored "
+                  "before it was judged"),
+    "noise_reason": (_S, "which noise bounds the cell broke, one line; null when quiet"),
+    "traverse_spread": (_F, "interquartile range over median of the traverse samples"),
+    "others_cpu_frac": (_F, "CPU time other processes used during the cell's timed repeats, as a fraction "
+                            "of the machine's capacity (busy time in /proc/stat minus the cell "
+                            "process's own); idle workers of the same round whose pools spin show here"),
+    "load_per_core": (_F, "largest one-minute load average per core seen during the timed repeats"),
     "trace_samples_s": (_L, "every timed repeat's trace seconds, in order"),
     "traverse_samples_s": (_L, "every timed repeat's traverse seconds, in order"),
+    "traverse_intersect_samples_s": (_L, "every timed repeat's traverse_intersect seconds, in order (round k is "
+                                         "sample k: ratios between cells of one run pair them)"),
+    "traverse_occluded_samples_s": (_L, "every timed repeat's traverse_occluded seconds, in order"),
     "intersect_s": (_F, "median intersect(primary) seconds"),
     "occluded_s": (_F, "median occluded(shadow) seconds"),
     "trace_min_s": (_F, "fastest repeat of trace"),
@@ -133,7 +155,8 @@ COLUMNS: dict[str, tuple[pa.DataType, str]] = {
     "pipeline_s": (_F, "the shared pipeline's own work in the render pass: shadow-ray generation + "
                        "shading (render_s minus the renderer's calls and image assembly)"),
     "compile_s": (_F, "first call minus median warm trace (JIT/kernel compile), + BuildInfo.compile_s"),
-    "repeats": (_I, "timed repetitions after warmup"),
+    "repeats": (_I, "timed repetitions taken after warmup: the suite's repeats, more where a noisy cell "
+                    "was given extra ones (up to max_repeats)"),
     "warmup": (_I, "untimed warmup calls"),
     # memory and structure
     "peak_rss_bytes": (_I, "peak resident set size of the cell process"),
@@ -282,6 +305,9 @@ def _cast(s: pd.Series, typ: pa.DataType) -> pd.Series:
         return pd.to_numeric(s, errors="coerce").astype("Int64")
     if typ == _F:
         return pd.to_numeric(s, errors="coerce").astype("float64")
+    if typ == _B:
+        return s.astype(object).map(lambda v: None if v is None or v is pd.NA or (isinstance(v, float) and v != v)
+                                    else bool(v)).astype("boolean")
     if typ == _L:
         return s.astype(object).map(lambda v: None if v is None or (not hasattr(v, "__len__") and pd.isna(v))
                                     else [float(x) for x in v])

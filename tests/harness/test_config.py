@@ -305,7 +305,7 @@ def test_missing_file_without_fallback_mentions_the_meshes_folder(tmp_path, monk
 
 @pytest.mark.parametrize("sets, message", [
     ([{"kind": "vertex", "count": 10}],
-     r"^<suite dict>: rays\.sets\[0\]\.kind: expected one of 'vertices', 'edges', 'grazing' or 'random', got 'vertex'$"),
+     r"^<suite dict>: rays\.sets\[0\]\.kind: expected one of 'vertices', 'edges', 'grazing', 'random' or 'ao', got 'vertex'$"),
     ([{"kind": "edges", "count": 0}], r"^<suite dict>: rays\.sets\[0\]\.count: expected int ≥ 1, got 0$"),
     ([{"kind": "edges", "count": 10}, {"kind": "random"}], r"rays\.sets\[1\]\.count: required key is missing"),
     ([{"kind": "edges", "count": 10}, {"kind": "edges", "count": 5, "seed": 2}],
@@ -328,6 +328,8 @@ def test_suite_without_ray_sets_keeps_its_hash_and_cell_ids():
     suite = config.load_suite(CONFIGS / "quick.yaml")
     dump = suite.model_dump(mode="json")
     assert dump["rays"].pop("sets") == []
+    for key, default in config.HASH_NEUTRAL_DEFAULTS.items():  # keys added later, at their defaults
+        assert dump.pop(key, default) == default
     assert runner.suite_hash(suite) == runner._hash(dump, 64)
     with_sets = config.load_suite(dict(yaml.safe_load((CONFIGS / "quick.yaml").read_text()),
                                        rays={"primary": {"width": 128, "height": 128},

@@ -346,6 +346,23 @@ def pack_triangles_float4(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray
     return out
 
 
+def pack_leaf_triangles(vertices: np.ndarray, faces: np.ndarray, order: np.ndarray,
+                        robust: bool) -> np.ndarray:
+    """A tree's triangles as ``renderers/opencl.cl``'s test reads them, in its leaf order
+    (``order``, the tree's tri_index; a triangle in several leaves appears once per leaf):
+    (k, 12) float32 rows, ``pack_triangles_float4``'s [p0, e1, e2], or with ``robust`` the raw
+    vertices [p0, p1, p2] (w unused) that the watertight test needs (an edge precomputed per
+    triangle is rounded differently in the two triangles sharing it)."""
+    v32 = np.asarray(vertices, np.float32)
+    f32 = np.asarray(faces, np.int32)
+    if robust:
+        packed = np.zeros((len(f32), 12), np.float32)
+        packed.reshape(-1, 3, 4)[:, :, :3] = v32[f32]
+    else:
+        packed = pack_triangles_float4(v32, f32)
+    return np.ascontiguousarray(packed[order]) if len(order) else packed[:0]
+
+
 # --------------------------------------------------------------------------- contexts, programs
 
 _CONTEXTS: dict[int, tuple[cl.Context, cl.CommandQueue]] = {}
@@ -511,6 +528,19 @@ class OpenCLRenderer(Renderer):
     def _program(self, filename: str, defines: dict) -> tuple[cl.Program, float, bool]:
         return get_program(self._ctx, kernel_source(filename), defines)
 
+    def _tree_program(self, filename: str, counters: bool, **defines) -> tuple[cl.Program, float, bool]:
+        """A tree renderer's program: the shared part of ``TRI_KERNEL_FILE`` (the triangle test,
+        ``-DRAYBENCH_TRIANGLE_ONLY``) before ``renderers/<filename>``, built with the traversal
+        stack size ``self._stack``, ``COUNTERS`` for the counting kernels, ``ROBUST`` in robust
+        mode (the watertight test) and ``defines``."""
+        defines = {"RAYBENCH_TRIANGLE_ONLY": 1, "STACK_SIZE": self._stack, **defines}
+        if counters:
+            defines["COUNTERS"] = 1
+        if self.params["robust"]:
+            defines["ROBUST"] = 1
+        source = kernel_source(TRI_KERNEL_FILE) + "\n" + kernel_source(filename)
+        return get_program(self._ctx, source, defines)
+
     def _upload(self, arr: np.ndarray) -> cl.Buffer:
         """A read-only device copy of ``arr`` (at least 4 bytes: OpenCL forbids empty buffers)."""
         arr = np.ascontiguousarray(arr)
@@ -674,7 +704,7 @@ class OpenCLRenderer(Renderer):
 
 
 __all__ = [
-    "BuildInfo", "ICD_NOTE", "TRI_KERNEL_FILE", "pack_triangles_float4", "OpenCLRenderer", "all_devices", "cl", "context_for", "device_info",
+    "BuildInfo", "ICD_NOTE", "TRI_KERNEL_FILE", "pack_leaf_triangles", "pack_triangles_float4", "OpenCLRenderer", "all_devices", "cl", "context_for", "device_info",
     "device_label", "find_nvidia_opencl_lib", "get_kernel", "get_program", "kernel_facts", "kernel_source",
     "probe_device", "registered_icds", "select_device", "setup_nvidia_icd", "write_icd_folder",
 ]

@@ -1,7 +1,9 @@
 // raybench `opencl`: brute-force ray casting, one work-item per ray (the paper's "GPU" row).
 //
-// The triangle test is also used by `opencl-kd`, which prepends this file with
-// -DRAYBENCH_TRIANGLE_ONLY so that only the shared part below is compiled there.
+// The triangle test, the tile order of camera rays (ray_of) and the writing of a closest hit
+// (store_closest) are also used by the tree kernels (opencl-kd, opencl-bvh, opencl-cwbvh),
+// which prepend this file with -DRAYBENCH_TRIANGLE_ONLY so that only that shared part of it is
+// compiled there, without the brute-force kernels.
 // -D ROBUST swaps Möller–Trumbore for the watertight test (triangles then [p0, p1, p2]).
 //
 // Triangles: three float4 per triangle, [p0, e1 = p1 - p0, e2 = p2 - p0] (w unused), so each
@@ -143,6 +145,71 @@ int tri_hit(float ox, float oy, float oz, float dx, float dy, float dz, float tm
 #define RAY_SETUP
 #define TRI_TEST(tmax_, i_) tri_hit(o.x, o.y, o.z, d.x, d.y, d.z, tmin, (tmax_), tris, (i_), &t, &u, &v)
 #endif  // ROBUST
+
+// What the tree kernels (opencl-kd, opencl-bvh, opencl-cwbvh) share besides the triangle test.
+//
+// The ray work-item gid traces. width == 0: ray gid. Else the rays are a row-major image of that
+// width (RayBatch.width) whose sides are multiples of TILE_W x TILE_H (the host passes 0
+// otherwise), and each run of TILE_W * TILE_H work-items (one 32-wide warp) takes one
+// TILE_W x TILE_H pixel tile: neighbours on screen walk nearly the same nodes, so a warp
+// diverges less than along a 32-pixel row segment. A bijection on [0, n).
+#ifndef TILE_W
+#define TILE_W 8
+#define TILE_H 4
+#endif
+inline uint ray_of(const uint gid, const uint width) {
+    if (width == 0u) return gid;
+    const uint tile = gid / (TILE_W * TILE_H), k = gid % (TILE_W * TILE_H);
+    const uint tiles_x = width / TILE_W;
+    return ((tile / tiles_x) * TILE_H + k / TILE_W) * width + (tile % tiles_x) * TILE_W + k % TILE_W;
+}
+
+// A BVH leaf, triangles [first, end) in leaf order (ids tri_index[j]), each tested up to the
+// closest hit so far, bt: the leaf loop of opencl-bvh's and opencl-cwbvh's traversal functions,
+// in their names (the ray and tris for TRI_TEST, tri_index, any_hit, the outputs t_out, u_out,
+// v_out, the best hit bt, bu, bv, bp and its leaf-order index bj, and t, u, v). Closest hit: an
+// equal-t hit replaces the closest one only with a lower triangle id (bvh-cpu's rule), so the
+// answer is the lowest (t, prim) over the leaves in any visiting order. Any hit: the function
+// returns j at the first hit, its t, u, v written out.
+#define BVH_LEAF_HITS(first, end)                         \
+    for (uint j = (first); j < (end); ++j) {               \
+        if (TRI_TEST(bt, j)) {                             \
+            const int p = tri_index[j];                    \
+            if (any_hit) {                                 \
+                *t_out = t; *u_out = u; *v_out = v;        \
+                return (int)j;                             \
+            }                                              \
+            if (bp < 0 || t < bt || p < bp) {              \
+                bt = t; bu = u; bv = v; bp = p; bj = (int)j; \
+            }                                              \
+        }                                                  \
+    }
+
+// Parameter lists of the tree kernels: the rays (n of them, structure of arrays), and a
+// closest-hit kernel's outputs, with COUNTERS also the nodes visited and triangles tested per
+// ray, which STORE_COUNTERS writes from the kernel's n_nodes and n_tris.
+#define RAY_PARAMS const uint n, __global const float *restrict org, __global const float *restrict dir, \
+                   __global const float *restrict tmin_a, __global const float *restrict tmax_a
+#ifdef COUNTERS
+#define HIT_PARAMS __global float *t_out, __global int *prim_out, __global float *u_out, __global float *v_out, \
+                   __global int *nodes_out, __global int *tris_out
+#define STORE_COUNTERS(gid) do { nodes_out[gid] = n_nodes; tris_out[gid] = n_tris; } while (0)
+#else
+#define HIT_PARAMS __global float *t_out, __global int *prim_out, __global float *u_out, __global float *v_out
+#define STORE_COUNTERS(gid) do { } while (0)
+#endif
+
+// Ray gid's closest hit from a traversal's answer: ref >= 0 is the leaf-order index of the
+// triangle hit (its id tri_index[ref]) with t, u, v, -1 no hit, -2 a stack overflow, stored as
+// prim -2 for the host to raise.
+inline void store_closest(const uint gid, const int ref, const float t, const float u, const float v,
+                          __global const int *restrict tri_index, __global float *t_out,
+                          __global int *prim_out, __global float *u_out, __global float *v_out) {
+    t_out[gid] = ref >= 0 ? t : INFINITY;
+    prim_out[gid] = ref >= 0 ? tri_index[ref] : ref;
+    u_out[gid] = ref >= 0 ? u : 0.0f;
+    v_out[gid] = ref >= 0 ? v : 0.0f;
+}
 
 #ifndef RAYBENCH_TRIANGLE_ONLY
 

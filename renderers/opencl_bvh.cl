@@ -24,19 +24,6 @@
 #define WDN (1.0f - 2.0f * GAMMA3)
 #define LEAF_AXIS 3u
 
-#ifndef TILE_W
-#define TILE_W 8
-#define TILE_H 4
-#endif
-
-// work-item -> ray: camera rays (width > 0) in TILE_W x TILE_H pixel tiles, one per 32 items
-inline uint ray_of(const uint gid, const uint width) {
-    if (width == 0u) return gid;
-    const uint tile = gid / (TILE_W * TILE_H), k = gid % (TILE_W * TILE_H);
-    const uint tiles_x = width / TILE_W;
-    return ((tile / tiles_x) * TILE_H + k / TILE_W) * width + (tile % tiles_x) * TILE_W + k % TILE_W;
-}
-
 // Closest (any_hit = 0) or any (any_hit = 1) hit. Returns the leaf-order index of the triangle
 // hit (>= 0), -1 for none, -2 on stack overflow; writes t, u, v of the hit.
 int bvh_traverse(const float3 o, const float3 d, const float tmin, const float tmax,
@@ -78,18 +65,7 @@ int bvh_traverse(const float3 o, const float3 d, const float tmin, const float t
 #ifdef COUNTERS
                 *n_tris += (int)count;
 #endif
-                for (uint j = first; j < first + count; ++j) {
-                    if (TRI_TEST(bt, j)) {
-                        const int p = tri_index[j];
-                        if (any_hit) {
-                            *t_out = t; *u_out = u; *v_out = v;
-                            return (int)j;
-                        }
-                        if (bp < 0 || t < bt || p < bp) {
-                            bt = t; bu = u; bv = v; bp = p; bj = (int)j;
-                        }
-                    }
-                }
+                BVH_LEAF_HITS(first, first + count);
             } else {
                 const uint axis = w7 >> 16;
                 const int neg = axis == 0u ? nx : (axis == 1u ? ny : nz);
@@ -106,35 +82,22 @@ int bvh_traverse(const float3 o, const float3 d, const float tmin, const float t
     return bj;
 }
 
-__kernel void intersect_bvh(const uint n, __global const float *restrict org, __global const float *restrict dir,
-                            __global const float *restrict tmin_a, __global const float *restrict tmax_a,
+__kernel void intersect_bvh(RAY_PARAMS,
                             __global const float4 *restrict nodes, __global const float4 *restrict tris,
                             __global const int *restrict tri_index, const uint width,
-                            __global float *t_out, __global int *prim_out,
-                            __global float *u_out, __global float *v_out
-#ifdef COUNTERS
-                            , __global int *nodes_out, __global int *tris_out
-#endif
-                            ) {
+                            HIT_PARAMS) {
     if (get_global_id(0) >= n) return;
     const uint gid = ray_of(get_global_id(0), width);
     float t = INFINITY, u = 0.0f, v = 0.0f;
     int n_nodes = 0, n_tris = 0;
     const int ref = bvh_traverse(vload3(gid, org), vload3(gid, dir), tmin_a[gid], tmax_a[gid],
                                  nodes, tris, tri_index, 0, &t, &u, &v, &n_nodes, &n_tris);
-    t_out[gid] = ref >= 0 ? t : INFINITY;
-    prim_out[gid] = ref >= 0 ? tri_index[ref] : ref;   // -2 flags a stack overflow to the host
-    u_out[gid] = ref >= 0 ? u : 0.0f;
-    v_out[gid] = ref >= 0 ? v : 0.0f;
-#ifdef COUNTERS
-    nodes_out[gid] = n_nodes;
-    tris_out[gid] = n_tris;
-#endif
+    store_closest(gid, ref, t, u, v, tri_index, t_out, prim_out, u_out, v_out);
+    STORE_COUNTERS(gid);
 }
 
 // occ_out: 1 = a hit with tmin <= t <= tmax, 0 = none, 2 = stack overflow (host raises).
-__kernel void occluded_bvh(const uint n, __global const float *restrict org, __global const float *restrict dir,
-                           __global const float *restrict tmin_a, __global const float *restrict tmax_a,
+__kernel void occluded_bvh(RAY_PARAMS,
                            __global const float4 *restrict nodes, __global const float4 *restrict tris,
                            __global const int *restrict tri_index, __global uchar *occ_out) {
     const uint gid = get_global_id(0);

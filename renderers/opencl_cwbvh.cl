@@ -52,20 +52,6 @@
 #define CW_EPS (32.0f * 0x1p-24f)
 #define CW_BIG 0x1p100f
 
-#ifndef TILE_W
-#define TILE_W 8
-#define TILE_H 4
-#endif
-
-// work-item -> ray: camera rays (width > 0) in TILE_W x TILE_H pixel tiles, one per 32 items
-// (opencl-bvh's order)
-inline uint ray_of(const uint gid, const uint width) {
-    if (width == 0u) return gid;
-    const uint tile = gid / (TILE_W * TILE_H), k = gid % (TILE_W * TILE_H);
-    const uint tiles_x = width / TILE_W;
-    return ((tile / tiles_x) * TILE_H + k / TILE_W) * width + (tile % tiles_x) * TILE_W + k % TILE_W;
-}
-
 // byte k (0..3) of w as an exact float
 inline float qbyte(const uint w, const uint k) {
     return as_float(((w >> (8u * k)) & 0xFFu) | 0x4B000000u) - 8388608.0f;
@@ -148,18 +134,7 @@ int cw_traverse(const float3 o, const float3 d, const float tmin, const float tm
 #ifdef COUNTERS
                 *n_tris += (int)(end - first);
 #endif
-                for (uint j = first; j < end; ++j) {
-                    if (TRI_TEST(bt, j)) {
-                        const int p = tri_index[j];
-                        if (any_hit) {
-                            *t_out = t; *u_out = u; *v_out = v;
-                            return (int)j;
-                        }
-                        if (bp < 0 || t < bt || p < bp) {
-                            bt = t; bu = u; bv = v; bp = p; bj = (int)j;
-                        }
-                    }
-                }
+                BVH_LEAF_HITS(first, end);
             } while (leaf_bits);
         }
         uint base, bits;  // the node group to continue with: child_base, hit bits | imask << 8
@@ -185,35 +160,22 @@ int cw_traverse(const float3 o, const float3 d, const float tmin, const float tm
     return bj;
 }
 
-__kernel void intersect_cwbvh(const uint n, __global const float *restrict org, __global const float *restrict dir,
-                              __global const float *restrict tmin_a, __global const float *restrict tmax_a,
+__kernel void intersect_cwbvh(RAY_PARAMS,
                               __global const uint4 *restrict nodes, __global const float4 *restrict tris,
                               __global const int *restrict tri_index, const uint width,
-                              __global float *t_out, __global int *prim_out,
-                              __global float *u_out, __global float *v_out
-#ifdef COUNTERS
-                              , __global int *nodes_out, __global int *tris_out
-#endif
-                              ) {
+                              HIT_PARAMS) {
     if (get_global_id(0) >= n) return;
     const uint gid = ray_of(get_global_id(0), width);
     float t = INFINITY, u = 0.0f, v = 0.0f;
     int n_nodes = 0, n_tris = 0;
     const int ref = cw_traverse(vload3(gid, org), vload3(gid, dir), tmin_a[gid], tmax_a[gid],
                                 nodes, tris, tri_index, 0, &t, &u, &v, &n_nodes, &n_tris);
-    t_out[gid] = ref >= 0 ? t : INFINITY;
-    prim_out[gid] = ref >= 0 ? tri_index[ref] : ref;   // -2 flags a stack overflow to the host
-    u_out[gid] = ref >= 0 ? u : 0.0f;
-    v_out[gid] = ref >= 0 ? v : 0.0f;
-#ifdef COUNTERS
-    nodes_out[gid] = n_nodes;
-    tris_out[gid] = n_tris;
-#endif
+    store_closest(gid, ref, t, u, v, tri_index, t_out, prim_out, u_out, v_out);
+    STORE_COUNTERS(gid);
 }
 
 // occ_out: 1 = a hit with tmin <= t <= tmax, 0 = none, 2 = stack overflow (host raises).
-__kernel void occluded_cwbvh(const uint n, __global const float *restrict org, __global const float *restrict dir,
-                             __global const float *restrict tmin_a, __global const float *restrict tmax_a,
+__kernel void occluded_cwbvh(RAY_PARAMS,
                              __global const uint4 *restrict nodes, __global const float4 *restrict tris,
                              __global const int *restrict tri_index, __global uchar *occ_out) {
     const uint gid = get_global_id(0);

@@ -52,8 +52,7 @@ from harness.contract import BuildInfo, Hits, Param, RayBatch
 from harness.errors import UserError
 from renderers._bvh import DEFAULT_BINS, DEFAULT_MAX_LEAF, DEFAULT_TRAVERSAL_COST, box_tests, build_bvh, collapse_wide
 from renderers._cwbvh import MAX_LEAF, WIDTH, compress_wide
-from renderers._opencl import (TRI_KERNEL_FILE, OpenCLRenderer, get_kernel, get_program, kernel_facts,
-                               kernel_source, pack_triangles_float4)
+from renderers._opencl import OpenCLRenderer, get_kernel, kernel_facts, pack_leaf_triangles
 from renderers._robust import RobustMode
 
 KERNEL_FILE = "opencl_cwbvh.cl"
@@ -103,14 +102,7 @@ class OpenCLCwbvh(RobustMode, OpenCLRenderer):
         self._stack = stack_size_for(cw.max_depth, self.name)
         prog, compile_s, cached = self._program_for(counters=False)
         t_up = time.perf_counter()
-        v32 = np.asarray(scene.vertices, np.float32)
-        f32 = np.asarray(scene.faces, np.int32)
-        if p["robust"]:
-            packed = np.zeros((len(f32), 12), np.float32)  # raw vertices [p0, p1, p2], w unused
-            packed.reshape(-1, 3, 4)[:, :, :3] = v32[f32]
-        else:
-            packed = pack_triangles_float4(v32, f32)
-        leaf_tris = np.ascontiguousarray(packed[cw.tri_index]) if len(cw.tri_index) else packed[:0]
+        leaf_tris = pack_leaf_triangles(scene.vertices, scene.faces, cw.tri_index, p["robust"])
         words = cw.words()
         self._nodes = self._upload(words)
         self._index = self._upload(cw.tri_index)
@@ -134,13 +126,7 @@ class OpenCLCwbvh(RobustMode, OpenCLRenderer):
             extra=info)
 
     def _program_for(self, counters: bool):
-        defines = {"RAYBENCH_TRIANGLE_ONLY": 1, "STACK_SIZE": self._stack, "TILE_W": TILE_W, "TILE_H": TILE_H}
-        if counters:
-            defines["COUNTERS"] = 1
-        if self.params["robust"]:
-            defines["ROBUST"] = 1
-        source = kernel_source(TRI_KERNEL_FILE) + "\n" + kernel_source(KERNEL_FILE)
-        return get_program(self._ctx, source, defines)
+        return self._tree_program(KERNEL_FILE, counters, TILE_W=TILE_W, TILE_H=TILE_H)
 
     def _scene_args(self) -> list:
         return [self._nodes, self._tris, self._index]

@@ -229,52 +229,23 @@ int kd_traverse(const float3 o, const float3 d, const float tmin, const float tm
     return best_ref;
 }
 
-// The ray work-item gid traces. width == 0: ray gid. Else the rays are a row-major image of that
-// width (RayBatch.width) whose sides are multiples of TILE_W x TILE_H (the host passes 0
-// otherwise), and each run of TILE_W * TILE_H work-items (one 32-wide warp) takes one
-// TILE_W x TILE_H pixel tile: neighbours on screen walk nearly the same nodes, so a warp
-// diverges less than along a 32-pixel row segment. A bijection on [0, n).
-#ifndef TILE_W
-#define TILE_W 8
-#define TILE_H 4
-#endif
-inline uint ray_of(const uint gid, const uint width) {
-    if (width == 0u) return gid;
-    const uint tile = gid / (TILE_W * TILE_H), k = gid % (TILE_W * TILE_H);
-    const uint tiles_x = width / TILE_W;
-    return ((tile / tiles_x) * TILE_H + k / TILE_W) * width + (tile % tiles_x) * TILE_W + k % TILE_W;
-}
-
-__kernel void intersect_kd(const uint n, __global const float *restrict org, __global const float *restrict dir,
-                           __global const float *restrict tmin_a, __global const float *restrict tmax_a,
+__kernel void intersect_kd(RAY_PARAMS,
                            __global const uint2 *restrict nodes, __global const float4 *restrict tris,
                            __global const int *restrict tri_index, const float4 lo, const float4 hi,
                            const uint width,
-                           __global float *t_out, __global int *prim_out,
-                           __global float *u_out, __global float *v_out
-#ifdef COUNTERS
-                           , __global int *nodes_out, __global int *tris_out
-#endif
-) {
+                           HIT_PARAMS) {
     if (get_global_id(0) >= n) return;
     const uint gid = ray_of(get_global_id(0), width);
     float t = INFINITY, u = 0.0f, v = 0.0f;
     int n_nodes = 0, n_tris = 0;
     const int ref = kd_traverse(vload3(gid, org), vload3(gid, dir), tmin_a[gid], tmax_a[gid],
                                 nodes, tris, tri_index, lo.xyz, hi.xyz, 0, &t, &u, &v, &n_nodes, &n_tris);
-    t_out[gid] = ref >= 0 ? t : INFINITY;
-    prim_out[gid] = ref >= 0 ? tri_index[ref] : ref;   // -2 flags a stack overflow to the host
-    u_out[gid] = ref >= 0 ? u : 0.0f;
-    v_out[gid] = ref >= 0 ? v : 0.0f;
-#ifdef COUNTERS
-    nodes_out[gid] = n_nodes;
-    tris_out[gid] = n_tris;
-#endif
+    store_closest(gid, ref, t, u, v, tri_index, t_out, prim_out, u_out, v_out);
+    STORE_COUNTERS(gid);
 }
 
 // occ_out: 1 = a hit with tmin <= t <= tmax, 0 = none, 2 = stack overflow (host raises).
-__kernel void occluded_kd(const uint n, __global const float *restrict org, __global const float *restrict dir,
-                          __global const float *restrict tmin_a, __global const float *restrict tmax_a,
+__kernel void occluded_kd(RAY_PARAMS,
                           __global const uint2 *restrict nodes, __global const float4 *restrict tris,
                           __global const int *restrict tri_index, const float4 lo, const float4 hi,
                           __global uchar *occ_out) {
@@ -431,8 +402,7 @@ int kd_packet(const int *lane, __global const float *restrict org, __global cons
     return 1;
 }
 
-__kernel void intersect_kd_packet(const uint n, __global const float *restrict org, __global const float *restrict dir,
-                                  __global const float *restrict tmin_a, __global const float *restrict tmax_a,
+__kernel void intersect_kd_packet(RAY_PARAMS,
                                   __global const uint2 *restrict nodes, __global const float4 *restrict tris,
                                   __global const int *restrict tri_index, const float4 lo, const float4 hi,
                                   const uint width, const uint n_packets,
@@ -476,10 +446,7 @@ __kernel void intersect_kd_packet(const uint n, __global const float *restrict o
             int n_nodes = 0, n_tris = 0;
             const int ref = kd_traverse(vload3(r, org), vload3(r, dir), tmin_a[r], tmax_a[r],
                                         nodes, tris, tri_index, lo.xyz, hi.xyz, 0, &t, &u, &v, &n_nodes, &n_tris);
-            t_out[r] = ref >= 0 ? t : INFINITY;
-            prim_out[r] = ref >= 0 ? tri_index[ref] : ref;
-            u_out[r] = ref >= 0 ? u : 0.0f;
-            v_out[r] = ref >= 0 ? v : 0.0f;
+            store_closest(r, ref, t, u, v, tri_index, t_out, prim_out, u_out, v_out);
         }
     }
 }

@@ -95,8 +95,7 @@ import numpy as np
 from harness.contract import BuildInfo, Hits, Param, RayBatch
 from harness.errors import UserError
 from renderers._kdtree import build_kdtree
-from renderers._opencl import (TRI_KERNEL_FILE, OpenCLRenderer, cl, get_kernel, get_program, kernel_facts,
-                               kernel_source, pack_triangles_float4)
+from renderers._opencl import OpenCLRenderer, cl, get_kernel, kernel_facts, pack_leaf_triangles
 from renderers._robust import RobustMode
 
 KERNEL_FILE = "opencl_kd.cl"
@@ -170,14 +169,7 @@ class OpenCLKd(RobustMode, OpenCLRenderer):
         t_up = time.perf_counter()
         nodes = np.ascontiguousarray(tree.nodes, np.uint32).reshape(-1, 2)
         tri_index = np.ascontiguousarray(tree.tri_index, np.int32)
-        v32 = np.asarray(scene.vertices, np.float32)
-        f32 = np.asarray(scene.faces, np.int32)
-        if self.params["robust"]:
-            packed = np.zeros((len(f32), 12), np.float32)  # raw vertices [p0, p1, p2], w unused
-            packed.reshape(-1, 3, 4)[:, :, :3] = v32[f32]
-        else:
-            packed = pack_triangles_float4(v32, f32)
-        leaf_tris = np.ascontiguousarray(packed[tri_index]) if len(tri_index) else packed[:0]
+        leaf_tris = pack_leaf_triangles(scene.vertices, scene.faces, tri_index, self.params["robust"])
         self._nodes = self._upload(nodes)
         self._index = self._upload(tri_index)
         self._tris = self._upload(leaf_tris)
@@ -198,15 +190,7 @@ class OpenCLKd(RobustMode, OpenCLRenderer):
             tri_refs=int(tree.tri_refs), compile_s=compile_s, extra=info)
 
     def _program_for(self, counters: bool, packets: bool = False):
-        defines = {"RAYBENCH_TRIANGLE_ONLY": 1, "STACK_SIZE": self._stack}
-        if counters:
-            defines["COUNTERS"] = 1
-        if packets:
-            defines["PACKETS"] = 1
-        if self.params["robust"]:
-            defines["ROBUST"] = 1
-        source = kernel_source(TRI_KERNEL_FILE) + "\n" + kernel_source(KERNEL_FILE)
-        return get_program(self._ctx, source, defines)
+        return self._tree_program(KERNEL_FILE, counters, **({"PACKETS": 1} if packets else {}))
 
     def _scene_args(self) -> list:
         return [self._nodes, self._tris, self._index, self._lo, self._hi]

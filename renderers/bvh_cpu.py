@@ -55,11 +55,12 @@ Choices and reasons
   float32 array with compile-time row offsets so LLVM proves the lane loops alias-free
   (``renderers._lanes``, the layout kd-cpu's packets use too; the packet path itself is
   ``renderers._bvh_packets``, the wide nodes' traversal ``renderers._bvh_wide``); the prim id
-  is kept there as float32, exact below 2²⁴ triangles, above which single rays run. A leaf's lane update reads every row into a local first and the
-  any-hit rows go through ``renderers._lanes.unmasked``: a read inside the select, or a select
-  of a constant against the old value, compiled to masked loads and stores, which AMD Zen cores
-  microcode. Unlike kd-cpu's packets no lane disagreement forces a fallback: a BVH
-  node is one box for every lane, whatever their directions. Camera tiles prefetch the rays
+  is kept there as float32, exact below 2²⁴ triangles, above which single rays run. A leaf's
+  lane update reads every row into a local first and the any-hit rows go through
+  ``renderers._lanes.unmasked``: a read inside the select, or a select of a constant against
+  the old value, compiled to masked loads and stores, which AMD Zen cores microcode. Unlike
+  kd-cpu's packets no lane disagreement forces a fallback: a BVH node is one box for every
+  lane, whatever their directions. Camera tiles prefetch the rays
   of the tile a few packets ahead (``renderers._prefetch``; kd-cpu does the same, for the same
   reason).
 - **SAH constants**: pbrt-v4's cost model with a node step worth 4 triangle tests and leaves of

@@ -15,7 +15,8 @@ What is compared, per renderer variant (``VARIANTS``: every registered renderer,
 modes a refactoring of the packet and kernel code can reach) and per scene (real meshes from
 ``--meshes``, and every hard case of ``scenes.hardcases``):
 - camera rays as an image (``RayBatch.width`` set: kd-cpu's and bvh-cpu's tile packets), at a
-  size whose tiles are clipped at the right and bottom edges;
+  size whose tiles are clipped at the right and bottom edges, and at a size of whole 8×4 tiles
+  (the OpenCL tree kernels take their tile order only then);
 - the same rays as a flat batch (no width: single rays or consecutive packets);
 - the same rays with counters (nodes, triangles, boxes), where the renderer counts;
 - shadow rays (made once from the oracle's camera hits, so both sides trace the same rays),
@@ -37,6 +38,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[2]
 MESHES = ("dragon_res4.ply.gz", "bunny_res2.ply")
 WIDTH, HEIGHT = 130, 98  # not multiples of the 4x4 tiles: the last tiles are clipped
+TILED = 128, 96  # multiples of the OpenCL kernels' 8x4 tiles
 # (renderer, params): the default mode and every mode with a kernel of its own
 VARIANTS = [
     ("oracle", {}),
@@ -49,6 +51,7 @@ VARIANTS = [
     ("opencl", {}), ("opencl", {"robust": True}),
     ("opencl-kd", {}), ("opencl-kd", {"packets": "off"}), ("opencl-kd", {"robust": True}),
     ("opencl-bvh", {}), ("opencl-bvh", {"robust": True}),
+    ("opencl-cwbvh", {}), ("opencl-cwbvh", {"robust": True}),
     ("embree", {}), ("mitsuba", {}),
 ]
 
@@ -58,8 +61,8 @@ def _label(name: str, params: dict) -> str:
 
 
 def _scenes(meshes: Path):
-    """(label, scene, camera rays or None, case rays or None) for the meshes found and every
-    hard case."""
+    """(label, scene, camera rays or None, tiled camera rays or None, case rays or None) for
+    the meshes found and every hard case."""
     from harness import pipeline
     from harness.contract import RayBatch
     from scenes import hardcases
@@ -71,10 +74,11 @@ def _scenes(meshes: Path):
             print(f"outputs: {path} is absent; that mesh is not compared", file=sys.stderr)
             continue
         scene = load_mesh(path)
-        yield m.split(".")[0], scene, pipeline.primary_rays(scene.camera.with_resolution(WIDTH, HEIGHT)), None
+        yield (m.split(".")[0], scene, pipeline.primary_rays(scene.camera.with_resolution(WIDTH, HEIGHT)),
+               pipeline.primary_rays(scene.camera.with_resolution(*TILED)), None)
     for name in hardcases.HARD_CASES:
         case = hardcases.get_case(name)
-        yield f"hardcase:{name}", case.scene, None, RayBatch(*case.rays)
+        yield f"hardcase:{name}", case.scene, None, None, RayBatch(*case.rays)
 
 
 def _hits(out: dict, key: str, hits) -> None:
@@ -94,7 +98,7 @@ def dump(path: Path, meshes: Path, only: list[str] | None = None) -> None:
     scenes = list(_scenes(meshes))
     oracle = registry.create("oracle")
     shadows = {}
-    for label, scene, cam, _ in scenes:
+    for label, scene, cam, _, _ in scenes:
         if cam is not None:
             oracle.build(scene)
             shadows[label] = pipeline.shadow_rays(scene, cam, oracle.intersect(cam)).batch
@@ -109,14 +113,16 @@ def dump(path: Path, meshes: Path, only: list[str] | None = None) -> None:
         r = registry.create(name, params)
         counts = type(r).capabilities_for(r.params).counters
         v = _label(name, params)
-        for label, scene, cam, case in scenes:
+        for label, scene, cam, tiled, case in scenes:
             r.build(scene)
             if cam is not None:
                 flat = RayBatch(cam.origins, cam.directions, cam.tmin, cam.tmax)
                 _hits(out, f"{v}|{label}|camera", r.intersect(cam))
+                _hits(out, f"{v}|{label}|tiled", r.intersect(tiled))
                 _hits(out, f"{v}|{label}|flat", r.intersect(flat))
                 if counts:
                     _hits(out, f"{v}|{label}|counters", r.intersect(cam, counters=True))
+                    _hits(out, f"{v}|{label}|tiled-counters", r.intersect(tiled, counters=True))
                 sh = shadows[label]
                 out[f"{v}|{label}|shadow|occluded"] = np.asarray(r.occluded(sh))
                 _hits(out, f"{v}|{label}|shadow", r.intersect(sh))

@@ -37,9 +37,10 @@ Choices and reasons
   so a hit on or near a plane lies in a visited interval. The tree needs no change: a triangle
   touching a plane is referenced on its own side, which the widened intervals always reach
   (tests/renderers/test_robust_modes.py).
-- **One kernel per traversal**: closest hit and any hit are one kernel source each, built per
-  mode by a factory that makes ``robust`` a closure constant, so numba folds the other mode's
-  branches away and caches both on disk. ``numba.literally`` was rejected because it re-types
+- **One kernel source**: closest hit and any hit share one kernel source (the chunk loop, the
+  packets and their one-ray fallback), built per mode and hit kind by a factory that makes
+  ``robust`` and ``any_hit`` closure constants, so numba folds the other mode's and the other
+  kind's branches away and caches all four on disk. ``numba.literally`` was rejected because it re-types
   the kernel on every call, a triangle-test function argument because it defeats the cache.
 - **Packets** (``intersect``, fast mode): camera rays (``RayBatch.width`` set) are grouped into
   4×4 pixel tiles; a square tile spreads over fewer nodes than the 16×1, 2×8 and 8×2 shapes,
@@ -83,15 +84,15 @@ Choices and reasons
   path (counters, robust mode, a packet's fallback) still enters empty leaves, so its node
   counts stay those of the plain traversal, which opencl-kd counts too.
 - **Packet lane state** (``renderers._lanes``, one layout shared with bvh-cpu; the packet path
-  itself is ``renderers._kd_packets``) lives in one flat float32 array with compile-time row offsets, so LLVM
-  proves the lane loops free of aliasing; one array per quantity, or a 2-D array, needed runtime
-  alias checks that LLVM judged not worth it. The best prim id is kept there as a float32, exact
-  below 2²⁴ triangles (larger scenes run single rays). 16 lanes, because LLVM unrolls 8-lane
-  loops into scalar code and 32 lanes lose coherence; both were slower. The lane loops are
-  branch-free (min / max rather than ternaries, which stayed branches) and the "any lane" flags
-  are boolean reductions (integer counts halved the vector width). A row updated only in some
-  lanes is stored through ``renderers._lanes.unmasked``: otherwise LLVM emits masked stores,
-  which AMD Zen cores microcode (same values, plain stores).
+  itself is ``renderers._kd_packets``) lives in one flat float32 array with compile-time row
+  offsets, so LLVM proves the lane loops free of aliasing; one array per quantity, or a 2-D array,
+  needed runtime alias checks that LLVM judged not worth it. The best prim id is kept there as a
+  float32, exact below 2²⁴ triangles (larger scenes run single rays). 16 lanes, because LLVM
+  unrolls 8-lane loops into scalar code and 32 lanes lose coherence; both were slower. The lane
+  loops are branch-free (min / max rather than ternaries, which stayed branches) and the "any
+  lane" flags are boolean reductions (integer counts halved the vector width). A row updated only
+  in some lanes is stored through ``renderers._lanes.unmasked``: otherwise LLVM emits masked
+  stores, which AMD Zen cores microcode (same values, plain stores).
 - **Counters** (nodes visited, triangles tested; no box tests, ``Hits.boxes`` None: a step is a
   split plane, and the root box is clipped once per ray) are compiled in only when requested: the counter
   arrays are None otherwise and numba prunes the counting code from that specialisation.

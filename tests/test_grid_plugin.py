@@ -73,9 +73,12 @@ def test_grid_plugin_runs_in_a_tiny_suite(tmp_path):
 
 def _pytest(*args, cwd) -> subprocess.CompletedProcess:
     """pytest in a child, one process, without the checkout's pyproject options (``cwd`` is
-    outside the checkout or the plugin's own folder)."""
+    outside the checkout or the plugin's own folder). This checkout first on the path, so the
+    child tests this tree's kit wherever the installed raybench points."""
+    path = os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH", "")) if p)
     return subprocess.run([sys.executable, "-m", "pytest", "-p", "no:cacheprovider", "-p", "no:xdist", *args],
-                          capture_output=True, text=True, cwd=cwd, timeout=600)
+                          capture_output=True, text=True, cwd=cwd, timeout=600,
+                          env=dict(os.environ, PYTHONPATH=path))
 
 
 def test_grid_plugin_tests_are_one_item_per_check():

@@ -4,7 +4,7 @@
     raybench render --scene S --renderer R -o out.png [--width W --height H] [--param k=v ...]
     raybench --version
 
-The stage commands (run, list, show, suites, warmup, report, gate) are registered by their
+The stage commands (run, list, show, suites, warmup, report, gate, history, check, targets) are registered by their
 modules, listed in ``_load_extra_commands``.
 
 A ``UserError`` prints one line (``raybench: <message>``) and exits 2; no traceback.
@@ -146,7 +146,7 @@ def _load_extra_commands() -> None:
     import importlib
 
     for mod in ("harness.cli.run", "harness.cli.suites", "harness.cli.warmup", "harness.cli.report",
-                "harness.cli.gate", "harness.cli.history", "harness.cli.check"):
+                "harness.cli.gate", "harness.cli.history", "harness.cli.check", "harness.cli.targets"):
         try:
             m = importlib.import_module(mod)
         except ModuleNotFoundError as exc:

@@ -1,6 +1,6 @@
 """``raybench run | list | show``: the main job and its two companions.
 
-    raybench run [SUITE] [-o OUT] [--resume] [-q] [--strict] [--scene S] [--renderer R] [--meshes DIR]
+    raybench run [SUITE] [-o OUT] [--resume | --runs N] [-q] [--strict] [--scene S] [--renderer R] [--meshes DIR]
                  [--executor local|dask] [--scheduler tcp://HOST:8786] [--worker-wait SECONDS]
     raybench list SUITE                        the expanded cell matrix and its size, nothing run
     raybench show RESULTS [--format table|csv|json] [--all] [--columns a,b,...]
@@ -145,19 +145,29 @@ def cmd_run(args) -> int:
                            finish=ui.finish, in_flight=ui.in_flight)
     out = Path(args.output) if args.output else suite.output_dir()
     t0 = time.perf_counter()
-    if args.executor == "dask":
-        from harness.run import dask_executor
+    from harness.errors import UserError
 
-        rows = dask_executor.run(suite, output=out, resume=args.resume, progress=prog, only=only,
-                                 scheduler=args.scheduler, worker_wait_s=args.worker_wait)
-    else:
-        from harness.errors import UserError
-
+    if args.runs > 1 and args.resume:
+        raise UserError("--runs and --resume: a resumed run completes one run; give one of them")
+    if args.executor != "dask":
         for flag, value in (("--scheduler", args.scheduler), ("--worker-wait", args.worker_wait)):
             if value is not None:
                 raise UserError(f"{flag} is for --executor dask; add --executor dask, or drop {flag} "
                                 "to run here.")
-        rows = runner.run(suite, output=out, resume=args.resume, progress=prog, only=only)
+    # --runs N: N whole runs one after the other into one store, one run_id each; each cell of
+    # each run starts its own processes, so the runs are the independent samples a target's
+    # interval is taken over (harness.analyze.targets).
+    rows = []
+    for i in range(args.runs):
+        if args.runs > 1:
+            print(f"{suite.suite}: run {i + 1} of {args.runs}", flush=True)
+        if args.executor == "dask":
+            from harness.run import dask_executor
+
+            rows += dask_executor.run(suite, output=out, resume=args.resume, progress=prog, only=only,
+                                      scheduler=args.scheduler, worker_wait_s=args.worker_wait)
+        else:
+            rows += runner.run(suite, output=out, resume=args.resume, progress=prog, only=only)
     counts: dict[str, int] = {}
     for r in rows:
         counts[r["status"]] = counts.get(r["status"], 0) + 1
@@ -233,6 +243,18 @@ MESHES_HELP = ("folder searched first, by file name, for the mesh files a suite 
                "$RAYBENCH_MESHES); the bundled suites' real meshes, e.g. dragon_res2.ply.gz")
 
 
+def _positive_int(text: str) -> int:
+    import argparse
+
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number ≥ 1, got {text!r}") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number ≥ 1, got {n}")
+    return n
+
+
 def register(subparsers) -> None:
     s = subparsers.add_parser("run", help="run a suite: every cell in its own process, rows to the store")
     s.add_argument("config", metavar="SUITE", nargs="?", default="quick",
@@ -240,6 +262,9 @@ def register(subparsers) -> None:
                         "`raybench suites` lists the bundled ones)")
     s.add_argument("-o", "--output", help="store folder (default: the suite's output, else results/<suite>)")
     s.add_argument("--resume", action="store_true", help="skip cells that already have a row in the store")
+    s.add_argument("--runs", type=_positive_int, default=1, metavar="N",
+                   help="run the whole suite N times into the store, one run_id each, every cell in "
+                        "fresh processes (the runs `raybench targets` judges over; default 1)")
     s.add_argument("-q", "--quiet", action="store_true", help="one plain line per cell (CI logs)")
     s.add_argument("--progress", action="store_true", help="force the progress bar even without a terminal")
     s.add_argument("--strict", action="store_true",

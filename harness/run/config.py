@@ -40,9 +40,9 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from harness.analyze.quality import DEFAULT_TOLERANCE
+from harness.analyze.targets import NAME_RE, CellSelector, Target  # noqa: F401  (suite keys; defined beside their judge)
 from harness.errors import UserError
 
-NAME_RE = r"^[A-Za-z0-9][A-Za-z0-9_.@+-]*$"
 SUITES_PACKAGE = "harness.suites"  # the package data of configs/ (pyproject.toml maps it)
 MESHES_ENV = "RAYBENCH_MESHES"
 
@@ -203,6 +203,8 @@ class Suite(_Model):
     scenes: list[SceneSpec] = Field(min_length=1)
     rays: RaySpec = Field(default_factory=RaySpec)
     renderers: list[RendererSpec] = Field(min_length=1)
+    # Ratios the suite's runs must reach, judged over runs by ``raybench targets``.
+    targets: list[Target] = Field(default_factory=list)
     # Not YAML keys: filled by load_suite.
     base_dir: str = Field(default=".", exclude=True)
     source: str = Field(default="<dict>", exclude=True)
@@ -236,6 +238,16 @@ class Suite(_Model):
             if s.name in seen:
                 raise ValueError(f"scenes[{i}].name: {s.name!r} is used twice; scene names must be unique")
             seen.add(s.name)
+        names = set()
+        for i, t in enumerate(self.targets):
+            if t.name in names:
+                raise ValueError(f"targets[{i}].name: {t.name!r} is used twice; target names must be unique")
+            names.add(t.name)
+            for side in ("numerator", "denominator"):
+                scene = getattr(t, side).scene
+                if scene is not None and scene not in seen:
+                    raise ValueError(f"targets[{i}].{side}.scene: no scene named {scene!r} "
+                                     f"(scenes: {', '.join(sorted(seen))})")
         for i, r in enumerate(self.renderers):
             for j, name in enumerate(r.scenes or []):
                 if name not in seen:

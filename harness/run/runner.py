@@ -488,6 +488,20 @@ class Progress:
     in_flight: Callable[[int, int, int], None] = lambda busy, workers, cells: None
 
 
+def check_targets(plan: Plan) -> None:
+    """Every side of every target selects exactly one cell of the whole plan (filters aside: a
+    ``--renderer`` run still belongs to the suite its targets name), checked before any cell."""
+    from harness.analyze import targets
+    from harness.errors import UserError
+
+    w, h = plan.suite.rays.primary.width, plan.suite.rays.primary.height
+    cells = [{"renderer": c.renderer, "label": c.label, "params": c.params, "scene": c.scene.name,
+              "ray_set": c.ray_set_name, "width": w, "height": h} for c in plan.cells]
+    problems = targets.plan_problems(plan.suite.targets, cells)
+    if problems:
+        raise UserError(f"{plan.suite.source}: {problems[0]}")
+
+
 def run(suite: cfg.Suite, output: str | Path | None = None, resume: bool = False,
         progress: Progress | None = None, only: Callable[[Cell], bool] | None = None) -> list[dict]:
     """Run every cell of ``suite``; append a row per cell to the store; return this run's rows.
@@ -502,6 +516,7 @@ def run(suite: cfg.Suite, output: str | Path | None = None, resume: bool = False
 
     progress = progress or Progress()
     plan = expand(suite)
+    check_targets(plan)
     store = Path(output) if output is not None else suite.output_dir()
     store.mkdir(parents=True, exist_ok=True)
     done = results.finished_cell_ids(store) if resume else set()

@@ -212,6 +212,11 @@ COLUMNS: dict[str, tuple[pa.DataType, str]] = {
 }
 
 
+def numeric_columns() -> set[str]:
+    """The columns holding one number per row: what a ratio (a target's metric) can be taken of."""
+    return {name for name, (typ, _) in COLUMNS.items() if typ in (_F, _I)}
+
+
 # --------------------------------------------------------------------------- migrations
 
 

@@ -363,7 +363,7 @@ def test_sigkill_of_the_runner_takes_the_cell_in_flight_with_it(tmp_path):
 def _call_order(tmp_path, measure):
     log = tmp_path / f"calls-{measure}.log"
     suite = config.load_suite(suite_dict(
-        measure=measure, repeats=3, warmup=1, settle_s=0, round_warmup=0,
+        measure=measure, repeats=3, max_repeats=3, warmup=1, settle_s=0, round_warmup=0,
         renderers=[{"name": "oracle"}, {"name": "logs", "params": {"tag": "a"}},
                    {"name": "logs", "params": {"tag": "b"}}]))
     with pytest.MonkeyPatch.context() as mp:
@@ -407,7 +407,7 @@ def test_build_repeats_median_and_compile_share(tmp_path):
 
 def test_a_cell_that_hangs_mid_round_times_out_alone(tmp_path):
     suite = config.load_suite(suite_dict(
-        repeats=4, warmup=1, settle_s=0,
+        repeats=4, max_repeats=4, warmup=1, settle_s=0,
         renderers=[{"name": "oracle"}, {"name": "hangs-later", "params": {"after": 2}, "timeout_s": 4},
                    {"name": "oracle", "params": {"brute": True}}]))
     rows = by_label(runner.run(suite, output=tmp_path))

@@ -3,6 +3,7 @@ on which scene for camera and for shadow rays, the ratio to the runner-up, the c
 it, and when the section is left out; on synthetic stores written by the runner's writer."""
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import pytest
@@ -20,9 +21,21 @@ def _cell(store, scene, n, renderer, params, seed, primary_s, shadow_s, nodes, t
     values = dict(intersect_s=primary_s, occluded_s=shadow_s, traverse_intersect_s=primary_s,
                   traverse_occluded_s=shadow_s, traverse_s=primary_s + shadow_s, transfer_s=0.0,
                   traverse_mrays_per_s=(PIXELS + SHADOW) / (primary_s + shadow_s) / 1e6,
-                  nodes_per_ray=nodes, tris_per_ray=tris)
+                  nodes_per_ray=nodes, tris_per_ray=tris, measure="rounds",
+                  # six rounds within 1 % of the stated time, so the paired margins are decided
+                  traverse_intersect_samples_s=[primary_s * (1 + 0.002 * k) for k in range(6)],
+                  traverse_occluded_samples_s=[shadow_s * (1 + 0.002 * k) for k in range(6)])
     values.update(extra)
     return _ok("run1", "Test CPU x2", scene, n, renderer, params, primary_s + shadow_s, store, seed, **values)
+
+
+def _margin(text: str) -> tuple[float, str]:
+    """(ratio, runner-up) of ``2.00× (1.99–2.01) over kd-cpu``, whose interval must hold the ratio."""
+    m = re.fullmatch(r"(\d+\.\d+)× \((\d+\.\d+)–(\d+\.\d+)\) over (.+)", text)
+    assert m, text
+    ratio, lo, hi = map(float, m.groups()[:3])
+    assert lo <= ratio <= hi
+    return ratio, m.group(4)
 
 
 def _write(store: Path, rows) -> Path:
@@ -63,16 +76,16 @@ def test_structures_section_names_the_winner_per_ray_kind_and_why(tmp_path):
     dragon, cornell = table["dragon"], table["cornell"]
     assert dragon["primary rays · fastest"] == "bvh-cpu"
     assert dragon["primary rays · Mrays/s"] == f"{PIXELS / 1e-3 / 1e6:.3g}"
-    assert dragon["primary rays · against the next"] == "2.00× kd-cpu[split=sah]"
+    assert _margin(dragon["primary rays · against the next"]) == (2.0, "kd-cpu[split=sah]")
     assert dragon["shadow rays · fastest"] == "kd-cpu[split=median]"
-    assert dragon["shadow rays · against the next"] == "2.00× kd-cpu[split=sah]"
+    assert _margin(dragon["shadow rays · against the next"]) == (2.0, "kd-cpu[split=sah]")
     assert dragon["why (counters, camera rays)"] == (
         "bvh-cpu: 16.0 nodes, 3.0 triangles per ray; kd-cpu[split=sah]: 20.0 nodes, 6.0 triangles; "
         "less work on both counts.")
     assert "embree" not in " ".join(dragon.values())
     assert dragon["smallest (B/tri)"] == "bvh-cpu (15)"
     assert cornell["primary rays · fastest"] == "kd-cpu[split=sah]"
-    assert cornell["primary rays · against the next"] == "3.00× bvh-cpu"
+    assert _margin(cornell["primary rays · against the next"]) == (3.0, "bvh-cpu")
     assert cornell["why (counters, camera rays)"].endswith("no less work per ray: each unit of work is "
                                                           "cheaper (node layout, packets, backend).")
     detail = md.split("### Every structure, per scene", 1)[1].split("\n### ", 1)[0]
@@ -114,3 +127,19 @@ def test_no_structures_section_without_two_counting_structures_on_a_scene(tmp_pa
     md = _report(tmp_path, rows)
     assert "Acceleration structures: which wins where" not in md
     assert not (tmp_path / "out" / "charts" / "structures.png").exists()
+
+
+def test_a_winner_without_samples_or_within_noise_is_undecided(tmp_path):
+    """Stored medians alone (rows without per-round samples) or rounds whose ratios straddle 1
+    cannot decide a winner: the table names the faster one and says it is undecided."""
+    store = tmp_path / "store"
+    noisy = [1e-3 * f for f in (0.6, 1.5, 0.7, 1.4, 0.8, 1.3)]
+    rows = [_ok("run1", "Test CPU x2", "dragon", 1000, "oracle", {}, 1e-2, store, 1, role="reference"),
+            _cell(store, "dragon", 1000, "kd-cpu", {}, 2, 1.0e-3, 1e-3, 20.0, 6.0,
+                  traverse_intersect_samples_s=noisy),
+            _cell(store, "dragon", 1000, "bvh-cpu", {}, 3, 1.1e-3, 2e-3, 16.0, 3.0,
+                  traverse_intersect_samples_s=[1.1e-3] * 6, traverse_occluded_samples_s=None)]
+    table = _md_table(_report(tmp_path, rows), "### Which structure wins on which scene, and why")
+    assert table["dragon"]["primary rays · fastest"] == "kd-cpu (undecided)"
+    assert table["dragon"]["shadow rays · fastest"] == "kd-cpu (undecided)"
+    assert "medians only" in table["dragon"]["shadow rays · against the next"]

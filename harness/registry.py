@@ -40,12 +40,12 @@ def register_extra(name: str, target: str) -> None:
     items = _extra()
     items[name] = target
     os.environ[_EXTRA_ENV] = ";".join(f"{k}={v}" for k, v in items.items())
-    _entry_points.cache_clear()
+    entry_point_table.cache_clear()
     probe.cache_clear()
 
 
 @functools.lru_cache(maxsize=None)
-def _entry_points() -> dict[str, EntryPoint]:
+def entry_point_table() -> dict[str, EntryPoint]:
     eps = {ep.name: ep for ep in entry_points(group=GROUP)}
     for name, target in _extra().items():
         eps[name] = EntryPoint(name=name, value=target, group=GROUP)
@@ -54,7 +54,7 @@ def _entry_points() -> dict[str, EntryPoint]:
 
 def names() -> list[str]:
     """Every registered renderer name, sorted."""
-    return list(_entry_points())
+    return list(entry_point_table())
 
 
 def unknown_message(name: str, where: str = "") -> str:
@@ -66,7 +66,7 @@ def unknown_message(name: str, where: str = "") -> str:
 
 def load(name: str, where: str = "") -> type[Renderer]:
     """The renderer class registered as ``name``; UserError listing the known names if none."""
-    eps = _entry_points()
+    eps = entry_point_table()
     if name not in eps:
         raise UserError(unknown_message(name, where))
     cls = eps[name].load()
@@ -99,7 +99,7 @@ def probe_in_process(name: str) -> Availability:
 @functools.lru_cache(maxsize=None)
 def probe(name: str) -> Availability:
     """Availability of ``name``, checked in a subprocess so a backend abort cannot kill us."""
-    if name not in _entry_points():
+    if name not in entry_point_table():
         raise UserError(unknown_message(name))
     try:
         proc = subprocess.run([sys.executable, "-m", "harness.probe", name], capture_output=True,

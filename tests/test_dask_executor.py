@@ -62,7 +62,7 @@ def cluster():
         finally:
             client.close()
             cl.close()
-    registry._entry_points.cache_clear()
+    registry.entry_point_table.cache_clear()
     registry.probe.cache_clear()
 
 

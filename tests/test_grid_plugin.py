@@ -24,7 +24,7 @@ pytestmark = pytest.mark.plugin
 
 @pytest.fixture(scope="module", autouse=True)
 def installed():
-    registry._entry_points.cache_clear()
+    registry.entry_point_table.cache_clear()
     if "grid" not in registry.names():
         why = f"the example plugin is not installed ({INSTALL})"
         if os.environ.get("CI", "").lower() == "true":

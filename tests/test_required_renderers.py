@@ -42,7 +42,7 @@ def test_required_problems_name_the_renderer_and_the_reason(monkeypatch):
 
     monkeypatch.setenv("PYTHONPATH", os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")])))
     monkeypatch.setenv("RAYBENCH_EXTRA_RENDERERS", "unavailable-here=tests.conformance.test_raybench_check:Unavailable")
-    registry._entry_points.cache_clear()
+    registry.entry_point_table.cache_clear()
     registry.probe.cache_clear()
     try:
         assert required_problems(["oracle"]) == []
@@ -51,5 +51,5 @@ def test_required_problems_name_the_renderer_and_the_reason(monkeypatch):
         assert required_problems(["no-such"])[0].startswith("no-such: not registered (known: ")
     finally:
         monkeypatch.delenv("RAYBENCH_EXTRA_RENDERERS")
-        registry._entry_points.cache_clear()
+        registry.entry_point_table.cache_clear()
         registry.probe.cache_clear()

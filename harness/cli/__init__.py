@@ -42,7 +42,7 @@ def cmd_renderers(args) -> int:
         import dataclasses
         import json
 
-        eps = registry._entry_points()
+        eps = registry.entry_point_table()
         print(json.dumps([dict(name=name, module=eps[name].value, **dataclasses.asdict(registry.probe(name)))
                           for name in registry.names()], indent=1))
         return 0
@@ -53,8 +53,8 @@ def cmd_renderers(args) -> int:
     for name in registry.names():
         avail = registry.probe(name)
         try:
-            target = registry._entry_points()[name].value
-        except KeyError:  # pragma: no cover - names() and _entry_points() agree
+            target = registry.entry_point_table()[name].value
+        except KeyError:  # pragma: no cover - names() and entry_point_table() agree
             target = "?"
         style = "green" if avail.available else "yellow"
         table.add_row(name, f"[{style}]{avail.describe()}[/{style}]", target)

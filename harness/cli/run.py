@@ -203,6 +203,7 @@ def cmd_list(args) -> int:
 
     suite = config.load_suite(args.config, meshes=args.meshes)
     plan = runner.expand(suite)
+    runner.check_targets(plan)
     cells = runner.list_cells(plan)
     if args.format == "json":
         import json

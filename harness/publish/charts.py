@@ -31,7 +31,7 @@ import pandas as pd  # noqa: E402
 
 from harness.publish import paper_data  # noqa: E402
 
-_PALETTE = ["#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2",
+PALETTE = ["#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2",
             "#17becf", "#bcbd22", "#7f7f7f", "#393b79", "#637939"]
 _MARKERS = ["o", "s", "^", "D", "v", "P", "X", "*", "<", ">"]
 
@@ -95,11 +95,11 @@ def pareto_front(speed, error) -> np.ndarray:
     return mask
 
 
-class _Styles:
+class Styles:
     """Stable colour per variant, marker per machine/scene."""
 
     def __init__(self, variants):
-        self.colour = {v: _PALETTE[i % len(_PALETTE)] for i, v in enumerate(variants)}
+        self.colour = {v: PALETTE[i % len(PALETTE)] for i, v in enumerate(variants)}
 
     @staticmethod
     def marker(i: int) -> str:
@@ -126,7 +126,7 @@ class _MinorPlain(ticker.Formatter):
         return _plain(value) if mantissa in (2.0, 5.0) else ""
 
 
-def _log(ax, *axes: str) -> None:
+def log_axes(ax, *axes: str) -> None:
     for which in axes:
         axis = ax.xaxis if which == "x" else ax.yaxis
         (ax.set_xscale if which == "x" else ax.set_yscale)("log")
@@ -134,7 +134,7 @@ def _log(ax, *axes: str) -> None:
         axis.set_minor_formatter(_MinorPlain())
 
 
-def _save(fig, out_dir: Path, name: str) -> dict[str, str]:
+def save_figure(fig, out_dir: Path, name: str) -> dict[str, str]:
     out_dir.mkdir(parents=True, exist_ok=True)
     files = {}
     for ext in ("png", "svg"):
@@ -160,7 +160,7 @@ def _machines(df: pd.DataFrame) -> list[str]:
     return list(dict.fromkeys(df["machine_label"]))
 
 
-def _tag(variant: str, machine: str, several: bool) -> str:
+def variant_tag(variant: str, machine: str, several: bool) -> str:
     return f"{variant} @ {machine}" if several else variant
 
 
@@ -188,19 +188,19 @@ def depth_sweep(df: pd.DataFrame, out_dir: Path) -> Chart:
             if pts.empty:
                 continue
             ax.plot(pts["max_depth_param"], pts["time_ms"], marker=_MARKERS[si % len(_MARKERS)],
-                    color=_PALETTE[si % len(_PALETTE)], linestyle=style,
-                    label=f"{scene} — {_tag(base, machine, several)}")
+                    color=PALETTE[si % len(PALETTE)], linestyle=style,
+                    label=f"{scene} — {variant_tag(base, machine, several)}")
     greys = ["#555555", "#888888", "#aaaaaa"]
     for gi, pscene in enumerate(paper_data.TABLE1_SCENES):
         depths = sorted(paper_data.TABLE1_MS)
         ax.plot(depths, [paper_data.TABLE1_MS[d][pscene] for d in depths], color=greys[gi],
                 linestyle="--", marker=_MARKERS[gi], markersize=4, label=f"paper: {pscene}")
-    _log(ax, "y")
+    log_axes(ax, "y")
     ax.set_xlabel("KD-tree max depth (raybench: root = 0; the paper does not define its numbering)")
     ax.set_ylabel("render time (ms, log scale)")
     ax.set_title(chart.title)
     _right_legend(fig, ax)
-    chart.files = _save(fig, out_dir, chart.name)
+    chart.files = save_figure(fig, out_dir, chart.name)
     return chart
 
 
@@ -219,12 +219,12 @@ def time_vs_triangles(df: pd.DataFrame, out_dir: Path, variants_order: list[str]
     fig, ax = plt.subplots(figsize=(12, 5.5))
     machines = _machines(data)
     several = len(machines) > 1
-    styles = _Styles(variants_order)
+    styles = Styles(variants_order)
     for (variant, machine), grp in data.groupby(["variant", "machine_label"], sort=False):
         colour = styles.colour.get(variant, "#333333")
         marker = styles.marker(machines.index(machine))
         fit = fit_loglog(grp["triangles"], grp["us_per_ray"])
-        label = _tag(variant, machine, several)
+        label = variant_tag(variant, machine, several)
         if fit is not None:
             fits.append({"renderer": variant, "machine": machine, "slope": fit.slope,
                          "points": fit.n_points, "n_min": fit.n_min, "n_max": fit.n_max})
@@ -233,12 +233,12 @@ def time_vs_triangles(df: pd.DataFrame, out_dir: Path, variants_order: list[str]
             ax.plot(xs, 10 ** (fit.slope * np.log10(xs) + fit.intercept), color=colour,
                     linestyle="-" if machines.index(machine) == 0 else ":", linewidth=1.2)
         ax.scatter(grp["triangles"], grp["us_per_ray"], color=colour, marker=marker, label=label, s=30)
-    _log(ax, "x", "y")
+    log_axes(ax, "x", "y")
     ax.set_xlabel("triangles (log scale)")
     ax.set_ylabel("trace time per ray (µs, log scale)")
     ax.set_title(chart.title)
     _right_legend(fig, ax)
-    chart.files = _save(fig, out_dir, chart.name)
+    chart.files = save_figure(fig, out_dir, chart.name)
     return chart, fits
 
 
@@ -274,7 +274,7 @@ def speed_vs_error(df: pd.DataFrame, out_dir: Path, variants_order: list[str], e
     legend_rows = math.ceil(data["variant"].nunique() * data["machine_label"].nunique() / 4)
     height = 4.0 * nrows + 0.8 + 0.3 * legend_rows
     fig, axes = plt.subplots(nrows, ncols, figsize=(5.4 * ncols + 0.6, height), squeeze=False)
-    styles = _Styles(variants_order)
+    styles = Styles(variants_order)
     machines = _machines(data)
     several = len(machines) > 1
     seen: dict[str, object] = {}
@@ -282,7 +282,7 @@ def speed_vs_error(df: pd.DataFrame, out_dir: Path, variants_order: list[str], e
         pts = data[data["scene"] == scene]
         front = pareto_front(pts[speed], pts[error])
         for (_, row), on_front in zip(pts.iterrows(), front):
-            tag = _tag(row["variant"], row["machine_label"], several)
+            tag = variant_tag(row["variant"], row["machine_label"], several)
             ax.scatter(row[error], row[speed], color=styles.colour.get(row["variant"], "#333"),
                        marker=styles.marker(machines.index(row["machine_label"])), s=45, zorder=3,
                        edgecolors="black" if on_front else "none", linewidths=1.5)
@@ -292,7 +292,7 @@ def speed_vs_error(df: pd.DataFrame, out_dir: Path, variants_order: list[str], e
                                             color=styles.colour.get(row["variant"], "#333")))
         fp = pts[front].sort_values(error)
         ax.plot(fp[error], fp[speed], color="black", linewidth=1, alpha=0.6, zorder=2)
-        _log(ax, "y")
+        log_axes(ax, "y")
         ax.set_title(f"{scene} ({int(pts['triangles'].iloc[0]):,} triangles)", fontsize=11)
         ax.set_xlabel(_ERROR_LABELS.get(error, error))
         ax.set_ylabel(_SPEED_LABEL[speed])
@@ -312,12 +312,12 @@ def speed_vs_error(df: pd.DataFrame, out_dir: Path, variants_order: list[str], e
                bbox_to_anchor=(0.5, 0.0))
     fig.subplots_adjust(left=0.1 / ncols + 0.03, right=0.98, top=1 - 0.95 / height,
                         bottom=(0.75 + 0.3 * math.ceil(len(seen) / 4)) / height, hspace=0.5, wspace=0.35)
-    chart.files = _save(fig, out_dir, chart.name)
+    chart.files = save_figure(fig, out_dir, chart.name)
     return chart
 
 
 def grouped_bars(ax, data: pd.DataFrame, key: str, keys: list[str], scenes: list[str], col: str,
-                 styles: _Styles) -> None:
+                 styles: Styles) -> None:
     """One group of bars per scene, one bar per value of ``data[key]`` in ``keys`` order: its
     largest ``col`` on that scene; absent and non-positive values (no bar on a log axis) are
     gaps."""
@@ -342,7 +342,7 @@ def throughput_bars(df: pd.DataFrame, out_dir: Path, variants_order: list[str]) 
     scenes = list(dict.fromkeys(data.sort_values("triangles")["scene"]))
     machines = _machines(data)
     variants = [v for v in variants_order if (data["variant"] == v).any()]
-    styles = _Styles(variants_order)
+    styles = Styles(variants_order)
     fig_w = min(16.0, max(10.0, 0.9 * len(scenes) * max(1.0, len(variants) * 0.3) + 4))
     fig, axes = plt.subplots(len(machines), 1, figsize=(fig_w, 4.6 * len(machines) + 0.6), squeeze=False,
                              sharey=True)
@@ -351,7 +351,7 @@ def throughput_bars(df: pd.DataFrame, out_dir: Path, variants_order: list[str]) 
         grouped_bars(ax, mdata, "variant", variants, scenes, speed, styles)
         ax.set_xticks(np.arange(len(scenes)))
         ax.set_xticklabels(scenes, rotation=15, ha="right")
-        _log(ax, "y")
+        log_axes(ax, "y")
         ax.set_ylabel(_SPEED_LABEL[speed])
         ax.set_title(machine if len(machines) > 1 else chart.title, fontsize=11 if len(machines) > 1 else 13)
     axes[-1, 0].set_xlabel("scene (by triangle count)")
@@ -360,7 +360,7 @@ def throughput_bars(df: pd.DataFrame, out_dir: Path, variants_order: list[str]) 
     if len(machines) > 1:
         fig.suptitle(chart.title, fontsize=13, y=1 - 0.12 / height)
     fig.subplots_adjust(left=0.07, right=0.78, top=1 - 0.6 / height, bottom=0.9 / height, hspace=0.45)
-    chart.files = _save(fig, out_dir, chart.name)
+    chart.files = save_figure(fig, out_dir, chart.name)
     return chart
 
 
@@ -376,11 +376,11 @@ def build_vs_triangles(df: pd.DataFrame, out_dir: Path, variants_order: list[str
     fig, ax = plt.subplots(figsize=(12, 5.5))
     machines = _machines(data)
     several = len(machines) > 1
-    styles = _Styles(variants_order)
+    styles = Styles(variants_order)
     for (variant, machine), grp in data.groupby(["variant", "machine_label"], sort=False):
         colour = styles.colour.get(variant, "#333")
         fit = fit_loglog(grp["triangles"], grp["build_s"] * 1000)
-        label = _tag(variant, machine, several)
+        label = variant_tag(variant, machine, several)
         if fit is not None:
             fits.append({"renderer": variant, "machine": machine, "slope": fit.slope,
                          "points": fit.n_points, "n_min": fit.n_min, "n_max": fit.n_max})
@@ -390,10 +390,10 @@ def build_vs_triangles(df: pd.DataFrame, out_dir: Path, variants_order: list[str
                     linestyle="-" if machines.index(machine) == 0 else ":")
         ax.scatter(grp["triangles"], grp["build_s"] * 1000, color=colour,
                    marker=styles.marker(machines.index(machine)), label=label, s=30)
-    _log(ax, "x", "y")
+    log_axes(ax, "x", "y")
     ax.set_xlabel("triangles (log scale)")
     ax.set_ylabel("build time (ms, log scale)")
     ax.set_title(chart.title)
     _right_legend(fig, ax)
-    chart.files = _save(fig, out_dir, chart.name)
+    chart.files = save_figure(fig, out_dir, chart.name)
     return chart, fits

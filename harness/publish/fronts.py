@@ -36,7 +36,7 @@ import pandas as pd
 from harness.analyze import compare
 
 from harness.publish import charts
-from harness.publish.tables import OK, TCell, Table, _order_scenes, fmt, numeric
+from harness.publish.tables import OK, TCell, Table, order_scenes, fmt, numeric
 
 SET_ORDER = ("primary", "edges", "vertices", "grazing", "random")
 SETS_TEXT = ("Besides the camera's rays (primary), a suite's rays.sets trace rays made to find where a "
@@ -82,7 +82,7 @@ def _varying_keys(df: pd.DataFrame, renderer: str) -> set[str]:
 
 def _panels(rows: pd.DataFrame) -> list[tuple[str, str, pd.DataFrame]]:
     out = []
-    for scene in _order_scenes(rows):
+    for scene in order_scenes(rows):
         sdf = rows[rows["scene"] == scene]
         for rs in sorted(sdf["ray_set"].unique(), key=_set_rank):
             out.append((scene, rs, sdf[sdf["ray_set"] == rs]))
@@ -279,11 +279,11 @@ def fronts_chart(df: pd.DataFrame, out_dir: Path, variants_order: list[str]) -> 
         return chart
     panels = _panels(rows)
     sets = sorted(rows["ray_set"].unique(), key=_set_rank)
-    scenes = _order_scenes(rows)
+    scenes = order_scenes(rows)
     nrows, ncols = len(scenes), len(sets)
     structures = list(dict.fromkeys(rows.sort_values("variant", key=lambda s: s.map(
         lambda v: variants_order.index(v) if v in variants_order else len(variants_order)))["structure"]))
-    colour = {s: charts._PALETTE[i % len(charts._PALETTE)] for i, s in enumerate(structures)}
+    colour = {s: charts.PALETTE[i % len(charts.PALETTE)] for i, s in enumerate(structures)}
     height = 3.4 * nrows + 1.4
     fig, axes = plt.subplots(nrows, ncols, figsize=(3.9 * ncols + 0.6, height), squeeze=False)
     for ax in axes.flat:
@@ -303,7 +303,7 @@ def fronts_chart(df: pd.DataFrame, out_dir: Path, variants_order: list[str]) -> 
                            facecolors="none", edgecolors="black", linewidths=1.0)
         fp = pts[front].assign(_e=err[front]).sort_values("_e")
         ax.plot(fp["_e"], fp["speed_mrays"], color="black", linewidth=1, alpha=0.6, zorder=1)
-        charts._log(ax, "y")
+        charts.log_axes(ax, "y")
         xmax = float(err.max())
         ax.set_xlim(-0.04 * xmax, 1.08 * xmax) if xmax > 0 else ax.set_xlim(-0.05, 1.0)
         if xmax == 0:
@@ -321,7 +321,7 @@ def fronts_chart(df: pd.DataFrame, out_dir: Path, variants_order: list[str]) -> 
     legend_rows = math.ceil(len(labels) / 5)
     fig.subplots_adjust(left=0.06, right=0.98, top=1 - 0.7 / height,
                         bottom=(0.7 + 0.3 * legend_rows) / height, hspace=0.6, wspace=0.4)
-    chart.files = charts._save(fig, out_dir, chart.name)
+    chart.files = charts.save_figure(fig, out_dir, chart.name)
     return chart
 
 

@@ -9,8 +9,8 @@ from pathlib import Path
 
 import pandas as pd
 
-from harness.publish.paper import _scene_title, _table2_rows
-from harness.publish.tables import OK, Machine, _order_scenes, _order_variants, _slug, fmt
+from harness.publish.paper import scene_title, table2_rows
+from harness.publish.tables import OK, Machine, order_scenes, order_variants, slug, fmt
 
 
 def image_grids(df: pd.DataFrame, machines: dict[str, Machine], out_dir: Path,
@@ -20,16 +20,16 @@ def image_grids(df: pd.DataFrame, machines: dict[str, Machine], out_dir: Path,
     ``published``: the images of the report this one replaces. Where a cell's file is not in its
     store (published stores ship without images) but that folder has it under the same name,
     that copy is kept, so a report regenerated from a published store keeps its image grid."""
-    t2 = _table2_rows(df)
+    t2 = table2_rows(df)
     img_dir = out_dir / "images"
     grids = []
     several = len(machines) > 1
-    for scene in _order_scenes(t2):
+    for scene in order_scenes(t2):
         sdf = t2[t2["scene"] == scene]
         refs = set(sdf.loc[sdf["role"] == "reference", "variant"]) if "role" in sdf else set()
         tiles = []
         # The reference first: every FLIP map in the row is measured against it.
-        for v in sorted(_order_variants(sdf), key=lambda v: v not in refs):
+        for v in sorted(order_variants(sdf), key=lambda v: v not in refs):
             for m in machines:
                 hit = sdf[(sdf["variant"] == v) & (sdf["machine_key"] == m)]
                 if hit.empty:
@@ -48,7 +48,7 @@ def image_grids(df: pd.DataFrame, machines: dict[str, Machine], out_dir: Path,
                     full = f"{m}_{scene}_{v}"
                     # Slugs are cut for readability; the hash keeps long labels from colliding.
                     digest = hashlib.sha1(full.encode()).hexdigest()[:8]
-                    name = f"{_slug(full)[:60]}-{digest}_{key}{src.suffix}"
+                    name = f"{slug(full)[:60]}-{digest}_{key}{src.suffix}"
                     if not src.is_file() and published is not None and (published / name).is_file():
                         src = published / name
                     if not src.is_file():
@@ -58,5 +58,5 @@ def image_grids(df: pd.DataFrame, machines: dict[str, Machine], out_dir: Path,
                     shutil.copyfile(src, img_dir / name)
                     tile[key] = f"images/{name}"
                 tiles.append(tile)
-        grids.append({"scene": scene, "title": _scene_title(scene, df), "tiles": tiles})
+        grids.append({"scene": scene, "title": scene_title(scene, df), "tiles": tiles})
     return grids

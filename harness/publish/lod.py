@@ -24,7 +24,7 @@ import math
 import numpy as np
 import pandas as pd
 
-from harness.publish.tables import OK, Machine, Table, TCell, _Footnotes, _order_variants, _status_cell, fmt
+from harness.publish.tables import OK, Machine, Table, TCell, Footnotes, order_variants, status_cell, fmt
 
 # The budget when a run's stored configuration does not name one (the suite key's default).
 DEFAULT_FLIP_BUDGET = 0.05
@@ -77,7 +77,7 @@ def savings(group: pd.DataFrame, level: float) -> list[dict]:
     ok = group[(group["status"] == OK) & (group["role"] != "reference")]
     lods = pd.to_numeric(ok["lod"], errors="coerce")
     out = []
-    for v in _order_variants(ok):
+    for v in order_variants(ok):
         full = ok[(ok["variant"] == v) & (lods == 1.0)]
         lev = ok[(ok["variant"] == v) & (lods == level)]
         if full.empty or lev.empty:
@@ -99,7 +99,7 @@ def _groups(df: pd.DataFrame):
 
 
 def lod_tables(df: pd.DataFrame, machines: dict[str, Machine], runs: dict[str, dict],
-               notes: _Footnotes) -> list[Table]:
+               notes: Footnotes) -> list[Table]:
     """The choice table (one row per scene and renderer) and one level table per scene; [] when
     the stores hold no levels of detail."""
     several_suites = df["suite"].nunique() > 1
@@ -125,11 +125,11 @@ def lod_tables(df: pd.DataFrame, machines: dict[str, Machine], runs: dict[str, d
                        ("chosen" if f == chosen else ("within" if err <= budget else "over")))
             if f == chosen and f == min(errors.index):
                 verdict += ", the coarsest level listed"
-            for v in _order_variants(lev):
+            for v in order_variants(lev):
                 r = lev[lev["variant"] == v].iloc[-1]
                 head = [TCell(f"{f:g}", "rowhead"), TCell(fmt(tri_of[f]), "num"), TCell(v, "rowhead")]
                 if r["status"] != OK:
-                    rows.append(head + [_status_cell(r, notes)] + [TCell("", "status-blank")] * 5)
+                    rows.append(head + [status_cell(r, notes)] + [TCell("", "status-blank")] * 5)
                     continue
                 rows.append(head + [
                     TCell(fmt(_num(r, "lod_flip_mean")), "num"), TCell(_psnr(_num(r, "lod_psnr")), "num"),

@@ -6,11 +6,11 @@ import numpy as np
 import pandas as pd
 
 from harness.publish import paper_data
-from harness.publish.tables import (CLOCK_CAPTION, OK, Machine, Table, TCell, _Footnotes, _kv, _order_scenes,
-                                     _order_variants, _renderer_rank, _slug, _value_cell, clock_mark, fmt)
+from harness.publish.tables import (CLOCK_CAPTION, OK, Machine, Table, TCell, Footnotes, kv_cell, order_scenes,
+                                     order_variants, renderer_rank, slug, value_cell, clock_mark, fmt)
 
 
-def _scene_title(scene: str, df: pd.DataFrame) -> str:
+def scene_title(scene: str, df: pd.DataFrame) -> str:
     """'dragon-tiny (11,102 tris)'; a scene whose mesh file was absent says what replaced it, so
     a procedural stand-in is never read as the paper's dragon."""
     rows = df[df["scene"] == scene]
@@ -23,24 +23,24 @@ def _scene_title(scene: str, df: pd.DataFrame) -> str:
     return title
 
 
-def table1(df: pd.DataFrame, machines: dict[str, Machine], notes: _Footnotes) -> list[Table]:
+def table1(df: pd.DataFrame, machines: dict[str, Machine], notes: Footnotes) -> list[Table]:
     """The paper's Table 1: render ms by max depth and scene, one table per depth sweep."""
     out = []
     sweep = df[df["sweep"]]
     if sweep.empty:
         sweep_bases: list[str] = []
     else:
-        sweep_bases = sorted(sweep["sweep_base"].unique(), key=lambda b: _renderer_rank(b.split("[")[0]))
+        sweep_bases = sorted(sweep["sweep_base"].unique(), key=lambda b: renderer_rank(b.split("[")[0]))
     for base in sweep_bases or [None]:
         rows_df = sweep[sweep["sweep_base"] == base] if base else sweep
-        scenes = _order_scenes(rows_df) if base else []
+        scenes = order_scenes(rows_df) if base else []
         matched = {rows_df.loc[rows_df["scene"] == s, "paper_scene"].iloc[0] for s in scenes}
         mkeys = [m for m in machines if (rows_df["machine_key"] == m).any()]
         columns: list[tuple[str, str]] = [("", "max depth")]
         getters = []
         for scene in scenes:
             ps = rows_df.loc[rows_df["scene"] == scene, "paper_scene"].iloc[0]
-            group = _scene_title(scene, df) + (f" ≙ {ps}" if ps else "")
+            group = scene_title(scene, df) + (f" ≙ {ps}" if ps else "")
             if ps in paper_data.TABLE1_SCENES:
                 columns.append((group, "paper ms"))
                 getters.append(("paper", ps))
@@ -66,7 +66,7 @@ def table1(df: pd.DataFrame, machines: dict[str, Machine], notes: _Footnotes) ->
                     hit = rows_df[(rows_df["scene"] == scene) & (rows_df["machine_key"] == m)
                                   & (rows_df["max_depth_param"] == d)]
                     r = hit.iloc[-1] if len(hit) else None
-                    row.append(_value_cell(r, col, notes, clock_mark(r, col)))
+                    row.append(value_cell(r, col, notes, clock_mark(r, col)))
             rows.append(row)
         title = (f"Table 1: render time by KD-tree max depth — {base}" if base
                  else "Table 1: render time by KD-tree max depth — the paper only")
@@ -77,7 +77,7 @@ def table1(df: pd.DataFrame, machines: dict[str, Machine], notes: _Footnotes) ->
                    "are consistent with its GPU + KD-tree row of Table 2, not its CPU KD-tree row (no single "
                    "depth reproduces all three of that row's cells). Depths: raybench's root is depth 0; the "
                    "paper does not define its numbering (if its root is depth 1, its row d is our row d − 1).")
-        t = Table(f"table1-{_slug(base or 'paper')}", title, columns, rows, caption)
+        t = Table(f"table1-{slug(base or 'paper')}", title, columns, rows, caption)
         if not base:
             t.notes.append("No renderer was run with a max_depth sweep (≥ 3 depths) in these stores; "
                            "run the paper suite to fill this table.")
@@ -85,7 +85,7 @@ def table1(df: pd.DataFrame, machines: dict[str, Machine], notes: _Footnotes) ->
     return out
 
 
-def _table2_rows(df: pd.DataFrame) -> pd.DataFrame:
+def table2_rows(df: pd.DataFrame) -> pd.DataFrame:
     """One row per (variant, scene, machine): non-sweep cells as they are, each sweep reduced to
     its fastest ok depth per scene (or its first row when none is ok, so failures stay visible)."""
     plain = df[~df["sweep"]]
@@ -101,10 +101,10 @@ def _table2_rows(df: pd.DataFrame) -> pd.DataFrame:
     return plain.copy()
 
 
-def table2(df: pd.DataFrame, machines: dict[str, Machine], notes: _Footnotes) -> Table:
+def table2(df: pd.DataFrame, machines: dict[str, Machine], notes: Footnotes) -> Table:
     """The paper's Table 2: render ms by renderer and scene, the paper's rows beside ours."""
-    t2 = _table2_rows(df)
-    scenes = _order_scenes(t2)
+    t2 = table2_rows(df)
+    scenes = order_scenes(t2)
     mkeys = list(machines)
     columns: list[tuple[str, str]] = [("", "renderer"), ("", "paper's row")]
     getters = []
@@ -112,7 +112,7 @@ def table2(df: pd.DataFrame, machines: dict[str, Machine], notes: _Footnotes) ->
     for scene in scenes:
         ps = t2.loc[t2["scene"] == scene, "paper_scene"].iloc[0]
         matched.add(ps)
-        group = _scene_title(scene, df) + (f" ≙ {ps}" if ps else "")
+        group = scene_title(scene, df) + (f" ≙ {ps}" if ps else "")
         if ps:
             columns.append((group, "paper ms"))
             getters.append(("paper", ps))
@@ -127,7 +127,7 @@ def table2(df: pd.DataFrame, machines: dict[str, Machine], notes: _Footnotes) ->
         if ps not in matched:
             columns.append((f"{ps} (paper only)", "paper ms"))
             getters.append(("paper", ps))
-    variants = _order_variants(t2)
+    variants = order_variants(t2)
     rows = []
     for v in variants:
         vrows = t2[t2["variant"] == v]
@@ -141,7 +141,7 @@ def table2(df: pd.DataFrame, machines: dict[str, Machine], notes: _Footnotes) ->
                 scene, m, col = what
                 hit = vrows[(vrows["scene"] == scene) & (vrows["machine_key"] == m)]
                 r = hit.iloc[-1] if len(hit) else None
-                cell = _value_cell(r, col, notes, clock_mark(r, col))
+                cell = value_cell(r, col, notes, clock_mark(r, col))
                 if (col == "time_ms" and len(hit) and hit.iloc[-1]["status"] == OK
                         and pd.notna(hit.iloc[-1].get("best_depth", np.nan))):
                     cell.text += f" @d{int(hit.iloc[-1]['best_depth'])}"
@@ -151,7 +151,7 @@ def table2(df: pd.DataFrame, machines: dict[str, Machine], notes: _Footnotes) ->
     for ours, paper_row in paper_data.RENDERER_ROWS.items():
         if paper_row in present:
             continue
-        need = _kv(paper_data.RENDERER_PARAMS.get(ours, {}), paper_data.RENDERER_PARAMS.get(ours, {}))
+        need = kv_cell(paper_data.RENDERER_PARAMS.get(ours, {}), paper_data.RENDERER_PARAMS.get(ours, {}))
         name = f"{ours}[{need}]" if need else ours
         row = [TCell(f"{name} (not in these stores)", "rowhead missing"), TCell(paper_row, "paperrow")]
         for kind, what in getters:

@@ -30,7 +30,7 @@ import pandas as pd
 
 from harness.analyze import compare
 from harness.publish import charts, fronts
-from harness.publish.tables import (OK, TCell, Table, _order_scenes, _order_variants, clock_mark, fmt,
+from harness.publish.tables import (OK, TCell, Table, order_scenes, order_variants, clock_mark, fmt,
                                     numeric)
 
 MIN_STRUCTURES = 2
@@ -96,7 +96,7 @@ def _margin_text(first, second, kind: str) -> tuple[str, bool]:
 
 def _by_scene(rows_df: pd.DataFrame):
     """(scene, its rows), scenes by triangle count."""
-    for scene in _order_scenes(rows_df):
+    for scene in order_scenes(rows_df):
         yield scene, rows_df[rows_df["scene"] == scene]
 
 
@@ -151,7 +151,7 @@ DETAIL = [("primary_mrays", "primary Mrays/s"), ("shadow_mrays", "shadow Mrays/s
 def detail_table(rows_df: pd.DataFrame, several_machines: bool) -> Table:
     rows = []
     for scene, sdf in _by_scene(rows_df):
-        for v in _order_variants(sdf):
+        for v in order_variants(sdf):
             for _, r in sdf[sdf["variant"] == v].iterrows():
                 head = [TCell(scene, "rowhead"), TCell(fmt(r["triangles"]), "num"), TCell(v, "rowhead")]
                 if several_machines:
@@ -185,17 +185,17 @@ def structures_chart(data: pd.DataFrame, out_dir, variants_order: list[str]) -> 
         chart.note = "Skipped: no scene has two structures that count their work."
         return chart
     several = data["machine_label"].nunique() > 1
-    data = data.assign(_tag=[charts._tag(v, m, several) for v, m in zip(data["variant"], data["machine_label"])])
+    data = data.assign(_tag=[charts.variant_tag(v, m, several) for v, m in zip(data["variant"], data["machine_label"])])
     scenes = list(dict.fromkeys(data.sort_values(["triangles", "scene"])["scene"]))
     order = [v for v in variants_order if (data["variant"] == v).any()]
     tags = list(dict.fromkeys(t for v in order for t in data.loc[data["variant"] == v, "_tag"]))
-    styles = charts._Styles(tags)
+    styles = charts.Styles(tags)
     fig_w = min(16.0, max(10.0, 0.9 * len(scenes) * max(1.0, len(tags) * 0.3) + 4))
     fig, axes = plt.subplots(len(CHART_ROWS), 1, figsize=(fig_w, 2.6 * len(CHART_ROWS) + 1.0), sharex=True,
                              squeeze=False)
     for ax, (col, label) in zip(axes[:, 0], CHART_ROWS):
         charts.grouped_bars(ax, data, "_tag", tags, scenes, col, styles)
-        charts._log(ax, "y")
+        charts.log_axes(ax, "y")
         ax.set_ylabel(label, fontsize=10)
     axes[-1, 0].set_xticks(np.arange(len(scenes)))
     axes[-1, 0].set_xticklabels(scenes, rotation=15, ha="right")
@@ -204,7 +204,7 @@ def structures_chart(data: pd.DataFrame, out_dir, variants_order: list[str]) -> 
     axes[0, 0].set_title(chart.title)
     height = 2.6 * len(CHART_ROWS) + 1.0
     fig.subplots_adjust(left=0.08, right=0.76, top=1 - 0.5 / height, bottom=1.0 / height, hspace=0.18)
-    chart.files = charts._save(fig, out_dir, chart.name)
+    chart.files = charts.save_figure(fig, out_dir, chart.name)
     return chart
 
 

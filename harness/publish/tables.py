@@ -31,7 +31,7 @@ class Machine:
     runs: list[dict] = field(default_factory=list)
 
 
-def _kv(params: dict, keys: Iterable[str]) -> str:
+def kv_cell(params: dict, keys: Iterable[str]) -> str:
     return ",".join(f"{k}={params[k]}" for k in keys if k in params)
 
 
@@ -89,7 +89,7 @@ def fmt(x: Any, digits: int = 3) -> str:
     return f"{x:.2e}"
 
 
-class _Footnotes:
+class Footnotes:
     """Errors of non-ok cells, numbered once per report."""
 
     def __init__(self):
@@ -103,18 +103,18 @@ class _Footnotes:
         return self._index[text]
 
 
-def _status_cell(row: pd.Series, notes: _Footnotes) -> TCell:
+def status_cell(row: pd.Series, notes: Footnotes) -> TCell:
     err = str(row.get("error") or "").strip()
     text = f"{row['status']}: {err}" if err and not err.startswith(str(row["status"])) else (err or str(row["status"]))
     where = f"{row['renderer']} on {row['scene']} ({row['machine_key']})"
     return TCell(str(row["status"]), f"status status-{row['status']}", text, notes.add(f"{where}: {text}"))
 
 
-def _value_cell(row: pd.Series | None, col: str, notes: _Footnotes, suffix: str = "") -> TCell:
+def value_cell(row: pd.Series | None, col: str, notes: Footnotes, suffix: str = "") -> TCell:
     if row is None:  # no such cell in the stores: not in the suite, or its run was cut short
         return TCell("not in store", "missing", "no cell for this renderer and scene in the stores")
     if row["status"] != OK:
-        return _status_cell(row, notes)
+        return status_cell(row, notes)
     return TCell(fmt(row.get(col)) + suffix, "num")
 
 
@@ -124,23 +124,23 @@ def numeric(df: pd.DataFrame, col: str) -> pd.Series:
     return pd.to_numeric(df[col], errors="coerce") if col in df else pd.Series(np.nan, index=df.index)
 
 
-def _order_scenes(df: pd.DataFrame) -> list[str]:
+def order_scenes(df: pd.DataFrame) -> list[str]:
     first = df.drop_duplicates("scene").sort_values(["triangles", "scene"], na_position="last")
     return list(first["scene"])
 
 
-def _order_variants(df: pd.DataFrame) -> list[str]:
+def order_variants(df: pd.DataFrame) -> list[str]:
     first = df.drop_duplicates("variant")
     pairs = sorted(zip(first["renderer"].astype(str), first["variant"].astype(str)),
-                   key=lambda rv: (_renderer_rank(rv[0]), _natural(rv[1])))
+                   key=lambda rv: (renderer_rank(rv[0]), natural_key(rv[1])))
     return [v for _, v in pairs]
 
 
-def _renderer_rank(name: str) -> tuple:
+def renderer_rank(name: str) -> tuple:
     return (RENDERER_ORDER.index(name) if name in RENDERER_ORDER else len(RENDERER_ORDER), name)
 
 
-def _natural(text: str) -> tuple:
+def natural_key(text: str) -> tuple:
     """'kd-cpu[max_depth=9]' sorts before 'kd-cpu[max_depth=10]'."""
     return tuple(int(part) if part.isdigit() else part for part in re.split(r"(\d+)", str(text)))
 
@@ -179,9 +179,9 @@ AGREE_COLUMNS = [("hit_mismatch", "hit mismatch"), ("t_rel_p99", "t rel p99"), (
                  ("psnr", "PSNR dB"), ("flip_mean", "FLIP mean")]
 
 
-def _per_cell_table(df: pd.DataFrame, machines: dict[str, Machine], notes: _Footnotes, spec, tid: str,
+def _per_cell_table(df: pd.DataFrame, machines: dict[str, Machine], notes: Footnotes, spec, tid: str,
                     title: str, caption: str) -> Table:
-    scenes = _order_scenes(df)
+    scenes = order_scenes(df)
     mkeys = list(machines)
     columns = [("", "scene"), ("", "triangles"), ("", "renderer")]
     for m in mkeys:
@@ -190,7 +190,7 @@ def _per_cell_table(df: pd.DataFrame, machines: dict[str, Machine], notes: _Foot
     rows = []
     for scene in scenes:
         sdf = df[df["scene"] == scene]
-        for v in _order_variants(sdf):
+        for v in order_variants(sdf):
             vdf = sdf[sdf["variant"] == v]
             tri = vdf["triangles"].dropna()
             row = [TCell(scene, "rowhead"), TCell(fmt(tri.iloc[0]) if len(tri) else "–", "num"),
@@ -200,9 +200,9 @@ def _per_cell_table(df: pd.DataFrame, machines: dict[str, Machine], notes: _Foot
                 r = hit.iloc[-1] if len(hit) else None
                 for i, (col, _) in enumerate(spec):
                     if r is not None and r["status"] != OK:
-                        row.append(_status_cell(r, notes) if i == 0 else TCell("", "status-blank"))
+                        row.append(status_cell(r, notes) if i == 0 else TCell("", "status-blank"))
                     else:
-                        cell = (_value_cell(r, col, notes, clock_mark(r, col)) if r is not None
+                        cell = (value_cell(r, col, notes, clock_mark(r, col)) if r is not None
                                 else TCell("not in store" if i == 0 else "", "missing"))
                         remark = str(r.get("notes") or "").strip() if r is not None and i == 0 else ""
                         if remark:  # e.g. why agreement columns are empty: say it, don't just blank them
@@ -218,7 +218,7 @@ def devices_table(df: pd.DataFrame, machines: dict[str, Machine]) -> Table:
     """What each renderer ran on, per machine (the store's ``device`` column)."""
     mkeys = list(machines)
     rows = []
-    for v in _order_variants(df.drop_duplicates("renderer")):
+    for v in order_variants(df.drop_duplicates("renderer")):
         renderer = df.loc[df["variant"] == v, "renderer"].iloc[0]
         row = [TCell(str(renderer), "rowhead")]
         for m in mkeys:
@@ -281,20 +281,20 @@ def slopes_table(fits: list[dict], tid: str, title: str, caption: str) -> Table:
                               ("", "triangles")], rows, caption)
 
 
-def _md_escape(text: str) -> str:
+def md_escape(text: str) -> str:
     return str(text).replace("|", "\\|").replace("\n", " ")
 
 
 def md_table(t: Table) -> str:
     heads = [(f"{g} · {label}" if g else label) for g, label in t.columns]
-    lines = ["| " + " | ".join(_md_escape(h) for h in heads) + " |",
+    lines = ["| " + " | ".join(md_escape(h) for h in heads) + " |",
              "|" + "|".join("---:" if i and any("num" in r[i].cls for r in t.rows) else "---"
                             for i in range(len(heads))) + "|"]
     for row in t.rows:
         cells = []
         for c in row:
             text = c.text + (f" [{c.footnote}]" if c.footnote else "")
-            cells.append(_md_escape(text))
+            cells.append(md_escape(text))
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -302,5 +302,5 @@ def md_table(t: Table) -> str:
 _SLUG = re.compile(r"[^A-Za-z0-9._-]+")
 
 
-def _slug(text: str) -> str:
+def slug(text: str) -> str:
     return _SLUG.sub("-", str(text)).strip("-")[:80] or "x"

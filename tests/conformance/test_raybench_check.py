@@ -38,11 +38,11 @@ class Unavailable(Renderer):
 def extra(monkeypatch):
     monkeypatch.delenv("RAYBENCH_EXTRA_RENDERERS", raising=False)
     monkeypatch.setenv("PYTHONPATH", os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")])))
-    registry._entry_points.cache_clear()
+    registry.entry_point_table.cache_clear()
     registry.probe.cache_clear()
     yield registry.register_extra
     monkeypatch.delenv("RAYBENCH_EXTRA_RENDERERS", raising=False)
-    registry._entry_points.cache_clear()
+    registry.entry_point_table.cache_clear()
     registry.probe.cache_clear()
 
 

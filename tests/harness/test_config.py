@@ -19,7 +19,7 @@ def plugins(monkeypatch):
         registry.register_extra(name, target)
     yield
     monkeypatch.delenv("RAYBENCH_EXTRA_RENDERERS")
-    registry._entry_points.cache_clear()
+    registry.entry_point_table.cache_clear()
     registry.probe.cache_clear()
 
 
@@ -178,7 +178,7 @@ def test_quick_suite_runs_every_registered_renderer():
     plugin (CI installs examples/grid-plugin) is not the bundled suite's business."""
     suite = config.load_suite(CONFIGS / "quick.yaml")
     listed = {r.name for r in suite.renderers}
-    shipped = {n for n in registry.names() if registry._entry_points()[n].value.startswith("renderers.")}
+    shipped = {n for n in registry.names() if registry.entry_point_table()[n].value.startswith("renderers.")}
     assert listed == shipped - set(PLUGINS)
     assert all(s.generator is not None for s in suite.scenes), "quick.yaml: procedural scenes only"
 

@@ -206,9 +206,9 @@ def test_budget_defaults_to_005_and_savings_are_level_over_full(tmp_path):
     assert saved["build_s_ratio"] == pytest.approx(0.5)
     assert saved["accel_bytes_ratio"] == pytest.approx(0.5)
     assert saved["traverse_s_ratio"] == pytest.approx(0.015 / 0.02)
-    from harness.publish.tables import _Footnotes, md_table
+    from harness.publish.tables import Footnotes, md_table
 
-    choice, *levels = lod.lod_tables(df, machines, runs, _Footnotes())
+    choice, *levels = lod.lod_tables(df, machines, runs, Footnotes())
     text = md_table(choice)
     assert "| d | 0.05 | 0.5 | 500 of 1,000 | 0.02 | kd-cpu | 0.5× | 0.5× | 0.75× |" in text
     assert len(levels) == 1 and "chosen (worst 0.02)" in md_table(levels[0])
@@ -219,21 +219,21 @@ def test_no_level_within_budget_says_so(tmp_path):
     df, runs, machines = _choice(_synthetic_store(tmp_path / "s", flips, 0.05))
     assert lod.choose_level(df, 0.05) is None
     df2, runs2, machines2 = _choice(_synthetic_store(tmp_path / "t", FLIPS, 0.5))
-    from harness.publish.tables import _Footnotes as F, md_table as md
+    from harness.publish.tables import Footnotes as F, md_table as md
 
     assert "| 0.1 (the coarsest listed) |" in md(lod.lod_tables(df2, machines2, runs2, F())[0])
-    from harness.publish.tables import _Footnotes, md_table
+    from harness.publish.tables import Footnotes, md_table
 
-    assert "none within budget" in md_table(lod.lod_tables(df, machines, runs, _Footnotes())[0])
+    assert "none within budget" in md_table(lod.lod_tables(df, machines, runs, Footnotes())[0])
 
 
 def test_stores_without_levels_get_no_lod_section(tmp_path):
     results.append(tmp_path / "s", [{"suite": "s", "scene": "c", "renderer": "oracle", "params": "{}",
                                      "status": "ok", "run_id": "r1", "cell_id": "x", "width": 8, "height": 8}])
     df, runs, machines = _choice(tmp_path / "s")
-    from harness.publish.tables import _Footnotes
+    from harness.publish.tables import Footnotes
 
-    assert lod.lod_tables(df, machines, runs, _Footnotes()) == []
+    assert lod.lod_tables(df, machines, runs, Footnotes()) == []
     assert df["lod"].isna().all()  # an older or plain store reads with the column, null
 
 

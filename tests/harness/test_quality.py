@@ -83,7 +83,7 @@ def nan_plugin():
         mp.setenv("PYTHONPATH", str(ROOT))
         registry.register_extra("nan-on-grazing", "harness.testing.broken:NaNOnGrazing")
         yield
-    registry._entry_points.cache_clear()
+    registry.entry_point_table.cache_clear()
     registry.probe.cache_clear()
 
 

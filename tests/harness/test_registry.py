@@ -50,11 +50,11 @@ def extra(monkeypatch):
     monkeypatch.delenv("RAYBENCH_EXTRA_RENDERERS", raising=False)
     # The probe subprocess imports this module as tests.harness.test_registry.
     monkeypatch.setenv("PYTHONPATH", os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")])))
-    registry._entry_points.cache_clear()
+    registry.entry_point_table.cache_clear()
     registry.probe.cache_clear()
     yield registry.register_extra
     monkeypatch.delenv("RAYBENCH_EXTRA_RENDERERS", raising=False)
-    registry._entry_points.cache_clear()
+    registry.entry_point_table.cache_clear()
     registry.probe.cache_clear()
 
 

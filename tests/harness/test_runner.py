@@ -36,7 +36,7 @@ def plugins():
             registry.register_extra(name, target)
         yield
         mp.delenv("RAYBENCH_EXTRA_RENDERERS")
-    registry._entry_points.cache_clear()
+    registry.entry_point_table.cache_clear()
     registry.probe.cache_clear()
 
 

@@ -481,6 +481,14 @@ class CellRun:
         renderer, scene = self.renderer, self.scene
         if self.is_set:
             return self._finish_set()
+        # The shared pipeline's own kernels run once untimed first, on the hits already traced:
+        # their first call in a process loads them from numba's cache and starts its thread
+        # pool, and a worker whose prepare made no shadow rays (shadows off) or whose renderer
+        # left the pool cold (one that never ran a numba kernel) paid that inside pipeline_s,
+        # so the same shading work read differently beside different renderers. Warming
+        # through a whole untimed render was rejected: it costs one more trace of every cell.
+        warm_shadows = pipeline.shadow_rays(scene, primary, hits, spec.offset)
+        pipeline.shade(scene, hits, warm_shadows, np.zeros(len(warm_shadows), bool))
         t0 = time.perf_counter()
         rendered = pipeline.render(scene, renderer, offset=spec.offset)
         out["render_s"] = time.perf_counter() - t0

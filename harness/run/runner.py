@@ -36,7 +36,14 @@ Choices and reasons:
   renderers of one run then shares every drift of the machine, as a benchmark script's does;
   the pause lets the previous worker's thread pool stop spinning (numba's, Dr.Jit's and
   Embree's pools spin for a while after a parallel region, and a call made meanwhile runs on
-  busy cores). ``measure: cells`` drives one worker at a time, all its repeats in a row.
+  busy cores). Checked by reading an idle worker's own CPU time after a call (os.times): the
+  pools of kd-cpu and bvh-cpu (numba, OpenMP), Embree's and Dr.Jit's stop spinning well within
+  the default pause, so passive wait policies (OMP_WAIT_POLICY, KMP_BLOCKTIME) were not set:
+  they would slow the next parallel region's start for nothing. What other processes do use
+  during a cell's timed repeats is stored per cell (``others_cpu_frac``), and a cell past the
+  bounds of ``harness.analyze.quality`` takes extra rounds (noisy cells only, interleaved among
+  themselves) up to ``max_repeats`` before it is stored ``noisy``.
+  ``measure: cells`` drives one worker at a time, all its repeats in a row.
   The reference cell always runs alone and first: every other cell needs its shadow rays.
 - A cell's ``timeout_s`` bounds the time its worker spends answering (setup, its repeats,
   finish), not the time it waits for the other workers of its round.

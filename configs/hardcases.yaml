@@ -5,11 +5,12 @@
 # leak rate, false_hit, nan_count, t_rel_*) are the hard-case table against the float64 oracle.
 # The image (camera view of the case scene, 64x64) is rendered as usual.
 #
-# The same table without the runner, including the closed-form checks and the shadow-acne
-# comparison of both offset methods (case 7):
-#     python -m harness.hardcases_report            # all renderers, all cases
-#     python -m harness.hardcases_report --renderer naive --case edges_cube
-# and the table of this suite's store:  python -m harness.hardcases_report --store results/hardcases
+# Each hard-case cell also stores the case's closed-form checks (closed_leak, closed_false_hit,
+# t_exact_rel_max, t_ideal_rel_p50/p99) and, for the shadow cases, the shadow-acne and leak rates
+# of both offset methods (acne_scale_aware, leak_epsilon, ...; harness.run.hardcases). The
+# tables, from the store alone:
+#     python -m harness.hardcases_report --store results/hardcases
+# or run and tabulate in one go (a subset: --renderer naive --case edges_cube).
 suite: hardcases
 repeats: 1
 warmup: 1

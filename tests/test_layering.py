@@ -41,7 +41,9 @@ HARNESS_ORDER = {
     "testing": {"analyze"},
     "cli": {"store", "analyze", "run", "publish", "testing"},
     "api": {"store", "analyze", "run", "publish"},
-    "hardcases_report": {"run"},  # the kept ``python -m harness.hardcases_report`` name
+    # the kept ``python -m harness.hardcases_report`` name: runs the suite through the CLI, then
+    # tabulates the store
+    "hardcases_report": {"store", "analyze", "run", "publish", "cli"},
 }
 
 

@@ -500,6 +500,8 @@ class CellRun:
         out["image"] = str(png.relative_to(spec.store))
 
         self._counters()
+        if _hardcase_name(spec) is not None:
+            out.update(self._hardcase_checks())
 
         ref = self.ref
         if self.is_ref:
@@ -530,6 +532,20 @@ class CellRun:
                 self.out["tris_per_ray"] = float(np.mean(counted.tris)) if n else 0.0
             if counted.boxes is not None:
                 self.out["boxes_per_ray"] = float(np.mean(counted.boxes)) if n else 0.0
+
+    def _hardcase_checks(self) -> dict:
+        """A hard case's own answers beside the reference's: its closed-form checks on the hits
+        (``harness.run.hardcases.closed_form``: misses among rays that must hit, t against the
+        exact t) and, for a shadow case, each offset method's acne and leak rates against the
+        case's known occlusion (``shadow_rates``). They judge the reference too, which agreement
+        with the reference cannot."""
+        from harness.run import hardcases
+
+        case = _hardcase(self.spec)
+        out = hardcases.closed_form(case, self.hits)
+        if case.kind == "shadow":
+            out.update(hardcases.shadow_rates(case, self.renderer, self.primary, self.hits))
+        return out
 
     def _finish_set(self) -> dict:
         """The rest of ``finish`` for a ray-set cell: counters and ray agreement on its rays."""

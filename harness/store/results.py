@@ -207,6 +207,22 @@ COLUMNS: dict[str, tuple[pa.DataType, str]] = {
     "lod_psnr": (_F, "image PSNR against the full mesh's reference image (lod 1), dB"),
     "lod_flip_mean": (_F, "mean FLIP error against the full mesh's reference image (lod 1): what the "
                           "coarser mesh costs in the image"),
+    # hard cases (configs/hardcases.yaml: generator "hardcase:NAME"), against the case's closed form
+    # rather than the reference (harness.run.hardcases); null for other scenes
+    "closed_leak": (_F, "hard case: fraction of the rays that must hit (closed form) that missed"),
+    "closed_false_hit": (_F, "hard case: fraction of the rays that must miss (closed form) that hit"),
+    "t_exact_rel_max": (_F, "hard case: largest relative error of t against the closed-form t"),
+    "t_ideal_rel_p50": (_F, "hard case (far and scaled spheres): median relative t error against the "
+                            "unrounded float64 mesh and rays (float32 storage loss plus arithmetic)"),
+    "t_ideal_rel_p99": (_F, "hard case: 99th percentile of the same"),
+    "acne_scale_aware": (_F, "shadow hard case: fraction of the scale-aware offset's shadow rays blocked "
+                             "although the light is visible (shadow acne)"),
+    "leak_scale_aware": (_F, "shadow hard case: fraction of the scale-aware offset's shadow rays that pass "
+                             "although the plate blocks them"),
+    "shadow_rays_scale_aware": (_I, "shadow hard case: shadow rays made with the scale-aware offset"),
+    "acne_epsilon": (_F, "shadow hard case: as acne_scale_aware, for the fixed-epsilon offset"),
+    "leak_epsilon": (_F, "shadow hard case: as leak_scale_aware, for the fixed-epsilon offset"),
+    "shadow_rays_epsilon": (_I, "shadow hard case: shadow rays made with the fixed-epsilon offset"),
     "image": (_S, "image PNG path relative to the store folder"),
     "flip_map": (_S, "FLIP error map path relative to the store folder"),
 }

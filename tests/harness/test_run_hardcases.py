@@ -1,9 +1,11 @@
-"""Tests for harness/run/hardcases.py: rows, closed-form columns and the printed table."""
+"""The hard cases in the store: closed-form and shadow-acne columns of their cells, and the
+tables made from a store alone (harness.publish.hardcases)."""
 from __future__ import annotations
 
 import dataclasses
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from harness.run import hardcases as hr
@@ -16,30 +18,46 @@ def _need(*names):
             pytest.skip(f"{n} renderer not available")
 
 
-def test_oracle_rows_are_exact_and_naive_leaks_on_shared_vertices():
+@pytest.fixture(scope="module")
+def hardcase_store(tmp_path_factory):
+    """oracle (the reference) and naive on two cases, through the runner as configs/hardcases.yaml runs."""
     _need("oracle", "naive")
-    df = hr.run_hardcases(["oracle", "naive"], cases=["edges_cube", "shadow_t5e3"], isolate=False)
+    from harness.run import config, runner
+
+    store = tmp_path_factory.mktemp("hc") / "store"
+    suite = config.load_suite({"suite": "hardcases", "repeats": 1, "warmup": 0, "reference": "oracle",
+                               "tolerance": "none", "rays": {"primary": {"width": 16, "height": 16}},
+                               "scenes": [{"name": "edges_cube", "generator": "hardcase:edges_cube"},
+                                          {"name": "shadow_t5e3", "generator": "hardcase:shadow_t5e3"}],
+                               "renderers": [{"name": "oracle"}, {"name": "naive"}]})
+    runner.run(suite, store)
+    return store
+
+
+def test_cells_store_the_closed_form_and_acne_columns(hardcase_store):
+    from harness.store import results
+
+    df = results.load(hardcase_store)
     assert set(df["status"]) == {"ok"}
-    o = df[df.renderer == "oracle"].set_index("case")
-    assert (o[["leak", "false_hit", "closed_leak", "prim_mismatch"]] == 0).all().all()
-    assert o.loc["edges_cube", "t_exact_rel_max"] < 1e-12
+    o = df[df.renderer == "oracle"].set_index("scene")
+    assert o.loc["edges_cube", "closed_leak"] == 0 and o.loc["edges_cube", "t_exact_rel_max"] < 1e-12
     # float32 Moller-Trumbore is not watertight: rays at exact shared vertices leak
-    n = df[df.renderer == "naive"].set_index("case")
+    n = df[df.renderer == "naive"].set_index("scene")
     assert n.loc["edges_cube", "closed_leak"] > 0
     assert n.loc["edges_cube", "leak"] == pytest.approx(n.loc["edges_cube", "closed_leak"])
     # case 7: at 5e3 the fixed epsilon is below the float32 spacing (acne), scale-aware is not
     s = o.loc["shadow_t5e3"]
-    assert s["acne_epsilon"] > 0.1 and s["acne_scale_aware"] == 0.0
-    table = hr.format_table(df)
-    assert "edges_cube" in table and "naive" in table and "acne_epsilon" in table
+    assert s["acne_epsilon"] > 0.1 and s["acne_scale_aware"] == 0.0 and s["shadow_rays_epsilon"] > 0
+    assert pd.isna(o.loc["edges_cube", "acne_epsilon"])  # no shadow case, no acne columns
 
 
-def test_unavailable_renderer_gives_unavailable_rows(monkeypatch):
-    from harness.contract import Availability
+def test_the_report_tables_come_from_the_store_alone(hardcase_store, capsys):
+    from harness import hardcases_report
 
-    monkeypatch.setattr(hr.registry, "probe", lambda name: Availability(False, "no device", "install one"))
-    rows = hr.evaluate_renderer("naive", {}, ["flat"])
-    assert rows[0]["status"] == "unavailable" and "no device" in rows[0]["error"]
+    assert hardcases_report.main(["--store", str(hardcase_store)]) == 0
+    text = capsys.readouterr().out
+    assert "closed-form leak rate" in text and "acne_epsilon" in text and "edges_cube" in text
+    assert hardcases_report.main(["--store", str(hardcase_store.parent / "nowhere")]) == 2
 
 
 def test_case_batch_is_a_copy():
@@ -79,7 +97,7 @@ def test_cell_uses_the_hard_case_scene_and_rays(tmp_path):
 
 def test_store_table_pivots_a_hardcases_store_case_by_renderer(tmp_path):
     from harness.store import results
-    from harness.run.hardcases import store_table
+    from harness.publish.hardcases import store_table
 
     rows = [dict(scene="edges_cube", renderer="oracle", label="oracle", role="reference", status="ok",
                  cell_id="a", false_miss=0.0, false_hit=0.0, nan_count=0),

@@ -10,6 +10,7 @@
 # use it. The paper does not state its timings' resolution; its Figure 2 is a 500x500 rendering,
 # so that is the resolution here. Keys: configs/README.md.
 suite: paper
+sweep: max_depth   # the paper's Table 1 and Figure 1 axis
 repeats: 3
 warmup: 1
 timeout_s: 1800

@@ -146,6 +146,7 @@ def from_frame(df: pd.DataFrame, runs: dict[str, dict] | None = None, source: st
             "scene": row["scene"], "triangles": _value(row["triangles"]), "renderer": row["renderer"],
             "params": row["params"], "width": _value(row["width"]), "height": _value(row["height"]),
             "label": row.get("label") or row["renderer"], "status": row["status"],
+            "role": row.get("role") if isinstance(row.get("role"), str) else None,
             "ray_set": row.get("ray_set") if isinstance(row.get("ray_set"), str) else "primary",
             "run_id": row.get("run_id"), "cell_id": row.get("cell_id"), "machine": row.get("machine"),
             "metrics": metrics,

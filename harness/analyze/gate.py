@@ -129,7 +129,18 @@ def _cell_machine(cell: dict, data: dict) -> str | None:
     return cell.get("machine") or _machine_label(data)
 
 
-def _anchor_medians(data: dict, anchor: str) -> dict[tuple, dict[str, float]]:
+def default_anchor(*sides: dict) -> str | None:
+    """The renderer that normalises timings across machines when ``--anchor`` is not given: the
+    suite's reference (the renderer of the cells stored with role ``reference``), the baseline's
+    first. None where no cell says (baseline files written before cells kept their role)."""
+    for data in sides:
+        refs = [c["renderer"] for c in data["cells"].values() if c.get("role") == "reference"]
+        if refs:
+            return max(set(refs), key=refs.count)
+    return None
+
+
+def _anchor_medians(data: dict, anchor: str | None) -> dict[tuple, dict[str, float]]:
     out = {}
     for c in data["cells"].values():
         if c["renderer"] == anchor and c["status"] == "ok":
@@ -211,7 +222,7 @@ def _match(cur: dict, base: dict) -> tuple[dict, dict]:
 
 
 def evaluate(current: dict, base: dict, th: Thresholds = Thresholds(), *, factor: float | None = None,
-             alpha: float = stats.ALPHA, anchor: str = "embree", paired: bool = False,
+             alpha: float = stats.ALPHA, anchor: str | None = None, paired: bool = False,
              allow_missing: bool = False) -> Outcome:
     """Compare two baseline dicts (``harness.analyze.baseline``): the current one and the base."""
     cs, bs = current.get("suite"), base.get("suite")
@@ -226,6 +237,7 @@ def evaluate(current: dict, base: dict, th: Thresholds = Thresholds(), *, factor
     if factor is None:
         factor = PAIRED_FACTOR if paired else 1.0 / (1.0 - th.max_slowdown)
     mode = "paired" if paired else ("stored" if same_machine else "normalised")
+    anchor = anchor or default_anchor(base, current)
     anchors_b, anchors_c = _anchor_medians(base, anchor), _anchor_medians(current, anchor)
     n_same = n_other = 0
     other_pairs: set[tuple] = set()
@@ -278,8 +290,9 @@ def evaluate(current: dict, base: dict, th: Thresholds = Thresholds(), *, factor
                     ab = anchors_b.get(where + (mb,), {}).get(metric)
                     ac = anchors_c.get(where + (mc,), {}).get(metric)
                     if not ab or not ac or not np.isfinite(ab) or not np.isfinite(ac):
-                        notes.append(f"{key}: {metric} not compared: no {anchor} cell on this scene and "
-                                     "machine on both sides")
+                        notes.append(f"{key}: {metric} not compared: no {anchor or 'anchor'} cell on this "
+                                     "scene and machine on both sides" + ("" if anchor else
+                                     " (no reference cell names one: give --anchor RENDERER)"))
                         continue
                     sb, sc = [x / ab for x in sb], [x / ac for x in sc]
                 timing.append((key, metric, out["label"], ref["scene"], sb, sc, normalised))
@@ -350,14 +363,14 @@ def compare(current: pd.DataFrame, base: pd.DataFrame, th: Thresholds = Threshol
 
 
 def gate(current: str | Path, baseline: str | Path, th: Thresholds = Thresholds(),
-         anchor: str = "embree") -> tuple[bool, pd.DataFrame]:
+         anchor: str | None = None) -> tuple[bool, pd.DataFrame]:
     """(passed, per-cell table) for a current store and a baseline (JSON file or store folder)."""
     out = gate_outcome(current, baseline, th, anchor=anchor)
     return out.passed, out.cells
 
 
 def gate_outcome(current: str | Path, baseline: str | Path, th: Thresholds = Thresholds(),
-                 anchor: str = "embree") -> Outcome:
+                 anchor: str | None = None) -> Outcome:
     cur = bl.from_store(current)
     base = bl.load(baseline)
     return evaluate(cur, base, th, anchor=anchor)

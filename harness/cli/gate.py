@@ -54,9 +54,9 @@ def register(sub) -> None:
                         f"{g.STORED_FACTOR:.3g} stored)")
     s.add_argument("--alpha", type=float, default=stats.ALPHA,
                    help="family-wise significance level of the U tests (Holm; default %(default)s)")
-    s.add_argument("--anchor", default="embree",
+    s.add_argument("--anchor", default=None,
                    help="renderer whose time normalises timings against another machine's baseline "
-                        "(default %(default)s)")
+                        "(default: the suite's reference, the renderer of its role-reference cells)")
     s.add_argument("--max-slowdown", type=float, default=g.Thresholds.max_slowdown,
                    help="stored gate: allowed throughput drop as a fraction, factor 1/(1-x) (default %(default)s)")
     s.add_argument("--max-error-increase", type=float, default=0.0,

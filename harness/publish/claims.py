@@ -85,7 +85,7 @@ class MachineCells:
         hit = mine[~mine["sweep"]]
         if len(hit):
             return hit.iloc[-1]
-        swept = mine[mine["sweep"]]
+        swept = mine[mine["sweep"] & mine["max_depth_param"].notna()]  # a depth sweep, the paper's axis
         if not len(swept):
             return None
         best = swept.loc[swept["time_ms"].idxmin()]
@@ -98,7 +98,7 @@ class MachineCells:
 
     def sweep(self, scene: str) -> tuple[str, pd.DataFrame] | None:
         """(sweep name, its ok cells on ``scene`` sorted by depth) of the preferred median sweep."""
-        sw = self.ok[self.ok["sweep"] & (self.ok["paper_scene"] == scene)]
+        sw = self.ok[self.ok["sweep"] & self.ok["max_depth_param"].notna() & (self.ok["paper_scene"] == scene)]
         for renderer in ("opencl-kd", "kd-cpu"):
             mine = sw[sw["renderer"] == renderer]
             if len(mine) >= 3:

@@ -30,7 +30,10 @@ def table1(df: pd.DataFrame, machines: dict[str, Machine], notes: Footnotes) -> 
     if sweep.empty:
         sweep_bases: list[str] = []
     else:
-        sweep_bases = sorted(sweep["sweep_base"].unique(), key=lambda b: renderer_rank(b.split("[")[0]))
+        first = sweep.drop_duplicates("sweep_base").set_index("sweep_base")
+        ranks = first["suite_rank"] if "suite_rank" in first else {}
+        sweep_bases = sorted(sweep["sweep_base"].unique(),
+                             key=lambda b: renderer_rank(b.split("[")[0], ranks.get(b) if len(ranks) else None))
     for base in sweep_bases or [None]:
         rows_df = sweep[sweep["sweep_base"] == base] if base else sweep
         scenes = order_scenes(rows_df) if base else []

@@ -62,13 +62,17 @@ from harness.publish import charts, claims, fronts, paper_data, structures
 from harness.publish.images import image_grids
 from harness.publish.lod import lod_tables
 from harness.publish.paper import table2_rows, table1, table2
-from harness.publish.tables import (AGREE_COLUMNS, MAIN_COLUMNS, NOT_OK_ORDER, OK, RENDERER_ORDER,  # noqa: F401
+from harness.publish.tables import (AGREE_COLUMNS, MAIN_COLUMNS, NOT_OK_ORDER, OK,
                                     Machine, Table, TCell, Footnotes, kv_cell, md_escape, natural_key, order_variants,
                                     agreement_table, devices_table, fmt, main_table, md_table, problems_table,
                                     is_cpu_opencl_device, numeric, slopes_table)
 from harness.store import results as store_io
 from harness.errors import UserError
 
+# The paper's Table 1 sweeps the KD-tree's depth: rows whose sweep axis is this parameter give
+# its columns (``max_depth_param``). Which parameter a suite sweeps is the suite's (``sweep:``)
+# or, where it names none, the one numeric parameter that takes MIN_SWEEP_POINTS or more values
+# among a renderer's cells: the report knows no renderer's parameters.
 SWEEP_PARAM = "max_depth"
 MIN_SWEEP_POINTS = 3
 
@@ -104,13 +108,43 @@ def _params(value: Any) -> dict:
     return out if isinstance(out, dict) else {"params": out}
 
 
-def _strip_sweep(label: str) -> str:
+def _strip_sweep(label: str, axis: str | None = SWEEP_PARAM) -> str:
     """'kd-cpu[split=median,max_depth=8]' -> 'kd-cpu[split=median]'; 'x[max_depth=2]' -> 'x'."""
     name, sep, rest = label.partition("[")
-    if not sep or not rest.endswith("]"):
+    if not axis or not sep or not rest.endswith("]"):
         return label
-    kept = [kv for kv in rest[:-1].split(",") if kv and not kv.startswith(f"{SWEEP_PARAM}=")]
+    kept = [kv for kv in rest[:-1].split(",") if kv and not kv.startswith(f"{axis}=")]
     return f"{name}[{','.join(kept)}]" if kept else name
+
+
+def _suite_facts(runs: dict[str, dict]) -> tuple[dict[str, int], dict[str, str]]:
+    """From the run records: each renderer's place in its suite's list (the first suite that
+    lists it, runs in start order), and each suite's named sweep axis (``sweep:``)."""
+    order: dict[str, int] = {}
+    sweeps: dict[str, str] = {}
+    for info in sorted(runs.values(), key=lambda i: str(i.get("started_at") or "")):
+        conf = info.get("suite_config") or {}
+        for entry in conf.get("renderers") or []:
+            name = entry.get("name") if isinstance(entry, dict) else None
+            if isinstance(name, str) and name not in order:
+                order[name] = len(order)
+        if isinstance(conf.get("sweep"), str) and isinstance(conf.get("suite"), str):
+            sweeps[conf["suite"]] = conf["sweep"]
+    return order, sweeps
+
+
+def _sweep_axis(params: pd.Series, varying: list[str], named: str | None) -> str | None:
+    """The parameter a renderer's cells sweep: the suite's named one where they vary it, else
+    the one numeric varying parameter with MIN_SWEEP_POINTS or more values, else none."""
+    if named in varying:
+        return named
+    numeric_axes = []
+    for k in varying:
+        given = params.map(lambda p: p.get(k) is not None)  # cells left at the default are no sweep point
+        values = pd.to_numeric(params.map(lambda p: p.get(k)), errors="coerce")
+        if values[given].notna().all() and values.nunique() >= MIN_SWEEP_POINTS:
+            numeric_axes.append(k)
+    return numeric_axes[0] if len(numeric_axes) == 1 else None
 
 
 def _flat_run(run: dict) -> dict:
@@ -208,26 +242,38 @@ def prepare(frames: list[pd.DataFrame], runs: dict[str, dict]) -> tuple[pd.DataF
     notes += _steal_note(df)
 
     # Variant labels: renderer plus the parameters that vary among its cells.
+    order, named_sweeps = _suite_facts(runs)
+    df["suite_rank"] = df["renderer"].map(order).astype(float)
     df["variant"] = df["renderer"].astype(str)
     df["sweep_base"] = df["variant"]
-    df["max_depth_param"] = df["params_dict"].map(lambda p: p.get(SWEEP_PARAM))
-    df["max_depth_param"] = pd.to_numeric(df["max_depth_param"], errors="coerce")
+    df["sweep_param"] = None
+    df["sweep_value"] = np.nan
     for renderer, grp in df.groupby("renderer"):
         keys = sorted({k for p in grp["params_dict"] for k in p})
         varying = [k for k in keys if grp["params_dict"].map(lambda p: json.dumps(p.get(k), default=str)).nunique() > 1]
-        base_keys = [k for k in varying if k != SWEEP_PARAM]
+        suites = grp["suite"].dropna().astype(str).unique() if "suite" in grp else []
+        named = next((named_sweeps[s] for s in suites if s in named_sweeps), None)
+        axis = _sweep_axis(grp["params_dict"], varying, named)
+        base_keys = [k for k in varying if k != axis]
         df.loc[grp.index, "variant"] = grp["params_dict"].map(
             lambda p: f"{renderer}[{kv_cell(p, varying)}]" if varying else renderer)
         df.loc[grp.index, "sweep_base"] = grp["params_dict"].map(
             lambda p: f"{renderer}[{kv_cell(p, base_keys)}]" if base_keys else renderer)
+        if axis is not None:
+            df.loc[grp.index, "sweep_param"] = axis
+            df.loc[grp.index, "sweep_value"] = pd.to_numeric(grp["params_dict"].map(lambda p: p.get(axis)),
+                                                             errors="coerce")
     if "label" in df:
         user = df["label"].notna() & (df["label"].astype(str) != "")
         # A YAML label names the variant; the runner's own '<renderer>[...]' labels match ours.
         df.loc[user, "variant"] = df.loc[user, "label"].astype(str)
-        df.loc[user, "sweep_base"] = df.loc[user, "label"].astype(str).map(_strip_sweep)
-    depth_counts = df.groupby("sweep_base")["max_depth_param"].nunique()
-    sweeps = set(depth_counts[depth_counts >= MIN_SWEEP_POINTS].index)
-    df["sweep"] = df["sweep_base"].isin(sweeps) & df["max_depth_param"].notna()
+        df.loc[user, "sweep_base"] = [_strip_sweep(lbl, axis) for lbl, axis in
+                                      zip(df.loc[user, "label"].astype(str), df.loc[user, "sweep_param"])]
+    counts = df.groupby("sweep_base")["sweep_value"].nunique()
+    sweeps = set(counts[counts >= MIN_SWEEP_POINTS].index)
+    df["sweep"] = df["sweep_base"].isin(sweeps) & df["sweep_value"].notna()
+    # the paper's Table 1 axis; null for other sweeps
+    df["max_depth_param"] = df["sweep_value"].where(df["sweep_param"] == SWEEP_PARAM)
 
     ok = df["status"] == OK
     df["time_ms"] = (numeric(df, "render_s") * 1000).where(ok)

@@ -12,10 +12,10 @@ import pandas as pd
 
 OK = "ok"
 NOT_OK_ORDER = ("failed", "crashed", "timeout", "lost", "unavailable", "skipped")
-# Renderers in the paper's order, then the others alphabetically.
-# Renderers in the paper's order, then the others alphabetically.
-RENDERER_ORDER = ("oracle", "naive", "kd-cpu", "opencl", "opencl-kd", "bvh-cpu", "opencl-bvh", "embree",
-                  "mitsuba")
+# The order of renderers on the page is the suite's (the order its YAML lists them in,
+# ``prepare`` stores it as ``suite_rank``), then the others alphabetically: the report names no
+# renderer of its own. RENDERER_ORDER stays an empty tuple for code that imported it.
+RENDERER_ORDER: tuple[str, ...] = ()
 
 
 @dataclass
@@ -131,13 +131,16 @@ def order_scenes(df: pd.DataFrame) -> list[str]:
 
 def order_variants(df: pd.DataFrame) -> list[str]:
     first = df.drop_duplicates("variant")
-    pairs = sorted(zip(first["renderer"].astype(str), first["variant"].astype(str)),
-                   key=lambda rv: (renderer_rank(rv[0]), natural_key(rv[1])))
-    return [v for _, v in pairs]
+    ranks = first["suite_rank"] if "suite_rank" in first else pd.Series([np.nan] * len(first), index=first.index)
+    triples = sorted(zip(ranks, first["renderer"].astype(str), first["variant"].astype(str)),
+                     key=lambda t: (renderer_rank(t[1], t[0]), natural_key(t[2])))
+    return [v for *_, v in triples]
 
 
-def renderer_rank(name: str) -> tuple:
-    return (RENDERER_ORDER.index(name) if name in RENDERER_ORDER else len(RENDERER_ORDER), name)
+def renderer_rank(name: str, suite_rank=None) -> tuple:
+    """Sort key of a renderer: its place in the suite's list (``suite_rank``), else after them."""
+    ok = suite_rank is not None and not (isinstance(suite_rank, float) and np.isnan(suite_rank))
+    return (float(suite_rank) if ok else float("inf"), name)
 
 
 def natural_key(text: str) -> tuple:

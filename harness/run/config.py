@@ -176,7 +176,8 @@ class RendererSpec(_Model):
 
 # Suite keys added after stores and baselines recorded suite hashes, with their defaults:
 # ``harness.run.runner.suite_hash`` leaves them out while they keep these values.
-HASH_NEUTRAL_DEFAULTS: dict[str, Any] = {"tolerance": DEFAULT_TOLERANCE, "max_repeats": None, "targets": []}
+HASH_NEUTRAL_DEFAULTS: dict[str, Any] = {"tolerance": DEFAULT_TOLERANCE, "max_repeats": None, "targets": [],
+                                         "sweep": None}
 
 
 class Suite(_Model):
@@ -203,6 +204,9 @@ class Suite(_Model):
     scenes: list[SceneSpec] = Field(min_length=1)
     rays: RaySpec = Field(default_factory=RaySpec)
     renderers: list[RendererSpec] = Field(min_length=1)
+    # The renderer parameter the suite sweeps, for the report (its sweep tables and charts);
+    # unset, the report takes the one numeric parameter a renderer's cells vary.
+    sweep: str | None = None
     # Ratios the suite's runs must reach, judged over runs by ``raybench targets``.
     targets: list[Target] = Field(default_factory=list)
     # Not YAML keys: filled by load_suite.
@@ -238,6 +242,9 @@ class Suite(_Model):
             if s.name in seen:
                 raise ValueError(f"scenes[{i}].name: {s.name!r} is used twice; scene names must be unique")
             seen.add(s.name)
+        if self.sweep is not None and not any(isinstance(r.params.get(self.sweep), list) for r in self.renderers):
+            raise ValueError(f"sweep: no renderer sweeps {self.sweep!r} (give a list of values in a "
+                             f"renderer's params, e.g. params: {{{self.sweep}: [1, 2, 3]}})")
         names = set()
         for i, t in enumerate(self.targets):
             if t.name in names:

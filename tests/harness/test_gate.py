@@ -118,10 +118,10 @@ def test_without_common_cells_is_a_user_error(tmp_path):
 
 
 def test_other_machine_compares_only_ratios_to_the_anchor(tmp_path):
-    base = _store(tmp_path, "base", [_row(seed=1), _row("embree", traverse_ms=2.0, build_ms=5.0, seed=2)])
+    base = _store(tmp_path, "base", [_row(seed=1), _row("embree", role="reference", traverse_ms=2.0, build_ms=5.0, seed=2)])
     # Everything twice as slow on the other machine: the same code, a slower runner.
     slow = [_row(traverse_ms=20.0, build_ms=40.0, seed=3, machine="EPYC x4"),
-            _row("embree", traverse_ms=4.0, build_ms=10.0, seed=4, machine="EPYC x4")]
+            _row("embree", role="reference", traverse_ms=4.0, build_ms=10.0, seed=4, machine="EPYC x4")]
     out = gate.gate_outcome(_store(tmp_path, "slow", slow), base)
     assert out.passed and out.mode == "normalised"
     assert any("normalised" in n or "ratios to embree" in n for n in out.notes)
@@ -129,9 +129,17 @@ def test_other_machine_compares_only_ratios_to_the_anchor(tmp_path):
                                                                                "build_s / anchor"}
     # kd-cpu alone slower: a regression relative to the anchor.
     worse = [_row(traverse_ms=40.0, seed=5, machine="EPYC x4"),
-             _row("embree", traverse_ms=4.0, build_ms=10.0, seed=6, machine="EPYC x4")]
+             _row("embree", role="reference", traverse_ms=4.0, build_ms=10.0, seed=6, machine="EPYC x4")]
     out = gate.gate_outcome(_store(tmp_path, "worse", worse), base)
     assert not out.passed
+    # The anchor is the suite's reference; a baseline whose cells name none compares no timing
+    # across machines and says which flag would.
+    plain = _store(tmp_path, "plain", [_row(seed=7), _row("embree", traverse_ms=2.0, build_ms=5.0, seed=8)])
+    out = gate.gate_outcome(_store(tmp_path, "worse2", [_row(traverse_ms=40.0, seed=9, machine="EPYC x4"),
+                                                        _row("embree", traverse_ms=4.0, seed=10, machine="EPYC x4")]),
+                            plain)
+    assert any("give --anchor RENDERER" in n for n in out.notes)
+    assert not gate.gate_outcome(_store(tmp_path, "worse3", worse), plain, anchor="embree").passed
 
 
 def test_library_renderers_get_a_small_hit_tolerance(tmp_path):
@@ -218,15 +226,15 @@ def test_nothing_ok_on_both_sides_is_unusable_not_a_pass(tmp_path):
 def test_machines_are_decided_per_cell_for_a_store_of_several_machines(tmp_path):
     # A distributed baseline: scene blob ran on the Xeon, scene c2 on the EPYC worker.
     base = _store(tmp_path, "base", [
-        _row(seed=1, cell_id="a"), _row("embree", traverse_ms=2.0, build_ms=5.0, seed=2, cell_id="b"),
+        _row(seed=1, cell_id="a"), _row("embree", role="reference", traverse_ms=2.0, build_ms=5.0, seed=2, cell_id="b"),
         _row(scene="c2", seed=3, cell_id="c", machine="EPYC x4"),
-        _row("embree", scene="c2", traverse_ms=2.0, build_ms=5.0, seed=4, cell_id="d", machine="EPYC x4")])
+        _row("embree", role="reference", scene="c2", traverse_ms=2.0, build_ms=5.0, seed=4, cell_id="d", machine="EPYC x4")])
     # Now everything on the Xeon, where c2's cells take twice the EPYC's seconds, kd-cpu and
     # embree alike: c2 must be compared as ratios to embree (same), never in seconds (2x slower).
     cur = _store(tmp_path, "cur", [
-        _row(seed=5, cell_id="a"), _row("embree", traverse_ms=2.0, build_ms=5.0, seed=6, cell_id="b"),
+        _row(seed=5, cell_id="a"), _row("embree", role="reference", traverse_ms=2.0, build_ms=5.0, seed=6, cell_id="b"),
         _row(scene="c2", traverse_ms=20.0, build_ms=40.0, seed=7, cell_id="c"),
-        _row("embree", scene="c2", traverse_ms=4.0, build_ms=10.0, seed=8, cell_id="d")])
+        _row("embree", role="reference", scene="c2", traverse_ms=4.0, build_ms=10.0, seed=8, cell_id="d")])
     out = gate.gate_outcome(cur, base)
     assert out.passed and out.mode == "mixed", out.metrics
     timing = out.metrics[out.metrics["kind"] == "timing"]

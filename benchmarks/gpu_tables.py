@@ -182,13 +182,14 @@ def ratio_table(name: str, ok: pd.DataFrame, n_boot: int) -> list[str]:
             continue
         ra, rb = ra.iloc[0], rb.iloc[0]
         ca, cb = ra["traverse_clock"], rb["traverse_clock"]
-        point, lo, hi = boot_ratio(samples(ra), samples(rb), n_boot)
-        v = verdict(lo, hi, target) if target else ""
-        if ca != cb:
-            v = "clocks differ: not compared"
+        if ca != cb:  # a device time against a host time is no ratio of the structures
+            ratio, v = "–", "clocks differ: not compared"
+        else:
+            point, lo, hi = boot_ratio(samples(ra), samples(rb), n_boot)
+            ratio, v = f"{point:.2f}× [{lo:.2f}, {hi:.2f}]", verdict(lo, hi, target) if target else ""
         lines.append(f"| {a} / {b} | {rs}{' (+ shadow rays)' if rs == 'primary' else ''} | "
                      f"{fmt(ra['traverse_mrays_per_s'])} | {fmt(rb['traverse_mrays_per_s'])} | {ca} / {cb} | "
-                     f"{point:.2f}× [{lo:.2f}, {hi:.2f}] | {f'≥ {target}×' if target else ''} | {v} |")
+                     f"{ratio} | {f'≥ {target}×' if target else ''} | {v} |")
     return lines
 
 

@@ -1,6 +1,10 @@
 """bvh-cpu benchmarks: traversal against kd-cpu and resident-ray Mitsuba, occlusion against
 Embree, and build time / size against the SAH KD-tree.
 
+Why a script, not a suite: it times each renderer at several thread counts inside one process
+(numba.set_num_threads, drjit.set_thread_count), which a suite's cell processes do not vary; the
+targets it once judged are configs/targets.yaml's.
+
     python benchmarks/bench_bvh.py throughput [--mesh ../shared/meshes/dragon_res2.ply.gz] [--size 512] [--threads 1,2]
     python benchmarks/bench_bvh.py occluded   [--mesh ...] [--threads 1,2]
     python benchmarks/bench_bvh.py build      [--triangles 1000000]

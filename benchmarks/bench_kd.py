@@ -1,6 +1,9 @@
 """kd-cpu benchmarks: throughput against Mitsuba (Embree inside), speedup over
 ``naive``, SAH build time scaling, and the paper's Table 1 depth sweep with the median split.
 
+Why a script, not a suite: it sweeps thread counts inside one process and times Mitsuba's ray_test
+with native threads beside kd-cpu; the depth sweep is configs/paper.yaml's.
+
     python benchmarks/bench_kd.py throughput [--mesh ../shared/meshes/dragon_res2.ply.gz]
     python benchmarks/bench_kd.py naive      [--mesh ...] [--naive-rays 1024]
     python benchmarks/bench_kd.py build      [--sizes 10000,30000,100000,300000,1000000]
@@ -106,9 +109,9 @@ def mitsuba_tracer(scene, rays, variant="llvm_ad_rgb", outputs="t,prim"):
     try:
         # the renderer's own import: libLLVM located, Dr.Jit's kernel cache under raybench's
         # cache folder (DRJIT_CACHE_DIR is read once, at drjit's import), variant selected
-        from renderers.mitsuba import _import_mitsuba
+        from renderers.mitsuba import import_mitsuba
 
-        dr, mi = _import_mitsuba(variant)
+        dr, mi = import_mitsuba(variant)
     except Exception as exc:  # noqa: BLE001 - report why Mitsuba is absent, keep benchmarking
         return None, f"mitsuba unavailable: {exc}"
     mesh = mi.Mesh("m", vertex_count=len(scene.vertices), face_count=scene.n_triangles,

@@ -1,6 +1,9 @@
 """Two versions of a renderer's kernels, timed in one process by alternating: a kernel change
 measured against the version it replaces, on the same rays and the same machine state.
 
+Why a script, not a suite: it alternates two versions of one kernel in one process; a suite runs
+one version of each renderer.
+
     git show HEAD~1:renderers/opencl_kd.cl > /tmp/old.cl
     python benchmarks/bench_kernel_ab.py --renderer opencl-kd --old /tmp/old.cl \
         --sizes 512,1024,2048 --device gpu --json ab.json

@@ -2,6 +2,8 @@
 read a renderer's all-thread figures against: if the machine's own loops scale well, a renderer
 that does not is limited by itself, not by the machine.
 
+Why a script, not a suite: it times the machine's own loops, not a renderer.
+
     python benchmarks/bench_machine_scaling.py [--threads 2] [--repeats 5] [--json out.json]
 
 Not collected by pytest. Each kind runs in 1 and in N numba workers (``prange`` over workers,

@@ -1,6 +1,9 @@
 """Throughput of ``opencl`` and ``opencl-kd`` (and, side by side on the same rays, ``kd-cpu`` and
 Mitsuba) on one mesh, primary rays from the default camera, at several square resolutions.
 
+Why a script, not a suite: it is the independent cross-check of the GPU suites: the same kernels
+timed by code of its own.
+
     python benchmarks/bench_opencl.py --mesh ../shared/meshes/dragon_res2.ply.gz \
         --sizes 512 --renderers opencl-kd,kd-cpu,opencl --device cpu
 

@@ -1,6 +1,10 @@
 """The shared pipeline's cost against the renderer's: ``shadow_rays`` + ``shade`` (compiled, and
 the numpy formulation they replaced) beside kd-cpu's ``intersect`` + ``occluded``.
 
+Why a script, not a suite: it times the pipeline's compiled kernels against the numpy formulation
+they replaced, which no renderer runs; the pipeline target is configs/targets.yaml's
+pipeline_share.
+
     python benchmarks/bench_pipeline.py [--mesh ../shared/meshes/dragon_res2.ply.gz] [--size 512]
                                         [--cornell-size 500] [--repeats 15] [--json out.json]
 

@@ -1,6 +1,9 @@
 """Throughput and edge/vertex agreement of the reference renderers: ``embree`` (1 thread and all
 threads), ``mitsuba`` (llvm, or any variant) and ``kd-cpu`` when present, on one mesh.
 
+Why a script, not a suite: it sets the references' thread counts inside one process (one thread
+and all), which a suite's cells do not vary.
+
     .venv/bin/python benchmarks/bench_references.py \
         --mesh ../shared/meshes/dragon_res2.ply.gz --size 512 --repeats 5
 

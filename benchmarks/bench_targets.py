@@ -1,6 +1,9 @@
 """Verdicts on raybench's CPU speed targets from repeated runs of ``bench_bvh.py``: each target's
 ratio in every run, their median, a confidence interval of that median, and a verdict.
 
+Why a script, not a suite: it re-judges the raw files earlier script runs wrote (reports/bvh/raw);
+new verdicts come from configs/targets.yaml and raybench targets.
+
     python benchmarks/bench_targets.py run [--runs 5] [--build] [--raw-dir DIR] [--json OUT]
                                            [--mesh ...] [--size 512] [--repeats 30] [--settle 0.5]
                                            [--sections throughput,occluded,build] [--triangles N]

@@ -1,5 +1,8 @@
 """How often the paired timing gate cries wolf, and the smallest slowdown it catches.
 
+Why a script, not a suite: it measures the gate itself: planted slowdowns in throwaway commits,
+the paired gate run many times.
+
     python benchmarks/gate_false_alarms.py aa [--runs 10]                   unchanged code, A/A
     python benchmarks/gate_false_alarms.py slow [--factors 1.1,1.2,1.5 --runs 3]
     python benchmarks/gate_false_alarms.py all --json reports/gate/false_alarms.json [--repeats 24]
@@ -9,7 +12,7 @@
 runs that failed (a false alarm) and runs that flagged a cell before its re-run. ``slow`` runs the
 same suite with the test-only ``busy`` renderer (tests/harness/gate_plugins.py: kd-cpu whose
 head side re-traces ``work - 1`` of its rays) in place of the gated renderers, for each factor,
-and counts the runs that failed (a detection). Both go through ``harness.cli.gate.paired_gate``,
+and counts the runs that failed (a detection). Both go through ``harness.run.paired.paired_gate``,
 the function behind ``raybench gate --against``, re-run of flagged cells included.
 
 Not collected by pytest: a run takes minutes and its figures depend on the machine's load, so it
@@ -30,7 +33,7 @@ sys.path.insert(0, str(ROOT))
 os.environ["PYTHONPATH"] = os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))
 
 from harness import registry  # noqa: E402
-from harness.cli import gate as cli_gate  # noqa: E402
+from harness.run.paired import paired_gate  # noqa: E402
 from harness.run import config as cfg  # noqa: E402
 from harness.run import paired  # noqa: E402
 
@@ -52,7 +55,7 @@ def _one(suite, head_params: dict, only) -> dict:
     head = paired.Side("head", ROOT, "B", params=head_params, threads=1)
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="raybench-aa-") as tmp:
-        out = cli_gate.paired_gate(suite, base, head, Path(tmp), only)
+        out = paired_gate(suite, base, head, Path(tmp), only)
     m = out.metrics[out.metrics["kind"] == "timing"]
     return {"passed": out.passed, "first_flagged": out.first_flagged, "wall_s": time.perf_counter() - t0,
             "timing": [{"cell": f"{r.scene}/{r.label}", "metric": r.metric, "ratio": r.ratio, "p": r.p,

@@ -1,6 +1,9 @@
 """Markdown tables of the GPU suites, read from their stores: traversal throughput per ray set ×
 structure × image size, and ratios between structures with bootstrap intervals.
 
+Why a script, not a suite: it sets several GPU suites' stores (three image sizes) side by side in
+one table; every figure it prints is read from those stores.
+
     python benchmarks/gpu_tables.py reports/gpu/store/gpu-raysets-512 reports/gpu/store/gpu-raysets \\
         reports/gpu/store/gpu-raysets-2048 --ratios reports/gpu/store/gpu --bench reports/gpu/raw/X.json
 

@@ -1,5 +1,8 @@
 """Rebuild a result store from a cell table exported with ``raybench show STORE --format csv --all``.
 
+Why a script, not a suite: it is a tool, not a measurement: it rebuilds a store from the cell CSV
+a GPU run sends back.
+
     python benchmarks/store_from_csv.py CELLS.csv STORE --run-json FACTS.json
 
 Device runs whose stores did not come back whole (only their cell CSV) are published this way,

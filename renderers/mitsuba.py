@@ -116,7 +116,7 @@ def resolve_variant(requested: str) -> tuple[str | None, str, str]:
     return "llvm_ad_rgb", "", ""
 
 
-def _import_mitsuba(variant: str):
+def import_mitsuba(variant: str):
     """Import drjit + mitsuba with the environment they read at import, and select ``variant``."""
     if "drjit" not in sys.modules:
         if variant.startswith("llvm"):
@@ -191,7 +191,7 @@ class Mitsuba(Renderer):
             return Availability(False, reason, fix)
         # Runs in the registry's subprocess: a backend abort kills only the probe.
         try:
-            dr, mi = _import_mitsuba(variant)
+            dr, mi = import_mitsuba(variant)
         except ImportError as exc:
             first = str(exc).splitlines()[0][:160]
             if variant.startswith("llvm"):
@@ -215,7 +215,7 @@ class Mitsuba(Renderer):
     # ------------------------------------------------------------------ build
 
     def build(self, scene: Scene) -> BuildInfo:
-        dr, mi = _import_mitsuba(self.variant)
+        dr, mi = import_mitsuba(self.variant)
         t0 = time.perf_counter()
         self._empty = scene.n_triangles == 0
         self._scene = None
@@ -257,7 +257,7 @@ class Mitsuba(Renderer):
     # ------------------------------------------------------------------ tracing
 
     def _rays(self, org, d, maxt):
-        dr, mi = _import_mitsuba(self.variant)
+        dr, mi = import_mitsuba(self.variant)
         # One contiguous copy per array; the (N, 3) -> SoA de-interleave runs on the device
         # (dr.unravel gathers), not as a strided numpy transpose on the host.
         o_flat = mi.Float(np.ascontiguousarray(org, np.float32).reshape(-1))
@@ -299,7 +299,7 @@ class Mitsuba(Renderer):
     def _kernels_start(self):
         """Start a timed call: kernel history on and emptied, so the sum after it holds only the
         call's own launches (``prepare``'s uploads and the warm-up stay out)."""
-        dr, _ = _import_mitsuba(self.variant)
+        dr, _ = import_mitsuba(self.variant)
         if not dr.flag(dr.JitFlag.KernelHistory):
             dr.set_flag(dr.JitFlag.KernelHistory, True)
         dr.kernel_history_clear()

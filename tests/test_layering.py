@@ -1,6 +1,6 @@
 """Module boundaries, checked by parsing every import with ``ast`` (nothing is imported).
 
-The rules (brief "Module boundaries"; STYLE.md):
+The rules (docs/architecture.md gives the map they keep):
 
 - ``scenes/`` imports no renderer and no harness module: files and generators in, the scene
   model out. One exception: ``harness.errors``, the shared ``UserError`` type every user-facing
@@ -17,6 +17,11 @@ The rules (brief "Module boundaries"; STYLE.md):
   ``publish`` reads ``results``, never ``runner``). ``analyze.metrics`` is pure: it imports
   only the contract. ``testing`` (the conformance kit, shipped so third parties can check their
   plugins) imports the base and ``analyze`` only: it runs renderers, never the runner or a store.
+
+- ``benchmarks/`` may import any stage but the CLI (its commands are run as commands).
+- No module imports or uses another module's underscore names (``from m import _x``,
+  ``m._x``): what a module shares is public. An underscore module (``renderers._lanes``) is a
+  helper meant to be shared and may be imported.
 
 Imports inside functions count too: a lazy import is still a dependency.
 """
@@ -114,13 +119,69 @@ def violations_of(path: str, source: str) -> list[str]:
                     and other not in HARNESS_ORDER.get(own, set()):
                 why = (f"harness.{own} imports only " +
                        ", ".join(sorted(HARNESS_ORDER.get(own, set()) | {"the base"})) + " (package order)")
+        elif layer == "benchmarks":
+            if _under(name, "harness.cli"):
+                why = "a benchmark reaches raybench's commands as commands (subprocess), never the CLI's modules"
         if why:
             found.append(f"{path}:{line} imports {name}; {why}")
-    return found
+    return found + private_uses(path, source)
+
+
+FIRST_PARTY = ("harness", "renderers", "scenes", "benchmarks")
+
+
+def _is_module(name: str) -> bool:
+    """Whether dotted ``name`` is a first-party module or package (a file under ROOT)."""
+    p = ROOT.joinpath(*name.split("."))
+    return p.with_suffix(".py").is_file() or (p / "__init__.py").is_file()
+
+
+def _private(name: str) -> bool:
+    return name.startswith("_") and not name.startswith("__")
+
+
+def private_uses(path: str, source: str) -> list[str]:
+    """Uses of another first-party module's underscore names: ``from m import _x`` and
+    ``m._x`` where ``m`` names an imported module. An underscore *module* (``renderers._lanes``,
+    a helper shared on purpose) may be imported; its own underscore names may not."""
+    parts = Path(path).with_suffix("").parts
+    module = ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+    package = module.rsplit(".", 1)[0] if "." in module else ""
+    tree = ast.parse(source)
+    bound: dict[str, str] = {}  # local name -> the first-party module it names
+    out = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.split(".")[: len(package.split(".")) - (node.level - 1)]
+                target = ".".join(base + ([node.module] if node.module else []))
+            else:
+                target = node.module or ""
+            if target.split(".")[0] not in FIRST_PARTY:
+                continue
+            for a in node.names:
+                full = f"{target}.{a.name}"
+                if _is_module(full):
+                    bound[a.asname or a.name] = full
+                elif _private(a.name) and target != module:
+                    out.append(f"{path}:{node.lineno} imports {full}; another module's underscore name")
+        elif isinstance(node, ast.Import):
+            for a in node.names:
+                if a.name.split(".")[0] in FIRST_PARTY:
+                    bound[a.asname] = a.name if a.asname else None
+                    if not a.asname:
+                        bound[a.name.split(".")[0]] = a.name.split(".")[0]
+    for node in ast.walk(tree):
+        if (isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name)
+                and bound.get(node.value.id) and _private(node.attr)):
+            owner = bound[node.value.id]
+            if owner != module and not _is_module(f"{owner}.{node.attr}"):
+                out.append(f"{path}:{node.lineno} uses {owner}.{node.attr}; another module's underscore name")
+    return out
 
 
 def _files() -> list[str]:
-    return [f.relative_to(ROOT).as_posix() for layer in ("harness", "renderers", "scenes")
+    return [f.relative_to(ROOT).as_posix() for layer in ("harness", "renderers", "scenes", "benchmarks")
             for f in sorted((ROOT / layer).rglob("*.py"))]
 
 
@@ -155,6 +216,15 @@ def test_module_respects_layer_boundaries(path):
      "scenes/library.py:1 imports renderers.oracle; scenes/ knows no renderer"),
     ("scenes/loaders.py", "from harness.registry import load\n",
      "scenes/loaders.py:1 imports harness.registry.load; scenes/ imports no harness module"),
+    # an arrow the layers allow (run imports run), through another module's underscore name
+    ("harness/run/dask_executor.py", "from harness.run import runner\nrunner._run_group()\n",
+     "harness/run/dask_executor.py:2 uses harness.run.runner._run_group; another module's underscore name"),
+    ("harness/publish/report.py", "from harness.publish.tables import _order_scenes\n",
+     "harness/publish/report.py:1 imports harness.publish.tables._order_scenes; another module's underscore name"),
+    ("benchmarks/gate_false_alarms.py", "from harness.cli.gate import paired_gate\n",
+     "benchmarks/gate_false_alarms.py:1 imports harness.cli.gate.paired_gate; a benchmark reaches"),
+    ("benchmarks/bench_kd.py", "from renderers.mitsuba import _import_mitsuba\n",
+     "benchmarks/bench_kd.py:1 imports renderers.mitsuba._import_mitsuba; another module's underscore name"),
 ])
 def test_layering_reports_a_violation_with_file_and_line(path, source, expected):
     found = violations_of(path, source)
@@ -170,6 +240,9 @@ def test_layering_reports_a_violation_with_file_and_line(path, source, expected)
     ("harness/cli/run.py", "from harness.run import runner\nfrom harness.publish import report\n"),
     ("harness/testing/checks.py", "from harness import registry, pipeline\nfrom harness.analyze import metrics\n"),
     ("harness/cli/check.py", "from harness.testing import suite\n"),
+    ("renderers/mitsuba.py", "from renderers import _llvm\n_llvm.find_libllvm()\n"),
+    ("harness/run/cell.py", "import os\nos._exit(0)\n"),
+    ("harness/run/runner.py", "def _mine():\n    pass\n_mine()\n"),
 ])
 def test_layering_allows_the_documented_imports(path, source):
     assert violations_of(path, source) == []

@@ -37,7 +37,7 @@ another suite, a gate with no matched cell, or a baseline of another format is u
 (exit 2), never a vacuous pass. A timing whose samples cannot reach significance but whose
 median ratio passes ``stats.UNDECIDABLE_FACTOR`` fails (``worse``, with a note saying how many
 samples would decide); the paired gate first takes that many rounds of such cells
-(``harness.cli.gate.paired_gate``).
+(``harness.run.paired.paired_gate``).
 Exit codes (``harness.cli.gate``): 0 pass, 1 regression, 2 unusable input.
 
 Like report, the gate reads stored results only and never imports the runner.

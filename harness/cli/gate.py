@@ -23,11 +23,9 @@ from harness.analyze import baseline as bl
 from harness.analyze import gate as g
 from harness.analyze import stats
 from harness.errors import UserError
+from harness.run.paired import MAX_ROUNDS, paired_gate  # noqa: F401  (their home; kept importable here)
 
 DEFAULT_GATE_SUITE = Path("configs/gate.yaml")
-# Rounds a paired re-run may take for cells whose samples could not decide: enough for Holm over a
-# few hundred comparisons at alpha 0.01 (stats.needed_samples), few enough for a CI job.
-MAX_ROUNDS = 24
 
 
 def register(sub) -> None:
@@ -151,57 +149,3 @@ def _paired(args, th: g.Thresholds) -> int:
             (output / "gate.json").write_text(json.dumps({"against": args.against, "base_commit": sha,
                                                           "head_commit": head_commit}, indent=1))
         return _finish(out, f"raybench gate --against {args.against}: base {sha[:10]} vs head", args, None)
-
-
-def paired_gate(suite, base, head, output: Path, only=None, th: g.Thresholds = g.Thresholds(), *,
-                factor: float | None = None, alpha: float = stats.ALPHA, rerun: bool = True,
-                log=lambda line: None) -> g.Outcome:
-    """Paired run of ``suite`` (``harness.run.paired.run``), its verdicts, and one re-run of the
-    cells flagged worse (fresh workers on both sides, stores under OUT/rerun); the outcome uses
-    the re-run's samples for those cells, with Holm over every comparison again."""
-    from harness.run import paired
-
-    output = Path(output)
-    b_store, h_store = paired.run(suite, base, head, output, only, log=log)
-    b, h = bl.from_store(b_store), bl.from_store(h_store)
-    first = g.evaluate(h, b, th, factor=factor, alpha=alpha, paired=True)
-    used = factor if factor is not None else g.PAIRED_FACTOR
-    flagged = first.flagged() if rerun else []
-    # Cells slower than the factor whose samples could not decide: the rounds that would, capped.
-    undecided = first.undecided(used) if rerun else {}
-    rounds = min(MAX_ROUNDS, max([suite.repeats] + list(undecided.values())))
-    todo = sorted(set(flagged) | set(undecided))
-    first.first_flagged = list(flagged)
-    if not todo:
-        return first
-    if undecided:
-        log(f"{len(undecided)} slower cell(s) could not be judged on {suite.repeats} rounds: taking {rounds} "
-            f"(cap {MAX_ROUNDS}) of them and of the {len(flagged)} flagged worse")
-    else:
-        log(f"re-running {len(flagged)} flagged cell(s) once: {', '.join(flagged)}")
-    keys = set(todo)
-    rb, rh = paired.run(suite.model_copy(update={"repeats": rounds}), base, head, output / "rerun",
-                        lambda c: (only is None or only(c)) and _key_of(c, b) in keys, log=log)
-    rb, rh = bl.from_store(rb), bl.from_store(rh)
-    for k in todo:
-        if k in rb["cells"] and k in rh["cells"]:
-            b["cells"][k], h["cells"][k] = rb["cells"][k], rh["cells"][k]
-    out = g.evaluate(h, b, th, factor=factor, alpha=alpha, paired=True)
-    out.first_flagged = list(flagged)
-    out.notes.append(f"{len(todo)} cell(s) were re-run with {rounds} rounds ({len(flagged)} flagged worse, "
-                     f"{len(undecided)} slower but undecided); their rows use the re-run.")
-    left = out.undecided(used)
-    if left:
-        out.notes.append(f"{len(left)} cell(s) are still slower than {used:g}x without significance after "
-                         f"{rounds} rounds (cap {MAX_ROUNDS}); they would need "
-                         f"{max(left.values())} a side. They pass unless past "
-                         f"{stats.UNDECIDABLE_FACTOR:g}x: re-run on a quieter machine.")
-    return out
-
-
-def _key_of(cell, data: dict) -> str | None:
-    """The baseline key of a planned cell, found through its cell_id among the first run's rows."""
-    for k, c in data["cells"].items():
-        if c.get("cell_id") == cell.cell_id:
-            return k
-    return None

@@ -1,9 +1,9 @@
 """``raybench run SUITE --executor dask``: the runner's groups of cells as tasks of a Dask cluster.
 
-The unit of work is what the local runner measures together: one group of ``runner._groups``
+The unit of work is what the local runner measures together: one group of ``runner.group_cells``
 (a scene's reference alone, then up to ``MAX_GROUP`` of its cells measured in interleaved
 rounds). Each group is one ``dask.distributed`` task, and on the worker the task calls the very
-same ``runner._run_group``: every cell still runs in its own ``harness.run.cell --serve``
+same ``runner.run_group``: every cell still runs in its own ``harness.run.cell --serve``
 subprocess with the same timeout and status rules. A home-made job queue over ssh was not
 considered further: Dask already gives resources, placement, worker-loss detection and
 SLURM/PBS launchers (dask-jobqueue).
@@ -142,14 +142,14 @@ def run_group_task(payload: dict) -> dict:
     mach = _worker_machine()
     store = _scratch(payload["store_key"])
     store.mkdir(parents=True, exist_ok=True)
-    ref_path = runner._ref_cache(store, cells[0], suite)
+    ref_path = runner.ref_cache_path(store, cells[0], suite)
     if cells[0].role == "reference" or payload.get("ref") is None:
         ref_path.unlink(missing_ok=True)  # never a reference left by another run
     else:
         _write_atomic(ref_path, payload["ref"])
     t0 = time.perf_counter()
     rows, files = [], {}
-    ended = runner._run_group(cells, suite, store, payload["run_id"], mach["label"], _WORKER_AVAIL,
+    ended = runner.run_group(cells, suite, store, payload["run_id"], mach["label"], _WORKER_AVAIL,
                               dict(payload.get("triangles") or {}), registry, runner.Progress())
     with contextlib.closing(ended):
         for cell, row in ended:
@@ -221,10 +221,10 @@ def _wait_for_bench_workers(client, address: str, wait_s: float) -> dict[str, di
 
 
 def _split_groups(todo: list[runner.Cell], suite: cfg.Suite) -> list[_Group]:
-    """``runner._groups``, with the GPU cells of a scene in groups of their own."""
+    """``runner.group_cells``, with the GPU cells of a scene in groups of their own."""
     gpu = {c.cell_id: needs_gpu(c) for c in todo}
     out = []
-    for group in runner._groups(todo, suite):
+    for group in runner.group_cells(todo, suite):
         for flag in (False, True):
             part = [c for c in group if gpu[c.cell_id] == flag]
             if part:
@@ -239,7 +239,7 @@ def _store_key(store: Path) -> str:
 def _final_row(cell: runner.Cell, suite: cfg.Suite, run_id: str, status: str, error: str) -> dict:
     return {"suite": suite.suite, "scene": cell.scene.name, "scene_source": cell.scene.source,
             "renderer": cell.renderer, "label": cell.label, "params": json.dumps(cell.params, sort_keys=True),
-            "role": cell.role, "cell_id": cell.cell_id, "run_id": run_id, "started_at": runner._now(),
+            "role": cell.role, "cell_id": cell.cell_id, "run_id": run_id, "started_at": runner.now_iso(),
             "width": suite.rays.primary.width, "height": suite.rays.primary.height, "repeats": suite.repeats,
             "warmup": suite.warmup, "build_repeats": suite.build_repeats, "measure": suite.measure,
             "status": status, "error": error, "notes": "",
@@ -275,8 +275,8 @@ def run(suite: cfg.Suite, output: str | Path | None = None, resume: bool = False
     mach = machine.describe(opencl=False)
     mach["machine_id"] = machine.fingerprint(mach)
     info = {"run_id": run_id, "suite": suite.suite, "suite_source": suite.source,
-            "suite_hash": runner.suite_hash(suite), "suite_file_sha256": runner._file_sha256(suite.source),
-            "suite_config": suite.model_dump(mode="json"), "started_at": runner._now(), "finished_at": None,
+            "suite_hash": runner.suite_hash(suite), "suite_file_sha256": runner.file_sha256(suite.source),
+            "suite_config": suite.model_dump(mode="json"), "started_at": runner.now_iso(), "finished_at": None,
             "status": "running", "cells_planned": len(cells), "cells_resumed": len(cells) - len(todo),
             "executor": "dask", "scheduler": address, "machine": mach, "machines": {}}
     results.write_run(store, run_id, info)
@@ -299,7 +299,7 @@ def run(suite: cfg.Suite, output: str | Path | None = None, resume: bool = False
                 _show_in_flight()
 
     status = "finished"
-    previous_term = runner._term_as_interrupt()
+    previous_term = runner.term_as_interrupt()
     # Dask logs its failed reconnects as tracebacks; a lost scheduler is reported here, in one line.
     quiet = contextlib.ExitStack()
     quiet.enter_context(_quiet_logger("distributed.client"))
@@ -358,7 +358,7 @@ def run(suite: cfg.Suite, output: str | Path | None = None, resume: bool = False
         by_id = {c.cell_id: c for c in todo}
         groups = _split_groups(todo, suite)
         for sk in dict.fromkeys(c.scene.key for c in todo):
-            ref = runner._ref_cache(store, next(c for c in todo if c.scene.key == sk), suite)
+            ref = runner.ref_cache_path(store, next(c for c in todo if c.scene.key == sk), suite)
             ref_data[sk] = ref.read_bytes() if ref.exists() else None
         for g in groups:
             first = g.cells[0]
@@ -426,12 +426,12 @@ def run(suite: cfg.Suite, output: str | Path | None = None, resume: bool = False
             if is_ref:
                 sk = group.cells[0].scene.key
                 if res.get("ref") is not None:
-                    ref_path = runner._ref_cache(store, group.cells[0], suite)
+                    ref_path = runner.ref_cache_path(store, group.cells[0], suite)
                     _write_atomic(ref_path, res["ref"])
                     ref_data[sk] = res["ref"]
                 else:
                     # Never let later cells compare against reference data of an earlier run.
-                    runner._ref_cache(store, group.cells[0], suite).unlink(missing_ok=True)
+                    runner.ref_cache_path(store, group.cells[0], suite).unlink(missing_ok=True)
                     ref_data[sk] = None
                 release_scene(sk)
     except KeyboardInterrupt:
@@ -444,7 +444,7 @@ def run(suite: cfg.Suite, output: str | Path | None = None, resume: bool = False
         if previous_term is not None:
             signal.signal(signal.SIGTERM, previous_term)
         progress.finish()
-        info.update(finished_at=runner._now(), status=status, counts=counts, cells_run=len(rows))
+        info.update(finished_at=runner.now_iso(), status=status, counts=counts, cells_run=len(rows))
         results.write_run(store, run_id, info)
         with contextlib.suppress(Exception):
             client.cancel(list(futures))

@@ -45,6 +45,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterator
 
+from harness.analyze import baseline as bl
+from harness.analyze import gate as g
+from harness.analyze import stats
 from harness.errors import UserError
 from harness.run import config as cfg
 from harness.run import runner
@@ -79,10 +82,10 @@ class Side:
             env.update({k: str(self.threads) for k in THREAD_VARS})
         tree = Path(self.tree).resolve()
         if tree == HEAD_ROOT:
-            env["PYTHONPATH"] = runner._child_env()["PYTHONPATH"]
+            env["PYTHONPATH"] = runner.child_env()["PYTHONPATH"]
             return env
         # The other tree first; entries of the head's tree dropped so no module falls through to it.
-        rest = [p for p in runner._child_env()["PYTHONPATH"].split(os.pathsep)
+        rest = [p for p in runner.child_env()["PYTHONPATH"].split(os.pathsep)
                 if p and Path(p).resolve() != HEAD_ROOT and HEAD_ROOT not in Path(p).resolve().parents]
         env["PYTHONPATH"] = os.pathsep.join([str(tree)] + rest)
         env["RAYBENCH_COMMIT"] = self.commit or env.get("RAYBENCH_COMMIT", "")
@@ -209,7 +212,7 @@ def run(suite: cfg.Suite, base: Side, head: Side, output: Path,
         run_ids[side.name] = runner.new_run_id()
         results.write_run(stores[side.name], run_ids[side.name], {
             "run_id": run_ids[side.name], "suite": suite.suite, "suite_source": suite.source,
-            "suite_hash": runner.suite_hash(suite), "started_at": runner._now(), "status": "running",
+            "suite_hash": runner.suite_hash(suite), "started_at": runner.now_iso(), "status": "running",
             "paired": {"side": side.name, "tree": str(side.tree), "commit": side.commit},
             "machine": dict(mach, git_commit=side.commit or mach.get("git_commit"))})
     cells = [c for c in plan.cells if c.role == "reference" or only is None or only(c)]
@@ -232,7 +235,7 @@ def run(suite: cfg.Suite, base: Side, head: Side, output: Path,
             if not rest:
                 continue
             for c in ref:
-                row, spec = runner._prepare_one(c, suite, stores[head.name], run_ids[head.name], mach["label"],
+                row, spec = runner.prepare_row(c, suite, stores[head.name], run_ids[head.name], mach["label"],
                                                 avail, triangles, registry)
                 if spec is not None:
                     row = {**row, **runner.run_cell_process(spec, c.timeout_s or suite.timeout_s)}
@@ -249,7 +252,7 @@ def run(suite: cfg.Suite, base: Side, head: Side, output: Path,
     finally:
         for side in (base, head):
             info = results.load_runs(stores[side.name]).get(run_ids[side.name], {})
-            info.update(finished_at=runner._now(), status=status)
+            info.update(finished_at=runner.now_iso(), status=status)
             results.write_run(stores[side.name], run_ids[side.name], info)
     return stores[base.name], stores[head.name]
 
@@ -263,7 +266,7 @@ def _measure(group, suite, base, head, stores, run_ids, machine_label, avail, tr
         for i, cell in enumerate(group):
             sides = (base, head) if i % 2 == 0 else (head, base)
             for side in sides:
-                row, spec = runner._prepare_one(cell, suite, stores[head.name], run_ids[side.name], machine_label,
+                row, spec = runner.prepare_row(cell, suite, stores[head.name], run_ids[side.name], machine_label,
                                                 avail, triangles, registry)
                 if spec is None:
                     yield side.name, row
@@ -308,3 +311,62 @@ def _measure(group, suite, base, head, stores, run_ids, machine_label, avail, tr
     finally:
         for e in live:
             e.worker.kill()
+
+
+# --------------------------------------------------------------------------- the paired gate
+
+# Rounds a paired re-run may take for cells whose samples could not decide: enough for Holm over a
+# few hundred comparisons at alpha 0.01 (stats.needed_samples), few enough for a CI job.
+MAX_ROUNDS = 24
+
+
+def paired_gate(suite, base, head, output: Path, only=None, th: g.Thresholds = g.Thresholds(), *,
+                factor: float | None = None, alpha: float = stats.ALPHA, rerun: bool = True,
+                log=lambda line: None) -> g.Outcome:
+    """Paired run of ``suite`` (``harness.run.paired.run``), its verdicts, and one re-run of the
+    cells flagged worse (fresh workers on both sides, stores under OUT/rerun); the outcome uses
+    the re-run's samples for those cells, with Holm over every comparison again."""
+    output = Path(output)
+    b_store, h_store = run(suite, base, head, output, only, log=log)
+    b, h = bl.from_store(b_store), bl.from_store(h_store)
+    first = g.evaluate(h, b, th, factor=factor, alpha=alpha, paired=True)
+    used = factor if factor is not None else g.PAIRED_FACTOR
+    flagged = first.flagged() if rerun else []
+    # Cells slower than the factor whose samples could not decide: the rounds that would, capped.
+    undecided = first.undecided(used) if rerun else {}
+    rounds = min(MAX_ROUNDS, max([suite.repeats] + list(undecided.values())))
+    todo = sorted(set(flagged) | set(undecided))
+    first.first_flagged = list(flagged)
+    if not todo:
+        return first
+    if undecided:
+        log(f"{len(undecided)} slower cell(s) could not be judged on {suite.repeats} rounds: taking {rounds} "
+            f"(cap {MAX_ROUNDS}) of them and of the {len(flagged)} flagged worse")
+    else:
+        log(f"re-running {len(flagged)} flagged cell(s) once: {', '.join(flagged)}")
+    keys = set(todo)
+    rb, rh = run(suite.model_copy(update={"repeats": rounds}), base, head, output / "rerun",
+                        lambda c: (only is None or only(c)) and key_of(c, b) in keys, log=log)
+    rb, rh = bl.from_store(rb), bl.from_store(rh)
+    for k in todo:
+        if k in rb["cells"] and k in rh["cells"]:
+            b["cells"][k], h["cells"][k] = rb["cells"][k], rh["cells"][k]
+    out = g.evaluate(h, b, th, factor=factor, alpha=alpha, paired=True)
+    out.first_flagged = list(flagged)
+    out.notes.append(f"{len(todo)} cell(s) were re-run with {rounds} rounds ({len(flagged)} flagged worse, "
+                     f"{len(undecided)} slower but undecided); their rows use the re-run.")
+    left = out.undecided(used)
+    if left:
+        out.notes.append(f"{len(left)} cell(s) are still slower than {used:g}x without significance after "
+                         f"{rounds} rounds (cap {MAX_ROUNDS}); they would need "
+                         f"{max(left.values())} a side. They pass unless past "
+                         f"{stats.UNDECIDABLE_FACTOR:g}x: re-run on a quieter machine.")
+    return out
+
+
+def key_of(cell, data: dict) -> str | None:
+    """The baseline key of a planned cell, found through its cell_id among the first run's rows."""
+    for k, c in data["cells"].items():
+        if c.get("cell_id") == cell.cell_id:
+            return k
+    return None

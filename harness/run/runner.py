@@ -318,7 +318,7 @@ def _group_key(cell: Cell) -> tuple:
 # --------------------------------------------------------------------------- running one cell
 
 
-def _child_env() -> dict[str, str]:
+def child_env() -> dict[str, str]:
     env = os.environ.copy()
     paths = [p for p in sys.path if p and Path(p).is_dir()]
     if "" in sys.path or not sys.path:
@@ -394,7 +394,7 @@ class Worker:
         self.t0 = time.perf_counter()
         self.proc = subprocess.Popen([sys.executable, "-m", "harness.run.cell", "--serve"],
                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self.log,
-                                     env=env if env is not None else _child_env(), cwd=cwd,
+                                     env=env if env is not None else child_env(), cwd=cwd,
                                      start_new_session=True, text=True, bufsize=1)
         self.answers: "queue.Queue[str | None]" = queue.Queue()
         threading.Thread(target=self._read, daemon=True).start()
@@ -459,7 +459,7 @@ class Worker:
 # --------------------------------------------------------------------------- running a suite
 
 
-def _now() -> str:
+def now_iso() -> str:
     return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
 
 
@@ -467,7 +467,7 @@ def new_run_id() -> str:
     return _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ") + "-" + uuid.uuid4().hex[:6]
 
 
-def _file_sha256(path: str) -> str | None:
+def file_sha256(path: str) -> str | None:
     p = Path(path)
     return hashlib.sha256(p.read_bytes()).hexdigest() if p.is_file() else None
 
@@ -538,7 +538,7 @@ def run(suite: cfg.Suite, output: str | Path | None = None, resume: bool = False
     enum = threading.Thread(target=lambda: opencl.update(devices=machine.opencl_devices()), daemon=True)
     enum.start()
     info = {"run_id": run_id, "suite": suite.suite, "suite_source": suite.source, "suite_hash": suite_hash(suite),
-            "suite_file_sha256": _file_sha256(suite.source), "suite_config": suite.model_dump(mode="json"), "started_at": _now(), "finished_at": None,
+            "suite_file_sha256": file_sha256(suite.source), "suite_config": suite.model_dump(mode="json"), "started_at": now_iso(), "finished_at": None,
             "status": "running", "cells_planned": len(cells), "cells_resumed": len(cells) - len(todo),
             "executor": "local", "machine": mach, "machines": {mach["machine_id"]: mach}}
     results.write_run(store, run_id, info)
@@ -554,16 +554,16 @@ def run(suite: cfg.Suite, output: str | Path | None = None, resume: bool = False
     counts: dict[str, int] = {}
     progress.start(plan, len(todo))
     status = "finished"
-    previous_term = _term_as_interrupt()
+    previous_term = term_as_interrupt()
     try:
-        for group in _groups(todo, suite):
-            ended = _run_group(group, suite, store, run_id, mach["label"], avail_cache, triangles,
+        for group in group_cells(todo, suite):
+            ended = run_group(group, suite, store, run_id, mach["label"], avail_cache, triangles,
                                registry, progress)
             with contextlib.closing(ended):  # closed on Ctrl-C too: its workers are killed
                 for cell, row in ended:
                     if cell.role == "reference" and row["status"] != "ok":
                         # Never let later cells compare against reference data of an earlier run.
-                        _ref_cache(store, cell, suite).unlink(missing_ok=True)
+                        ref_cache_path(store, cell, suite).unlink(missing_ok=True)
                     row.update(complete_row(row, suite, mach["machine_id"]))
                     results.append(store, [row])
                     rows.append(row)
@@ -580,7 +580,7 @@ def run(suite: cfg.Suite, output: str | Path | None = None, resume: bool = False
         progress.finish()
         enum.join(timeout=0 if status == "interrupted" else 120)
         mach["opencl_devices"] = opencl.get("devices")
-        info.update(finished_at=_now(), status=status, counts=counts, cells_run=len(rows))
+        info.update(finished_at=now_iso(), status=status, counts=counts, cells_run=len(rows))
         results.write_run(store, run_id, info)
     return rows
 
@@ -594,7 +594,7 @@ def complete_row(row: dict, suite: cfg.Suite, machine_id: str | None) -> dict:
     return {"machine_id": machine_id, "wrong": done["wrong"], "wrong_reason": done["wrong_reason"]}
 
 
-def _term_as_interrupt():
+def term_as_interrupt():
     """SIGTERM (a cancelled CI job, ``kill``) stops the run like Ctrl-C: the cell in flight is
     killed and the rows so far are kept. Returns the previous handler (None off the main thread)."""
     import threading as _threading
@@ -608,7 +608,7 @@ def _term_as_interrupt():
     return signal.signal(signal.SIGTERM, handler)
 
 
-def _groups(cells: list[Cell], suite: cfg.Suite) -> list[list[Cell]]:
+def group_cells(cells: list[Cell], suite: cfg.Suite) -> list[list[Cell]]:
     """Cells measured together: per scene (``_group_key``; levels of detail per renderer
     configuration across their levels) and ray set, the reference alone, then the others in
     chunks of ``MAX_GROUP`` (``measure: rounds``), or every cell alone (``measure: cells``)."""
@@ -626,14 +626,14 @@ def _groups(cells: list[Cell], suite: cfg.Suite) -> list[list[Cell]]:
     return groups
 
 
-def _run_group(group: list[Cell], suite: cfg.Suite, store: Path, run_id: str, machine_label: str,
+def run_group(group: list[Cell], suite: cfg.Suite, store: Path, run_id: str, machine_label: str,
                avail_cache: dict, triangles: dict, registry, progress: "Progress"):
     """Run the cells of one group; yields (cell, row) as each cell ends (see the module docstring)."""
     live: list[tuple[Cell, dict, Worker]] = []
     try:
         for cell in group:
             progress.cell_started(cell)
-            row, spec = _prepare_one(cell, suite, store, run_id, machine_label, avail_cache, triangles, registry)
+            row, spec = prepare_row(cell, suite, store, run_id, machine_label, avail_cache, triangles, registry)
             if spec is None:
                 yield cell, row
                 continue
@@ -686,7 +686,7 @@ def _run_group(group: list[Cell], suite: cfg.Suite, store: Path, run_id: str, ma
             worker.kill()
 
 
-def _prepare_one(cell: Cell, suite: cfg.Suite, store: Path, run_id: str, machine_label: str,
+def prepare_row(cell: Cell, suite: cfg.Suite, store: Path, run_id: str, machine_label: str,
                  avail_cache: dict, triangles: dict, registry) -> tuple[dict, "CellSpec | None"]:
     """The cell's row so far and its worker spec; spec None when the row is already final."""
     row: dict[str, Any] = {
@@ -694,7 +694,7 @@ def _prepare_one(cell: Cell, suite: cfg.Suite, store: Path, run_id: str, machine
         "renderer": cell.renderer, "label": cell.label, "params": json.dumps(cell.params, sort_keys=True),
         "role": cell.role, "cell_id": cell.cell_id, "run_id": run_id, "machine": machine_label,
         "ray_set": cell.ray_set_name,
-        "started_at": _now(), "width": suite.rays.primary.width, "height": suite.rays.primary.height,
+        "started_at": now_iso(), "width": suite.rays.primary.width, "height": suite.rays.primary.height,
         "repeats": suite.repeats, "warmup": suite.warmup, "build_repeats": suite.build_repeats,
         "measure": suite.measure, "error": "", "notes": "",
     }
@@ -724,7 +724,7 @@ def _prepare_one(cell: Cell, suite: cfg.Suite, store: Path, run_id: str, machine
     spec = CellSpec(
         cell_id=cell.cell_id, role=cell.role, store=str(store.resolve()),
         scene=cell.scene.build, scene_cache=str((cache / "scene.pkl").resolve()),
-        ref_cache=str(_ref_cache(store, cell, suite)),
+        ref_cache=str(ref_cache_path(store, cell, suite)),
         width=suite.rays.primary.width, height=suite.rays.primary.height,
         shadow=suite.rays.shadow, offset=suite.rays.offset,
         renderer=cell.renderer, params=cell.params, repeats=suite.repeats, warmup=suite.warmup,
@@ -738,7 +738,7 @@ def _ref_path(store: Path, scene_key: str, suite: cfg.Suite, tail: str = "") -> 
     return (store / "cache" / scene_key / f"reference-{suite.reference}{tail}.npz").resolve()
 
 
-def _ref_cache(store: Path, cell: Cell, suite: cfg.Suite) -> Path:
+def ref_cache_path(store: Path, cell: Cell, suite: cfg.Suite) -> Path:
     return _ref_path(store, cell.scene.key, suite, "" if cell.ray_set is None else f"-{cell.ray_set_name}")
 
 

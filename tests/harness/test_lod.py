@@ -84,7 +84,7 @@ def test_levels_expand_full_first_with_names_fractions_and_one_full_key():
         ("b", "oracle"), ("b@lod0.5", "oracle"), ("b@lod0.1", "oracle"),
         ("b", "kd-cpu"), ("b@lod0.5", "kd-cpu"), ("b@lod0.1", "kd-cpu")]
     assert [c.role for c in plan.cells[:3]] == ["reference"] * 3
-    groups = runner._groups(plan.cells, plan.suite)
+    groups = runner.group_cells(plan.cells, plan.suite)
     assert [[c.scene.name for c in g] for g in groups] == [["b"], ["b@lod0.5"], ["b@lod0.1"],
                                                            ["b", "b@lod0.5", "b@lod0.1"]]
 

@@ -469,7 +469,7 @@ def test_ray_sets_are_cells_of_their_own_traced_by_every_renderer(tmp_path):
     assert [(c.ray_set_name, c.role) for c in plan.cells] == [
         ("primary", "reference"), ("primary", "cell"), ("edges", "reference"), ("edges", "cell"),
         ("random", "reference"), ("random", "cell")]
-    assert [len(g) for g in runner._groups(plan.cells, suite)] == [1, 1, 1, 1, 1, 1]
+    assert [len(g) for g in runner.group_cells(plan.cells, suite)] == [1, 1, 1, 1, 1, 1]
     runner.run(suite, output=tmp_path)
     df = results.load(tmp_path)
     assert list(df["ray_set"]) == ["primary", "primary", "edges", "edges", "random", "random"]
@@ -483,7 +483,7 @@ def test_ray_sets_are_cells_of_their_own_traced_by_every_renderer(tmp_path):
 
 
 def test_a_device_clock_times_traverse_and_the_host_clock_stays_beside_it(tmp_path):
-    suite = config.load_suite(suite_dict(renderers=[{"name": "oracle"}, {"name": "clocked"}]))
+    suite = config.load_suite(suite_dict(max_repeats=2, renderers=[{"name": "oracle"}, {"name": "clocked"}]))  # two repeats: medians add up
     rows = runner.run(suite, output=tmp_path / "clocked")
     row = next(r for r in rows if r["renderer"] == "clocked")
     assert row["status"] == "ok" and row["traverse_clock"] == "device"

@@ -74,9 +74,9 @@ pytestmark = pytest.mark.skipif(LLVM.path is None, reason=f"mitsuba llvm: {LLVM.
 
 def mitsuba_render(scene, spp: int = SPP, variant: str = "llvm_ad_rgb", seed: int = 0) -> np.ndarray:
     """(H, W, 3) float32 linear radiance of ``scene`` rendered by Mitsuba's ``direct`` integrator."""
-    from renderers.mitsuba import _import_mitsuba
+    from renderers.mitsuba import import_mitsuba
 
-    dr, mi = _import_mitsuba(variant)
+    dr, mi = import_mitsuba(variant)
     keys, group = np.unique(scene.albedo, axis=0, return_inverse=True)
     group = group.reshape(-1)
     d = {"type": "scene",

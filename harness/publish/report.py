@@ -64,7 +64,7 @@ from harness.publish.lod import lod_tables
 from harness.publish.paper import table2_rows, table1, table2
 from harness.publish.tables import (AGREE_COLUMNS, MAIN_COLUMNS, NOT_OK_ORDER, OK,
                                     Machine, Table, TCell, Footnotes, kv_cell, md_escape, natural_key, order_variants,
-                                    agreement_table, devices_table, fmt, main_table, md_table, problems_table,
+                                    agreement_table, devices_table, fmt, main_table, md_table, noisy_table, problems_table,
                                     is_cpu_opencl_device, numeric, slopes_table)
 from harness.store import results as store_io
 from harness.errors import UserError
@@ -491,6 +491,9 @@ def build_report(paths: list[str | Path], out_dir: str | Path, title: str | None
         sections.append({"id": "fronts", "title": "Speed against error per ray set",
                          "text": fronts.SETS_TEXT, "tables": [fronts.robustness_table(df_all)],
                          "charts": [fronts.fronts_chart(df_all, chart_dir, order)]})
+    noisy = noisy_table(df)
+    if noisy.rows:
+        sections.append({"id": "noisy", "title": "Noisy timings", "tables": [noisy]})
     problems = problems_table(df_all)
     if problems.rows:
         sections.append({"id": "problems", "title": "Cells that did not run ok", "tables": [problems]})

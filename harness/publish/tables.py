@@ -276,6 +276,34 @@ def problems_table(df: pd.DataFrame) -> Table:
                  "stderr tail on hover).")
 
 
+def noisy_table(df: pd.DataFrame) -> Table:
+    """The ok cells whose timed repeats broke a noise bound (``noisy``, harness.analyze.quality),
+    with the reason, the spread and what other processes took: their figures are less certain,
+    and the margins that use them say undecided where the interval spans a tie."""
+    flag = df["noisy"] if "noisy" in df else pd.Series(False, index=df.index)
+    loud = df[(df["status"] == OK) & flag.fillna(False).astype(bool)]
+    rows = []
+    for _, r in loud.sort_values(["scene", "renderer"]).iterrows():
+        rays = str(r.get("ray_set") or "primary")
+        variant = str(r["variant"]) + ("" if rays == "primary" else f" ({rays} rays)")
+        spread, others = r.get("traverse_spread"), r.get("others_cpu_frac")
+        rows.append([TCell(str(r["machine_key"]), "rowhead"), TCell(str(r["scene"])), TCell(variant),
+                     TCell(fmt(r.get("repeats")), "num"),
+                     TCell(f"{100 * spread:.0f} %" if pd.notna(spread) else "–", "num"),
+                     TCell(f"{100 * others:.0f} %" if pd.notna(others) else "–", "num"),
+                     TCell(str(r.get("noise_reason") or ""))])
+    from harness.analyze import quality as q
+
+    return Table("noisy", f"Cells with noisy timings ({len(rows)})",
+                 [("", "machine"), ("", "scene"), ("", "renderer"), ("", "repeats"), ("", "spread (IQR/median)"),
+                  ("", "others' CPU"), ("", "why")], rows,
+                 "Cells whose timed repeats broke a noise bound even after the extra repeats the suite "
+                 f"allows (max_repeats): spread over {q.SPREAD_MAX:.0%}, two modes (a gap over "
+                 f"{q.GAP_RATIO:g}x), CPU steal over {q.STEAL_MAX:.0%}, other processes over "
+                 f"{q.OTHERS_MAX:.0%} of the CPUs or a load over {q.LOAD_MAX:g} per core. Their timings "
+                 "are less certain; a margin that uses them reads undecided where its interval spans a tie.")
+
+
 def slopes_table(fits: list[dict], tid: str, title: str, caption: str) -> Table:
     rows = [[TCell(f["renderer"], "rowhead"), TCell(f["machine"]), TCell(f"{f['slope']:.2f}", "num"),
              TCell(str(f["points"]), "num"), TCell(f"{fmt(f['n_min'])} – {fmt(f['n_max'])}", "num")]

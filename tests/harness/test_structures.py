@@ -143,3 +143,17 @@ def test_a_winner_without_samples_or_within_noise_is_undecided(tmp_path):
     assert table["dragon"]["primary rays · fastest"] == "kd-cpu (undecided)"
     assert table["dragon"]["shadow rays · fastest"] == "kd-cpu (undecided)"
     assert "medians only" in table["dragon"]["shadow rays · against the next"]
+
+
+def test_noisy_cells_are_listed_in_the_report_with_why(tmp_path):
+    store = tmp_path / "store"
+    rows = [_ok("run1", "Test CPU x2", "dragon", 1000, "oracle", {}, 1e-2, store, 1, role="reference"),
+            _cell(store, "dragon", 1000, "kd-cpu", {}, 2, 1.0e-3, 1e-3, 20.0, 6.0, noisy=True,
+                  noise_reason="spread 54% > 25%; load 3.1 per core > 1.5", traverse_spread=0.54,
+                  others_cpu_frac=0.8, repeats=9),
+            _cell(store, "dragon", 1000, "bvh-cpu", {}, 3, 1.1e-3, 2e-3, 16.0, 3.0, noisy=False)]
+    md = _report(tmp_path, rows)
+    table = md.split("### Cells with noisy timings (1)", 1)[1].split("\n### ", 1)[0].split("\n## ", 1)[0]
+    line = next(ln for ln in table.splitlines() if ln.startswith("| Test CPU x2 |"))
+    assert "| kd-cpu | 9 | 54 % | 80 % | spread 54% > 25%; load 3.1 per core > 1.5 |" in line
+    assert "bvh-cpu" not in table

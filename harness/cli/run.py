@@ -62,7 +62,7 @@ class _Quiet:
         self.i = self.n = 0
 
     def start(self, plan, todo):
-        self.n = todo
+        self.i, self.n = 0, todo  # each run of --runs counts its own cells
         print(f"{plan.suite.suite}: {todo} cells to run ({len(plan.cells)} in the matrix)", flush=True)
 
     def cell_started(self, cell):
@@ -96,6 +96,7 @@ class _Rich:
 
     def start(self, plan, todo):
         self.progress.start()
+        self.counts = {}  # each run of --runs has its own bar and counts
         self.task = self.progress.add_task(plan.suite.suite, total=todo, counts="")
 
     def cell_started(self, cell):

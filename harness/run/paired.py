@@ -345,8 +345,12 @@ def paired_gate(suite, base, head, output: Path, only=None, th: g.Thresholds = g
     else:
         log(f"re-running {len(flagged)} flagged cell(s) once: {', '.join(flagged)}")
     keys = set(todo)
+    # The re-run's suite has other repeats, so its cells have other cell_ids: find each one's
+    # first-run cell by scene, label and ray set (unique within a suite), then its key.
+    first_ids = {(c.scene.name, c.label, c.ray_set_name): c.cell_id for c in runner.expand(suite).cells}
     rb, rh = run(suite.model_copy(update={"repeats": rounds}), base, head, output / "rerun",
-                        lambda c: (only is None or only(c)) and key_of(c, b) in keys, log=log)
+                 lambda c: (only is None or only(c))
+                 and key_of(first_ids.get((c.scene.name, c.label, c.ray_set_name)), b) in keys, log=log)
     rb, rh = bl.from_store(rb), bl.from_store(rh)
     for k in todo:
         if k in rb["cells"] and k in rh["cells"]:
@@ -364,9 +368,9 @@ def paired_gate(suite, base, head, output: Path, only=None, th: g.Thresholds = g
     return out
 
 
-def key_of(cell, data: dict) -> str | None:
-    """The baseline key of a planned cell, found through its cell_id among the first run's rows."""
+def key_of(cell_id: str | None, data: dict) -> str | None:
+    """The baseline key of the cell stored under ``cell_id`` in ``data`` (the first run's rows)."""
     for k, c in data["cells"].items():
-        if c.get("cell_id") == cell.cell_id:
+        if cell_id is not None and c.get("cell_id") == cell_id:
             return k
     return None

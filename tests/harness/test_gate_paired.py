@@ -179,3 +179,16 @@ def test_history_reads_a_store_with_null_counts(tmp_path):
     if (published / "cells.parquet").exists():
         history.write([published], tmp_path / "hq")
         assert (tmp_path / "hq" / "index.html").stat().st_size > 0
+
+
+def test_paired_gate_takes_the_rounds_that_decide_a_slower_cell(tmp_path):
+    """Two times slower on 3 rounds a side cannot reach significance at the gate's alpha: the gate
+    re-runs that cell with the rounds that would decide it, and then fails it."""
+    base = paired.Side("base", ROOT, "A", threads=1)
+    head = paired.Side("head", ROOT, "B", params={"busy": {"work": 2.0}}, threads=1)
+    out = cli_gate.paired_gate(_suite(repeats=3, build_repeats=2), base, head, tmp_path)
+    rows = results.load(tmp_path / "rerun" / "head")
+    busy = rows[rows["renderer"] == "busy"].iloc[0]
+    assert len(busy["traverse_samples_s"]) > 3
+    assert not out.passed
+    assert any("re-run with" in n for n in out.notes)

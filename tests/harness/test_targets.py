@@ -130,10 +130,11 @@ def test_run_runs_n_times_into_one_store_then_targets_judges_them(tmp_path, caps
                      "denominator": {"renderer": "oracle"}, "at_most": 1000.0}]}))
     store = tmp_path / "store"
     assert cli_main(["run", str(suite), "-q", "--runs", "2", "-o", str(store)]) == 0
+    out = capsys.readouterr().out
+    assert "run 2 of 2" in out and "[2/2]" in out and "[3/2]" not in out  # each run counts its own cells
     df = results.load(store)
     assert df["run_id"].nunique() == 2 and len(df) == 4
     assert len(results.load_runs(store)) == 2
-    capsys.readouterr()
     assert cli_main(["targets", str(store), "--format", "markdown"]) == 1  # two runs cannot decide
     out = capsys.readouterr().out
     assert "| kd_vs_oracle |" in out and "undecided" in out and "--runs 5" in out

@@ -213,7 +213,9 @@ def evaluate(df: pd.DataFrame, targets, confidence: float = compare.CONFIDENCE) 
                              f"(raybench run SUITE --runs {need})")
             if why:
                 notes.append(f"{len(why)} run(s) left out ({why[0]})")
-            out.append(Verdict(t.name, t.what or f"{t.metric_of('numerator')} ratio", str(machine), _bound(t),
+            label = rows["machine"].dropna().astype(str) if "machine" in rows else pd.Series([], dtype=str)
+            shown = f"{label.iloc[0]} ({machine})" if len(label) and machine != "?" else str(machine)
+            out.append(Verdict(t.name, t.what or f"{t.metric_of('numerator')} ratio", shown, _bound(t),
                                ratios, ratio, compare.meets(ratio, t.at_least, t.at_most), "; ".join(notes), runs))
     return out
 

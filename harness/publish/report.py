@@ -415,6 +415,26 @@ def _restore_published(out: Path, published: Path) -> None:
     published.rename(out / "images")
 
 
+def _targets_table(frames: list[pd.DataFrame], runs: dict[str, dict]) -> Table | None:
+    """The suite's targets judged over every run of the stores (``raybench targets``'s table),
+    or None where no run's suite declares targets."""
+    from harness.analyze import compare, targets
+
+    declared = targets.stored_targets(runs)
+    if not declared:
+        return None
+    verdicts = targets.evaluate(pd.concat(frames, ignore_index=True), declared)
+    head = targets.header(compare.CONFIDENCE)
+    rows = [[TCell(c, "rowhead" if i == 0 else ("num" if i in (4, 5, 6) else "")) for i, c in enumerate(cells)]
+            for cells in targets.table_rows(verdicts)]
+    return Table("targets", "Targets: met, missed or undecided over runs", [("", h) for h in head], rows,
+                 "Each target is a ratio of two cells' metric, taken in every run of the store (each run "
+                 "a fresh set of processes: raybench run SUITE --runs N); median of the runs' ratios, "
+                 f"its distribution-free {compare.CONFIDENCE:.0%} interval (order statistics; five runs "
+                 "decide at 90 %), and met when the whole interval clears the bound, missed when the whole "
+                 "interval is on the wrong side, undecided otherwise. The same table as `raybench targets STORE`.")
+
+
 def build_report(paths: list[str | Path], out_dir: str | Path, title: str | None = None) -> Path:
     """Write index.html, README.md, charts/ and images/ into ``out_dir``; returns index.html."""
     import jinja2
@@ -429,6 +449,7 @@ def build_report(paths: list[str | Path], out_dir: str | Path, title: str | None
         df["run_id"] = df["store"] + "::" + df["run_id"].astype(str)
         runs.update({f"{Path(p)}::{rid}": dict(info, run_id=rid) for rid, info in r.items()})
         frames.append(df)
+    target_table = _targets_table(frames, runs)
     df_all, machines, notes = prepare(frames, runs)
     # The paper's tables, the speed and accuracy tables and the images are about camera rays;
     # the ray sets have their own section (harness.publish.fronts).
@@ -491,6 +512,8 @@ def build_report(paths: list[str | Path], out_dir: str | Path, title: str | None
         sections.append({"id": "fronts", "title": "Speed against error per ray set",
                          "text": fronts.SETS_TEXT, "tables": [fronts.robustness_table(df_all)],
                          "charts": [fronts.fronts_chart(df_all, chart_dir, order)]})
+    if target_table is not None:
+        sections.append({"id": "targets", "title": "Targets", "tables": [target_table]})
     noisy = noisy_table(df)
     if noisy.rows:
         sections.append({"id": "noisy", "title": "Noisy timings", "tables": [noisy]})

@@ -139,3 +139,13 @@ def test_run_runs_n_times_into_one_store_then_targets_judges_them(tmp_path, caps
     out = capsys.readouterr().out
     assert "| kd_vs_oracle |" in out and "undecided" in out and "--runs 5" in out
     assert cli_main(["run", str(suite), "--runs", "2", "--resume", "-o", str(store)]) == 2
+
+
+def test_the_report_shows_the_same_targets_table(tmp_path):
+    store = _store(tmp_path / "s", runs=5)
+    assert cli_main(["report", str(store), "-o", str(tmp_path / "out")]) == 0
+    md = (tmp_path / "out" / "README.md").read_text(encoding="utf-8")
+    part = md.split("### Targets: met, missed or undecided over runs", 1)[1].split("\n## ", 1)[0]
+    verdicts = {ln.split("|")[1].strip(): ln.split("|")[8].strip() for ln in part.splitlines()
+                if ln.startswith("| ") and not ln.startswith("| target")}
+    assert verdicts == {"fast": "met", "slow": "missed", "close": "undecided", "build": "met"}

@@ -361,9 +361,11 @@ def paired_gate(suite, base, head, output: Path, only=None, th: g.Thresholds = g
                      f"{len(undecided)} slower but undecided); their rows use the re-run.")
     left = out.undecided(used)
     if left:
+        need = max(left.values())
+        why = (f"they would need {need} a side" if need > rounds
+               else "their samples overlap too much for a rank test to decide")
         out.notes.append(f"{len(left)} cell(s) are still slower than {used:g}x without significance after "
-                         f"{rounds} rounds (cap {MAX_ROUNDS}); they would need "
-                         f"{max(left.values())} a side. They pass unless past "
+                         f"{rounds} rounds (cap {MAX_ROUNDS}); {why}. They pass unless past "
                          f"{stats.UNDECIDABLE_FACTOR:g}x: re-run on a quieter machine.")
     return out
 

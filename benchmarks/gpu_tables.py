@@ -193,6 +193,30 @@ def ratio_table(name: str, ok: pd.DataFrame, n_boot: int) -> list[str]:
         lines.append(f"| {a} / {b} | {rs}{' (+ shadow rays)' if rs == 'primary' else ''} | "
                      f"{fmt(ra['traverse_mrays_per_s'])} | {fmt(rb['traverse_mrays_per_s'])} | {ca} / {cb} | "
                      f"{ratio} | {f'≥ {target}×' if target else ''} | {v} |")
+    # The camera rays alone (closest hit): the store keeps this phase's median, not its samples,
+    # so these ratios have no interval and their verdicts say so.
+    for a, b, target in (("opencl-cwbvh", "opencl-bvh", 1.0), ("opencl-cwbvh", "mitsuba", 2.0),
+                         ("opencl-bvh", "mitsuba", None), ("opencl-kd", "mitsuba", None)):
+        ra, rb = g[(g["renderer"] == a) & (g["ray_set"] == "primary")], g[(g["renderer"] == b) & (g["ray_set"] == "primary")]
+        if ra.empty or rb.empty:
+            continue
+        ra, rb = ra.iloc[0], rb.iloc[0]
+        ca, cb = ra["traverse_clock"], rb["traverse_clock"]
+        va, vb = ra["rays"] / ra["traverse_intersect_s"] / 1e6, rb["rays"] / rb["traverse_intersect_s"] / 1e6
+        if ca != cb:
+            ratio, v = "–", "clocks differ: not compared"
+        else:
+            ratio = f"{va / vb:.2f}× (medians)"
+            v = (("met" if va / vb >= target else "missed") + " on the medians (no interval)") if target else ""
+        lines.append(f"| {a} / {b} | primary, camera rays alone | {fmt(va)} | {fmt(vb)} | {ca} / {cb} | {ratio} | "
+                     f"{f'≥ {target}×' if target else ''} | {v} |")
+    # memory: accel_bytes counts nodes and the triangle-index array alike for the OpenCL BVHs
+    ra, rb = g[g["renderer"] == "opencl-cwbvh"], g[g["renderer"] == "opencl-bvh"]
+    if len(ra) and len(rb) and pd.notna(ra.iloc[0]["accel_bytes"]) and pd.notna(rb.iloc[0]["accel_bytes"]):
+        x = ra.iloc[0]["accel_bytes"] / rb.iloc[0]["accel_bytes"]
+        lines.append(f"| opencl-cwbvh / opencl-bvh | accel_bytes (nodes + triangle index) | "
+                     f"{fmt(ra.iloc[0]['accel_bytes'])} B | {fmt(rb.iloc[0]['accel_bytes'])} B | – | {x:.2f}× | ≤ 0.6× | "
+                     f"{'met' if x <= 0.6 else 'missed'} |")
     return lines
 
 
@@ -231,7 +255,7 @@ def bench_table(ok: pd.DataFrame, bench: dict) -> list[str]:
         phase = r["rays"] / r["traverse_intersect_s"] / 1e6
         if row is None or "kernel_mrays_per_s" not in row:
             lines.append(f"| {r['label']} | {size} | {fmt(r['traverse_mrays_per_s'])} ({r['traverse_clock']}) | "
-                         f"{fmt(phase)} | not run | – | – |")
+                         f"{fmt(phase)} ({r['traverse_clock']}) | not run | – | – |")
             continue
         k = row["kernel_mrays_per_s"]
         lines.append(f"| {r['label']} | {size} | {fmt(r['traverse_mrays_per_s'])} ({r['traverse_clock']}) | "

@@ -8,6 +8,7 @@
 # gpu_raysets.tar.gz beside the log.
 #
 #   RAYBENCH_COMMIT=$(git rev-parse --short HEAD) TOTAL=540 bash benchmarks/gpu_raysets.sh
+#   (RAYBENCH_COMMIT defaults to .gpu/COMMIT where gpu_site_bundle.sh wrote it)
 #   (on the device, .gpu carried with site.tar.xz, or .whl too; the packages hold raybench's own wheel, built from a
 #   `git archive` of that commit)
 #
@@ -21,8 +22,16 @@ src=$(cd "$(dirname "$0")/.." && pwd)
 OUT=${OUT:-/tmp/gpu-out}; mkdir -p "$OUT"
 export OUT
 run=${RUN_DIR:-/tmp/raybench-run}
-rm -rf "$run" && mkdir -p "$run" && cp -r "$src/benchmarks" "$src/configs" "$src/.gpu" "$run/" \
+# benchmarks/ and configs/ of the wheel's commit where gpu_site_bundle.sh packed them
+# (.gpu/scripts.tar), else the working tree's
+rm -rf "$run" && mkdir -p "$run" && cp -r "$src/.gpu" "$run/" \
   && { [ ! -d "$src/.whl" ] || ln -s "$src/.whl" "$run/.whl"; } || exit 1
+if [ -f "$src/.gpu/scripts.tar" ]; then
+  tar -xf "$src/.gpu/scripts.tar" -C "$run" || exit 1
+  export RAYBENCH_COMMIT=${RAYBENCH_COMMIT:-$(cat "$src/.gpu/COMMIT")}
+else
+  cp -r "$src/benchmarks" "$src/configs" "$run/" || exit 1
+fi
 cd "$run"
 # gpu_timings.sh writes into $OUT; its files go into one folder that is bundled at the end
 mkdir -p "$OUT/run"

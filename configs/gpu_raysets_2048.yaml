@@ -2,8 +2,8 @@
 # workloads of as many rays as pixels: the camera's rays and their shadow rays (coherent), and
 # the random (diffuse bounces) and ao (ambient occlusion, tmax 5 % of the scene's extent) ray
 # sets of harness.run.raysets (incoherent). gpu_raysets_512.yaml, gpu_raysets.yaml (1024²) and
-# gpu_raysets_2048.yaml differ only in that size (a suite has one resolution), so the report's
-# tables (harness.publish.gpu) set the three side by side per ray set and structure, each
+# gpu_raysets_2048.yaml differ only in that size (a suite has one resolution); each store's
+# raybench report, and benchmarks/gpu_tables.py sets the three side by side per ray set and structure, each
 # figure on its stated clock: the device's for the OpenCL kernels (profiling events) and for
 # Mitsuba cuda_ad_rgb (Dr.Jit's kernel history). The float64 oracle is the reference of every
 # set. On a machine without a GPU the GPU cells are recorded as unavailable.

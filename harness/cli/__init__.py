@@ -4,7 +4,7 @@
     raybench render --scene S --renderer R -o out.png [--width W --height H] [--param k=v ...]
     raybench --version
 
-The stage commands (run, list, show, suites, warmup, report, gate) are registered by their
+The stage commands (run, list, show, suites, warmup, report, gate, history, check, targets) are registered by their
 modules, listed in ``_load_extra_commands``.
 
 A ``UserError`` prints one line (``raybench: <message>``) and exits 2; no traceback.
@@ -42,7 +42,7 @@ def cmd_renderers(args) -> int:
         import dataclasses
         import json
 
-        eps = registry._entry_points()
+        eps = registry.entry_point_table()
         print(json.dumps([dict(name=name, module=eps[name].value, **dataclasses.asdict(registry.probe(name)))
                           for name in registry.names()], indent=1))
         return 0
@@ -53,8 +53,8 @@ def cmd_renderers(args) -> int:
     for name in registry.names():
         avail = registry.probe(name)
         try:
-            target = registry._entry_points()[name].value
-        except KeyError:  # pragma: no cover - names() and _entry_points() agree
+            target = registry.entry_point_table()[name].value
+        except KeyError:  # pragma: no cover - names() and entry_point_table() agree
             target = "?"
         style = "green" if avail.available else "yellow"
         table.add_row(name, f"[{style}]{avail.describe()}[/{style}]", target)
@@ -146,7 +146,7 @@ def _load_extra_commands() -> None:
     import importlib
 
     for mod in ("harness.cli.run", "harness.cli.suites", "harness.cli.warmup", "harness.cli.report",
-                "harness.cli.gate", "harness.cli.history", "harness.cli.check"):
+                "harness.cli.gate", "harness.cli.history", "harness.cli.check", "harness.cli.targets"):
         try:
             m = importlib.import_module(mod)
         except ModuleNotFoundError as exc:

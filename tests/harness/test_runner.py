@@ -36,7 +36,7 @@ def plugins():
             registry.register_extra(name, target)
         yield
         mp.delenv("RAYBENCH_EXTRA_RENDERERS")
-    registry._entry_points.cache_clear()
+    registry.entry_point_table.cache_clear()
     registry.probe.cache_clear()
 
 
@@ -363,7 +363,7 @@ def test_sigkill_of_the_runner_takes_the_cell_in_flight_with_it(tmp_path):
 def _call_order(tmp_path, measure):
     log = tmp_path / f"calls-{measure}.log"
     suite = config.load_suite(suite_dict(
-        measure=measure, repeats=3, warmup=1, settle_s=0, round_warmup=0,
+        measure=measure, repeats=3, max_repeats=3, warmup=1, settle_s=0, round_warmup=0,
         renderers=[{"name": "oracle"}, {"name": "logs", "params": {"tag": "a"}},
                    {"name": "logs", "params": {"tag": "b"}}]))
     with pytest.MonkeyPatch.context() as mp:
@@ -407,7 +407,7 @@ def test_build_repeats_median_and_compile_share(tmp_path):
 
 def test_a_cell_that_hangs_mid_round_times_out_alone(tmp_path):
     suite = config.load_suite(suite_dict(
-        repeats=4, warmup=1, settle_s=0,
+        repeats=4, max_repeats=4, warmup=1, settle_s=0,
         renderers=[{"name": "oracle"}, {"name": "hangs-later", "params": {"after": 2}, "timeout_s": 4},
                    {"name": "oracle", "params": {"brute": True}}]))
     rows = by_label(runner.run(suite, output=tmp_path))
@@ -469,7 +469,7 @@ def test_ray_sets_are_cells_of_their_own_traced_by_every_renderer(tmp_path):
     assert [(c.ray_set_name, c.role) for c in plan.cells] == [
         ("primary", "reference"), ("primary", "cell"), ("edges", "reference"), ("edges", "cell"),
         ("random", "reference"), ("random", "cell")]
-    assert [len(g) for g in runner._groups(plan.cells, suite)] == [1, 1, 1, 1, 1, 1]
+    assert [len(g) for g in runner.group_cells(plan.cells, suite)] == [1, 1, 1, 1, 1, 1]
     runner.run(suite, output=tmp_path)
     df = results.load(tmp_path)
     assert list(df["ray_set"]) == ["primary", "primary", "edges", "edges", "random", "random"]
@@ -483,7 +483,7 @@ def test_ray_sets_are_cells_of_their_own_traced_by_every_renderer(tmp_path):
 
 
 def test_a_device_clock_times_traverse_and_the_host_clock_stays_beside_it(tmp_path):
-    suite = config.load_suite(suite_dict(renderers=[{"name": "oracle"}, {"name": "clocked"}]))
+    suite = config.load_suite(suite_dict(max_repeats=2, renderers=[{"name": "oracle"}, {"name": "clocked"}]))  # two repeats: medians add up
     rows = runner.run(suite, output=tmp_path / "clocked")
     row = next(r for r in rows if r["renderer"] == "clocked")
     assert row["status"] == "ok" and row["traverse_clock"] == "device"

@@ -6,7 +6,8 @@
 
 ``--against REV`` puts REV in a detached ``git worktree`` (kept under ``--out``, so a second run
 reuses it and its numba cache), writes REV's answers with this very script run on REV's code
-(REV's tree first on ``PYTHONPATH``, as the paired gate's base side runs), then this tree's,
+(REV's tree first on ``PYTHONPATH``, as the paired gate's base side runs), then this tree's
+(this tree first),
 and compares them: every array as raw bytes, so a changed last bit, a -0.0 for a +0.0 or a NaN
 payload shows. Exit 0 when every array is identical, 1 otherwise (the first differing rays of
 each array are printed).
@@ -198,7 +199,10 @@ def main(argv=None) -> int:
     base_env = dict(os.environ, PYTHONPATH=str(tree), NUMBA_CACHE_DIR=str(a.out / "numba-base"))
     script = [sys.executable, str(Path(__file__).resolve()), "--meshes", str(a.meshes), *extra, "dump"]
     subprocess.run([*script, str(a.out / "base.npz")], cwd=tree, env=base_env, check=True)
-    subprocess.run([*script, str(a.out / "head.npz")], cwd=ROOT, check=True)
+    # this tree first on the path too: a script's own folder, not the working directory, is
+    # put there, and an installed raybench may point at another checkout
+    head_env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH", "")) if p))
+    subprocess.run([*script, str(a.out / "head.npz")], cwd=ROOT, env=head_env, check=True)
     return compare(a.out / "base.npz", a.out / "head.npz")
 
 

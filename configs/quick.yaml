@@ -24,3 +24,4 @@ renderers:
   - {name: opencl-kd}
   - {name: bvh-cpu, params: {width: [2]}}   # wide nodes (4, 8): configs/structures.yaml; the BVH2 kernels compile fastest
   - {name: opencl-bvh}
+  - {name: opencl-cwbvh}

@@ -3,11 +3,10 @@
 A mistake the user can correct (bad YAML, unknown renderer, missing mesh, NaN vertices) raises
 `UserError`; the CLI prints its message on one line and exits with status 2, no traceback.
 Anything else is a bug and raises normally (asv's ``util.UserError`` does the same).
+
+The class is defined in ``scenes.errors`` (``scenes/`` imports nothing from the harness, and its
+loaders raise it) and re-exported here under the name every harness module and plugin uses.
 """
+from scenes.errors import UserError
 
-
-class UserError(Exception):
-    """An error the user can fix; its message is printed as-is on one line."""
-
-    def __init__(self, message: str):
-        super().__init__(" ".join(str(message).split()))
+__all__ = ["UserError"]

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from harness.errors import UserError
+from scenes.errors import UserError
 from scenes.model import Scene
 
 TOLERANCE = 0.02
@@ -66,5 +66,6 @@ def decimate(scene: Scene, target: int) -> Scene:
         new_c = new_v[new_f].mean(axis=1)
         _, nearest = cKDTree(old_c).query(new_c)
         new_albedo = albedo[nearest]
-    return scene.replace(name=f"{scene.name}-{got}", vertices=new_v.astype(np.float32),
+    # The float64 result goes to the Scene, which rounds it and counts what rounding degenerates.
+    return scene.replace(name=f"{scene.name}-{got}", vertices=np.asarray(new_v, np.float64),
                          faces=new_f.astype(np.int32), albedo=new_albedo)

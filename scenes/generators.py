@@ -36,7 +36,7 @@ import math
 
 import numpy as np
 
-from harness.errors import UserError
+from scenes.errors import UserError
 from scenes import defaults
 from scenes.model import Camera, PointLight, Scene
 

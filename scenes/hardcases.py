@@ -94,10 +94,13 @@ def _cat(*parts: CaseRays) -> CaseRays:
 
 
 def _scene(name: str, v: np.ndarray, f: np.ndarray, lights=None) -> Scene:
-    v = np.asarray(v, F32)
-    cam = default_camera(v, 128, 128)
-    return Scene(name, v, np.asarray(f, np.int32), np.full(3, 0.8, F32), cam,
-                 lights if lights is not None else default_lights(v, cam))
+    """The case's Scene. Camera and light are placed from the float32 vertices; float64 ``v`` goes
+    to the Scene as is, which rounds it and counts the triangles rounding degenerates."""
+    v = np.asarray(v)
+    v32 = v.astype(F32)
+    cam = default_camera(v32, 128, 128)
+    return Scene(name, v if v.dtype.itemsize > 4 else v32, np.asarray(f, np.int32), np.full(3, 0.8, F32), cam,
+                 lights if lights is not None else default_lights(v32, cam))
 
 
 # --------------------------------------------------------------------------- meshes
@@ -570,7 +573,7 @@ def transformed_sphere(translate: float = 0.0, scale: float = 1.0, level: int = 
     keeps_shape = scale / max(abs(translate), 1e-30) > 1e-6
     must = np.concatenate([np.full(k, keeps_shape), np.zeros(n_rays - k, bool)])
     name = f"sphere_t{translate:.0e}_s{scale:.0e}".replace("+", "")
-    return HardCase(name, _scene(name, v32, f), rays, {"must_hit": must, "t_ideal": t_ideal},
+    return HardCase(name, _scene(name, v * scale + c, f), rays, {"must_hit": must, "t_ideal": t_ideal},
                     f"Unit icosphere scaled by {scale:g} and translated by {translate:g}: half the "
                     "rays from inside (must hit while the mesh keeps its shape), half from outside.", 6)
 

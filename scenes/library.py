@@ -18,7 +18,7 @@ from __future__ import annotations
 import inspect
 from pathlib import Path
 
-from harness.errors import UserError
+from scenes.errors import UserError
 from scenes import generators, loaders
 from scenes.decimate import decimate as _decimate
 from scenes.model import Scene

@@ -16,13 +16,23 @@ Choices and reasons:
   transform applied. Face or vertex colours (sRGB-decoded) or a glTF PBR ``baseColorFactor``
   become the albedo; files without colours get 0.8 grey.
 - NFF (Standard Procedural Databases) is read by `scenes.nff` and keeps its own view and lights.
-- ``.gz`` on any of these is decompressed in memory first (``bunny.ply.gz``, ``mesh.obj.gz``).
+- ``.gz`` on any of these is decompressed in memory first (``bunny.ply.gz``, ``mesh.obj.gz``), in
+  chunks and only up to a cap (``scenes.validate.DEFAULT_MAX_DECOMPRESSED_BYTES``, raised with
+  ``max_decompressed_bytes``): a small file that inflates past it is refused before it fills the
+  memory. Only regular files are read (a FIFO or a device is refused).
+- A header that disagrees with its body is refused, never trusted: an ASCII PLY's element counts
+  and an OFF's vertex/face counts must match the rows that follow (trimesh reads the counts and
+  silently drops or invents rows otherwise), a GLB's declared length must be the file's, a binary
+  STL's triangle count its size (trimesh checks a binary PLY's length itself).
 - Every other file gets the default camera framing the mesh and the default exposed key light
   (`scenes.defaults`), ambient 0.05, so a bare mesh file is a complete scene.
 - Validation raises a one-line `UserError` naming the file, the problem and the fix: missing file,
   unknown format, unreadable/corrupt file, no triangles, NaN or infinite coordinates, face index
-  out of range. Degenerate (zero-area) triangles are kept and only counted
+  out of range (`scenes.validate`). Degenerate (zero-area) triangles are kept and only counted
   (`Scene.degenerate_count`): they are a hard case for renderers, not a user mistake.
+- The float64 coordinates a file holds are handed to the `Scene`, which rounds them to float32
+  and counts the triangles rounding degenerates (`Scene.degenerate_f32`); camera and light are
+  placed from the rounded vertices, as before that count existed.
 """
 from __future__ import annotations
 
@@ -33,9 +43,13 @@ from pathlib import Path
 
 import numpy as np
 
-from harness.errors import UserError
 from scenes import defaults
+from scenes.errors import UserError
 from scenes.model import Scene
+from scenes.validate import DEFAULT_MAX_DECOMPRESSED_BYTES, check_regular_file, validate_mesh
+
+__all__ = ["load_mesh", "mesh_scene", "mesh_format", "is_mesh_path", "read_obj", "scene_name",
+           "validate_mesh"]
 
 TRIMESH_FORMATS = ("ply", "stl", "off", "glb", "gltf")
 FORMATS = ("obj",) + TRIMESH_FORMATS + ("nff",)
@@ -70,46 +84,23 @@ def is_mesh_path(spec: str) -> bool:
     return True
 
 
-def _read_bytes(path: Path, gz: bool) -> bytes:
-    if not path.exists():
-        raise UserError(f"{path}: mesh file not found. Check the path.")
-    if path.is_dir():
-        raise UserError(f"{path}: is a directory, not a mesh file. Name the file itself.")
-    data = path.read_bytes()
-    if gz:
-        try:
-            data = gzip.decompress(data)
-        except (OSError, EOFError, zlib.error) as exc:
-            raise UserError(f"{path}: not a valid gzip file ({exc}). Re-download or re-compress "
-                            f"it, or drop the .gz extension if it is not compressed.") from None
+def _read_bytes(path: Path, gz: bool, max_decompressed_bytes: int | None = None) -> bytes:
+    """The file's bytes (inflated for ``gz``, at most ``max_decompressed_bytes`` of them)."""
+    check_regular_file(path)
+    if not gz:
+        return path.read_bytes()
+    cap = DEFAULT_MAX_DECOMPRESSED_BYTES if max_decompressed_bytes is None else int(max_decompressed_bytes)
+    try:
+        with gzip.open(path, "rb") as fh:  # reads in chunks: never more than cap + 1 bytes in memory
+            data = fh.read(cap + 1)
+    except (OSError, EOFError, zlib.error) as exc:
+        raise UserError(f"{path}: not a valid gzip file ({exc}). Re-download or re-compress "
+                        f"it, or drop the .gz extension if it is not compressed.") from None
+    if len(data) > cap:
+        raise UserError(f"{path}: inflates to more than {cap / 2**20:,.0f} MiB (the cap on a compressed "
+                        f"mesh; {path.stat().st_size / 2**20:,.1f} MiB on disk). If the mesh is that large, "
+                        "raise the cap with --max-decompressed-mb.")
     return data
-
-
-def validate_mesh(label: str, vertices: np.ndarray, faces: np.ndarray) -> None:
-    """Raise UserError for an empty mesh, NaN/Inf coordinates or out-of-range face indices.
-
-    vertices : (n, 3) float, faces : (m, 3) integer (0-based). Degenerate triangles pass.
-    """
-    n = len(vertices)
-    if len(faces) == 0:
-        raise UserError(f"{label}: the mesh has no triangles ({n} vertices, 0 faces). Check that "
-                        f"the file is a surface mesh, not a point cloud or an empty export.")
-    nan = np.isnan(vertices).any(axis=1)
-    inf = np.isinf(vertices).any(axis=1) & ~nan
-    if nan.any() or inf.any():
-        parts = []
-        if nan.any():
-            parts.append(f"{int(nan.sum())} vertices are NaN (first: vertex {int(np.argmax(nan))})")
-        if inf.any():
-            parts.append(f"{int(inf.sum())} vertices are infinite (first: vertex {int(np.argmax(inf))})")
-        raise UserError(f"{label}: {'; '.join(parts)}. Repair the mesh or remove it from the suite.")
-    faces = np.asarray(faces)
-    bad = ((faces < 0) | (faces >= n)).any(axis=1)
-    if bad.any():
-        first = int(np.argmax(bad))
-        raise UserError(f"{label}: {int(bad.sum())} faces index a vertex out of range (first: face "
-                        f"{first} -> vertices {faces[first].tolist()}, 0-based; the mesh has {n} "
-                        f"vertices). Repair the mesh or remove it from the suite.")
 
 
 # --------------------------------------------------------------------------------------- OBJ
@@ -249,20 +240,86 @@ def _trimesh_geometry(data: bytes, fmt: str, path: Path):
 
 
 def _sniff(data: bytes, fmt: str, path: Path) -> None:
-    """Reject obviously wrong STL/OFF content before trimesh (which, on binary junk, fails with
-    confusing errors such as a missing text-encoding module)."""
+    """Reject wrong content and headers that disagree with their body before trimesh (which, on
+    binary junk, fails with confusing errors such as a missing text-encoding module, and which
+    trusts a text header's counts: it drops the rows past them or reads too few)."""
     problem = None
     if fmt == "off":
         head = data.lstrip()[:8].split(maxsplit=1)
         if not head or not head[0].endswith(b"OFF"):
             problem = "no 'OFF' header line"
+        else:
+            problem = _off_counts_problem(data)
     elif fmt == "stl" and not data.lstrip()[:5].lower() == b"solid":
         n = int.from_bytes(data[80:84], "little") if len(data) >= 84 else -1
         if len(data) != 84 + 50 * n:
-            problem = "neither ASCII ('solid ...') nor a binary STL of consistent size"
+            problem = ("neither ASCII ('solid ...') nor a binary STL of consistent size" if n < 0 else
+                       f"its header declares {n} triangles ({84 + 50 * n} bytes), the file has {len(data)} bytes")
+    elif fmt == "ply":
+        problem = _ply_counts_problem(data)
+    elif fmt == "glb":
+        if data[:4] != b"glTF" or len(data) < 12:
+            problem = "no 'glTF' magic at the start"
+        elif int.from_bytes(data[8:12], "little") != len(data):
+            problem = (f"its header declares {int.from_bytes(data[8:12], 'little')} bytes, the file has "
+                       f"{len(data)}")
     if problem:
         raise UserError(f"{path}: cannot read as {fmt.upper()} ({problem}). The file is corrupt or "
                         f"not {fmt.upper()}; re-export or re-download it.")
+
+
+def _data_rows(body: bytes, comment: bytes | None = None) -> int:
+    """Non-blank lines of ``body`` (``comment``-prefixed ones excluded)."""
+    rows = 0
+    for line in body.splitlines():
+        line = line.strip()
+        if line and not (comment and line.startswith(comment)):
+            rows += 1
+    return rows
+
+
+def _ply_counts_problem(data: bytes) -> str | None:
+    """For an ASCII PLY, whether its elements' counts match the rows of its body (one row per
+    element; a binary PLY's length is checked by trimesh against the same counts)."""
+    end = data.find(b"end_header")
+    if not data.startswith(b"ply") or end < 0:
+        return "no 'ply' ... 'end_header' header"
+    header = data[:end].decode("ascii", errors="replace").splitlines()
+    fmt = next((ln.split()[1] for ln in header if ln.startswith("format") and len(ln.split()) > 1), None)
+    if fmt is None:
+        return "no 'format' line in the header"
+    counts = []
+    for ln in header:
+        tok = ln.split()
+        if tok[:1] == ["element"]:
+            if len(tok) != 3 or not tok[2].isdigit():
+                return f"bad element line {ln.strip()[:60]!r} (expected 'element NAME COUNT')"
+            counts.append((tok[1], int(tok[2])))
+    if fmt != "ascii":
+        return None
+    nl = data.find(b"\n", end)
+    rows = _data_rows(data[nl + 1:] if nl >= 0 else b"")
+    declared = sum(n for _, n in counts)
+    if rows != declared:
+        what = ", ".join(f"{name} {n}" for name, n in counts)
+        return f"its header declares elements {what} ({declared} rows), the body has {rows} rows"
+    return None
+
+
+def _off_counts_problem(data: bytes) -> str | None:
+    """Whether an OFF's 'vertices faces edges' counts match the rows that follow them."""
+    lines = [ln.strip() for ln in data.splitlines()]
+    lines = [ln for ln in lines if ln and not ln.startswith(b"#")]
+    first = lines[0].split()
+    counts, rest = (first[1:], lines[1:]) if len(first) > 1 else (lines[1].split() if len(lines) > 1 else [],
+                                                                   lines[2:])
+    if len(counts) < 2 or not all(c.isdigit() for c in counts[:2]):
+        return "no 'vertices faces edges' counts after the 'OFF' line"
+    nv, nf = int(counts[0]), int(counts[1])
+    if len(rest) != nv + nf:
+        return (f"its header declares {nv} vertices and {nf} faces ({nv + nf} rows), the body has "
+                f"{len(rest)} rows")
+    return None
 
 
 def _srgb_to_linear(c: np.ndarray) -> np.ndarray:
@@ -302,17 +359,19 @@ def scene_name(path: str | Path) -> str:
 
 
 def load_mesh(path: str | Path, width: int | None = None, height: int | None = None,
-              name: str | None = None) -> Scene:
+              name: str | None = None, max_decompressed_bytes: int | None = None) -> Scene:
     """Load a mesh or NFF file as a complete Scene.
 
     path : OBJ/PLY/STL/OFF/GLB/GLTF/NFF file, optionally ``.gz``.
     width, height : image size; default 512x512 (NFF: the file's ``resolution``).
     name : scene name; default the file name without extensions.
+    max_decompressed_bytes : cap on what a ``.gz`` file may inflate to (default
+        ``scenes.validate.DEFAULT_MAX_DECOMPRESSED_BYTES``).
     Meshes get the default camera and key light (`scenes.defaults`); NFF keeps its own.
     """
     path = Path(path)
     fmt, gz = mesh_format(path)
-    data = _read_bytes(path, gz)
+    data = _read_bytes(path, gz, max_decompressed_bytes)
     label = str(path)
     name = name or scene_name(path)
     if fmt == "nff":
@@ -332,21 +391,29 @@ def load_mesh(path: str | Path, width: int | None = None, height: int | None = N
     else:
         vertices, faces, albedo = _trimesh_geometry(data, fmt, path)
     # Validate what the renderers will see: a finite float64 beyond 3.4e38 is inf in float32.
+    source = np.asarray(vertices, dtype=np.float64)
     with np.errstate(over="ignore", invalid="ignore"):
-        vertices = np.asarray(vertices, dtype=np.float64).astype(np.float32)
+        vertices = source.astype(np.float32)
     validate_mesh(label, vertices, faces)
-    return mesh_scene(name, vertices, faces, albedo, width=width, height=height)
+    return mesh_scene(name, source, faces, albedo, width=width, height=height)
 
 
 def mesh_scene(name: str, vertices, faces, albedo=None, width: int | None = None,
                height: int | None = None) -> Scene:
-    """Wrap a validated triangle soup with the default camera, light, albedo and ambient."""
+    """Wrap a validated triangle soup with the default camera, light, albedo and ambient.
+
+    vertices : (n, 3) float32, or float64 (the Scene then counts the triangles float32
+    rounding degenerates, ``Scene.degenerate_f32``); the camera frames the float32 vertices.
+    """
     vertices = np.asarray(vertices)
     faces = np.asarray(faces)
-    used = vertices[np.unique(faces.reshape(-1))]  # frame what is drawn, not stray vertices
+    with np.errstate(over="ignore", invalid="ignore"):
+        rounded = vertices.astype(np.float32)
+    used = rounded[np.unique(faces.reshape(-1))]  # frame what is drawn, not stray vertices
     camera = defaults.default_camera(used, width or defaults.DEFAULT_WIDTH,
                                      height or defaults.DEFAULT_HEIGHT)
-    return Scene(name=name, vertices=vertices.astype(np.float32), faces=faces.astype(np.int32),
+    return Scene(name=name, vertices=vertices if vertices.dtype.itemsize > 4 else rounded,
+                 faces=faces.astype(np.int32),
                  albedo=albedo if albedo is not None else np.array(defaults.DEFAULT_ALBEDO),
                  camera=camera, lights=defaults.default_lights(used, camera),
                  ambient=np.array(defaults.DEFAULT_AMBIENT))

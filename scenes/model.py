@@ -117,6 +117,11 @@ class Scene:
     albedo : (m, 3) float32 in [0, 1], diffuse reflectance per triangle
     lights : tuple of PointLight
     ambient : (3,) float32, ambient radiance factor (pixel += albedo * ambient)
+    degenerate_f32 : triangles with a non-zero area in the float64 vertices the scene was made
+        from and a zero one in its float32 vertices (``scenes.validate.degenerate_in_float32``).
+        Counted here whenever ``vertices`` arrive wider than float32, so a loader or generator
+        that hands its float64 vertices over gets the count for free; otherwise the value given
+        (0: the float32 vertices are the source and nothing was lost).
     """
 
     name: str
@@ -126,9 +131,12 @@ class Scene:
     camera: Camera
     lights: tuple[PointLight, ...] = ()
     ambient: np.ndarray = field(default_factory=lambda: np.full(3, 0.05, np.float32))
+    degenerate_f32: int = 0
 
     def __post_init__(self):
-        v = np.ascontiguousarray(self.vertices, dtype=np.float32)
+        source = np.asarray(self.vertices)
+        with np.errstate(over="ignore", invalid="ignore"):
+            v = np.ascontiguousarray(source, dtype=np.float32)
         f = np.ascontiguousarray(self.faces, dtype=np.int32)
         if v.ndim != 2 or v.shape[1] != 3:
             raise ValueError(f"Scene.vertices: expected (n, 3), got {v.shape}")
@@ -141,6 +149,13 @@ class Scene:
         if alb.shape != (len(f), 3):
             raise ValueError(f"Scene.albedo: expected (3,) or ({len(f)}, 3), got {alb.shape}")
         amb = np.ascontiguousarray(np.broadcast_to(np.asarray(self.ambient, np.float32), (3,)))
+        lost = int(self.degenerate_f32)
+        if source.dtype.kind == "f" and source.dtype.itemsize > 4 and len(f) and len(v) \
+                and 0 <= int(f.min()) and int(f.max()) < len(v):
+            from scenes.validate import degenerate_in_float32
+
+            lost = degenerate_in_float32(source, f)
+        object.__setattr__(self, "degenerate_f32", lost)
         for arr in (v, f, alb, amb):
             arr.setflags(write=False)
         object.__setattr__(self, "vertices", v)
@@ -170,6 +185,19 @@ class Scene:
         tri = self.triangles().astype(np.float64)
         n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
         return int(np.count_nonzero(np.einsum("ij,ij->i", n, n) == 0.0))
+
+    def offset_to_extent(self) -> float:
+        """Distance of the bounding box's centre from the origin over its diagonal
+        (``scenes.validate.offset_to_extent``): how far float32 rounding reaches into the mesh."""
+        from scenes.validate import offset_to_extent
+
+        return offset_to_extent(self.vertices, self.faces)
+
+    def precision_warning(self) -> str:
+        """One line on what float32 rounding costs this scene, or "" (``scenes.validate``)."""
+        from scenes.validate import precision_warning
+
+        return precision_warning(self.degenerate_f32, self.n_triangles, self.offset_to_extent())
 
     def replace(self, **changes) -> "Scene":
         return dataclasses.replace(self, **changes)

@@ -36,9 +36,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from harness.errors import UserError
 from scenes import defaults
+from scenes.errors import UserError
 from scenes.model import Camera, PointLight, Scene
+from scenes.validate import validate_mesh
 
 SPHERE_LON = 16
 SPHERE_LAT = 8
@@ -298,8 +299,7 @@ def parse_nff(text: str, label: str = "<nff>", name: str = "nff") -> Scene:
     faces = np.concatenate(faces_l) if faces_l else np.zeros((0, 3), np.int64)
     albedos = np.concatenate(alb_l) if alb_l else np.zeros((0, 3))
 
-    from scenes.loaders import validate_mesh
-
+    source = vertices  # float64: the Scene rounds it and counts what rounding degenerates
     with np.errstate(over="ignore", invalid="ignore"):
         vertices = vertices.astype(np.float32)
     validate_mesh(label, vertices, faces)
@@ -325,5 +325,5 @@ def parse_nff(text: str, label: str = "<nff>", name: str = "nff") -> Scene:
             for pos, colour in lights_raw)
     else:
         lights = defaults.default_lights(used, camera)
-    return Scene(name=name, vertices=vertices, faces=faces, albedo=albedos, camera=camera,
+    return Scene(name=name, vertices=source, faces=faces, albedo=albedos, camera=camera,
                  lights=lights, ambient=np.array(defaults.DEFAULT_AMBIENT))

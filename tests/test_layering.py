@@ -3,8 +3,8 @@
 The rules (brief "Module boundaries"; STYLE.md):
 
 - ``scenes/`` imports no renderer and no harness module: files and generators in, the scene
-  model out. One exception: ``harness.errors``, the shared ``UserError`` type every user-facing
-  failure must raise (it imports nothing, so it drags no layer in).
+  model out. Its user-error type is its own (``scenes.errors``; ``harness.errors`` re-exports
+  it), and no two of its modules import each other.
 - ``renderers/`` imports numpy, its backend, ``scenes``, ``harness.contract``,
   ``harness.errors`` and ``renderers._*`` helper modules — never another plugin module and
   never the runner, results, config, pipeline, metrics or CLI (renderers do not shade, time
@@ -93,8 +93,8 @@ def violations_of(path: str, source: str) -> list[str]:
         if layer == "scenes":
             if _under(name, "renderers"):
                 why = "scenes/ knows no renderer"
-            elif _under(name, "harness") and not _under(name, "harness.errors") and name != "harness":
-                why = "scenes/ imports no harness module except harness.errors"
+            elif _under(name, "harness"):
+                why = "scenes/ imports no harness module (its UserError is scenes.errors)"
         elif layer == "renderers":
             if _under(name, "harness") and name != "harness" and not any(_under(name, a) for a in RENDERER_ALLOWED_HARNESS):
                 why = "a renderer imports only harness.contract and harness.errors from the harness"
@@ -153,6 +153,8 @@ def test_module_respects_layer_boundaries(path):
      "scenes/library.py:1 imports renderers.oracle; scenes/ knows no renderer"),
     ("scenes/loaders.py", "from harness.registry import load\n",
      "scenes/loaders.py:1 imports harness.registry.load; scenes/ imports no harness module"),
+    ("scenes/nff.py", "from harness.errors import UserError\n",
+     "scenes/nff.py:1 imports harness.errors.UserError; scenes/ imports no harness module"),
 ])
 def test_layering_reports_a_violation_with_file_and_line(path, source, expected):
     found = violations_of(path, source)
@@ -162,7 +164,7 @@ def test_layering_reports_a_violation_with_file_and_line(path, source, expected)
 @pytest.mark.parametrize("path, source", [
     ("renderers/kd_cpu.py", "from harness.contract import Hits\nfrom renderers._kdtree import build_kdtree\n"
                             "from scenes.model import Scene\nimport numba\n"),
-    ("scenes/loaders.py", "from harness.errors import UserError\nfrom scenes import defaults\n"),
+    ("scenes/loaders.py", "from scenes.errors import UserError\nfrom scenes import defaults\n"),
     ("harness/publish/report.py", "from harness.store import results\nfrom harness.publish import charts\n"),
     ("harness/run/runner.py", "from harness import registry\nfrom harness.store import results\n"),
     ("harness/cli/run.py", "from harness.run import runner\nfrom harness.publish import report\n"),
@@ -171,3 +173,20 @@ def test_layering_reports_a_violation_with_file_and_line(path, source, expected)
 ])
 def test_layering_allows_the_documented_imports(path, source):
     assert violations_of(path, source) == []
+
+
+def _scenes_imports() -> dict[str, set[str]]:
+    """scenes module -> the scenes modules it imports (``scenes.x`` names, lazy imports too)."""
+    out = {}
+    for f in sorted((ROOT / "scenes").glob("*.py")):
+        mod = "scenes" if f.stem == "__init__" else f"scenes.{f.stem}"
+        names = {name for _, name in imports_of(f.read_text(encoding="utf-8"), mod)}
+        out[mod] = {".".join(n.split(".")[:2]) for n in names if _under(n, "scenes") and n != "scenes"}
+    return out
+
+
+def test_no_two_scenes_modules_import_each_other():
+    deps = _scenes_imports()
+    mutual = sorted({tuple(sorted((a, b))) for a, bs in deps.items() for b in bs
+                     if b in deps and a in deps[b] and a != b})
+    assert not mutual, f"scenes modules that import each other: {mutual}"

@@ -23,8 +23,15 @@ Choices and reasons:
   ``load`` gives older stores every documented column, null. A migration is for a column whose old rows need a value, or a changed meaning.
 - A row of a failed cell keeps ``status`` and ``error`` (asv ``runner.fail_benchmark``): results
   are never lost, only marked.
-- Appends take an advisory lock (``.lock`` beside the table), so two runs writing one store at
-  once keep both their rows.
+- Appends take an advisory lock (``.lock`` beside the table), so two writers appending to one
+  store at once keep both their rows; a whole run also holds the store's run lock
+  (``harness.store.lock``), so a second run into the store stops before any work.
+- Every write goes through ``harness.store.safe_io``: a temporary file in the same folder,
+  ``os.replace``-d over the target, so a symlink planted at a store's file is replaced rather
+  than followed, a full disk leaves no half-written file, and files honour the umask.
+- A store that cannot be read (a truncated or overwritten ``cells.parquet``, a Parquet file that
+  is not a raybench table, a run record that is not JSON) is one ``UserError`` naming the file
+  and the fix, from every command that reads it (``check`` is the up-front form a run uses).
 - Several runs of one suite append rows with the same ``cell_id`` and different ``run_id``;
   ``latest`` keeps the most recent row per cell for reports that want one.
 
@@ -35,7 +42,6 @@ from __future__ import annotations
 import fcntl
 import json
 import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -44,6 +50,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from harness.errors import UserError
+from harness.store import safe_io
 
 SCHEMA_VERSION = 4
 META_KEY = b"raybench.schema_version"
@@ -60,6 +67,12 @@ COLUMNS: dict[str, tuple[pa.DataType, str]] = {
                   "(the full level keeps '<name>')"),
     "scene_source": (_S, "where the triangles came from: 'generator:<g>', 'file:<path>', 'fallback:<g>'"),
     "triangles": (_I, "triangle count of the scene as traced"),
+    "degenerate_f32": (_I, "triangles with a non-zero area in the scene's float64 source and a zero one in the "
+                           "float32 vertices every renderer traces (scenes.validate); 0 when the source is "
+                           "float32. Null in rows stored before it was counted"),
+    "offset_extent": (_F, "distance of the scene's bounding-box centre from the origin over the box's diagonal: "
+                          "float32 keeps about 24 bits of a coordinate, so at 1e4 the corners keep about 10 bits "
+                          "of their place within the mesh. Null in rows stored before it was measured"),
     "renderer": (_S, "renderer name from the registry"),
     "label": (_S, "display label: the YAML 'label' or '<renderer>[k=v,...]' of the swept params"),
     "params": (_S, "JSON of the full validated parameters (defaults filled)"),
@@ -261,8 +274,32 @@ def cells_path(root: str | Path) -> Path:
 
 
 def schema_version(path: str | Path) -> int:
-    meta = pq.read_schema(path).metadata or {}
-    return int(meta.get(META_KEY, b"0"))
+    meta = _read_schema(Path(path)).metadata or {}
+    raw = meta.get(META_KEY, b"0")
+    try:
+        return int(raw)
+    except ValueError:
+        raise UserError(f"{path}: its raybench.schema_version is {raw[:40]!r}, not a number; the file was "
+                        f"not written by raybench. {_UNREADABLE_FIX}") from None
+
+
+# Columns every raybench store has had since its first schema (migrations start from them).
+REQUIRED = ("scene", "renderer", "status")
+_UNREADABLE_FIX = ("Restore it from a copy, or move it away (the next run starts a new store "
+                   "there); raybench never repairs or deletes it")
+
+
+def _unreadable(path: Path, exc: BaseException) -> UserError:
+    why = " ".join(str(exc).split())[:160]
+    return UserError(f"{path}: not a readable results table ({type(exc).__name__}: {why}); it is truncated, "
+                     f"overwritten or not a raybench store. {_UNREADABLE_FIX}.")
+
+
+def _read_schema(path: Path) -> pa.Schema:
+    try:
+        return pq.read_schema(path)
+    except (pa.ArrowException, OSError, ValueError) as exc:
+        raise _unreadable(path, exc) from None
 
 
 def _conform(df: pd.DataFrame) -> pd.DataFrame:
@@ -294,12 +331,41 @@ def load(root: str | Path) -> pd.DataFrame:
     if not path.exists():
         raise UserError(f"{path}: no results store here. Run `raybench run CONFIG` first, or give the "
                         "folder that holds cells.parquet.")
+    if not path.is_file():
+        raise UserError(f"{path}: not a file; a store's cells.parquet is a Parquet file. Give the folder "
+                        "that holds it.")
     version = schema_version(path)
     if version > SCHEMA_VERSION:
         raise UserError(f"{path}: schema_version {version} is newer than this raybench's "
                         f"({SCHEMA_VERSION}). Upgrade raybench to read it.")
-    df = pq.read_table(path).to_pandas()
-    return _conform(migrate(df, version))
+    try:
+        df = pq.read_table(path).to_pandas()
+    except (pa.ArrowException, OSError, ValueError) as exc:
+        raise _unreadable(path, exc) from None
+    missing = [c for c in REQUIRED if c not in df.columns]
+    if missing:
+        raise UserError(f"{path}: a Parquet table without the column {missing[0]!r} every raybench store "
+                        f"has; it is not a raybench store. {_UNREADABLE_FIX}.")
+    try:
+        df = migrate(df, version)
+    except KeyError as exc:  # an old schema's migration needs a column this table lacks
+        raise UserError(f"{path}: schema_version {version} table without the column {exc.args[0]!r} its "
+                        f"upgrade needs; it is not a raybench store. {_UNREADABLE_FIX}.") from None
+    return _conform(df)
+
+
+def check(root: str | Path) -> None:
+    """Raise the UserError ``load`` would for an unreadable store (nothing when there is no
+    store yet), and refuse a store whose folders are symbolic links: what a run checks before
+    any work, so it never stops half way on a store it could not append to."""
+    root = Path(root)
+    path = cells_path(root)
+    if path.exists() or path.is_symlink():
+        load(path)
+    for sub in ("runs", "images", "cache"):
+        if (root / sub).exists() or (root / sub).is_symlink():
+            safe_io.ensure_dir(root, sub)
+    load_runs(root)
 
 
 def latest(df: pd.DataFrame) -> pd.DataFrame:
@@ -326,24 +392,12 @@ def _to_table(df: pd.DataFrame) -> pa.Table:
 
 
 def _write_atomic(table: pa.Table, path: Path) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
+    with safe_io.atomic_path(path) as tmp:
         pq.write_table(table, tmp)
-        with open(tmp, "rb") as fh:  # the data must be on disk before the rename makes it visible
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def _remove_stale_temps(folder: Path) -> None:
-    for tmp in folder.glob(f".{CELLS}.*.tmp"):
-        try:
-            tmp.unlink()
-        except OSError:
-            pass
+    safe_io.remove_stale_temps(folder, CELLS)
 
 
 def append(root: str | Path, rows: list[dict[str, Any]]) -> None:
@@ -351,7 +405,7 @@ def append(root: str | Path, rows: list[dict[str, Any]]) -> None:
     if not rows:
         return
     path = cells_path(root)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    safe_io.ensure_dir(path.parent)
     for row in rows:
         if row.get("status") not in STATUSES:
             raise ValueError(f"row status {row.get('status')!r} is not one of {STATUSES}")
@@ -362,7 +416,8 @@ def append(root: str | Path, rows: list[dict[str, Any]]) -> None:
     new = _conform(pd.DataFrame(rows))
     # Two runs appending to one store must not lose each other's rows (read-modify-write):
     # an advisory lock serialises appends; readers never need it (os.replace is atomic).
-    with open(path.parent / ".lock", "a") as lock:
+    fd = os.open(path.parent / ".lock", os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, safe_io.file_mode())
+    with os.fdopen(fd, "r+") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         if path.exists():
             _remove_stale_temps(path.parent)
@@ -382,17 +437,25 @@ def finished_cell_ids(root: str | Path) -> set[str]:
 
 def write_run(root: str | Path, run_id: str, info: dict[str, Any]) -> Path:
     """Write (or rewrite) ``runs/<run_id>.json`` atomically."""
-    folder = Path(root) / "runs"
-    folder.mkdir(parents=True, exist_ok=True)
-    path = folder / f"{run_id}.json"
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
-    with os.fdopen(fd, "w") as fh:
-        json.dump(info, fh, indent=2, default=str)
-    os.replace(tmp, path)
-    return path
+    folder = safe_io.ensure_dir(root, "runs")
+    return safe_io.write_json(folder / f"{run_id}.json", info)
 
 
 def load_runs(root: str | Path) -> dict[str, dict]:
-    """run_id -> run.json contents for every run in the store."""
+    """run_id -> run.json contents for every run in the store (UserError naming a record that
+    is not a JSON object: a run record is never silently dropped)."""
     folder = Path(root) / "runs"
-    return {p.stem: json.loads(p.read_text()) for p in sorted(folder.glob("*.json"))} if folder.exists() else {}
+    if not folder.is_dir():
+        return {}
+    out = {}
+    for p in sorted(folder.glob("*.json")):
+        try:
+            info = json.loads(p.read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, ValueError) as exc:
+            raise UserError(f"{p}: not a readable run record ({type(exc).__name__}: "
+                            f"{' '.join(str(exc).split())[:120]}). {_UNREADABLE_FIX}.") from None
+        if not isinstance(info, dict):
+            raise UserError(f"{p}: a run record must be a JSON object, got {type(info).__name__}. "
+                            f"{_UNREADABLE_FIX}.")
+        out[p.stem] = info
+    return out

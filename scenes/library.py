@@ -118,7 +118,7 @@ def _call_generator(name: str, params: dict) -> Scene:
 def build_scene(name: str | None = None, generator: str | None = None, file: str | Path | None = None,
                 triangles: int | None = None, seed: int = 0, base_dir: str | Path | None = None,
                 decimate: int | None = None, width: int | None = None, height: int | None = None,
-                lod: float | None = None, **params) -> Scene:
+                lod: float | None = None, max_decompressed_bytes: int | None = None, **params) -> Scene:
     """Build one scene.
 
     name : scene name in results (default: the generator's or file's own name).
@@ -130,6 +130,8 @@ def build_scene(name: str | None = None, generator: str | None = None, file: str
     width, height : image size override (NFF files keep their view; only the resolution changes).
     lod : level of detail, a fraction 0 < lod ≤ 1 of the built scene's triangles (quadric
         decimation after the scene is built and framed, so the camera is the full mesh's).
+    max_decompressed_bytes : cap on what a compressed mesh file may inflate to
+        (``scenes.validate.DEFAULT_MAX_DECOMPRESSED_BYTES`` when None).
     params : further generator parameters (e.g. ``amplitude`` for blob, ``sf`` for tetra).
     """
     if (generator is None) == (file is None):
@@ -170,7 +172,7 @@ def build_scene(name: str | None = None, generator: str | None = None, file: str
                 raise UserError(f"{resolved}: mesh file not found (given as '{file}'; relative paths "
                                 f"are resolved from base_dir {root}). Check the path.")
             path = resolved
-        scene = loaders.load_mesh(path, width=width, height=height)
+        scene = loaders.load_mesh(path, width=width, height=height, max_decompressed_bytes=max_decompressed_bytes)
     if decimate is not None:
         scene = _decimate(scene, decimate)
     if lod is not None:
@@ -189,7 +191,8 @@ def _parse_value(text: str):
     return text
 
 
-def from_spec(spec: str, width: int | None = None, height: int | None = None) -> Scene:
+def from_spec(spec: str, width: int | None = None, height: int | None = None,
+              max_decompressed_bytes: int | None = None) -> Scene:
     """Scene from a CLI spec: ``cornell``, ``blob:100000``, ``tetra:sf=5`` or a file path."""
     spec = str(spec)
     head, sep, tail = spec.partition(":")
@@ -213,4 +216,4 @@ def from_spec(spec: str, width: int | None = None, height: int | None = None) ->
     if not loaders.is_mesh_path(spec) and not Path(spec).exists():
         raise UserError(f"--scene {spec}: neither a scene generator (known: {', '.join(GENERATORS)}) "
                         f"nor a mesh file ({', '.join(loaders.SUPPORTED_EXTENSIONS)}).")
-    return loaders.load_mesh(spec, width=width, height=height)
+    return loaders.load_mesh(spec, width=width, height=height, max_decompressed_bytes=max_decompressed_bytes)

@@ -15,8 +15,9 @@ takes only its own cell down; the runner turns a worker that dies without an ans
 
 What the steps do, and why:
 1. ``setup``. The scene: built through ``scenes.library`` (or read from the per-scene cache a
-   previous cell of this run wrote, so a decimated mesh is built once), resized to the suite's
-   resolution. A scene larger than the renderer's ``max_triangles`` ends the cell as
+   previous cell wrote, ``harness.run.scene_cache``: .npy arrays and JSON, keyed by the mesh's
+   content, never a pickle), resized to the suite's resolution; its float32 precision count
+   and offset-to-extent ratio become columns, and a warning in the notes when they are large. A scene larger than the renderer's ``max_triangles`` ends the cell as
    ``skipped``. ``build`` is timed by the harness ``build_repeats`` times: the first build pays
    any JIT or kernel compilation, so ``build_s`` is the median of the later ones and
    ``build_compile_s`` the first one's extra cost (warming a builder on a tiny scene was
@@ -51,7 +52,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import pickle
 import resource
 import sys
 import tempfile
@@ -63,7 +63,9 @@ from pathlib import Path
 import numpy as np
 
 from harness.contract import Hits, RayBatch
+from harness.run import scene_cache
 from harness.run.machine import StealMeter
+from harness.store import safe_io
 
 
 @dataclass(frozen=True)
@@ -78,7 +80,7 @@ class CellSpec:
     renderer: str
     params: dict  # the full validated renderer parameters
     scene: dict  # scenes.library.build_scene keyword arguments, "name" included
-    scene_cache: str  # per-scene pickle shared by the run's cells
+    scene_cache: str  # per-scene cache folder shared by the cells (harness.run.scene_cache)
     store: str = ""  # the results store folder (images are written under it)
     ref_cache: str = ""  # the reference data of the scene (.npz)
     width: int = 512
@@ -94,6 +96,7 @@ class CellSpec:
     parent_pid: int | None = None
     lod_ref_cache: str = ""  # a level of detail: the full mesh's reference data (.npz), else ""
     ray_set: dict | None = None  # {"kind", "count", "seed"} of a rays.sets entry; None: primary rays
+    run_id: str = ""  # the run: images are written to images/<run_id>/ so each row keeps its own
 
     def as_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -108,10 +111,7 @@ class CellSpec:
 
 
 def _write_json_atomic(path: Path, data: dict) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    with os.fdopen(fd, "w") as fh:
-        json.dump(data, fh, default=_json_default)
-    os.replace(tmp, path)
+    safe_io.write_json(path, data, default=_json_default, indent=None)
 
 
 def _json_default(x):
@@ -124,10 +124,13 @@ def _json_default(x):
 
 def _save_npz_atomic(path: Path, **arrays) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp.npz", dir=path.parent)
-    os.close(fd)
-    np.savez(tmp, **arrays)
-    os.replace(tmp, path)
+    with safe_io.atomic_path(path) as tmp:
+        np.savez(tmp, **arrays)
+
+
+def _load_npz(path: Path):
+    """A reference file, read without pickle (a planted object array is refused, not run)."""
+    return np.load(path, allow_pickle=False)
 
 
 def _peak_rss_bytes() -> int:
@@ -138,15 +141,7 @@ def _peak_rss_bytes() -> int:
 # --------------------------------------------------------------------------- scene
 
 
-def get_scene(spec: CellSpec):
-    """The cell's scene, from the per-scene cache when a previous cell built it."""
-    cache = Path(spec.scene_cache)
-    if cache.exists():
-        try:
-            with open(cache, "rb") as fh:
-                return pickle.load(fh)
-        except Exception:  # written by an older raybench (changed Scene class): rebuild it
-            cache.unlink(missing_ok=True)
+def _build_scene(spec: CellSpec):
     from scenes import library
 
     b = spec.scene
@@ -154,14 +149,25 @@ def get_scene(spec: CellSpec):
                                 triangles=b.get("triangles"), seed=b.get("seed", 0),
                                 base_dir=b.get("base_dir"), decimate=b.get("decimate"),
                                 width=spec.width, height=spec.height, lod=b.get("lod"),
+                                max_decompressed_bytes=b.get("max_decompressed_bytes"),
                                 **(b.get("params") or {}))
-    scene = scene.replace(name=b["name"], camera=scene.camera.with_resolution(spec.width, spec.height))
-    cache.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{cache.name}.", suffix=".tmp", dir=cache.parent)
-    with os.fdopen(fd, "wb") as fh:
-        pickle.dump(scene, fh, protocol=pickle.HIGHEST_PROTOCOL)
-    os.replace(tmp, cache)
-    return scene
+    return scene.replace(name=b["name"], camera=scene.camera.with_resolution(spec.width, spec.height))
+
+
+def get_scene(spec: CellSpec):
+    """The cell's scene, from the per-scene cache when a previous cell built it."""
+    folder = Path(spec.scene_cache)
+    store = Path(spec.store) if spec.store else None
+    if store is not None and folder.parent.is_relative_to(store):
+        safe_io.ensure_dir(store, *folder.parent.relative_to(store).parts)  # no planted links inside
+    else:
+        folder.parent.mkdir(parents=True, exist_ok=True)
+    return scene_cache.get_scene(folder, lambda: _build_scene(spec))
+
+
+def image_dir(spec: CellSpec) -> Path:
+    """``<store>/images/<run_id>``: a row's image is the one its run wrote, never a later run's."""
+    return safe_io.ensure_dir(spec.store, "images", *([spec.run_id] if spec.run_id else []))
 
 
 def _hardcase_name(spec: CellSpec) -> str | None:
@@ -207,7 +213,7 @@ def _save_reference(path: Path, hits: Hits, shadows, occ: np.ndarray, image: np.
 def _load_reference(path: Path):
     from harness.pipeline import ShadowRays
 
-    with np.load(path) as z:
+    with _load_npz(path) as z:
         hits = Hits(z["t"], z["prim"], z["u"], z["v"])
         shadows = ShadowRays(RayBatch(z["s_origins"], z["s_directions"], z["s_tmin"], z["s_tmax"]),
                              z["s_ray_index"], z["s_light_index"], z["s_cos_theta"], z["s_dist2"],
@@ -221,7 +227,7 @@ def _save_set_reference(path: Path, hits: Hits) -> None:
 
 def _load_set_reference(path: Path):
     """A ray set's reference: its hits only (no shadow rays, occlusion or image)."""
-    with np.load(path) as z:
+    with _load_npz(path) as z:
         return Hits(z["t"], z["prim"], z["u"], z["v"]), None, None, None
 
 
@@ -289,6 +295,11 @@ class CellRun:
         spec, out = self.spec, self.out
         scene = self.scene = get_scene(spec)
         out["triangles"] = scene.n_triangles
+        out["degenerate_f32"] = int(scene.degenerate_f32)
+        out["offset_extent"] = float(scene.offset_to_extent())
+        warning = scene.precision_warning()
+        if warning:
+            self.notes.append(warning)
         limit = spec.max_triangles
         if limit is not None and scene.n_triangles > limit:
             out.update(status="skipped",
@@ -422,7 +433,6 @@ class CellRun:
         spec, out, s = self.spec, self.out, self.samples
         if not s["trace"]:
             self.repeat(max(1, spec.repeats))
-        images = Path(spec.store) / "images"
         out["trace_s"], out["trace_min_s"], out["trace_iqr_s"] = _stats(s["trace"])
         out["intersect_s"] = float(np.median(s["intersect"]))
         out["occluded_s"] = float(np.median(s["occluded"]))
@@ -465,7 +475,8 @@ class CellRun:
         if "shadow_rays_s" in timings and "shade_s" in timings:
             out["pipeline_s"] = float(timings["shadow_rays_s"] + timings["shade_s"])
         image = rendered.image
-        png, _ = pipeline.save_image(images / f"{spec.cell_id}.png", image)
+        images = image_dir(spec)
+        png = _save_image(images / f"{spec.cell_id}.png", image)
         out["image"] = str(png.relative_to(spec.store))
 
         self._counters()
@@ -480,8 +491,10 @@ class CellRun:
             if flip_map is not None:
                 from harness.analyze import metrics
 
-                flip_png = metrics.save_flip_map(images / f"{spec.cell_id}_flip.png", flip_map)
-                np.save(flip_png.with_suffix(".npy"), np.asarray(flip_map, np.float32))
+                flip_png = images / f"{spec.cell_id}_flip.png"
+                with safe_io.atomic_path(flip_png) as tmp:
+                    metrics.save_flip_map(tmp, flip_map)
+                safe_io.save_npy(flip_png.with_suffix(".npy"), np.asarray(flip_map, np.float32))
                 out["flip_map"] = str(flip_png.relative_to(spec.store))
         if spec.lod_ref_cache:
             out.update(self._lod_agreement(image))
@@ -527,10 +540,23 @@ class CellRun:
             self.notes.append("no reference image of the full mesh (its reference cell did not finish ok): "
                               "lod_psnr and lod_flip_mean are null")
             return {}
-        with np.load(path) as z:
+        with _load_npz(path) as z:
             full = z["image"].copy()
         cols, _ = metrics.image_agreement(full, image)
         return {"lod_psnr": cols["psnr"], "lod_flip_mean": cols["flip_mean"]}
+
+
+def _save_image(path: Path, image: np.ndarray) -> Path:
+    """``harness.pipeline.save_image`` through ``safe_io``: the PNG and its linear ``.npy``
+    replace what is at their paths (a planted symlink included) instead of writing through it."""
+    from PIL import Image
+
+    from harness import pipeline
+
+    with safe_io.atomic_path(path) as tmp:
+        Image.fromarray(pipeline.to_srgb8(image)).save(tmp, format="PNG")
+    safe_io.save_npy(path.with_suffix(".npy"), np.asarray(image, np.float32))
+    return path
 
 
 def run_cell(spec: CellSpec) -> dict:

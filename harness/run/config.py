@@ -2,7 +2,11 @@
 
 Choices and reasons:
 - Every model forbids extra keys (``extra="forbid"``), so a typo (``repeat:``) is a one-line
-  error naming the YAML path, never a silently applied default.
+  error naming the YAML path, never a silently applied default; and every model is strict
+  (``strict=True``): ``repeats: true`` is not 1, ``triangles: 1e11`` (a string to YAML) is not a
+  number, ``warmup: "3"`` is not 3. The one coercion kept is an int where a number is asked.
+- The file must be UTF-8 text (a byte-order mark is allowed) of at most ``MAX_SUITE_BYTES``;
+  anything else is one line naming the offending byte, not a traceback.
 - Errors are ``UserError`` with one line: ``configs/x.yaml: renderers[2].params.max_depth:
   expected int ≥ 0, got -1``. The YAML path is built from pydantic's error location.
 - Renderer parameters are validated by the renderer's own ``PARAMS`` (through the registry),
@@ -42,12 +46,13 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from harness.errors import UserError
 
 NAME_RE = r"^[A-Za-z0-9][A-Za-z0-9_.@+-]*$"
+MAX_SUITE_BYTES = 4 << 20  # a suite is a few kB; a larger file is not one (or a YAML bomb)
 SUITES_PACKAGE = "harness.suites"  # the package data of configs/ (pyproject.toml maps it)
 MESHES_ENV = "RAYBENCH_MESHES"
 
 
 class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
 
 class Fallback(_Model):
@@ -196,6 +201,7 @@ class Suite(_Model):
     base_dir: str = Field(default=".", exclude=True)
     source: str = Field(default="<dict>", exclude=True)
     meshes_dir: str | None = Field(default=None, exclude=True)
+    max_decompressed_bytes: int | None = Field(default=None, exclude=True)  # --max-decompressed-mb
 
     @model_validator(mode="after")
     def _unique_scene_names(self):
@@ -319,10 +325,23 @@ def meshes_folder(meshes: str | Path | None = None, environ=None) -> Path | None
 
 def _read_yaml(path: Path) -> Any:
     try:
-        text = path.read_text()
+        size = path.stat().st_size
+        if size > MAX_SUITE_BYTES:
+            raise UserError(f"{path}: {size / 2**20:.1f} MiB is not a suite (at most {MAX_SUITE_BYTES >> 20} MiB "
+                            "of YAML). Check the path.")
+        raw = path.read_bytes()
     except FileNotFoundError:
         raise UserError(f"{path}: suite file not found. Check the path, or give the name of a bundled "
                         "suite (`raybench suites` lists them).") from None
+    except OSError as exc:
+        raise UserError(f"{path}: cannot read the suite ({exc.strerror}). Check the path and its "
+                        "permissions.") from None
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        line = raw[:exc.start].count(b"\n") + 1
+        raise UserError(f"{path}: line {line}: byte 0x{raw[exc.start]:02x} is not UTF-8 text. Save the suite "
+                        "as UTF-8.") from None
     try:
         return yaml.safe_load(text)
     except yaml.YAMLError as exc:
@@ -361,11 +380,26 @@ def _validate_renderer_params(src: str, i: int, spec: RendererSpec) -> None:
 
 
 def _check_files(suite: Suite) -> None:
+    """Every scene file exists (or has a fallback), is a regular file, and, when compressed,
+    does not say it inflates past the cap (its gzip trailer; the loader enforces the cap while
+    inflating, whatever the trailer says)."""
+    from scenes import validate
+
     base = Path(suite.base_dir)
+    cap = suite.max_decompressed_bytes or validate.DEFAULT_MAX_DECOMPRESSED_BYTES
     for i, s in enumerate(suite.scenes):
-        if s.file is None or s.fallback is not None:
+        if s.file is None:
             continue
         path = resolve_scene_file(suite, s.file)
+        if path.exists() or path.is_symlink():
+            try:
+                validate.check_regular_file(path)
+                _check_inflated_size(path, cap)
+            except UserError as exc:
+                raise UserError(f"{suite.source}: scenes[{i}].file: {exc}") from None
+            continue
+        if s.fallback is not None:
+            continue
         if not path.exists():
             also = f" or in the meshes folder {suite.meshes_dir}" if suite.meshes_dir else ""
             raise UserError(
@@ -375,12 +409,14 @@ def _check_files(suite: Suite) -> None:
 
 
 def load_suite(source: str | Path | dict, base_dir: str | Path | None = None,
-               meshes: str | Path | None = None) -> Suite:
+               meshes: str | Path | None = None, max_decompressed_bytes: int | None = None) -> Suite:
     """Validate a suite from a YAML path, a bundled suite name or an already parsed dict.
 
     ``base_dir`` (default: the YAML file's folder, or the working directory for a dict) is where
     relative scene file paths are resolved from; ``meshes`` (default ``$RAYBENCH_MESHES``) is a
-    folder searched first for them by file name. Raises UserError with one line on any mistake.
+    folder searched first for them by file name; ``max_decompressed_bytes`` caps what a
+    compressed mesh may inflate to (default ``scenes.validate.DEFAULT_MAX_DECOMPRESSED_BYTES``).
+    Raises UserError with one line on any mistake.
     """
     meshes_dir = meshes_folder(meshes)
     if isinstance(source, dict):
@@ -395,7 +431,8 @@ def load_suite(source: str | Path | dict, base_dir: str | Path | None = None,
                         f"{type(data).__name__}. See configs/README.md.")
     try:
         suite = Suite(**data, base_dir=str(base), source=src,
-                      meshes_dir=None if meshes_dir is None else str(meshes_dir))
+                      meshes_dir=None if meshes_dir is None else str(meshes_dir),
+                      max_decompressed_bytes=max_decompressed_bytes)
     except ValidationError as exc:
         loc, msg = _first_error(exc)
         raise UserError(f"{src}: {loc}: {msg}" if loc else f"{src}: {msg}") from None
@@ -411,6 +448,24 @@ def load_suite(source: str | Path | dict, base_dir: str | Path | None = None,
     _check_generators(suite)
     _check_files(suite)
     return suite
+
+
+def _check_inflated_size(path: Path, cap: int) -> None:
+    """UserError when a ``.gz`` file's trailer says it inflates past ``cap`` bytes (the trailer
+    holds the size modulo 2**32 of the last member: a lower bound, good enough to stop before
+    work; the loader's own cap is the guarantee)."""
+    if not path.name.lower().endswith(".gz"):
+        return
+    size = path.stat().st_size
+    if size < 18:
+        return
+    with open(path, "rb") as fh:
+        fh.seek(-4, os.SEEK_END)
+        inflated = int.from_bytes(fh.read(4), "little")
+    if inflated > cap:
+        raise UserError(f"{path}: inflates to {inflated / 2**20:,.0f} MiB (its gzip trailer), more than the cap "
+                        f"on a compressed mesh ({cap / 2**20:,.0f} MiB). If the mesh is that large, raise the "
+                        "cap with --max-decompressed-mb.")
 
 
 def _check_generators(suite: Suite) -> None:

@@ -23,6 +23,14 @@ Choices and reasons:
 - Cells run scene by scene, the reference cell first: it writes the scene's reference data
   (hits, shadow rays, occlusion, image) to ``cache/<scene_key>/`` and every later cell of the
   scene loads it, so all renderers trace the same rays and are compared against the same answer.
+  ``scene_key`` is the scene's content key (``harness.run.scene_cache.content_key``: the mesh
+  file's bytes, the generator's code), so a mesh replaced under its old path is built and
+  referenced afresh; a cell's ``cell_id`` keeps the recipe's key (``ScenePlan.ident``).
+- A run holds its store's run lock (``harness.store.lock``) from before its first cell to its
+  run record's last write: a second run into the store stops with one line naming the holder,
+  or waits (``wait=True``). The store is checked readable before any work
+  (``harness.store.results.check``), and the run record's ``status`` says how the run ended:
+  ``finished``, ``interrupted`` or ``failed`` (with ``error``).
   If the reference renderer is not listed among the suite's renderers with default parameters,
   a reference cell is added (and stored like any other, with ``role = reference``).
 - One worker process per cell (``python -m harness.run.cell --serve``), started in a process
@@ -73,6 +81,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from harness.run import config as cfg
+from harness.run import scene_cache
 from harness.run.cell import CellSpec
 from harness.errors import UserError
 
@@ -92,10 +101,11 @@ class ScenePlan:
     build: dict[str, Any]  # build_scene kwargs (+ "decimate" target)
     source: str  # scene_source column
     expected_triangles: int | None  # known before building (generator triangles, decimate target)
-    key: str  # cache key: hash of the build recipe and the ray set
+    key: str  # cache key: the recipe's key and what the scene is made of (scene_cache.content_key)
     lod: float | None = None  # level of detail: fraction of the entry's triangles (None: no lod)
     lod_of: str | None = None  # the entry's name: the scene whose full level every level is compared with
     lod_full_key: str | None = None  # cache key of that full level (where its reference image is)
+    ident: str = ""  # hash of the build recipe and the ray set: what cell ids are made of
 
 
 @dataclass(frozen=True)
@@ -143,6 +153,8 @@ def _scene_plans(suite: cfg.Suite) -> list[ScenePlan]:
             path = cfg.resolve_scene_file(suite, s.file)
             if path.exists():
                 build = {"file": str(path), "seed": s.seed, "params": dict(s.params)}
+                if suite.max_decompressed_bytes is not None:
+                    build["max_decompressed_bytes"] = suite.max_decompressed_bytes
                 if s.triangles is not None:  # for a file, a triangle count means decimation
                     build["decimate"] = s.triangles
                 source = f"file:{s.file}"
@@ -173,8 +185,9 @@ def _scene_plans(suite: cfg.Suite) -> list[ScenePlan]:
                 expected = target
             if source.startswith("fallback:") and target is None:
                 expected = b.get("triangles")
-            key = _hash({"recipe": recipe, "source": source, "target": target, "rays": rays})
-            plans.append(ScenePlan(b["name"], s.name, b, source, expected, key))
+            ident = _hash({"recipe": recipe, "source": source, "target": target, "rays": rays})
+            plans.append(ScenePlan(b["name"], s.name, b, source, expected, scene_cache.content_key(ident, b),
+                                   ident=ident))
     return plans
 
 
@@ -189,14 +202,16 @@ def _lod_plans(suite: cfg.Suite, s: cfg.SceneSpec, build: dict, source: str, rec
     levels = sorted(set(s.lod) | {1.0}, reverse=True)
     full = build.get("triangles") if source.startswith(("generator:", "fallback:")) else None
     plans: list[ScenePlan] = []
-    full_key = _hash({"recipe": recipe, "source": source, "lod": 1.0, "rays": rays})
+    full_ident = _hash({"recipe": recipe, "source": source, "lod": 1.0, "rays": rays})
+    full_key = scene_cache.content_key(full_ident, build)
     for f in levels:
         b = dict(build, name=lod_scene_name(s.name, f), base_dir=str(Path(suite.base_dir).resolve()))
         if f < 1.0:
             b["lod"] = f  # decimated inside the cell, after the full mesh is built and framed
-        key = full_key if f == 1.0 else _hash({"recipe": recipe, "source": source, "lod": f, "rays": rays})
+        ident = full_ident if f == 1.0 else _hash({"recipe": recipe, "source": source, "lod": f, "rays": rays})
+        key = full_key if f == 1.0 else scene_cache.content_key(ident, b)
         expected = None if full is None else max(1, round(f * full))
-        plans.append(ScenePlan(b["name"], s.name, b, source, expected, key, f, s.name, full_key))
+        plans.append(ScenePlan(b["name"], s.name, b, source, expected, key, f, s.name, full_key, ident))
     return plans
 
 
@@ -259,7 +274,7 @@ def expand(suite: cfg.Suite) -> Plan:
                 if key not in full:
                     full[key] = _full_params(name, given)
                 role = "reference" if i == ref_index else "cell"
-                ident = dict(base, scene=sp.key, renderer=name, params=given)
+                ident = dict(base, scene=sp.ident, renderer=name, params=given)
                 if ray_set is not None:  # primary cells keep the ids they had before ray sets
                     ident["ray_set"] = ray_set
                 plan.cells.append(Cell(sp, name, full[key], given, label, role, max_tris, _hash(ident),
@@ -485,25 +500,38 @@ class Progress:
 
 
 def run(suite: cfg.Suite, output: str | Path | None = None, resume: bool = False,
-        progress: Progress | None = None, only: Callable[[Cell], bool] | None = None) -> list[dict]:
+        progress: Progress | None = None, only: Callable[[Cell], bool] | None = None,
+        wait: bool = False, on_wait: Callable[[str], None] | None = None) -> list[dict]:
     """Run every cell of ``suite``; append a row per cell to the store; return this run's rows.
 
     output : store folder (default: the suite's ``output``, else results/<suite>)
     resume : skip cells whose cell_id already has a row in the store
     only : optional filter; cells it rejects are neither run nor recorded
+    wait : when another run holds the store, wait for it (else UserError naming it);
+        ``on_wait(holder)`` is called once before waiting
     """
+    from harness.run import bounds
+    from harness.store import lock, results
+
+    store = Path(output) if output is not None else suite.output_dir()
+    run_id = new_run_id()
+    with lock.hold(store, run_id, wait=wait, on_wait=on_wait):
+        results.check(store)  # an unreadable store stops here, not after the first cell
+        plan = expand(suite)
+        cells = [c for c in plan.cells if (only is None or only(c))]
+        bounds.check_cells(suite, cells)
+        return _run(suite, plan, cells, store, run_id, resume, progress)
+
+
+def _run(suite: cfg.Suite, plan: Plan, cells: list[Cell], store: Path, run_id: str, resume: bool,
+         progress: Progress | None) -> list[dict]:
     from harness.run import machine
     from harness import registry
     from harness.store import results
 
     progress = progress or Progress()
-    plan = expand(suite)
-    store = Path(output) if output is not None else suite.output_dir()
-    store.mkdir(parents=True, exist_ok=True)
     done = results.finished_cell_ids(store) if resume else set()
-    cells = [c for c in plan.cells if (only is None or only(c))]
     todo = [c for c in cells if c.cell_id not in done]
-    run_id = new_run_id()
     mach = machine.describe(opencl=False)
     mach["machine_id"] = machine.fingerprint(mach)
     # OpenCL enumeration takes a second or more (a subprocess importing the driver): overlap it
@@ -548,6 +576,10 @@ def run(suite: cfg.Suite, output: str | Path | None = None, resume: bool = False
     except KeyboardInterrupt:
         status = "interrupted"
         raise
+    except BaseException as exc:  # the record says the run stopped, and why, not "finished"
+        status = "failed"
+        info["error"] = " ".join(f"{type(exc).__name__}: {exc}".split())[:500]
+        raise
     finally:
         if previous_term is not None:
             signal.signal(signal.SIGTERM, previous_term)
@@ -555,7 +587,11 @@ def run(suite: cfg.Suite, output: str | Path | None = None, resume: bool = False
         enum.join(timeout=0 if status == "interrupted" else 120)
         mach["opencl_devices"] = opencl.get("devices")
         info.update(finished_at=_now(), status=status, counts=counts, cells_run=len(rows))
-        results.write_run(store, run_id, info)
+        try:
+            results.write_run(store, run_id, info)
+        except (OSError, UserError):
+            if status == "finished":  # else the error in flight is the one to report
+                raise
     return rows
 
 
@@ -676,7 +712,7 @@ def _prepare_one(cell: Cell, suite: cfg.Suite, store: Path, run_id: str, machine
         ref_note = "the suite sets no reference"
     spec = CellSpec(
         cell_id=cell.cell_id, role=cell.role, store=str(store.resolve()),
-        scene=cell.scene.build, scene_cache=str((cache / "scene.pkl").resolve()),
+        scene=cell.scene.build, scene_cache=str((cache / scene_cache.SCENE_DIR).resolve()), run_id=run_id,
         ref_cache=str(_ref_cache(store, cell, suite)),
         width=suite.rays.primary.width, height=suite.rays.primary.height,
         shadow=suite.rays.shadow, offset=suite.rays.offset,

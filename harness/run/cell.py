@@ -64,7 +64,7 @@ import numpy as np
 
 from harness.contract import Hits, RayBatch
 from harness.run import scene_cache
-from harness.run.machine import StealMeter
+from harness.run.machine import OthersMeter, StealMeter
 from harness.store import safe_io
 
 
@@ -269,7 +269,7 @@ def _stats(samples: list[float]) -> tuple[float, float, float]:
 WARM_SKIP_S = 0.25
 
 SAMPLE_KEYS = ("trace", "traverse", "traverse_wall", "transfer", "intersect", "occluded",
-               "traverse_intersect", "traverse_occluded")
+               "traverse_intersect", "traverse_occluded", "traverse_kernel")
 
 
 class CellRun:
@@ -281,6 +281,7 @@ class CellRun:
         self.notes: list[str] = []
         self.samples: dict[str, list[float]] = {k: [] for k in SAMPLE_KEYS}
         self.steal = StealMeter()  # CPU time the hypervisor took during the timed repeats
+        self.others = OthersMeter()  # CPU time other processes took during them
         self.renderer = None
         self.hits = None
         self.occ = None
@@ -361,6 +362,7 @@ class CellRun:
         resident = r.intersect_prepared(prepared)
         t2 = time.perf_counter()
         dev_i = r.device_seconds(resident)
+        ker_i = r.kernel_seconds(resident)
         hits = r.fetch_hits(resident)
         t3 = time.perf_counter()
         if self.shadows is None:  # the reference (or a cell without one) derives them from its first hits
@@ -373,10 +375,11 @@ class CellRun:
             resident = r.occluded_prepared(prepared)
             t6 = time.perf_counter()
             dev_o = r.device_seconds(resident)
+            ker_o = r.kernel_seconds(resident)
             occ = np.asarray(r.fetch_occluded(resident), bool)
         else:
             t5 = t6 = t4
-            dev_o = 0.0
+            dev_o = ker_o = 0.0
             occ = np.zeros(0, bool)
         t7 = time.perf_counter()
         self.hits, self.occ = hits, occ
@@ -393,9 +396,11 @@ class CellRun:
         on_device = self.phases and dev_i is not None and dev_o is not None
         self.clock = "device" if on_device else "host"
         trav_i, trav_o = (dev_i, dev_o) if on_device else (wall_i, wall_o)
+        # the kernels alone by the renderer's own clock, also where traverse keeps the host's
+        kernel = ker_i + ker_o if self.phases and ker_i is not None and ker_o is not None else None
         return {"trace": trace, "traverse": trav_i + trav_o, "traverse_wall": wall,
                 "transfer": trace - wall, "intersect": intersect_s, "occluded": occluded_s,
-                "traverse_intersect": trav_i, "traverse_occluded": trav_o}
+                "traverse_intersect": trav_i, "traverse_occluded": trav_o, "traverse_kernel": kernel}
 
     def rebuild(self) -> float:
         """One more timed build of the same scene (the paired gate interleaves builds of two
@@ -418,12 +423,23 @@ class CellRun:
             self._trace()
         got = []
         for _ in range(n):
-            with self.steal:
+            with self.steal, self.others:
                 sample = self._trace()
             for k in SAMPLE_KEYS:
                 self.samples[k].append(sample[k])
             got.append(sample["trace"])
         return got
+
+    def noise(self) -> dict:
+        """The noise columns of the timed repeats so far (``harness.analyze.quality``)."""
+        from harness.analyze import quality
+
+        samples = self.samples["traverse"]
+        reasons = quality.noise_reasons(samples, self.steal.fraction, self.others.fraction,
+                                        self.others.load_per_core)
+        return {"noisy": bool(reasons), "noise_reason": "; ".join(reasons) or None,
+                "traverse_spread": quality.spread(samples), "others_cpu_frac": self.others.fraction,
+                "load_per_core": self.others.load_per_core}
 
     # ---- 3. finish
 
@@ -441,10 +457,17 @@ class CellRun:
         out["traverse_intersect_s"] = float(np.median(s["traverse_intersect"]))
         out["traverse_occluded_s"] = float(np.median(s["traverse_occluded"]))
         out["traverse_clock"] = self.clock
+        kernel = s["traverse_kernel"]
+        if kernel and all(k is not None for k in kernel):
+            out["traverse_kernel_s"] = float(np.median(kernel))
         out["transfer_s"] = float(np.median(s["transfer"]))
         out["steal_frac"] = self.steal.fraction
+        out.update(self.noise())
+        out["repeats"] = len(s["trace"])
         out["trace_samples_s"] = list(s["trace"])
         out["traverse_samples_s"] = list(s["traverse"])
+        out["traverse_intersect_samples_s"] = list(s["traverse_intersect"])
+        out["traverse_occluded_samples_s"] = list(s["traverse_occluded"])
         primary, shadows, hits, occ = self.primary, self.shadows, self.hits, self.occ
         n_rays = len(primary) + len(shadows)
         out["mrays_per_s"] = n_rays / out["trace_s"] / 1e6 if out["trace_s"] > 0 else None
@@ -619,7 +642,7 @@ def serve(requests, answer) -> int:
                 answer({"ok": True, "done": False, "build_s": run.rebuild()})
             elif cmd == "repeat":
                 got = run.repeat(int(req.get("n", 1)), int(req.get("warm", 0)))
-                answer({"ok": True, "done": False, "samples": got})
+                answer({"ok": True, "done": False, "samples": got, "noisy": run.noise()["noisy"]})
             elif cmd == "finish":
                 out = run.finish()
                 out["peak_rss_bytes"] = _peak_rss_bytes()

@@ -11,8 +11,14 @@ from harness import registry
 
 
 def main() -> None:
-    avail = registry.probe_in_process(sys.argv[1])
-    print(json.dumps(dataclasses.asdict(avail)), flush=True)
+    # The real stdout is kept for the answers: a plugin that prints at import (or replaces
+    # sys.stdout) cannot mix its output into them.
+    out = sys.stdout
+    sys.stdout = sys.stderr
+    avail = registry.probe_in_process(sys.argv[1],
+                                      on_imported=lambda: print(json.dumps({"imported": True}), file=out,
+                                                                flush=True))
+    print(json.dumps(dataclasses.asdict(avail)), file=out, flush=True)
 
 
 if __name__ == "__main__":

@@ -5,6 +5,15 @@ The harness never imports ``renderers.*`` directly, so adding a renderer touches
 (``python -m harness.probe NAME``) because a failing backend can abort the process: Mitsuba's
 LLVM variant on the system's libLLVM 15 dies with "Cannot select fminimum", and some OpenCL
 drivers segfault on enumeration. A probe that crashes or hangs reports "unavailable".
+
+A plugin is imported into raybench's own process only after its probe's child imported it:
+``load_probed`` (used by suite validation, the runner, ``raybench renderers -v``) returns None for
+a plugin whose import raised, called ``sys.exit`` or crashed the child, so such a plugin makes
+its own renderer unavailable, with the reason, and cannot end or silence the run that asked
+for it. The child says ``{"imported": true}`` before it runs the class's ``probe``, so a
+backend that aborts inside ``probe`` (after a clean import) is told apart from an import that
+does. A target that is not a ``Renderer`` subclass is the plugin's fault and says so, naming the
+package that registers it.
 """
 from __future__ import annotations
 
@@ -64,15 +73,47 @@ def unknown_message(name: str, where: str = "") -> str:
             "Check the name, or install the package that provides it.")
 
 
+def provider(name: str) -> str:
+    """The distribution that registers ``name`` ("raybench" for the bundled renderers; "" when
+    it was added at run time by ``register_extra`` or is unknown)."""
+    ep = _entry_points().get(name)
+    dist = getattr(ep, "dist", None)
+    return str(getattr(dist, "name", "") or "")
+
+
+def _plugin_fix(name: str) -> str:
+    """Who to blame for a renderer that does not import: raybench's install for its own, the
+    plugin's package for anyone else's."""
+    dist = provider(name)
+    if dist.lower() == "raybench":
+        return ("reinstall raybench with its dependencies (pip install raybench; in a checkout: "
+                "bash .ci/setup)")
+    target = _entry_points()[name].value if name in _entry_points() else "?"
+    who = f"the package {dist}" if dist else "the plugin"
+    return f"fix or uninstall {who} that registers {name} = {target} (not a raybench problem)"
+
+
 def load(name: str, where: str = "") -> type[Renderer]:
-    """The renderer class registered as ``name``; UserError listing the known names if none."""
+    """The renderer class registered as ``name``; UserError listing the known names if none, and
+    UserError naming the plugin when its target is not a ``Renderer`` subclass."""
     eps = _entry_points()
     if name not in eps:
         raise UserError(unknown_message(name, where))
     cls = eps[name].load()
     if not (isinstance(cls, type) and issubclass(cls, Renderer)):
-        raise TypeError(f"entry point {name} = {eps[name].value} is not a harness.contract.Renderer")
+        prefix = f"{where}: " if where else ""
+        raise NotARenderer(f"{prefix}{_not_a_renderer(name, cls)}: {_plugin_fix(name)}.")
     return cls
+
+
+class NotARenderer(UserError):
+    """A registered entry point whose target is not a ``Renderer`` subclass (the plugin's fault)."""
+
+
+def _not_a_renderer(name: str, obj) -> str:
+    what = obj.__name__ if isinstance(obj, type) else type(obj).__name__
+    return (f"entry point {name} = {_entry_points()[name].value} is {what}, not a harness.contract.Renderer "
+            "subclass")
 
 
 def create(name: str, params: dict | None = None) -> Renderer:
@@ -80,20 +121,62 @@ def create(name: str, params: dict | None = None) -> Renderer:
     return load(name)(**(params or {}))
 
 
-def probe_in_process(name: str) -> Availability:
-    """Run the renderer's probe here (may abort the process: prefer ``probe``)."""
+def probe_in_process(name: str, on_imported=None) -> Availability:
+    """Run the renderer's probe here (may abort the process: prefer ``probe``).
+
+    on_imported : called once the class has imported, before its ``probe`` runs (the probe's
+    child prints ``{"imported": true}`` there)."""
+    if name not in _entry_points():
+        raise UserError(unknown_message(name))
     try:
         cls = load(name)
-    except UserError:
-        raise
-    except Exception as exc:  # an import failure is the renderer's unavailability, not ours
-        return Availability(False, f"import failed ({type(exc).__name__}: {exc})",
-                            "reinstall raybench with its dependencies (pip install raybench; "
-                            "in a checkout: bash .ci/setup)")
+    except NotARenderer:  # registered, but not a Renderer: the plugin's fault, said as such
+        return Availability(False, f"not a renderer ({_not_a_renderer(name, _entry_points()[name].load())})",
+                            _plugin_fix(name))
+    except BaseException as exc:  # noqa: BLE001 - sys.exit() at import is an import failure too
+        what = "import exited" if isinstance(exc, SystemExit) else "import failed"
+        return Availability(False, f"{what} ({type(exc).__name__}: {' '.join(str(exc).split())[:300]})",
+                            _plugin_fix(name))
+    if on_imported is not None:
+        on_imported()
     try:
         return cls.probe()
-    except Exception as exc:
+    except BaseException as exc:  # noqa: BLE001
         return Availability(False, f"probe raised {type(exc).__name__}: {exc}", "see the renderer's docs")
+
+
+# name -> whether the probe's child imported the class (set by ``probe``). A name probed by
+# a stand-in for ``probe`` (tests) is absent and treated as importable.
+_IMPORTED: dict[str, bool] = {}
+
+
+def _signal_name(returncode: int) -> str:
+    import signal
+
+    try:
+        return f"killed by {signal.Signals(-returncode).name}"
+    except ValueError:
+        return f"killed by signal {-returncode}"
+
+
+def _answers(stdout: str) -> tuple[dict | None, bool]:
+    """(the last availability object, whether the child said it imported) from its stdout; a
+    plugin that prints JSON-looking lines of its own cannot be mistaken for either."""
+    avail, imported = None, False
+    for line in stdout.splitlines():
+        if not line.startswith("{"):
+            continue
+        try:
+            obj = json.loads(line)
+        except ValueError:
+            continue
+        if not isinstance(obj, dict):
+            continue
+        if obj == {"imported": True}:
+            imported = True
+        elif set(obj) == {"available", "reason", "fix", "detail"} and isinstance(obj["available"], bool):
+            avail = obj
+    return avail, imported
 
 
 @functools.lru_cache(maxsize=None)
@@ -104,12 +187,34 @@ def probe(name: str) -> Availability:
     try:
         proc = subprocess.run([sys.executable, "-m", "harness.probe", name], capture_output=True,
                               text=True, timeout=PROBE_TIMEOUT_S, env=os.environ.copy())
-    except subprocess.TimeoutExpired:
+    except subprocess.TimeoutExpired as exc:
+        _IMPORTED[name] = '{"imported": true}' in (exc.stdout or b"").decode(errors="replace")
         return Availability(False, f"probe hung for more than {PROBE_TIMEOUT_S:.0f} s",
                             "check the backend's driver installation")
-    line = next((ln for ln in reversed(proc.stdout.splitlines()) if ln.startswith("{")), None)
-    if proc.returncode != 0 or line is None:
+    answer, imported = _answers(proc.stdout)
+    _IMPORTED[name] = imported
+    if proc.returncode != 0 or answer is None:
         tail = (proc.stderr.strip().splitlines() or ["no output"])[-1][:200]
-        return Availability(False, f"probe crashed (exit {proc.returncode}: {tail})",
-                            "check the backend's installation")
-    return Availability(**json.loads(line))
+        how = _signal_name(proc.returncode) if proc.returncode < 0 else f"exit {proc.returncode}"
+        if imported:
+            return Availability(False, f"probe crashed ({how}: {tail})", "check the backend's installation")
+        return Availability(False, f"probe crashed while importing the plugin ({how}: {tail})",
+                            _plugin_fix(name))
+    return Availability(**answer)
+
+
+def load_probed(name: str, where: str = "") -> type[Renderer] | None:
+    """The class of ``name``, imported here only once ``probe``'s child has imported it; None when
+    that import raised, exited or crashed (``probe(name)`` then says why). UserError for an
+    unknown name, as ``load``."""
+    if name not in _entry_points():
+        raise UserError(unknown_message(name, where))
+    probe(name)
+    if not _IMPORTED.get(name, True):
+        return None
+    try:
+        return load(name, where)
+    except UserError:
+        raise
+    except Exception:  # imported in the child but not here (a different environment): unavailable
+        return None

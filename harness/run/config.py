@@ -387,13 +387,11 @@ def _validate_renderer_params(src: str, i: int, spec: RendererSpec) -> None:
     from harness import registry
 
     where = f"{src}: renderers[{i}]"
-    try:
-        cls = registry.load(spec.name, where=where)
-    except UserError:
-        raise
-    except Exception:
-        # The plugin does not import here; the runner's probe records it as unavailable with the
-        # reason, and parameters cannot be checked without the class.
+    # Imported here only after its probe's child imported it (an import that exits or crashes
+    # must not end the validation); a plugin that does not import is recorded by the runner as
+    # unavailable with the probe's reason, and its parameters cannot be checked without the class.
+    cls = registry.load_probed(spec.name, where=where)
+    if cls is None:
         return
     known = cls.PARAMS
     for key, value in spec.params.items():
@@ -409,6 +407,20 @@ def _validate_renderer_params(src: str, i: int, spec: RendererSpec) -> None:
                 known[key].validate(v)
             except ValueError as exc:
                 raise UserError(f"{where}.params.{key}: {exc}") from None
+
+
+def _probe_renderers(suite: Suite) -> None:
+    """Probe every registered renderer the suite names, side by side (each probe is a child
+    process importing its backend; ``registry.probe`` caches them for the run that follows)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from harness import registry
+
+    known = set(registry.names())
+    names = list(dict.fromkeys(r.name for r in suite.renderers if r.name in known))
+    if len(names) > 1:
+        with ThreadPoolExecutor(max_workers=min(8, len(names))) as pool:
+            list(pool.map(registry.probe, names))
 
 
 def _check_files(suite: Suite) -> None:
@@ -475,6 +487,7 @@ def load_suite(source: str | Path | dict, base_dir: str | Path | None = None,
 
         if suite.reference not in registry.names():
             raise UserError(registry.unknown_message(suite.reference, where=f"{src}: reference"))
+    _probe_renderers(suite)
     for i, r in enumerate(suite.renderers):
         _validate_renderer_params(src, i, r)
     _check_generators(suite)

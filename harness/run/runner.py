@@ -224,11 +224,8 @@ def _sweep(params: dict[str, Any]) -> list[dict[str, Any]]:
 def _full_params(name: str, given: dict[str, Any]) -> dict[str, Any]:
     from harness import contract, registry
 
-    try:
-        cls = registry.load(name)
-    except UserError:
-        raise
-    except Exception:  # an unimportable plugin: its cells are recorded as unavailable
+    cls = registry.load_probed(name)
+    if cls is None:  # an unimportable plugin: its cells are recorded as unavailable
         return dict(given)
     return contract.validate_params(name, cls.PARAMS, given)
 
@@ -518,12 +515,12 @@ def run(suite: cfg.Suite, output: str | Path | None = None, resume: bool = False
     from harness.store import lock, results
 
     store = Path(output) if output is not None else suite.output_dir()
+    plan = expand(suite)
+    cells = [c for c in plan.cells if (only is None or only(c))]
+    bounds.check_cells(suite, cells)  # before the store is touched: nothing to clean up
     run_id = new_run_id()
     with lock.hold(store, run_id, wait=wait, on_wait=on_wait):
         results.check(store)  # an unreadable store stops here, not after the first cell
-        plan = expand(suite)
-        cells = [c for c in plan.cells if (only is None or only(c))]
-        bounds.check_cells(suite, cells)
         return _run(suite, plan, cells, store, run_id, resume, progress)
 
 

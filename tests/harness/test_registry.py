@@ -95,8 +95,8 @@ def test_probe_that_aborts_is_reported_unavailable_not_raised(extra):
     extra("aborts-in-probe", f"{HERE}:AbortsInProbe")
     avail = registry.probe("aborts-in-probe")
     assert not avail.available
-    assert avail.reason.startswith("probe crashed (exit ")
-    assert avail.fix
+    assert avail.reason.startswith("probe crashed (killed by SIGABRT")
+    assert avail.fix == "check the backend's installation"  # it imported: the backend, not the plugin
 
 
 def test_probe_that_raises_or_says_no_is_reported_with_its_reason(extra):
@@ -107,6 +107,11 @@ def test_probe_that_raises_or_says_no_is_reported_with_its_reason(extra):
     assert registry.probe("raises-in-probe").reason == "probe raised RuntimeError: driver table corrupt"
     assert registry.probe("unavailable").describe() == "unavailable: no OpenCL platform found — install pocl-opencl-icd"
     assert registry.probe("missing-module").reason.startswith("import failed (ModuleNotFoundError")
-    assert registry.probe("not-a-renderer").reason.startswith("import failed (TypeError: entry point not-a-renderer")
-    with pytest.raises(TypeError, match="is not a harness.contract.Renderer"):
+    not_one = registry.probe("not-a-renderer")
+    assert not_one.reason == ("not a renderer (entry point not-a-renderer = tests.harness.test_registry:NotARenderer "
+                              "is object, not a harness.contract.Renderer subclass)")
+    # The plugin is named as the cause, not raybench's install.
+    assert not_one.fix.startswith("fix or uninstall the plugin that registers not-a-renderer") and "raybench" in not_one.fix
+    assert "reinstall raybench" not in not_one.fix
+    with pytest.raises(UserError, match=r"is object, not a harness.contract.Renderer subclass: fix or uninstall"):
         registry.load("not-a-renderer")

@@ -66,11 +66,26 @@ def cmd_renderers(args) -> int:
     return 0
 
 
+MAX_IMAGE_SIDE = 1 << 15  # 32768: a larger side is a typo, not an image (the rays alone would need GiBs)
+
+
+def _check_size(flag: str, value: int | None) -> None:
+    if value is not None and not 1 <= value <= MAX_IMAGE_SIDE:
+        raise UserError(f"{flag} {value}: give a number of pixels from 1 to {MAX_IMAGE_SIDE}.")
+
+
 def cmd_render(args) -> int:
     from harness import pipeline, registry
+    from harness.cli.run import max_decompressed_bytes
+    from harness.run import bounds
     from scenes import library
 
-    scene = library.from_spec(args.scene, width=args.width, height=args.height)
+    _check_size("--width", args.width)
+    _check_size("--height", args.height)
+    if args.width and args.height:
+        bounds.check_rays(args.width * args.height, f"--width {args.width} --height {args.height}")
+    scene = library.from_spec(args.scene, width=args.width, height=args.height,
+                              max_decompressed_bytes=max_decompressed_bytes(args))
     avail = registry.probe(args.renderer)
     if not avail.available:
         raise UserError(f"{args.renderer}: {avail.describe()}")
@@ -82,6 +97,9 @@ def cmd_render(args) -> int:
     print(f"{scene.name}: {scene.n_triangles} triangles, {len(result.primary)} primary rays "
           f"({hits} hit), {len(result.shadows)} shadow rays ({int(result.occluded.sum())} occluded); "
           f"build {info.build_s:.3f} s -> {png} (+ linear {npy.name})")
+    warning = scene.precision_warning()
+    print(f"precision: {scene.degenerate_f32} triangles degenerate in float32, offset_extent "
+          f"{scene.offset_to_extent():.3g}" + (f"; {warning}" if warning else ""))
     return 0
 
 
@@ -99,9 +117,11 @@ def _summary_and_params(registry, name: str) -> str:
     """A renderer's one-paragraph summary (its docstring's first paragraph) and its parameters,
     one line each: ``name (type, default ...): doc``."""
     try:
-        cls = registry.load(name)
+        cls = registry.load_probed(name)
     except Exception as exc:  # an unimportable plugin still gets listed
         return f"(import failed: {exc})"
+    if cls is None:  # its import raised, exited or crashed in the probe's child: not imported here
+        return f"(not imported: {registry.probe(name).reason})"
     doc = (cls.__doc__ or "").strip()
     summary = " ".join(doc.split("\n\n", 1)[0].split())
     lines = [summary]
@@ -130,6 +150,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--param", action="append", metavar="KEY=VALUE", help="renderer parameter (repeatable)")
     s.add_argument("--offset", default="scale-aware", choices=["scale-aware", "epsilon"],
                    help="shadow-ray origin offset method")
+    s.add_argument("--max-decompressed-mb", metavar="MB", type=float,
+                   help="the most a compressed mesh (.gz) may inflate to, in MB (default 1024)")
     s.set_defaults(func=cmd_render)
 
     for register in _EXTRA_COMMANDS:

@@ -1,8 +1,9 @@
 """``raybench run | list | show``: the main job and its two companions.
 
     raybench run [SUITE] [-o OUT] [--resume] [-q] [--strict] [--scene S] [--renderer R] [--meshes DIR]
+                 [--wait] [--max-decompressed-mb MB]
                  [--executor local|dask] [--scheduler tcp://HOST:8786] [--worker-wait SECONDS]
-    raybench list SUITE                        the expanded cell matrix and its size, nothing run
+    raybench list SUITE [--max-decompressed-mb MB]   the expanded cell matrix and its size, nothing run
     raybench show RESULTS [--format table|csv|json] [--all] [--columns a,b,...]
 
 SUITE is a YAML path or a bundled suite's name (``quick``, ``paper``, ...; ``raybench suites``);
@@ -12,6 +13,14 @@ SUITE is a YAML path or a bundled suite's name (``quick``, ``paper``, ...; ``ray
 also the busy workers and the cells in flight); ``-q`` prints one plain line per cell instead,
 for CI logs. ``--executor dask`` runs the groups of cells on a Dask cluster
 (``harness.run.dask_executor``, docs/distributed.md). ``show`` prints the latest row per cell unless ``--all``.
+
+A run holds its store's lock: a second ``run`` into the same store exits 2 naming the run that
+holds it, or with ``--wait`` waits for it. A compressed mesh may inflate to at most
+``--max-decompressed-mb`` (default 1024), and ``run`` and ``list`` refuse a suite whose largest
+cell cannot fit this machine's memory, before any cell runs (``harness.run.bounds``). After a
+run, every scene that float32 rounding damages gets one ``precision:`` line (its degenerate
+triangle count and offset-to-extent ratio, also the store's ``degenerate_f32`` and
+``offset_extent`` columns).
 """
 from __future__ import annotations
 
@@ -125,11 +134,41 @@ class _Rich:
         self.progress.stop()
 
 
+def max_decompressed_bytes(args) -> int | None:
+    """``--max-decompressed-mb`` in bytes (None: the default cap); UserError when not positive."""
+    mb = getattr(args, "max_decompressed_mb", None)
+    if mb is None:
+        return None
+    import math
+
+    if not (mb > 0 and math.isfinite(mb)):
+        from harness.errors import UserError
+
+        raise UserError(f"--max-decompressed-mb {mb:g}: give the most a compressed mesh may inflate to, "
+                        "in MB, above 0 (default 1024).")
+    return int(mb * 2**20)
+
+
+def _precision_lines(rows: list[dict]) -> list[str]:
+    """One ``precision:`` line per scene whose float32 rounding is worth a warning."""
+    from scenes.validate import precision_warning
+
+    seen: dict[str, str] = {}
+    for r in rows:
+        lost, ratio, n = r.get("degenerate_f32"), r.get("offset_extent"), r.get("triangles")
+        if r["scene"] in seen or lost is None or ratio is None or n is None:
+            continue
+        text = precision_warning(int(lost), int(n), float(ratio))
+        if text:
+            seen[r["scene"]] = f"precision: {r['scene']}: {text} (degenerate_f32 {int(lost)}, offset_extent {float(ratio):.3g})"
+    return list(seen.values())
+
+
 def cmd_run(args) -> int:
     from harness.run import config, runner
     from harness.store import results
 
-    suite = config.load_suite(args.config, meshes=args.meshes)
+    suite = config.load_suite(args.config, meshes=args.meshes, max_decompressed_bytes=max_decompressed_bytes(args))
     only = None
     if args.scene or args.renderer:
         # A level of detail is compared with its full mesh's reference image: that cell runs too.
@@ -149,7 +188,8 @@ def cmd_run(args) -> int:
         from harness.run import dask_executor
 
         rows = dask_executor.run(suite, output=out, resume=args.resume, progress=prog, only=only,
-                                 scheduler=args.scheduler, worker_wait_s=args.worker_wait)
+                                 scheduler=args.scheduler, worker_wait_s=args.worker_wait,
+                                 wait=args.wait, on_wait=_on_wait)
     else:
         from harness.errors import UserError
 
@@ -157,7 +197,8 @@ def cmd_run(args) -> int:
             if value is not None:
                 raise UserError(f"{flag} is for --executor dask; add --executor dask, or drop {flag} "
                                 "to run here.")
-        rows = runner.run(suite, output=out, resume=args.resume, progress=prog, only=only)
+        rows = runner.run(suite, output=out, resume=args.resume, progress=prog, only=only, wait=args.wait,
+                          on_wait=_on_wait)
     counts: dict[str, int] = {}
     for r in rows:
         counts[r["status"]] = counts.get(r["status"], 0) + 1
@@ -171,7 +212,17 @@ def cmd_run(args) -> int:
     print(f"{suite.suite}: {summary} in {time.perf_counter() - t0:.0f} s -> {results.cells_path(out)}")
     for r in wrong:
         print(f"wrong: {_where(r)}: {r.get('wrong_reason')}")
+    for line in _precision_lines(rows):
+        print(line)
+    if args.strict:  # the renderers that make --strict fail, each with its reason
+        unavailable = {r["renderer"]: r.get("error") for r in rows if r["status"] == "unavailable"}
+        for name, why in unavailable.items():
+            print(f"unavailable (--strict): {why or name}")
     return run_exit_code(counts, len(wrong), args.strict)
+
+
+def _on_wait(holder: str) -> None:
+    print(f"waiting: the store is held by {holder}", file=sys.stderr, flush=True)
 
 
 def run_exit_code(counts: dict[str, int], wrong: int, strict: bool) -> int:
@@ -191,8 +242,11 @@ def cmd_list(args) -> int:
 
     from harness.run import config, runner
 
-    suite = config.load_suite(args.config, meshes=args.meshes)
+    from harness.run import bounds
+
+    suite = config.load_suite(args.config, meshes=args.meshes, max_decompressed_bytes=max_decompressed_bytes(args))
     plan = runner.expand(suite)
+    bounds.check_cells(suite, plan.cells)  # a cell that cannot fit here is refused before a run is tried
     cells = runner.list_cells(plan)
     if args.format == "json":
         import json
@@ -231,6 +285,8 @@ def _quiet_broken_pipe(func):
 
 MESHES_HELP = ("folder searched first, by file name, for the mesh files a suite names (default: "
                "$RAYBENCH_MESHES); the bundled suites' real meshes, e.g. dragon_res2.ply.gz")
+DECOMPRESSED_HELP = ("the most a compressed mesh (.gz) may inflate to, in MB (default 1024): a larger one "
+                     "is refused before it is read whole")
 
 
 def register(subparsers) -> None:
@@ -250,6 +306,10 @@ def register(subparsers) -> None:
     s.add_argument("--renderer", action="append",
                    help="run only this renderer (repeatable; the reference cells still run)")
     s.add_argument("--meshes", metavar="DIR", help=MESHES_HELP)
+    s.add_argument("--max-decompressed-mb", metavar="MB", type=float, help=DECOMPRESSED_HELP)
+    s.add_argument("--wait", action="store_true",
+                   help="when another run is writing the store, wait for it to finish (default: exit 2 "
+                        "naming it)")
     s.add_argument("--executor", choices=["local", "dask"], default="local",
                    help="where cells run: here (local, the default) or on a Dask cluster (dask; "
                         "pip install 'raybench[dask]', docs/distributed.md)")
@@ -265,6 +325,7 @@ def register(subparsers) -> None:
     s.add_argument("config", metavar="SUITE", help="suite YAML path or bundled suite name")
     s.add_argument("--format", choices=["table", "json"], default="table")
     s.add_argument("--meshes", metavar="DIR", help=MESHES_HELP)
+    s.add_argument("--max-decompressed-mb", metavar="MB", type=float, help=DECOMPRESSED_HELP)
     s.set_defaults(func=_quiet_broken_pipe(cmd_list))
 
     s = subparsers.add_parser("show", help="print the cells of a results store")

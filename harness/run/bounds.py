@@ -71,6 +71,17 @@ def _gib(n: float) -> str:
     return f"{n / 2**30:,.1f} GiB"
 
 
+def check_rays(rays: int, what: str, triangles: int | None = None, available: int | None = None) -> None:
+    """UserError when one trace of ``rays`` rays (and ``triangles``) cannot fit the memory here;
+    ``what`` names the input to lower (``--width 100000 --height 100000``)."""
+    avail = available_bytes() if available is None else available
+    need = cell_bytes(rays, triangles)
+    if avail is not None and need > avail:
+        raise UserError(f"{what}: {int(rays):,} rays need at least {_gib(need)} (estimated before running: "
+                        f"{BYTES_PER_RAY} bytes a ray), and this machine has {_gib(avail)} available. "
+                        "Lower it, or run on a larger machine.")
+
+
 def check_cells(suite, cells, available: int | None = None) -> None:
     """UserError naming the largest cell when its memory bound exceeds what is available here.
 

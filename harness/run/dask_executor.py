@@ -48,7 +48,6 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
-import os
 import platform
 import signal
 import tempfile
@@ -61,6 +60,7 @@ from typing import Any
 from harness.errors import UserError
 from harness.run import config as cfg
 from harness.run import runner
+from harness.store import safe_io
 
 BENCH = "bench"  # worker resource: one timed group at a time
 GPU = "gpu"  # worker resource: the worker has a GPU for renderers that need one
@@ -84,8 +84,8 @@ def needs_gpu(cell: runner.Cell) -> bool:
     from harness import registry
 
     try:
-        cls = registry.load(cell.renderer)
-        return cls.capabilities_for(cell.params).device == "gpu"
+        cls = registry.load_probed(cell.renderer)
+        return cls is not None and cls.capabilities_for(cell.params).device == "gpu"
     except Exception:  # an unimportable plugin is probed (and found unavailable) on a worker
         return False
 
@@ -111,10 +111,17 @@ def _scratch(store_key: str) -> Path:
 
 def _write_atomic(path: Path, data: bytes) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    with os.fdopen(fd, "wb") as fh:
-        fh.write(data)
-    os.replace(tmp, path)
+    safe_io.write_bytes(path, data)
+
+
+def _write_in_store(store: Path, rel: str, data: bytes) -> None:
+    """A file a worker sent back, written at ``store/rel`` through ``safe_io``: ``rel`` must stay
+    inside the store (no absolute path, no ``..``) and its folders must be the store's own."""
+    parts = Path(rel).parts
+    if not parts or Path(rel).is_absolute() or any(p in ("..", ".", "") for p in parts):
+        raise UserError(f"a Dask worker sent back the file {rel!r}, which is not inside the store; "
+                        "the workers run another raybench than this client: install the same one.")
+    safe_io.write_bytes(safe_io.ensure_dir(store, *parts[:-1]) / parts[-1], data)
 
 
 def _starts(group_id: str) -> int:
@@ -155,7 +162,8 @@ def run_group_task(payload: dict) -> dict:
         for cell, row in ended:
             row.update(runner.complete_row(row, suite, mach["machine_id"]))
             rows.append(row)
-            for path in sorted((store / "images").glob(f"{cell.cell_id}*")):
+            # Images are written under images/<run_id>/ (cell.image_dir); the client keeps the same path.
+            for path in sorted((store / "images" / payload["run_id"]).glob(f"{cell.cell_id}*")):
                 files[str(path.relative_to(store))] = path.read_bytes()
                 path.unlink()
     ref = None
@@ -177,6 +185,31 @@ class _Group:
     id: str = ""
 
 
+_SCHEMES = ("tcp", "tls", "inproc", "ucx", "ws", "wss")
+
+
+def check_address(address: str) -> None:
+    """UserError for a scheduler address that cannot be one (before any connection is tried)."""
+    import re
+
+    fix = "give it as tcp://HOST:PORT, e.g. tcp://127.0.0.1:8786"
+    if not isinstance(address, str) or not address.strip() or any(c.isspace() for c in address):
+        raise UserError(f"--scheduler {address!r}: not a Dask scheduler address; {fix}.")
+    scheme, sep, rest = address.partition("://")
+    if not sep:
+        scheme, rest = "tcp", address
+    if scheme not in _SCHEMES:
+        raise UserError(f"--scheduler {address}: unknown scheme {scheme!r} (known: {', '.join(_SCHEMES)}); {fix}.")
+    if scheme == "inproc":
+        return
+    m = re.fullmatch(r"(\[[0-9A-Fa-f:.]+\]|[^:\[\]/]+):(\d+)/?", rest)
+    if m is None:
+        raise UserError(f"--scheduler {address}: expected HOST:PORT after {scheme}://; {fix}.")
+    port = int(m.group(2))
+    if not 1 <= port <= 65535:
+        raise UserError(f"--scheduler {address}: port {port} is not in 1-65535; {fix}.")
+
+
 def connect(address: str | None):
     """A ``distributed.Client`` of the scheduler at ``address`` (default: Dask's ``scheduler-address``)."""
     distributed = import_distributed()
@@ -186,8 +219,12 @@ def connect(address: str | None):
     if not address:
         raise UserError("--executor dask needs a scheduler: give --scheduler tcp://HOST:8786 (start one "
                         "with `dask scheduler`, workers with `dask worker tcp://HOST:8786 --resources bench=1`).")
+    check_address(address)
     try:
         return distributed.Client(address, timeout=CONNECT_TIMEOUT_S, set_as_default=False)
+    except ValueError as exc:  # distributed's own parse of the address
+        raise UserError(f"--scheduler {address}: not a Dask scheduler address ({' '.join(str(exc).split())[:200]}); "
+                        "give it as tcp://HOST:PORT, e.g. tcp://127.0.0.1:8786.") from None
     except (OSError, TimeoutError) as exc:
         raise UserError(f"--scheduler {address}: cannot reach the Dask scheduler ({type(exc).__name__}: "
                         f"{' '.join(str(exc).split())[:200]}); start it with `dask scheduler` or fix the address.") from None
@@ -248,14 +285,26 @@ def _final_row(cell: runner.Cell, suite: cfg.Suite, run_id: str, status: str, er
 
 def run(suite: cfg.Suite, output: str | Path | None = None, resume: bool = False,
         progress: runner.Progress | None = None, only=None, scheduler: str | None = None,
-        worker_wait_s: float | None = None) -> list[dict]:
+        worker_wait_s: float | None = None, wait: bool = False, on_wait=None) -> list[dict]:
     """``runner.run`` on a Dask cluster: same arguments, same store, same rows (see the module docstring).
     ``worker_wait_s``: how long to wait for a first worker with the bench resource before the
     run stops with a one-line error (default ``WORKER_WAIT_S``; a cluster whose workers are
-    queued by a batch system may need far longer)."""
+    queued by a batch system may need far longer). The client holds the store's run lock like
+    the local runner (``wait``, ``on_wait``: ``runner.run``'s)."""
     wait_s = WORKER_WAIT_S if worker_wait_s is None else float(worker_wait_s)
-    if not wait_s >= 0:
+    if not (wait_s >= 0 and wait_s != float("inf")):
         raise UserError(f"--worker-wait {worker_wait_s}: give a number of seconds, 0 or more.")
+    from harness.store import lock, results
+
+    store = Path(output) if output is not None else suite.output_dir()
+    run_id = runner.new_run_id()
+    with lock.hold(store, run_id, wait=wait, on_wait=on_wait):
+        results.check(store)  # an unreadable store stops here, before the cluster is asked
+        return _run(suite, store, run_id, resume, progress, only, scheduler, wait_s)
+
+
+def _run(suite: cfg.Suite, store: Path, run_id: str, resume: bool, progress: runner.Progress | None,
+         only, scheduler: str | None, wait_s: float) -> list[dict]:
     from concurrent.futures import CancelledError
 
     distributed = import_distributed()
@@ -264,14 +313,11 @@ def run(suite: cfg.Suite, output: str | Path | None = None, resume: bool = False
 
     progress = progress or runner.Progress()
     plan = runner.expand(suite)
-    store = Path(output) if output is not None else suite.output_dir()
-    store.mkdir(parents=True, exist_ok=True)
     done = results.finished_cell_ids(store) if resume else set()
     cells = [c for c in plan.cells if (only is None or only(c))]
     todo = [c for c in cells if c.cell_id not in done]
     client = connect(scheduler)
     address = client.scheduler.address
-    run_id = runner.new_run_id()
     mach = machine.describe(opencl=False)
     mach["machine_id"] = machine.fingerprint(mach)
     info = {"run_id": run_id, "suite": suite.suite, "suite_source": suite.source,
@@ -405,7 +451,7 @@ def run(suite: cfg.Suite, output: str | Path | None = None, resume: bool = False
             m = res["machine"]
             info["machines"][m["machine_id"]] = m
             for rel, data in res["files"].items():
-                _write_atomic(store / rel, data)
+                _write_in_store(store, rel, data)
             retry = [r for r in res["rows"] if r["status"] == "unavailable"]
             keep = [r for r in res["rows"] if r["status"] != "unavailable"]
             if retry:
@@ -440,12 +486,20 @@ def run(suite: cfg.Suite, output: str | Path | None = None, resume: bool = False
     except UserError:
         status = "interrupted"
         raise
+    except BaseException as exc:  # the record says the run stopped, and why, not "finished"
+        status = "failed"
+        info["error"] = " ".join(f"{type(exc).__name__}: {exc}".split())[:500]
+        raise
     finally:
         if previous_term is not None:
             signal.signal(signal.SIGTERM, previous_term)
         progress.finish()
         info.update(finished_at=runner._now(), status=status, counts=counts, cells_run=len(rows))
-        results.write_run(store, run_id, info)
+        try:
+            results.write_run(store, run_id, info)
+        except (OSError, UserError):
+            if status == "finished":  # else the error in flight is the one to report
+                raise
         with contextlib.suppress(Exception):
             client.cancel(list(futures))
         with contextlib.suppress(Exception):

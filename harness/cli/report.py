@@ -1,4 +1,9 @@
-"""``raybench report RESULTS... -o reports/<name>``: the report subcommand (see harness.publish.report)."""
+"""``raybench report RESULTS... -o reports/<name> [--force]``: the report subcommand (see harness.publish.report).
+
+The output folder keeps every file the report did not write: the report lists its own in
+``.raybench-report.json`` and removes only those it no longer writes; a folder that is not empty
+and holds no such list is refused (exit 2) unless ``--force``; a results store is always refused.
+"""
 from __future__ import annotations
 
 from pathlib import Path
@@ -8,7 +13,7 @@ def cmd_report(args) -> int:
     from harness.publish import report
 
     out = args.output or Path("reports") / Path(args.results[0]).name
-    index = report.build_report(args.results, out, title=args.title)
+    index = report.build_report(args.results, out, title=args.title, force=args.force)
     print(f"report: {index} and {index.parent / 'README.md'}")
     return 0
 
@@ -22,4 +27,7 @@ def register(subparsers) -> None:
     s.add_argument("-o", "--output", type=Path,
                    help="output folder (default: reports/<name of the first store>)")
     s.add_argument("--title", help="report title (default: from the suite names)")
+    s.add_argument("--force", action="store_true",
+                   help="write into a folder that is not empty and holds no raybench report (its other files "
+                        "are kept; a results store is refused even so)")
     s.set_defaults(func=cmd_report)

@@ -112,11 +112,18 @@ def test_republishing_from_a_store_without_images_keeps_the_published_ones(tmp_p
     report.build_report([store], out)
     first = sorted(p.name for p in (out / "images").glob("*.png"))
     assert first
-    (out / "images" / "stale_image.png").write_bytes(b"not linked by any cell")
+    # One image the previous report wrote and this one will not (listed in its manifest), and one
+    # somebody else put there: the first goes, the second is not the report's to remove.
+    manifest = json.loads((out / report.MANIFEST).read_text())
+    (out / "images" / "stale_image.png").write_bytes(b"written by an earlier report, linked by no cell now")
+    (out / report.MANIFEST).write_text(json.dumps(dict(manifest, files=manifest["files"] + ["images/stale_image.png"])))
+    (out / "images" / "holiday.jpg").write_bytes(b"somebody's photo")
     for png in store.rglob("*.png"):  # a published store ships without its images
         png.unlink()
     report.build_report([store], out)
     assert sorted(p.name for p in (out / "images").glob("*.png")) == first
+    assert (out / "images" / "holiday.jpg").read_bytes() == b"somebody's photo"
+    assert "images/stale_image.png" not in json.loads((out / report.MANIFEST).read_text())["files"]
     html = (out / "index.html").read_text(encoding="utf-8")
     assert f"images/{first[0]}" in html and "not found in" not in html
     assert not (out / ".images-published").exists()

@@ -553,7 +553,6 @@ def transformed_sphere(translate: float = 0.0, scale: float = 1.0, level: int = 
     """
     v, f = icosphere(level)
     c = np.full(3, float(translate))
-    v32 = (v * scale + c).astype(F32)
     rng = np.random.default_rng(seed)
     k = n_rays // 2
     # From inside: the origin within half the radius of the centre, random directions.

@@ -193,12 +193,36 @@ def load(path: str | Path) -> dict:
     if not path.exists():
         raise UserError(f"{path}: no baseline here. Write one with `raybench baseline RESULTS -o {path}`, "
                         "or give a results store folder.")
+    regen = f"Regenerate it with `raybench baseline RESULTS -o {path}`."
     try:
-        data = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise UserError(f"{path}: not a baseline JSON file ({exc}). Regenerate it with "
-                        f"`raybench baseline RESULTS -o {path}`.") from None
+        if not path.is_file():
+            raise ValueError("not a regular file")
+        data = json.loads(path.read_bytes().decode("utf-8"))
+    except (OSError, ValueError) as exc:  # JSONDecodeError and UnicodeDecodeError are ValueErrors
+        raise UserError(f"{path}: not a baseline JSON file ({' '.join(str(exc).split())[:160]}). {regen}") from None
     if not isinstance(data, dict) or data.get("format") != FORMAT or "cells" not in data:
         raise UserError(f"{path}: baseline format {data.get('format') if isinstance(data, dict) else '?'} "
                         f"is not {FORMAT}; regenerate it with `raybench baseline RESULTS -o {path}`.")
+    _check_cells(path, data["cells"], regen)
     return data
+
+
+def _check_cells(path: Path, cells: Any, regen: str) -> None:
+    """UserError naming the first cell of a baseline file that is not what ``from_frame`` writes
+    (the gate reads these keys; a hand-edited file fails here, not in the middle of a verdict)."""
+    if not isinstance(cells, dict):
+        raise UserError(f"{path}: 'cells' is {type(cells).__name__}, not an object of cells. {regen}")
+    shapes = {"status": str, "metrics": dict, "timing": dict, "tolerance": dict}
+    for key, cell in cells.items():
+        if not isinstance(cell, dict):
+            raise UserError(f"{path}: cell {key!r} is {type(cell).__name__}, not an object. {regen}")
+        for field, kind in shapes.items():
+            if field in cell and not isinstance(cell[field], kind):
+                raise UserError(f"{path}: cell {key!r}: {field} is {type(cell[field]).__name__}, not "
+                                f"{kind.__name__}. {regen}")
+        if not isinstance(cell.get("status"), str):
+            raise UserError(f"{path}: cell {key!r} has no status. {regen}")
+        for name, samples in (cell.get("timing") or {}).items():
+            if not isinstance(samples, list) or not all(
+                    isinstance(x, (int, float)) and not isinstance(x, bool) or x is None for x in samples):
+                raise UserError(f"{path}: cell {key!r}: timing {name!r} is not a list of seconds. {regen}")

@@ -94,10 +94,21 @@ def _finish(out: g.Outcome, title: str, args, hint: str | None) -> int:
     return 0 if out.passed else 1
 
 
+def _check_ranges(args) -> None:
+    """Every numeric option in its range, one line naming the first that is not (NaN included)."""
+    if not 0 < args.alpha < 1:
+        raise UserError(f"--alpha: expected a significance level in (0, 1), e.g. 0.01, got {args.alpha}")
+    if not 0 <= args.max_error_increase <= 1:
+        raise UserError(f"--max-error-increase: expected a fraction in [0, 1], got {args.max_error_increase}")
+    if args.threads < 0:
+        raise UserError(f"--threads: expected 0 (the renderers' defaults) or more threads, got {args.threads}")
+
+
 def _cmd_gate(args) -> int:
+    _check_ranges(args)
     if not 0 <= args.max_slowdown < 1:
         raise UserError(f"--max-slowdown: expected a fraction in [0, 1), got {args.max_slowdown}")
-    if args.factor is not None and args.factor <= 1:
+    if args.factor is not None and not args.factor > 1:
         raise UserError(f"--factor: expected a ratio above 1 (e.g. 1.1), got {args.factor}")
     if (args.baseline is None) == (args.against is None):
         raise UserError("gate: give either RESULTS --baseline FILE (stored gate) or --against REV [SUITE] "

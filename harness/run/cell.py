@@ -54,7 +54,6 @@ import json
 import os
 import resource
 import sys
-import tempfile
 import time
 import traceback
 from dataclasses import dataclass

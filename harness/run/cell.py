@@ -56,6 +56,7 @@ import resource
 import sys
 import time
 import traceback
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -336,9 +337,15 @@ class CellRun:
         self.is_ref = spec.role == "reference"
         self.is_set = spec.ray_set is not None
         load = _load_set_reference if self.is_set else _load_reference
-        self.ref = load(self.ref_path) if (not self.is_ref and self.ref_path.exists()) else None
+        self.ref, unreadable = None, ""
+        if not self.is_ref and self.ref_path.exists():
+            try:
+                self.ref = load(self.ref_path)
+            except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:  # a planted object array: ValueError
+                unreadable = f"{self.ref_path.name} does not read as reference data: {type(exc).__name__}"
         if not self.is_ref and self.ref is None:
-            self.notes.append(f"no reference data ({spec.reference_note or 'reference cell did not finish ok'}): "
+            why = unreadable or spec.reference_note or "reference cell did not finish ok"
+            self.notes.append(f"no reference data ({why}): "
                               + ("agreement columns are null" if self.is_set else
                                  "agreement columns are null and shadow rays come from this renderer's own hits"))
         self.shadows = _no_shadows() if self.is_set else (self.ref[1] if self.ref is not None else None)

@@ -18,8 +18,9 @@ mesh:
   replaced under the same path, or a generator changed by a commit, gets a new key, hence a new
   scene and new reference data. Hashing a large mesh is done once per (path, size, mtime_ns)
   and remembered in ``<cache>/raybench/file-hashes.json`` (``$RAYBENCH_CACHE``,
-  ``$XDG_CACHE_HOME`` or ``~/.cache``); a file rewritten with the same size and mtime would be
-  missed, which is the documented trade-off of remembering by size and mtime.
+  ``$XDG_CACHE_HOME`` or ``~/.cache``) by size, mtime, ctime and inode: a rewrite that restores
+  the size and mtime (``cp -p``, ``touch -r``) still changes the ctime, which no user call can
+  set back, so it is hashed again.
 - The cell ids keep the recipe key (``ScenePlan.ident``): a baseline or ``--resume`` names a
   cell by what the suite asked for, and the cache by what was traced.
 """
@@ -74,14 +75,16 @@ def _read_memo() -> dict:
 
 
 def file_sha256(path: str | Path) -> str:
-    """SHA-256 of a file, remembered by (resolved path, size, mtime_ns) across processes."""
+    """SHA-256 of a file, remembered by (resolved path, size, mtime, ctime, inode) across processes."""
     p = Path(path).resolve()
     st = p.stat()
     key = str(p)
     with _memo_lock:
         seen = _read_memo().get(key)
-    if isinstance(seen, dict) and seen.get("size") == st.st_size and seen.get("mtime_ns") == st.st_mtime_ns:
-        return str(seen.get("sha256"))
+    stamp = {"size": st.st_size, "mtime_ns": st.st_mtime_ns, "ctime_ns": st.st_ctime_ns, "inode": st.st_ino}
+    if isinstance(seen, dict) and all(seen.get(k) == v for k, v in stamp.items()) \
+            and isinstance(seen.get("sha256"), str):
+        return seen["sha256"]
     h = hashlib.sha256()
     with open(p, "rb") as fh:
         for chunk in iter(lambda: fh.read(_HASH_CHUNK), b""):
@@ -89,7 +92,7 @@ def file_sha256(path: str | Path) -> str:
     digest = h.hexdigest()
     with _memo_lock:
         memo = _read_memo()
-        memo[key] = {"size": st.st_size, "mtime_ns": st.st_mtime_ns, "sha256": digest}
+        memo[key] = dict(stamp, sha256=digest)
         try:
             folder = _memo_path().parent
             folder.mkdir(parents=True, exist_ok=True)

@@ -460,3 +460,83 @@ def test_nff_spd_gears_concave_faces_keep_their_area():
     x, y = poly[:, 0], poly[:, 1]
     shoelace = 0.5 * abs(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
     np.testing.assert_allclose(np.linalg.norm(cross, axis=1).sum() / 2, shoelace, rtol=1e-5)
+
+
+# --------------------------------------------------------------------------- headers, files, bounds
+
+
+def test_ascii_ply_whose_header_counts_disagree_with_its_body_is_refused(tmp_path):
+    """trimesh trusts the header: it silently drops the rows past its counts (or reads too few)."""
+    text = ("ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n"
+            "element face 1\nproperty list uchar int vertex_indices\nend_header\n"
+            "0 0 0\n1 0 0\n0 1 0\n0 0 1\n3 0 1 2\n")
+    path = _write(tmp_path / "extra.ply", text)
+    with pytest.raises(UserError, match=r"extra\.ply: cannot read as PLY \(its header declares elements vertex 3, "
+                                        r"face 1 \(4 rows\), the body has 5 rows\)"):
+        loaders.load_mesh(path)
+
+
+def test_off_whose_counts_disagree_with_its_body_is_refused(tmp_path):
+    path = _write(tmp_path / "short.off", "OFF\n4 2 0\n0 0 0\n1 0 0\n0 1 0\n0 0 1\n3 0 1 2\n")
+    with pytest.raises(UserError, match=r"short\.off: cannot read as OFF \(its header declares 4 vertices and 2 "
+                                        r"faces \(6 rows\), the body has 5 rows\)"):
+        loaders.load_mesh(path)
+
+
+def test_binary_stl_whose_triangle_count_disagrees_with_its_size_is_refused(tmp_path):
+    data = bytearray(_box().export(file_type="stl"))
+    data[80:84] = (13).to_bytes(4, "little")  # 12 triangles in the body
+    path = _write(tmp_path / "lies.stl", bytes(data))
+    with pytest.raises(UserError, match=r"lies\.stl: cannot read as STL \(its header declares 13 triangles"):
+        loaders.load_mesh(path)
+
+
+def test_glb_whose_declared_length_is_not_the_files_is_refused(tmp_path):
+    data = bytearray(_box().export(file_type="glb"))
+    data[8:12] = (len(data) + 100).to_bytes(4, "little")
+    path = _write(tmp_path / "lies.glb", bytes(data))
+    with pytest.raises(UserError, match=r"lies\.glb: cannot read as GLB \(its header declares"):
+        loaders.load_mesh(path)
+
+
+@pytest.mark.timeout(30)
+def test_a_fifo_is_refused_not_read(tmp_path):
+    import os
+
+    fifo = tmp_path / "pipe.ply"
+    os.mkfifo(fifo)  # reading it would block until a writer comes, which none will
+    with pytest.raises(UserError, match=r"pipe\.ply: is a FIFO, not a regular mesh file"):
+        loaders.load_mesh(fifo)
+
+
+def test_a_compressed_mesh_is_inflated_only_up_to_the_cap(tmp_path):
+    """The cap holds while inflating, whatever the gzip trailer says (a 1 MB file can inflate to
+    GiBs): here 4 MiB of comment lines behind a valid header, against a 1 MiB cap."""
+    mesh = _box().export(file_type="obj")
+    data = ("# padding\n" * (400 << 10)) + mesh
+    path = _write(tmp_path / "bomb.obj.gz", gzip.compress(data.encode(), compresslevel=9))
+    assert path.stat().st_size < (64 << 10)
+    with pytest.raises(UserError, match=r"bomb\.obj\.gz: inflates to more than 1 MiB \(the cap on a compressed mesh; "
+                                        r".*raise the cap with --max-decompressed-mb\."):
+        loaders.load_mesh(path, max_decompressed_bytes=1 << 20)
+    assert loaders.load_mesh(path, max_decompressed_bytes=8 << 20).n_triangles == 12  # a raised cap reads it
+
+
+def test_a_float64_mesh_far_from_the_origin_counts_what_float32_rounding_degenerates(tmp_path):
+    """Case 6 of the hard cases as a file: an icosphere of radius 1 at 1e7 in an ASCII PLY with
+    double coordinates. Its triangles have area in float64 and most have none in float32."""
+    sphere = trimesh.creation.icosphere(2)
+    sphere.apply_translation([1e7, 1e7, 1e7])
+    lines = ["ply", "format ascii 1.0", f"element vertex {len(sphere.vertices)}", "property double x",
+             "property double y", "property double z", f"element face {len(sphere.faces)}",
+             "property list uchar int vertex_indices", "end_header"]
+    lines += [" ".join(repr(float(c)) for c in v) for v in sphere.vertices]
+    lines += ["3 " + " ".join(map(str, f)) for f in sphere.faces]
+    scene = loaders.load_mesh(_write(tmp_path / "far.ply", "\n".join(lines) + "\n"))
+    assert scene.degenerate_f32 > scene.n_triangles // 2
+    assert scene.offset_to_extent() > 1e6
+    warning = scene.precision_warning()
+    assert warning.startswith(f"float32 precision: {scene.degenerate_f32} of {scene.n_triangles} triangles are "
+                              "degenerate in float32 but not in the float64 source; the mesh sits")
+    near = loaders.load_mesh(_write(tmp_path / "box.ply", _box().export(file_type="ply")))
+    assert near.degenerate_f32 == 0 and near.precision_warning() == ""

@@ -164,12 +164,33 @@ def _precision_lines(rows: list[dict]) -> list[str]:
     return list(seen.values())
 
 
+def _check_filters(args, suite) -> None:
+    """``--scene`` and ``--renderer`` name a scene and a renderer of the suite (a misspelt one
+    would run nothing, or only the references, and exit 0)."""
+    from harness.errors import UserError
+    from harness.run import runner
+
+    if args.scene:
+        plans = runner.expand(suite).scenes
+        names = list(dict.fromkeys(n for sp in plans for n in (sp.name, sp.entry)))
+        for s in args.scene:
+            if s not in names:
+                raise UserError(f"--scene {s}: not a scene of {suite.source} (its scenes: {', '.join(names)}).")
+    if args.renderer:
+        names = list(dict.fromkeys([r.name for r in suite.renderers] + ([suite.reference] if suite.reference else [])))
+        for r in args.renderer:
+            if r not in names:
+                raise UserError(f"--renderer {r}: not a renderer of {suite.source} (its renderers: "
+                                f"{', '.join(names)}).")
+
+
 def cmd_run(args) -> int:
     from harness.run import config, runner
     from harness.store import results
 
     suite = config.load_suite(args.config, meshes=args.meshes, max_decompressed_bytes=max_decompressed_bytes(args))
     only = None
+    _check_filters(args, suite)
     if args.scene or args.renderer:
         # A level of detail is compared with its full mesh's reference image: that cell runs too.
         fulls = {sp.lod_of for sp in runner.expand(suite).scenes if sp.lod_of and sp.name in (args.scene or ())}

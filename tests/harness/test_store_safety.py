@@ -440,3 +440,39 @@ def test_the_hard_case_suite_has_a_far_from_origin_family():
     suite = config.load_suite(ROOT / "configs" / "hardcases.yaml")
     far = [s.name for s in suite.scenes if s.generator and s.generator.startswith("hardcase:sphere_t1e")]
     assert {"sphere_t1e3", "sphere_t1e5", "sphere_t1e7"} <= set(far)
+
+
+# --------------------------------------------------------------------------- every input, one line
+
+
+@pytest.mark.parametrize("argv, expected", [
+    (["run", "SUITE", "--scene", "nope"], "--scene nope: not a scene of"),
+    (["run", "SUITE", "--renderer", "nope"], "--renderer nope: not a renderer of"),
+    (["run", "SUITE", "--max-decompressed-mb", "0"], "--max-decompressed-mb 0: give the most"),
+    (["run", "SUITE", "--max-decompressed-mb", "nan"], "--max-decompressed-mb nan: give the most"),
+    (["run", "SUITE", "--executor", "dask", "--scheduler", "tcp://127.0.0.1:99999"], "port 99999 is not in 1-65535"),
+    (["run", "SUITE", "--executor", "dask", "--scheduler", "udp://x:1"], "unknown scheme 'udp'"),
+    (["render", "--scene", "cornell", "--width", "0", "-o", "x.png"], "--width 0: give a number of pixels"),
+    (["gate", "STORE", "--baseline", "STORE", "--alpha", "2"], "--alpha: expected a significance level"),
+])
+def test_every_option_and_input_file_out_of_range_is_one_line(tmp_path, capsys, argv, expected):
+    pytest.importorskip("distributed") if "dask" in argv else None
+    suite = write_suite(tmp_path)
+    (tmp_path / "b.json").write_bytes(b"\xff\xfe not utf-8")
+    subs = {"SUITE": suite, "STORE": tmp_path / "st", "BASELINE": tmp_path / "b.json"}
+    rc, _, err = run_cli(capsys, *[subs.get(a, a) for a in argv])
+    assert rc == 2 and expected in one_line_error(err)
+    assert not (tmp_path / "st" / results.CELLS).exists()
+
+
+@pytest.mark.parametrize("content, expected", [
+    (b"\xff\xfe not utf-8", "not a baseline JSON file"),
+    (b'{"format": 1, "cells": []}', "'cells' is list, not an object of cells"),
+    (b'{"format": 1, "cells": {"x": {"status": "ok", "timing": {"trace_s": ["fast"]}}}}',
+     "cell 'x': timing 'trace_s' is not a list of seconds"),
+])
+def test_a_baseline_file_that_raybench_did_not_write_is_one_line(copied, tmp_path, capsys, content, expected):
+    _, store = copied
+    (tmp_path / "b.json").write_bytes(content)
+    rc, _, err = run_cli(capsys, "gate", store, "--baseline", tmp_path / "b.json")
+    assert rc == 2 and expected in one_line_error(err)

@@ -2,10 +2,17 @@
 
 Layout of a store folder (``results/<suite>/`` by default)::
 
-    cells.parquet          one row per cell, append-only, every run of the suite
-    runs/<run_id>.json     one file per run: machine, versions, suite hash, timestamps
-    images/<cell_id>.png   the cell's image (8-bit sRGB) + .npy (linear float32) + _flip maps
-    cache/<scene_key>/     per-scene reference data (hits, shadow rays, image) shared by cells
+    cells.parquet                   one row per cell, append-only, every run of the suite
+    runs/<run_id>.json              one file per run: machine, versions, suite hash, timestamps, status
+    images/<run_id>/<cell_id>.png   the cell's image (8-bit sRGB) + .npy (linear float32) + _flip maps;
+                                    per run, so a row's image is the one its run wrote
+    cache/<scene_key>/scene/        the built scene: one .npy per array and meta.json (never a pickle)
+    cache/<scene_key>/reference-*.npz  per-scene reference data (hits, shadow rays, image) shared by cells
+    .run.lock                       the run lock (harness.store.lock): who is writing the store
+
+``scene_key`` is the scene's content key (harness.run.scene_cache): a mesh replaced under its
+old path, or a generator changed by a commit, gets a new one. Older stores keep their flat
+``images/<cell_id>.png``; the rows say where each image is.
 
 Choices and reasons:
 - Append-only and atomic: each cell's row is appended by rewriting the table to a temporary

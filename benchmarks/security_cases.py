@@ -1,6 +1,10 @@
 """The cases of docs/security.md, tried from outside on one raybench tree: what a store, a mesh
 or a plugin does to the user who runs ``raybench``.
 
+Why a script, not a suite: it measures what raybench itself does with hostile stores, meshes,
+plugins and report folders, on any tree (an older commit included), from outside; a suite
+measures renderers.
+
     python benchmarks/security_cases.py --tree .                 # this checkout
     python benchmarks/security_cases.py --tree /tmp/raybench-old  # another commit (git archive REV)
     python benchmarks/security_cases.py --tree . --case 1 --case 3

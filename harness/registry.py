@@ -49,12 +49,12 @@ def register_extra(name: str, target: str) -> None:
     items = _extra()
     items[name] = target
     os.environ[_EXTRA_ENV] = ";".join(f"{k}={v}" for k, v in items.items())
-    _entry_points.cache_clear()
+    entry_point_table.cache_clear()
     probe.cache_clear()
 
 
 @functools.lru_cache(maxsize=None)
-def _entry_points() -> dict[str, EntryPoint]:
+def entry_point_table() -> dict[str, EntryPoint]:
     eps = {ep.name: ep for ep in entry_points(group=GROUP)}
     for name, target in _extra().items():
         eps[name] = EntryPoint(name=name, value=target, group=GROUP)
@@ -63,7 +63,7 @@ def _entry_points() -> dict[str, EntryPoint]:
 
 def names() -> list[str]:
     """Every registered renderer name, sorted."""
-    return list(_entry_points())
+    return list(entry_point_table())
 
 
 def unknown_message(name: str, where: str = "") -> str:
@@ -76,7 +76,7 @@ def unknown_message(name: str, where: str = "") -> str:
 def provider(name: str) -> str:
     """The distribution that registers ``name`` ("raybench" for the bundled renderers; "" when
     it was added at run time by ``register_extra`` or is unknown)."""
-    ep = _entry_points().get(name)
+    ep = entry_point_table().get(name)
     dist = getattr(ep, "dist", None)
     return str(getattr(dist, "name", "") or "")
 
@@ -88,7 +88,7 @@ def _plugin_fix(name: str) -> str:
     if dist.lower() == "raybench":
         return ("reinstall raybench with its dependencies (pip install raybench; in a checkout: "
                 "bash .ci/setup)")
-    target = _entry_points()[name].value if name in _entry_points() else "?"
+    target = entry_point_table()[name].value if name in entry_point_table() else "?"
     who = f"the package {dist}" if dist else "the plugin"
     return f"fix or uninstall {who} that registers {name} = {target} (not a raybench problem)"
 
@@ -96,7 +96,7 @@ def _plugin_fix(name: str) -> str:
 def load(name: str, where: str = "") -> type[Renderer]:
     """The renderer class registered as ``name``; UserError listing the known names if none, and
     UserError naming the plugin when its target is not a ``Renderer`` subclass."""
-    eps = _entry_points()
+    eps = entry_point_table()
     if name not in eps:
         raise UserError(unknown_message(name, where))
     cls = eps[name].load()
@@ -112,7 +112,7 @@ class NotARenderer(UserError):
 
 def _not_a_renderer(name: str, obj) -> str:
     what = obj.__name__ if isinstance(obj, type) else type(obj).__name__
-    return (f"entry point {name} = {_entry_points()[name].value} is {what}, not a harness.contract.Renderer "
+    return (f"entry point {name} = {entry_point_table()[name].value} is {what}, not a harness.contract.Renderer "
             "subclass")
 
 
@@ -126,12 +126,12 @@ def probe_in_process(name: str, on_imported=None) -> Availability:
 
     on_imported : called once the class has imported, before its ``probe`` runs (the probe's
     child prints ``{"imported": true}`` there)."""
-    if name not in _entry_points():
+    if name not in entry_point_table():
         raise UserError(unknown_message(name))
     try:
         cls = load(name)
     except NotARenderer:  # registered, but not a Renderer: the plugin's fault, said as such
-        return Availability(False, f"not a renderer ({_not_a_renderer(name, _entry_points()[name].load())})",
+        return Availability(False, f"not a renderer ({_not_a_renderer(name, entry_point_table()[name].load())})",
                             _plugin_fix(name))
     except BaseException as exc:  # noqa: BLE001 - sys.exit() at import is an import failure too
         what = "import exited" if isinstance(exc, SystemExit) else "import failed"
@@ -182,7 +182,7 @@ def _answers(stdout: str) -> tuple[dict | None, bool]:
 @functools.lru_cache(maxsize=None)
 def probe(name: str) -> Availability:
     """Availability of ``name``, checked in a subprocess so a backend abort cannot kill us."""
-    if name not in _entry_points():
+    if name not in entry_point_table():
         raise UserError(unknown_message(name))
     try:
         proc = subprocess.run([sys.executable, "-m", "harness.probe", name], capture_output=True,
@@ -207,7 +207,7 @@ def load_probed(name: str, where: str = "") -> type[Renderer] | None:
     """The class of ``name``, imported here only once ``probe``'s child has imported it; None when
     that import raised, exited or crashed (``probe(name)`` then says why). UserError for an
     unknown name, as ``load``."""
-    if name not in _entry_points():
+    if name not in entry_point_table():
         raise UserError(unknown_message(name, where))
     probe(name)
     if not _IMPORTED.get(name, True):

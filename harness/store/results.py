@@ -419,6 +419,9 @@ def check(root: str | Path) -> None:
     for sub in ("runs", "images", "cache"):
         if (root / sub).exists() or (root / sub).is_symlink():
             safe_io.ensure_dir(root, sub)
+    if (root / ".lock").is_symlink():
+        raise UserError(f"{root / '.lock'}: is a symbolic link; a store's lock file must be its own. Remove it "
+                        "and run again.")
     load_runs(root)
 
 

@@ -130,11 +130,22 @@ def test_run_runs_n_times_into_one_store_then_targets_judges_them(tmp_path, caps
                      "denominator": {"renderer": "oracle"}, "at_most": 1000.0}]}))
     store = tmp_path / "store"
     assert cli_main(["run", str(suite), "-q", "--runs", "2", "-o", str(store)]) == 0
+    out = capsys.readouterr().out
+    assert "run 2 of 2" in out and "[2/2]" in out and "[3/2]" not in out  # each run counts its own cells
     df = results.load(store)
     assert df["run_id"].nunique() == 2 and len(df) == 4
     assert len(results.load_runs(store)) == 2
-    capsys.readouterr()
     assert cli_main(["targets", str(store), "--format", "markdown"]) == 1  # two runs cannot decide
     out = capsys.readouterr().out
     assert "| kd_vs_oracle |" in out and "undecided" in out and "--runs 5" in out
     assert cli_main(["run", str(suite), "--runs", "2", "--resume", "-o", str(store)]) == 2
+
+
+def test_the_report_shows_the_same_targets_table(tmp_path):
+    store = _store(tmp_path / "s", runs=5)
+    assert cli_main(["report", str(store), "-o", str(tmp_path / "out")]) == 0
+    md = (tmp_path / "out" / "README.md").read_text(encoding="utf-8")
+    part = md.split("### Targets: met, missed or undecided over runs", 1)[1].split("\n## ", 1)[0]
+    verdicts = {ln.split("|")[1].strip(): ln.split("|")[8].strip() for ln in part.splitlines()
+                if ln.startswith("| ") and not ln.startswith("| target")}
+    assert verdicts == {"fast": "met", "slow": "missed", "close": "undecided", "build": "met"}

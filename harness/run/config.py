@@ -2,7 +2,11 @@
 
 Choices and reasons:
 - Every model forbids extra keys (``extra="forbid"``), so a typo (``repeat:``) is a one-line
-  error naming the YAML path, never a silently applied default.
+  error naming the YAML path, never a silently applied default; and every model is strict
+  (``strict=True``): ``repeats: true`` is not 1, ``triangles: 1e11`` (a string to YAML) is not a
+  number, ``warmup: "3"`` is not 3. The one coercion kept is an int where a number is asked.
+- The file must be UTF-8 text (a byte-order mark is allowed) of at most ``MAX_SUITE_BYTES``;
+  anything else is one line naming the offending byte, not a traceback.
 - Errors are ``UserError`` with one line: ``configs/x.yaml: renderers[2].params.max_depth:
   expected int ≥ 0, got -1``. The YAML path is built from pydantic's error location.
 - Renderer parameters are validated by the renderer's own ``PARAMS`` (through the registry),
@@ -43,12 +47,13 @@ from harness.analyze.quality import DEFAULT_TOLERANCE
 from harness.analyze.targets import NAME_RE, CellSelector, Target  # noqa: F401  (suite keys; defined beside their judge)
 from harness.errors import UserError
 
+MAX_SUITE_BYTES = 4 << 20  # a suite is a few kB; a larger file is not one (or a YAML bomb)
 SUITES_PACKAGE = "harness.suites"  # the package data of configs/ (pyproject.toml maps it)
 MESHES_ENV = "RAYBENCH_MESHES"
 
 
 class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
 
 class Fallback(_Model):
@@ -213,6 +218,7 @@ class Suite(_Model):
     base_dir: str = Field(default=".", exclude=True)
     source: str = Field(default="<dict>", exclude=True)
     meshes_dir: str | None = Field(default=None, exclude=True)
+    max_decompressed_bytes: int | None = Field(default=None, exclude=True)  # --max-decompressed-mb
 
     @field_validator("tolerance", mode="before")
     @classmethod
@@ -370,10 +376,23 @@ def meshes_folder(meshes: str | Path | None = None, environ=None) -> Path | None
 
 def _read_yaml(path: Path) -> Any:
     try:
-        text = path.read_text()
+        size = path.stat().st_size
+        if size > MAX_SUITE_BYTES:
+            raise UserError(f"{path}: {size / 2**20:.1f} MiB is not a suite (at most {MAX_SUITE_BYTES >> 20} MiB "
+                            "of YAML). Check the path.")
+        raw = path.read_bytes()
     except FileNotFoundError:
         raise UserError(f"{path}: suite file not found. Check the path, or give the name of a bundled "
                         "suite (`raybench suites` lists them).") from None
+    except OSError as exc:
+        raise UserError(f"{path}: cannot read the suite ({exc.strerror}). Check the path and its "
+                        "permissions.") from None
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        line = raw[:exc.start].count(b"\n") + 1
+        raise UserError(f"{path}: line {line}: byte 0x{raw[exc.start]:02x} is not UTF-8 text. Save the suite "
+                        "as UTF-8.") from None
     try:
         return yaml.safe_load(text)
     except yaml.YAMLError as exc:
@@ -387,13 +406,11 @@ def _validate_renderer_params(src: str, i: int, spec: RendererSpec) -> None:
     from harness import registry
 
     where = f"{src}: renderers[{i}]"
-    try:
-        cls = registry.load(spec.name, where=where)
-    except UserError:
-        raise
-    except Exception:
-        # The plugin does not import here; the runner's probe records it as unavailable with the
-        # reason, and parameters cannot be checked without the class.
+    # Imported here only after its probe's child imported it (an import that exits or crashes
+    # must not end the validation); a plugin that does not import is recorded by the runner as
+    # unavailable with the probe's reason, and its parameters cannot be checked without the class.
+    cls = registry.load_probed(spec.name, where=where)
+    if cls is None:
         return
     known = cls.PARAMS
     for key, value in spec.params.items():
@@ -411,12 +428,41 @@ def _validate_renderer_params(src: str, i: int, spec: RendererSpec) -> None:
                 raise UserError(f"{where}.params.{key}: {exc}") from None
 
 
+def _probe_renderers(suite: Suite) -> None:
+    """Probe every registered renderer the suite names, side by side (each probe is a child
+    process importing its backend; ``registry.probe`` caches them for the run that follows)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from harness import registry
+
+    known = set(registry.names())
+    names = list(dict.fromkeys(r.name for r in suite.renderers if r.name in known))
+    if len(names) > 1:
+        with ThreadPoolExecutor(max_workers=min(8, len(names))) as pool:
+            list(pool.map(registry.probe, names))
+
+
 def _check_files(suite: Suite) -> None:
+    """Every scene file exists (or has a fallback), is a regular file, and, when compressed,
+    does not say it inflates past the cap (its gzip trailer; the loader enforces the cap while
+    inflating, whatever the trailer says)."""
+    from scenes import validate
+
     base = Path(suite.base_dir)
+    cap = suite.max_decompressed_bytes or validate.DEFAULT_MAX_DECOMPRESSED_BYTES
     for i, s in enumerate(suite.scenes):
-        if s.file is None or s.fallback is not None:
+        if s.file is None:
             continue
         path = resolve_scene_file(suite, s.file)
+        if path.exists() or path.is_symlink():
+            try:
+                validate.check_regular_file(path)
+                _check_inflated_size(path, cap)
+            except UserError as exc:
+                raise UserError(f"{suite.source}: scenes[{i}].file: {exc}") from None
+            continue
+        if s.fallback is not None:
+            continue
         if not path.exists():
             also = f" or in the meshes folder {suite.meshes_dir}" if suite.meshes_dir else ""
             raise UserError(
@@ -426,12 +472,14 @@ def _check_files(suite: Suite) -> None:
 
 
 def load_suite(source: str | Path | dict, base_dir: str | Path | None = None,
-               meshes: str | Path | None = None) -> Suite:
+               meshes: str | Path | None = None, max_decompressed_bytes: int | None = None) -> Suite:
     """Validate a suite from a YAML path, a bundled suite name or an already parsed dict.
 
     ``base_dir`` (default: the YAML file's folder, or the working directory for a dict) is where
     relative scene file paths are resolved from; ``meshes`` (default ``$RAYBENCH_MESHES``) is a
-    folder searched first for them by file name. Raises UserError with one line on any mistake.
+    folder searched first for them by file name; ``max_decompressed_bytes`` caps what a
+    compressed mesh may inflate to (default ``scenes.validate.DEFAULT_MAX_DECOMPRESSED_BYTES``).
+    Raises UserError with one line on any mistake.
     """
     meshes_dir = meshes_folder(meshes)
     if isinstance(source, dict):
@@ -446,7 +494,8 @@ def load_suite(source: str | Path | dict, base_dir: str | Path | None = None,
                         f"{type(data).__name__}. See configs/README.md.")
     try:
         suite = Suite(**data, base_dir=str(base), source=src,
-                      meshes_dir=None if meshes_dir is None else str(meshes_dir))
+                      meshes_dir=None if meshes_dir is None else str(meshes_dir),
+                      max_decompressed_bytes=max_decompressed_bytes)
     except ValidationError as exc:
         loc, msg = _first_error(exc)
         raise UserError(f"{src}: {loc}: {msg}" if loc else f"{src}: {msg}") from None
@@ -457,11 +506,30 @@ def load_suite(source: str | Path | dict, base_dir: str | Path | None = None,
 
         if suite.reference not in registry.names():
             raise UserError(registry.unknown_message(suite.reference, where=f"{src}: reference"))
+    _probe_renderers(suite)
     for i, r in enumerate(suite.renderers):
         _validate_renderer_params(src, i, r)
     _check_generators(suite)
     _check_files(suite)
     return suite
+
+
+def _check_inflated_size(path: Path, cap: int) -> None:
+    """UserError when a ``.gz`` file's trailer says it inflates past ``cap`` bytes (the trailer
+    holds the size modulo 2**32 of the last member: a lower bound, good enough to stop before
+    work; the loader's own cap is the guarantee)."""
+    if not path.name.lower().endswith(".gz"):
+        return
+    size = path.stat().st_size
+    if size < 18:
+        return
+    with open(path, "rb") as fh:
+        fh.seek(-4, os.SEEK_END)
+        inflated = int.from_bytes(fh.read(4), "little")
+    if inflated > cap:
+        raise UserError(f"{path}: inflates to {inflated / 2**20:,.0f} MiB (its gzip trailer), more than the cap "
+                        f"on a compressed mesh ({cap / 2**20:,.0f} MiB). If the mesh is that large, raise the "
+                        "cap with --max-decompressed-mb.")
 
 
 def _check_generators(suite: Suite) -> None:

@@ -69,6 +69,8 @@ def unit_of(name: str, typ: pa.DataType) -> str:
         return "FLIP (0–1)"
     if name.startswith("t_rel_"):
         return "relative error"
+    if name == "offset_extent":
+        return "ratio (distance over diagonal)"
     if typ == pa.float64() and (name.endswith("_frac") or _starts(name, AGREEMENT) or name == "traverse_spread"):
         return "fraction"
     if typ == pa.int64():

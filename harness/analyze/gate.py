@@ -309,7 +309,8 @@ def evaluate(current: dict, base: dict, th: Thresholds = Thresholds(), *, factor
                      "the same run, never as absolute seconds.")
     elif not paired and n_same:
         mode = "stored"
-    judged = stats.judge([stats.compare(sb, sc) for *_, sb, sc, _ in timing], factor, alpha)
+    judged = stats.judge([stats.compare(sb, sc) for *_, sb, sc, _ in timing], factor, alpha,
+                         untested_fails=paired)
     time_rows = []
     for (key, metric, label, scene, sb, sc, normalised), j in zip(timing, judged):
         unit = "" if normalised else " s"

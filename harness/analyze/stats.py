@@ -90,9 +90,11 @@ def needed_samples(tests: int, alpha: float = ALPHA) -> int:
 
 
 # A slowdown this large is a regression even where the samples are too few for the test: a
-# 61x slower build on three samples a side is not "not significant". Far above the run-to-run
-# swings of one suite on a shared 2-core machine (10-20 %, a few cells of a millisecond up to 2x),
-# so it flags only what no noise explains.
+# 61x slower build on three samples a side is not "not significant". The paired gate fails it,
+# after first taking the rounds that could decide it; there both sides ran interleaved on one
+# machine, where one suite's cells swing 10-20 % (a few of a millisecond up to 2x). A stored
+# baseline's few samples come from another run, often another machine, and its cells of a
+# millisecond swing past 4x under load, so the stored gate only says so on the verdict line.
 UNDECIDABLE_FACTOR = 4.0
 
 
@@ -108,9 +110,13 @@ def verdict(ratio: float, p_worse_adj: float, p_better_adj: float, factor: float
     return "better" if np.isfinite(p_better_adj) and p_better_adj < alpha else "not significant"
 
 
-def judge(comparisons: list[Compared], factor: float, alpha: float = ALPHA) -> list[dict]:
+def judge(comparisons: list[Compared], factor: float, alpha: float = ALPHA,
+          untested_fails: bool = True) -> list[dict]:
     """One dict per comparison: ratio, raw and Holm-adjusted p (of the direction the ratio
-    points to), verdict, and a note when significance was out of reach."""
+    points to), verdict, and a note when significance was out of reach. ``untested_fails``:
+    a comparison past UNDECIDABLE_FACTOR that could not reach significance is ``worse``
+    (the paired gate, which first took the rounds that could decide it); otherwise it stays
+    ``not significant`` and its note says how far past the factor it is."""
     adj_w = holm([c.p_worse for c in comparisons])
     adj_b = holm([c.p_better for c in comparisons])
     tests = int(np.isfinite([c.p_worse for c in comparisons]).sum())
@@ -129,9 +135,14 @@ def judge(comparisons: list[Compared], factor: float, alpha: float = ALPHA) -> l
                 note = (f"{c.n_base}+{c.n_current} samples cannot reach p < {alpha:g}/{tests}; "
                         f"take {needed} a side")
             if np.isfinite(c.ratio) and c.ratio > UNDECIDABLE_FACTOR:
-                v = "worse"
-                note = (note + "; " if note else "") + \
-                    f"failed untested: {c.ratio:.3g}x is past {UNDECIDABLE_FACTOR:g}x"
+                if untested_fails:
+                    v = "worse"
+                    note = (note + "; " if note else "") + \
+                        f"failed untested: {c.ratio:.3g}x is past {UNDECIDABLE_FACTOR:g}x"
+                else:
+                    note = (note + "; " if note else "") + \
+                        (f"UNTESTED: {c.ratio:.3g}x is past {UNDECIDABLE_FACTOR:g}x on too few samples "
+                         "to decide; the paired gate (raybench gate --against REV) takes the rounds that would")
         out.append({"ratio": c.ratio, "p": p, "p_holm": p_adj, "verdict": v, "note": note,
                     "n_base": c.n_base, "n_current": c.n_current, "needed": needed})
     return out

@@ -302,6 +302,11 @@ def test_a_baseline_of_another_suite_is_unusable_input(tmp_path, capsys):
 def test_a_huge_slowdown_on_too_few_samples_fails_untested(tmp_path):
     base = _store(tmp_path, "base", [_row(build_samples_s=[0.5, 0.010, 0.011, 0.0105], build_s=0.0105)])
     cur = _store(tmp_path, "cur", [_row(build_samples_s=[0.9, 0.64, 0.65, 0.645], build_s=0.645)])
+    # the stored gate says so on the verdict line and leaves the decision to the paired gate
     out = gate.gate_outcome(cur, base)
     row = out.metrics.set_index("metric").loc["build_s"]
-    assert not out.passed and row["verdict"] == "worse" and "failed untested" in row["note"]
+    assert out.passed and row["verdict"] == "not significant" and "UNTESTED: 61.4x is past 4x" in row["note"]
+    # the paired gate, which took the rounds it could, fails it
+    paired = gate.evaluate(bl.from_store(cur), bl.from_store(base), paired=True)
+    row = paired.metrics.set_index("metric").loc["build_s"]
+    assert not paired.passed and row["verdict"] == "worse" and "failed untested" in row["note"]

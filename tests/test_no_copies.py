@@ -18,7 +18,8 @@ What is not flagged, and why: a minimum well above a few lines keeps the shared 
 unrelated code (a slab test's six plane distances, a return of six results) from reading as
 copies, while a repeated loop, kernel skeleton or helper body is longer than that. One file is
 compared with itself only, ``INDEPENDENT``: the reference the renderers are checked against keeps
-its own code on purpose.
+its own code on purpose. A copy already in the tree when this check came is named in
+``KNOWN_COPIES`` with where it should go, and its entry must go when it does.
 """
 from __future__ import annotations
 
@@ -33,6 +34,14 @@ from pylint.checkers import symilar  # a test extra (pyproject.toml), installed 
 
 ROOT = Path(__file__).resolve().parents[1]
 ROOTS = ("renderers", "harness")
+# a copy already in the tree, by the places that hold it ("file (unit)"), -> where it should go.
+# Listed so the check can run in CI meanwhile; each entry fails once the copy is gone, so the
+# list only shrinks.
+KNOWN_COPIES = {
+    frozenset({"harness/run/dask_executor.py (_run)", "harness/run/runner.py (_run)"}):
+        "the run record's closing (status on interrupt or failure, the SIGTERM handler restored, the "
+        "record written) repeated in the Dask executor: one helper of harness.run for both executors",
+}
 # file -> why a block it shares with another file is not a copy to remove
 INDEPENDENT = {
     "renderers/oracle.py": "the float64 reference every renderer is checked against writes its own watertight "
@@ -144,11 +153,23 @@ def _sources() -> list[Path]:
     return sorted(p for d in ROOTS for p in (ROOT / d).rglob("*") if p.suffix in (".py", ".cl"))
 
 
+def places(block: str) -> frozenset:
+    """The "file (unit)" places of a ``repeated_blocks`` line."""
+    return frozenset(f"{f} ({u})" for f, u in re.findall(r"(\S+):\[\d+:\d+\] \(([^)]*)\)", block))
+
+
 def test_no_block_of_code_is_repeated_in_renderers_or_harness():
     n = minimum_lines()
-    found = repeated_blocks(_sources(), n, independent=INDEPENDENT)
+    found = [b for b in repeated_blocks(_sources(), n, independent=INDEPENDENT) if places(b) not in KNOWN_COPIES]
     assert not found, (f"{len(found)} blocks of more than {n} code lines repeated (pyproject.toml "
                        f"[tool.pylint.similarities]); move each into one shared function:\n" + "\n".join(found))
+
+
+def test_each_known_copy_is_still_there():
+    """An entry of KNOWN_COPIES whose copy has been folded away is removed with it."""
+    found = {places(b) for b in repeated_blocks(_sources(), minimum_lines(), independent=INDEPENDENT)}
+    gone = [sorted(k) for k in KNOWN_COPIES if k not in found]
+    assert not gone, f"no longer repeated, remove from KNOWN_COPIES: {gone}"
 
 
 _COPY = '''

@@ -109,12 +109,13 @@ def main(argv=None) -> int:
 
     class Old(cls):
         def _program_for(self, *a, **k):
-            real = mod.kernel_source
-            mod.kernel_source = lambda f: old_src if f == mod.KERNEL_FILE else real(f)
+            # the renderers read their kernel files through renderers._opencl.kernel_source
+            real = _opencl.kernel_source
+            _opencl.kernel_source = lambda f: old_src if f == mod.KERNEL_FILE else real(f)
             try:
                 return super()._program_for(*a, **k)
             finally:
-                mod.kernel_source = real
+                _opencl.kernel_source = real
 
     scene = from_spec(args.mesh or _default_mesh())
     warm = primary_rays(scene.camera.with_resolution(32, 32))

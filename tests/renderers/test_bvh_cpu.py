@@ -233,11 +233,20 @@ def test_robust_mode_does_not_leak_on_hard_cases(width):
         assert h.hit[must].all(), f"{name}: {int((~h.hit[must]).sum())} must-hit rays miss at width {width}"
 
 
-def test_occlusion_packets_agree_with_single_rays_on_shadow_rays(scene, camera_rays, reference):
+@pytest.mark.parametrize("which", ["fixture", "cornell"])
+def test_occlusion_packets_agree_with_single_rays_on_shadow_rays(which, scene, camera_rays, reference):
     """Shadow rays toward the lights (16 consecutive rays a packet) and the same rays with tmax
-    cut short: packets and single rays block exactly the same rays."""
+    cut short: packets and single rays block exactly the same rays. The Cornell box always has
+    shadows (its boxes block the light); the fixture's scene (the bunny, or without the shared
+    meshes a blob, which shades itself only by facing away) need not."""
     from harness.pipeline import shadow_rays
 
+    if which == "cornell":
+        scene = from_spec("cornell")
+        camera_rays = primary_rays(scene.camera.with_resolution(160, 120))
+        ref = BvhCpu(width=2, packets=False)
+        ref.build(scene)
+        reference = ref.intersect(camera_rays)
     sh = shadow_rays(scene, camera_rays, reference).batch
     short = RayBatch(sh.origins, sh.directions, sh.tmin, np.ascontiguousarray(sh.tmax * np.float32(0.5)))
     packet, single = BvhCpu(width=2), BvhCpu(width=2, packets=False)
@@ -246,4 +255,5 @@ def test_occlusion_packets_agree_with_single_rays_on_shadow_rays(scene, camera_r
     for rays in (sh, short, camera_rays):
         a, b = packet.occluded(rays), single.occluded(rays)
         assert a.dtype == np.bool_ and np.array_equal(a, b), f"{int((a != b).sum())} of {len(rays)} differ"
-    assert packet.occluded(sh).any() and not packet.occluded(sh).all()
+    if which == "cornell":
+        assert packet.occluded(sh).any() and not packet.occluded(sh).all()

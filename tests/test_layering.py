@@ -60,6 +60,21 @@ def stage_of(module: str) -> str | None:
     return "base" if parts[1] in BASE else parts[1]
 
 
+def module_of(path: str) -> str:
+    """The dotted module of a file path relative to the repository root."""
+    parts = Path(path).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _from_target(node: ast.ImportFrom, package: str) -> str:
+    """The absolute module a ``from ... import`` reads from (relative levels resolved)."""
+    if not node.level:
+        return node.module or ""
+    base = package.split(".")
+    base = base[: len(base) - (node.level - 1)]
+    return ".".join(base + ([node.module] if node.module else []))
+
+
 def imports_of(source: str, module: str) -> list[tuple[int, str]]:
     """(line, absolute module name) for every import in ``source`` of dotted ``module``."""
     out = []
@@ -68,12 +83,7 @@ def imports_of(source: str, module: str) -> list[tuple[int, str]]:
         if isinstance(node, ast.Import):
             out += [(node.lineno, a.name) for a in node.names]
         elif isinstance(node, ast.ImportFrom):
-            if node.level:
-                base = package.split(".")
-                base = base[: len(base) - (node.level - 1)]
-                target = ".".join(base + ([node.module] if node.module else []))
-            else:
-                target = node.module or ""
+            target = _from_target(node, package)
             if not node.names or node.names[0].name == "*":
                 out.append((node.lineno, target))
             else:
@@ -92,7 +102,7 @@ def violations_of(path: str, source: str) -> list[str]:
 
     ``path`` is relative to the repository root (``harness/publish/report.py``)."""
     parts = Path(path).with_suffix("").parts
-    module = ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+    module = module_of(path)
     layer, stem = parts[0], parts[-1]
     found = []
     for line, name in imports_of(source, module):
@@ -144,19 +154,14 @@ def private_uses(path: str, source: str) -> list[str]:
     """Uses of another first-party module's underscore names: ``from m import _x`` and
     ``m._x`` where ``m`` names an imported module. An underscore *module* (``renderers._lanes``,
     a helper shared on purpose) may be imported; its own underscore names may not."""
-    parts = Path(path).with_suffix("").parts
-    module = ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+    module = module_of(path)
     package = module.rsplit(".", 1)[0] if "." in module else ""
     tree = ast.parse(source)
     bound: dict[str, str] = {}  # local name -> the first-party module it names
     out = []
     for node in ast.walk(tree):
         if isinstance(node, ast.ImportFrom):
-            if node.level:
-                base = package.split(".")[: len(package.split(".")) - (node.level - 1)]
-                target = ".".join(base + ([node.module] if node.module else []))
-            else:
-                target = node.module or ""
+            target = _from_target(node, package)
             if target.split(".")[0] not in FIRST_PARTY:
                 continue
             for a in node.names:
@@ -168,9 +173,9 @@ def private_uses(path: str, source: str) -> list[str]:
         elif isinstance(node, ast.Import):
             for a in node.names:
                 if a.name.split(".")[0] in FIRST_PARTY:
-                    bound[a.asname] = a.name if a.asname else None
-                    if not a.asname:
-                        bound[a.name.split(".")[0]] = a.name.split(".")[0]
+                    # ``import a.b as m`` binds m to a.b; ``import a.b`` binds a
+                    top = a.name.split(".")[0]
+                    bound[a.asname or top] = a.name if a.asname else top
     for node in ast.walk(tree):
         if (isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name)
                 and bound.get(node.value.id) and _private(node.attr)):

@@ -279,7 +279,6 @@ def cmd_list(args) -> int:
     suite = config.load_suite(args.config, meshes=args.meshes, max_decompressed_bytes=max_decompressed_bytes(args))
     plan = runner.expand(suite)
     bounds.check_cells(suite, plan.cells)  # a cell that cannot fit here is refused before a run is tried
-    runner.check_targets(plan)
     cells = runner.list_cells(plan)
     if args.format == "json":
         import json

@@ -289,6 +289,7 @@ def expand(suite: cfg.Suite) -> Plan:
         dup = next(c for c in plan.cells if ids.count(c.cell_id) > 1)
         raise UserError(f"{suite.source}: the cell {dup.title} appears twice (same renderer and parameters "
                         "listed more than once). Remove the duplicate entry.")
+    check_targets(plan)  # every executor and `raybench list` expand the plan: all of them check
     return plan
 
 
@@ -509,7 +510,8 @@ class Progress:
 
 def check_targets(plan: Plan) -> None:
     """Every side of every target selects exactly one cell of the whole plan (filters aside: a
-    ``--renderer`` run still belongs to the suite its targets name), checked before any cell."""
+    ``--renderer`` run still belongs to the suite its targets name); ``expand`` calls it, so it
+    holds before any cell of any executor runs."""
     from harness.analyze import targets
     from harness.errors import UserError
 
@@ -537,7 +539,6 @@ def run(suite: cfg.Suite, output: str | Path | None = None, resume: bool = False
 
     store = Path(output) if output is not None else suite.output_dir()
     plan = expand(suite)
-    check_targets(plan)
     cells = [c for c in plan.cells if (only is None or only(c))]
     bounds.check_cells(suite, cells)  # before the store is touched: nothing to clean up
     run_id = new_run_id()

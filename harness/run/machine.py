@@ -171,14 +171,20 @@ def cpu_times(path: str | Path = "/proc/stat") -> tuple[int, int] | None:
     something else: on a shared host it slows every timed call without showing in the load
     average, which counts only this machine's own runnable tasks. Readings around timed
     intervals give ``StealMeter``'s fraction."""
+    ticks = _stat_ticks(path)
+    if ticks is None or len(ticks) <= _STEAL:  # kernels before 2.6.11 had no steal field
+        return None
+    return ticks[_STEAL], sum(ticks)
+
+
+def _stat_ticks(path: str | Path) -> list[int] | None:
+    """The first fields of ``/proc/stat``'s ``cpu`` line (the whole machine), in clock ticks;
+    None where the file cannot be read."""
     try:
         with open(path) as f:
             for line in f:
                 if line.startswith("cpu "):
-                    ticks = [int(x) for x in line.split()[1:_STAT_FIELDS + 1]]
-                    if len(ticks) <= _STEAL:  # kernels before 2.6.11 had no steal field
-                        return None
-                    return ticks[_STEAL], sum(ticks)
+                    return [int(x) for x in line.split()[1:_STAT_FIELDS + 1]]
     except (OSError, ValueError):
         return None
     return None
@@ -223,15 +229,10 @@ _IDLE, _IOWAIT = 3, 4
 def busy_ticks(path: str | Path = "/proc/stat") -> int | None:
     """Busy CPU time of the whole machine since boot (user, nice, system, irq, softirq, steal),
     in clock ticks; None where ``/proc/stat`` cannot be read."""
-    try:
-        with open(path) as f:
-            for line in f:
-                if line.startswith("cpu "):
-                    ticks = [int(x) for x in line.split()[1:_STAT_FIELDS + 1]]
-                    return sum(ticks) - ticks[_IDLE] - ticks[_IOWAIT]
-    except (OSError, ValueError, IndexError):
+    ticks = _stat_ticks(path)
+    if ticks is None or len(ticks) <= _IOWAIT:
         return None
-    return None
+    return sum(ticks) - ticks[_IDLE] - ticks[_IOWAIT]
 
 
 class OthersMeter:

@@ -47,10 +47,6 @@ class Ratio:
     method: str  # "paired rounds" | "unpaired medians" | "runs"
     confidence: float = CONFIDENCE
 
-    @property
-    def decided(self) -> bool:
-        return self.lo is not None and self.hi is not None and (self.lo > 1.0 or self.hi < 1.0)
-
     def text(self, digits: int = 2) -> str:
         """``1.53× (1.41–1.66)`` or ``1.53× (no interval: 3 paired rounds)``."""
         if not np.isfinite(self.median):

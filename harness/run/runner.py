@@ -686,28 +686,28 @@ def run_group(group: list[Cell], suite: cfg.Suite, store: Path, run_id: str, mac
         else:
             plan = [(entry, 1, suite.round_warmup) for _ in range(suite.repeats) for entry in list(live)]
         noisy: dict[int, bool] = {}  # id(entry) -> the worker's word on its samples so far
-        # Noisy cells get one more repeat a round, up to the suite's cap (harness.analyze.quality):
-        # the extra rounds interleave only the noisy cells, as the planned ones interleave all.
-        extra = [None] * max(0, suite.repeat_cap - suite.repeats)
-        for step in itertools.chain(plan, extra):
-            if step is None:
+
+        def steps():
+            yield from plan
+            # Noisy cells get one more repeat a round, up to the suite's cap (harness.analyze.quality):
+            # the extra rounds interleave only the noisy cells, as the planned ones interleave all.
+            for _ in range(max(0, suite.repeat_cap - suite.repeats)):
                 loud = [e for e in live if noisy.get(id(e))]
                 if not loud:
-                    break
-                steps = [(e, 1, suite.round_warmup) for e in loud]
-            else:
-                steps = [step]
-            for entry, n, warm in steps:
-                if not any(e is entry for e in live):  # ended in an earlier round
-                    continue
-                if len(live) > 1 and suite.settle_s:
-                    time.sleep(suite.settle_s)
-                cell, row, worker = entry
-                try:
-                    noisy[id(entry)] = bool(worker.request({"cmd": "repeat", "n": n, "warm": warm}).get("noisy"))
-                except CellOver as over:
-                    live[:] = [e for e in live if e is not entry]
-                    yield cell, {**row, **worker.close(over.result)}
+                    return
+                yield from ((e, 1, suite.round_warmup) for e in loud)
+
+        for entry, n, warm in steps():
+            if not any(e is entry for e in live):  # ended in an earlier round
+                continue
+            if len(live) > 1 and suite.settle_s:
+                time.sleep(suite.settle_s)
+            cell, row, worker = entry
+            try:
+                noisy[id(entry)] = bool(worker.request({"cmd": "repeat", "n": n, "warm": warm}).get("noisy"))
+            except CellOver as over:
+                live[:] = [e for e in live if e is not entry]
+                yield cell, {**row, **worker.close(over.result)}
         while live:
             cell, row, worker = live.pop(0)
             try:

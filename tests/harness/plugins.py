@@ -74,6 +74,18 @@ class Logs(_Builds):
         return _misses(len(rays))
 
 
+class Bimodal(_Builds):
+    """Every other intersect takes 30 ms instead of 1 ms: samples in two modes whatever the
+    machine's load, so the cell is always noisy. Misses everything."""
+
+    name = "bimodal"
+
+    def intersect(self, rays, counters=False):
+        self._calls = getattr(self, "_calls", 0) + 1
+        time.sleep(0.03 if self._calls % 2 else 0.001)
+        return _misses(len(rays))
+
+
 class Clocked(_Builds):
     """Phases with a device clock: every traversal call reports 1 µs per 1,000 rays as the
     device's seconds, whatever the host's clock says. Misses everything."""

@@ -22,7 +22,8 @@ from harness.errors import UserError
 ROOT = Path(__file__).resolve().parents[2]
 PLUGINS = {"crashes": "tests.harness.plugins:Crashes", "hangs": "tests.harness.plugins:Hangs",
            "raises": "tests.harness.plugins:Raises", "logs": "tests.harness.plugins:Logs",
-           "hangs-later": "tests.harness.plugins:HangsLater", "clocked": "tests.harness.plugins:Clocked"}
+           "hangs-later": "tests.harness.plugins:HangsLater", "clocked": "tests.harness.plugins:Clocked",
+           "bimodal": "tests.harness.plugins:Bimodal"}
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -394,6 +395,17 @@ def test_cells_measure_takes_one_cell_at_a_time(tmp_path):
     tags, rows = _call_order(tmp_path, "cells")
     assert tags == ["a"] * 5 + ["b"] * 5
     assert all(r["measure"] == "cells" for r in rows)
+
+
+def test_a_noisy_cell_takes_extra_rounds_up_to_max_repeats(tmp_path):
+    """Samples in two modes are noisy: the cell gets one more repeat a round up to the cap and
+    is stored noisy with why; with max_repeats = repeats it keeps its planned repeats."""
+    for cap, want in ((7, 7), (3, 3)):
+        suite = config.load_suite(suite_dict(repeats=3, max_repeats=cap, warmup=0, settle_s=0, round_warmup=0,
+                                             renderers=[{"name": "oracle"}, {"name": "bimodal"}]))
+        row = next(r for r in runner.run(suite, output=tmp_path / str(cap)) if r["renderer"] == "bimodal")
+        assert row["status"] == "ok" and row["repeats"] == want == len(row["traverse_samples_s"])
+        assert row["noisy"] is True and "two modes" in row["noise_reason"]
 
 
 def test_build_repeats_median_and_compile_share(tmp_path):

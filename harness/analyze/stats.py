@@ -92,9 +92,9 @@ def needed_samples(tests: int, alpha: float = ALPHA) -> int:
 # A slowdown this large is a regression even where the samples are too few for the test: a
 # 61x slower build on three samples a side is not "not significant". The paired gate fails it,
 # after first taking the rounds that could decide it; there both sides ran interleaved on one
-# machine, where one suite's cells swing 10-20 % (a few of a millisecond up to 2x). A stored
-# baseline's few samples come from another run, often another machine, and its cells of a
-# millisecond swing past 4x under load, so the stored gate only says so on the verdict line.
+# machine, where run-to-run swings stay far below the factor. A stored baseline's few samples
+# come from another run, often another machine, where cells of a millisecond can swing past it
+# under load, so the stored gate only says so on the verdict line.
 UNDECIDABLE_FACTOR = 4.0
 
 

@@ -149,3 +149,21 @@ def test_the_report_shows_the_same_targets_table(tmp_path):
     verdicts = {ln.split("|")[1].strip(): ln.split("|")[8].strip() for ln in part.splitlines()
                 if ln.startswith("| ") and not ln.startswith("| target")}
     assert verdicts == {"fast": "met", "slow": "missed", "close": "undecided", "build": "met"}
+
+
+def test_run_and_targets_options_out_of_range_are_one_line_errors(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        cli_main(["run", "quick", "--runs", "0"])
+    assert exit_info.value.code == 2 and "--runs: expected a whole number ≥ 1, got 0" in capsys.readouterr().err
+    store = _store(tmp_path / "s", runs=1)
+    assert cli_main(["targets", str(store), "--confidence", "1.5"]) == 2
+    assert "--confidence: expected a fraction in [0.5, 1), got 1.5" in capsys.readouterr().err
+
+
+def test_a_sweep_no_renderer_sweeps_is_a_one_line_error():
+    with pytest.raises(UserError, match=r"sweep: no renderer sweeps 'max_depth' \(give a list of values"):
+        config.load_suite({"suite": "s", "scenes": [{"name": "x", "generator": "tetra", "triangles": 16}],
+                           "renderers": [{"name": "kd-cpu", "params": {"max_depth": 4}}], "sweep": "max_depth"})
+    ok = config.load_suite({"suite": "s", "scenes": [{"name": "x", "generator": "tetra", "triangles": 16}],
+                            "renderers": [{"name": "kd-cpu", "params": {"max_depth": [2, 4]}}], "sweep": "max_depth"})
+    assert ok.sweep == "max_depth"

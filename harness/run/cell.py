@@ -267,6 +267,7 @@ def _stats(samples: list[float]) -> tuple[float, float, float]:
 # thread pool or by the caches it left behind, so a round's untimed warm call is skipped for it
 # (it would only double the time of slow cells such as brute force on large scenes).
 WARM_SKIP_S = 0.25
+PIPELINE_ROUND_MAX_S = 0.5  # past this, pipeline_s is the render pass's one timing (see _pipeline_round)
 
 SAMPLE_KEYS = ("trace", "traverse", "traverse_wall", "transfer", "intersect", "occluded",
                "traverse_intersect", "traverse_occluded", "traverse_kernel")
@@ -286,6 +287,8 @@ class CellRun:
         self.hits = None
         self.occ = None
         self.first = None
+        self.pipeline_samples: list[float] = []
+        self.pipeline_slow = False
 
     # ---- 1. setup
 
@@ -424,6 +427,7 @@ class CellRun:
     def repeat(self, n: int = 1, warm: int = 0) -> list[float]:
         """``warm`` untimed calls (skipped for slow cells, see WARM_SKIP_S), then ``n`` timed ones.
         Returns the trace seconds of the timed calls."""
+        self._pipeline_round(n)
         last = self.samples["trace"][-1] if self.samples["trace"] else 0.0
         for _ in range(warm if last < WARM_SKIP_S else 0):
             self._trace()
@@ -435,6 +439,39 @@ class CellRun:
                 self.samples[k].append(sample[k])
             got.append(sample["trace"])
         return got
+
+    def _pipeline_round(self, n: int) -> None:
+        """``n`` samples of the shared pipeline's shading on this cell's hits, at the start of
+        each of its turns, before its traces.
+
+        ``pipeline_s`` is the same work in every cell of a scene, so it must read the same
+        beside every renderer. Timed once in the render pass it does not: that timing follows
+        the renderer's own calls, and a renderer whose pool spins after a launch (Dr.Jit's LLVM
+        workers) takes cores from it; timed after a cell's own traces here it read the same
+        way. Timings taken back to back in ``finish`` (cell after cell, seconds apart) were
+        tried too and rejected: they differ with whatever the machine does at that moment. At
+        the start of a turn the cell's renderer has been idle through the settle pause and the
+        other cells' turns, and every cell's samples fall in the same stretch of time, as the
+        interleaved traversal rounds do. The first call is untimed: the pipeline's numba pool
+        runs its first call after a pause slower, whatever the renderer. Not taken for ray sets
+        (no shading), before the cell has hits, or once a call passes PIPELINE_ROUND_MAX_S.
+        """
+        from harness import pipeline
+
+        if self.is_set or self.hits is None or self.pipeline_slow:
+            return
+        scene, primary, hits = self.scene, self.primary, self.hits
+        for timed in [False] + [True] * n:
+            t0 = time.perf_counter()
+            shadows = pipeline.shadow_rays(scene, primary, hits, self.spec.offset)
+            occ = self.occ if len(self.occ) == len(shadows) else np.zeros(len(shadows), bool)
+            pipeline.shade(scene, hits, shadows, occ)
+            dt = time.perf_counter() - t0
+            if timed:
+                self.pipeline_samples.append(dt)
+            if dt > PIPELINE_ROUND_MAX_S:
+                self.pipeline_slow = True
+                return
 
     def noise(self) -> dict:
         """The noise columns of the timed repeats so far (``harness.analyze.quality``)."""
@@ -510,7 +547,9 @@ class CellRun:
         out["render_s"] = time.perf_counter() - t0
         timings = getattr(rendered, "timings", None) or {}
         if "shadow_rays_s" in timings and "shade_s" in timings:
-            out["pipeline_s"] = float(timings["shadow_rays_s"] + timings["shade_s"])
+            in_render = float(timings["shadow_rays_s"] + timings["shade_s"])
+            out["pipeline_s"] = float(np.median(self.pipeline_samples)) if self.pipeline_samples else in_render
+            out["pipeline_samples_s"] = list(self.pipeline_samples) or None
         image = rendered.image
         images = image_dir(spec)
         png = _save_image(images / f"{spec.cell_id}.png", image)

@@ -51,6 +51,7 @@ from harness.analyze import stats
 from harness.errors import UserError
 from harness.run import config as cfg
 from harness.run import runner
+from harness.run import environment
 
 HEAD_ROOT = Path(__file__).resolve().parents[2]  # the tree this harness is imported from
 # Thread-pool sizes of the backends the gated renderers use: numba (kd-cpu), OpenMP under it,
@@ -77,15 +78,14 @@ class Side:
     threads: int | None = None  # worker threads of the renderers' pools (None: their defaults)
 
     def env(self) -> dict[str, str]:
-        env = os.environ.copy()
+        env = environment.child_env()
         if self.threads:
             env.update({k: str(self.threads) for k in THREAD_VARS})
         tree = Path(self.tree).resolve()
         if tree == HEAD_ROOT:
-            env["PYTHONPATH"] = runner.child_env()["PYTHONPATH"]
             return env
         # The other tree first; entries of the head's tree dropped so no module falls through to it.
-        rest = [p for p in runner.child_env()["PYTHONPATH"].split(os.pathsep)
+        rest = [p for p in env["PYTHONPATH"].split(os.pathsep)
                 if p and Path(p).resolve() != HEAD_ROOT and HEAD_ROOT not in Path(p).resolve().parents]
         env["PYTHONPATH"] = os.pathsep.join([str(tree)] + rest)
         env["RAYBENCH_COMMIT"] = self.commit or env.get("RAYBENCH_COMMIT", "")

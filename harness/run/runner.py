@@ -90,6 +90,7 @@ from typing import Any, Callable
 from harness.run import config as cfg
 from harness.run import scene_cache
 from harness.run.cell import CellSpec
+from harness.run.environment import child_env
 from harness.errors import UserError
 
 STDERR_TAIL_LINES = 30
@@ -329,15 +330,6 @@ def _group_key(cell: Cell) -> tuple:
 
 
 # --------------------------------------------------------------------------- running one cell
-
-
-def child_env() -> dict[str, str]:
-    env = os.environ.copy()
-    paths = [p for p in sys.path if p and Path(p).is_dir()]
-    if "" in sys.path or not sys.path:
-        paths.insert(0, os.getcwd())
-    env["PYTHONPATH"] = os.pathsep.join(dict.fromkeys(paths))
-    return env
 
 
 def _json_default(x):

@@ -172,8 +172,10 @@ COLUMNS: dict[str, tuple[pa.DataType, str]] = {
                                            "traversal speed alone; null in rows stored before"),
     "traverse_occluded_mrays_per_s": (_F, "shadow_rays / traverse_occluded_s / 1e6: the shadow rays' traversal "
                                           "speed alone; null without shadow rays and in rows stored before"),
-    "pipeline_s": (_F, "the shared pipeline's own work in the render pass: shadow-ray generation + "
-                       "shading (render_s minus the renderer's calls and image assembly)"),
+    "pipeline_s": (_F, "the shared pipeline's own work: shadow-ray generation + shading on the cell's "
+                       "hits, the median of pipeline_samples_s (one sample at the start of each of "
+                       "the cell's turns); the render pass's one timing where none was taken"),
+    "pipeline_samples_s": (_L, "every pipeline_s sample, in order; null in rows stored before"),
     "compile_s": (_F, "first call minus median warm trace (JIT/kernel compile), + BuildInfo.compile_s"),
     "repeats": (_I, "timed repetitions taken after warmup: the suite's repeats, more where a noisy cell "
                     "was given extra ones (up to max_repeats)"),

@@ -12,6 +12,7 @@ import textwrap
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from harness.run import config, runner
@@ -389,6 +390,9 @@ def test_rounds_interleave_the_repeats_of_a_scene(tmp_path):
         assert r["traverse_s"] == r["trace_s"] == r["traverse_wall_s"] and r["traverse_clock"] == "host"
         # numpy renderers: each phase's traversal is that phase's end-to-end time
         assert (r["traverse_intersect_s"], r["traverse_occluded_s"]) == (r["intersect_s"], r["occluded_s"])
+        # the shared pipeline's shading: one sample at the start of each turn, pipeline_s their median
+        assert len(r["pipeline_samples_s"]) == 3
+        assert r["pipeline_s"] == pytest.approx(float(np.median(r["pipeline_samples_s"])))
 
 
 def test_cells_measure_takes_one_cell_at_a_time(tmp_path):
@@ -513,3 +517,13 @@ def test_a_device_clock_times_traverse_and_the_host_clock_stays_beside_it(tmp_pa
     assert row["traverse_occluded_mrays_per_s"] == pytest.approx(1e3)
     stored = results.load(tmp_path / "clocked")
     assert set(stored["traverse_clock"].dropna()) == {"host", "device"}
+
+
+def test_workers_get_fixed_malloc_thresholds_unless_the_user_set_them(monkeypatch):
+    from harness.run import environment
+
+    monkeypatch.delenv("MALLOC_MMAP_THRESHOLD_", raising=False)
+    monkeypatch.setenv("MALLOC_TRIM_THRESHOLD_", "12345")
+    env = environment.child_env()
+    assert env["MALLOC_MMAP_THRESHOLD_"] == environment.MALLOC_ENV["MALLOC_MMAP_THRESHOLD_"]
+    assert env["MALLOC_TRIM_THRESHOLD_"] == "12345"

@@ -419,6 +419,13 @@ class Renderer:
         it is compared with, and reports its kernel sum here. Defaults to ``device_seconds``."""
         return self.device_seconds(result)
 
+    def device_kind(self) -> str:
+        """"gpu" or "cpu": where the built structure is traversed, which decides whose energy
+        counter a cell reads (NVML for a GPU, RAPL for the CPU packages; harness.run.energy).
+        Defaults to ``capabilities.device``, and "cpu" where that is chosen at run time
+        ("opencl"): a renderer that can run on either says which after ``build``."""
+        return "gpu" if self.capabilities.device == "gpu" else "cpu"
+
     @classmethod
     def has_phases(cls) -> bool:
         """True when the renderer keeps rays in memory of its own (it overrides ``prepare``)."""

@@ -508,6 +508,10 @@ class OpenCLRenderer(Renderer):
     def probe(cls) -> Availability:
         return probe_device("auto")
 
+    def device_kind(self) -> str:
+        """The opened device's kind ("cpu" before ``build`` opens one, or on PoCL)."""
+        return "gpu" if getattr(self, "_is_gpu", False) else "cpu"
+
     # ---- helpers for subclasses
     def _open_device(self) -> dict:
         p, d = select_device(self.params["device"], self.name)

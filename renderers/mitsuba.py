@@ -321,6 +321,9 @@ class Mitsuba(Renderer):
         dr.sync_thread()
         return (prepared, (pi, ok), self._kernels_seconds(dr))
 
+    def device_kind(self) -> str:
+        return "gpu" if self.variant.startswith("cuda") else "cpu"
+
     def kernel_seconds(self, result) -> float:
         """The summed kernel-history seconds of the ``*_prepared`` call that returned ``result``
         (0 when no kernel ran), for either variant."""

@@ -33,17 +33,24 @@ _ELEVATION_DEG = 20.0
 _MARGIN = 1.1
 
 
+_CHUNK = 1 << 20  # vertices per pass of bounding_sphere
+
+
 def bounding_sphere(vertices: np.ndarray) -> tuple[np.ndarray, float]:
     """(centre (3,) float64, radius) of the bounding-box-centred sphere enclosing ``vertices``.
 
     vertices : (n, 3), world units. An empty array or a single point gives radius 1.0 so a camera
     can still be placed (such a scene is rejected by the loaders anyway).
     """
-    v = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
+    v = np.asarray(vertices).reshape(-1, 3)
     if len(v) == 0:
         return np.zeros(3), 1.0
-    centre = 0.5 * (v.min(axis=0) + v.max(axis=0))
-    radius = float(np.sqrt(((v - centre) ** 2).sum(axis=1).max()))
+    centre = 0.5 * (v.min(axis=0).astype(np.float64) + v.max(axis=0).astype(np.float64))
+    # in chunks: float64 temporaries of the whole array were 48 bytes a vertex
+    radius = 0.0
+    for i in range(0, len(v), _CHUNK):
+        part = np.asarray(v[i:i + _CHUNK], np.float64) - centre
+        radius = max(radius, float(np.sqrt(np.einsum("ij,ij->i", part, part).max())))
     if not radius > 0.0:
         radius = 1.0
     return centre, radius

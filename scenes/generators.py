@@ -42,33 +42,48 @@ from scenes.model import Camera, PointLight, Scene
 
 # ------------------------------------------------------------------------------ UV sphere
 MIN_SPHERE_TRIANGLES = 6
+BLOB_CHUNK = 1 << 20  # vertices displaced per pass
 
 
 def uv_sphere(n_lon: int, n_lat: int, radius: float = 1.0, centre=(0.0, 0.0, 0.0)):
-    """UV sphere: (vertices (2 + n_lon*(n_lat-1), 3) float64, faces (2*n_lon*(n_lat-1), 3) int64).
+    """UV sphere: (vertices (2 + n_lon*(n_lat-1), 3) float64, faces (2*n_lon*(n_lat-1), 3) int32).
 
     n_lon >= 3 meridians, n_lat >= 2 latitude bands; poles are single vertices with triangle fans.
+    The faces are written in place, band by band through broadcasting, as int32 (the Scene's
+    type): a list of per-band arrays joined at the end, in int64, held three copies of 24 bytes
+    a triangle at once, 7 GB at 10^8 triangles.
     """
     if n_lon < 3 or n_lat < 2:
         raise ValueError(f"uv_sphere: need n_lon >= 3 and n_lat >= 2, got {n_lon}, {n_lat}")
+    n_verts = 2 + n_lon * (n_lat - 1)
+    if n_verts >= 2**31:
+        raise ValueError(f"uv_sphere: {n_verts} vertices do not fit int32 indices")
     theta = np.pi * np.arange(1, n_lat) / n_lat  # polar angle of the rings
     phi = 2 * np.pi * np.arange(n_lon) / n_lon
+    verts = np.empty((n_verts, 3), np.float64)
+    verts[0] = (0.0, 1.0, 0.0)
+    verts[-1] = (0.0, -1.0, 0.0)
+    ring = verts[1:-1].reshape(n_lat - 1, n_lon, 3)
     st, ct = np.sin(theta)[:, None], np.cos(theta)[:, None]
-    ring = np.stack([st * np.cos(phi), ct * np.ones_like(phi), st * np.sin(phi)], axis=-1)
-    verts = np.concatenate([[[0.0, 1.0, 0.0]], ring.reshape(-1, 3), [[0.0, -1.0, 0.0]]])
-    verts = verts * radius + np.asarray(centre, dtype=np.float64)
-    j = np.arange(n_lon)
+    ring[..., 0] = st * np.cos(phi)
+    ring[..., 1] = ct
+    ring[..., 2] = st * np.sin(phi)
+    verts *= radius
+    verts += np.asarray(centre, dtype=np.float64)
+    j = np.arange(n_lon, dtype=np.int32)
     jn = (j + 1) % n_lon
-    south = len(verts) - 1
-    faces = [np.stack([np.zeros_like(j), 1 + jn, 1 + j], axis=1)]  # north cap
-    for r in range(n_lat - 2):
-        a = 1 + r * n_lon
+    south = n_verts - 1
+    faces = np.empty((2 * n_lon * (n_lat - 1), 3), np.int32)
+    faces[:n_lon] = np.stack([np.zeros_like(j), 1 + jn, 1 + j], axis=1)  # north cap
+    if n_lat > 2:
+        a = (1 + np.arange(n_lat - 2, dtype=np.int32) * n_lon)[:, None]  # (bands, 1) first vertex of a ring
         b = a + n_lon
-        faces.append(np.stack([a + j, a + jn, b + jn], axis=1))
-        faces.append(np.stack([a + j, b + jn, b + j], axis=1))
+        body = faces[n_lon:n_lon + 2 * n_lon * (n_lat - 2)].reshape(n_lat - 2, 2, n_lon, 3)
+        body[:, 0, :, 0], body[:, 0, :, 1], body[:, 0, :, 2] = a + j, a + jn, b + jn
+        body[:, 1, :, 0], body[:, 1, :, 1], body[:, 1, :, 2] = a + j, b + jn, b + j
     last = 1 + (n_lat - 2) * n_lon
-    faces.append(np.stack([last + j, last + jn, np.full_like(j, south)], axis=1))  # south cap
-    return verts, np.concatenate(faces).astype(np.int64)
+    faces[-n_lon:] = np.stack([last + j, last + jn, np.full_like(j, south)], axis=1)  # south cap
+    return verts, faces
 
 
 def uv_grid_for(triangles: int) -> tuple[int, int]:
@@ -131,8 +146,12 @@ def blob(triangles: int = 10000, seed: int = 0, amplitude: float = 0.4, waves: i
     freq = rng.uniform(1.5, 6.0, size=waves)
     phase = rng.uniform(0.0, 2 * np.pi, size=waves)
     weight = 1.0 / freq
-    field = np.sin((v @ w.T) * freq + phase) @ weight / weight.sum()
-    v = v * (1.0 + amplitude * field)[:, None]
+    # in place and in chunks: the (vertices, waves) temporaries of one pass were 160 bytes a
+    # vertex, 8 GB at 10^8 triangles
+    for i in range(0, len(v), BLOB_CHUNK):
+        part = v[i:i + BLOB_CHUNK]
+        field = np.sin((part @ w.T) * freq + phase) @ weight / weight.sum()
+        part *= (1.0 + amplitude * field)[:, None]
     return _mesh_scene(f"blob-{len(f)}", v, f, width, height)
 
 

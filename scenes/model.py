@@ -177,8 +177,10 @@ class Scene:
         if self.n_triangles == 0:
             z = np.zeros(3)
             return z, z
-        used = self.vertices[self.faces.reshape(-1)].astype(np.float64)
-        return used.min(axis=0), used.max(axis=0)
+        from scenes.validate import used_vertices
+
+        used = used_vertices(self.vertices, self.faces)
+        return used.min(axis=0).astype(np.float64), used.max(axis=0).astype(np.float64)
 
     def degenerate_count(self) -> int:
         """Number of zero-area triangles (kept: they are a hard case, not an error)."""

@@ -97,14 +97,24 @@ def degenerate_in_float32(vertices: np.ndarray, faces: np.ndarray) -> int:
     return lost
 
 
+def used_vertices(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """The vertices ``faces`` reference (all of ``vertices``, not a copy, when every one is).
+
+    Marked in a mask of one byte a vertex: gathering ``vertices[faces]`` held 36 bytes a
+    triangle (72 in float64) and np.unique over the indices sorted them, seconds at 10^8.
+    """
+    used = np.zeros(len(vertices), bool)
+    used[np.asarray(faces).reshape(-1)] = True
+    return vertices if used.all() else vertices[used]
+
+
 def offset_to_extent(vertices: np.ndarray, faces: np.ndarray) -> float:
     """|centre of the bounding box| / its diagonal, over the vertices the faces use (0 for a
     mesh centred on the origin; inf for a single point away from it)."""
-    f = np.asarray(faces).reshape(-1)
-    if len(f) == 0:
+    if np.asarray(faces).size == 0:
         return 0.0
-    used = np.asarray(vertices, np.float64)[np.unique(f)]
-    lo, hi = used.min(axis=0), used.max(axis=0)
+    used = used_vertices(np.asarray(vertices), faces)
+    lo, hi = used.min(axis=0).astype(np.float64), used.max(axis=0).astype(np.float64)
     centre = float(np.linalg.norm(0.5 * (lo + hi)))
     extent = float(np.linalg.norm(hi - lo))
     if extent == 0.0:

@@ -97,6 +97,8 @@ class CellSpec:
     lod_ref_cache: str = ""  # a level of detail: the full mesh's reference data (.npz), else ""
     ray_set: dict | None = None  # {"kind", "count", "seed"} of a rays.sets entry; None: primary rays
     run_id: str = ""  # the run: images are written to images/<run_id>/ so each row keeps its own
+    energy: bool = True  # read the device's energy counter over back-to-back traces (harness.run.energy)
+    energy_min_s: float = 1.0
 
     def as_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -530,6 +532,7 @@ class CellRun:
         out["hits"] = int(np.count_nonzero(hits.prim >= 0))
         out["shadow_rays"] = len(shadows)
         out["occluded"] = int(np.count_nonzero(occ))
+        out.update(self._energy(n_rays))
 
         renderer, scene = self.renderer, self.scene
         if self.is_set:
@@ -579,6 +582,19 @@ class CellRun:
         renderer.close()
         out["notes"] = "; ".join(self.notes)
         return out
+
+    def _energy(self, rays: int) -> dict:
+        """The energy columns (harness.run.energy): after the timed repeats, so they are not
+        disturbed by its traces, and before the render pass, whose shading is not the renderer's."""
+        from harness.run import energy
+
+        if not self.spec.energy:
+            return energy.null("energy: false in the suite")
+        try:
+            counter = energy.counter_for(self.renderer.device_kind())
+        except energy.EnergyUnavailable as exc:
+            return energy.null(str(exc))
+        return energy.measure(counter, self._trace, self.out["trace_s"], rays, self.spec.energy_min_s)
 
     def _counters(self) -> None:
         if self.caps.counters:

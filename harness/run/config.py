@@ -182,7 +182,7 @@ class RendererSpec(_Model):
 # Suite keys added after stores and baselines recorded suite hashes, with their defaults:
 # ``harness.run.runner.suite_hash`` leaves them out while they keep these values.
 HASH_NEUTRAL_DEFAULTS: dict[str, Any] = {"tolerance": DEFAULT_TOLERANCE, "max_repeats": None, "targets": [],
-                                         "sweep": None}
+                                         "sweep": None, "energy": True, "energy_min_s": 1.0}
 
 
 class Suite(_Model):
@@ -206,6 +206,10 @@ class Suite(_Model):
     # The FLIP (mean, against the full mesh's reference image) a level of detail may reach and
     # still count as good enough; the report names the coarsest level within it per scene.
     lod_flip_budget: float = Field(default=0.05, gt=0, le=1)
+    # Energy per trace where the renderer's device has a readable counter (harness.run.energy):
+    # read over back-to-back traces lasting at least energy_min_s; false skips it.
+    energy: bool = True
+    energy_min_s: float = Field(default=1.0, gt=0, le=60)
     scenes: list[SceneSpec] = Field(min_length=1)
     rays: RaySpec = Field(default_factory=RaySpec)
     renderers: list[RendererSpec] = Field(min_length=1)

@@ -756,6 +756,7 @@ def prepare_row(cell: Cell, suite: cfg.Suite, store: Path, run_id: str, machine_
         renderer=cell.renderer, params=cell.params, repeats=suite.repeats, warmup=suite.warmup,
         build_repeats=suite.build_repeats, max_triangles=cell.max_triangles, probe_detail=avail.detail or "",
         reference_note=ref_note, parent_pid=os.getpid(), ray_set=cell.ray_set,
+        energy=suite.energy, energy_min_s=suite.energy_min_s,
         lod_ref_cache=str(_lod_ref_cache(store, cell, suite) or ""))
     return row, spec
 

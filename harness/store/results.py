@@ -180,6 +180,16 @@ COLUMNS: dict[str, tuple[pa.DataType, str]] = {
     "repeats": (_I, "timed repetitions taken after warmup: the suite's repeats, more where a noisy cell "
                     "was given extra ones (up to max_repeats)"),
     "warmup": (_I, "untimed warmup calls"),
+    # energy (harness.run.energy; the method is in docs/schema.md)
+    "energy_j": (_F, "joules of one trace of the cell's rays (primary + shadow, or the ray set's): the "
+                     "device's energy counter over energy_calls back-to-back traces, divided by them; "
+                     "idle power not subtracted; null with energy_reason where no counter is readable"),
+    "power_w": (_F, "the counter's joules over those traces' wall seconds"),
+    "rays_per_joule": (_F, "the trace's rays / energy_j"),
+    "idle_power_w": (_F, "the same counter over half a second of sleep just before the traces"),
+    "energy_calls": (_I, "back-to-back traces the energy was read over (they last at least energy_min_s)"),
+    "energy_source": (_S, "the counter: 'nvml:<GPU name>' or 'rapl:<package zones>'"),
+    "energy_reason": (_S, "why the energy columns are null, and the fix; null when measured"),
     # memory and structure
     "peak_rss_bytes": (_I, "peak resident set size of the cell process"),
     "accel_bytes": (_I, "bytes of the acceleration structure (BuildInfo)"),

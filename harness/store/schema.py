@@ -28,6 +28,10 @@ PHASES = [
     ("noisy", "timed repeats"), ("noise_reason", "timed repeats"),
     ("nodes_per_ray", "counters (an untimed call)"), ("tris_per_ray", "counters (an untimed call)"),
     ("boxes_per_ray", "counters (an untimed call)"),
+    ("energy_", "energy (back-to-back traces after the timed repeats)"),
+    ("power_w", "energy (back-to-back traces after the timed repeats)"),
+    ("rays_per_joule", "energy (back-to-back traces after the timed repeats)"),
+    ("idle_power_w", "energy (sleep just before those traces)"),
     ("accel_bytes", "build"), ("nodes", "build"), ("leaves", "build"), ("empty_leaves", "build"),
     ("max_depth", "build"), ("mean_leaf_tris", "build"), ("tri_refs", "build"),
 ]
@@ -38,7 +42,29 @@ CLOCKS = {
     "traverse_wall_s": "host (time.perf_counter around the calls)",
     "traverse_kernel_s": "the renderer's kernel clock (OpenCL profiling events, Dr.Jit kernel history)",
     "traverse_clock": "names the clock of traverse_s",
+    "energy_j": "the device's energy counter (energy_source)", "power_w": "energy counter / host wall time",
+    "rays_per_joule": "the device's energy counter (energy_source)", "idle_power_w": "energy counter / host wall time",
 }
+ENERGY_METHOD = """
+## Energy: the method
+
+`energy_j`, `power_w`, `rays_per_joule` and `idle_power_w` come from a cumulative energy counter
+(`harness.run.energy`), chosen by where the renderer traverses (`Renderer.device_kind()`):
+
+- **GPU**: NVML's total-energy counter of the GPU (`nvmlDeviceGetTotalEnergyConsumption`, mJ;
+  Volta and later; `pip install 'raybench[energy]'` for nvidia-ml-py). It covers the GPU alone: a
+  GPU cell's host work draws CPU power that its figure does not hold.
+- **CPU**: the RAPL package zones under `/sys/class/powercap` (`intel-rapl:N/energy_uj`, the
+  top-level zones only, wraps at `max_energy_range_uj` unwound). Often readable by root only.
+- After the timed repeats, the counter is read over half a second of sleep (`idle_power_w`), then
+  around K back-to-back traces of the cell's rays lasting at least `energy_min_s` (suite key,
+  default 1 s; one launch is shorter than the counters' update interval). `energy_j` is the
+  difference over K, the joules of one trace; `power_w` the difference over the traces' wall
+  time; `rays_per_joule` the trace's rays over `energy_j`.
+- Idle power is stored beside the figures and never subtracted from them.
+- Without a readable counter every energy column is null and `energy_reason` says why and the
+  fix; `energy: false` in a suite skips the measurement.
+"""
 
 
 def _starts(name: str, prefixes) -> bool:
@@ -63,6 +89,12 @@ def unit_of(name: str, typ: pa.DataType) -> str:
         return "s"
     if name.endswith("_bytes"):
         return "bytes"
+    if name == "energy_j":
+        return "J"
+    if name.endswith("power_w"):
+        return "W"
+    if name == "rays_per_joule":
+        return "rays/J"
     if name.endswith("psnr"):
         return "dB"
     if name.startswith("flip") or name.startswith("lod_flip"):
@@ -117,7 +149,7 @@ def markdown() -> str:
         cells = [f"`{name}`", _type(typ), unit_of(name, typ), phase_of(name), clock_of(name, typ),
                  meaning.replace("|", "/")]
         lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
+    return "\n".join(lines) + "\n" + ENERGY_METHOD
 
 
 if __name__ == "__main__":

@@ -156,15 +156,21 @@ def _build_scene(spec: CellSpec):
     return scene.replace(name=b["name"], camera=scene.camera.with_resolution(spec.width, spec.height))
 
 
-def get_scene(spec: CellSpec):
-    """The cell's scene, from the per-scene cache when a previous cell built it."""
+def get_scene(spec: CellSpec, made: list | None = None):
+    """The cell's scene, from the per-scene cache when a previous cell built it (``made`` gets
+    True appended when this call built it)."""
     folder = Path(spec.scene_cache)
     store = Path(spec.store) if spec.store else None
     if store is not None and folder.parent.is_relative_to(store):
         safe_io.ensure_dir(store, *folder.parent.relative_to(store).parts)  # no planted links inside
     else:
         folder.parent.mkdir(parents=True, exist_ok=True)
-    return scene_cache.get_scene(folder, lambda: _build_scene(spec))
+    def build():
+        if made is not None:
+            made.append(True)
+        return _build_scene(spec)
+
+    return scene_cache.get_scene(folder, build)
 
 
 def image_dir(spec: CellSpec) -> Path:
@@ -299,7 +305,12 @@ class CellRun:
         from harness import registry
 
         spec, out = self.spec, self.out
-        scene = self.scene = get_scene(spec)
+        made: list = []
+        scene = self.scene = get_scene(spec, made)
+        # the process's high-water mark after each phase (ru_maxrss only grows): what making or
+        # loading the scene, then building, then tracing took at most
+        out["scene_made"] = bool(made)
+        out["peak_rss_scene_bytes"] = _peak_rss_bytes()
         out["triangles"] = scene.n_triangles
         out["degenerate_f32"] = int(scene.degenerate_f32)
         out["offset_extent"] = float(scene.offset_to_extent())
@@ -322,6 +333,7 @@ class CellRun:
             info = renderer.build(scene)
             builds.append(time.perf_counter() - t0)
         self.info = info
+        out["peak_rss_build_bytes"] = _peak_rss_bytes()
         out["build_samples_s"] = builds
         if len(builds) > 1:
             out["build_s"] = float(np.median(builds[1:]))

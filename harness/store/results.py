@@ -192,6 +192,12 @@ COLUMNS: dict[str, tuple[pa.DataType, str]] = {
     "energy_reason": (_S, "why the energy columns are null, and the fix; null when measured"),
     # memory and structure
     "peak_rss_bytes": (_I, "peak resident set size of the cell process"),
+    "peak_rss_scene_bytes": (_I, "the cell process's peak resident set size once its scene was made (scene_made) "
+                                 "or loaded from the store's cache; null in rows stored before"),
+    "peak_rss_build_bytes": (_I, "the cell process's peak resident set size once its structure was built (scene "
+                                 "included); peak_rss_bytes adds tracing and the render pass"),
+    "scene_made": (_B, "true when this cell made the scene (generated or loaded the mesh) rather than reading "
+                       "the store's scene cache"),
     "accel_bytes": (_I, "bytes of the acceleration structure (BuildInfo)"),
     "nodes": (_I, "structure nodes (BuildInfo)"),
     "leaves": (_I, "leaves (BuildInfo)"),

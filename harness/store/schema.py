@@ -24,6 +24,7 @@ PHASES = [
     ("render_s", "render pass (shared pipeline)"), ("pipeline_s", "render pass: shadow rays + shading"),
     ("compile_s", "first call and build (JIT / kernel compilation)"),
     ("wall_s", "the whole cell process"), ("peak_rss_bytes", "the whole cell process"),
+    ("peak_rss_scene_bytes", "scene (made or loaded)"), ("peak_rss_build_bytes", "build"), ("scene_made", "scene (made or loaded)"),
     ("steal_frac", "timed repeats"), ("others_cpu_frac", "timed repeats"), ("load_per_core", "timed repeats"),
     ("noisy", "timed repeats"), ("noise_reason", "timed repeats"),
     ("nodes_per_ray", "counters (an untimed call)"), ("tris_per_ray", "counters (an untimed call)"),

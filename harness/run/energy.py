@@ -1,4 +1,4 @@
-"""Energy per traced batch: a cumulative energy counter read around back-to-back traces.
+"""Energy per traversal: a cumulative energy counter read around back-to-back traversals.
 
 What is measured (the method docs/schema.md states):
 
@@ -11,10 +11,11 @@ What is measured (the method docs/schema.md states):
   rays, reading hits back) draws CPU power that its figure does not hold.
 - **Active energy.** One launch is shorter than the counters' update interval (NVML refreshes
   its reading every few tens of milliseconds, RAPL every millisecond but with jitter), so the
-  counter is read around K back-to-back traces of the cell's rays lasting at least
-  ``energy_min_s`` (a suite key, default 1 s), and ``energy_j`` is the difference over K: the
-  joules of one trace of the cell's primary and shadow rays. ``power_w`` is the difference over
-  the K traces' wall time; ``rays_per_joule`` the trace's rays over ``energy_j``.
+  counter is read around K back-to-back traversals of the cell's rays (primary and shadow, or
+  the ray set's, already in the renderer's memory: the ``*_prepared`` calls ``traverse_s``
+  times) lasting at least ``energy_min_s`` (a suite key, default 1 s), and ``energy_j`` is the
+  difference over K: the joules of one traversal. ``power_w`` is the difference over the K
+  calls' wall time; ``rays_per_joule`` the traversal's rays over ``energy_j``.
 - **Idle power.** The counter over IDLE_S seconds of sleep just before, as ``idle_power_w``. It
   is stored beside the active figures and never subtracted from them: what is idle on a shared
   GPU or CPU package is not the cell's to decide, and the reader can subtract it.
@@ -123,11 +124,11 @@ def null(reason: str) -> dict:
             "energy_calls": None, "energy_source": None, "energy_reason": reason}
 
 
-def measure(counter, trace: Callable[[], object], once_s: float, rays: int, min_s: float = 1.0,
+def measure(counter, work: Callable[[], object], once_s: float, rays: int, min_s: float = 1.0,
             idle_s: float = IDLE_S, clock: Callable[[], float] = time.perf_counter,
             sleep: Callable[[float], None] = time.sleep) -> dict:
-    """Idle power over ``idle_s``, then K = ceil(min_s / once_s) calls of ``trace`` (each about
-    ``once_s`` long, ``rays`` rays): the energy columns of the module docstring."""
+    """Idle power over ``idle_s``, then K = ceil(min_s / once_s) calls of ``work`` (each about
+    ``once_s`` long, over ``rays`` rays): the energy columns of the module docstring."""
     e0, t0 = counter.joules(), clock()
     sleep(idle_s)
     e1, t1 = counter.joules(), clock()
@@ -135,11 +136,11 @@ def measure(counter, trace: Callable[[], object], once_s: float, rays: int, min_
     calls = max(1, min(MAX_CALLS, math.ceil(min_s / once_s) if once_s > 0 else MAX_CALLS))
     e0, t0 = counter.joules(), clock()
     for _ in range(calls):
-        trace()
+        work()
     e1, t1 = counter.joules(), clock()
     spent = e1 - e0
     if spent <= 0:  # the counter did not move: too coarse for this span, not zero joules
-        return null(f"{counter.source}: the counter did not advance over {t1 - t0:.3g} s of traces "
+        return null(f"{counter.source}: the counter did not advance over {t1 - t0:.3g} s of traversals "
                     "— raise energy_min_s")
     per_call = spent / calls
     return {"energy_j": per_call, "power_w": spent / (t1 - t0) if t1 > t0 else None,

@@ -181,13 +181,14 @@ COLUMNS: dict[str, tuple[pa.DataType, str]] = {
                     "was given extra ones (up to max_repeats)"),
     "warmup": (_I, "untimed warmup calls"),
     # energy (harness.run.energy; the method is in docs/schema.md)
-    "energy_j": (_F, "joules of one trace of the cell's rays (primary + shadow, or the ray set's): the "
-                     "device's energy counter over energy_calls back-to-back traces, divided by them; "
-                     "idle power not subtracted; null with energy_reason where no counter is readable"),
-    "power_w": (_F, "the counter's joules over those traces' wall seconds"),
-    "rays_per_joule": (_F, "the trace's rays / energy_j"),
-    "idle_power_w": (_F, "the same counter over half a second of sleep just before the traces"),
-    "energy_calls": (_I, "back-to-back traces the energy was read over (they last at least energy_min_s)"),
+    "energy_j": (_F, "joules of one traversal of the cell's rays (primary + shadow, or the ray set's; already "
+                     "in the renderer's memory, as traverse_s): the device's energy counter over "
+                     "energy_calls back-to-back traversals, divided by them; idle power not subtracted; "
+                     "null with energy_reason where no counter is readable"),
+    "power_w": (_F, "the counter's joules over those traversals' wall seconds"),
+    "rays_per_joule": (_F, "the traversal's rays / energy_j"),
+    "idle_power_w": (_F, "the same counter over half a second of sleep just before the traversals"),
+    "energy_calls": (_I, "back-to-back traversals the energy was read over (they last at least energy_min_s)"),
     "energy_source": (_S, "the counter: 'nvml:<GPU name>' or 'rapl:<package zones>'"),
     "energy_reason": (_S, "why the energy columns are null, and the fix; null when measured"),
     # memory and structure

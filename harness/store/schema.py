@@ -29,10 +29,10 @@ PHASES = [
     ("noisy", "timed repeats"), ("noise_reason", "timed repeats"),
     ("nodes_per_ray", "counters (an untimed call)"), ("tris_per_ray", "counters (an untimed call)"),
     ("boxes_per_ray", "counters (an untimed call)"),
-    ("energy_", "energy (back-to-back traces after the timed repeats)"),
-    ("power_w", "energy (back-to-back traces after the timed repeats)"),
-    ("rays_per_joule", "energy (back-to-back traces after the timed repeats)"),
-    ("idle_power_w", "energy (sleep just before those traces)"),
+    ("energy_", "energy (back-to-back traversals after the timed repeats)"),
+    ("power_w", "energy (back-to-back traversals after the timed repeats)"),
+    ("rays_per_joule", "energy (back-to-back traversals after the timed repeats)"),
+    ("idle_power_w", "energy (sleep just before those traversals)"),
     ("accel_bytes", "build"), ("nodes", "build"), ("leaves", "build"), ("empty_leaves", "build"),
     ("max_depth", "build"), ("mean_leaf_tris", "build"), ("tri_refs", "build"),
 ]
@@ -58,10 +58,12 @@ ENERGY_METHOD = """
 - **CPU**: the RAPL package zones under `/sys/class/powercap` (`intel-rapl:N/energy_uj`, the
   top-level zones only, wraps at `max_energy_range_uj` unwound). Often readable by root only.
 - After the timed repeats, the counter is read over half a second of sleep (`idle_power_w`), then
-  around K back-to-back traces of the cell's rays lasting at least `energy_min_s` (suite key,
-  default 1 s; one launch is shorter than the counters' update interval). `energy_j` is the
-  difference over K, the joules of one trace; `power_w` the difference over the traces' wall
-  time; `rays_per_joule` the trace's rays over `energy_j`.
+  around K back-to-back traversals of the cell's rays, already in the renderer's memory as for
+  `traverse_s`, lasting at least `energy_min_s` (suite key, default 1 s; one launch is shorter
+  than the counters' update interval). `energy_j` is the difference over K, the joules of one
+  traversal; `power_w` the difference over the calls' wall time; `rays_per_joule` the
+  traversal's rays over `energy_j`. Rows stored by raybench before this rule (commit `a90f492`)
+  read the counter around end-to-end traces (rays in and results out) instead.
 - Idle power is stored beside the figures and never subtracted from them.
 - Without a readable counter every energy column is null and `energy_reason` says why and the
   fix; `energy: false` in a suite skips the measurement.

@@ -64,8 +64,11 @@ def run_facts(runs: list[dict]) -> str:
     return "; ".join(out)
 
 
-def samples(row) -> np.ndarray:
-    s = np.asarray(row["traverse_samples_s"], dtype=float)
+def samples(row, column: str = "traverse_samples_s") -> np.ndarray:
+    value = row.get(column) if hasattr(row, "get") else row[column]
+    if value is None or (np.isscalar(value) and pd.isna(value)):
+        return np.zeros(0)
+    s = np.asarray(value, dtype=float)
     return s[np.isfinite(s) & (s > 0)]
 
 
@@ -193,8 +196,9 @@ def ratio_table(name: str, ok: pd.DataFrame, n_boot: int) -> list[str]:
         lines.append(f"| {a} / {b} | {rs}{' (+ shadow rays)' if rs == 'primary' else ''} | "
                      f"{fmt(ra['traverse_mrays_per_s'])} | {fmt(rb['traverse_mrays_per_s'])} | {ca} / {cb} | "
                      f"{ratio} | {f'≥ {target}×' if target else ''} | {v} |")
-    # The camera rays alone (closest hit): the store keeps this phase's median, not its samples,
-    # so these ratios have no interval and their verdicts say so.
+    # The camera rays alone (closest hit): from the phase's own samples where the store has
+    # them (traverse_intersect_samples_s); rows stored before have the phase's median only, and
+    # their ratios say so and have no interval.
     for a, b, target in (("opencl-cwbvh", "opencl-bvh", 1.0), ("opencl-cwbvh", "mitsuba", 2.0),
                          ("opencl-bvh", "mitsuba", None), ("opencl-kd", "mitsuba", None)):
         ra, rb = g[(g["renderer"] == a) & (g["ray_set"] == "primary")], g[(g["renderer"] == b) & (g["ray_set"] == "primary")]
@@ -203,8 +207,12 @@ def ratio_table(name: str, ok: pd.DataFrame, n_boot: int) -> list[str]:
         ra, rb = ra.iloc[0], rb.iloc[0]
         ca, cb = ra["traverse_clock"], rb["traverse_clock"]
         va, vb = ra["rays"] / ra["traverse_intersect_s"] / 1e6, rb["rays"] / rb["traverse_intersect_s"] / 1e6
+        sa, sb = samples(ra, "traverse_intersect_samples_s"), samples(rb, "traverse_intersect_samples_s")
         if ca != cb:
             ratio, v = "–", "clocks differ: not compared"
+        elif len(sa) and len(sb):
+            point, lo, hi = boot_ratio(sa, sb, n_boot)
+            ratio, v = f"{point:.2f}× [{lo:.2f}, {hi:.2f}]", verdict(lo, hi, target) if target else ""
         else:
             ratio = f"{va / vb:.2f}× (medians)"
             v = (("met" if va / vb >= target else "missed") + " on the medians (no interval)") if target else ""

@@ -9,7 +9,9 @@ from the file system, on GitHub and when copied elsewhere.
 The pieces live beside it: ``tables`` (the table model, formatting and the per-cell tables),
 ``paper`` (the paper's Tables 1 and 2 beside ours), ``claims`` (the paper's claims with a
 verdict per machine, which open the paper section), ``structures`` (which counting structure
-wins on which scene for camera and shadow rays, and the counters behind it), ``images`` (image grids), ``charts``
+wins on which scene for camera and shadow rays, and the counters behind it), ``scaling`` (the
+scaling section: traversal per phase, build, bytes per triangle and rays per joule against
+triangle count, fitted per structure), ``images`` (image grids), ``charts``
 (matplotlib figures) and ``templates/`` (the HTML). This module loads stores, prepares one
 frame for all of them, and writes the folder.
 
@@ -60,14 +62,14 @@ import numpy as np
 import pandas as pd
 
 from harness.analyze.gate import STEAL_WARN
-from harness.publish import charts, claims, fronts, paper_data, structures
+from harness.publish import charts, claims, fronts, paper_data, scaling, structures
 from harness.publish.images import image_grids
 from harness.publish.lod import lod_tables
 from harness.publish.paper import table2_rows, table1, table2
 from harness.publish.tables import (AGREE_COLUMNS, MAIN_COLUMNS, NOT_OK_ORDER, OK,
                                     Machine, Table, TCell, Footnotes, kv_cell, md_escape, natural_key, order_variants,
                                     agreement_table, devices_table, fmt, main_table, md_table, noisy_table, problems_table,
-                                    is_cpu_opencl_device, numeric, slopes_table)
+                                    is_cpu_opencl_device, numeric)
 from harness.store import results as store_io
 from harness.errors import UserError
 
@@ -604,8 +606,6 @@ def _build_into(paths: list[str | Path], out: Path, published: Path, title: str 
     order = order_variants(table2_rows(df))
     chart_dir = out / "charts"
     c_depth = charts.depth_sweep(ok, chart_dir)
-    c_time, time_fits = charts.time_vs_triangles(t2rows_ok, chart_dir, order)
-    c_build, build_fits = charts.build_vs_triangles(t2rows_ok, chart_dir, order)
     c_err = [charts.speed_vs_error(t2rows_ok, chart_dir, order, e) for e in ("hit_mismatch", "flip_mean")]
     c_bars = charts.throughput_bars(t2rows_ok, chart_dir, order)
 
@@ -619,15 +619,7 @@ def _build_into(paths: list[str | Path], out: Path, published: Path, title: str 
          "tables": [main_table(df, machines, footnotes), devices_table(df, machines)],
          "charts": [c_bars]},
         *([st] if (st := structures.section(df, chart_dir, order)) else []),
-        {"id": "scaling", "title": "Scaling with triangle count",
-         "tables": [t for t in (
-             slopes_table(time_fits, "slopes-trace", "Fitted slopes: trace time per ray against N",
-                          "log10(µs per ray) = slope · log10(triangles) + c, least squares per renderer.")
-             if time_fits else None,
-             slopes_table(build_fits, "slopes-build", "Fitted slopes: build time against N",
-                          "log10(build ms) = slope · log10(triangles) + c, least squares per renderer.")
-             if build_fits else None) if t is not None],
-         "charts": [c_time, c_build]},
+        scaling.section(table2_rows(df), chart_dir, order, footnotes),
         {"id": "accuracy", "title": "Accuracy", "tables": [agreement_table(df, machines, footnotes)],
          "charts": c_err},
     ]

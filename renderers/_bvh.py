@@ -415,6 +415,27 @@ def _flatten(node_box, left, right, start, count, axis_of, out, trav_cost):
     return k, n_leaves, max_depth, cost
 
 
+def sparse_empty(shape, dtype) -> np.ndarray:
+    """An uninitialised array whose untouched pages take no memory, in small pages.
+
+    The subtrees built in parallel each write their nodes from the start of a range sized for
+    the worst case (2n - 1 nodes for n triangles) and use a fraction of it. numpy asks the kernel
+    for transparent huge pages on large arrays, and a 2 MiB page is resident as soon as one byte
+    of it is written, so every subtree's partly used range cost whole huge pages in each of the
+    node arrays: most of the build's peak memory. An anonymous mapping advised MADV_NOHUGEPAGE
+    keeps 4 KiB pages (np.empty where the platform has no such advice)."""
+    import mmap
+
+    dtype = np.dtype(dtype)
+    nbytes = int(np.prod(shape)) * dtype.itemsize
+    advice = getattr(mmap, "MADV_NOHUGEPAGE", None)
+    if nbytes < (1 << 21) or advice is None:
+        return np.empty(shape, dtype)
+    buf = mmap.mmap(-1, nbytes, flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS)
+    buf.madvise(advice)
+    return np.frombuffer(buf, dtype).reshape(shape)
+
+
 def _build_threads() -> int:
     return max(1, nb.get_num_threads())
 
@@ -443,19 +464,19 @@ def build_bvh(vertices: np.ndarray, faces: np.ndarray, bins: int = DEFAULT_BINS,
     ids = np.empty(m, np.int32)
     _triangle_records(v, f, rec, ids)
     cap = 2 * m - 1
-    node_box = np.empty((cap, 6), np.float32)
-    left = np.empty(cap, np.int32)
-    right = np.empty(cap, np.int32)
-    start = np.empty(cap, np.int32)
-    count = np.empty(cap, np.int32)
-    axis_of = np.empty(cap, np.int8)
+    node_box = sparse_empty((cap, 6), np.float32)
+    left = sparse_empty(cap, np.int32)
+    right = sparse_empty(cap, np.int32)
+    start = sparse_empty(cap, np.int32)
+    count = sparse_empty(cap, np.int32)
+    axis_of = sparse_empty(cap, np.int8)
     node_box[0, :3] = rec[:, :3].min(axis=0)
     node_box[0, 3:] = rec[:, 3:].max(axis=0)
     nt = _build_threads()
     task_limit = max(1024, m // (16 * nt)) if nt > 1 else m
     # one row per pending subtree; a chain of lopsided top splits can leave many small ones, so
     # room for m (np.empty does not touch the pages it will not use)
-    tasks = np.empty((m + 1, 4), np.int64)
+    tasks = sparse_empty((m + 1, 4), np.int64)
     next_node, _, n_tasks = _build_range(
         rec, ids, 0, 0, m, 0, 1, node_box, left, right, start, count, axis_of, bins, max_leaf,
         traversal_cost, task_limit if nt > 1 else 0, tasks, 0)

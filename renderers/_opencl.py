@@ -55,6 +55,8 @@ from pathlib import Path
 
 import numpy as np
 
+from renderers._pack import chunks
+
 from harness.contract import Availability, BuildInfo, Capabilities, Hits, Param, RayBatch, Renderer
 from harness.errors import UserError
 
@@ -336,13 +338,16 @@ def probe_device(spec: str = "auto") -> Availability:
 TRI_KERNEL_FILE = "opencl.cl"
 
 
-def pack_triangles_float4(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(m, 12) float32 rows [p0, 0, e1, 0, e2, 0]: three aligned float4 per triangle."""
-    tri = vertices[faces].astype(np.float32)
-    out = np.zeros((len(faces), 12), np.float32)
-    out[:, 0:3] = tri[:, 0]
-    out[:, 4:7] = tri[:, 1] - tri[:, 0]
-    out[:, 8:11] = tri[:, 2] - tri[:, 0]
+def pack_triangles_float4(vertices: np.ndarray, faces: np.ndarray, order: np.ndarray | None = None) -> np.ndarray:
+    """(m, 12) float32 rows [p0, 0, e1, 0, e2, 0] of the triangles ``faces[order]`` (every
+    triangle when ``order`` is None): three aligned float4 per triangle, gathered in passes."""
+    v = np.asarray(vertices, np.float32)
+    out = np.zeros((len(faces) if order is None else len(order), 12), np.float32)
+    for i, f in chunks(faces, order):
+        tri, rows = v[f], out[i:i + len(f)]
+        rows[:, 0:3] = tri[:, 0]
+        np.subtract(tri[:, 1], tri[:, 0], out=rows[:, 4:7])
+        np.subtract(tri[:, 2], tri[:, 0], out=rows[:, 8:11])
     return out
 
 
@@ -355,12 +360,13 @@ def pack_leaf_triangles(vertices: np.ndarray, faces: np.ndarray, order: np.ndarr
     triangle is rounded differently in the two triangles sharing it)."""
     v32 = np.asarray(vertices, np.float32)
     f32 = np.asarray(faces, np.int32)
-    if robust:
-        packed = np.zeros((len(f32), 12), np.float32)
-        packed.reshape(-1, 3, 4)[:, :, :3] = v32[f32]
-    else:
-        packed = pack_triangles_float4(v32, f32)
-    return np.ascontiguousarray(packed[order]) if len(order) else packed[:0]
+    order = np.asarray(order)
+    if not robust:
+        return pack_triangles_float4(v32, f32, order)
+    packed = np.zeros((len(order), 12), np.float32)
+    for i, f in chunks(f32, order):
+        packed[i:i + len(f)].reshape(-1, 3, 4)[:, :, :3] = v32[f]
+    return packed
 
 
 # --------------------------------------------------------------------------- contexts, programs

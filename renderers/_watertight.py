@@ -53,9 +53,17 @@ _F1 = np.float32(1.0)
 _MISS_T = np.float32(np.inf)
 
 
-def pack_vertices(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(m, 9) float32 C-contiguous rows [p0, p1, p2] of the scene's triangles."""
-    return np.ascontiguousarray(np.asarray(vertices, np.float32)[np.asarray(faces)].reshape(-1, 9))
+def pack_vertices(vertices: np.ndarray, faces: np.ndarray, order: np.ndarray | None = None) -> np.ndarray:
+    """(m, 9) float32 C-contiguous rows [p0, p1, p2] of the triangles ``faces[order]`` (every
+    triangle, in order, when ``order`` is None); gathered in passes (``_numba_tri.chunks``)."""
+    from renderers._pack import chunks
+
+    v = np.asarray(vertices, np.float32)
+    faces = np.asarray(faces)
+    out = np.empty((len(faces) if order is None else len(order), 9), np.float32)
+    for i, f in chunks(faces, order):
+        out[i:i + len(f)] = v[f].reshape(-1, 9)
+    return out
 
 
 @nb.njit(inline="always", cache=True)

@@ -300,8 +300,7 @@ class BvhCpu(RobustMode, Renderer):
         wide = collapse_wide(bvh, p["width"]) if p["width"] > 2 else None
         pack = pack_vertices if p["robust"] else pack_triangles
         m = scene.n_triangles
-        self._ltri = (np.ascontiguousarray(pack(scene.vertices, scene.faces)[bvh.tri_index]) if m
-                      else np.zeros((1, 9), np.float32))
+        self._ltri = pack(scene.vertices, scene.faces, bvh.tri_index) if m else np.zeros((1, 9), np.float32)
         self._lprim = bvh.tri_index
         self._bvh = bvh
         self._wide = wide

@@ -32,36 +32,90 @@ def _parse_kv(items: list[str]) -> dict:
     return out
 
 
+def plain_text(text: str) -> str:
+    """reStructuredText inline markup as plain text, for ``--help`` and ``renderers -v``.
+
+    The docstrings are written in RST (double backquotes around code, roles such as
+    :func:, single backquotes for interpreted text); a terminal would show every quote. Double
+    backquotes and single backquotes are dropped around their text, a role and its quotes
+    likewise; a lone backquote is kept."""
+    import re
+
+    text = re.sub(r"``(.+?)``", r"\1", text)
+    text = re.sub(r":[\w:.-]+:`([^`]+)`", r"\1", text)
+    return re.sub(r"`([^`\s][^`]*)`_{0,2}", r"\1", text)
+
+
+def probe_jobs(n: int) -> int:
+    """How many renderer probes run at once: twice the cores (a probe's child spends part of
+    its time waiting on files and on the driver), at most one per renderer."""
+    import os
+
+    return max(1, min(n, 2 * (os.cpu_count() or 1)))
+
+
+def probe_all(registry, names: list[str], status=None) -> dict:
+    """``{name: Availability}`` for ``names``, probed in parallel threads. Each probe is its own
+    child process (``python -m harness.probe NAME``) that imports one plugin and its backend,
+    so the children overlap on the cores and in their waits, and each answer is what a probe
+    on its own gives (``registry.probe`` caches it per name). ``status`` (a ``StatusLine``)
+    names the renderers still being probed."""
+    from concurrent.futures import ThreadPoolExecutor, as_completed
+
+    names = list(names)
+    results: dict = {}
+
+    def show():
+        if status is not None:
+            waiting = [n for n in names if n not in results]
+            status.update(f"probing renderers: {len(results)} of {len(names)} done; "
+                          f"waiting for {', '.join(waiting)}")
+
+    show()
+    with ThreadPoolExecutor(max_workers=probe_jobs(len(names)), thread_name_prefix="probe") as pool:
+        futures = {pool.submit(registry.probe, name): name for name in names}
+        for fut in as_completed(futures):
+            results[futures[fut]] = fut.result()
+            show()
+    return {name: results[name] for name in names}
+
+
 def cmd_renderers(args) -> int:
-    from rich.console import Console
-    from rich.table import Table
-
     from harness import registry
+    from harness.cli.status import StatusLine
 
-    if args.format == "json":
-        import dataclasses
-        import json
+    names = registry.names()
+    with StatusLine() as status:
+        avails = probe_all(registry, names, status)
+        if args.format == "json":
+            import dataclasses
+            import json
 
-        eps = registry.entry_point_table()
-        print(json.dumps([dict(name=name, module=eps[name].value, **dataclasses.asdict(registry.probe(name)))
-                          for name in registry.names()], indent=1))
-        return 0
-    table = Table(title="raybench renderers", show_lines=False)
-    table.add_column("renderer", style="bold")
-    table.add_column("status")
-    table.add_column("module")
-    for name in registry.names():
-        avail = registry.probe(name)
-        try:
-            target = registry.entry_point_table()[name].value
-        except KeyError:  # pragma: no cover - names() and entry_point_table() agree
-            target = "?"
-        style = "green" if avail.available else "yellow"
-        table.add_row(name, f"[{style}]{avail.describe()}[/{style}]", target)
-        if args.verbose:
-            from rich.markup import escape
+            status.clear()
+            eps = registry.entry_point_table()
+            print(json.dumps([dict(name=name, module=eps[name].value, **dataclasses.asdict(avails[name]))
+                              for name in names], indent=1))
+            return 0
+        from rich.console import Console
+        from rich.markup import escape
+        from rich.table import Table
 
-            table.add_row("", escape(_summary_and_params(registry, name)), "")
+        table = Table(title="raybench renderers", show_lines=False)
+        table.add_column("renderer", style="bold")
+        table.add_column("status")
+        table.add_column("module")
+        for name in names:
+            avail = avails[name]
+            try:
+                target = registry.entry_point_table()[name].value
+            except KeyError:  # pragma: no cover - names() and entry_point_table() agree
+                target = "?"
+            style = "green" if avail.available else "yellow"
+            table.add_row(name, f"[{style}]{avail.describe()}[/{style}]", target)
+            if args.verbose:
+                status.update(f"reading {name}'s docstring (importing its module)")
+                table.add_row("", escape(_summary_and_params(registry, name)), "")
+        status.clear()
     Console(width=200 if not sys.stdout.isatty() else None).print(table)
     return 0
 
@@ -75,24 +129,41 @@ def _check_size(flag: str, value: int | None) -> None:
 
 
 def cmd_render(args) -> int:
-    from harness import pipeline, registry
-    from harness.cli.run import max_decompressed_bytes
-    from harness.run import bounds
-    from scenes import library
+    from harness.cli.status import StatusLine, compiling_kernels
 
     _check_size("--width", args.width)
     _check_size("--height", args.height)
-    if args.width and args.height:
-        bounds.check_rays(args.width * args.height, f"--width {args.width} --height {args.height}")
-    scene = library.from_spec(args.scene, width=args.width, height=args.height,
-                              max_decompressed_bytes=max_decompressed_bytes(args))
-    avail = registry.probe(args.renderer)
-    if not avail.available:
-        raise UserError(f"{args.renderer}: {avail.describe()}")
-    renderer = registry.create(args.renderer, _parse_kv(args.param))
-    info = renderer.build(scene)
-    result = pipeline.render(scene, renderer, offset=args.offset)
-    png, npy = pipeline.save_image(args.output, result.image)
+    # On a terminal each step below shows on one ticking line (stderr): a cold kernel cache makes
+    # the build and the first trace compile for a minute or more, which would otherwise be silence.
+    with StatusLine() as status:
+        status.step("loading raybench")
+        from harness import pipeline, registry
+        from harness.cli.run import max_decompressed_bytes
+        from harness.run import bounds
+        from scenes import library
+
+        if args.width and args.height:
+            bounds.check_rays(args.width * args.height, f"--width {args.width} --height {args.height}")
+        status.step(f"loading scene {args.scene}")
+        scene = library.from_spec(args.scene, width=args.width, height=args.height,
+                                  max_decompressed_bytes=max_decompressed_bytes(args))
+        status.step(f"probing {args.renderer}")
+        avail = registry.probe(args.renderer)
+        if not avail.available:
+            raise UserError(f"{args.renderer}: {avail.describe()}")
+        status.step(f"loading {args.renderer}")
+        renderer = registry.create(args.renderer, _parse_kv(args.param))
+        doing = f"building {args.renderer} ({scene.name}, {scene.n_triangles} triangles)"
+        status.step(doing)
+        with compiling_kernels(status, doing):
+            info = renderer.build(scene)
+        doing = f"tracing, shading {scene.camera.width}x{scene.camera.height} ({args.renderer})"
+        status.step(doing)
+        with compiling_kernels(status, doing):
+            result = pipeline.render(scene, renderer, offset=args.offset)
+        status.step(f"writing {args.output}")
+        png, npy = pipeline.save_image(args.output, result.image)
+        status.clear()
     hits = int(result.hits.hit.sum())
     print(f"{scene.name}: {scene.n_triangles} triangles, {len(result.primary)} primary rays "
           f"({hits} hit), {len(result.shadows)} shadow rays ({int(result.occluded.sum())} occluded); "
@@ -124,14 +195,15 @@ def _summary_and_params(registry, name: str) -> str:
         return f"(not imported: {registry.probe(name).reason})"
     doc = (cls.__doc__ or "").strip()
     summary = " ".join(doc.split("\n\n", 1)[0].split())
-    lines = [summary]
+    lines = [plain_text(summary)]
     for key, prm in cls.PARAMS.items():
-        lines.append(f"  {key} ({prm.describe_expected()}, default {prm.default!r}): {' '.join(prm.doc.split())}")
+        lines.append(f"  {key} ({prm.describe_expected()}, default {prm.default!r}): "
+                     f"{plain_text(' '.join(prm.doc.split()))}")
     return "\n".join(lines)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="raybench", description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(prog="raybench", description=plain_text(__doc__.split("\n")[0]))
     p.add_argument("--version", action="version", version=f"raybench {_version()}")
     sub = p.add_subparsers(dest="command", required=True)
 

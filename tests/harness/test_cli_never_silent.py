@@ -169,3 +169,27 @@ def test_compiling_kernels_names_the_kernel_numba_compiles(tmp_path, monkeypatch
         twice(4)  # compiled already: no second event
     assert any("compiling kernel" in s and "twice" in s for s in seen), seen
     assert seen[-1] == "building y (1 kernels compiled)"
+
+
+def test_probe_all_gives_each_renderer_its_own_answer_in_name_order():
+    """Probes finish in any order (here the first name is the slowest); the answers are keyed and
+    ordered by name as one probe at a time gives them, and the status line counts them down."""
+    from harness import cli
+
+    class FakeRegistry:
+        @staticmethod
+        def probe(name):
+            time.sleep(0.05 if name == "a" else 0.0)
+            return f"answer of {name}"
+
+    seen = []
+
+    class Recorder(status_mod.StatusLine):
+        def update(self, text):
+            seen.append(text)
+
+    names = ["a", "b", "c"]
+    got = cli.probe_all(FakeRegistry, names, Recorder(enabled=False))
+    assert list(got) == names and got == {n: FakeRegistry.probe(n) for n in names}
+    assert seen[0].startswith("probing renderers: 0 of 3 done; waiting for a, b, c")
+    assert seen[-1].startswith("probing renderers: 3 of 3 done")

@@ -7,7 +7,7 @@
 suite: scale-lean
 repeats: 2
 warmup: 1
-build_repeats: 1
+build_repeats: 2  # the first build of a fresh machine includes compiling the builder: build_s is the second
 timeout_s: 900
 reference: embree
 scenes:

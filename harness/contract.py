@@ -65,6 +65,34 @@ from scenes.model import Scene
 # --------------------------------------------------------------------------- rays and hits
 
 
+def numba_cache_dir(environ=None) -> str:
+    """The folder numba caches raybench's compiled kernels in: ``$NUMBA_CACHE_DIR`` when set,
+    else ``<cache>/numba`` where ``<cache>`` is ``$RAYBENCH_CACHE``, ``$XDG_CACHE_HOME/raybench``
+    or ``~/.cache/raybench`` (numba's own default writes beside the source: site-packages in an
+    installed raybench). Here, in the base module, so the shared pipeline's kernels and the
+    renderers' take the same rule (``use_numba_cache_dir``)."""
+    import os
+
+    environ = os.environ if environ is None else environ
+    if environ.get("NUMBA_CACHE_DIR"):
+        return environ["NUMBA_CACHE_DIR"]
+    base = environ.get("RAYBENCH_CACHE") or os.path.join(
+        environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"), "raybench")
+    return os.path.join(base, "numba")
+
+
+def use_numba_cache_dir() -> None:
+    """Point numba at ``numba_cache_dir()`` before a module's ``@njit(cache=True)`` decorators
+    run (numba picks a function's cache folder there); numba imported earlier (a notebook)
+    re-reads its environment."""
+    import os
+    import sys
+
+    os.environ["NUMBA_CACHE_DIR"] = numba_cache_dir()
+    if "numba" in sys.modules:
+        sys.modules["numba"].core.config.reload_config()
+
+
 def _check(owner: str, name: str, arr: np.ndarray, shape: tuple, dtypes: tuple) -> None:
     ok_shape = arr.ndim == len(shape) and all(s is None or s == a for s, a in zip(shape, arr.shape))
     if not ok_shape or arr.dtype not in dtypes or not arr.flags.c_contiguous:

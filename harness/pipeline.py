@@ -44,10 +44,12 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numba as nb
-import numpy as np
+from harness.contract import Hits, RayBatch, Renderer, use_numba_cache_dir
 
-from harness.contract import Hits, RayBatch, Renderer
+use_numba_cache_dir()  # before the kernels below are decorated: raybench's cache folder, not site-packages
+
+import numba as nb  # noqa: E402
+import numpy as np  # noqa: E402
 from scenes.model import Camera, Scene
 
 OFFSET_METHODS = ("scale-aware", "epsilon")

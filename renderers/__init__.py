@@ -32,21 +32,9 @@ import sys as _sys
 _HERE = _os.path.dirname(_os.path.abspath(__file__))
 
 
-def numba_cache_dir(environ=None) -> str:
-    """The folder numba caches raybench's compiled kernels in (see the module docstring)."""
-    environ = _os.environ if environ is None else environ
-    if environ.get("NUMBA_CACHE_DIR"):
-        return environ["NUMBA_CACHE_DIR"]
-    base = environ.get("RAYBENCH_CACHE") or _os.path.join(
-        environ.get("XDG_CACHE_HOME") or _os.path.join(_os.path.expanduser("~"), ".cache"), "raybench")
-    return _os.path.join(base, "numba")
+from harness.contract import numba_cache_dir, use_numba_cache_dir  # noqa: E402  (the rule lives there)
 
-
-_os.environ["NUMBA_CACHE_DIR"] = numba_cache_dir()
-if "numba" in _sys.modules:
-    # numba read its environment when it was imported (before raybench, e.g. by a notebook):
-    # re-read it so the decorators below this package pick the folder set above.
-    _sys.modules["numba"].core.config.reload_config()
+use_numba_cache_dir()
 
 
 def helper_files(folder: str = _HERE) -> list[str]:

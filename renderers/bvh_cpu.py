@@ -294,6 +294,8 @@ class BvhCpu(RobustMode, Renderer):
 
     def build(self, scene: Scene) -> BuildInfo:
         p = self.params
+        # a rebuild releases the old structure first: the peak is one structure's, not two
+        self._bvh = self._wide = self._ltri = self._lprim = None
         t_start = time.perf_counter()
         bvh = build_bvh(scene.vertices, scene.faces, bins=p["bins"], max_leaf=p["max_leaf"],
                         traversal_cost=p["traversal_cost"])

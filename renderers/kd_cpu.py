@@ -436,13 +436,14 @@ class KdCpu(RobustMode, Renderer):
 
     def build(self, scene: Scene) -> BuildInfo:
         p = self.params
+        # a rebuild releases the old tree first: the peak is one tree's, not two
+        self._tree = self._ltri = self._lprim = self._splits = None
         t_start = time.perf_counter()
         tree = build_kdtree(scene.vertices, scene.faces, split=p["split"], max_depth=p["max_depth"],
                             leaf_size=p["leaf_size"], traversal_cost=p["traversal_cost"],
                             intersection_cost=p["intersection_cost"], empty_bonus=p["empty_bonus"])
         pack = pack_vertices if p["robust"] else pack_triangles
-        packed = pack(scene.vertices, scene.faces)
-        self._ltri = np.ascontiguousarray(packed[tree.tri_index]) if tree.tri_refs else np.zeros((1, 9), np.float32)
+        self._ltri = pack(scene.vertices, scene.faces, tree.tri_index) if tree.tri_refs else np.zeros((1, 9), np.float32)
         self._lprim = tree.tri_index
         self._splits = tree.nodes.view(np.float32)
         self._tree = tree

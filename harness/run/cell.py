@@ -596,31 +596,15 @@ class CellRun:
         return out
 
     def _energy(self, rays: int) -> dict:
-        """The energy columns (harness.run.energy): after the timed repeats, so they are not
-        disturbed by its calls, and before the render pass, whose shading is not the renderer's.
-
-        What is repeated is the traversal of rays already in the renderer's memory (the
-        ``*_prepared`` calls), as ``traverse_s`` times it: an end-to-end trace was tried first and
-        rejected, because on a GPU its rays' way in and out dominates the trace's time, so the
-        GPU sat near idle power and the joules said more about the bus than the structure."""
+        """The energy columns: after the timed repeats, so they are not disturbed by its calls,
+        and before the render pass, whose shading is not the renderer's."""
         from harness.run import energy
 
         if not self.spec.energy:
             return energy.null("energy: false in the suite")
-        r = self.renderer
-        try:
-            counter = energy.counter_for(r.device_kind())
-        except energy.EnergyUnavailable as exc:
-            return energy.null(str(exc))
-        primary = r.prepare(self.primary, "primary")
-        shadow = r.prepare(self.shadows.batch, "shadow") if len(self.shadows) else None
-
-        def traverse():
-            r.intersect_prepared(primary)
-            if shadow is not None:
-                r.occluded_prepared(shadow)
-
-        return energy.measure(counter, traverse, self.out["traverse_wall_s"], rays, self.spec.energy_min_s)
+        batch = self.shadows.batch if len(self.shadows) else None
+        return energy.traversal_energy(self.renderer, self.primary, batch, self.out["traverse_wall_s"],
+                                       rays, self.spec.energy_min_s)
 
     def _counters(self) -> None:
         if self.caps.counters:

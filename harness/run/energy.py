@@ -146,3 +146,26 @@ def measure(counter, work: Callable[[], object], once_s: float, rays: int, min_s
     return {"energy_j": per_call, "power_w": spent / (t1 - t0) if t1 > t0 else None,
             "rays_per_joule": rays / per_call if rays else None, "idle_power_w": idle_w,
             "energy_calls": calls, "energy_source": counter.source, "energy_reason": None}
+
+
+def traversal_energy(renderer, primary, shadow, once_s: float, rays: int, min_s: float) -> dict:
+    """The energy columns of back-to-back traversals of ``primary`` (and ``shadow``, or None)
+    by ``renderer``, on its device's counter.
+
+    What is repeated is the traversal of rays already in the renderer's memory (the
+    ``*_prepared`` calls), as ``traverse_s`` times it: an end-to-end trace was tried first and
+    rejected, because on a GPU its rays' way in and out dominates the trace's time, so the
+    GPU sat near idle power and the joules said more about the bus than the structure."""
+    try:
+        counter = counter_for(renderer.device_kind())
+    except EnergyUnavailable as exc:
+        return null(str(exc))
+    p = renderer.prepare(primary, "primary")
+    s = renderer.prepare(shadow, "shadow") if shadow is not None else None
+
+    def traverse():
+        renderer.intersect_prepared(p)
+        if s is not None:
+            renderer.occluded_prepared(s)
+
+    return measure(counter, traverse, once_s, rays, min_s)

@@ -38,7 +38,7 @@ decimate = _decimate  # public name: library.decimate(scene, target)
 # its scene, and to the harness its own ray set. Parsed here only (``hardcase_name``).
 HARDCASE_PREFIX = "hardcase:"
 
-__all__ = ["GENERATORS", "HARDCASE_PREFIX", "build_scene", "check_generator", "decimate", "from_spec",
+__all__ = ["GENERATORS", "HARDCASE_PREFIX", "build_scene", "check_generator", "decimate", "fixed_triangles", "from_spec",
            "generator_params", "hardcase_name", "level_of_detail"]
 
 
@@ -58,6 +58,16 @@ def level_of_detail(scene: Scene, fraction: float) -> Scene:
         return scene
     target = max(1, int(round(fraction * scene.n_triangles)))
     return _decimate(scene, target).replace(name=scene.name)
+
+
+def fixed_triangles(name: str) -> int | None:
+    """The triangle count of a generator whose size is not a parameter (the Cornell box's 15
+    quads), known without building it; None for the others."""
+    if name == "cornell":
+        from scenes.generators import _CORNELL_QUADS
+
+        return 2 * len(_CORNELL_QUADS)
+    return None
 
 
 def generator_params(name: str) -> list[str]:

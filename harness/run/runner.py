@@ -91,6 +91,7 @@ from harness.run import config as cfg
 from harness.run import scene_cache
 from harness.run.cell import CellSpec
 from harness.run.environment import child_env
+from scenes import library
 from harness.errors import UserError
 
 STDERR_TAIL_LINES = 30
@@ -184,6 +185,8 @@ def _scene_plans(suite: cfg.Suite) -> list[ScenePlan]:
             b = dict(build, name=s.name if target is None else f"{s.name}-{target}",
                      base_dir=str(Path(suite.base_dir).resolve()))
             expected = s.triangles if (s.generator is not None or "decimate" in build) else None
+            if expected is None and s.generator is not None:
+                expected = library.fixed_triangles(s.generator)
             if target is not None:
                 if source.startswith("fallback:"):
                     # A stand-in of the same size: the generator makes ``target`` triangles.

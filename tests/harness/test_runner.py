@@ -527,3 +527,9 @@ def test_workers_get_fixed_malloc_thresholds_unless_the_user_set_them(monkeypatc
     env = environment.child_env()
     assert env["MALLOC_MMAP_THRESHOLD_"] == environment.MALLOC_ENV["MALLOC_MMAP_THRESHOLD_"]
     assert env["MALLOC_TRIM_THRESHOLD_"] == "12345"
+
+
+def test_the_cornell_box_count_is_known_before_it_is_built():
+    # `raybench list` prints it, and max_triangles can skip before building
+    cells = plan_of()
+    assert {c.scene.expected_triangles for c in cells.cells} == {30}

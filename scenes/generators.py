@@ -323,6 +323,7 @@ CORNELL_CAMERA = dict(eye=(278.0, 273.0, -800.0), look_at=(278.0, 273.0, 0.0), u
                       fov_deg=2.0 * math.degrees(math.atan(0.0125 / 0.035)))  # 25 mm film, 35 mm lens
 # Centre of the original area light (343..213 x 227..332), 1 mm below the ceiling at y = 548.8.
 CORNELL_LIGHT = (278.0, 547.8, 279.5)
+CORNELL_TRIANGLES = 2 * len(_CORNELL_QUADS)  # two per quad
 
 
 def cornell(seed: int = 0, width: int = 512, height: int = 512) -> Scene:

@@ -64,9 +64,9 @@ def fixed_triangles(name: str) -> int | None:
     """The triangle count of a generator whose size is not a parameter (the Cornell box's 15
     quads), known without building it; None for the others."""
     if name == "cornell":
-        from scenes.generators import _CORNELL_QUADS
+        from scenes.generators import CORNELL_TRIANGLES
 
-        return 2 * len(_CORNELL_QUADS)
+        return CORNELL_TRIANGLES
     return None
 
 

@@ -310,10 +310,10 @@ class CellRun:
         # the process's high-water mark after each phase (ru_maxrss only grows): what making or
         # loading the scene, then building, then tracing took at most
         out["scene_made"] = bool(made)
-        out["peak_rss_scene_bytes"] = _peak_rss_bytes()
         out["triangles"] = scene.n_triangles
         out["degenerate_f32"] = int(scene.degenerate_f32)
         out["offset_extent"] = float(scene.offset_to_extent())
+        out["peak_rss_scene_bytes"] = _peak_rss_bytes()  # the scene's checks above included
         warning = scene.precision_warning()
         if warning:
             self.notes.append(warning)
@@ -472,8 +472,8 @@ class CellRun:
         """
         from harness import pipeline
 
-        if self.is_set or self.hits is None or self.pipeline_slow:
-            return
+        if self.is_set or self.hits is None or self.pipeline_slow or _hardcase_name(self.spec) is not None:
+            return  # a hard case's rays are not the image the render pass shades
         scene, primary, hits = self.scene, self.primary, self.hits
         for timed in [False] + [True] * n:
             t0 = time.perf_counter()
@@ -481,11 +481,11 @@ class CellRun:
             occ = self.occ if len(self.occ) == len(shadows) else np.zeros(len(shadows), bool)
             pipeline.shade(scene, hits, shadows, occ)
             dt = time.perf_counter() - t0
-            if timed:
+            if timed:  # slow or not is decided on timed calls: the untimed first one may load kernels
                 self.pipeline_samples.append(dt)
-            if dt > PIPELINE_ROUND_MAX_S:
-                self.pipeline_slow = True
-                return
+                if dt > PIPELINE_ROUND_MAX_S:
+                    self.pipeline_slow = True
+                    return
 
     def noise(self) -> dict:
         """The noise columns of the timed repeats so far (``harness.analyze.quality``)."""
@@ -603,8 +603,11 @@ class CellRun:
         if not self.spec.energy:
             return energy.null("energy: false in the suite")
         batch = self.shadows.batch if len(self.shadows) else None
-        return energy.traversal_energy(self.renderer, self.primary, batch, self.out["traverse_wall_s"],
-                                       rays, self.spec.energy_min_s)
+        try:  # a counter or device that fails here must not cost the timings already taken
+            return energy.traversal_energy(self.renderer, self.primary, batch, self.out["traverse_wall_s"],
+                                           rays, self.spec.energy_min_s)
+        except Exception as exc:  # noqa: BLE001 - stored as the reason, the cell stays ok
+            return energy.null(f"energy read failed ({type(exc).__name__}: {exc}) — rerun, or energy: false")
 
     def _counters(self) -> None:
         if self.caps.counters:

@@ -33,6 +33,7 @@ from typing import Callable
 
 RAPL_ROOT = Path("/sys/class/powercap")
 IDLE_S = 0.5
+MAX_TRAVERSAL_S = 5.0  # a slower traversal (brute force, huge scenes) is not repeated for energy
 MAX_CALLS = 10_000  # a trace faster than energy_min_s / MAX_CALLS is repeated this many times only
 
 
@@ -80,11 +81,14 @@ def rapl_counter(root: Path = RAPL_ROOT) -> RaplCounter:
     for zone in sorted(root.glob("intel-rapl:*")):
         if zone.name.count(":") != 1:  # intel-rapl:0:1 etc. are parts of package 0
             continue
+        label = (zone / "name").read_text().strip() if (zone / "name").is_file() else ""
+        if not label.startswith("package"):  # psys, the platform zone, already holds the packages
+            continue
         energy = zone / "energy_uj"
         try:
             int(energy.read_text())
             span = int((zone / "max_energy_range_uj").read_text())
-            names.append((zone / "name").read_text().strip() if (zone / "name").is_file() else zone.name)
+            names.append(label)
         except PermissionError:
             raise EnergyUnavailable(f"RAPL counters not readable ({energy}: permission denied) — run "
                                     "as root or make energy_uj readable (chmod a+r)") from None
@@ -96,12 +100,32 @@ def rapl_counter(root: Path = RAPL_ROOT) -> RaplCounter:
     return RaplCounter(zones, source="rapl:" + "+".join(names))
 
 
-def nvml_counter(index: int = 0) -> NvmlCounter:
-    """GPU ``index``'s NVML energy counter, or EnergyUnavailable with the reason and the fix."""
+def visible_gpu_index(environ=None) -> int:
+    """NVML's index of the GPU a CUDA process's device 0 is: the first entry of
+    ``CUDA_VISIBLE_DEVICES`` where that is an index (NVML ignores the variable), else 0.
+    EnergyUnavailable where it names a GPU by UUID or MIG instance (not mapped here)."""
+    import os
+
+    environ = os.environ if environ is None else environ
+    first = (environ.get("CUDA_VISIBLE_DEVICES") or "").split(",")[0].strip()
+    if not first:
+        return 0
+    if first.isdigit():
+        return int(first)
+    raise EnergyUnavailable(f"CUDA_VISIBLE_DEVICES names {first!r}, not an index: which NVML device "
+                            "that is was not resolved — give an index, or energy: false")
+
+
+def nvml_counter(index: int | None = None) -> NvmlCounter:
+    """The NVML energy counter of GPU ``index`` (default: ``visible_gpu_index()``), or
+    EnergyUnavailable with the reason and the fix. An OpenCL device is taken to be that GPU:
+    on a machine with GPUs of several vendors or several NVIDIA GPUs, an OpenCL cell may read
+    another GPU's counter; ``energy_source`` names the GPU read."""
     try:
         import pynvml
     except ImportError:
         raise EnergyUnavailable("nvidia-ml-py is not installed — pip install 'raybench[energy]'") from None
+    index = visible_gpu_index() if index is None else index
     try:
         pynvml.nvmlInit()
         handle = pynvml.nvmlDeviceGetHandleByIndex(index)
@@ -156,6 +180,9 @@ def traversal_energy(renderer, primary, shadow, once_s: float, rays: int, min_s:
     ``*_prepared`` calls), as ``traverse_s`` times it: an end-to-end trace was tried first and
     rejected, because on a GPU its rays' way in and out dominates the trace's time, so the
     GPU sat near idle power and the joules said more about the bus than the structure."""
+    if once_s > MAX_TRAVERSAL_S:  # repeating it would stretch the cell towards its timeout
+        return null(f"one traversal takes {once_s:.3g} s > {MAX_TRAVERSAL_S} s: not repeated for its "
+                    "energy — fewer rays or triangles")
     try:
         counter = counter_for(renderer.device_kind())
     except EnergyUnavailable as exc:

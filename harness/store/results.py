@@ -192,7 +192,9 @@ COLUMNS: dict[str, tuple[pa.DataType, str]] = {
     "energy_source": (_S, "the counter: 'nvml:<GPU name>' or 'rapl:<package zones>'"),
     "energy_reason": (_S, "why the energy columns are null, and the fix; null when measured"),
     # memory and structure
-    "peak_rss_bytes": (_I, "peak resident set size of the cell process"),
+    "peak_rss_bytes": (_I, "peak resident set size of the cell process (workers run with fixed malloc thresholds, "
+                           "harness/run/environment.py: freed memory stays in the heap for reuse, so the peak can "
+                           "exceed the live maximum where the heap fragments)"),
     "peak_rss_scene_bytes": (_I, "the cell process's peak resident set size once its scene was made (scene_made) "
                                  "or loaded from the store's cache; null in rows stored before"),
     "peak_rss_build_bytes": (_I, "the cell process's peak resident set size once its structure was built (scene "

@@ -68,6 +68,7 @@ def test_rapl_sums_the_package_zones_only_and_unwinds_a_wrap(tmp_path):
     p0 = _zone(tmp_path, "intel-rapl:0", 900, 1000, "package-0")
     p1 = _zone(tmp_path, "intel-rapl:1", 10, 1000, "package-1")
     _zone(tmp_path, "intel-rapl:0:0", 5, 1000, "core")  # inside package 0: not counted twice
+    _zone(tmp_path, "intel-rapl:2", 5, 1000, "psys")  # the platform zone holds the packages
     c = energy.rapl_counter(tmp_path)
     assert c.source == "rapl:package-0+package-1"
     assert c.joules() == 0.0
@@ -145,3 +146,19 @@ def test_a_cell_stores_energy_or_nulls_with_the_reason(tmp_path):
     off = config.load_suite(suite_dict(repeats=1, energy=False, renderers=[{"name": "oracle"}]))
     (row,) = runner.run(off, output=tmp_path / "store-off")
     assert row["energy_reason"] == "energy: false in the suite" and row["energy_j"] is None
+
+
+def test_the_gpu_read_follows_cuda_visible_devices():
+    assert energy.visible_gpu_index({}) == 0
+    assert energy.visible_gpu_index({"CUDA_VISIBLE_DEVICES": "2,0"}) == 2
+    with pytest.raises(energy.EnergyUnavailable, match="not an index"):
+        energy.visible_gpu_index({"CUDA_VISIBLE_DEVICES": "GPU-8f3c"})
+
+
+def test_a_traversal_too_slow_to_repeat_is_not_repeated():
+    class Never:
+        def device_kind(self):
+            raise AssertionError("no counter is opened for it")
+
+    got = energy.traversal_energy(Never(), None, None, energy.MAX_TRAVERSAL_S * 2, 10, 1.0)
+    assert got["energy_j"] is None and "not repeated" in got["energy_reason"]

@@ -65,6 +65,9 @@ ENERGY_METHOD = """
   traversal's rays over `energy_j`. Rows stored by raybench before this rule (commit `a90f492`)
   read the counter around end-to-end traces (rays in and results out) instead.
 - Idle power is stored beside the figures and never subtracted from them.
+- A traversal slower than 5 s is not repeated for its energy (it would stretch the cell towards
+  its timeout), and a counter that fails mid-read leaves the cell ok: both give nulls with the
+  reason. The GPU read is NVML's index of CUDA's device 0 (`CUDA_VISIBLE_DEVICES`' first index).
 - Without a readable counter every energy column is null and `energy_reason` says why and the
   fix; `energy: false` in a suite skips the measurement.
 """

@@ -13,7 +13,7 @@ def cmd_report(args) -> int:
     from harness.publish import report
 
     out = args.output or Path("reports") / Path(args.results[0]).name
-    index = report.build_report(args.results, out, title=args.title, force=args.force)
+    index = report.build_report(args.results, out, title=args.title, force=args.force, linked=args.linked)
     print(f"report: {index} and {index.parent / 'README.md'}")
     return 0
 
@@ -27,6 +27,8 @@ def register(subparsers) -> None:
     s.add_argument("-o", "--output", type=Path,
                    help="output folder (default: reports/<name of the first store>)")
     s.add_argument("--title", help="report title (default: from the suite names)")
+    s.add_argument("--linked", action="store_true",
+                   help="index.html links its charts and images (charts/, images/) instead of embedding them")
     s.add_argument("--force", action="store_true",
                    help="write into a folder that is not empty and holds no raybench report (its other files "
                         "are kept; a results store is refused even so)")

@@ -548,12 +548,33 @@ def _commit(staging: Path, out: Path, owned: list[str], stores: list[Path]) -> l
     return new
 
 
+EMBED_TYPES = {".png": "image/png", ".svg": "image/svg+xml"}
+EMBED_MAX_BYTES = 4 << 20  # a larger file stays a link, so one image cannot bloat the page
+
+
+def data_uri(folder: Path, rel) -> str:
+    """``rel`` (a chart or image path relative to the report folder) as a base64 data URI, or
+    ``rel`` itself where it is not a file of the folder, not a PNG/SVG, or too large."""
+    import base64
+
+    if not rel:
+        return rel
+    path = (folder / str(rel)).resolve()
+    kind = EMBED_TYPES.get(path.suffix.lower())
+    if kind is None or not path.is_relative_to(folder.resolve()) or not path.is_file() \
+            or path.stat().st_size > EMBED_MAX_BYTES:
+        return rel
+    return f"data:{kind};base64," + base64.b64encode(path.read_bytes()).decode("ascii")
+
+
 def build_report(paths: list[str | Path], out_dir: str | Path, title: str | None = None,
-                 force: bool = False) -> Path:
+                 force: bool = False, linked: bool = False) -> Path:
     """Write index.html, README.md, charts/ and images/ into ``out_dir``; returns index.html.
 
     The folder keeps everything the report did not write (see ``claim_output``); ``force``
-    writes into a folder that is not empty and not a report's."""
+    writes into a folder that is not empty and not a report's. index.html embeds its charts
+    and images as data URIs (one file to mail or copy), unless ``linked``: then it links the
+    files beside it, as README.md always does."""
     if not paths:
         raise UserError("raybench report: no results given; pass one or more store folders, "
                         "e.g. raybench report results/quick -o reports/quick.")
@@ -565,14 +586,15 @@ def build_report(paths: list[str | Path], out_dir: str | Path, title: str | None
     safe_io.ensure_dir(out)
     staging = Path(tempfile.mkdtemp(prefix=".report-", suffix=safe_io.TEMP_MARK, dir=out))
     try:
-        index = _build_into(paths, staging, out / "images", title)
+        index = _build_into(paths, staging, out / "images", title, linked)
         _commit(staging, out, owned, stores)
     finally:
         shutil.rmtree(staging, ignore_errors=True)
     return out / index.name
 
 
-def _build_into(paths: list[str | Path], out: Path, published: Path, title: str | None) -> Path:
+def _build_into(paths: list[str | Path], out: Path, published: Path, title: str | None,
+                linked: bool = False) -> Path:
     """The report's files, written into the fresh folder ``out``; ``published``: the images of
     the report this one replaces (reused by name where a store has none)."""
     import jinja2
@@ -655,6 +677,11 @@ def _build_into(paths: list[str | Path], out: Path, published: Path, title: str 
     env = jinja2.Environment(loader=jinja2.PackageLoader("harness.publish", "templates"),
                              autoescape=True, undefined=jinja2.StrictUndefined,
                              trim_blocks=True, lstrip_blocks=True)
+    def embed(rel):  # a file this report wrote, else one of the published report it replaces
+        uri = data_uri(out, rel)
+        return uri if uri != rel else data_uri(published.parent, rel)
+
+    env.filters["embed"] = (lambda rel: rel) if linked else embed
     index = out / "index.html"
     index.write_text(env.get_template("report.html.j2").render(**ctx), encoding="utf-8")
     (out / "README.md").write_text(render_markdown(ctx), encoding="utf-8")

@@ -102,7 +102,8 @@ def test_report_writes_html_markdown_charts_and_images(one_report):
                  "speed_vs_hit_mismatch", "speed_vs_flip_mean"):
         assert (out / "charts" / f"{name}.png").stat().st_size > 1000, name
         assert (out / "charts" / f"{name}.svg").exists(), name
-        assert f"charts/{name}.png" in html and f"charts/{name}.png" in md
+        # index.html embeds the PNG (data URI) and links the SVG beside it; README.md links both
+        assert f"charts/{name}.svg" in html and f"charts/{name}.png" in md
     assert list((out / "images").glob("*.png"))
 
 
@@ -125,7 +126,9 @@ def test_republishing_from_a_store_without_images_keeps_the_published_ones(tmp_p
     assert (out / "images" / "holiday.jpg").read_bytes() == b"somebody's photo"
     assert "images/stale_image.png" not in json.loads((out / report.MANIFEST).read_text())["files"]
     html = (out / "index.html").read_text(encoding="utf-8")
-    assert f"images/{first[0]}" in html and "not found in" not in html
+    md = (out / "README.md").read_text(encoding="utf-8")
+    # the published images are reused: README.md links them, index.html embeds them
+    assert f"images/{first[0]}" in md and "not found in" not in html and "data:image/png;base64," in html
     assert not (out / ".images-published").exists()
     # Without a published copy either, the tile says what is missing instead of linking nothing.
     report.build_report([store], tmp_path / "fresh")
@@ -302,7 +305,10 @@ def test_html_is_self_contained(one_report):
     index, html, md = one_report
     refs = re.findall(r"""(?:src|href)\s*=\s*["']([^"'#]+)["']""", html)
     assert refs
+    assert any(ref.startswith("data:image/png;base64,") for ref in refs)  # charts and images embedded
     for ref in refs:
+        if ref.startswith("data:image/"):
+            continue
         assert not re.match(r"[a-z]+:", ref) and not ref.startswith("/"), ref
         assert (index.parent / ref).is_file(), ref
     assert "http://" not in html and "https://" not in html
@@ -394,7 +400,7 @@ def test_long_labels_get_distinct_image_files(tmp_path):
     long = "a-very-long-renderer-label-that-runs-past-the-slug-limit-of-sixty-characters"
     results.append(store, [_ok("r", "M x1", "cornell", 36, "naive", {"k": i}, 1e-3, store, i, label=f"{long}-{i}")
                            for i in range(2)])
-    html = report.build_report([store], tmp_path / "out").read_text(encoding="utf-8")
+    html = report.build_report([store], tmp_path / "out", linked=True).read_text(encoding="utf-8")
     srcs = re.findall(r'<img src="(images/[^"]+)"', html)
     assert len(srcs) == 4 and len(set(srcs)) == 4, srcs
 

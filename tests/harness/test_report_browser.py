@@ -95,3 +95,23 @@ def test_screenshot_renders(rendered):
                     base / "profile-shot")
     assert proc.returncode == 0 and shot.exists() and shot.stat().st_size > 10_000, proc.stderr[-2000:]
     print(f"screenshot: {shot}")
+
+
+def test_index_html_copied_alone_shows_its_charts(rendered, tmp_path):
+    # the charts and images are embedded (data URIs): the page needs no folder beside it
+    _, index, _ = rendered
+    alone = tmp_path / "mailed" / "index.html"
+    alone.parent.mkdir()
+    shutil.copy(index, alone)
+    proc = _browser(["--dump-dom", alone.resolve().as_uri()], tmp_path / "profile")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    tag = re.search(r"<body[^>]*>", proc.stdout).group(0)
+    assert 'data-images-ok="true"' in tag, re.search(r'data-images-broken="([^"]*)"', tag).group(1)
+    assert int(re.search(r'data-images-total="(\d+)"', tag).group(1)) >= 6 + 3 * 4
+
+
+def test_linked_keeps_files_beside_the_page(tmp_path):
+    store = _make_store()(tmp_path / "results" / "synthetic")
+    index = report.build_report([store], tmp_path / "report", linked=True)
+    html = index.read_text()
+    assert "data:image/png;base64," not in html and 'src="charts/' in html

@@ -27,7 +27,6 @@ import functools as _functools
 import glob as _glob
 import hashlib as _hashlib
 import os as _os
-import sys as _sys
 
 _HERE = _os.path.dirname(_os.path.abspath(__file__))
 

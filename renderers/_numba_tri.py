@@ -17,22 +17,14 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from renderers._pack import chunks
-
+from renderers._pack import pack_edges
 from renderers._watertight import ray_prepare, watertight_pre
 
 
 def pack_triangles(vertices: np.ndarray, faces: np.ndarray, order: np.ndarray | None = None) -> np.ndarray:
     """(m, 9) float32 rows [p0, p1 - p0, p2 - p0] of the triangles ``faces[order]`` (every
     triangle, in order, when ``order`` is None), the differences taken in float32."""
-    v = np.asarray(vertices, np.float32)
-    out = np.empty((len(faces) if order is None else len(order), 9), np.float32)
-    for i, f in chunks(faces, order):
-        tri, rows = v[f], out[i:i + len(f)]
-        rows[:, 0:3] = tri[:, 0]
-        np.subtract(tri[:, 1], tri[:, 0], out=rows[:, 3:6])
-        np.subtract(tri[:, 2], tri[:, 0], out=rows[:, 6:9])
-    return out
+    return pack_edges(vertices, faces, order)
 
 
 @nb.njit(inline="always", cache=True)

@@ -55,7 +55,7 @@ from pathlib import Path
 
 import numpy as np
 
-from renderers._pack import chunks
+from renderers._pack import pack_corners, pack_edges
 
 from harness.contract import Availability, BuildInfo, Capabilities, Hits, Param, RayBatch, Renderer
 from harness.errors import UserError
@@ -341,14 +341,7 @@ TRI_KERNEL_FILE = "opencl.cl"
 def pack_triangles_float4(vertices: np.ndarray, faces: np.ndarray, order: np.ndarray | None = None) -> np.ndarray:
     """(m, 12) float32 rows [p0, 0, e1, 0, e2, 0] of the triangles ``faces[order]`` (every
     triangle when ``order`` is None): three aligned float4 per triangle, gathered in passes."""
-    v = np.asarray(vertices, np.float32)
-    out = np.zeros((len(faces) if order is None else len(order), 12), np.float32)
-    for i, f in chunks(faces, order):
-        tri, rows = v[f], out[i:i + len(f)]
-        rows[:, 0:3] = tri[:, 0]
-        np.subtract(tri[:, 1], tri[:, 0], out=rows[:, 4:7])
-        np.subtract(tri[:, 2], tri[:, 0], out=rows[:, 8:11])
-    return out
+    return pack_edges(vertices, faces, order, stride=4)
 
 
 def pack_leaf_triangles(vertices: np.ndarray, faces: np.ndarray, order: np.ndarray,
@@ -363,10 +356,7 @@ def pack_leaf_triangles(vertices: np.ndarray, faces: np.ndarray, order: np.ndarr
     order = np.asarray(order)
     if not robust:
         return pack_triangles_float4(v32, f32, order)
-    packed = np.zeros((len(order), 12), np.float32)
-    for i, f in chunks(f32, order):
-        packed[i:i + len(f)].reshape(-1, 3, 4)[:, :, :3] = v32[f]
-    return packed
+    return pack_corners(v32, f32, order, stride=4)
 
 
 # --------------------------------------------------------------------------- contexts, programs

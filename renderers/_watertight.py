@@ -55,15 +55,10 @@ _MISS_T = np.float32(np.inf)
 
 def pack_vertices(vertices: np.ndarray, faces: np.ndarray, order: np.ndarray | None = None) -> np.ndarray:
     """(m, 9) float32 C-contiguous rows [p0, p1, p2] of the triangles ``faces[order]`` (every
-    triangle, in order, when ``order`` is None); gathered in passes (``_numba_tri.chunks``)."""
-    from renderers._pack import chunks
+    triangle, in order, when ``order`` is None); gathered in passes (``renderers._pack``)."""
+    from renderers._pack import pack_corners
 
-    v = np.asarray(vertices, np.float32)
-    faces = np.asarray(faces)
-    out = np.empty((len(faces) if order is None else len(order), 9), np.float32)
-    for i, f in chunks(faces, order):
-        out[i:i + len(f)] = v[f].reshape(-1, 9)
-    return out
+    return pack_corners(vertices, faces, order)
 
 
 @nb.njit(inline="always", cache=True)

@@ -195,11 +195,14 @@ class Scene:
 
         return offset_to_extent(self.vertices, self.faces)
 
-    def precision_warning(self) -> str:
-        """One line on what float32 rounding costs this scene, or "" (``scenes.validate``)."""
+    def precision_warning(self, offset_extent: float | None = None) -> str:
+        """One line on what float32 rounding costs this scene, or "" (``scenes.validate``);
+        ``offset_extent``: ``offset_to_extent()`` where the caller has it already (a pass over
+        every face index)."""
         from scenes.validate import precision_warning
 
-        return precision_warning(self.degenerate_f32, self.n_triangles, self.offset_to_extent())
+        ratio = self.offset_to_extent() if offset_extent is None else offset_extent
+        return precision_warning(self.degenerate_f32, self.n_triangles, ratio)
 
     def replace(self, **changes) -> "Scene":
         return dataclasses.replace(self, **changes)

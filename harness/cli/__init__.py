@@ -168,9 +168,10 @@ def cmd_render(args) -> int:
     print(f"{scene.name}: {scene.n_triangles} triangles, {len(result.primary)} primary rays "
           f"({hits} hit), {len(result.shadows)} shadow rays ({int(result.occluded.sum())} occluded); "
           f"build {info.build_s:.3f} s -> {png} (+ linear {npy.name})")
-    warning = scene.precision_warning()
+    ratio = scene.offset_to_extent()
+    warning = scene.precision_warning(ratio)
     print(f"precision: {scene.degenerate_f32} triangles degenerate in float32, offset_extent "
-          f"{scene.offset_to_extent():.3g}" + (f"; {warning}" if warning else ""))
+          f"{ratio:.3g}" + (f"; {warning}" if warning else ""))
     return 0
 
 

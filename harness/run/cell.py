@@ -314,7 +314,7 @@ class CellRun:
         out["degenerate_f32"] = int(scene.degenerate_f32)
         out["offset_extent"] = float(scene.offset_to_extent())
         out["peak_rss_scene_bytes"] = _peak_rss_bytes()  # the scene's checks above included
-        warning = scene.precision_warning()
+        warning = scene.precision_warning(out["offset_extent"])
         if warning:
             self.notes.append(warning)
         limit = spec.max_triangles

@@ -34,7 +34,7 @@ from typing import Callable
 RAPL_ROOT = Path("/sys/class/powercap")
 IDLE_S = 0.5
 MAX_TRAVERSAL_S = 5.0  # a slower traversal (brute force, huge scenes) is not repeated for energy
-MAX_CALLS = 10_000  # a trace faster than energy_min_s / MAX_CALLS is repeated this many times only
+MAX_CALLS = 10_000  # a traversal faster than energy_min_s / MAX_CALLS is repeated this many times only
 
 
 class EnergyUnavailable(Exception):
